@@ -1,0 +1,745 @@
+"""Scenario configuration: one frozen dataclass per subsystem, composed into `Scenario`.
+
+Scenarios are TOML files (shipped ones live in ``skyfleet/scenarios``). Every field carries its
+unit in its name or in the docstring line under it. Values are checked at construction
+(`__post_init__`) with an error that names the field, the value and what was expected; the TOML
+front end adds the file name. Nothing here imports torch, PettingZoo or rerun.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+
+class ScenarioError(ValueError):
+    """A scenario value is unknown, mistyped, out of range or inconsistent.
+
+    `str(err)` is one line: ``<file>: <key> = <value>: <what was expected>``.
+    """
+
+    def __init__(self, key: str, value: Any, expected: str, source: str = "") -> None:
+        self.key, self.value, self.expected, self.source = key, value, expected, source
+        super().__init__(self._line())
+
+    def _line(self) -> str:
+        where = f"{self.source}: " if self.source else ""
+        if self.key:
+            return f"{where}{self.key} = {self.value!r}: expected {self.expected}"
+        return f"{where}{self.expected}"
+
+    def at(self, source: str, section: str = "") -> ScenarioError:
+        key = f"{section}.{self.key}" if section and self.key else self.key
+        return ScenarioError(key, self.value, self.expected, source)
+
+
+def _check(cond: bool, key: str, value: Any, expected: str) -> None:
+    if not cond:
+        raise ScenarioError(key, value, expected)
+
+
+def _in(obj: Any, name: str, lo: float, hi: float, *, lo_open: bool = False) -> None:
+    v = getattr(obj, name)
+    ok = (lo < v if lo_open else lo <= v) and v <= hi and math.isfinite(v)
+    lo_s = "(" if lo_open else "["
+    _check(ok, name, v, f"a value in {lo_s}{lo}, {hi}]")
+
+
+def _ordered(obj: Any, lo_name: str, hi_name: str) -> None:
+    lo, hi = getattr(obj, lo_name), getattr(obj, hi_name)
+    _check(lo <= hi, hi_name, hi, f"a value >= {lo_name} = {lo}")
+
+
+def _divides(whole_key: str, whole: float, part_key: str, part: float) -> None:
+    ratio = whole / part
+    _check(
+        abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1,
+        part_key,
+        part,
+        f"a period that divides {whole_key} = {whole} (ratio {ratio:.6g} is not a whole number)",
+    )
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Time base of the fast path."""
+
+    slot_s: float = 2.0
+    """Slot length Δt in seconds (paper: unspecified; see docs/paper-deviations.md)."""
+    slots: int = 2000
+    """Slots per episode (paper: 2000)."""
+
+    def __post_init__(self) -> None:
+        _in(self, "slot_s", 0.0, 3600.0, lo_open=True)
+        _in(self, "slots", 1, 10_000_000)
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """Kinematics, limits and rotary-wing propulsion (Zeng et al. 2019 constants)."""
+
+    area_x_m: float = 2000.0
+    """Width of the operating area along x (east), metres."""
+    area_y_m: float = 2000.0
+    """Depth of the operating area along y (north), metres."""
+    altitude_min_m: float = 50.0
+    """Lowest quasi-static altitude H_n, metres above ground."""
+    altitude_max_m: float = 100.0
+    """Highest quasi-static altitude H_n, metres above ground."""
+    v_max_mps: float = 25.0
+    """Maximum horizontal speed v_max (constraint C1), m/s."""
+    a_max_mps2: float = 4.0
+    """Per-axis acceleration limit for Ruckig smoothing, m/s² (paper: silent)."""
+    j_max_mps3: float = 8.0
+    """Per-axis jerk limit for Ruckig smoothing, m/s³ (paper: silent)."""
+    d_min_m: float = 50.0
+    """Minimum separation between any two aircraft (constraint C2), metres."""
+    p0_w: float = 79.86
+    """Blade profile power in hover P0, W."""
+    pi_w: float = 88.63
+    """Induced power in hover P_i, W."""
+    u_tip_mps: float = 120.0
+    """Rotor blade tip speed U_tip, m/s."""
+    v0_mps: float = 4.03
+    """Mean rotor induced velocity in hover v0, m/s."""
+    d0: float = 0.6
+    """Fuselage drag ratio d0, dimensionless."""
+    rho_kgpm3: float = 1.225
+    """Air density ρ, kg/m³."""
+    rotor_solidity: float = 0.05
+    """Rotor solidity s, dimensionless."""
+    rotor_area_m2: float = 0.503
+    """Rotor disc area A, m²."""
+    setpoint_hz: float = 10.0
+    """Velocity-setpoint stream rate of the SIL fleet (MavlinkFleet), Hz; must divide the slot."""
+    origin_lat_deg: float = 47.397742
+    """Geodetic latitude of the area's (0, 0) corner, degrees (for SIL and geodetic output)."""
+    origin_lon_deg: float = 8.545594
+    """Geodetic longitude of the area's (0, 0) corner, degrees."""
+    origin_alt_m: float = 488.0
+    """Ground altitude above MSL at the origin, metres."""
+
+    def __post_init__(self) -> None:
+        for name in ("area_x_m", "area_y_m"):
+            _in(self, name, 0.0, 1e6, lo_open=True)
+        _in(self, "altitude_min_m", 0.0, 10_000.0, lo_open=True)
+        _in(self, "altitude_max_m", 0.0, 10_000.0, lo_open=True)
+        _ordered(self, "altitude_min_m", "altitude_max_m")
+        for name in ("v_max_mps", "a_max_mps2", "j_max_mps3", "u_tip_mps", "v0_mps"):
+            _in(self, name, 0.0, 1e4, lo_open=True)
+        _in(self, "d_min_m", 0.0, 1e5)
+        for name in ("p0_w", "pi_w", "d0", "rho_kgpm3", "rotor_solidity", "rotor_area_m2"):
+            _in(self, name, 0.0, 1e6)
+        _in(self, "setpoint_hz", 0.0, 1000.0, lo_open=True)
+        _in(self, "origin_lat_deg", -90.0, 90.0)
+        _in(self, "origin_lon_deg", -180.0, 180.0)
+        _in(self, "origin_alt_m", -500.0, 9000.0)
+
+
+@dataclass(frozen=True)
+class CommsConfig:
+    """A2G / A2A channel models (probabilistic LoS, shadowing, Rician fading, Shannon rate)."""
+
+    carrier_hz: float = 2.0e9
+    """Carrier frequency f_c, Hz (paper: silent)."""
+    bandwidth_hz: float = 20.0e6
+    """Channel bandwidth B, Hz."""
+    p_device_w: float = 0.1
+    """Transmit power of a ground device P_m, W."""
+    p_tx_max_w: float = 0.1
+    """Maximum UAV transmit power P_n^max, W (constraint C4)."""
+    p_tx_min_w: float = 0.01
+    """Minimum UAV transmit power the continuous action may choose, W."""
+    noise_dbm_per_hz: float = -174.0
+    """Noise power spectral density N_0, dBm/Hz (noise power is N_0·B)."""
+    los_a: float = 9.61
+    """Sigmoid LoS parameter a (urban), dimensionless; elevation angle in degrees."""
+    los_b: float = 0.16
+    """Sigmoid LoS parameter b (urban), 1/degree."""
+    eta_los_db: float = 1.0
+    """Mean excess loss η_LoS, dB (Al-Hourani urban; paper: silent)."""
+    eta_nlos_db: float = 20.0
+    """Mean excess loss η_NLoS, dB (Al-Hourani urban; paper: silent)."""
+    shadow_los_db: float = 4.0
+    """Log-normal shadowing standard deviation on LoS links σ_LoS, dB."""
+    shadow_nlos_db: float = 12.0
+    """Log-normal shadowing standard deviation on NLoS links σ_NLoS, dB."""
+    k_a2a_db: float = 20.0
+    """Rician K-factor of A2A LoS links, dB."""
+    k_a2g_0deg_db: float = 1.0
+    """Rician K-factor of an A2G LoS link at 0° elevation, dB (K grows exponentially in θ)."""
+    k_a2g_90deg_db: float = 15.0
+    """Rician K-factor of an A2G LoS link at 90° elevation, dB."""
+    itu_alpha: float = 0.3
+    """ITU-R P.1410 built-up land ratio α (urban), for the A2A LoS probability."""
+    itu_beta_per_km2: float = 500.0
+    """ITU-R P.1410 building density β (urban), buildings per km²."""
+    itu_gamma_m: float = 15.0
+    """ITU-R P.1410 building-height Rayleigh scale γ (urban), metres."""
+    neighbor_slots: int = 6
+    """K: neighbour slots in each agent's observation and discrete action."""
+    a2a_range_m: float = 1500.0
+    """Aircraft farther apart than this are not offered as neighbours, metres."""
+
+    def __post_init__(self) -> None:
+        for name in ("carrier_hz", "bandwidth_hz", "p_device_w", "p_tx_max_w", "p_tx_min_w"):
+            _in(self, name, 0.0, 1e12, lo_open=True)
+        _ordered(self, "p_tx_min_w", "p_tx_max_w")
+        _in(self, "noise_dbm_per_hz", -250.0, 0.0)
+        _in(self, "los_a", 0.0, 100.0, lo_open=True)
+        _in(self, "los_b", 0.0, 10.0, lo_open=True)
+        for name in ("eta_los_db", "eta_nlos_db", "shadow_los_db", "shadow_nlos_db"):
+            _in(self, name, 0.0, 100.0)
+        for name in ("k_a2a_db", "k_a2g_0deg_db", "k_a2g_90deg_db"):
+            _in(self, name, -50.0, 60.0)
+        _in(self, "itu_alpha", 0.0, 1.0)
+        _in(self, "itu_beta_per_km2", 0.0, 1e5)
+        _in(self, "itu_gamma_m", 0.0, 1000.0, lo_open=True)
+        _in(self, "neighbor_slots", 1, 64)
+        _in(self, "a2a_range_m", 0.0, 1e6, lo_open=True)
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Ground task generators, task tuples (D_k, C_k, T_k^max) and on-board computing."""
+
+    n_devices: int = 50
+    """Number of ground task generators M."""
+    arrival_rate: float = 0.5
+    """Task arrival rate λ per device, tasks/slot (Poisson)."""
+    data_min_bits: float = 0.5e6
+    """Smallest task data size D_k, bits."""
+    data_max_bits: float = 2.0e6
+    """Largest task data size D_k, bits."""
+    density_min_cycles_per_bit: float = 500.0
+    """Smallest computation density C_k, CPU cycles/bit."""
+    density_max_cycles_per_bit: float = 2500.0
+    """Largest computation density C_k, CPU cycles/bit."""
+    deadline_min_s: float = 3.0
+    """Smallest maximum tolerable latency T_k^max, s (paper: silent)."""
+    deadline_max_s: float = 6.0
+    """Largest maximum tolerable latency T_k^max, s (paper: silent)."""
+    cpu_min_hz: float = 1.0e9
+    """Lowest maximum CPU frequency f_n^max drawn for an aircraft, Hz."""
+    cpu_max_hz: float = 2.0e9
+    """Highest maximum CPU frequency f_n^max drawn for an aircraft, Hz."""
+    f_alloc_min_fraction: float = 0.1
+    """Lowest CPU frequency the continuous action may allocate, as a fraction of f_n^max."""
+    kappa: float = 1.0e-28
+    """Effective switched capacitance κ of E = κ f² D C, J/(Hz²·cycle) (paper: silent)."""
+
+    def __post_init__(self) -> None:
+        _in(self, "n_devices", 1, 100_000)
+        _in(self, "arrival_rate", 0.0, 100.0)
+        _in(self, "data_min_bits", 0.0, 1e12, lo_open=True)
+        _in(self, "data_max_bits", 0.0, 1e12, lo_open=True)
+        _ordered(self, "data_min_bits", "data_max_bits")
+        _in(self, "density_min_cycles_per_bit", 0.0, 1e9, lo_open=True)
+        _in(self, "density_max_cycles_per_bit", 0.0, 1e9, lo_open=True)
+        _ordered(self, "density_min_cycles_per_bit", "density_max_cycles_per_bit")
+        _in(self, "deadline_min_s", 0.0, 1e6, lo_open=True)
+        _in(self, "deadline_max_s", 0.0, 1e6, lo_open=True)
+        _ordered(self, "deadline_min_s", "deadline_max_s")
+        _in(self, "cpu_min_hz", 0.0, 1e12, lo_open=True)
+        _in(self, "cpu_max_hz", 0.0, 1e12, lo_open=True)
+        _ordered(self, "cpu_min_hz", "cpu_max_hz")
+        _in(self, "f_alloc_min_fraction", 0.0, 1.0, lo_open=True)
+        _in(self, "kappa", 0.0, 1e-20)
+
+
+@dataclass(frozen=True)
+class TrustConfig:
+    """Consortium chain, SS-PBFT and the dual-track reputation contract."""
+
+    enabled: bool = True
+    """Run with the chain (False: DRL-noBC / w/o-blockchain; reputation is then only measured)."""
+    block_interval_s: float = 2.0
+    """Block interval, s; must divide the slot or be a whole number of slots."""
+    tx_size_bytes: int = 256
+    """Transaction size budget, bytes."""
+    msg_size_bytes: int = 128
+    """Consensus message size S_msg, bytes."""
+    r_min_bps: float = 1.0e6
+    """Minimum consensus rate R_min; below it a message is in outage, bit/s."""
+    e_validation_j: float = 0.002
+    """Local validation energy E_comp^BC per transaction, J."""
+    p_th_shard: float = 0.8
+    """A2A LoS probability threshold for grouping two nodes into one shard."""
+    shard_f: int = 1
+    """Byzantine replicas tolerated per shard f (a shard has at least 3f+1 nodes)."""
+    beta_s: float = 0.3
+    """Short-term reputation update factor β_s."""
+    beta_l: float = 0.05
+    """Long-term reputation update factor β_l."""
+    fusion_lambda: float = 0.4
+    """Weight λ of the short-term track in the fused reputation."""
+    r_init: float = 0.5
+    """Initial reputation R_init of a new node (paper: silent)."""
+    r_penalty: float = 0.5
+    """Penalty coefficient R_penalty of a verified malicious act (paper: silent)."""
+    checkpoint_blocks: int = 10
+    """Checkpoint interval K, blocks."""
+
+    def __post_init__(self) -> None:
+        _in(self, "block_interval_s", 0.0, 3600.0, lo_open=True)
+        _in(self, "tx_size_bytes", 1, 1 << 20)
+        _in(self, "msg_size_bytes", 1, 1 << 20)
+        _in(self, "r_min_bps", 0.0, 1e12, lo_open=True)
+        _in(self, "e_validation_j", 0.0, 1e3)
+        _in(self, "p_th_shard", 0.0, 1.0)
+        _in(self, "shard_f", 0, 100)
+        _in(self, "beta_s", 0.0, 1.0, lo_open=True)
+        _in(self, "beta_l", 0.0, 1.0, lo_open=True)
+        _check(self.beta_l < self.beta_s, "beta_l", self.beta_l, f"a value < beta_s = {self.beta_s}")
+        _in(self, "fusion_lambda", 0.0, 1.0, lo_open=True)
+        _check(self.fusion_lambda < 1.0, "fusion_lambda", self.fusion_lambda, "a value in (0, 1)")
+        _in(self, "r_init", 0.0, 1.0)
+        _in(self, "r_penalty", 0.0, 1.0, lo_open=True)
+        _in(self, "checkpoint_blocks", 1, 1_000_000)
+
+
+@dataclass(frozen=True)
+class AdversaryConfig:
+    """Malicious aircraft: Byzantine (drop, tamper, DoS, Sybil) and rational selfish (free-ride)."""
+
+    byzantine_fraction: float = 0.1
+    """Share of aircraft that are Byzantine (rounded to the nearest whole aircraft)."""
+    selfish_fraction: float = 0.0
+    """Share of aircraft that are rational selfish free-riders."""
+    p_drop: float = 0.9
+    """Probability that a Byzantine provider drops an accepted task."""
+    p_tamper: float = 0.05
+    """Probability that a Byzantine provider returns a tampered result with a forged hash."""
+    dos_tasks_per_slot: float = 1.0
+    """Fake task requests each Byzantine node floods per slot at its highest-reputation neighbour."""
+    sybil_identities: int = 2
+    """Forged identities each Byzantine node presents to its neighbours (admission control
+    rejects them when the chain runs)."""
+    selfish_cpu_fraction: float = 0.1
+    """CPU share of f_n^max a free-rider spends on tasks offloaded to it."""
+    on_slots: int = 0
+    """On-off attack: slots of misbehaviour per period (0: always on)."""
+    off_slots: int = 0
+    """On-off attack: slots of honest behaviour per period."""
+
+    def __post_init__(self) -> None:
+        _in(self, "byzantine_fraction", 0.0, 1.0)
+        _in(self, "selfish_fraction", 0.0, 1.0)
+        _check(
+            self.byzantine_fraction + self.selfish_fraction <= 1.0,
+            "selfish_fraction",
+            self.selfish_fraction,
+            f"a value <= 1 - byzantine_fraction = {1.0 - self.byzantine_fraction:g}",
+        )
+        _in(self, "p_drop", 0.0, 1.0)
+        _in(self, "p_tamper", 0.0, 1.0)
+        _check(
+            self.p_drop + self.p_tamper <= 1.0,
+            "p_tamper",
+            self.p_tamper,
+            f"a value <= 1 - p_drop = {1.0 - self.p_drop:g}",
+        )
+        _in(self, "dos_tasks_per_slot", 0.0, 1000.0)
+        _in(self, "sybil_identities", 0, 100)
+        _in(self, "selfish_cpu_fraction", 0.0, 1.0, lo_open=True)
+        _in(self, "on_slots", 0, 10_000_000)
+        _in(self, "off_slots", 0, 10_000_000)
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Weights and normalisation of r_i = −(w_D·T + w_E·E) + w_R·Σ R_j a_ijk."""
+
+    w_d: float = 0.4
+    """Delay weight w_D."""
+    w_e: float = 0.4
+    """Energy weight w_E."""
+    w_r: float = 0.2
+    """Trust-incentive weight w_R."""
+    delay_ref_s: float = 6.0
+    """Delay normaliser: T enters the reward as seconds / delay_ref_s."""
+    energy_ref_j: float = 340.0
+    """Energy normaliser: E enters the reward as joules / energy_ref_j (≈ hover power × slot)."""
+    fail_delay_factor: float = 2.0
+    """A failed task is charged fail_delay_factor × its T_k^max as delay."""
+
+    def __post_init__(self) -> None:
+        for name in ("w_d", "w_e", "w_r"):
+            _in(self, name, 0.0, 1e3)
+        _in(self, "delay_ref_s", 0.0, 1e6, lo_open=True)
+        _in(self, "energy_ref_j", 0.0, 1e9, lo_open=True)
+        _in(self, "fail_delay_factor", 0.0, 1e3)
+
+
+@dataclass(frozen=True)
+class BrainConfig:
+    """Hybrid-action MADDPG hyper-parameters (paper's Table defaults)."""
+
+    gamma: float = 0.99
+    """Discount factor γ."""
+    lr_actor: float = 1.0e-4
+    """Actor learning rate."""
+    lr_critic: float = 1.0e-3
+    """Critic learning rate."""
+    hidden: tuple[int, ...] = (256, 256, 128)
+    """Hidden layer widths of actor and critic MLPs."""
+    batch_size: int = 1024
+    """Minibatch size S."""
+    replay_size: int = 1_000_000
+    """Replay buffer capacity, transitions."""
+    tau: float = 0.01
+    """Polyak factor τ of the target networks."""
+
+    def __post_init__(self) -> None:
+        _in(self, "gamma", 0.0, 1.0)
+        _check(self.gamma < 1.0, "gamma", self.gamma, "a value in [0, 1)")
+        _in(self, "lr_actor", 0.0, 1.0, lo_open=True)
+        _in(self, "lr_critic", 0.0, 1.0, lo_open=True)
+        _check(
+            len(self.hidden) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.hidden),
+            "hidden",
+            list(self.hidden),
+            "a non-empty list of positive integers",
+        )
+        _in(self, "batch_size", 1, 1 << 20)
+        _in(self, "replay_size", 1, 1 << 30)
+        _in(self, "tau", 0.0, 1.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole scenario: the fleet size and one config per subsystem."""
+
+    name: str = "baseline"
+    """Scenario name (shipped file stem, or the stem of the file it came from)."""
+    n_uav: int = 20
+    """Number of aircraft N."""
+    seed: int = 0
+    """Default seed; every run may override it."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    flight: FlightConfig = field(default_factory=FlightConfig)
+    comms: CommsConfig = field(default_factory=CommsConfig)
+    tasks: TaskConfig = field(default_factory=TaskConfig)
+    trust: TrustConfig = field(default_factory=TrustConfig)
+    adversary: AdversaryConfig = field(default_factory=AdversaryConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    brain: BrainConfig = field(default_factory=BrainConfig)
+
+    def __post_init__(self) -> None:
+        _in(self, "n_uav", 1, 10_000)
+        _in(self, "seed", 0, 2**63 - 1)
+        slot = self.sim.slot_s
+        bi = self.trust.block_interval_s
+        if bi <= slot:
+            _divides("sim.slot_s", slot, "trust.block_interval_s", bi)
+        else:
+            _divides("trust.block_interval_s", bi, "sim.slot_s", slot)
+        _divides("sim.slot_s", slot, "flight.setpoint_hz period", 1.0 / self.flight.setpoint_hz)
+        # d_min separation must be achievable inside the area.
+        cell = self.flight.d_min_m
+        capacity = (self.flight.area_x_m // max(cell, 1e-9) + 1) * (
+            self.flight.area_y_m // max(cell, 1e-9) + 1
+        )
+        _check(
+            cell == 0 or capacity >= self.n_uav,
+            "n_uav",
+            self.n_uav,
+            f"at most {int(capacity)} aircraft in the area at d_min = {cell} m",
+        )
+
+    @property
+    def n_byzantine(self) -> int:
+        return int(round(self.adversary.byzantine_fraction * self.n_uav))
+
+    @property
+    def n_selfish(self) -> int:
+        return int(round(self.adversary.selfish_fraction * self.n_uav))
+
+
+SECTIONS: dict[str, type] = {
+    "sim": SimConfig,
+    "flight": FlightConfig,
+    "comms": CommsConfig,
+    "tasks": TaskConfig,
+    "trust": TrustConfig,
+    "adversary": AdversaryConfig,
+    "reward": RewardConfig,
+    "brain": BrainConfig,
+}
+TOP_KEYS = ("name", "n_uav", "seed")
+
+
+# --------------------------------------------------------------------------- TOML front end
+
+
+def _type_name(tp: Any) -> str:
+    names = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+    if typing.get_origin(tp) is tuple:
+        return "a list of integers"
+    return names.get(tp, str(tp))
+
+
+def _coerce(key: str, value: Any, tp: Any) -> Any:
+    """Check `value` against the field type `tp`; ints are accepted for floats."""
+    if typing.get_origin(tp) is tuple:
+        (inner, _ellipsis) = typing.get_args(tp)
+        ok = isinstance(value, list | tuple) and all(
+            isinstance(v, inner) and not isinstance(v, bool) for v in value
+        )
+        _check(ok, key, value, _type_name(tp))
+        return tuple(value)
+    if tp is bool:
+        _check(isinstance(value, bool), key, value, _type_name(tp))
+        return value
+    if tp is float:
+        _check(
+            isinstance(value, int | float) and not isinstance(value, bool), key, value, "a number"
+        )
+        return float(value)
+    if tp is int:
+        _check(isinstance(value, int) and not isinstance(value, bool), key, value, "an integer")
+        return value
+    if tp is str:
+        _check(isinstance(value, str), key, value, "a string")
+        return value
+    raise TypeError(f"unsupported field type {tp!r} for {key}")  # a programming error
+
+
+def _field_types(cls: type) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _build_section(cls: type, table: Any, section: str) -> Any:
+    if not isinstance(table, dict):
+        raise ScenarioError(section, table, "a table of keys")
+    types_ = _field_types(cls)
+    kwargs = {}
+    for key, value in table.items():
+        if key not in types_:
+            known = ", ".join(types_)
+            raise ScenarioError(f"{section}.{key}", value, f"a known key of [{section}] ({known})")
+        kwargs[key] = _coerce(f"{section}.{key}", value, types_[key])
+    try:
+        return cls(**kwargs)
+    except ScenarioError as err:
+        raise err.at("", section) from None
+
+
+def scenario_from_dict(data: dict[str, Any], source: str = "") -> Scenario:
+    """Build a `Scenario` from parsed TOML; errors name `source` and the dotted key."""
+    try:
+        top: dict[str, Any] = {}
+        for key, value in data.items():
+            if key in SECTIONS:
+                top[key] = _build_section(SECTIONS[key], value, key)
+            elif key in TOP_KEYS:
+                tp = {"name": str, "n_uav": int, "seed": int}[key]
+                top[key] = _coerce(key, value, tp)
+            else:
+                known = ", ".join((*TOP_KEYS, *SECTIONS))
+                raise ScenarioError(key, value, f"a known top-level key or section ({known})")
+        return Scenario(**top)
+    except ScenarioError as err:
+        raise err.at(source) from None
+
+
+def shipped_scenarios() -> list[str]:
+    """Names of the scenario files shipped in the package (sweeps excluded)."""
+    root = resources.files("skyfleet") / "scenarios"
+    return sorted(
+        p.name[:-5]
+        for p in root.iterdir()
+        if p.name.endswith(".toml") and not p.name.startswith("sweep_")
+    )
+
+
+def _read_toml(name_or_path: str | Path) -> tuple[dict[str, Any], str, str]:
+    """Return (data, source label, stem) for a shipped name or a file path."""
+    text: str
+    p = Path(name_or_path)
+    shipped = resources.files("skyfleet") / "scenarios" / f"{name_or_path}.toml"
+    if isinstance(name_or_path, str) and "/" not in name_or_path and shipped.is_file():
+        text, source, stem = shipped.read_text(encoding="utf-8"), f"{name_or_path}.toml", str(
+            name_or_path
+        )
+    elif p.suffix == ".toml" or p.exists() or "/" in str(name_or_path):
+        try:
+            text = p.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ScenarioError("", None, "file not found", str(p)) from None
+        except (IsADirectoryError, PermissionError, UnicodeDecodeError) as err:
+            raise ScenarioError("", None, f"cannot read file ({err.__class__.__name__})", str(p))
+        source, stem = str(p), p.stem
+    else:
+        names = ", ".join(shipped_scenarios())
+        raise ScenarioError(
+            "--scenario", str(name_or_path), f"a shipped scenario ({names}) or a path to a .toml"
+        )
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError("", None, f"TOML syntax error: {err}", source) from None
+    return data, source, stem
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Parse ``section.key=value`` (value in TOML syntax; a bare word is taken as a string)."""
+    if "=" not in text:
+        raise ScenarioError("--set", text, "section.key=value")
+    key, raw = text.split("=", 1)
+    key, raw = key.strip(), raw.strip()
+    if not key:
+        raise ScenarioError("--set", text, "section.key=value")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key.split("."), value
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    for text in overrides:
+        path, value = parse_override(text)
+        if len(path) == 1:
+            out[path[0]] = value
+        elif len(path) == 2:
+            section = out.setdefault(path[0], {})
+            if not isinstance(section, dict):
+                raise ScenarioError(".".join(path), value, f"[{path[0]}] to be a table")
+            section[path[1]] = value
+        else:
+            raise ScenarioError("--set", text, "section.key=value with one dot")
+    return out
+
+
+def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) -> Scenario:
+    """Load a shipped scenario by name, or a TOML file by path, then apply ``--set`` overrides.
+
+    A scenario file may say ``extends = "baseline"`` to start from another shipped scenario.
+    """
+    data, source, stem = _read_toml(name_or_path)
+    data = _resolve_extends(data, source)
+    data.setdefault("name", stem)
+    if overrides:
+        try:
+            data = apply_overrides(data, overrides)
+        except ScenarioError as err:
+            raise err.at("--set") from None
+        source = f"{source} (with --set)"
+    return scenario_from_dict(data, source)
+
+
+def _resolve_extends(data: dict[str, Any], source: str, depth: int = 0) -> dict[str, Any]:
+    base_name = data.pop("extends", None)
+    if base_name is None:
+        return data
+    if not isinstance(base_name, str) or depth > 8:
+        raise ScenarioError("extends", base_name, "the name of a shipped scenario", source)
+    base, base_source, _ = _read_toml(base_name)
+    base = _resolve_extends(base, base_source, depth + 1)
+    merged = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
+    merged.pop("name", None)
+    for key, value in data.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key].update(value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf")
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, tuple | list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def scenario_to_toml(sc: Scenario) -> str:
+    """The resolved scenario as TOML that `load_scenario` reads back to an equal `Scenario`."""
+    lines = [f"{k} = {_toml_value(getattr(sc, k))}" for k in TOP_KEYS]
+    for section in SECTIONS:
+        lines.append("")
+        lines.append(f"[{section}]")
+        cfg = getattr(sc, section)
+        for f in dataclasses.fields(cfg):
+            lines.append(f"{f.name} = {_toml_value(getattr(cfg, f.name))}")
+    return "\n".join(lines) + "\n"
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring line under each field (unit and meaning), read from the source."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs: dict[str, str] = {}
+    for prev, node in zip(body, body[1:], strict=False):
+        if (
+            isinstance(prev, ast.AnnAssign)
+            and isinstance(prev.target, ast.Name)
+            and isinstance(node, ast.Expr)
+            and isinstance(node.value, ast.Constant)
+            and isinstance(node.value.value, str)
+        ):
+            docs[prev.target.id] = " ".join(node.value.value.split())
+    return docs
+
+
+def replace(sc: Scenario, **changes: Any) -> Scenario:
+    """`dataclasses.replace` that also accepts dotted section keys (``tasks.arrival_rate=0.9``)."""
+    top: dict[str, Any] = {}
+    per_section: dict[str, dict[str, Any]] = {}
+    for key, value in changes.items():
+        if "." in key or "__" in key:
+            section, name = key.replace("__", ".").split(".", 1)
+            per_section.setdefault(section, {})[name] = value
+        else:
+            top[key] = value
+    for section, kv in per_section.items():
+        if section not in SECTIONS:
+            raise ScenarioError(section, None, f"a section ({', '.join(SECTIONS)})")
+        try:
+            top[section] = dataclasses.replace(getattr(sc, section), **kv)
+        except TypeError as err:
+            raise ScenarioError(f"{section}", kv, f"known keys ({err})") from None
+        except ScenarioError as err:
+            raise err.at("", section) from None
+    return dataclasses.replace(sc, **top)
+
+
+__all__ = [
+    "AdversaryConfig",
+    "BrainConfig",
+    "CommsConfig",
+    "FlightConfig",
+    "RewardConfig",
+    "Scenario",
+    "ScenarioError",
+    "SimConfig",
+    "TaskConfig",
+    "TrustConfig",
+    "apply_overrides",
+    "field_docs",
+    "load_scenario",
+    "replace",
+    "scenario_from_dict",
+    "scenario_to_toml",
+    "shipped_scenarios",
+]
+

@@ -1,0 +1,62 @@
+"""The paper's dual-track reputation (Eqs. 16-18), vectorised over nodes.
+
+Short-term track: R_s <- (1-β_s) R_s + β_s·F on normal feedback, R_s <- R_s − β_s·R_penalty on a
+verified malicious act, R_init for a new node. Long-term track: R_l <- (1-β_l) R_l + β_l·F.
+Fused: R = λ R_s + (1-λ) R_l. Scores are clipped to [0, 1] (the paper defines R ∈ [0, 1]).
+
+This module is pure numpy and deterministic: the contract executes it identically on every
+replica, and the simulator uses it directly when the chain is off (reputation is then only
+measured, not observed by the agents).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from skyfleet.config import TrustConfig
+
+
+class ReputationTable:
+    """Dual-track reputation of `n` nodes; `update` applies one batch of feedback events."""
+
+    def __init__(self, n: int, cfg: TrustConfig) -> None:
+        self.cfg = cfg
+        self.short = np.full(n, cfg.r_init, dtype=np.float64)
+        self.long = np.full(n, cfg.r_init, dtype=np.float64)
+
+    @property
+    def score(self) -> np.ndarray:
+        """Fused reputation R_j, shape (n,)."""
+        lam = self.cfg.fusion_lambda
+        return lam * self.short + (1.0 - lam) * self.long
+
+    def reset_node(self, j: int) -> None:
+        """A new (or re-admitted) identity starts at R_init on both tracks."""
+        self.short[j] = self.cfg.r_init
+        self.long[j] = self.cfg.r_init
+
+    def update(self, provider: np.ndarray, feedback: np.ndarray, malicious: np.ndarray) -> None:
+        """Apply feedback events in order.
+
+        provider: (E,) node index of each event; feedback: (E,) in {0, 1}; malicious: (E,) bool,
+        True where the act was verified malicious (tampered hash, failed commitment audit).
+        Events for the same node compose sequentially, in the order given.
+        """
+        provider = np.asarray(provider, dtype=np.int64)
+        if provider.size == 0:
+            return
+        feedback = np.asarray(feedback, dtype=np.float64)
+        malicious = np.asarray(malicious, dtype=bool)
+        bs, bl, pen = self.cfg.beta_s, self.cfg.beta_l, self.cfg.r_penalty
+        # Events on distinct nodes commute; events on one node are applied in order. Process
+        # in "rounds": round r holds the r-th event of every node, so each round is vectorised.
+        order = np.argsort(provider, kind="stable")
+        p_sorted = provider[order]
+        starts = np.r_[0, np.flatnonzero(np.diff(p_sorted)) + 1]
+        rank = np.arange(p_sorted.size) - np.repeat(starts, np.diff(np.r_[starts, p_sorted.size]))
+        for r in range(int(rank.max()) + 1):
+            sel = order[rank == r]
+            j, f, m = provider[sel], feedback[sel], malicious[sel]
+            s = self.short[j]
+            self.short[j] = np.clip(np.where(m, s - bs * pen, (1.0 - bs) * s + bs * f), 0.0, 1.0)
+            self.long[j] = np.clip((1.0 - bl) * self.long[j] + bl * np.where(m, 0.0, f), 0.0, 1.0)
