@@ -1,0 +1,486 @@
+"""A2G and A2A channel models of the paper's Sec. III-B and the outage/consensus energy of III-D.
+
+Everything here is plain broadcasting numpy (plus `scipy.stats.ncx2` for the Marcum Q-function).
+Angles are in degrees where the name says ``_deg``; powers are linear watts (``_w``) unless the
+name says ``_db``/``_dbm``; gains ``_lin`` are linear power ratios (|h|², not amplitudes).
+Positions are ENU metres (x east, y north, z up). Random numbers come only from the
+`numpy.random.Generator` passed in.
+
+Models (and where the paper leaves them open, see docs/deviations-flight-comms.md):
+
+* A2G LoS probability: the sigmoid of Al-Hourani et al. 2014 / Gapeyenko et al. 2021 (Eq. 2)
+  with the elevation angle in degrees.
+* Mean path loss: free-space loss plus a per-state excess loss η (Eq. 4); the expected loss is
+  the P_LoS-weighted average (Eq. 3). Per slot each link draws its LoS/NLoS state, that state's
+  log-normal shadowing (Eq. 6) and small-scale fading (Eq. 8).
+* A2G Rician K-factor: K(θ) = k1·exp(k2·θ) (Azari et al., "Ultra reliable UAV communication
+  using altitude and cooperation diversity", IEEE Trans. Commun. 2018), pinned by K(0°), K(90°).
+* A2A LoS probability: ITU-R P.1410 building model for two elevated terminals.
+* Outage: the Rician closed form with the first-order Marcum Q-function (Eq. 15, Goldsmith 2005);
+  consensus transmission energy with expected retransmissions (Eq. 16).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import special, stats
+
+from skyfleet.config import CommsConfig
+
+SPEED_OF_LIGHT_MPS = 299_792_458.0
+"""Speed of light c, m/s."""
+
+_FSPL_CONST_DB = 20.0 * math.log10(4.0 * math.pi / SPEED_OF_LIGHT_MPS)
+_NEG_DB_TO_LN = -math.log(10.0) / 10.0  # 10^(-x/10) = exp(_NEG_DB_TO_LN * x)
+
+FloatArray = NDArray[np.float64]
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def elevation_deg(horizontal_m: ArrayLike, height_m: ArrayLike) -> FloatArray:
+    """Elevation angle θ = arctan(H / r) of Eq. 1, degrees in [0, 90] for H ≥ 0.
+
+    ``horizontal_m`` is the ground-plane distance r, ``height_m`` the height difference H.
+    r = 0 gives 90° (straight above).
+    """
+    return np.degrees(np.arctan2(np.asarray(height_m, float), np.asarray(horizontal_m, float)))
+
+
+# --------------------------------------------------------------------------- A2G path loss
+
+
+def a2g_los_probability(elev_deg: ArrayLike, a: float, b: float) -> FloatArray:
+    """Eq. 2: P_LoS(θ) = 1 / (1 + a·exp(−b(θ − a))), θ in degrees (urban: a = 9.61, b = 0.16)."""
+    theta = np.asarray(elev_deg, float)
+    return 1.0 / (1.0 + a * np.exp(-b * (theta - a)))
+
+
+def fspl_db(d_m: ArrayLike, fc_hz: float) -> FloatArray:
+    """Free-space path loss 20·log10(d) + 20·log10(f_c) + 20·log10(4π/c), dB (d in metres)."""
+    return 20.0 * np.log10(np.asarray(d_m, float)) + 20.0 * math.log10(fc_hz) + _FSPL_CONST_DB
+
+
+def mean_path_loss_db(d_m: ArrayLike, fc_hz: float, eta_db: ArrayLike) -> FloatArray:
+    """Eq. 4: mean path loss of one link state, FSPL + η_{LoS/NLoS}, dB."""
+    return fspl_db(d_m, fc_hz) + np.asarray(eta_db, float)
+
+
+def expected_path_loss_db(
+    d_m: ArrayLike, fc_hz: float, p_los: ArrayLike, eta_los_db: float, eta_nlos_db: float
+) -> FloatArray:
+    """Eq. 3: P_LoS·PL_LoS + (1 − P_LoS)·PL_NLoS on the mean losses of Eq. 4, dB."""
+    p = np.asarray(p_los, float)
+    return fspl_db(d_m, fc_hz) + p * eta_los_db + (1.0 - p) * eta_nlos_db
+
+
+def db_to_lin(x_db: ArrayLike) -> FloatArray:
+    """Power ratio from decibels, 10^(x/10)."""
+    return np.power(10.0, np.asarray(x_db, float) / 10.0)
+
+
+def lin_to_db(x_lin: ArrayLike) -> FloatArray:
+    """Decibels from a power ratio, 10·log10(x)."""
+    return 10.0 * np.log10(np.asarray(x_lin, float))
+
+
+# --------------------------------------------------------------------------- fading
+
+
+def a2g_k_factor_lin(elev_deg: ArrayLike, k0_db: float, k90_db: float) -> FloatArray:
+    """Elevation-dependent Rician K of an A2G LoS link, linear.
+
+    K(θ) = k1·exp(k2·θ) with k1 = K(0°) and k2 = ln(K(90°)/K(0°)) / 90°, so that K is exponential
+    in θ between the two end points (Azari, Rosas, Chen, Pollin, "Ultra reliable UAV communication
+    using altitude and cooperation diversity", IEEE Trans. Commun. 66(1), 2018, Eq. 4; there θ is
+    in radians and K(π/2) pins k2 — the same curve). θ is clipped to [0°, 90°].
+    """
+    k0 = 10.0 ** (k0_db / 10.0)
+    k2 = math.log(10.0 ** ((k90_db - k0_db) / 10.0)) / 90.0
+    theta = np.clip(np.asarray(elev_deg, float), 0.0, 90.0)
+    return k0 * np.exp(k2 * theta)
+
+
+def _rician_from_polar(k_lin: ArrayLike, e: FloatArray, cos_phi: FloatArray) -> FloatArray:
+    """|α|² for unit-mean Rician fading, from E ~ Exp(1) and cos φ with φ ~ U(0, 2π).
+
+    With X = √(2E)·cos φ and Y = √(2E)·sin φ (Box–Muller, so X, Y are iid N(0, 1)),
+    |√(K/(K+1)) + √(1/(2(K+1)))·(X + jY)|² = (K + E + 2√(K·E)·cos φ) / (K + 1).
+    Drawing (E, φ) costs less than two normals and is exact.
+    """
+    k = np.asarray(k_lin, float)
+    return (k + e + 2.0 * np.sqrt(k * e) * cos_phi) / (k + 1.0)
+
+
+def rician_power_gain(
+    k_lin: ArrayLike, rng: np.random.Generator, size: int | tuple[int, ...] | None = None
+) -> FloatArray:
+    """Samples of the small-scale power gain |α|² with E|α|² = 1 and Rician factor K (linear).
+
+    α = √(K/(K+1)) + √(1/(2(K+1)))·(X + jY), X, Y ~ N(0, 1); K = 0 gives Rayleigh fading
+    (|α|² exponential with mean 1). ``k_lin`` broadcasts against ``size`` (default: its shape).
+    Drawn in polar form (see `_rician_from_polar`).
+    """
+    k = np.asarray(k_lin, float)
+    if np.any(k < 0) or not np.all(np.isfinite(k)):
+        raise ValueError(f"Rician K must be finite and >= 0 (linear), got min {k.min()!r}")
+    if size is None:
+        shape: tuple[int, ...] = k.shape
+    else:
+        shape = (size,) if isinstance(size, int | np.integer) else tuple(size)
+    out_shape = np.broadcast_shapes(shape, k.shape)
+    e = rng.standard_exponential(out_shape)
+    cos_phi = np.cos((2.0 * math.pi) * rng.random(out_shape))
+    return _rician_from_polar(k, e, cos_phi)
+
+
+# --------------------------------------------------------------------------- rate
+
+
+def noise_power_w(n0_dbm_per_hz: float, bw_hz: float) -> float:
+    """Noise power N0·B, W, from the PSD N0 in dBm/Hz (−174 dBm/Hz · 20 MHz ≈ 7.96e−14 W)."""
+    return 10.0 ** ((n0_dbm_per_hz - 30.0) / 10.0) * bw_hz
+
+
+def shannon_rate_bps(
+    bw_hz: ArrayLike, p_w: ArrayLike, gain_lin: ArrayLike, noise_w: ArrayLike
+) -> FloatArray:
+    """Eq. 7: B·log2(1 + P·|h|²/(N0·B)), bit/s."""
+    snr = np.asarray(p_w, float) * np.asarray(gain_lin, float) / np.asarray(noise_w, float)
+    return np.asarray(bw_hz, float) * np.log2(1.0 + snr)
+
+
+# --------------------------------------------------------------------------- A2A LoS (ITU-R P.1410)
+
+
+def a2a_los_probability(
+    horizontal_m: ArrayLike,
+    h1_m: ArrayLike,
+    h2_m: ArrayLike,
+    alpha: float,
+    beta_per_km2: float,
+    gamma_m: float,
+) -> FloatArray:
+    """LoS probability between two elevated terminals, ITU-R P.1410 building model.
+
+    Buildings cover a fraction α of the land at β buildings/km² with Rayleigh-distributed heights
+    (scale γ). A ground path of r km crosses n_b = floor(r·√(αβ)) buildings; building i sits at
+    the fraction (i + ½)/n_b of the way, where the ray is at height
+    h_i = h1 + (h2 − h1)·(i + ½)/n_b, and it clears the building with probability
+    1 − exp(−h_i²/(2γ²)). P_LoS is the product over the buildings (1 when n_b = 0).
+    Broadcasts over its array arguments (pairs of terminals).
+    """
+    r_km = np.asarray(horizontal_m, float) / 1000.0
+    h1 = np.asarray(h1_m, float)
+    h2 = np.asarray(h2_m, float)
+    r_km, h1, h2 = np.broadcast_arrays(r_km, h1, h2)
+    n_b = np.floor(r_km * math.sqrt(alpha * beta_per_km2)).astype(np.int64)
+    n_max = int(n_b.max()) if n_b.size else 0
+    if n_max == 0:
+        return np.ones(r_km.shape)
+    i = np.arange(n_max, dtype=float)  # building index, last axis
+    nb = np.maximum(n_b, 1)[..., None].astype(float)
+    frac = (i + 0.5) / nb
+    h_ray = h1[..., None] + (h2 - h1)[..., None] * frac
+    clear = 1.0 - np.exp(-(h_ray * h_ray) / (2.0 * gamma_m * gamma_m))
+    clear = np.where(i < n_b[..., None], clear, 1.0)
+    return np.prod(clear, axis=-1)
+
+
+# --------------------------------------------------------------------------- Doppler
+
+
+def max_doppler_hz(v_rel_mps: ArrayLike, fc_hz: float) -> FloatArray:
+    """Maximum Doppler shift f_d = v_r·f_c/c, Hz."""
+    return np.asarray(v_rel_mps, float) * fc_hz / SPEED_OF_LIGHT_MPS
+
+
+def coherence_time_s(fd_hz: ArrayLike) -> FloatArray:
+    """Coherence time T_c ≈ 9/(16π·f_d), s (infinite for f_d = 0)."""
+    fd = np.asarray(fd_hz, float)
+    with np.errstate(divide="ignore"):
+        return 9.0 / (16.0 * math.pi * fd)
+
+
+# --------------------------------------------------------------------------- outage and consensus energy
+
+
+def snr_threshold(r_min_bps: ArrayLike, bw_hz: ArrayLike) -> FloatArray:
+    """γ_th = 2^(R_min/B) − 1, linear."""
+    return np.exp2(np.asarray(r_min_bps, float) / np.asarray(bw_hz, float)) - 1.0
+
+
+def marcum_q1(a: ArrayLike, b: ArrayLike) -> FloatArray:
+    """First-order Marcum Q-function Q1(a, b) = P(X > b²), X ~ ncx2(2 dof, nc = a²), exact."""
+    a_ = np.asarray(a, float)
+    b_ = np.asarray(b, float)
+    return np.asarray(stats.ncx2.sf(b_ * b_, 2, a_ * a_), float)
+
+
+def outage_probability(k_lin: ArrayLike, snr_mean_lin: ArrayLike, snr_th_lin: ArrayLike) -> FloatArray:
+    """Eq. 15: P_out = 1 − Q1(√(2K), √(2(K+1)·γ_th/γ̄)) for Rician fading with mean SNR γ̄.
+
+    Evaluated as the ncx2 CDF (= 1 − Q1) so that small outage probabilities keep their precision.
+    γ̄ = 0 gives P_out = 1; γ_th = 0 gives 0.
+    """
+    k = np.asarray(k_lin, float)
+    g = np.asarray(snr_mean_lin, float)
+    th = np.asarray(snr_th_lin, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = 2.0 * (k + 1.0) * th / g  # b²
+    x = np.where(g > 0, x, np.inf)
+    x = np.where(th > 0, x, 0.0)
+    # chndtr is the ncx2 CDF ufunc behind stats.ncx2.cdf, without the distribution overhead.
+    out = special.chndtr(np.minimum(x, 1e300), 2.0, 2.0 * k)
+    return np.asarray(np.clip(out, 0.0, 1.0), float)
+
+
+def expected_attempts(p_out: ArrayLike) -> FloatArray:
+    """Expected transmission attempts until success, 1/(1 − P_out) (infinite at P_out = 1)."""
+    p = np.asarray(p_out, float)
+    with np.errstate(divide="ignore"):
+        return 1.0 / (1.0 - p)
+
+
+def consensus_tx_energy_j(
+    n_shard: ArrayLike, p_tx_w: ArrayLike, s_msg_bits: ArrayLike, rate_bps: ArrayLike, p_out: ArrayLike
+) -> FloatArray:
+    """Eq. 16: E_trans^BC = N_s·P·(S_msg/R)/(1 − P_out), J (infinite at R = 0 or P_out = 1)."""
+    r = np.asarray(rate_bps, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        airtime = np.asarray(s_msg_bits, float) / r
+        e = np.asarray(n_shard, float) * np.asarray(p_tx_w, float) * airtime * expected_attempts(p_out)
+    return np.where(r > 0, e, np.inf)
+
+
+# --------------------------------------------------------------------------- A2G channel
+
+
+class A2GSample(NamedTuple):
+    """One slot's A2G channel between N aircraft and M ground devices (all arrays (N, M))."""
+
+    gain_lin: FloatArray
+    """Instantaneous power gain |h|² = 10^(−PL/10)·|α|² (Eq. 8), with shadowing and fading."""
+    los: NDArray[np.bool_]
+    """Link state drawn this slot (True: LoS)."""
+    elev_deg: FloatArray
+    """Elevation angle θ of Eq. 1, degrees."""
+    p_los: FloatArray
+    """LoS probability of Eq. 2."""
+    dist_m: FloatArray
+    """3-D distance d of Eq. 5, metres."""
+    mean_gain_lin: FloatArray
+    """10^(−PL/10) with PL the expected path loss of Eq. 3 (no shadowing, no fading)."""
+
+
+class A2GChannel:
+    """Probabilistic LoS/NLoS A2G channel of Sec. III-B, sampled once per slot."""
+
+    def __init__(self, cfg: CommsConfig) -> None:
+        self.cfg = cfg
+        self.noise_w = noise_power_w(cfg.noise_dbm_per_hz, cfg.bandwidth_hz)
+        """Noise power N0·B, W."""
+        self._fs_gain = 10.0 ** (-(20.0 * math.log10(cfg.carrier_hz) + _FSPL_CONST_DB) / 10.0)
+        self._d_eta = cfg.eta_los_db - cfg.eta_nlos_db
+        self._d_sigma = cfg.shadow_los_db - cfg.shadow_nlos_db
+        self._k0_lin = 10.0 ** (cfg.k_a2g_0deg_db / 10.0)
+        self._k2 = math.log(10.0 ** ((cfg.k_a2g_90deg_db - cfg.k_a2g_0deg_db) / 10.0)) / 90.0
+
+    def geometry(
+        self, uav_pos_enu_m: ArrayLike, dev_pos_enu_m: ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(horizontal distance, 3-D distance, elevation in degrees), each (N, M)."""
+        uav = np.asarray(uav_pos_enu_m, float)
+        dev = np.asarray(dev_pos_enu_m, float)
+        if uav.ndim != 2 or uav.shape[1] != 3:
+            raise ValueError(f"uav_pos_enu_m must be (N, 3), got {uav.shape}")
+        if dev.ndim != 2 or dev.shape[1] not in (2, 3):
+            raise ValueError(f"dev_pos_enu_m must be (M, 2) or (M, 3), got {dev.shape}")
+        dx = uav[:, None, 0] - dev[None, :, 0]
+        dy = uav[:, None, 1] - dev[None, :, 1]
+        dz = uav[:, None, 2] - (dev[None, :, 2] if dev.shape[1] == 3 else 0.0)
+        r2 = dx * dx + dy * dy
+        horiz = np.sqrt(r2)
+        dist = np.sqrt(r2 + dz * dz)
+        elev = np.degrees(np.arctan2(dz, horiz))
+        return horiz, dist, elev
+
+    def sample(
+        self, uav_pos_enu_m: ArrayLike, dev_pos_enu_m: ArrayLike, rng: np.random.Generator
+    ) -> A2GSample:
+        """Draw one slot: LoS state, shadowing and fading for every (aircraft, device) link."""
+        cfg = self.cfg
+        _, dist, elev = self.geometry(uav_pos_enu_m, dev_pos_enu_m)
+        shape = dist.shape
+        p_los = 1.0 / (1.0 + cfg.los_a * np.exp(-cfg.los_b * (elev - cfg.los_a)))
+        # Free-space gain (c / (4π f d))², the linear form of the FSPL term of Eq. 4.
+        fs_gain = self._fs_gain / np.maximum(dist * dist, 1e-6)
+        uni = rng.random((2, *shape))
+        e = rng.standard_exponential(shape)
+        z = rng.standard_normal(shape)
+        los = uni[0] < p_los
+        losf = los.astype(float)
+        # Excess loss η + shadowing ξ of the drawn state (Eqs. 4, 6), dB.
+        excess_db = (cfg.eta_nlos_db + self._d_eta * losf) + (
+            cfg.shadow_nlos_db + self._d_sigma * losf
+        ) * z
+        k = losf * (self._k0_lin * np.exp(self._k2 * np.clip(elev, 0.0, 90.0)))
+        fading = _rician_from_polar(k, e, np.cos((2.0 * math.pi) * uni[1]))
+        gain = fs_gain * np.exp(_NEG_DB_TO_LN * excess_db) * fading
+        mean_excess_db = cfg.eta_nlos_db + self._d_eta * p_los
+        mean_gain = fs_gain * np.exp(_NEG_DB_TO_LN * mean_excess_db)
+        return A2GSample(gain, los, elev, p_los, dist, mean_gain)
+
+    def rate_bps(self, sample: A2GSample, p_tx_w: ArrayLike | None = None) -> FloatArray:
+        """Shannon rate (Eq. 7) of every link, bit/s, (N, M).
+
+        ``p_tx_w`` broadcasts against (N, M) (e.g. (M,) device powers, or a scalar); default is
+        the ground-device power P_m of the config.
+        """
+        p = self.cfg.p_device_w if p_tx_w is None else np.asarray(p_tx_w, float)
+        snr = p * sample.gain_lin / self.noise_w
+        return self.cfg.bandwidth_hz * np.log2(1.0 + snr)
+
+
+# --------------------------------------------------------------------------- A2A channel
+
+
+class A2ASample(NamedTuple):
+    """One slot's A2A channel between N aircraft (all arrays (N, N), symmetric, diagonal 0)."""
+
+    gain_lin: FloatArray
+    """Instantaneous power gain: free-space mean loss + η_LoS, times Rician(K_A2A) fading."""
+    mean_gain_lin: FloatArray
+    """10^(−(FSPL + η_LoS)/10), no fading."""
+    dist_m: FloatArray
+    """3-D distance between aircraft, metres (diagonal 0)."""
+
+
+class A2AChannel:
+    """Rician A2A channel between aircraft (Sec. III-B), LoS mean loss, reciprocal per slot."""
+
+    def __init__(self, cfg: CommsConfig) -> None:
+        self.cfg = cfg
+        self.noise_w = noise_power_w(cfg.noise_dbm_per_hz, cfg.bandwidth_hz)
+        """Noise power N0·B, W."""
+        self.k_lin = 10.0 ** (cfg.k_a2a_db / 10.0)
+        """Rician K-factor of A2A links, linear."""
+        pl_1m_db = 20.0 * math.log10(cfg.carrier_hz) + _FSPL_CONST_DB + cfg.eta_los_db
+        self._mean_gain_1m = 10.0 ** (-pl_1m_db / 10.0)
+        self._cache_n = -1
+        self._iu: tuple[NDArray[np.intp], NDArray[np.intp]] = (
+            np.empty(0, np.intp),
+            np.empty(0, np.intp),
+        )
+
+    def _upper(self, n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        if n != self._cache_n:
+            self._iu = np.triu_indices(n, 1)
+            self._cache_n = n
+        return self._iu
+
+    def sample(self, pos_enu_m: ArrayLike, rng: np.random.Generator) -> A2ASample:
+        """Draw one slot's fading for every unordered pair; gains are symmetric (reciprocity)."""
+        pos = np.asarray(pos_enu_m, float)
+        if pos.ndim != 2 or pos.shape[1] != 3:
+            raise ValueError(f"pos_enu_m must be (N, 3), got {pos.shape}")
+        n = pos.shape[0]
+        iu, ju = self._upper(n)
+        d = pos[iu] - pos[ju]
+        dist_u = np.sqrt(np.einsum("ij,ij->i", d, d))
+        mean_u = self._mean_gain_1m / np.maximum(dist_u * dist_u, 1e-6)
+        e = rng.standard_exponential(iu.size)
+        cos_phi = np.cos((2.0 * math.pi) * rng.random(iu.size))
+        gain_u = mean_u * _rician_from_polar(self.k_lin, e, cos_phi)
+        gain = np.zeros((n, n))
+        mean = np.zeros((n, n))
+        dist = np.zeros((n, n))
+        gain[iu, ju] = gain_u
+        gain[ju, iu] = gain_u
+        mean[iu, ju] = mean_u
+        mean[ju, iu] = mean_u
+        dist[iu, ju] = dist_u
+        dist[ju, iu] = dist_u
+        return A2ASample(gain, mean, dist)
+
+    def rate_bps(self, sample: A2ASample, p_tx_w: ArrayLike) -> FloatArray:
+        """Shannon rate from i to j with i's power, (N, N), bit/s; diagonal 0.
+
+        ``p_tx_w`` is (N,) (one power per transmitter) or a scalar.
+        """
+        p = np.asarray(p_tx_w, float)
+        if p.ndim == 1:
+            p = p[:, None]
+        return self.cfg.bandwidth_hz * np.log2(1.0 + p * sample.gain_lin / self.noise_w)
+
+    def mean_snr_lin(self, sample: A2ASample, p_tx_w: ArrayLike) -> FloatArray:
+        """Mean received SNR γ̄ from i to j (path loss only), (N, N) — the γ of Eq. 15."""
+        p = np.asarray(p_tx_w, float)
+        if p.ndim == 1:
+            p = p[:, None]
+        return p * sample.mean_gain_lin / self.noise_w
+
+    def outage_probability(
+        self, sample: A2ASample, p_tx_w: ArrayLike, r_min_bps: float
+    ) -> FloatArray:
+        """Eq. 15 for every ordered pair (i → j), (N, N); diagonal 1 (no link to itself)."""
+        th = snr_threshold(r_min_bps, self.cfg.bandwidth_hz)
+        return outage_probability(self.k_lin, self.mean_snr_lin(sample, p_tx_w), th)
+
+    def los_probability(self, pos_enu_m: ArrayLike) -> FloatArray:
+        """ITU-R P.1410 LoS probability of every pair, (N, N), symmetric, diagonal 1.
+
+        The trust layer groups two aircraft into one shard when this exceeds P_th (0.8).
+        """
+        pos = np.asarray(pos_enu_m, float)
+        if pos.ndim != 2 or pos.shape[1] != 3:
+            raise ValueError(f"pos_enu_m must be (N, 3), got {pos.shape}")
+        n = pos.shape[0]
+        iu, ju = self._upper(n)
+        d = pos[iu, :2] - pos[ju, :2]
+        horiz = np.sqrt(np.einsum("ij,ij->i", d, d))
+        p_u = a2a_los_probability(
+            horiz,
+            pos[iu, 2],
+            pos[ju, 2],
+            self.cfg.itu_alpha,
+            self.cfg.itu_beta_per_km2,
+            self.cfg.itu_gamma_m,
+        )
+        out = np.ones((n, n))
+        out[iu, ju] = p_u
+        out[ju, iu] = p_u
+        return out
+
+
+__all__ = [
+    "SPEED_OF_LIGHT_MPS",
+    "A2AChannel",
+    "A2ASample",
+    "A2GChannel",
+    "A2GSample",
+    "a2a_los_probability",
+    "a2g_k_factor_lin",
+    "a2g_los_probability",
+    "coherence_time_s",
+    "consensus_tx_energy_j",
+    "db_to_lin",
+    "elevation_deg",
+    "expected_attempts",
+    "expected_path_loss_db",
+    "fspl_db",
+    "lin_to_db",
+    "marcum_q1",
+    "max_doppler_hz",
+    "mean_path_loss_db",
+    "noise_power_w",
+    "outage_probability",
+    "rician_power_gain",
+    "shannon_rate_bps",
+    "snr_threshold",
+]

@@ -1,0 +1,189 @@
+"""Minimum separation d_min (constraint C2), enforced on the fleet's positions every slot.
+
+`enforce_separation` takes the previous (feasible) positions and this slot's candidate positions
+and returns positions in which every pair is at least d_min apart (3-D distance), never moving an
+aircraft farther than its C1 budget v_max·Δt from its previous position nor outside the area:
+
+1. a few vectorised push iterations move each violating pair apart in the horizontal plane,
+   each aircraft by half the missing horizontal distance, then re-clamp to the C1 budget and the
+   area;
+2. the final guarantee: every aircraft still in a violating pair is held at its previous
+   position; repeated until no pair violates. If the previous positions were feasible this
+   terminates (at worst with every aircraft held, i.e. the previous configuration).
+
+`place_initial` draws a feasible start configuration.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from skyfleet.config import FlightConfig
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+_PUSH_MARGIN = 1.0e-6
+"""Relative overshoot of a push, so that rounding never leaves a pushed pair just short."""
+
+
+def pairwise_distance_m(pos_enu_m: FloatArray) -> FloatArray:
+    """3-D distances between all aircraft, (N, N), diagonal +inf."""
+    diff = pos_enu_m[:, None, :] - pos_enu_m[None, :, :]
+    d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    np.fill_diagonal(d, np.inf)
+    return d
+
+
+def min_separation_m(pos_enu_m: FloatArray) -> float:
+    """Smallest 3-D distance between two aircraft (inf for fewer than two)."""
+    if len(pos_enu_m) < 2:
+        return math.inf
+    return float(pairwise_distance_m(pos_enu_m).min())
+
+
+def _squared_distances(pos_enu_m: FloatArray) -> FloatArray:
+    """(N, N) squared 3-D distances (diagonal 0), exact per pair (no Gram-matrix shortcut)."""
+    x, y, z = pos_enu_m[:, 0], pos_enu_m[:, 1], pos_enu_m[:, 2]
+    dx = x[:, None] - x
+    dy = y[:, None] - y
+    dz = z[:, None] - z
+    return dx * dx + dy * dy + dz * dz
+
+
+def violating_pairs(pos_enu_m: FloatArray, d_min_m: float) -> BoolArray:
+    """(N, N) symmetric mask of pairs closer than d_min (diagonal False)."""
+    viol = _squared_distances(pos_enu_m) < d_min_m * d_min_m
+    np.fill_diagonal(viol, False)
+    return viol
+
+
+def any_violation(pos_enu_m: FloatArray, d_min_m: float) -> bool:
+    """Whether some pair is closer than d_min (the fast check of the hot path)."""
+    n = pos_enu_m.shape[0]
+    # The n diagonal zeros always count; anything beyond them is a violating pair.
+    return int(np.count_nonzero(_squared_distances(pos_enu_m) < d_min_m * d_min_m)) > n
+
+
+def _clamp_displacement(
+    prev_xy: FloatArray, xy: FloatArray, budget_m: float, area_xy_m: tuple[float, float]
+) -> FloatArray:
+    """Shrink each displacement to at most budget_m, then clip into the area (both keep C1)."""
+    disp = xy - prev_xy
+    norm = np.sqrt(np.einsum("ij,ij->i", disp, disp))
+    scale = np.minimum(1.0, budget_m / np.maximum(norm, 1e-300))
+    out = prev_xy + disp * scale[:, None]
+    # Projection onto the (convex) area does not move a point farther from prev (inside it).
+    np.clip(out[:, 0], 0.0, area_xy_m[0], out=out[:, 0])
+    np.clip(out[:, 1], 0.0, area_xy_m[1], out=out[:, 1])
+    return out
+
+
+def enforce_separation(
+    prev_pos_enu_m: FloatArray,
+    cand_pos_enu_m: FloatArray,
+    d_min_m: float,
+    budget_m: float,
+    area_xy_m: tuple[float, float],
+    push_iters: int = 3,
+) -> tuple[FloatArray, BoolArray, BoolArray]:
+    """Make ``cand_pos_enu_m`` satisfy C2 without breaking C1 or the area.
+
+    Returns (pos_enu_m (N, 3), held (N,) — kept at the previous position, pushed (N,) — moved by
+    a push). Altitudes (z) are taken from the candidate and never changed. ``prev_pos_enu_m``
+    must itself satisfy C2 (checked only when the fallback runs out of aircraft to hold).
+    """
+    n = cand_pos_enu_m.shape[0]
+    held = np.zeros(n, dtype=bool)
+    pushed = np.zeros(n, dtype=bool)
+    if n < 2 or d_min_m <= 0.0:
+        return cand_pos_enu_m, held, pushed
+    if not any_violation(cand_pos_enu_m, d_min_m):
+        return cand_pos_enu_m, held, pushed
+    pos = cand_pos_enu_m.copy()
+    viol = violating_pairs(pos, d_min_m)
+    d2min = d_min_m * d_min_m
+    idx = np.arange(n)
+    # Deterministic, antisymmetric fallback direction for pairs stacked in xy.
+    fallback = np.sign(idx[:, None] - idx[None, :]).astype(float)
+    for _ in range(push_iters):
+        if not viol.any():
+            break
+        dxy = pos[:, None, :2] - pos[None, :, :2]
+        dz = pos[:, None, 2] - pos[None, :, 2]
+        horiz = np.sqrt(np.einsum("ijk,ijk->ij", dxy, dxy))
+        need = np.sqrt(np.maximum(d2min - dz * dz, 0.0)) * (1.0 + _PUSH_MARGIN)
+        deficit = np.where(viol, 0.5 * np.maximum(need - horiz, 0.0), 0.0)
+        stacked = horiz < 1e-9
+        safe = np.where(stacked, 1.0, horiz)
+        ux = np.where(stacked, fallback, dxy[..., 0] / safe)
+        uy = np.where(stacked, 0.0, dxy[..., 1] / safe)
+        push = np.stack([(deficit * ux).sum(axis=1), (deficit * uy).sum(axis=1)], axis=1)
+        moved = viol.any(axis=1)
+        pushed |= moved
+        pos[:, :2] = _clamp_displacement(
+            prev_pos_enu_m[:, :2], pos[:, :2] + push, budget_m, area_xy_m
+        )
+        viol = violating_pairs(pos, d_min_m)
+    while viol.any():
+        offenders = viol.any(axis=1) & ~held
+        if not offenders.any():
+            i, j = np.argwhere(viol)[0]
+            raise ValueError(
+                f"separation cannot be restored: aircraft {i} and {j} violate d_min = {d_min_m} m "
+                "at their previous positions (the previous state was infeasible)"
+            )
+        held |= offenders
+        pos[offenders] = prev_pos_enu_m[offenders]
+        viol = violating_pairs(pos, d_min_m)
+    pushed &= ~held
+    return pos, held, pushed
+
+
+def place_initial(
+    cfg: FlightConfig, n: int, rng: np.random.Generator, batch: int = 64, max_rounds: int = 200
+) -> FloatArray:
+    """n positions (N, 3) uniform in the area with pairwise 3-D separation ≥ d_min.
+
+    Altitudes are uniform in [altitude_min_m, altitude_max_m]. Random sequential placement: each
+    aircraft takes the first of ``batch`` candidates per round that clears the ones placed;
+    raises ValueError naming the numbers if ``max_rounds`` rounds find none.
+    """
+    if n < 0:
+        raise ValueError(f"n = {n}: expected a non-negative number of aircraft")
+    pos = np.empty((n, 3))
+    d2min = cfg.d_min_m * cfg.d_min_m
+    lo = np.array([0.0, 0.0, cfg.altitude_min_m])
+    hi = np.array([cfg.area_x_m, cfg.area_y_m, cfg.altitude_max_m])
+    for i in range(n):
+        for _ in range(max_rounds):
+            cand = lo + (hi - lo) * rng.random((batch, 3))
+            if i == 0:
+                pos[0] = cand[0]
+                break
+            diff = cand[:, None, :] - pos[None, :i, :]
+            ok = (np.einsum("ijk,ijk->ij", diff, diff) >= d2min).all(axis=1)
+            if ok.any():
+                pos[i] = cand[int(np.argmax(ok))]
+                break
+        else:
+            raise ValueError(
+                f"cannot place {n} aircraft {cfg.d_min_m} m apart in a "
+                f"{cfg.area_x_m} m × {cfg.area_y_m} m area (altitudes "
+                f"[{cfg.altitude_min_m}, {cfg.altitude_max_m}] m): aircraft {i} found no free "
+                f"spot in {batch * max_rounds} random candidates"
+            )
+    return pos
+
+
+__all__ = [
+    "any_violation",
+    "enforce_separation",
+    "min_separation_m",
+    "pairwise_distance_m",
+    "place_initial",
+    "violating_pairs",
+]
