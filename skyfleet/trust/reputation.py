@@ -35,6 +35,28 @@ class ReputationTable:
         self.short[j] = self.cfg.r_init
         self.long[j] = self.cfg.r_init
 
+    @property
+    def n(self) -> int:
+        return int(self.short.size)
+
+    def grow(self, n: int) -> None:
+        """Add slots up to `n` nodes; new slots start at R_init (a newly admitted identity)."""
+        if n > self.short.size:
+            pad = np.full(n - self.short.size, self.cfg.r_init)
+            self.short = np.r_[self.short, pad]
+            self.long = np.r_[self.long, pad]
+
+    def update_weighted(self, j: int, feedback: float, malicious: bool, weight: float) -> None:
+        """One event on node `j` whose step is scaled by `weight` ∈ [0, 1] (the submitter's
+        credibility): β → weight·β on both tracks and on the penalty. weight = 1 is `update`."""
+        w = min(max(float(weight), 0.0), 1.0)
+        bs, bl, pen = w * self.cfg.beta_s, w * self.cfg.beta_l, self.cfg.r_penalty
+        s, l = self.short[j], self.long[j]
+        s = s - bs * pen if malicious else (1.0 - bs) * s + bs * feedback
+        l = (1.0 - bl) * l + bl * (0.0 if malicious else feedback)
+        self.short[j] = min(max(s, 0.0), 1.0)
+        self.long[j] = min(max(l, 0.0), 1.0)
+
     def update(self, provider: np.ndarray, feedback: np.ndarray, malicious: np.ndarray) -> None:
         """Apply feedback events in order.
 

@@ -1,0 +1,135 @@
+"""Batches, blocks, quorum certificates and checkpoints: the shared wire/ledger formats.
+
+A shard's PBFT instance agrees on a `Batch` (round, shard, its size, a timestamp and the
+ordered transactions); its digest is what prepare/commit votes sign. A committed batch is
+placed in the global chain as a `Block` at the next height, hash-linked to the previous block
+and carrying the commit quorum certificate (QC), so a ledger can be re-verified offline.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+from skyfleet.trust.identity import Membership, sha256
+from skyfleet.trust.merkle import merkle_root
+
+GENESIS_PREV = b"\x00" * 32
+_HEADER_FMT = ">Q32s32sQIHHIHI"  # height prev merkle time_ms round shard shard_n view proposer n_tx
+
+
+def fault_bound(n: int) -> int:
+    """Largest f with n ≥ 3f + 1."""
+    return max((n - 1) // 3, 0)
+
+
+def quorum(n: int, f: int | None = None) -> int:
+    """Votes needed so any two quorums share an honest replica: ⌈(n + f + 1)/2⌉ (2f+1 at
+    n = 3f+1)."""
+    f = fault_bound(n) if f is None else f
+    return math.ceil((n + f + 1) / 2)
+
+
+def vote_bytes(phase: bytes, round_: int, shard: int, view: int, digest: bytes) -> bytes:
+    """What a PREPARE/COMMIT vote signs."""
+    return b"SKYVOTE1" + phase + struct.pack(">IHI", round_, shard, view) + digest
+
+
+@dataclass(frozen=True)
+class Batch:
+    round: int
+    shard: int
+    shard_n: int
+    time_ms: int
+    txs: tuple[bytes, ...]
+
+    @property
+    def merkle_root(self) -> bytes:
+        return merkle_root(list(self.txs))
+
+    @property
+    def digest(self) -> bytes:
+        return sha256(
+            b"SKYBATCH"
+            + struct.pack(">IHHQ", self.round, self.shard, self.shard_n, self.time_ms)
+            + self.merkle_root
+        )
+
+    def wire_bytes(self) -> int:
+        return 16 + sum(len(t) for t in self.txs)
+
+
+@dataclass(frozen=True)
+class Block:
+    height: int
+    prev_hash: bytes
+    batch: Batch
+    view: int
+    proposer: int
+    qc: tuple[tuple[int, bytes], ...]
+
+    def header(self) -> bytes:
+        b = self.batch
+        return struct.pack(
+            _HEADER_FMT, self.height, self.prev_hash, b.merkle_root, b.time_ms, b.round,
+            b.shard, b.shard_n, self.view, self.proposer, len(b.txs),
+        )
+
+    @property
+    def hash(self) -> bytes:
+        return sha256(b"SKYBLOCK" + self.header())
+
+    @staticmethod
+    def parse_header(raw: bytes) -> dict:
+        v = struct.unpack(_HEADER_FMT, raw)
+        keys = ("height", "prev_hash", "merkle_root", "time_ms", "round", "shard", "shard_n",
+                "view", "proposer", "n_tx")
+        return dict(zip(keys, v, strict=True))
+
+
+def encode_qc(qc: tuple[tuple[int, bytes], ...]) -> bytes:
+    return b"".join(struct.pack(">H", nid) + sig for nid, sig in qc)
+
+
+def decode_qc(raw: bytes) -> tuple[tuple[int, bytes], ...]:
+    if len(raw) % 66:
+        raise ValueError(f"QC length {len(raw)} is not a multiple of 66")
+    return tuple(
+        (struct.unpack_from(">H", raw, i)[0], bytes(raw[i + 2 : i + 66]))
+        for i in range(0, len(raw), 66)
+    )
+
+
+def check_qc(block: Block, membership: Membership) -> str | None:
+    """None if the QC holds a quorum of distinct, valid member COMMIT signatures."""
+    b = block.batch
+    need = quorum(b.shard_n)
+    signers = {nid for nid, _ in block.qc}
+    if len(signers) != len(block.qc):
+        return "QC has duplicate signers"
+    if len(signers) < need:
+        return f"QC has {len(signers)} signatures, quorum is {need} of {b.shard_n}"
+    msg = vote_bytes(b"C", b.round, b.shard, block.view, b.digest)
+    for nid, sig in block.qc:
+        if not membership.verify(nid, sig, msg):
+            return f"QC signature of node {nid} does not verify"
+    return None
+
+
+def checkpoint_bytes(height: int, block_hash: bytes, state_digest: bytes) -> bytes:
+    return b"SKYCKPT1" + struct.pack(">Q", height) + block_hash + state_digest
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """State checkpoint after block `height`: the block hash and the contract state digest,
+    signed by the replicas that vouch for it."""
+
+    height: int
+    block_hash: bytes
+    state_digest: bytes
+    sigs: tuple[tuple[int, bytes], ...]
+
+    def sign_bytes(self) -> bytes:
+        return checkpoint_bytes(self.height, self.block_hash, self.state_digest)

@@ -1,0 +1,128 @@
+"""The reputation contract: the dual-track update executed deterministically on committed txs.
+
+Every replica runs `execute(block_txs)` on each committed block in ledger order and nothing
+else changes the table, so replicas that agree on the ledger agree on every reputation
+(`state_digest` is checked at checkpoints).
+
+Bad-mouthing and ballot-stuffing defences (see docs/trust.md):
+
+1. *Proof of interaction*: an `OffloadRecord` counts only if the provider's signed
+   `CommitmentTx` for the same (requester, provider, task) was committed earlier. A colluder
+   cannot rate a node that never accepted its task.
+2. *One rating per task*: a second record for the same (requester, provider, task) is ignored.
+3. *Credibility weighting*: the update step is scaled by w = R_requester / max_k R_k (the
+   submitter's fused reputation relative to the best node), so low-reputation raters move
+   scores little. Self-ratings are ignored.
+4. *Verified lies only*: the severe deduction (R_penalty) is applied only when the opened
+   commitment matches the on-chain hash and the inferred CPU frequency falls short of it
+   (`audit.audit` == 'lie'), and only for a requester with w ≥ `MIN_ACCUSER_WEIGHT`;
+   otherwise the record is an ordinary failure feedback.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from skyfleet.config import TrustConfig
+from skyfleet.trust.audit import audit
+from skyfleet.trust.identity import sha256
+from skyfleet.trust.reputation import ReputationTable
+from skyfleet.trust.tx import CommitmentTx, OffloadRecord, Tx
+
+MIN_ACCUSER_WEIGHT = 0.5
+"""Below this credibility a requester's audit accusation counts only as a failure feedback."""
+
+
+@dataclass
+class ExecReport:
+    """What one `execute` call did: events applied and records ignored, by reason."""
+
+    applied: int = 0
+    lies: int = 0
+    ignored: dict[str, int] = field(default_factory=dict)
+
+    def ignore(self, reason: str) -> None:
+        self.ignored[reason] = self.ignored.get(reason, 0) + 1
+
+
+class ReputationContract:
+    def __init__(self, n: int, cfg: TrustConfig, *, weighted: bool = True) -> None:
+        self.cfg = cfg
+        self.table = ReputationTable(n, cfg)
+        self.weighted = weighted
+        self.commitments: dict[tuple[int, int, int], bytes] = {}
+        self.rated: set[tuple[int, int, int]] = set()
+        self.height = -1
+        self.totals = ExecReport()
+
+    @property
+    def score(self) -> np.ndarray:
+        return self.table.score
+
+    def admit_new(self, node_id: int) -> None:
+        """A (re-)admitted identity: slot grown if needed and reset to R_init."""
+        self.table.grow(node_id + 1)
+        self.table.reset_node(node_id)
+
+    def execute(self, txs: Iterable[Tx], height: int | None = None) -> ExecReport:
+        rep = ExecReport()
+        for tx in txs:
+            need = max(tx.requester, tx.provider) + 1
+            if need > self.table.n:
+                self.table.grow(need)
+            key = (tx.requester, tx.provider, tx.task_id)
+            if isinstance(tx, CommitmentTx):
+                if key in self.commitments:
+                    rep.ignore("duplicate-commitment")
+                else:
+                    self.commitments[key] = tx.commitment
+                continue
+            assert isinstance(tx, OffloadRecord)
+            if tx.requester == tx.provider:
+                rep.ignore("self-rating")
+                continue
+            cmt = self.commitments.get(key)
+            if cmt is None:
+                rep.ignore("no-commitment")
+                continue
+            if key in self.rated:
+                rep.ignore("duplicate-rating")
+                continue
+            self.rated.add(key)
+            score = self.table.score
+            w = float(score[tx.requester] / max(score.max(), 1e-12)) if self.weighted else 1.0
+            verdict = audit(cmt, tx.params, tx.salt, tx.cycles, tx.t_compute_s)
+            malicious = verdict == "lie" and w >= MIN_ACCUSER_WEIGHT
+            if verdict == "bad-opening":
+                rep.ignore("bad-opening")
+            rep.lies += int(malicious)
+            fb = 0.0 if malicious else float(tx.feedback and tx.hash_ok)
+            self.table.update_weighted(tx.provider, fb, malicious, w)
+            rep.applied += 1
+        if height is not None:
+            self.height = height
+        self._accumulate(rep)
+        return rep
+
+    def _accumulate(self, rep: ExecReport) -> None:
+        self.totals.applied += rep.applied
+        self.totals.lies += rep.lies
+        for k, v in rep.ignored.items():
+            self.totals.ignored[k] = self.totals.ignored.get(k, 0) + v
+
+    def state_digest(self) -> bytes:
+        """Hash of everything the contract's future depends on (checked at checkpoints)."""
+        parts = [
+            struct.pack(">q", self.height),
+            self.table.short.astype(">f8").tobytes(),
+            self.table.long.astype(">f8").tobytes(),
+        ]
+        for key in sorted(self.commitments):
+            parts.append(struct.pack(">HHQ", *key) + self.commitments[key])
+        for key in sorted(self.rated):
+            parts.append(struct.pack(">HHQ", *key))
+        return sha256(b"".join(parts))

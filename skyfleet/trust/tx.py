@@ -1,0 +1,156 @@
+"""Signed transactions with a deterministic binary encoding (big-endian, fixed layout).
+
+Two kinds:
+
+- `CommitmentTx` (kind 1), signed by the provider when it accepts a task: the offloading
+  decision {RequesterID, ProviderID, TaskID, ResourcePrice} and H(params ‖ salt).
+- `OffloadRecord` (kind 2), signed by the requester after completion: the paper's record
+  {RequesterID, ProviderID, TaskID, ResourcePrice, ComputationResultHash}, the requester's
+  feedback (success/failure), the judgment T_total ≤ T_max, whether the result hash matched
+  the provider's, and the opened commitment with the observed computing time (the audit).
+
+`encode()` gives the signed body; `to_bytes()` appends the 64-byte signature. Sizes are fixed:
+see `CommitmentTx.SIZE` and `OffloadRecord.SIZE` (the paper's budget is 256 bytes).
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+from skyfleet.trust.audit import SALT_BYTES, CommittedParams
+from skyfleet.trust.identity import SIG_BYTES, Identity, Membership, sha256
+
+PRICE_SCALE = 1_000_000
+"""ResourcePrice is carried as an unsigned micro-unit integer (deterministic, no float)."""
+
+_COMMIT_FMT = ">BIHHQQ32s"  # kind, slot, requester, provider, task, price_micro, commitment
+_RECORD_FMT = ">BIHHQQ32sBBB" "dd16sdd"
+# kind, slot, requester, provider, task, price_micro, result_hash, success, deadline_met,
+# hash_ok, f_alloc_hz, p_tx_w, salt, cycles, t_compute_s
+
+
+class TxError(ValueError):
+    """A malformed or wrongly signed transaction."""
+
+
+@dataclass(frozen=True)
+class CommitmentTx:
+    slot: int
+    requester: int
+    provider: int
+    task_id: int
+    price_micro: int
+    commitment: bytes
+    signature: bytes = b""
+
+    KIND = 1
+    SIZE = struct.calcsize(_COMMIT_FMT) + SIG_BYTES
+
+    @property
+    def signer(self) -> int:
+        return self.provider
+
+    def encode(self) -> bytes:
+        return struct.pack(
+            _COMMIT_FMT, self.KIND, self.slot, self.requester, self.provider, self.task_id,
+            self.price_micro, self.commitment,
+        )
+
+    def signed(self, ident: Identity) -> CommitmentTx:
+        if ident.node_id != self.signer:
+            raise TxError(f"commitment of provider {self.provider} signed by {ident.node_id}")
+        return _replace_sig(self, ident.sign(self.encode()))
+
+    def to_bytes(self) -> bytes:
+        return self.encode() + self.signature
+
+
+@dataclass(frozen=True)
+class OffloadRecord:
+    slot: int
+    requester: int
+    provider: int
+    task_id: int
+    price_micro: int
+    result_hash: bytes
+    success: bool
+    deadline_met: bool
+    hash_ok: bool
+    f_alloc_hz: float
+    p_tx_w: float
+    salt: bytes
+    cycles: float
+    t_compute_s: float
+    signature: bytes = b""
+
+    KIND = 2
+    SIZE = struct.calcsize(_RECORD_FMT) + SIG_BYTES
+
+    @property
+    def signer(self) -> int:
+        return self.requester
+
+    @property
+    def params(self) -> CommittedParams:
+        return CommittedParams(self.f_alloc_hz, self.p_tx_w)
+
+    @property
+    def feedback(self) -> int:
+        """Feedback ∈ {0, 1}: success and within the deadline."""
+        return int(self.success and self.deadline_met)
+
+    def encode(self) -> bytes:
+        if len(self.salt) != SALT_BYTES:
+            raise TxError(f"salt must be {SALT_BYTES} bytes")
+        return struct.pack(
+            _RECORD_FMT, self.KIND, self.slot, self.requester, self.provider, self.task_id,
+            self.price_micro, self.result_hash, int(self.success), int(self.deadline_met),
+            int(self.hash_ok), self.f_alloc_hz, self.p_tx_w, self.salt, self.cycles,
+            self.t_compute_s,
+        )
+
+    def signed(self, ident: Identity) -> OffloadRecord:
+        if ident.node_id != self.signer:
+            raise TxError(f"record of requester {self.requester} signed by {ident.node_id}")
+        return _replace_sig(self, ident.sign(self.encode()))
+
+    def to_bytes(self) -> bytes:
+        return self.encode() + self.signature
+
+
+Tx = CommitmentTx | OffloadRecord
+
+
+def _replace_sig(tx, sig):
+    import dataclasses
+
+    return dataclasses.replace(tx, signature=sig)
+
+
+def decode_tx(raw: bytes) -> Tx:
+    """Parse `to_bytes()` output; raises TxError on a wrong kind or length."""
+    if not raw:
+        raise TxError("empty transaction")
+    kind = raw[0]
+    if kind == CommitmentTx.KIND and len(raw) == CommitmentTx.SIZE:
+        body, sig = raw[:-SIG_BYTES], raw[-SIG_BYTES:]
+        _, slot, req, prov, task, price, cmt = struct.unpack(_COMMIT_FMT, body)
+        return CommitmentTx(slot, req, prov, task, price, cmt, sig)
+    if kind == OffloadRecord.KIND and len(raw) == OffloadRecord.SIZE:
+        body, sig = raw[:-SIG_BYTES], raw[-SIG_BYTES:]
+        v = struct.unpack(_RECORD_FMT, body)
+        return OffloadRecord(
+            v[1], v[2], v[3], v[4], v[5], v[6], bool(v[7]), bool(v[8]), bool(v[9]), v[10],
+            v[11], v[12], v[13], v[14], sig,
+        )
+    raise TxError(f"unknown transaction kind {kind} or length {len(raw)}")
+
+
+def tx_hash(tx: Tx) -> bytes:
+    return sha256(tx.to_bytes())
+
+
+def verify_tx(tx: Tx, membership: Membership) -> bool:
+    """True if the signer is admitted and the signature checks (else counted as rejected)."""
+    return membership.verify(tx.signer, tx.signature, tx.encode())
