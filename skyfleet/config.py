@@ -70,7 +70,7 @@ def _divides(whole_key: str, whole: float, part_key: str, part: float) -> None:
 class SimConfig:
     """Time base of the fast path."""
 
-    slot_s: float = 2.0
+    slot_s: float = 2.5
     """Slot length Δt in seconds (paper: unspecified; see docs/paper-deviations.md)."""
     slots: int = 2000
     """Slots per episode (paper: 2000)."""
@@ -212,7 +212,9 @@ class TaskConfig:
     n_devices: int = 50
     """Number of ground task generators M."""
     arrival_rate: float = 0.5
-    """Task arrival rate λ per device, tasks/slot (Poisson)."""
+    """Mean task arrival rate λ per device, tasks/slot (Poisson)."""
+    arrival_spread: float = 0.8
+    """Per-device rates are λ·(1 + spread·u), u uniform in [−1, 1], drawn once per layout."""
     data_min_bits: float = 0.5e6
     """Smallest task data size D_k, bits."""
     data_max_bits: float = 2.0e6
@@ -221,9 +223,9 @@ class TaskConfig:
     """Smallest computation density C_k, CPU cycles/bit."""
     density_max_cycles_per_bit: float = 2500.0
     """Largest computation density C_k, CPU cycles/bit."""
-    deadline_min_s: float = 3.0
+    deadline_min_s: float = 3.5
     """Smallest maximum tolerable latency T_k^max, s (paper: silent)."""
-    deadline_max_s: float = 6.0
+    deadline_max_s: float = 7.5
     """Largest maximum tolerable latency T_k^max, s (paper: silent)."""
     cpu_min_hz: float = 1.0e9
     """Lowest maximum CPU frequency f_n^max drawn for an aircraft, Hz."""
@@ -231,12 +233,13 @@ class TaskConfig:
     """Highest maximum CPU frequency f_n^max drawn for an aircraft, Hz."""
     f_alloc_min_fraction: float = 0.1
     """Lowest CPU frequency the continuous action may allocate, as a fraction of f_n^max."""
-    kappa: float = 1.0e-28
+    kappa: float = 1.0e-27
     """Effective switched capacitance κ of E = κ f² D C, J/(Hz²·cycle) (paper: silent)."""
 
     def __post_init__(self) -> None:
         _in(self, "n_devices", 1, 100_000)
         _in(self, "arrival_rate", 0.0, 100.0)
+        _in(self, "arrival_spread", 0.0, 1.0)
         _in(self, "data_min_bits", 0.0, 1e12, lo_open=True)
         _in(self, "data_max_bits", 0.0, 1e12, lo_open=True)
         _ordered(self, "data_min_bits", "data_max_bits")
@@ -316,7 +319,7 @@ class AdversaryConfig:
     """Probability that a Byzantine provider drops an accepted task."""
     p_tamper: float = 0.05
     """Probability that a Byzantine provider returns a tampered result with a forged hash."""
-    dos_tasks_per_slot: float = 1.0
+    dos_tasks_per_slot: float = 0.5
     """Fake task requests each Byzantine node floods per slot at its highest-reputation neighbour."""
     sybil_identities: int = 2
     """Forged identities each Byzantine node presents to its neighbours (admission control
@@ -362,9 +365,9 @@ class RewardConfig:
     """Energy weight w_E."""
     w_r: float = 0.2
     """Trust-incentive weight w_R."""
-    delay_ref_s: float = 6.0
+    delay_ref_s: float = 7.5
     """Delay normaliser: T enters the reward as seconds / delay_ref_s."""
-    energy_ref_j: float = 340.0
+    energy_ref_j: float = 421.0
     """Energy normaliser: E enters the reward as joules / energy_ref_j (≈ hover power × slot)."""
     fail_delay_factor: float = 2.0
     """A failed task is charged fail_delay_factor × its T_k^max as delay."""
@@ -435,11 +438,8 @@ class Scenario:
         _in(self, "n_uav", 1, 10_000)
         _in(self, "seed", 0, 2**63 - 1)
         slot = self.sim.slot_s
-        bi = self.trust.block_interval_s
-        if bi <= slot:
-            _divides("sim.slot_s", slot, "trust.block_interval_s", bi)
-        else:
-            _divides("trust.block_interval_s", bi, "sim.slot_s", slot)
+        # Blocks are cut on the chain's own clock (every block_interval_s of sim time), so the
+        # block interval need not divide the slot; the SIL setpoint stream must.
         _divides("sim.slot_s", slot, "flight.setpoint_hz period", 1.0 / self.flight.setpoint_hz)
         # d_min separation must be achievable inside the area.
         cell = self.flight.d_min_m

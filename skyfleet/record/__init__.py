@@ -1,0 +1,33 @@
+"""Recording is an output: a small `Recorder` protocol, and a Rerun implementation.
+
+Entity paths: ``world/area`` and ``world/devices`` (static), ``world/uav/{id}`` (position),
+``world/uav/{id}/trail``, ``world/offloads`` (arrows requester → provider),
+``timeline/reputation/uav_{id}`` and ``timeline/backlog_s/uav_{id}`` (scalar series, sent in
+bulk with `send_columns`). One timeline, ``sim_time``, in simulated seconds.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+
+class Recorder(Protocol):
+    def start(self, env: Any) -> None:
+        """Log the static scene of a freshly reset env."""
+
+    def log_slot(self, env: Any) -> None:
+        """Log `env.last` (the slot just stepped)."""
+
+    def close(self) -> None:
+        """Flush bulk series and finish the file."""
+
+
+class NullRecorder:
+    def start(self, env: Any) -> None:
+        pass
+
+    def log_slot(self, env: Any) -> None:
+        pass
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,42 @@
+"""Offloading schemes: a table from name to class, each with capability flags.
+
+A scheme sees only what an agent sees — the (N, obs_dim) observations, the (N, K+1) action
+mask and the env's declared layout, scales and action bounds — and returns a hybrid action per
+agent: target (N,) in 0..K (0 = compute locally) and control (N, 4) = [v_x, v_y, P_tx, f_alloc].
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, Protocol
+
+import numpy as np
+
+
+class Scheme(Protocol):
+    name: str
+    uses_chain: bool
+    """True if the scheme is meant to run with the chain (reputation observed)."""
+    needs_policy: bool
+    """True if the scheme needs trained weights (``--policy``)."""
+
+    def reset(self, env: Any, seed: int) -> None: ...
+
+    def act(self, obs: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+SCHEMES: dict[str, str] = {
+    "random": "skyfleet.brain.schemes.fixed:RandomScheme",
+    "local": "skyfleet.brain.schemes.fixed:LocalScheme",
+    "greedy": "skyfleet.brain.schemes.fixed:GreedyScheme",
+}
+
+
+def scheme_names() -> list[str]:
+    return list(SCHEMES)
+
+
+def make_scheme(name: str, **kwargs: Any) -> Scheme:
+    """Instantiate a scheme by name; KeyError if unknown."""
+    module, cls = SCHEMES[name].split(":")
+    return getattr(importlib.import_module(module), cls)(**kwargs)

@@ -1,0 +1,122 @@
+"""`skyfleet run`: one episode of a scheme in the fast path, summary or JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from skyfleet.brain.schemes import make_scheme, scheme_names
+from skyfleet.config import load_scenario, replace
+from skyfleet.progress import Progress
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="baseline", help="shipped name or path to a TOML file")
+    p.add_argument("--scheme", default="greedy", help=f"one of: {', '.join(scheme_names())}")
+    p.add_argument("--slots", type=str, default=None, help="slots to run (default: scenario's)")
+    p.add_argument("--seed", type=str, default=None, help="episode seed (default: scenario's)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V",
+                   help="override a scenario value, e.g. tasks.arrival_rate=0.9 (repeatable)")
+    p.add_argument("--no-chain", action="store_true", help="run without the chain")
+    p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--progress", action="store_true", help="progress bar even if not a TTY")
+
+
+def _positive_int(name: str, text: str | None):
+    from skyfleet.cli import UsageError
+
+    if text is None:
+        return None
+    try:
+        v = int(text)
+    except ValueError:
+        raise UsageError(f"{name} = {text!r}: expected a positive integer") from None
+    if v <= 0 and name == "--slots":
+        raise UsageError(f"{name} = {text!r}: expected a positive integer")
+    if v < 0:
+        raise UsageError(f"{name} = {text!r}: expected a non-negative integer")
+    return v
+
+
+def main(args: argparse.Namespace) -> int:
+    from skyfleet.cli import UsageError
+    from skyfleet.lacnet.env import LacnetEnv
+
+    if args.scheme not in scheme_names():
+        raise UsageError(f"--scheme = {args.scheme!r}: expected one of {', '.join(scheme_names())}")
+    slots = _positive_int("--slots", args.slots)
+    seed = _positive_int("--seed", args.seed)
+    if args.record and not args.record.endswith(".rrd"):
+        raise UsageError(f"--record = {args.record!r}: expected a file name ending in .rrd")
+    if args.record and not Path(args.record).resolve().parent.is_dir():
+        raise UsageError(f"--record = {args.record!r}: its directory does not exist")
+    sc = load_scenario(args.scenario, args.overrides)
+    if slots is not None:
+        sc = replace(sc, **{"sim.slots": slots})
+    if args.no_chain:
+        sc = replace(sc, **{"trust.enabled": False})
+    seed = sc.seed if seed is None else seed
+    env = LacnetEnv(sc, seed=seed)
+    scheme = make_scheme(args.scheme)
+    recorder = None
+    if args.record:
+        from skyfleet.record.rerun_recorder import RerunRecorder
+
+        recorder = RerunRecorder(args.record)
+    t_start = time.perf_counter()
+    env.reset_arrays(seed)
+    scheme.reset(env, seed)
+    if recorder:
+        recorder.start(env)
+    show = args.progress or (sys.stderr.isatty() and sc.sim.slots >= 200)
+    bar = Progress(sc.sim.slots, "slots", enabled=show)
+    for _ in range(sc.sim.slots):
+        target, control = scheme.act(env.observations, env.action_mask)
+        env.step_arrays(target, control)
+        if recorder:
+            recorder.log_slot(env)
+        bar.update(1)
+    bar.close()
+    wall = time.perf_counter() - t_start
+    if recorder:
+        recorder.close()
+    out = env.summary()
+    out.update(
+        {
+            "scenario": sc.name,
+            "scheme": args.scheme,
+            "seed": seed,
+            "wall_s": wall,
+            "record": args.record,
+        }
+    )
+    if args.json:
+        print(json.dumps(out, sort_keys=False))
+    else:
+        print(format_summary(out))
+    return 0
+
+
+def format_summary(out: dict) -> str:
+    trust = "n/a (nothing offloaded)" if out["trust"] is None else f"{out['trust']:.3f}"
+    n_mal = sum(1 for x in out["nodes"] if x["malicious"])
+    lines = [
+        f"scenario {out['scenario']}  scheme {out['scheme']}  seed {out['seed']}  "
+        f"chain {'on' if out['chain'] else 'off'}",
+        f"  slots            {out['slots']} x {out['slot_s']:g} s  ({out['wall_s']:.2f} s wall)",
+        f"  tasks            {out['tasks']}  (offloaded {out['offload_share']:.1%})",
+        f"  completion rate  {out['tcr']:.1%}",
+        f"  mean delay       {out['delay_s']:.3f} s",
+        f"  energy per task  {out['energy_task_j']:.3f} J",
+        f"  system energy    {out['energy_system_j']:.1f} J/slot "
+        f"({out['energy_system_per_uav_j']:.1f} J/slot per aircraft)",
+        f"  trust            {trust}",
+        f"  to malicious     {out['malicious_share']:.1%} of offloads ({n_mal} malicious aircraft)",
+    ]
+    if out.get("record"):
+        lines.append(f"  recording        {out['record']}")
+    return "\n".join(lines)

@@ -1,0 +1,91 @@
+"""Episode metrics (defined in docs/metrics.md).
+
+- delay_s: mean over all real tasks of the completion delay. A task completed within T_k^max
+  with a correct result counts its end-to-end latency (upload + forwarding + queue + compute +
+  T_BC). A failed task counts the time its requester learns of the failure (T_k^max for a drop
+  or a late result, the return time for a detected tamper) plus the time to recompute it itself
+  at its full CPU frequency (the retransmission the paper describes).
+- energy_task_j: mean per real task of transmission + computation (as executed) + blockchain
+  energy, plus the recomputation energy of a failed task.
+- energy_system_j: mean per slot of the whole fleet's energy: propulsion of every aircraft plus
+  all transmission, computation (fake DoS jobs included), blockchain and recomputation energy.
+- tcr: share of real tasks completed within T_k^max with a correct result.
+- trust: mean reputation R_j (at decision time) of the providers chosen for offloaded tasks;
+  None when nothing was offloaded.
+- malicious_share: share of offloaded tasks sent to a malicious aircraft (Byzantine or selfish;
+  a Sybil identity counts as its owner).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+class EpisodeMetrics:
+    def __init__(self, n_uav: int, slots: int) -> None:
+        self.n_uav = n_uav
+        self.slots = 0
+        self.tasks = 0
+        self.ok = 0
+        self.delay_sum = 0.0
+        self.task_energy_sum = 0.0
+        self.offloaded = 0
+        self.to_malicious = 0
+        self.trust_sum = 0.0
+        self.system_energy_sum = 0.0
+        self.propulsion_sum = 0.0
+        self.held = 0
+        self.fake_jobs = 0
+        self.invalid_actions = 0
+
+    def add_slot(
+        self,
+        *,
+        ok: np.ndarray,
+        delay_s: np.ndarray,
+        task_energy_j: np.ndarray,
+        offloaded: np.ndarray,
+        to_malicious: np.ndarray,
+        trust: np.ndarray,
+        uav_energy_j: np.ndarray,
+        propulsion_j: np.ndarray,
+        held: int,
+        fake_jobs: int,
+    ) -> None:
+        self.slots += 1
+        self.tasks += int(ok.size)
+        self.ok += int(np.count_nonzero(ok))
+        self.delay_sum += float(delay_s.sum())
+        self.task_energy_sum += float(task_energy_j.sum())
+        self.offloaded += int(np.count_nonzero(offloaded))
+        self.to_malicious += int(np.count_nonzero(to_malicious))
+        self.trust_sum += float(trust.sum())
+        self.system_energy_sum += float(uav_energy_j.sum())
+        self.propulsion_sum += float(propulsion_j.sum())
+        self.held += held
+        self.fake_jobs += fake_jobs
+
+    def summary(self, slot_s: float) -> dict[str, Any]:
+        t = max(self.tasks, 1)
+        s = max(self.slots, 1)
+        return {
+            "delay_s": self.delay_sum / t,
+            "energy_task_j": self.task_energy_sum / t,
+            "energy_system_j": self.system_energy_sum / s,
+            "energy_system_per_uav_j": self.system_energy_sum / s / self.n_uav,
+            "tcr": self.ok / t,
+            "trust": (self.trust_sum / self.offloaded) if self.offloaded else None,
+            "malicious_share": (self.to_malicious / self.offloaded) if self.offloaded else 0.0,
+            "slots": self.slots,
+            "tasks": self.tasks,
+            "completed": self.ok,
+            "offloaded": self.offloaded,
+            "offload_share": self.offloaded / t,
+            "propulsion_j_per_slot": self.propulsion_sum / s,
+            "separation_holds": self.held,
+            "dos_fake_jobs": self.fake_jobs,
+            "invalid_actions": self.invalid_actions,
+            "slot_s": slot_s,
+        }
