@@ -72,9 +72,11 @@ class MembershipRecord:
     @classmethod
     def decode(cls, raw: bytes) -> MembershipRecord:
         ca, sig, body = raw[:PUB_BYTES], raw[PUB_BYTES : PUB_BYTES + SIG_BYTES], raw[96:]
-        epoch, count = struct.unpack_from(">II", body, 0)
+        if body[:8] != b"SKYMEMB1":
+            raise ValueError("not a membership record")
+        epoch, count = struct.unpack_from(">II", body, 8)
         members = []
-        off = 8
+        off = 16
         for _ in range(count):
             (nid,) = struct.unpack_from(">H", body, off)
             members.append((nid, bytes(body[off + 2 : off + 2 + PUB_BYTES])))
@@ -130,6 +132,14 @@ class Membership:
             raise ValueError(f"membership epoch {record.epoch} < current {self.record.epoch}")
         self.record = record
         self._keys = dict(record.members)
+
+    def extend(self, record: MembershipRecord) -> None:
+        """Also accept the keys of `record` (CA-checked) without revoking current ones — used
+        to verify history signed under earlier epochs."""
+        if record.ca_public != self.ca_public or not record.check():
+            raise ValueError("membership record is not signed by the consortium CA")
+        for nid, pub in record.members:
+            self._keys.setdefault(nid, pub)
 
     def is_member(self, node_id: int) -> bool:
         return node_id in self._keys

@@ -29,7 +29,7 @@ from skyfleet.trust.blocks import (
     encode_qc,
 )
 from skyfleet.trust.contract import ReputationContract
-from skyfleet.trust.identity import Membership, MembershipRecord
+from skyfleet.trust.identity import Membership, MembershipRecord, sha256
 from skyfleet.trust.tx import TxError, decode_tx, verify_tx
 
 _SCHEMA = """
@@ -79,6 +79,8 @@ class Ledger:
             raise LedgerError(f"not a skyfleet ledger (meta: {err})") from err
         self.cfg = TrustConfig(**params)
         self.membership = Membership(self.record, self.ca_public)
+        for key in sorted(k for k in meta if k.startswith("membership/")):
+            self.membership.extend(MembershipRecord.decode(bytes(meta[key])))
         row = conn.execute("SELECT height, hash FROM blocks ORDER BY height DESC LIMIT 1").fetchone()
         self.head_height, self.head_hash = (row[0], bytes(row[1])) if row else (-1, GENESIS_PREV)
 
@@ -121,6 +123,15 @@ class Ledger:
         self.conn.close()
 
     # -- writing ---------------------------------------------------------------------------
+
+    def add_membership(self, record: MembershipRecord) -> None:
+        """Record a new membership epoch (a rejoin); earlier epochs still verify history."""
+        c = self.conn
+        c.execute("BEGIN IMMEDIATE")
+        c.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)",
+                  (f"membership/{record.epoch:08d}", record.encode()))
+        c.execute("COMMIT")
+        self.membership.extend(record)
 
     def append(self, block: Block, checkpoint: Checkpoint | None = None) -> None:
         """Append `block` (and its checkpoint) atomically; durable when this returns."""
@@ -232,11 +243,11 @@ class Ledger:
             if [r[0] for r in tx_rows] != list(range(len(txs))) or len(txs) != h["n_tx"]:
                 return bad(f"{len(txs)} transactions stored, header says {h['n_tx']}")
             batch = Batch(h["round"], h["shard"], h["shard_n"], h["time_ms"], txs)
-            block = Block(height, prev, batch, h["view"], h["proposer"], qc)
-            if block.hash != stored_hash:
+            if sha256(b"SKYBLOCK" + header) != stored_hash:
                 return bad("block hash does not match its header")
             if batch.merkle_root != h["merkle_root"]:
                 return bad("Merkle root does not match the transactions")
+            block = Block(height, prev, batch, h["view"], h["proposer"], qc)
             decoded = []
             for i, raw in enumerate(txs):
                 try:

@@ -1,0 +1,69 @@
+"""A child process for the crash-safety test: appends signed blocks to a file ledger forever,
+printing `ack H` after each `append` returns (i.e. after COMMIT). Usage:
+`python -m skyfleet.trust._ledger_writer FILE SEED`."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from skyfleet.config import TrustConfig
+from skyfleet.trust.audit import CommittedParams, commitment
+from skyfleet.trust.blocks import Batch, Block, Checkpoint, quorum, vote_bytes
+from skyfleet.trust.contract import ReputationContract
+from skyfleet.trust.identity import Consortium
+from skyfleet.trust.ledger import Ledger
+from skyfleet.trust.tx import CommitmentTx
+
+N = 4
+
+
+def make_block(cons: Consortium, height: int, prev: bytes, n_tx: int = 3) -> Block:
+    txs = []
+    for i in range(n_tx):
+        prov = (height + i) % N
+        tx = CommitmentTx(height, (prov + 1) % N, prov, height * 100 + i, 5,
+                          commitment(CommittedParams(1e9, 0.1), bytes(16)))
+        txs.append(tx.signed(cons.identities[prov]).to_bytes())
+    batch = Batch(height, 0, N, height * 2000, tuple(txs))
+    msg = vote_bytes(b"C", batch.round, 0, 0, batch.digest)
+    qc = tuple((m, cons.identities[m].sign(msg)) for m in range(quorum(N)))
+    return Block(height, prev, batch, 0, 0, qc)
+
+
+def extend(ledger: Ledger, cons: Consortium, contract: ReputationContract, count: int,
+           ack=None) -> None:
+    """Append `count` blocks (with checkpoints every K), replaying `contract` alongside."""
+    k = ledger.cfg.checkpoint_blocks
+    from skyfleet.trust.tx import decode_tx
+
+    for _ in range(count):
+        h = ledger.head_height + 1
+        block = make_block(cons, h, ledger.head_hash)
+        contract.execute([decode_tx(t) for t in block.batch.txs], h)
+        cp = None
+        if h % k == k - 1:
+            c0 = Checkpoint(h, block.hash, contract.state_digest(), ())
+            cp = Checkpoint(h, block.hash, c0.state_digest,
+                            ((0, cons.identities[0].sign(c0.sign_bytes())),))
+        ledger.append(block, cp)
+        if ack:
+            ack(h)
+
+
+def main() -> None:
+    path, seed = sys.argv[1], int(sys.argv[2])
+    cons = Consortium.create(N, seed)
+    cfg = TrustConfig()
+    ledger = Ledger.open(path) if os.path.exists(path) else Ledger.create(path, cons.record, cfg, N)
+    contract = ReputationContract(N, cfg)
+    from skyfleet.trust.tx import decode_tx
+
+    for b in ledger.blocks_from(0):
+        contract.execute([decode_tx(t) for t in b.batch.txs], b.height)
+    out = sys.stdout
+    extend(ledger, cons, contract, 10**9, ack=lambda h: (out.write(f"ack {h}\n"), out.flush()))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,203 @@
+"""Ledger: hash chain, Merkle roots, checkpoints, tamper detection at the exact height,
+crash safety under kill -9, and the `skyfleet ledger verify` command."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import pytest
+
+from skyfleet.cli import main as cli_main
+from skyfleet.config import TrustConfig
+from skyfleet.trust._ledger_writer import N, extend, make_block
+from skyfleet.trust.contract import ReputationContract
+from skyfleet.trust.identity import Consortium
+from skyfleet.trust.ledger import Ledger, LedgerError
+from skyfleet.trust.merkle import merkle_root
+
+SEED = 11
+
+
+def _ledger(path, blocks=25):
+    cons = Consortium.create(N, SEED)
+    led = Ledger.create(str(path), cons.record, TrustConfig(), N)
+    extend(led, cons, ReputationContract(N, TrustConfig()), blocks)
+    return led
+
+
+def test_merkle_root_distinguishes_order_and_odd_lists():
+    a, b, c = b"a", b"b", b"c"
+    assert merkle_root([a, b, c]) != merkle_root([a, c, b])
+    assert merkle_root([a, b]) != merkle_root([a, b, b])
+    assert merkle_root([a, b, c]) != merkle_root([a, b, c, c])
+
+
+def test_file_ledger_is_wal_and_full_sync(tmp_path):
+    led = _ledger(tmp_path / "l.db", 3)
+    assert led.conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert led.conn.execute("PRAGMA synchronous").fetchone()[0] == 2  # FULL
+
+
+def test_clean_ledger_verifies_with_checkpoints(tmp_path):
+    led = _ledger(tmp_path / "l.db", 25)
+    res = led.verify()
+    assert res.ok and res.blocks == 25
+    assert led.latest_checkpoint().height == 19
+    mem = Ledger.create(":memory:", Consortium.create(N, SEED).record, TrustConfig(), N)
+    assert mem.verify().ok
+
+
+def test_append_rejects_a_block_that_does_not_extend_the_head(tmp_path):
+    led = _ledger(tmp_path / "l.db", 2)
+    cons = Consortium.create(N, SEED)
+    with pytest.raises(LedgerError):
+        led.append(make_block(cons, 5, led.head_hash))
+
+
+def _tamper(path, sql, params=()):
+    c = sqlite3.connect(path)
+    c.execute(sql, params)
+    c.commit()
+    c.close()
+
+
+def test_edited_transaction_field_detected_at_its_height(tmp_path):
+    p = str(tmp_path / "l.db")
+    _ledger(p).close()
+    c = sqlite3.connect(p)
+    body = bytearray(c.execute("SELECT body FROM txs WHERE height=7 AND idx=1").fetchone()[0])
+    c.close()
+    body[20] ^= 0x01  # inside the task id / price fields
+    _tamper(p, "UPDATE txs SET body=? WHERE height=7 AND idx=1", (bytes(body),))
+    res = Ledger.open(p).verify()
+    assert not res.ok and res.height == 7 and "Merkle" in res.reason
+
+
+def test_edited_header_detected_at_its_height(tmp_path):
+    p = str(tmp_path / "l.db")
+    _ledger(p).close()
+    c = sqlite3.connect(p)
+    hdr = bytearray(c.execute("SELECT header FROM blocks WHERE height=12").fetchone()[0])
+    c.close()
+    hdr[75] ^= 0x40  # the timestamp
+    _tamper(p, "UPDATE blocks SET header=? WHERE height=12", (bytes(hdr),))
+    res = Ledger.open(p).verify()
+    assert not res.ok and res.height == 12 and "hash" in res.reason
+
+
+def test_flipped_byte_in_file_detected_at_its_height(tmp_path):
+    p = str(tmp_path / "l.db")
+    led = _ledger(p)
+    target = led.block(16).batch.txs[2]
+    led.close()
+    raw = bytearray(open(p, "rb").read())
+    at = raw.find(target)
+    assert at > 0
+    raw[at + 130] ^= 0xFF  # inside the signature
+    open(p, "wb").write(bytes(raw))
+    res = Ledger.open(p).verify()
+    assert not res.ok and res.height == 16, res
+
+
+def test_swapped_checkpoints_detected_at_first_height(tmp_path):
+    p = str(tmp_path / "l.db")
+    _ledger(p).close()
+    c = sqlite3.connect(p)
+    a = c.execute("SELECT block_hash, state_digest, sigs FROM checkpoints WHERE height=9").fetchone()
+    b = c.execute("SELECT block_hash, state_digest, sigs FROM checkpoints WHERE height=19").fetchone()
+    c.execute("UPDATE checkpoints SET block_hash=?, state_digest=?, sigs=? WHERE height=9", b)
+    c.execute("UPDATE checkpoints SET block_hash=?, state_digest=?, sigs=? WHERE height=19", a)
+    c.commit()
+    c.close()
+    res = Ledger.open(p).verify()
+    assert not res.ok and res.height == 9 and "checkpoint" in res.reason
+
+
+def test_wrong_checkpoint_state_digest_detected(tmp_path):
+    p = str(tmp_path / "l.db")
+    _ledger(p).close()
+    _tamper(p, "UPDATE checkpoints SET state_digest=? WHERE height=19", (b"\x00" * 32,))
+    res = Ledger.open(p).verify()
+    assert not res.ok and res.height == 19 and "state digest" in res.reason
+
+
+def test_deleted_block_detected(tmp_path):
+    p = str(tmp_path / "l.db")
+    _ledger(p).close()
+    _tamper(p, "DELETE FROM blocks WHERE height=4")
+    res = Ledger.open(p).verify()
+    assert not res.ok and res.height == 4 and "missing" in res.reason
+
+
+def test_truncated_file_is_detected(tmp_path):
+    p = str(tmp_path / "l.db")
+    _ledger(p, 40).close()
+    size = os.path.getsize(p)
+    with open(p, "r+b") as fh:
+        fh.truncate(size // 2)
+    try:
+        res = Ledger.open(p).verify()
+        assert not res.ok
+    except LedgerError:
+        pass  # the header pages themselves were cut: unopenable is also a detection
+    assert cli_main(["ledger", "verify", p]) == 1
+
+
+def test_cli_verify_ok_bad_and_missing(tmp_path, capsys):
+    p = str(tmp_path / "l.db")
+    _ledger(p, 12).close()
+    assert cli_main(["ledger", "verify", p]) == 0
+    assert "12 blocks verified" in capsys.readouterr().out
+    _tamper(p, "DELETE FROM checkpoints WHERE height=9")
+    assert cli_main(["ledger", "verify", p]) == 1
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1 and "height 9" in out[0] and "checkpoint missing" in out[0]
+    assert cli_main(["ledger", "verify", str(tmp_path / "nope.db")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no such ledger file" in err[0]
+    junk = tmp_path / "junk.db"
+    junk.write_bytes(b"not a database at all" * 100)
+    assert cli_main(["ledger", "verify", str(junk)]) == 1
+    assert len(capsys.readouterr().out.strip().splitlines()) == 1
+
+
+def _kill_cycles(path, kills, seed=0):
+    import random
+
+    rnd = random.Random(seed)
+    acked = -1
+    for _ in range(kills):
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "skyfleet.trust._ledger_writer", path, str(SEED)],
+            stdout=subprocess.PIPE, text=True,
+        )
+        # wait for the first ack of this run, then let it write a little more
+        line = proc.stdout.readline()
+        assert line.startswith("ack"), line
+        time.sleep(rnd.uniform(0.01, 0.15))
+        os.kill(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        lines = [line] + [x for x in out.splitlines() if x.startswith("ack ")]
+        acked = max(acked, int(lines[-1].split()[1]))
+        led = Ledger.open(path)
+        try:
+            assert led.head_height >= acked, (led.head_height, acked)
+            res = led.verify()
+            assert res.ok, res
+        finally:
+            led.close()
+    return acked
+
+
+def test_kill9_writer_three_times_loses_no_acked_block(tmp_path):
+    assert _kill_cycles(str(tmp_path / "crash.db"), 3) > 0
+
+
+@pytest.mark.slow
+def test_kill9_writer_twenty_times_loses_no_acked_block(tmp_path):
+    assert _kill_cycles(str(tmp_path / "crash.db"), 20, seed=1) > 0
