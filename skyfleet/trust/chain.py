@@ -177,8 +177,10 @@ class TrustLayer:
 
     # -- one block interval ----------------------------------------------------------------
 
-    def shard(self, los_prob: np.ndarray, speed_mps: np.ndarray) -> Sharding:
-        alive = np.array(sorted(i for i in self.consortium.identities if i < los_prob.shape[0]))
+    def shard(self, los_prob: np.ndarray, speed_mps: np.ndarray,
+              nodes: list[int] | None = None) -> Sharding:
+        ids = self.consortium.identities if nodes is None else nodes
+        alive = np.array(sorted(i for i in ids if i < los_prob.shape[0]))
         if self.flat:
             order = sorted(alive.tolist(), key=lambda j: (-self.reputation[j], speed_mps[j], j))
             return Sharding((tuple(order),), ())
@@ -186,11 +188,14 @@ class TrustLayer:
                              p_th=self.cfg.p_th_shard, max_size=self.max_shard_size, nodes=alive)
 
     def step(self, now_s: float, pos_enu_m: np.ndarray, speed_mps: np.ndarray | None = None,
-             ) -> BlockReport:
+             *, nodes: list[int] | None = None) -> BlockReport:
+        """One block interval. `pos_enu_m` (N, 3) and `speed_mps` (N,) index nodes by id;
+        `nodes` restricts consensus to a subset (the nodes reachable on one side of a
+        partition, say); the others neither vote nor receive."""
         pos = np.asarray(pos_enu_m, float)
         speed = np.zeros(pos.shape[0]) if speed_mps is None else np.asarray(speed_mps, float)
         link, los = self.link_fn(pos, self.rng)
-        sharding = self.shard(los, speed)
+        sharding = self.shard(los, speed, nodes)
         shard_of = sharding.shard_of()
         r = self.round
         self.round += 1
@@ -288,3 +293,15 @@ class TrustLayer:
 
     def verify(self):
         return self.ledger.verify()
+
+    def chain_view(self, upto: int | None = None):
+        """This ledger as a `sync.ChainView` (for fast sync / partition merge)."""
+        from skyfleet.trust.sync import ChainView
+
+        view = ChainView(self.membership, self.cfg, self.n)
+        last = self.ledger.head_height if upto is None else upto
+        for b in self.ledger.blocks_from(0):
+            if b.height > last:
+                break
+            view.append(b)
+        return view

@@ -33,6 +33,10 @@ from skyfleet.trust.identity import sha256
 from skyfleet.trust.reputation import ReputationTable
 from skyfleet.trust.tx import CommitmentTx, OffloadRecord, Tx
 
+AUDIT_SEVERITY = 3
+"""A verified commitment lie applies the malicious branch of Eq. 17 this many times (the
+paper's "severe deduction and credit forfeiture" is not quantified; one application equals a
+plain failure at R_s = R_penalty). Not a TrustConfig field yet."""
 MIN_ACCUSER_WEIGHT = 0.5
 """Below this credibility a requester's audit accusation counts only as a failure feedback."""
 
@@ -101,7 +105,8 @@ class ReputationContract:
                 rep.ignore("bad-opening")
             rep.lies += int(malicious)
             fb = 0.0 if malicious else float(tx.feedback and tx.hash_ok)
-            self.table.update_weighted(tx.provider, fb, malicious, w)
+            for _ in range(AUDIT_SEVERITY if malicious else 1):
+                self.table.update_weighted(tx.provider, fb, malicious, w)
             rep.applied += 1
         if height is not None:
             self.height = height

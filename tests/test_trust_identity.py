@@ -1,0 +1,151 @@
+"""Identities, membership, transactions, the reputation contract and the commitment audit."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from skyfleet.config import TrustConfig
+from skyfleet.trust.audit import CommittedParams, audit, commitment, infer_cpu_hz
+from skyfleet.trust.contract import ReputationContract
+from skyfleet.trust.identity import Consortium, ConsortiumCA, Identity, Membership
+from skyfleet.trust.tx import (
+    CommitmentTx,
+    OffloadRecord,
+    decode_tx,
+    verify_tx,
+)
+
+CFG = TrustConfig()
+SALT = bytes(range(16))
+P = CommittedParams(1.5e9, 0.1)
+
+
+def test_keys_are_deterministic_per_seed():
+    a, b, c = Consortium.create(3, 1), Consortium.create(3, 1), Consortium.create(3, 2)
+    assert a.identities[2].public_bytes == b.identities[2].public_bytes
+    assert a.identities[2].public_bytes != c.identities[2].public_bytes
+    assert a.record.check()
+
+
+def test_membership_record_must_be_signed_by_the_ca():
+    cons = Consortium.create(3, 1)
+    rogue = ConsortiumCA(b"x" * 32).issue(5, list(cons.identities.values()))
+    mem = cons.membership()
+    try:
+        mem.admit(rogue)
+        raise AssertionError("rogue record admitted")
+    except ValueError:
+        pass
+
+
+def _commit(cons, req, prov, task, params=P):
+    return CommitmentTx(3, req, prov, task, 1_500_000, commitment(params, SALT)).signed(
+        cons.identities[prov])
+
+
+def _record(cons, req, prov, task, *, ok=True, f=P.f_alloc_hz, t=1.0, cycles=1.5e9):
+    return OffloadRecord(3, req, prov, task, 1_500_000, b"\x11" * 32, ok, ok, ok, f, P.p_tx_w,
+                         SALT, cycles, t).signed(cons.identities[req])
+
+
+def test_tx_encoding_is_deterministic_round_trips_and_fits_budget():
+    cons = Consortium.create(4, 1)
+    c, r = _commit(cons, 0, 1, 42), _record(cons, 0, 1, 42)
+    for tx in (c, r):
+        raw = tx.to_bytes()
+        assert decode_tx(raw) == tx and decode_tx(raw).to_bytes() == raw
+        assert len(raw) <= CFG.tx_size_bytes
+    assert (CommitmentTx.SIZE, OffloadRecord.SIZE) == (121, 172)
+
+
+def test_sybil_identities_and_forged_signatures_are_rejected_and_counted():
+    cons = Consortium.create(4, 1)
+    mem = cons.membership()
+    sybil = Identity.from_seed(9, b"s" * 32)  # an outsider's self-made identity
+    forged = CommitmentTx(3, 0, 9, 1, 1, commitment(P, SALT)).signed(sybil)
+    assert not verify_tx(forged, mem)
+    # an insider's id with a key the CA never admitted
+    impostor = Identity.from_seed(1, b"i" * 32)
+    fake = CommitmentTx(3, 0, 1, 1, 1, commitment(P, SALT)).signed(impostor)
+    assert not verify_tx(fake, mem)
+    tampered = dataclasses.replace(_commit(cons, 0, 1, 1), price_micro=9)
+    assert not verify_tx(tampered, mem)
+    assert verify_tx(_commit(cons, 0, 1, 1), mem)
+    assert mem.rejected == 3
+    assert mem.rejected_by_reason == {"unknown-identity": 1, "bad-signature": 2}
+
+
+def test_whitewashing_rejoin_starts_at_r_init_and_old_id_is_revoked():
+    cons = Consortium.create(4, 1)
+    mem = cons.membership()
+    k = ReputationContract(4, CFG)
+    for t in range(10):  # node 3 is bad: it collects failure feedback
+        k.execute([_commit(cons, 0, 3, t), _record(cons, 0, 3, t, ok=False)])
+    assert k.score[3] < CFG.r_init
+    new = cons.rejoin(3, 4, seed=1)
+    mem.admit(cons.record)
+    k.admit_new(4)
+    assert k.score[4] == CFG.r_init  # the fresh identity gains nothing over a newcomer
+    assert not mem.is_member(3)
+    assert not verify_tx(_commit(Consortium.create(4, 1), 0, 3, 99), mem)
+    assert verify_tx(CommitmentTx(3, 0, 4, 1, 1, commitment(P, SALT)).signed(new), mem)
+
+
+def test_contract_is_deterministic_and_needs_a_commitment():
+    cons = Consortium.create(4, 1)
+    txs = [_commit(cons, 0, 1, 1), _record(cons, 0, 1, 1), _record(cons, 2, 1, 7, ok=False)]
+    a, b = ReputationContract(4, CFG), ReputationContract(4, CFG)
+    ra = a.execute(txs, 0)
+    b.execute(txs, 0)
+    assert a.state_digest() == b.state_digest()
+    assert ra.applied == 1 and ra.ignored == {"no-commitment": 1}
+    assert a.execute([_record(cons, 0, 1, 1)]).ignored == {"duplicate-rating": 1}
+
+
+def test_audit_detects_a_lie_about_cpu_frequency():
+    cmt = commitment(P, SALT)
+    cycles = 3e9
+    assert infer_cpu_hz(cycles, 2.0) == 1.5e9
+    assert audit(cmt, P, SALT, cycles, 2.0) == "ok"
+    assert audit(cmt, P, SALT, cycles, 4.0) == "lie"  # ran at 0.75 GHz, committed 1.5 GHz
+    assert audit(cmt, CommittedParams(0.7e9, 0.1), SALT, cycles, 4.0) == "bad-opening"
+
+
+def test_verified_lie_gets_the_severe_deduction():
+    cons = Consortium.create(4, 1)
+    k = ReputationContract(4, CFG)
+    rep = k.execute([_commit(cons, 0, 1, 1), _record(cons, 0, 1, 1, t=4.0, cycles=3e9)])
+    assert rep.lies == 1
+    honest_fail = ReputationContract(4, CFG)
+    honest_fail.execute([_commit(cons, 0, 2, 1), _record(cons, 0, 2, 1, ok=False)])
+    # the severe deduction (β_s·R_penalty) exceeds a plain failure feedback (β_s·R_s)
+    assert k.score[1] < honest_fail.score[2] < CFG.r_init
+
+
+def test_bad_mouthing_colluders_cannot_sink_an_honest_node():
+    """3 colluders (6, 7, 8) who are themselves caught dropping tasks rate honest node 0 as
+    failed after every task it serves them; 5 honest requesters rate it truthfully."""
+    n = 9
+    cons = Consortium.create(n, 1)
+    results = {}
+    for weighted in (True, False):
+        k = ReputationContract(n, CFG, weighted=weighted)
+        task = 0
+        for _ in range(30):
+            txs = []
+            for col in (6, 7, 8):  # colluders misbehave as providers for honest requesters
+                task += 1
+                txs += [_commit(cons, 1, col, task), _record(cons, 1, col, task, ok=False)]
+            for req in (1, 2, 3, 4, 5):
+                task += 1
+                txs += [_commit(cons, req, 0, task), _record(cons, req, 0, task)]
+            for col in (6, 7, 8):
+                task += 1
+                txs += [_commit(cons, col, 0, task), _record(cons, col, 0, task, ok=False)]
+            k.execute(txs)
+        results[weighted] = k.score.copy()
+    s = results[True]
+    assert s[0] > CFG.r_init and s[0] > s[[6, 7, 8]].max()
+    assert results[False][0] < s[0]  # the weighting is what protects it

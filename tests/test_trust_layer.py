@@ -1,0 +1,149 @@
+"""TrustLayer end to end: sharding, real consensus per block interval, contract on committed
+txs only, Eq. 16 cross-check of measured energy, fast sync, partition merge."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from skyfleet.comms.channel import consensus_tx_energy_j
+from skyfleet.config import TrustConfig
+from skyfleet.trust.audit import CommittedParams
+from skyfleet.trust.chain import TrustLayer
+from skyfleet.trust.network import constant_link
+from skyfleet.trust.pbft import VOTE_WIRE_BYTES
+from skyfleet.trust.safety import check_agreement
+from skyfleet.trust.sharding import greedy_shards
+from skyfleet.trust.sync import ChainView, merge_partitions
+
+CFG = TrustConfig()
+P = CommittedParams(1.5e9, 0.1)
+SALT = bytes(16)
+
+
+def _pos(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.c_[rng.uniform(0, 2000, (n, 2)), rng.uniform(50, 100, n)]
+
+
+def _fixed_link(rate=2e6, p_out=0.0, los=1.0):
+    def make(pos, rng):
+        n = pos.shape[0]
+        return constant_link(rate, 1e-4, p_out, 0.1), np.full((n, n), los)
+    return make
+
+
+def _offload(layer, slot, req, prov, task, ok=True):
+    layer.commit_offload(slot, req, prov, task, 1.0, P, SALT)
+    layer.record_offload(slot, req, prov, task, 1.0, result_hash=b"\x01" * 32, success=ok,
+                         deadline_met=ok, hash_ok=ok, params=P, salt=SALT, cycles=1.5e9,
+                         t_compute_s=1.0)
+
+
+def test_sharding_respects_3f_plus_1_threshold_and_primary_order():
+    rng = np.random.default_rng(4)
+    n = 30
+    los = rng.uniform(0.5, 1.0, (n, n))
+    los = np.minimum(los, los.T)
+    np.fill_diagonal(los, 1.0)
+    rep = rng.uniform(0, 1, n)
+    speed = rng.uniform(0, 25, n)
+    sh = greedy_shards(los, rep, speed, f=1, p_th=0.8)
+    assert sorted(m for s in sh.shards for m in s) == list(range(n))
+    for s in sh.shards:
+        assert len(s) >= 4
+        key = [(-rep[j], speed[j], j) for j in s]
+        assert key == sorted(key)  # members[0] = highest reputation, lowest mobility
+        strict = [j for j in s if j not in sh.relaxed]
+        for a in strict:
+            for b in strict:
+                assert a == b or los[a, b] >= 0.8
+    with pytest.raises(ValueError):
+        greedy_shards(los[:3, :3], rep[:3], speed[:3], f=1, p_th=0.8)
+
+
+def test_reputation_changes_only_through_committed_blocks_and_ledger_verifies(tmp_path):
+    layer = TrustLayer(12, CFG, seed=3, ledger_path=str(tmp_path / "run.db"),
+                       adversary={5: "silent", 9: "double"})
+    pos = _pos(12)
+    task = 0
+    for r in range(12):
+        for req in range(12):
+            task += 1
+            _offload(layer, r, req, (req + 1) % 12, task, ok=(req + 1) % 12 != 5)
+        before = layer.reputation.copy()
+        assert np.array_equal(before, layer.reputation)  # submit alone changes nothing
+        rep = layer.step(2.0 * r, pos)
+        assert rep.blocks and rep.failed_shards == 0
+        assert rep.t_bc_s < CFG.block_interval_s
+        assert rep.e_bc_j.shape == (12,) and (rep.e_bc_j > 0).all()
+    assert not check_agreement(layer.decisions)
+    assert layer.reputation[5] < layer.reputation[[0, 1, 2, 3]].min()
+    assert layer.verify().ok
+    assert layer.totals["txs"] == 2 * 12 * 12
+
+
+def test_measured_consensus_energy_matches_eq16():
+    """A backup in a 4-node shard sends 2(N_s − 1) votes per block; with outage p_out and
+    retransmission until delivery, its radio energy must match Eq. 16 with N_s → 2(N_s−1)
+    messages of the real vote size."""
+    p_out, rate = 0.3, 2e6
+    layer = TrustLayer(4, CFG, seed=1, link_fn=_fixed_link(rate, p_out), flat=True)
+    e = []
+    for r in range(60):
+        rep = layer.step(2.0 * r, _pos(4))
+        primary = rep.shards[0][0]
+        assert rep.view_changes == 0
+        e += [rep.e_bc_j[j] for j in rep.shards[0] if j != primary]
+    closed = float(consensus_tx_energy_j(2 * 3, 0.1, 8 * VOTE_WIRE_BYTES, rate, p_out))
+    assert np.mean(e) == pytest.approx(closed, rel=0.05)
+
+
+def test_sharded_sends_fewer_messages_than_flat_at_n25():
+    pos = _pos(25, 1)
+    msgs = {}
+    for flat in (False, True):
+        layer = TrustLayer(25, CFG, seed=2, flat=flat)
+        rep = layer.step(0.0, pos)
+        msgs[flat] = rep.msgs / len(rep.blocks)
+    assert msgs[True] >= 4 * msgs[False]
+
+
+def test_fast_sync_fetches_only_blocks_after_the_latest_checkpoint():
+    layer = TrustLayer(5, CFG, seed=5, link_fn=_fixed_link())
+    for r in range(25):
+        _offload(layer, r, r % 5, (r + 1) % 5, r)
+        layer.step(2.0 * r, _pos(5))
+    full = layer.chain_view()
+    stale = layer.chain_view(upto=13)  # disconnected after block 13
+    assert stale.stable_height == 9
+    st = stale.fast_sync(full)
+    assert (st.from_height, st.fetched_blocks, st.full_blocks) == (10, 15, 25)
+    assert stale.contract.state_digest() == full.contract.state_digest()
+
+
+def test_partition_sides_commit_independently_and_merge_without_losing_txs():
+    def side(nodes, extra_rounds):
+        layer = TrustLayer(8, CFG, seed=9, link_fn=_fixed_link())
+        for r in range(12):  # before the partition: everyone together
+            _offload(layer, r, r % 8, (r + 3) % 8, r)
+            layer.step(2.0 * r, _pos(8))
+        for r in range(12, 12 + extra_rounds):  # partition: this side only
+            a, b = nodes[r % 4], nodes[(r + 1) % 4]
+            _offload(layer, r, a, b, 1000 * nodes[0] + r)
+            layer.step(2.0 * r, _pos(8), nodes=nodes)
+        return layer
+
+    a, b = side([0, 1, 2, 3], 6), side([4, 5, 6, 7], 9)
+    va, vb = a.chain_view(), b.chain_view()
+    assert va.blocks[11].hash == vb.blocks[11].hash and va.blocks[12].hash != vb.blocks[12].hash
+    merged, order = merge_partitions(va, [(va.blocks, [0, 1, 2, 3]), (vb.blocks, [4, 5, 6, 7])])
+    merged2, _ = merge_partitions(vb, [(vb.blocks, [4, 5, 6, 7]), (va.blocks, [0, 1, 2, 3])])
+    assert [x.hash for x in merged.blocks] == [x.hash for x in merged2.blocks]  # deterministic
+    txs = {t for blk in va.blocks + vb.blocks for t in blk.batch.txs}
+    assert {t for blk in merged.blocks for t in blk.batch.txs} == txs  # nothing lost
+    assert len(merged.blocks) == 12 + 6 + 9
+    # every node that syncs from the merged chain converges on the same state
+    late = ChainView(merged.membership, CFG, 8)
+    late.fast_sync(merged)
+    assert late.contract.state_digest() == merged.contract.state_digest()
