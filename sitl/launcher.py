@@ -1,0 +1,131 @@
+"""Start N vehicle processes, print one connection line per vehicle, stop them all on a signal."""
+
+from __future__ import annotations
+
+
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from sitl.clock import create_lockstep_file
+
+
+@dataclass(frozen=True)
+class Spawn:
+    """Where one vehicle starts: geodetic point, terrain altitude AMSL, height above it."""
+
+    lat_deg: float
+    lon_deg: float
+    ground_alt_m: float
+    agl_m: float
+
+
+def vehicle_argv(i: int, s: Spawn, base_port: int, host: str, speedup: float,
+                 lockstep_file: str | None, fence: str | None, v_max_mps: float,
+                 physics_hz: float) -> list[str]:
+    argv = [sys.executable, "-m", "sitl", "--instance", str(i), "--base-port", str(base_port),
+            "--host", host, "--home", f"{s.lat_deg!r},{s.lon_deg!r},{s.ground_alt_m!r}",
+            "--spawn-agl-m", repr(s.agl_m), "--v-max", repr(v_max_mps), "--physics-hz", repr(physics_hz)]
+    if lockstep_file:
+        argv += ["--lockstep-file", lockstep_file, "--lockstep-index", str(i)]
+    else:
+        argv += ["--speedup", repr(speedup)]
+    if fence:
+        argv += ["--fence", fence]
+    return argv
+
+
+def launch(spawns: list[Spawn], base_port: int = 14550, host: str = "127.0.0.1",
+           speedup: float = 1.0, lockstep: bool = False, fence: str | None = None,
+           v_max_mps: float = 25.0, physics_hz: float = 250.0, out=sys.stdout,
+           ready_timeout_s: float = 60.0) -> int:
+    """Run until SIGINT/SIGTERM or until a vehicle dies; returns the exit status."""
+    tmp = tempfile.TemporaryDirectory(prefix="sitl-")
+    clock_file = None
+    if lockstep:
+        clock_file = str(Path(tmp.name) / "lockstep.clock")
+        create_lockstep_file(clock_file, len(spawns))
+    stop = {"sig": None}
+
+    def on_signal(signum, _frame):
+        stop["sig"] = signum
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    procs: list[subprocess.Popen] = []
+    rc = 0
+    try:
+        for i, s in enumerate(spawns):
+            argv = vehicle_argv(i, s, base_port, host, speedup, clock_file, fence, v_max_mps, physics_hz)
+            # Children ignore SIGINT (a terminal's Ctrl-C reaches the whole group): the
+            # launcher decides when they stop, with SIGTERM.
+            procs.append(subprocess.Popen(argv, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                                          preexec_fn=_ignore_sigint, text=True))
+        deadline = time.monotonic() + ready_timeout_s
+        for i, p in enumerate(procs):
+            line = _read_ready(p, deadline)
+            if line is None:
+                print(f"sitl: vehicle {i + 1} failed to start (exit status {p.poll()})", file=sys.stderr)
+                return 1
+            print(line, file=out, flush=True)
+        mode = "lockstep" if lockstep else f"speed-up {speedup:g}x"
+        print(f"sitl: {len(procs)} vehicle(s) running ({mode}); Ctrl-C or SIGTERM stops them",
+              file=out, flush=True)
+        while stop["sig"] is None:
+            for i, p in enumerate(procs):
+                if p.poll() is not None:
+                    print(f"sitl: vehicle {i + 1} exited with status {p.returncode}; stopping all",
+                          file=sys.stderr)
+                    return 1
+            time.sleep(0.2)
+        return rc
+    finally:
+        _stop_all(procs)
+        for s, h in old.items():
+            signal.signal(s, h)
+        tmp.cleanup()
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _read_ready(p: subprocess.Popen, deadline: float) -> str | None:
+    """The vehicle prints one line once its socket is bound; None if it dies or times out."""
+    import select
+
+    assert p.stdout is not None
+    while time.monotonic() < deadline:
+        r, _, _ = select.select([p.stdout], [], [], 0.2)
+        if r:
+            line = p.stdout.readline()
+            if not line:
+                return None
+            return line.rstrip("\n")
+        if p.poll() is not None:
+            return None
+    return None
+
+
+def _stop_all(procs: list[subprocess.Popen], grace_s: float = 5.0) -> None:
+    for p in procs:
+        if p.poll() is None:
+            try:
+                p.send_signal(signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+    end = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.0, end - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+        if p.stdout:
+            p.stdout.close()
+
+
+

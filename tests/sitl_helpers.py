@@ -1,0 +1,135 @@
+"""Helpers for the sitl tests: start vehicle processes on free ports, talk to them with pymavlink.
+
+Everything is real: `python -m sitl` subprocesses, UDP on 127.0.0.1, pymavlink frames.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_base_port(n: int = 1) -> int:
+    """A base port P such that P, P+10, ... P+10(n-1) are free for UDP on 127.0.0.1."""
+    rng = random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - 10 * n)
+        socks = []
+        try:
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + 10 * i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port range")
+
+
+class VehicleProcess:
+    """`python -m sitl --instance 0 ...` as a subprocess; `stop()` always reaps it."""
+
+    def __init__(self, *extra: str, base_port: int | None = None, instance: int = 0,
+                 speedup: float | None = 4.0) -> None:
+        self.base_port = base_port if base_port is not None else free_base_port(instance + 1)
+        self.port = self.base_port + 10 * instance
+        argv = [sys.executable, "-m", "sitl", "--instance", str(instance),
+                "--base-port", str(self.base_port), *extra]
+        if speedup is not None:
+            argv += ["--speedup", str(speedup)]
+        self.proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True)
+        r, _, _ = select.select([self.proc.stdout], [], [], 30.0)
+        line = self.proc.stdout.readline() if r else ""
+        if not line:
+            err = self.stop()
+            raise RuntimeError(f"vehicle did not start: {err}")
+        self.ready_line = line.strip()
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self) -> str:
+        """Stop (SIGTERM, then SIGKILL); returns stderr."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        err = self.proc.stderr.read() if self.proc.stderr else ""
+        for f in (self.proc.stdout, self.proc.stderr):
+            if f:
+                f.close()
+        return err
+
+
+def connect(port: int, source_system: int = 255, timeout_s: float = 10.0):
+    """A pymavlink GCS link to a vehicle: udpout, announce with a GCS heartbeat, wait for its own."""
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=source_system,
+                                      source_component=190)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        gcs_heartbeat(conn)
+        if conn.wait_heartbeat(timeout=0.5) is not None:
+            return conn
+    raise TimeoutError(f"no heartbeat from 127.0.0.1:{port}")
+
+
+def gcs_heartbeat(conn) -> None:
+    conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+
+def recv(conn, mtype, timeout_s: float = 5.0, cond=None, heartbeat: bool = True):
+    """Next message of `mtype` (str or list) satisfying `cond`, keeping the GCS heartbeat going."""
+    deadline = time.monotonic() + timeout_s
+    last_hb = 0.0
+    while time.monotonic() < deadline:
+        if heartbeat and time.monotonic() - last_hb > 0.5:
+            gcs_heartbeat(conn)
+            last_hb = time.monotonic()
+        m = conn.recv_match(type=mtype, blocking=True, timeout=0.1)
+        if m is not None and (cond is None or cond(m)):
+            return m
+    return None
+
+
+def command(conn, cmd: int, *params: float, timeout_s: float = 5.0):
+    """COMMAND_LONG to sysid 1 / compid 1; returns its COMMAND_ACK (or None)."""
+    p = list(params) + [0.0] * (7 - len(params))
+    conn.mav.command_long_send(conn.target_system or 1, 1, cmd, 0, *p)
+    return recv(conn, "COMMAND_ACK", timeout_s, cond=lambda m: m.command == cmd)
+
+
+def set_mode(conn, custom_mode: int, timeout_s: float = 5.0):
+    return command(conn, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                   custom_mode, timeout_s=timeout_s)
+
+
+def velocity_setpoint(conn, vn: float, ve: float, vd: float, frame: int = mavlink.MAV_FRAME_LOCAL_NED,
+                      target_system: int = 1) -> None:
+    mask = 0b0000_1101_1100_0111  # use velocity only; ignore position, accel, yaw, yaw rate
+    conn.mav.set_position_target_local_ned_send(0, target_system, 1, frame, mask, 0, 0, 0,
+                                                vn, ve, vd, 0, 0, 0, 0, 0)
+
+
+def env_without_mavlink20() -> dict:
+    env = dict(os.environ)
+    env.pop("MAVLINK20", None)
+    return env
