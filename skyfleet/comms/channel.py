@@ -207,7 +207,7 @@ def coherence_time_s(fd_hz: ArrayLike) -> FloatArray:
         return 9.0 / (16.0 * math.pi * fd)
 
 
-# --------------------------------------------------------------------------- outage and consensus energy
+# ------------------------------------------------------------------ outage and consensus energy
 
 
 def snr_threshold(r_min_bps: ArrayLike, bw_hz: ArrayLike) -> FloatArray:
@@ -222,7 +222,9 @@ def marcum_q1(a: ArrayLike, b: ArrayLike) -> FloatArray:
     return np.asarray(stats.ncx2.sf(b_ * b_, 2, a_ * a_), float)
 
 
-def outage_probability(k_lin: ArrayLike, snr_mean_lin: ArrayLike, snr_th_lin: ArrayLike) -> FloatArray:
+def outage_probability(
+    k_lin: ArrayLike, snr_mean_lin: ArrayLike, snr_th_lin: ArrayLike
+) -> FloatArray:
     """Eq. 15: P_out = 1 − Q1(√(2K), √(2(K+1)·γ_th/γ̄)) for Rician fading with mean SNR γ̄.
 
     Evaluated as the ncx2 CDF (= 1 − Q1) so that small outage probabilities keep their precision.
@@ -248,13 +250,22 @@ def expected_attempts(p_out: ArrayLike) -> FloatArray:
 
 
 def consensus_tx_energy_j(
-    n_shard: ArrayLike, p_tx_w: ArrayLike, s_msg_bits: ArrayLike, rate_bps: ArrayLike, p_out: ArrayLike
+    n_shard: ArrayLike,
+    p_tx_w: ArrayLike,
+    s_msg_bits: ArrayLike,
+    rate_bps: ArrayLike,
+    p_out: ArrayLike,
 ) -> FloatArray:
     """Eq. 16: E_trans^BC = N_s·P·(S_msg/R)/(1 − P_out), J (infinite at R = 0 or P_out = 1)."""
     r = np.asarray(rate_bps, float)
     with np.errstate(divide="ignore", invalid="ignore"):
         airtime = np.asarray(s_msg_bits, float) / r
-        e = np.asarray(n_shard, float) * np.asarray(p_tx_w, float) * airtime * expected_attempts(p_out)
+        e = (
+            np.asarray(n_shard, float)
+            * np.asarray(p_tx_w, float)
+            * airtime
+            * expected_attempts(p_out)
+        )
     return np.where(r > 0, e, np.inf)
 
 

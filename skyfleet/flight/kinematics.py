@@ -93,7 +93,9 @@ class KinematicFleet:
             )
         sep = min_separation_m(pos)
         if sep < cfg.d_min_m:
-            raise ValueError(f"closest pair is {sep:.6g} m apart: expected ≥ d_min = {cfg.d_min_m} m")
+            raise ValueError(
+                f"closest pair is {sep:.6g} m apart: expected ≥ d_min = {cfg.d_min_m} m"
+            )
         np.clip(pos[:, 0], 0.0, cfg.area_x_m, out=pos[:, 0])
         np.clip(pos[:, 1], 0.0, cfg.area_y_m, out=pos[:, 1])
         np.clip(pos[:, 2], cfg.altitude_min_m, cfg.altitude_max_m, out=pos[:, 2])
@@ -116,10 +118,11 @@ class KinematicFleet:
         if cmd.shape != (n, 2):
             raise ValueError(f"cmd_vel_enu_mps has shape {cmd.shape}: expected ({n}, 2)")
         norm = np.hypot(cmd[:, 0], cmd[:, 1])
-        if not math.isfinite(float(norm.sum())):
+        norm_max = float(norm.max())
+        if not math.isfinite(norm_max):
             raise ValueError("cmd_vel_enu_mps contains a non-finite value")
         # 1. Clamp each commanded vector to v_max (Ruckig ignores max_velocity here).
-        if norm.max() > v_max:
+        if norm_max > v_max:
             cmd = cmd * np.minimum(1.0, v_max / np.maximum(norm, 1e-300))[:, None]
 
         prev = self.pos_enu_m
@@ -146,9 +149,9 @@ class KinematicFleet:
             xy = prev_xy + disp * s[:, None]
 
         # 4. Area boundary: clip, stop outward motion, reset that axis's acceleration.
-        if xy.min() < 0.0 or (xy - self._hi_xy).max() > 0.0:
-            low = xy < 0.0
-            high = xy > self._hi_xy
+        low = xy < 0.0
+        high = xy > self._hi_xy
+        if low.any() or high.any():
             np.clip(xy, 0.0, self._hi_xy, out=xy)
             vel[low & (vel < 0.0)] = 0.0
             vel[high & (vel > 0.0)] = 0.0
@@ -156,9 +159,8 @@ class KinematicFleet:
             speed = np.hypot(vel[:, 0], vel[:, 1])
 
         # 5. Separation (C2).
-        cand = np.empty_like(prev)
+        cand = prev.copy()
         cand[:, :2] = xy
-        cand[:, 2] = prev[:, 2]
         pos, held, pushed = enforce_separation(prev, cand, cfg.d_min_m, self.budget_m, self._area)
         if held.any():
             vel[held] = 0.0

@@ -26,7 +26,9 @@ def propulsion_power_w(speed_mps: ArrayLike, cfg: FlightConfig) -> NDArray[np.fl
     return blade + induced + parasite
 
 
-def propulsion_energy_j(speed_mps: ArrayLike, cfg: FlightConfig, dt_s: float) -> NDArray[np.float64]:
+def propulsion_energy_j(
+    speed_mps: ArrayLike, cfg: FlightConfig, dt_s: float
+) -> NDArray[np.float64]:
     """Eq. 14: propulsion energy over one slot at constant speed, P(v)·Δt, J."""
     return propulsion_power_w(speed_mps, cfg) * dt_s
 

@@ -2,20 +2,25 @@
 
 `enforce_separation` takes the previous (feasible) positions and this slot's candidate positions
 and returns positions in which every pair is at least d_min apart (3-D distance), never moving an
-aircraft farther than its C1 budget v_max·Δt from its previous position nor outside the area:
+aircraft farther than its C1 budget v_max·Δt from its previous position nor outside the area.
+Besides the slot-end positions (the paper's C2), it checks the closest approach during the slot
+with each aircraft moving on the straight segment from its previous to its new position, so two
+aircraft cannot pass through each other between two slot instants ("tunnelling"):
 
-1. a few vectorised push iterations move each violating pair apart in the horizontal plane,
-   each aircraft by half the missing horizontal distance, then re-clamp to the C1 budget and the
-   area;
-2. the final guarantee: every aircraft still in a violating pair is held at its previous
-   position; repeated until no pair violates. If the previous positions were feasible this
-   terminates (at worst with every aircraft held, i.e. the previous configuration).
+1. a few vectorised push iterations move each pair that ends the slot too close apart in the
+   horizontal plane, each aircraft by half the missing horizontal distance, then re-clamp to the
+   C1 budget and the area;
+2. the final guarantee: every aircraft still in a violating pair (slot end or swept) is held at
+   its previous position; repeated until no pair violates. A pair of held aircraft is static at
+   feasible previous positions, so this terminates (at worst with every aircraft held, i.e. the
+   previous configuration).
 
 `place_initial` draws a feasible start configuration.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -61,11 +66,63 @@ def violating_pairs(pos_enu_m: FloatArray, d_min_m: float) -> BoolArray:
     return viol
 
 
-def any_violation(pos_enu_m: FloatArray, d_min_m: float) -> bool:
-    """Whether some pair is closer than d_min (the fast check of the hot path)."""
-    n = pos_enu_m.shape[0]
-    # The n diagonal zeros always count; anything beyond them is a violating pair.
-    return int(np.count_nonzero(_squared_distances(pos_enu_m) < d_min_m * d_min_m)) > n
+def swept_squared_distances(prev_pos_enu_m: FloatArray, pos_enu_m: FloatArray) -> FloatArray:
+    """(N, N) smallest squared distance of each pair during the slot (diagonal 0).
+
+    Each aircraft moves on the straight segment from ``prev_pos_enu_m`` to ``pos_enu_m``; the
+    relative position r(τ) = r0 + τ·dr, τ in [0, 1], is closest at τ* = clip(−r0·dr/|dr|², 0, 1).
+    """
+    p = prev_pos_enu_m
+    d = pos_enu_m - prev_pos_enu_m
+    r0 = [p[:, k, None] - p[:, k] for k in range(3)]
+    dr = [d[:, k, None] - d[:, k] for k in range(3)]
+    c = r0[0] * r0[0] + r0[1] * r0[1] + r0[2] * r0[2]
+    b = r0[0] * dr[0] + r0[1] * dr[1] + r0[2] * dr[2]
+    a = dr[0] * dr[0] + dr[1] * dr[1] + dr[2] * dr[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tau = np.where(a > 0.0, np.clip(-b / a, 0.0, 1.0), 0.0)
+    return np.maximum(c + tau * (2.0 * b + tau * a), 0.0)
+
+
+@functools.lru_cache(maxsize=64)
+def _upper_pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    i, j = np.triu_indices(n, 1)
+    i.setflags(write=False)
+    j.setflags(write=False)
+    return i, j
+
+
+def swept_violating_pairs(
+    prev_pos_enu_m: FloatArray, pos_enu_m: FloatArray, d_min_m: float
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Index arrays (i, j), i < j, of the pairs that come closer than d_min during the slot.
+
+    Same straight-segment model as `swept_squared_distances`, on the N(N−1)/2 pairs.
+    """
+    iu, ju = _upper_pairs(prev_pos_enu_m.shape[0])
+    state = np.concatenate([prev_pos_enu_m, pos_enu_m - prev_pos_enu_m], axis=1)  # (N, 6)
+    g = state[iu] - state[ju]
+    r0 = g[:, :3]
+    dr = g[:, 3:]
+    c = np.einsum("ij,ij->i", r0, r0)
+    b = np.einsum("ij,ij->i", r0, dr)
+    a = np.einsum("ij,ij->i", dr, dr)
+    # a = 0 implies b = 0 (no relative motion): τ* = 0.
+    tau = np.minimum(np.maximum(-b / np.maximum(a, 1e-300), 0.0), 1.0)
+    bad = c + tau * (2.0 * b + tau * a) < d_min_m * d_min_m
+    return iu[bad], ju[bad]
+
+
+def swept_violations(
+    prev_pos_enu_m: FloatArray, pos_enu_m: FloatArray, d_min_m: float
+) -> BoolArray:
+    """(N, N) symmetric mask of pairs that come closer than d_min at any time during the slot."""
+    n = prev_pos_enu_m.shape[0]
+    i, j = swept_violating_pairs(prev_pos_enu_m, pos_enu_m, d_min_m)
+    viol = np.zeros((n, n), dtype=bool)
+    viol[i, j] = True
+    viol[j, i] = True
+    return viol
 
 
 def _clamp_displacement(
@@ -101,7 +158,8 @@ def enforce_separation(
     pushed = np.zeros(n, dtype=bool)
     if n < 2 or d_min_m <= 0.0:
         return cand_pos_enu_m, held, pushed
-    if not any_violation(cand_pos_enu_m, d_min_m):
+    bad_i, bad_j = swept_violating_pairs(prev_pos_enu_m, cand_pos_enu_m, d_min_m)
+    if bad_i.size == 0:
         return cand_pos_enu_m, held, pushed
     pos = cand_pos_enu_m.copy()
     viol = violating_pairs(pos, d_min_m)
@@ -128,17 +186,21 @@ def enforce_separation(
             prev_pos_enu_m[:, :2], pos[:, :2] + push, budget_m, area_xy_m
         )
         viol = violating_pairs(pos, d_min_m)
-    while viol.any():
-        offenders = viol.any(axis=1) & ~held
+    bad_i, bad_j = swept_violating_pairs(prev_pos_enu_m, pos, d_min_m)
+    while bad_i.size:
+        offenders = np.zeros(n, dtype=bool)
+        offenders[bad_i] = True
+        offenders[bad_j] = True
+        offenders &= ~held
         if not offenders.any():
-            i, j = np.argwhere(viol)[0]
+            i, j = int(bad_i[0]), int(bad_j[0])
             raise ValueError(
                 f"separation cannot be restored: aircraft {i} and {j} violate d_min = {d_min_m} m "
                 "at their previous positions (the previous state was infeasible)"
             )
         held |= offenders
         pos[offenders] = prev_pos_enu_m[offenders]
-        viol = violating_pairs(pos, d_min_m)
+        bad_i, bad_j = swept_violating_pairs(prev_pos_enu_m, pos, d_min_m)
     pushed &= ~held
     return pos, held, pushed
 
@@ -180,10 +242,12 @@ def place_initial(
 
 
 __all__ = [
-    "any_violation",
     "enforce_separation",
     "min_separation_m",
     "pairwise_distance_m",
     "place_initial",
+    "swept_squared_distances",
+    "swept_violating_pairs",
+    "swept_violations",
     "violating_pairs",
 ]

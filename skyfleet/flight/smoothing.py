@@ -55,7 +55,11 @@ class RuckigSmoother:
         """What Ruckig returned on the last call (Working: some axis still settling)."""
 
     def step(
-        self, pos_m: FloatArray, vel_mps: FloatArray, acc_mps2: FloatArray, target_vel_mps: FloatArray
+        self,
+        pos_m: FloatArray,
+        vel_mps: FloatArray,
+        acc_mps2: FloatArray,
+        target_vel_mps: FloatArray,
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """State after Δt, as new (n_axes,) arrays (position, velocity, acceleration).
 
@@ -66,7 +70,10 @@ class RuckigSmoother:
         inp.current_velocity = vel_mps.tolist()
         inp.current_acceleration = acc_mps2.tolist()
         inp.target_velocity = target_vel_mps.tolist()
-        result = self._otg.update(inp, out)
+        try:
+            result = self._otg.update(inp, out)
+        except ruckig.RuckigError as err:  # invalid input (non-finite values, bad limits)
+            raise RuckigError(f"Ruckig update failed: {err}".strip()) from err
         if result != ruckig.Result.Working and result != ruckig.Result.Finished:
             raise RuckigError(
                 f"Ruckig update failed with {result!r} (n_axes = {self.n_axes}, "
