@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
-
 from skyfleet.config import TrustConfig
 from skyfleet.trust.audit import CommittedParams, audit, commitment, infer_cpu_hz
 from skyfleet.trust.contract import ReputationContract
-from skyfleet.trust.identity import Consortium, ConsortiumCA, Identity, Membership
+from skyfleet.trust.identity import Consortium, ConsortiumCA, Identity
 from skyfleet.trust.tx import (
     CommitmentTx,
     OffloadRecord,
@@ -42,12 +40,14 @@ def test_membership_record_must_be_signed_by_the_ca():
 
 def _commit(cons, req, prov, task, params=P):
     return CommitmentTx(3, req, prov, task, 1_500_000, commitment(params, SALT)).signed(
-        cons.identities[prov])
+        cons.identities[prov]
+    )
 
 
 def _record(cons, req, prov, task, *, ok=True, f=P.f_alloc_hz, t=1.0, cycles=1.5e9):
-    return OffloadRecord(3, req, prov, task, 1_500_000, b"\x11" * 32, ok, ok, ok, f, P.p_tx_w,
-                         SALT, cycles, t).signed(cons.identities[req])
+    return OffloadRecord(
+        3, req, prov, task, 1_500_000, b"\x11" * 32, ok, ok, ok, f, P.p_tx_w, SALT, cycles, t
+    ).signed(cons.identities[req])
 
 
 def test_tx_encoding_is_deterministic_round_trips_and_fits_budget():

@@ -30,14 +30,27 @@ def _fixed_link(rate=2e6, p_out=0.0, los=1.0):
     def make(pos, rng):
         n = pos.shape[0]
         return constant_link(rate, 1e-4, p_out, 0.1), np.full((n, n), los)
+
     return make
 
 
 def _offload(layer, slot, req, prov, task, ok=True):
     layer.commit_offload(slot, req, prov, task, 1.0, P, SALT)
-    layer.record_offload(slot, req, prov, task, 1.0, result_hash=b"\x01" * 32, success=ok,
-                         deadline_met=ok, hash_ok=ok, params=P, salt=SALT, cycles=1.5e9,
-                         t_compute_s=1.0)
+    layer.record_offload(
+        slot,
+        req,
+        prov,
+        task,
+        1.0,
+        result_hash=b"\x01" * 32,
+        success=ok,
+        deadline_met=ok,
+        hash_ok=ok,
+        params=P,
+        salt=SALT,
+        cycles=1.5e9,
+        t_compute_s=1.0,
+    )
 
 
 def test_sharding_respects_3f_plus_1_threshold_and_primary_order():
@@ -63,8 +76,9 @@ def test_sharding_respects_3f_plus_1_threshold_and_primary_order():
 
 
 def test_reputation_changes_only_through_committed_blocks_and_ledger_verifies(tmp_path):
-    layer = TrustLayer(12, CFG, seed=3, ledger_path=str(tmp_path / "run.db"),
-                       adversary={5: "silent", 9: "double"})
+    layer = TrustLayer(
+        12, CFG, seed=3, ledger_path=str(tmp_path / "run.db"), adversary={5: "silent", 9: "double"}
+    )
     pos = _pos(12)
     task = 0
     for r in range(12):

@@ -108,8 +108,12 @@ def test_swapped_checkpoints_detected_at_first_height(tmp_path):
     p = str(tmp_path / "l.db")
     _ledger(p).close()
     c = sqlite3.connect(p)
-    a = c.execute("SELECT block_hash, state_digest, sigs FROM checkpoints WHERE height=9").fetchone()
-    b = c.execute("SELECT block_hash, state_digest, sigs FROM checkpoints WHERE height=19").fetchone()
+    a = c.execute(
+        "SELECT block_hash, state_digest, sigs FROM checkpoints WHERE height=9"
+    ).fetchone()
+    b = c.execute(
+        "SELECT block_hash, state_digest, sigs FROM checkpoints WHERE height=19"
+    ).fetchone()
     c.execute("UPDATE checkpoints SET block_hash=?, state_digest=?, sigs=? WHERE height=9", b)
     c.execute("UPDATE checkpoints SET block_hash=?, state_digest=?, sigs=? WHERE height=19", a)
     c.commit()
@@ -174,7 +178,8 @@ def _kill_cycles(path, kills, seed=0):
     for _ in range(kills):
         proc = subprocess.Popen(
             [sys.executable, "-m", "skyfleet.trust._ledger_writer", path, str(SEED)],
-            stdout=subprocess.PIPE, text=True,
+            stdout=subprocess.PIPE,
+            text=True,
         )
         # wait for the first ack of this run, then let it write a little more
         line = proc.stdout.readline()

@@ -22,8 +22,12 @@ def _batch(inst, n, tag: int) -> Batch:
 
 def _instance(node, inst, members, tag=0):
     return PbftInstance(
-        CONS.identities[node], inst, members, CONS.membership(),
-        _batch(inst, len(members), tag), view_timeout_s=TIMEOUT,
+        CONS.identities[node],
+        inst,
+        members,
+        CONS.membership(),
+        _batch(inst, len(members), tag),
+        view_timeout_s=TIMEOUT,
     )
 
 
@@ -95,15 +99,17 @@ def test_twins_equivocating_primary_is_safe_and_live():
     dec, runs = run_shard(7, byz={0: "twins", 3: "double"}, seed=3)
     assert not check_agreement(dec)
     _all_decided(runs, 5)
-    assert any(h.pbft.stats.equivocations_seen or h.pbft.stats.view_changes
-               for h in runs[0].honest())
+    assert any(
+        h.pbft.stats.equivocations_seen or h.pbft.stats.view_changes for h in runs[0].honest()
+    )
 
 
 @pytest.mark.parametrize("seed", range(6))
 def test_faulty_network_safe_and_live(seed):
     faults = Faults(drop=0.1, dup=0.2, jitter_s=0.02)
-    dec, runs = run_shard(4, byz={seed % 4: "double"}, faults=faults, seed=seed, rounds=2,
-                          t_end=30.0)
+    dec, runs = run_shard(
+        4, byz={seed % 4: "double"}, faults=faults, seed=seed, rounds=2, t_end=30.0
+    )
     assert not check_agreement(dec)
     _all_decided(runs, 3)
 

@@ -22,8 +22,14 @@ def make_block(cons: Consortium, height: int, prev: bytes, n_tx: int = 3) -> Blo
     txs = []
     for i in range(n_tx):
         prov = (height + i) % N
-        tx = CommitmentTx(height, (prov + 1) % N, prov, height * 100 + i, 5,
-                          commitment(CommittedParams(1e9, 0.1), bytes(16)))
+        tx = CommitmentTx(
+            height,
+            (prov + 1) % N,
+            prov,
+            height * 100 + i,
+            5,
+            commitment(CommittedParams(1e9, 0.1), bytes(16)),
+        )
         txs.append(tx.signed(cons.identities[prov]).to_bytes())
     batch = Batch(height, 0, N, height * 2000, tuple(txs))
     msg = vote_bytes(b"C", batch.round, 0, 0, batch.digest)
@@ -31,8 +37,9 @@ def make_block(cons: Consortium, height: int, prev: bytes, n_tx: int = 3) -> Blo
     return Block(height, prev, batch, 0, 0, qc)
 
 
-def extend(ledger: Ledger, cons: Consortium, contract: ReputationContract, count: int,
-           ack=None) -> None:
+def extend(
+    ledger: Ledger, cons: Consortium, contract: ReputationContract, count: int, ack=None
+) -> None:
     """Append `count` blocks (with checkpoints every K), replaying `contract` alongside."""
     k = ledger.cfg.checkpoint_blocks
     from skyfleet.trust.tx import decode_tx
@@ -44,8 +51,9 @@ def extend(ledger: Ledger, cons: Consortium, contract: ReputationContract, count
         cp = None
         if h % k == k - 1:
             c0 = Checkpoint(h, block.hash, contract.state_digest(), ())
-            cp = Checkpoint(h, block.hash, c0.state_digest,
-                            ((0, cons.identities[0].sign(c0.sign_bytes())),))
+            cp = Checkpoint(
+                h, block.hash, c0.state_digest, ((0, cons.identities[0].sign(c0.sign_bytes())),)
+            )
         ledger.append(block, cp)
         if ack:
             ack(h)

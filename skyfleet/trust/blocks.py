@@ -72,8 +72,17 @@ class Block:
     def header(self) -> bytes:
         b = self.batch
         return struct.pack(
-            _HEADER_FMT, self.height, self.prev_hash, b.merkle_root, b.time_ms, b.round,
-            b.shard, b.shard_n, self.view, self.proposer, len(b.txs),
+            _HEADER_FMT,
+            self.height,
+            self.prev_hash,
+            b.merkle_root,
+            b.time_ms,
+            b.round,
+            b.shard,
+            b.shard_n,
+            self.view,
+            self.proposer,
+            len(b.txs),
         )
 
     @property
@@ -83,8 +92,18 @@ class Block:
     @staticmethod
     def parse_header(raw: bytes) -> dict:
         v = struct.unpack(_HEADER_FMT, raw)
-        keys = ("height", "prev_hash", "merkle_root", "time_ms", "round", "shard", "shard_n",
-                "view", "proposer", "n_tx")
+        keys = (
+            "height",
+            "prev_hash",
+            "merkle_root",
+            "time_ms",
+            "round",
+            "shard",
+            "shard_n",
+            "view",
+            "proposer",
+            "n_tx",
+        )
         return dict(zip(keys, v, strict=True))
 
 

@@ -29,7 +29,15 @@ from skyfleet.trust.ledger import Ledger
 from skyfleet.trust.network import Link, LinkModel, SimNetwork
 from skyfleet.trust.pbft import VOTE_WIRE_BYTES, Decided, PbftInstance
 from skyfleet.trust.sharding import Sharding, greedy_shards
-from skyfleet.trust.tx import PRICE_SCALE, CommitmentTx, OffloadRecord, Tx, decode_tx, tx_hash, verify_tx
+from skyfleet.trust.tx import (
+    PRICE_SCALE,
+    CommitmentTx,
+    OffloadRecord,
+    Tx,
+    decode_tx,
+    tx_hash,
+    verify_tx,
+)
 
 SPEED_OF_LIGHT_MPS = 299_792_458.0
 VIEW_TIMEOUT_S = 0.25
@@ -55,8 +63,9 @@ def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None
         los = chan.los_probability(pos)
 
         def link(src: int, dst: int, now: float) -> Link:
-            return Link(float(rate[src, dst]), float(delay[src, dst]),
-                        float(min(p_out[src, dst], 0.999)), p)
+            return Link(
+                float(rate[src, dst]), float(delay[src, dst]), float(min(p_out[src, dst], 0.999)), p
+            )
 
         return link, los
 
@@ -143,24 +152,59 @@ class TrustLayer:
         return True
 
     def commit_offload(
-        self, slot: int, requester: int, provider: int, task_id: int, price: float,
-        params: CommittedParams, salt: bytes,
+        self,
+        slot: int,
+        requester: int,
+        provider: int,
+        task_id: int,
+        price: float,
+        params: CommittedParams,
+        salt: bytes,
     ) -> CommitmentTx:
         """The provider's signed commitment at the offloading decision (queued)."""
-        tx = CommitmentTx(slot, requester, provider, task_id, int(round(price * PRICE_SCALE)),
-                          commitment(params, salt)).signed(self.consortium.identities[provider])
+        tx = CommitmentTx(
+            slot,
+            requester,
+            provider,
+            task_id,
+            int(round(price * PRICE_SCALE)),
+            commitment(params, salt),
+        ).signed(self.consortium.identities[provider])
         self.submit(tx)
         return tx
 
     def record_offload(
-        self, slot: int, requester: int, provider: int, task_id: int, price: float, *,
-        result_hash: bytes, success: bool, deadline_met: bool, hash_ok: bool,
-        params: CommittedParams, salt: bytes, cycles: float, t_compute_s: float,
+        self,
+        slot: int,
+        requester: int,
+        provider: int,
+        task_id: int,
+        price: float,
+        *,
+        result_hash: bytes,
+        success: bool,
+        deadline_met: bool,
+        hash_ok: bool,
+        params: CommittedParams,
+        salt: bytes,
+        cycles: float,
+        t_compute_s: float,
     ) -> OffloadRecord:
         """The requester's signed record + feedback + audit opening after completion (queued)."""
         tx = OffloadRecord(
-            slot, requester, provider, task_id, int(round(price * PRICE_SCALE)), result_hash,
-            success, deadline_met, hash_ok, params.f_alloc_hz, params.p_tx_w, salt, cycles,
+            slot,
+            requester,
+            provider,
+            task_id,
+            int(round(price * PRICE_SCALE)),
+            result_hash,
+            success,
+            deadline_met,
+            hash_ok,
+            params.f_alloc_hz,
+            params.p_tx_w,
+            salt,
+            cycles,
             t_compute_s,
         ).signed(self.consortium.identities[requester])
         self.submit(tx)
@@ -177,18 +221,32 @@ class TrustLayer:
 
     # -- one block interval ----------------------------------------------------------------
 
-    def shard(self, los_prob: np.ndarray, speed_mps: np.ndarray,
-              nodes: list[int] | None = None) -> Sharding:
+    def shard(
+        self, los_prob: np.ndarray, speed_mps: np.ndarray, nodes: list[int] | None = None
+    ) -> Sharding:
         ids = self.consortium.identities if nodes is None else nodes
         alive = np.array(sorted(i for i in ids if i < los_prob.shape[0]))
         if self.flat:
             order = sorted(alive.tolist(), key=lambda j: (-self.reputation[j], speed_mps[j], j))
             return Sharding((tuple(order),), ())
-        return greedy_shards(los_prob, self.reputation, speed_mps, f=self.cfg.shard_f,
-                             p_th=self.cfg.p_th_shard, max_size=self.max_shard_size, nodes=alive)
+        return greedy_shards(
+            los_prob,
+            self.reputation,
+            speed_mps,
+            f=self.cfg.shard_f,
+            p_th=self.cfg.p_th_shard,
+            max_size=self.max_shard_size,
+            nodes=alive,
+        )
 
-    def step(self, now_s: float, pos_enu_m: np.ndarray, speed_mps: np.ndarray | None = None,
-             *, nodes: list[int] | None = None) -> BlockReport:
+    def step(
+        self,
+        now_s: float,
+        pos_enu_m: np.ndarray,
+        speed_mps: np.ndarray | None = None,
+        *,
+        nodes: list[int] | None = None,
+    ) -> BlockReport:
         """One block interval. `pos_enu_m` (N, 3) and `speed_mps` (N,) index nodes by id;
         `nodes` restricts consensus to a subset (the nodes reachable on one side of a
         partition, say); the others neither vote nor receive."""
@@ -213,8 +271,14 @@ class TrustLayer:
         for s, members in enumerate(sharding.shards):
             batch = Batch(r, s, len(members), time_ms, tuple(per_shard[s]))
             for m in members:
-                inst = PbftInstance(self.consortium.identities[m], (r, s), members,
-                                    self.membership, batch, view_timeout_s=self.view_timeout_s)
+                inst = PbftInstance(
+                    self.consortium.identities[m],
+                    (r, s),
+                    members,
+                    self.membership,
+                    batch,
+                    view_timeout_s=self.view_timeout_s,
+                )
                 handlers[m] = [kinds.get(self.adversary.get(m, ""), Handler)(inst)]
         run = ShardRun(net, handlers)
         run.start(0.0)
@@ -247,7 +311,7 @@ class TrustLayer:
                 for j in outsiders:
                     ln = link(h.node_id, j, t_commit)
                     net.send(h.node_id, j, dec, h.pbft.decided_at, dec.wire_bytes())
-                    t_dis = max(t_dis, t_commit + ln.delay_s + 8 * dec.wire_bytes() / ln.rate_bps)
+                    t_dis = max(t_dis, net.busy_until[h.node_id] + ln.delay_s)
             t_done = max(t_done, t_dis)
             blocks.append(self._append(dec, members, handlers, net, t_commit))
         net.clear()
@@ -266,15 +330,32 @@ class TrustLayer:
         self.totals["bytes"] += acct.bytes
         self.totals["view_changes"] += view_changes
         return BlockReport(
-            r, sharding.shards, blocks, n_tx, acct.msgs, acct.attempts, acct.bytes,
-            t_done if blocks else math.nan, latencies, e, view_changes, failed, sharding.relaxed,
+            r,
+            sharding.shards,
+            blocks,
+            n_tx,
+            acct.msgs,
+            acct.attempts,
+            acct.bytes,
+            t_done if blocks else math.nan,
+            latencies,
+            e,
+            view_changes,
+            failed,
+            sharding.relaxed,
             self.membership.rejected,
         )
 
     def _append(self, dec: Decided, members, handlers, net: SimNetwork, t: float) -> Block:
         height = self.ledger.head_height + 1
-        block = Block(height, self.ledger.head_hash, dec.batch, dec.view,
-                      members[dec.view % len(members)], dec.qc)
+        block = Block(
+            height,
+            self.ledger.head_hash,
+            dec.batch,
+            dec.view,
+            members[dec.view % len(members)],
+            dec.qc,
+        )
         self.contract.execute([decode_tx(raw) for raw in dec.batch.txs], height)
         cp = None
         k = self.cfg.checkpoint_blocks

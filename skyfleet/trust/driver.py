@@ -87,7 +87,9 @@ class Colluder(Handler):
         view = msg.view
         for phase in (b"P", b"C"):
             sig = p.me.sign(vote_bytes(phase, *p.inst, view, batch.digest))
-            outs.append(Send(p._others(), Vote(phase, p.inst, view, batch.digest, p.me.node_id, sig)))
+            outs.append(
+                Send(p._others(), Vote(phase, p.inst, view, batch.digest, p.me.node_id, sig))
+            )
         return outs
 
 

@@ -81,7 +81,9 @@ class Ledger:
         self.membership = Membership(self.record, self.ca_public)
         for key in sorted(k for k in meta if k.startswith("membership/")):
             self.membership.extend(MembershipRecord.decode(bytes(meta[key])))
-        row = conn.execute("SELECT height, hash FROM blocks ORDER BY height DESC LIMIT 1").fetchone()
+        row = conn.execute(
+            "SELECT height, hash FROM blocks ORDER BY height DESC LIMIT 1"
+        ).fetchone()
         self.head_height, self.head_hash = (row[0], bytes(row[1])) if row else (-1, GENESIS_PREV)
 
     @staticmethod
@@ -93,9 +95,7 @@ class Ledger:
         return conn
 
     @classmethod
-    def create(
-        cls, path: str, record: MembershipRecord, cfg: TrustConfig, n_nodes: int
-    ) -> Ledger:
+    def create(cls, path: str, record: MembershipRecord, cfg: TrustConfig, n_nodes: int) -> Ledger:
         conn = cls._connect(path)
         conn.executescript(_SCHEMA)
         meta = {
@@ -128,17 +128,17 @@ class Ledger:
         """Record a new membership epoch (a rejoin); earlier epochs still verify history."""
         c = self.conn
         c.execute("BEGIN IMMEDIATE")
-        c.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)",
-                  (f"membership/{record.epoch:08d}", record.encode()))
+        c.execute(
+            "INSERT OR REPLACE INTO meta VALUES (?, ?)",
+            (f"membership/{record.epoch:08d}", record.encode()),
+        )
         c.execute("COMMIT")
         self.membership.extend(record)
 
     def append(self, block: Block, checkpoint: Checkpoint | None = None) -> None:
         """Append `block` (and its checkpoint) atomically; durable when this returns."""
         if block.height != self.head_height + 1 or block.prev_hash != self.head_hash:
-            raise LedgerError(
-                f"block {block.height} does not extend head {self.head_height}"
-            )
+            raise LedgerError(f"block {block.height} does not extend head {self.head_height}")
         c = self.conn
         c.execute("BEGIN IMMEDIATE")
         try:
@@ -153,8 +153,12 @@ class Ledger:
             if checkpoint is not None:
                 c.execute(
                     "INSERT INTO checkpoints VALUES (?, ?, ?, ?)",
-                    (checkpoint.height, checkpoint.block_hash, checkpoint.state_digest,
-                     encode_qc(checkpoint.sigs)),
+                    (
+                        checkpoint.height,
+                        checkpoint.block_hash,
+                        checkpoint.state_digest,
+                        encode_qc(checkpoint.sigs),
+                    ),
                 )
             c.execute("COMMIT")
         except BaseException:
@@ -178,8 +182,9 @@ class Ledger:
             )
         )
         batch = Batch(h["round"], h["shard"], h["shard_n"], h["time_ms"], txs)
-        return Block(h["height"], h["prev_hash"], batch, h["view"], h["proposer"],
-                     decode_qc(bytes(row[1])))
+        return Block(
+            h["height"], h["prev_hash"], batch, h["view"], h["proposer"], decode_qc(bytes(row[1]))
+        )
 
     def blocks_from(self, height: int) -> Iterator[Block]:
         for h in range(max(height, 0), self.head_height + 1):

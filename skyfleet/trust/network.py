@@ -30,8 +30,9 @@ class Link:
 LinkModel = Callable[[int, int, float], Link]
 
 
-def constant_link(rate_bps: float = 10e6, delay_s: float = 1e-3, p_out: float = 0.0,
-                  p_tx_w: float = 0.1) -> LinkModel:
+def constant_link(
+    rate_bps: float = 10e6, delay_s: float = 1e-3, p_out: float = 0.0, p_tx_w: float = 0.1
+) -> LinkModel:
     link = Link(rate_bps, delay_s, p_out, p_tx_w)
     return lambda src, dst, now: link
 
@@ -91,6 +92,8 @@ class SimNetwork:
         self.now = 0.0
         self.acct = Accounting()
         self._q: list = []
+        self.busy_until: dict[int, float] = defaultdict(float)
+        """Each node has one radio: its transmissions are serialised (unicast to each peer)."""
         self._seq = 0
         self.deliver: Callable[[int, object, float], list] = lambda n, m, t: []
         self.fire: Callable[[int, object, float], list] = lambda n, k, t: []
@@ -114,10 +117,10 @@ class SimNetwork:
         if src in self.faults.crashed:
             return
         ln = self.link(src, dst, now)
-        t = now + self.faults.slow.get(src, 0.0)
+        t = max(now + self.faults.slow.get(src, 0.0), self.busy_until[src])
         bits = 8 * size_bytes
         airtime = bits / ln.rate_bps if ln.rate_bps > 0 else float("inf")
-        for attempt in range(self.max_attempts):
+        for _attempt in range(self.max_attempts):
             acct.attempts += 1
             acct.bytes += size_bytes
             acct.energy_j[src] += ln.p_tx_w * airtime
@@ -126,9 +129,13 @@ class SimNetwork:
                 break
             t += self.rto_s
         else:
+            self.busy_until[src] = t
             acct.lost += 1
             return
-        if not self.can_talk(src, dst) or (self.faults.drop and self.rng.random() < self.faults.drop):
+        self.busy_until[src] = t
+        if not self.can_talk(src, dst) or (
+            self.faults.drop and self.rng.random() < self.faults.drop
+        ):
             acct.lost += 1
             return
         t += ln.delay_s

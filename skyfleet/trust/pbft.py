@@ -22,7 +22,9 @@ from skyfleet.trust.identity import SIG_BYTES, Identity, Membership
 from skyfleet.trust.tx import TxError, decode_tx, verify_tx
 
 Inst = tuple[int, int]  # (round, shard)
-VOTE_WIRE_BYTES = 1 + 4 + 2 + 4 + 2 + 32 + SIG_BYTES  # type, round, shard, view, sender, digest, sig
+VOTE_WIRE_BYTES = (
+    1 + 4 + 2 + 4 + 2 + 32 + SIG_BYTES
+)  # type, round, shard, view, sender, digest, sig
 
 
 @dataclass(frozen=True)
@@ -85,8 +87,12 @@ class NewView:
     psig: bytes  # the new primary's PREPARE vote on the batch in this view
 
     def wire_bytes(self) -> int:
-        return (VOTE_WIRE_BYTES + SIG_BYTES + self.batch.wire_bytes()
-                + sum(v.wire_bytes() for v in self.vcs))
+        return (
+            VOTE_WIRE_BYTES
+            + SIG_BYTES
+            + self.batch.wire_bytes()
+            + sum(v.wire_bytes() for v in self.vcs)
+        )
 
 
 @dataclass(frozen=True)
@@ -239,8 +245,11 @@ class PbftInstance:
         if primary != self.me.node_id:
             sig = self._sign_vote(b"P", view, batch.digest)
             self._record(b"P", view, batch.digest, self.me.node_id, sig)
-            out.append(Send(self._others(), Vote(b"P", self.inst, view, batch.digest,
-                                                 self.me.node_id, sig)))
+            out.append(
+                Send(
+                    self._others(), Vote(b"P", self.inst, view, batch.digest, self.me.node_id, sig)
+                )
+            )
         return out + self._progress(view, batch.digest, now)
 
     def _record(self, phase: bytes, view: int, digest: bytes, sender: int, sig: bytes) -> None:
@@ -253,15 +262,20 @@ class PbftInstance:
         prep = self.votes.get((b"P", view, digest), {})
         mine = self.accepted.get(view)
         if (
-            view == self.view and not self.in_view_change and mine is not None
-            and mine.digest == digest and len(prep) >= self.q and view not in self.sent_commit
+            view == self.view
+            and not self.in_view_change
+            and mine is not None
+            and mine.digest == digest
+            and len(prep) >= self.q
+            and view not in self.sent_commit
         ):
             self.cert = PreparedCert(view, mine, tuple(sorted(prep.items())))
             self.sent_commit.add(view)
             sig = self._sign_vote(b"C", view, digest)
             self._record(b"C", view, digest, self.me.node_id, sig)
-            out.append(Send(self._others(), Vote(b"C", self.inst, view, digest,
-                                                 self.me.node_id, sig)))
+            out.append(
+                Send(self._others(), Vote(b"C", self.inst, view, digest, self.me.node_id, sig))
+            )
         com = self.votes.get((b"C", view, digest), {})
         if len(com) >= self.q and digest in self.batches:
             qc = tuple(sorted(com.items()))[: self.q]
@@ -311,8 +325,13 @@ class PbftInstance:
         self.view = new_view
         self.in_view_change = True
         self.stats.view_changes += 1
-        vc = ViewChange(self.inst, new_view, self.cert, self.me.node_id,
-                        self.me.sign(vc_bytes(self.inst, new_view, self.cert)))
+        vc = ViewChange(
+            self.inst,
+            new_view,
+            self.cert,
+            self.me.node_id,
+            self.me.sign(vc_bytes(self.inst, new_view, self.cert)),
+        )
         out = self._arm(now) + [Send(self._others(), vc)]
         return out + self._on_view_change(vc, now, own=True)
 
@@ -346,8 +365,10 @@ class PbftInstance:
             out += self._start_view_change(min(ahead), now)
         v = self.view
         if (
-            self.in_view_change and self.primary(v) == self.me.node_id
-            and v not in self.new_view_sent and len(self.vcs.get(v, {})) >= self.q
+            self.in_view_change
+            and self.primary(v) == self.me.node_id
+            and v not in self.new_view_sent
+            and len(self.vcs.get(v, {})) >= self.q
         ):
             self.new_view_sent.add(v)
             vcs = tuple(sorted(self.vcs[v].values(), key=lambda x: x.sender))[: self.q]
@@ -370,12 +391,15 @@ class PbftInstance:
         if nv.view < self.view or nv.sender != self.primary(nv.view):
             self.stats.rejected_msgs += 1
             return []
-        if not self.membership.verify(nv.sender, nv.sig, nv_bytes(nv.inst, nv.view, nv.batch.digest)):
+        if not self.membership.verify(
+            nv.sender, nv.sig, nv_bytes(nv.inst, nv.view, nv.batch.digest)
+        ):
             self.stats.rejected_msgs += 1
             return []
         senders = {vc.sender for vc in nv.vcs}
         if (
-            len(senders) < self.q or any(vc.new_view != nv.view for vc in nv.vcs)
+            len(senders) < self.q
+            or any(vc.new_view != nv.view for vc in nv.vcs)
             or not all(self._valid_vc(vc) for vc in nv.vcs)
             or self._choose(nv.vcs).digest != nv.batch.digest
             and any(vc.cert is not None for vc in nv.vcs)
@@ -402,8 +426,12 @@ class PbftInstance:
         self.accepted[nv.view] = nv.batch
         sig = self._sign_vote(b"P", nv.view, nv.batch.digest)
         self._record(b"P", nv.view, nv.batch.digest, self.me.node_id, sig)
-        out = [Send(self._others(), Vote(b"P", self.inst, nv.view, nv.batch.digest,
-                                         self.me.node_id, sig))]
+        out = [
+            Send(
+                self._others(),
+                Vote(b"P", self.inst, nv.view, nv.batch.digest, self.me.node_id, sig),
+            )
+        ]
         return out + self._progress(nv.view, nv.batch.digest, now)
 
     def _on_decided(self, d: Decided, now: float) -> list:

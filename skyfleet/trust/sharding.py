@@ -74,6 +74,7 @@ def greedy_shards(
         others = [c for c in members if c != k]
         if not others:
             break
+
         # fold into the best-seen cluster, preferring ones that stay within max_size
         def score(c: int, k: int = k) -> tuple:
             fits = len(members[c]) + len(members[k]) <= max_size

@@ -70,13 +70,22 @@ class ChainView:
         self.blocks.append(block)
         k = self.cfg.checkpoint_blocks
         if h % k == k - 1:
-            self.checkpoints[h] = (block.hash, self.contract.state_digest(),
-                                   copy.deepcopy(self.contract))
+            self.checkpoints[h] = (
+                block.hash,
+                self.contract.state_digest(),
+                copy.deepcopy(self.contract),
+            )
 
     def append_batch(self, template: Block) -> Block:
         """Re-link `template`'s batch + QC at this chain's next height."""
-        b = Block(len(self.blocks), self.head_hash, template.batch, template.view,
-                  template.proposer, template.qc)
+        b = Block(
+            len(self.blocks),
+            self.head_hash,
+            template.batch,
+            template.view,
+            template.proposer,
+            template.qc,
+        )
         self.append(b)
         return b
 
@@ -103,8 +112,9 @@ class ChainView:
         fetched = peer.blocks[keep + 1 :]
         for b in fetched:
             self.append(b)
-        return SyncStats(len(fetched), sum(block_wire_bytes(b) for b in fetched),
-                         len(peer.blocks), keep + 1)
+        return SyncStats(
+            len(fetched), sum(block_wire_bytes(b) for b in fetched), len(peer.blocks), keep + 1
+        )
 
 
 def common_prefix(chains: list[list[Block]]) -> int:

@@ -25,7 +25,7 @@ PRICE_SCALE = 1_000_000
 """ResourcePrice is carried as an unsigned micro-unit integer (deterministic, no float)."""
 
 _COMMIT_FMT = ">BIHHQQ32s"  # kind, slot, requester, provider, task, price_micro, commitment
-_RECORD_FMT = ">BIHHQQ32sBBB" "dd16sdd"
+_RECORD_FMT = ">BIHHQQ32sBBBdd16sdd"
 # kind, slot, requester, provider, task, price_micro, result_hash, success, deadline_met,
 # hash_ok, f_alloc_hz, p_tx_w, salt, cycles, t_compute_s
 
@@ -53,8 +53,14 @@ class CommitmentTx:
 
     def encode(self) -> bytes:
         return struct.pack(
-            _COMMIT_FMT, self.KIND, self.slot, self.requester, self.provider, self.task_id,
-            self.price_micro, self.commitment,
+            _COMMIT_FMT,
+            self.KIND,
+            self.slot,
+            self.requester,
+            self.provider,
+            self.task_id,
+            self.price_micro,
+            self.commitment,
         )
 
     def signed(self, ident: Identity) -> CommitmentTx:
@@ -104,9 +110,21 @@ class OffloadRecord:
         if len(self.salt) != SALT_BYTES:
             raise TxError(f"salt must be {SALT_BYTES} bytes")
         return struct.pack(
-            _RECORD_FMT, self.KIND, self.slot, self.requester, self.provider, self.task_id,
-            self.price_micro, self.result_hash, int(self.success), int(self.deadline_met),
-            int(self.hash_ok), self.f_alloc_hz, self.p_tx_w, self.salt, self.cycles,
+            _RECORD_FMT,
+            self.KIND,
+            self.slot,
+            self.requester,
+            self.provider,
+            self.task_id,
+            self.price_micro,
+            self.result_hash,
+            int(self.success),
+            int(self.deadline_met),
+            int(self.hash_ok),
+            self.f_alloc_hz,
+            self.p_tx_w,
+            self.salt,
+            self.cycles,
             self.t_compute_s,
         )
 
@@ -141,8 +159,21 @@ def decode_tx(raw: bytes) -> Tx:
         body, sig = raw[:-SIG_BYTES], raw[-SIG_BYTES:]
         v = struct.unpack(_RECORD_FMT, body)
         return OffloadRecord(
-            v[1], v[2], v[3], v[4], v[5], v[6], bool(v[7]), bool(v[8]), bool(v[9]), v[10],
-            v[11], v[12], v[13], v[14], sig,
+            v[1],
+            v[2],
+            v[3],
+            v[4],
+            v[5],
+            v[6],
+            bool(v[7]),
+            bool(v[8]),
+            bool(v[9]),
+            v[10],
+            v[11],
+            v[12],
+            v[13],
+            v[14],
+            sig,
         )
     raise TxError(f"unknown transaction kind {kind} or length {len(raw)}")
 
