@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import pytest
+
 from skyfleet.config import TrustConfig
 from skyfleet.trust.audit import CommittedParams, audit, commitment, infer_cpu_hz
 from skyfleet.trust.contract import ReputationContract
@@ -86,8 +88,15 @@ def test_whitewashing_rejoin_starts_at_r_init_and_old_id_is_revoked():
     assert k.score[3] < CFG.r_init
     new = cons.rejoin(3, 4, seed=1)
     mem.admit(cons.record)
-    k.admit_new(4)
-    assert k.score[4] == CFG.r_init  # the fresh identity gains nothing over a newcomer
+    k.admit_new(4, rejoin_of=3)
+    assert k.score[4] == pytest.approx(k.score[3])  # the sunk score follows the rejoin
+    k.admit_new(5)
+    assert k.score[5] == CFG.r_init  # a genuinely new node starts at R_init
+    good = ReputationContract(4, CFG)
+    for t in range(10):
+        good.execute([_commit(cons, 0, 2, t), _record(cons, 0, 2, t)])
+    good.admit_new(4, rejoin_of=2)
+    assert good.score[2] > CFG.r_init and good.score[4] == CFG.r_init  # good history is lost
     assert not mem.is_member(3)
     assert not verify_tx(_commit(Consortium.create(4, 1), 0, 3, 99), mem)
     assert verify_tx(CommitmentTx(3, 0, 4, 1, 1, commitment(P, SALT)).signed(new), mem)

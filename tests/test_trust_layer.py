@@ -161,3 +161,24 @@ def test_partition_sides_commit_independently_and_merge_without_losing_txs():
     late = ChainView(merged.membership, CFG, 8)
     late.fast_sync(merged)
     assert late.contract.state_digest() == merged.contract.state_digest()
+
+
+def test_layer_whitewash_and_outsider_tx(tmp_path):
+    from skyfleet.trust.identity import Identity
+    from skyfleet.trust.tx import CommitmentTx
+
+    layer = TrustLayer(5, CFG, seed=4, link_fn=_fixed_link(), ledger_path=str(tmp_path / "w.db"))
+    for r in range(8):
+        _offload(layer, r, 0, 4, r, ok=False)
+        layer.step(2.0 * r, _pos(5))
+    sunk = layer.reputation[4]
+    new = layer.whitewash(4)
+    assert new == 5 and layer.contract.score[5] == pytest.approx(sunk)
+    sybil = Identity.from_seed(6, b"z" * 32)
+    assert not layer.submit(CommitmentTx(9, 0, 6, 1, 1, bytes(32)).signed(sybil))
+    assert layer.membership.rejected >= 1
+    _offload(layer, 9, 0, 5, 99)  # the new identity works after re-admission
+    pos6 = _pos(6)
+    rep = layer.step(18.0, pos6)
+    assert rep.txs_committed == 2
+    assert layer.verify().ok  # history signed by the revoked key still verifies

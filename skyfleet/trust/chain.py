@@ -140,8 +140,9 @@ class TrustLayer:
 
     @property
     def reputation(self) -> np.ndarray:
-        """On-chain fused reputation, (n,) — changed only by committed transactions."""
-        return self.contract.score[: self.n]
+        """On-chain fused reputation indexed by node id, (≥ n,) — changed only by committed
+        transactions (longer than n once a node has rejoined under a new id)."""
+        return self.contract.score
 
     def submit(self, tx: Tx) -> bool:
         """Queue a signed transaction; an outsider's or a forged one is rejected (counted in
@@ -211,12 +212,13 @@ class TrustLayer:
         return tx
 
     def whitewash(self, old_id: int) -> int:
-        """An insider rejoins under a new identity: old id revoked, new id at R_init."""
+        """An insider rejoins under a new identity: old id revoked, the new id starts at
+        min(R_init, old reputation) (`ReputationContract.admit_new`)."""
         new_id = max(self.consortium.identities) + 1
         self.consortium.rejoin(old_id, new_id, self.seed)
         self.membership.admit(self.consortium.record)
         self.ledger.add_membership(self.consortium.record)
-        self.contract.admit_new(new_id)
+        self.contract.admit_new(new_id, rejoin_of=old_id)
         return new_id
 
     # -- one block interval ----------------------------------------------------------------

@@ -67,10 +67,16 @@ class ReputationContract:
     def score(self) -> np.ndarray:
         return self.table.score
 
-    def admit_new(self, node_id: int) -> None:
-        """A (re-)admitted identity: slot grown if needed and reset to R_init."""
+    def admit_new(self, node_id: int, rejoin_of: int | None = None) -> None:
+        """A (re-)admitted identity starts at R_init. For an insider's rejoin (`rejoin_of`:
+        its revoked id, known to the CA) each track starts at min(R_init, old value), so
+        whitewashing never lifts a sunk reputation and drops any good history."""
         self.table.grow(node_id + 1)
         self.table.reset_node(node_id)
+        if rejoin_of is not None and rejoin_of < self.table.n:
+            t = self.table
+            t.short[node_id] = min(t.short[node_id], t.short[rejoin_of])
+            t.long[node_id] = min(t.long[node_id], t.long[rejoin_of])
 
     def execute(self, txs: Iterable[Tx], height: int | None = None) -> ExecReport:
         rep = ExecReport()
