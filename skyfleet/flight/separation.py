@@ -85,11 +85,53 @@ def swept_squared_distances(prev_pos_enu_m: FloatArray, pos_enu_m: FloatArray) -
 
 
 @functools.lru_cache(maxsize=64)
-def _upper_pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+def _upper_pairs(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp], FloatArray | None]:
+    """Pair indices i < j and, for small fleets, the (P, N) incidence matrix (row: e_i − e_j)."""
     i, j = np.triu_indices(n, 1)
+    inc = None
+    if n <= _INCIDENCE_MAX_N:
+        inc = np.zeros((i.size, n))
+        inc[np.arange(i.size), i] = 1.0
+        inc[np.arange(i.size), j] = -1.0
+        inc.setflags(write=False)
     i.setflags(write=False)
     j.setflags(write=False)
-    return i, j
+    return i, j, inc
+
+
+_INCIDENCE_MAX_N = 64
+"""Up to this fleet size, pair differences are one small matmul instead of two gathers."""
+
+
+def _check_pairs(
+    prev_pos_enu_m: FloatArray, pos_enu_m: FloatArray, d2min: float
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.bool_]]:
+    """Swept-violating pairs (i < j) and, for each, whether it also violates at the slot end.
+
+    A pair whose start distance |r0| is at least d_min + |dr| (dr: relative displacement over
+    the slot) cannot come closer than d_min, so only the rest get the exact closest approach.
+    """
+    iu, ju, inc = _upper_pairs(prev_pos_enu_m.shape[0])
+    disp = pos_enu_m - prev_pos_enu_m
+    if inc is not None:
+        r0 = inc @ prev_pos_enu_m
+        dr = inc @ disp
+    else:
+        r0 = prev_pos_enu_m[iu] - prev_pos_enu_m[ju]
+        dr = disp[iu] - disp[ju]
+    c = np.einsum("ij,ij->i", r0, r0)
+    a = np.einsum("ij,ij->i", dr, dr)
+    reach = np.sqrt(a) + math.sqrt(d2min)
+    near = np.nonzero(c < reach * reach)[0]
+    if near.size == 0:
+        return iu[:0], ju[:0], np.zeros(0, dtype=bool)
+    r0, dr, c, a = r0[near], dr[near], c[near], a[near]
+    b = np.einsum("ij,ij->i", r0, dr)
+    # a = 0 implies b = 0 (no relative motion): τ* = 0.
+    tau = np.minimum(np.maximum(-b / np.maximum(a, 1e-300), 0.0), 1.0)
+    bad = c + tau * (2.0 * b + tau * a) < d2min
+    sel = near[bad]
+    return iu[sel], ju[sel], (c + 2.0 * b + a)[bad] < d2min
 
 
 def swept_violating_pairs(
@@ -99,18 +141,8 @@ def swept_violating_pairs(
 
     Same straight-segment model as `swept_squared_distances`, on the N(N−1)/2 pairs.
     """
-    iu, ju = _upper_pairs(prev_pos_enu_m.shape[0])
-    state = np.concatenate([prev_pos_enu_m, pos_enu_m - prev_pos_enu_m], axis=1)  # (N, 6)
-    g = state[iu] - state[ju]
-    r0 = g[:, :3]
-    dr = g[:, 3:]
-    c = np.einsum("ij,ij->i", r0, r0)
-    b = np.einsum("ij,ij->i", r0, dr)
-    a = np.einsum("ij,ij->i", dr, dr)
-    # a = 0 implies b = 0 (no relative motion): τ* = 0.
-    tau = np.minimum(np.maximum(-b / np.maximum(a, 1e-300), 0.0), 1.0)
-    bad = c + tau * (2.0 * b + tau * a) < d_min_m * d_min_m
-    return iu[bad], ju[bad]
+    i, j, _ = _check_pairs(prev_pos_enu_m, pos_enu_m, d_min_m * d_min_m)
+    return i, j
 
 
 def swept_violations(
@@ -158,35 +190,34 @@ def enforce_separation(
     pushed = np.zeros(n, dtype=bool)
     if n < 2 or d_min_m <= 0.0:
         return cand_pos_enu_m, held, pushed
-    bad_i, bad_j = swept_violating_pairs(prev_pos_enu_m, cand_pos_enu_m, d_min_m)
+    d2min = d_min_m * d_min_m
+    bad_i, bad_j, end_bad = _check_pairs(prev_pos_enu_m, cand_pos_enu_m, d2min)
     if bad_i.size == 0:
         return cand_pos_enu_m, held, pushed
     pos = cand_pos_enu_m.copy()
-    viol = violating_pairs(pos, d_min_m)
-    d2min = d_min_m * d_min_m
-    idx = np.arange(n)
-    # Deterministic, antisymmetric fallback direction for pairs stacked in xy.
-    fallback = np.sign(idx[:, None] - idx[None, :]).astype(float)
+    prev_xy = prev_pos_enu_m[:, :2]
     for _ in range(push_iters):
-        if not viol.any():
+        if not end_bad.any():
             break
-        dxy = pos[:, None, :2] - pos[None, :, :2]
-        dz = pos[:, None, 2] - pos[None, :, 2]
-        horiz = np.sqrt(np.einsum("ijk,ijk->ij", dxy, dxy))
+        i, j = bad_i[end_bad], bad_j[end_bad]
+        dxy = pos[i, :2] - pos[j, :2]
+        dz = pos[i, 2] - pos[j, 2]
+        horiz = np.hypot(dxy[:, 0], dxy[:, 1])
         need = np.sqrt(np.maximum(d2min - dz * dz, 0.0)) * (1.0 + _PUSH_MARGIN)
-        deficit = np.where(viol, 0.5 * np.maximum(need - horiz, 0.0), 0.0)
+        deficit = 0.5 * np.maximum(need - horiz, 0.0)
+        # Unit vector from j to i; a pair stacked in xy is split along x (i to +x, j to −x).
         stacked = horiz < 1e-9
-        safe = np.where(stacked, 1.0, horiz)
-        ux = np.where(stacked, fallback, dxy[..., 0] / safe)
-        uy = np.where(stacked, 0.0, dxy[..., 1] / safe)
-        push = np.stack([(deficit * ux).sum(axis=1), (deficit * uy).sum(axis=1)], axis=1)
-        moved = viol.any(axis=1)
-        pushed |= moved
-        pos[:, :2] = _clamp_displacement(
-            prev_pos_enu_m[:, :2], pos[:, :2] + push, budget_m, area_xy_m
-        )
-        viol = violating_pairs(pos, d_min_m)
-    bad_i, bad_j = swept_violating_pairs(prev_pos_enu_m, pos, d_min_m)
+        inv = np.where(stacked, 0.0, deficit / np.where(stacked, 1.0, horiz))
+        fx = np.where(stacked, deficit, dxy[:, 0] * inv)
+        fy = dxy[:, 1] * inv
+        push_x = np.bincount(i, fx, minlength=n) - np.bincount(j, fx, minlength=n)
+        push_y = np.bincount(i, fy, minlength=n) - np.bincount(j, fy, minlength=n)
+        pushed[i] = True
+        pushed[j] = True
+        pos[:, 0] += push_x
+        pos[:, 1] += push_y
+        pos[:, :2] = _clamp_displacement(prev_xy, pos[:, :2], budget_m, area_xy_m)
+        bad_i, bad_j, end_bad = _check_pairs(prev_pos_enu_m, pos, d2min)
     while bad_i.size:
         offenders = np.zeros(n, dtype=bool)
         offenders[bad_i] = True
@@ -200,7 +231,7 @@ def enforce_separation(
             )
         held |= offenders
         pos[offenders] = prev_pos_enu_m[offenders]
-        bad_i, bad_j = swept_violating_pairs(prev_pos_enu_m, pos, d_min_m)
+        bad_i, bad_j, _ = _check_pairs(prev_pos_enu_m, pos, d2min)
     pushed &= ~held
     return pos, held, pushed
 
