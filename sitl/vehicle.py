@@ -107,6 +107,8 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
 """REQUEST_DATA_STREAM groups (the older stream-rate API many scripts still use)."""
 
 MAX_PEERS = 16
+DEBUG = False
+"""Tests set this to re-raise handler errors instead of counting them."""
 TICK_HZ = 50.0
 """Rate of mode logic, failsafes and telemetry scheduling (= the velocity loop)."""
 
@@ -591,6 +593,8 @@ class Vehicle:
             try:
                 self._dispatch(m, addr)
             except Exception as err:  # never let one message take the vehicle down
+                if DEBUG:
+                    raise
                 self.counters.refused += 1
                 self.statustext(mavlink.MAV_SEVERITY_ERROR, f"bad {m.get_type()}: {type(err).__name__}")
 
@@ -646,12 +650,12 @@ class Vehicle:
             self.last_gcs_wall_s = time.monotonic()
 
     def _ack(self, m, addr, command: int, result: int, reason: str = "") -> None:
+        self._send(self.mav.command_ack_encode(command, result, 0, 0, m.get_srcSystem(),
+                                               m.get_srcComponent()), addr)
         if result != mavlink.MAV_RESULT_ACCEPTED:
             self.counters.nacks += 1
             if reason:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, reason)
-        self._send(self.mav.command_ack_encode(command, result, 0, 0, m.get_srcSystem(),
-                                               m.get_srcComponent()), addr)
 
     def _on_command_long(self, m, addr) -> None:
         params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
@@ -663,6 +667,7 @@ class Vehicle:
 
     def _command(self, m, addr, cmd: int, p: tuple, frame: int | None) -> None:
         C = mavlink
+        after: list = []  # messages a command asks for go out after its ACK, as the spec says
         if cmd == C.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] not in (0.0, 1.0):
                 result, why = C.MAV_RESULT_DENIED, "Arm: param1 must be 0 or 1"
@@ -692,18 +697,15 @@ class Vehicle:
             us = -1 if interval is None else int(interval * 1e6)
             if msgid == C.MAVLINK_MSG_ID_HEARTBEAT:
                 us = 1_000_000
-            self._send(self.mav.message_interval_encode(msgid & 0xFFFF, us), addr)
+            after.append(self.mav.message_interval_encode(msgid & 0xFFFF, us))
             result, why = C.MAV_RESULT_ACCEPTED, ""
         elif cmd == C.MAV_CMD_REQUEST_MESSAGE:
-            result, why = self._request_message(p[0], addr)
+            result, why = self._request_message(p[0], after)
         elif cmd == C.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._send(self._autopilot_version(), addr)
-            result, why = C.MAV_RESULT_ACCEPTED, ""
-        elif cmd == C.MAV_CMD_REQUEST_PROTOCOL_VERSION:
-            self._send(self.mav.protocol_version_encode(200, 100, 200, bytes(8), bytes(8)), addr)
+            after.append(self._autopilot_version())
             result, why = C.MAV_RESULT_ACCEPTED, ""
         elif cmd == C.MAV_CMD_GET_HOME_POSITION:
-            self._send(self._home_position(), addr)
+            after.append(self._home_position())
             result, why = C.MAV_RESULT_ACCEPTED, ""
         elif cmd == C.MAV_CMD_DO_CHANGE_SPEED:
             speed = p[1]
@@ -717,6 +719,8 @@ class Vehicle:
         if result == C.MAV_RESULT_DENIED:
             self.counters.refused += 1
         self._ack(m, addr, cmd, result, why)
+        for msg in after:
+            self._send(msg, addr)
 
     def _set_interval(self, msgid_f: float, interval_us: float) -> tuple[int, str]:
         if not (math.isfinite(msgid_f) and math.isfinite(interval_us)):
@@ -735,21 +739,19 @@ class Vehicle:
         self.next_due_s[msgid] = self.sim_s
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
-    def _request_message(self, msgid_f: float, addr) -> tuple[int, str]:
+    def _request_message(self, msgid_f: float, after: list) -> tuple[int, str]:
         if not math.isfinite(msgid_f):
             return mavlink.MAV_RESULT_DENIED, ""
         msgid = int(msgid_f)
         if msgid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             msg = self._autopilot_version()
-        elif msgid == mavlink.MAVLINK_MSG_ID_PROTOCOL_VERSION:
-            msg = self.mav.protocol_version_encode(200, 100, 200, bytes(8), bytes(8))
         elif msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             msg = self._heartbeat()
         elif msgid in DEFAULT_INTERVALS_S:
             msg = self._telemetry_msg(msgid)
         else:
             return mavlink.MAV_RESULT_UNSUPPORTED, ""
-        self._send(msg, addr)
+        after.append(msg)
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
     def _on_set_mode(self, m, addr) -> None:
@@ -960,7 +962,7 @@ class Vehicle:
     def _on_timesync(self, m, addr) -> None:
         if m.tc1 == 0:
             now_ns = int(self.sim_s * 1e9)
-            self._send(self.mav.timesync_encode(now_ns, m.ts1, m.get_srcSystem(), m.get_srcComponent()), addr)
+            self._send(self.mav.timesync_encode(now_ns, m.ts1), addr)
 
     # ======================================================================================
     # Telemetry
