@@ -110,6 +110,18 @@ def recv(conn, mtype, timeout_s: float = 5.0, cond=None, heartbeat: bool = True)
     return None
 
 
+def latest(conn, mtype: str, timeout_s: float = 2.0):
+    """Drain what is queued and return the newest `mtype` (waiting for one if none was queued)."""
+    newest = None
+    while True:
+        m = conn.recv_match(blocking=False)
+        if m is None:
+            break
+        if m.get_type() == mtype:
+            newest = m
+    return newest if newest is not None else recv(conn, mtype, timeout_s)
+
+
 def command(conn, cmd: int, *params: float, timeout_s: float = 5.0):
     """COMMAND_LONG to sysid 1 / compid 1; returns its COMMAND_ACK (or None)."""
     p = list(params) + [0.0] * (7 - len(params))
