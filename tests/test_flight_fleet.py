@@ -158,16 +158,18 @@ def test_boundary_stops_outward_velocity_and_resets_axis() -> None:
 
 
 def test_speed_clamped_to_vmax_on_diagonal_command() -> None:
-    cfg = dataclasses.replace(CFG, d_min_m=0.0, a_max_mps2=50.0, j_max_mps3=500.0)
+    cfg = dataclasses.replace(CFG, d_min_m=0.0)
     fleet = KinematicFleet(cfg, 1, DT)
-    fleet.reset(np.array([[1000.0, 1000.0, 70.0]]))
-    for _ in range(3):
+    fleet.reset(np.array([[200.0, 200.0, 70.0]]))
+    for _ in range(8):
         prev = fleet.pos_enu_m.copy()
         fleet.step(np.array([[25.0, 25.0]]))  # per-axis fine, norm 35 m/s
         assert fleet.speed_mps[0] <= 25.0 + TOL
         assert np.linalg.norm(fleet.pos_enu_m[0, :2] - prev[0, :2]) <= 25.0 * DT + TOL
     assert fleet.speed_mps[0] == pytest.approx(25.0)
     np.testing.assert_allclose(fleet.vel_enu_mps[0], [25 / np.sqrt(2)] * 2)
+    # Ruckig was given the clamped vector, so it has settled there (no lingering acceleration).
+    np.testing.assert_allclose(fleet.acc_enu_mps2[0], [0.0, 0.0], atol=1e-9)
 
 
 def test_head_on_pair_is_kept_apart() -> None:
