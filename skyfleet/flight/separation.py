@@ -224,9 +224,9 @@ def enforce_separation(
         offenders[bad_j] = True
         offenders &= ~held
         if not offenders.any():
-            i, j = int(bad_i[0]), int(bad_j[0])
             raise ValueError(
-                f"separation cannot be restored: aircraft {i} and {j} violate d_min = {d_min_m} m "
+                f"separation cannot be restored: aircraft {int(bad_i[0])} and {int(bad_j[0])} "
+                f"violate d_min = {d_min_m} m "
                 "at their previous positions (the previous state was infeasible)"
             )
         held |= offenders
