@@ -12,7 +12,7 @@ import argparse
 import importlib
 import sys
 
-from skyfleet.config import ScenarioError
+from skyfleet.errors import USER_ERRORS, UsageError
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("skyfleet.commands.run", "run one episode of a scheme in the fast path"),
@@ -20,10 +20,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "ledger": ("skyfleet.commands.ledger", "verify a ledger file"),
     "sitl": ("skyfleet.commands.sitl", "start N simulated MAVLink vehicles (JSBSim)"),
 }
-
-
-class UsageError(Exception):
-    """A user's mistake on the command line: printed as one line, exit status 2."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -52,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args._module.main(args) or 0)
-    except (ScenarioError, UsageError) as err:
+    except USER_ERRORS as err:
         print(f"skyfleet {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -62,5 +58,4 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+__all__ = ["COMMANDS", "UsageError", "build_parser", "main"]

@@ -214,7 +214,13 @@ class TaskConfig:
     arrival_rate: float = 0.5
     """Mean task arrival rate λ per device, tasks/slot (Poisson)."""
     arrival_spread: float = 0.8
-    """Per-device rates are λ·(1 + spread·u), u uniform in [−1, 1], drawn once per layout."""
+    """Per-device rates ∝ 1 + spread·u, u uniform in [−1, 1], scaled to mean λ; drawn once."""
+    hotspots: int = 4
+    """Number of ground hotspots (urban demand clusters); 0 places every device uniformly."""
+    hotspot_fraction: float = 0.5
+    """Share of the devices placed in hotspots (the rest uniform over the area)."""
+    hotspot_std_m: float = 150.0
+    """Standard deviation of a device's offset from its hotspot centre, metres."""
     data_min_bits: float = 0.5e6
     """Smallest task data size D_k, bits."""
     data_max_bits: float = 2.0e6
@@ -240,6 +246,9 @@ class TaskConfig:
         _in(self, "n_devices", 1, 100_000)
         _in(self, "arrival_rate", 0.0, 100.0)
         _in(self, "arrival_spread", 0.0, 1.0)
+        _in(self, "hotspots", 0, 10_000)
+        _in(self, "hotspot_fraction", 0.0, 1.0)
+        _in(self, "hotspot_std_m", 0.0, 1e6)
         _in(self, "data_min_bits", 0.0, 1e12, lo_open=True)
         _in(self, "data_max_bits", 0.0, 1e12, lo_open=True)
         _ordered(self, "data_min_bits", "data_max_bits")

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from skyfleet.brain.schemes import make_scheme, scheme_names
 from skyfleet.config import load_scenario, replace
+from skyfleet.errors import UsageError
 from skyfleet.progress import Progress
 
 
@@ -27,8 +28,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _positive_int(name: str, text: str | None):
-    from skyfleet.cli import UsageError
-
     if text is None:
         return None
     try:
@@ -43,7 +42,6 @@ def _positive_int(name: str, text: str | None):
 
 
 def main(args: argparse.Namespace) -> int:
-    from skyfleet.cli import UsageError
     from skyfleet.lacnet.env import LacnetEnv
 
     if args.scheme not in scheme_names():

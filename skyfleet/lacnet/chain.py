@@ -50,27 +50,37 @@ class _FeedbackQueue:
     """Feedback events waiting to take effect, applied in time order."""
 
     def __init__(self) -> None:
-        self.time = np.zeros(0)
-        self.provider = np.zeros(0, dtype=np.int64)
-        self.feedback = np.zeros(0)
-        self.malicious = np.zeros(0, dtype=bool)
+        self._parts: list[tuple[np.ndarray, ...]] = []
+        self._time = np.zeros(0)
+        self._rest: tuple[np.ndarray, ...] = (
+            np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, dtype=bool)
+        )
 
     def push(self, time_s, provider, feedback, malicious) -> None:
-        self.time = np.r_[self.time, time_s]
-        self.provider = np.r_[self.provider, provider]
-        self.feedback = np.r_[self.feedback, feedback]
-        self.malicious = np.r_[self.malicious, malicious]
+        self._parts.append((time_s, provider, feedback, malicious))
+
+    def _merge(self) -> None:
+        if self._parts:
+            cols = list(zip((self._time, *self._rest), *self._parts, strict=False))
+            merged = [np.concatenate(c) for c in cols]
+            self._time, self._rest = merged[0], tuple(merged[1:])
+            self._parts.clear()
+
+    def __len__(self) -> int:
+        self._merge()
+        return int(self._time.size)
 
     def pop_until(self, t: float):
-        due = self.time <= t
+        self._merge()
+        due = self._time <= t
         if not due.any():
             return None
         idx = np.flatnonzero(due)
-        idx = idx[np.argsort(self.time[idx], kind="stable")]
-        out = (self.provider[idx], self.feedback[idx], self.malicious[idx])
+        idx = idx[np.argsort(self._time[idx], kind="stable")]
+        out = tuple(c[idx] for c in self._rest)
         keep = ~due
-        self.time, self.provider = self.time[keep], self.provider[keep]
-        self.feedback, self.malicious = self.feedback[keep], self.malicious[keep]
+        self._time = self._time[keep]
+        self._rest = tuple(c[keep] for c in self._rest)
         return out
 
 

@@ -149,6 +149,7 @@ class LacnetEnv(ParallelEnv):
             rate_bps=sc.comms.bandwidth_hz * 10.0,
             range_m=sc.comms.a2a_range_m,
         )
+        self._ctrl_low, self._ctrl_high = self.control_low, self.control_high
         self._obs_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.layout.dim,), np.float32)
         self.state_dim = n * 11
         self.state_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.state_dim,), np.float32)
@@ -301,7 +302,8 @@ class LacnetEnv(ParallelEnv):
         f[..., 7] = self.f_alloc[nb_phys] / s.cpu_hz
         f[~valid] = 0.0
         obs[:, self.layout.nbr_start :] = f.reshape(n, -1)
-        np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
+        np.minimum(obs, OBS_BOUND, out=obs)
+        np.maximum(obs, -OBS_BOUND, out=obs)
         self._obs = obs.astype(np.float32)
         self._mask = np.concatenate([np.ones((n, 1), dtype=np.int8), valid.astype(np.int8)], axis=1)
         self._backlog = backlog
@@ -383,7 +385,7 @@ class LacnetEnv(ParallelEnv):
         control = np.asarray(control, dtype=np.float64)
         if not np.all(np.isfinite(control)):
             control = np.where(np.isfinite(control), control, 0.0)
-        ctrl = np.clip(control, self.control_low, self.control_high)
+        ctrl = np.minimum(np.maximum(control, self._ctrl_low), self._ctrl_high)
         p_tx = ctrl[:, 2]
         self.f_alloc = ctrl[:, 3]
         # --- 1. decode the discrete target (a masked or out-of-range slot computes locally)
@@ -444,11 +446,11 @@ class LacnetEnv(ParallelEnv):
         j_f = self.f_alloc[j_prov] * cpu_frac[q_idx]
         j_dl = deadline_abs[q_idx]
         if fake is not None:
-            j_prov = np.r_[j_prov, dos_prov]
-            j_arr = np.r_[j_arr, np.full(dos_prov.size, t0)]
-            j_cyc = np.r_[j_cyc, fake.cycles]
-            j_f = np.r_[j_f, self.f_alloc[dos_prov]]
-            j_dl = np.r_[j_dl, t0 + fake.deadline_s]
+            j_prov = np.concatenate([j_prov, dos_prov])
+            j_arr = np.concatenate([j_arr, np.full(dos_prov.size, t0)])
+            j_cyc = np.concatenate([j_cyc, fake.cycles])
+            j_f = np.concatenate([j_f, self.f_alloc[dos_prov]])
+            j_dl = np.concatenate([j_dl, t0 + fake.deadline_s])
         sched = schedule_fifo(j_prov, j_arr, j_cyc, j_f, j_dl, self.busy_until)
         e_comp_jobs = computation_energy_j(sc.tasks.kappa, j_f, sched.cycles_done)
         e_comp = np.zeros(n_t)

@@ -54,8 +54,15 @@ def initial_uav_positions(scenario: Scenario, seed: int | None = None) -> np.nda
 
 
 def device_positions(scenario: Scenario, seed: int | None = None) -> np.ndarray:
-    """Ground task generators, ENU metres with z = 0, uniform in the area (fixed per seed)."""
+    """Ground task generators, ENU metres with z = 0 (fixed per seed): a `hotspot_fraction` of
+    them Gaussian around `hotspots` urban centres, the rest uniform over the area."""
     _, rng = layout_rngs(scenario.seed if seed is None else seed)
-    f = scenario.flight
-    xy = rng.uniform((0.0, 0.0), (f.area_x_m, f.area_y_m), size=(scenario.tasks.n_devices, 2))
-    return np.column_stack([xy, np.zeros(scenario.tasks.n_devices)])
+    f, t = scenario.flight, scenario.tasks
+    hi = np.array([f.area_x_m, f.area_y_m])
+    xy = rng.uniform((0.0, 0.0), hi, size=(t.n_devices, 2))
+    n_hot = int(round(t.hotspot_fraction * t.n_devices)) if t.hotspots > 0 else 0
+    if n_hot:
+        centres = rng.uniform(0.1 * hi, 0.9 * hi, size=(t.hotspots, 2))
+        which = rng.integers(0, t.hotspots, n_hot)
+        xy[:n_hot] = np.clip(centres[which] + rng.normal(0.0, t.hotspot_std_m, (n_hot, 2)), 0.0, hi)
+    return np.column_stack([xy, np.zeros(t.n_devices)])

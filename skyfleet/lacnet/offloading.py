@@ -42,35 +42,45 @@ def schedule_fifo(
     provider: (J,) CPU index; arrival_s: (J,) when the job's data is at the provider;
     cycles: (J,) work; f_hz: (J,) frequency the job runs at; deadline_abs_s: (J,) absolute
     deadline (inf: run to completion). busy_until_s: (P,) when each CPU becomes free.
-    Jobs on distinct CPUs are independent; the r-th job of every CPU is handled in one
-    vectorised round, so the cost is O(J) numpy work in max-jobs-per-CPU rounds.
+
+    A FIFO queue is a sequential recursion (each start depends on the previous end on the same
+    CPU, and abandon/abort make it non-linear), so after one vectorised sort the jobs are walked
+    once as Python scalars: O(J log J), and for the tens of jobs of a slot several times faster
+    than numpy rounds over tiny arrays.
     """
-    j = provider.size
-    start = np.empty(j)
-    finish = np.empty(j)
-    done = np.zeros(j)
+    j = int(provider.size)
     if j == 0:
-        return Schedule(start, finish, done, np.zeros(0, dtype=bool))
-    order = np.lexsort((arrival_s, provider))
-    p_sorted = provider[order]
-    first = np.r_[True, p_sorted[1:] != p_sorted[:-1]]
-    seg_start = np.flatnonzero(first)
-    rank = np.arange(j) - np.repeat(seg_start, np.diff(np.r_[seg_start, j]))
-    for r in range(int(rank.max()) + 1):
-        idx = order[rank == r]
-        p = provider[idx]
-        s = np.maximum(arrival_s[idx], busy_until_s[p])
-        full = s + cycles[idx] / f_hz[idx]
-        dl = deadline_abs_s[idx]
-        runs = s < dl
-        end = np.where(runs, np.minimum(full, dl), s)
-        start[idx] = s
-        finish[idx] = np.where(runs, full, np.inf)
-        done[idx] = np.where(runs, (end - s) * f_hz[idx], 0.0)
-        # clip rounding so a completed job reports exactly its cycles
-        done[idx] = np.minimum(done[idx], cycles[idx])
-        busy_until_s[p] = end
-    return Schedule(start, finish, done, finish <= deadline_abs_s)
+        e = np.zeros(0)
+        return Schedule(e, e, e, np.zeros(0, dtype=bool))
+    order = np.lexsort((arrival_s, provider)).tolist()
+    prov = provider.tolist()
+    arr = arrival_s.tolist()
+    dur = (cycles / f_hz).tolist()
+    dl = deadline_abs_s.tolist()
+    f = f_hz.tolist()
+    busy = busy_until_s.tolist()
+    start = [0.0] * j
+    finish = [0.0] * j
+    done = [0.0] * j
+    inf = float("inf")
+    for k in order:
+        p = prov[k]
+        s = arr[k] if arr[k] > busy[p] else busy[p]
+        start[k] = s
+        if s < dl[k]:
+            full = s + dur[k]
+            end = full if full < dl[k] else dl[k]
+            finish[k] = full
+            done[k] = (end - s) * f[k]
+            busy[p] = end
+        else:  # cannot start before its deadline: abandoned, CPU untouched
+            finish[k] = inf
+    busy_until_s[:] = busy
+    finish_a = np.array(finish)
+    # clip rounding so a completed job reports exactly its cycles
+    return Schedule(
+        np.array(start), finish_a, np.minimum(np.array(done), cycles), finish_a <= deadline_abs_s
+    )
 
 
 def computation_energy_j(kappa: float, f_hz: np.ndarray, cycles: np.ndarray) -> np.ndarray:

@@ -44,9 +44,10 @@ def draw_tasks(
 
 
 def device_rates(cfg: TaskConfig, rng: np.random.Generator) -> np.ndarray:
-    """Per-device arrival rates λ_m = λ·(1 + spread·u), u ~ U[−1, 1]; mean λ."""
-    u = rng.uniform(-1.0, 1.0, cfg.n_devices)
-    return cfg.arrival_rate * (1.0 + cfg.arrival_spread * u)
+    """Per-device arrival rates λ_m ∝ 1 + spread·u, u ~ U[−1, 1], scaled so that their mean is
+    exactly λ (the scenario's offered load does not depend on the draw)."""
+    w = 1.0 + cfg.arrival_spread * rng.uniform(-1.0, 1.0, cfg.n_devices)
+    return cfg.arrival_rate * w * (cfg.n_devices / w.sum())
 
 
 class TaskGenerators:

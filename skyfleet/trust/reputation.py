@@ -67,18 +67,19 @@ class ReputationTable:
         provider = np.asarray(provider, dtype=np.int64)
         if provider.size == 0:
             return
-        feedback = np.asarray(feedback, dtype=np.float64)
-        malicious = np.asarray(malicious, dtype=bool)
         bs, bl, pen = self.cfg.beta_s, self.cfg.beta_l, self.cfg.r_penalty
-        # Events on distinct nodes commute; events on one node are applied in order. Process
-        # in "rounds": round r holds the r-th event of every node, so each round is vectorised.
-        order = np.argsort(provider, kind="stable")
-        p_sorted = provider[order]
-        starts = np.r_[0, np.flatnonzero(np.diff(p_sorted)) + 1]
-        rank = np.arange(p_sorted.size) - np.repeat(starts, np.diff(np.r_[starts, p_sorted.size]))
-        for r in range(int(rank.max()) + 1):
-            sel = order[rank == r]
-            j, f, m = provider[sel], feedback[sel], malicious[sel]
-            s = self.short[j]
-            self.short[j] = np.clip(np.where(m, s - bs * pen, (1.0 - bs) * s + bs * f), 0.0, 1.0)
-            self.long[j] = np.clip((1.0 - bl) * self.long[j] + bl * np.where(m, 0.0, f), 0.0, 1.0)
+        # The update of one node is a sequential recursion (the clip after a penalty makes it
+        # non-linear), so events are walked once, in order, as Python scalars — exact, and for
+        # the tens of events of a slot faster than vectorised rounds over tiny arrays.
+        short = self.short
+        long_ = self.long
+        for j, f, m in zip(
+            provider.tolist(),
+            np.asarray(feedback, dtype=np.float64).tolist(),
+            np.asarray(malicious, dtype=bool).tolist(),
+            strict=True,
+        ):
+            s = short[j]
+            s = s - bs * pen if m else (1.0 - bs) * s + bs * f
+            short[j] = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+            long_[j] = (1.0 - bl) * long_[j] + bl * (0.0 if m else f)

@@ -21,6 +21,17 @@ class _Fixed:
         self.low = env.control_low
         self.high = env.control_high
         self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5C4E]))
+        lay = self.layout
+        self._ix = {
+            "bits": lay.batch_index("bits"),
+            "cycles": lay.batch_index("cycles"),
+            "backlog": lay.own_index("backlog"),
+            "cpu": lay.own_index("cpu_max"),
+            "nb_rate": lay.nbr_index("rate"),
+            "nb_backlog": lay.nbr_index("backlog"),
+            "nb_cpu": lay.nbr_index("cpu_max"),
+        }
+        self._hover = self._hover_full()
 
     def _hover_full(self) -> np.ndarray:
         c = self.high.copy()
@@ -34,7 +45,7 @@ class LocalScheme(_Fixed):
     name = "local"
 
     def act(self, obs, mask):
-        return np.zeros(obs.shape[0], dtype=np.int64), self._hover_full()
+        return np.zeros(obs.shape[0], dtype=np.int64), self._hover
 
 
 class RandomScheme(_Fixed):
@@ -57,14 +68,14 @@ class GreedyScheme(_Fixed):
     name = "greedy"
 
     def act(self, obs, mask):
-        lay, s = self.layout, self.scales
-        bits = obs[:, lay.batch_index("bits")] * s.bits
-        cycles = obs[:, lay.batch_index("cycles")] * s.cycles
-        own_backlog = obs[:, lay.own_index("backlog")] * s.time_s
-        own_cpu = obs[:, lay.own_index("cpu_max")] * s.cpu_hz
-        rate = obs[:, lay.nbr_index("rate")] * s.rate_bps
-        nb_backlog = obs[:, lay.nbr_index("backlog")] * s.time_s
-        nb_cpu = obs[:, lay.nbr_index("cpu_max")] * s.cpu_hz
+        ix, s = self._ix, self.scales
+        bits = obs[:, ix["bits"]] * s.bits
+        cycles = obs[:, ix["cycles"]] * s.cycles
+        own_backlog = obs[:, ix["backlog"]] * s.time_s
+        own_cpu = obs[:, ix["cpu"]] * s.cpu_hz
+        rate = obs[:, ix["nb_rate"]] * s.rate_bps
+        nb_backlog = obs[:, ix["nb_backlog"]] * s.time_s
+        nb_cpu = obs[:, ix["nb_cpu"]] * s.cpu_hz
         with np.errstate(divide="ignore", invalid="ignore"):
             tx = bits[:, None] / rate
             t_nb = tx + np.maximum(nb_backlog - tx, 0.0) + cycles[:, None] / nb_cpu
@@ -72,4 +83,4 @@ class GreedyScheme(_Fixed):
         pred = np.column_stack([t_local, t_nb])
         pred = np.where(mask == 1, pred, np.inf)
         pred = np.where(np.isnan(pred), np.inf, pred)
-        return np.argmin(pred, axis=1), self._hover_full()
+        return np.argmin(pred, axis=1), self._hover

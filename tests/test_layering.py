@@ -1,0 +1,55 @@
+"""DESIGN.md's layers: flight, comms and trust import no torch, PettingZoo, gymnasium or rerun;
+skyfleet never imports sitl. Checked on the source (every import statement) and at run time."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+HEAVY = {"torch", "pettingzoo", "gymnasium", "rerun"}
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+@pytest.mark.parametrize("layer", ["flight", "comms", "trust"])
+def test_core_layers_import_no_heavy_frameworks(layer):
+    files = sorted((ROOT / "skyfleet" / layer).rglob("*.py"))
+    assert files, layer
+    for f in files:
+        bad = _imports(f) & HEAVY
+        assert not bad, f"{f.relative_to(ROOT)} imports {bad}"
+
+
+def test_skyfleet_never_imports_sitl():
+    for f in sorted((ROOT / "skyfleet").rglob("*.py")):
+        assert "sitl" not in _imports(f), f"{f.relative_to(ROOT)} imports sitl"
+
+
+def test_the_checker_sees_a_violation(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("def f():\n    from torch import nn\n    import rerun as rr\n")
+    assert _imports(bad) & HEAVY == {"torch", "rerun"}
+
+
+def test_importing_core_layers_loads_no_heavy_framework():
+    code = (
+        "import sys, skyfleet.flight.kinematics, skyfleet.comms.channel, skyfleet.trust.reputation, "
+        "skyfleet.config, skyfleet.lacnet.layout\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in "
+        f"{sorted(HEAVY)!r})\nprint(','.join(bad))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == ""
