@@ -182,3 +182,16 @@ def test_layer_whitewash_and_outsider_tx(tmp_path):
     rep = layer.step(18.0, pos6)
     assert rep.txs_committed == 2
     assert layer.verify().ok  # history signed by the revoked key still verifies
+
+
+def test_layer_is_deterministic_per_seed():
+    def run():
+        layer = TrustLayer(10, CFG, seed=8)
+        out = []
+        for r in range(3):
+            _offload(layer, r, r, (r + 2) % 10, r)
+            rep = layer.step(2.0 * r, _pos(10, r))
+            out.append((rep.msgs, rep.bytes, [b.hash for b in rep.blocks], rep.e_bc_j.tolist()))
+        return out
+
+    assert run() == run()

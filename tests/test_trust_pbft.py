@@ -173,3 +173,19 @@ def test_crash_and_restart_replica_catches_up():
     run.run(30.0)
     dec = [(h.node_id, inst, h.decided.batch.digest) for h in run.honest() if h.decided]
     assert len(dec) == 4 and not check_agreement(dec)
+
+
+BYZ_MIXES = [
+    {0: "twins", 3: "double"},
+    {0: "twins", 5: "collude"},
+    {1: "silent", 0: "twins"},
+    {0: "silent", 2: "double"},
+]
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_randomised_f_byzantine_mixes_with_faults_n7(seed):
+    faults = Faults(drop=0.05 * (seed % 3), dup=0.1, jitter_s=0.03 * (seed % 2))
+    dec, runs = run_shard(7, byz=BYZ_MIXES[seed % 4], faults=faults, seed=seed, t_end=60.0)
+    assert not check_agreement(dec)
+    _all_decided(runs, 5)
