@@ -17,6 +17,9 @@ from skyfleet.errors import USER_ERRORS, UsageError
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("skyfleet.commands.run", "run one episode of a scheme in the fast path"),
     "scenario": ("skyfleet.commands.scenario", "list shipped scenarios or show one resolved"),
+    "train": ("skyfleet.commands.train", "train the hybrid-action MADDPG on a scenario"),
+    "eval": ("skyfleet.commands.eval", "evaluate a trained policy over episodes"),
+    "export": ("skyfleet.commands.export", "export a trained actor as plain numpy arrays"),
     "ledger": ("skyfleet.commands.ledger", "verify a ledger file"),
     "sitl": ("skyfleet.commands.sitl", "start N simulated MAVLink vehicles (JSBSim)"),
 }

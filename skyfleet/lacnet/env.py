@@ -214,6 +214,8 @@ class LacnetEnv(ParallelEnv):
         admitted = np.ones(n_id, dtype=bool)
         admitted[self.n :] = self.chain.admits_sybils
         self._admitted = admitted
+        self._own_identity = self.adv.identity_owner[None, :] == np.arange(self.n)[:, None]
+        self._p_max = np.full(self.n, sc.comms.p_tx_max_w)
         self.fleet = KinematicFleet(sc.flight, self.n, self.dt)
         self.fleet.reset(initial_uav_positions(sc, seed))
         self.gen = TaskGenerators(sc.tasks, self.dev_rate, r_task)
@@ -233,23 +235,25 @@ class LacnetEnv(ParallelEnv):
         sc, n, k, s = self.scenario, self.n, self.k, self.scales
         pos = self.fleet.pos_enu_m
         t_now = self.slot * self.dt
-        a2g = self.a2g.sample(pos, self.dev_pos, self._rng_chan)
         self._a2a = a2a = self.a2a.sample(pos, self._rng_chan)
-        self._rate_pmax = self.a2a.rate_bps(a2a, np.full(n, sc.comms.p_tx_max_w))
+        self._rate_pmax = self.a2a.rate_bps(a2a, self._p_max)
         # tasks land on the aircraft with the best A2G link on average (Eq. 3 path loss: a
         # device associates on its long-term link, as in cellular attach); the upload itself
-        # runs at the slot's instantaneous rate on that link
+        # runs at the slot's instantaneous rate on that link. Only the links of devices that
+        # emitted a task this slot are drawn.
         batch = self.gen.emit()
-        home = np.argmax(a2g.mean_gain_lin[:, batch.device], axis=0)
-        g = a2g.gain_lin[home, batch.device]
+        active, col = np.unique(batch.device, return_inverse=True)
+        a2g = self.a2g.sample(pos, self.dev_pos[active], self._rng_chan)
+        home = np.argmax(a2g.mean_gain_lin[:, col], axis=0)
+        g = a2g.gain_lin[home, col]
         up_rate = channel.shannon_rate_bps(
             sc.comms.bandwidth_hz, sc.comms.p_device_w, g, self.noise_w
         )
         self._batch, self._home, self._upload_s = batch, home, batch.data_bits / up_rate
         # neighbour table over admitted identities (forged ones only without admission control)
         owner = self.adv.identity_owner
-        d = np.linalg.norm(pos[:, None, :2] - pos[owner][None, :, :2], axis=2)  # (N, I)
-        d[owner[None, :] == np.arange(n)[:, None]] = np.inf
+        d = a2a.dist_m[:, owner]  # (N, I) 3-D distance to each identity's aircraft
+        d[self._own_identity] = np.inf
         d[:, ~self._admitted] = np.inf
         d[d > sc.comms.a2a_range_m] = np.inf
         kk = min(k, d.shape[1])
@@ -289,17 +293,26 @@ class LacnetEnv(ParallelEnv):
         max_up = np.zeros(n)
         np.maximum.at(max_up, home, self._upload_s)
         obs[:, b0 + 4] = max_up / s.time_s
-        # --- neighbour slots
-        rows = np.arange(n)[:, None]
-        f = np.zeros((n, k, len(self.layout.nbr_names)))
+        # --- neighbour slots: one gather of a per-aircraft feature table
+        node = np.column_stack(
+            [
+                pos[:, 0] / s.range_m,
+                pos[:, 1] / s.range_m,
+                backlog / s.time_s,
+                self.cpu_max_hz / s.cpu_hz,
+                self.f_alloc / s.cpu_hz,
+            ]
+        )
+        g_node = node[nb_phys]  # (N, K, 5)
+        f = np.empty((n, k, len(self.layout.nbr_names)))
         f[..., 0] = valid
-        f[..., 1] = (pos[nb_phys, 0] - pos[:, None, 0]) / s.range_m
-        f[..., 2] = (pos[nb_phys, 1] - pos[:, None, 1]) / s.range_m
-        f[..., 3] = self._rate_pmax[rows, nb_phys] / s.rate_bps
-        f[..., 4] = backlog[nb_phys] / s.time_s
-        f[..., 5] = self.cpu_max_hz[nb_phys] / s.cpu_hz
+        f[..., 1] = g_node[..., 0] - node[:, None, 0]
+        f[..., 2] = g_node[..., 1] - node[:, None, 1]
+        f[..., 3] = self._rate_pmax[np.arange(n)[:, None], nb_phys] / s.rate_bps
+        f[..., 4] = g_node[..., 2]
+        f[..., 5] = g_node[..., 3]
         f[..., 6] = rep[nb_id] if rep_obs else 0.0
-        f[..., 7] = self.f_alloc[nb_phys] / s.cpu_hz
+        f[..., 7] = g_node[..., 4]
         f[~valid] = 0.0
         obs[:, self.layout.nbr_start :] = f.reshape(n, -1)
         np.minimum(obs, OBS_BOUND, out=obs)
@@ -390,7 +403,7 @@ class LacnetEnv(ParallelEnv):
         self.f_alloc = ctrl[:, 3]
         # --- 1. decode the discrete target (a masked or out-of-range slot computes locally)
         t_ok = (target >= 0) & (target <= self.k)
-        slot_idx = np.clip(target, 0, self.k)
+        slot_idx = np.minimum(np.maximum(target, 0), self.k)
         valid = t_ok & (self._mask[np.arange(n), slot_idx] == 1)
         self.metrics.invalid_actions += int(np.count_nonzero(~valid))
         slot_idx = np.where(valid, slot_idx, 0)
