@@ -33,7 +33,7 @@ class ControlConfig:
     """Horizontal velocity I gain, (m/s²)/m."""
     kp_vel_z: float = 4.0
     """Vertical velocity P gain, (m/s²)/(m/s)."""
-    ki_vel_z: float = 2.0
+    ki_vel_z: float = 3.0
     """Vertical velocity I gain, (m/s²)/m."""
     kp_att: float = 7.0
     """Roll/pitch attitude P gain, (rad/s)/rad."""
@@ -55,6 +55,9 @@ class ControlConfig:
     """Initial estimate of the hover ESC command (the vertical integrator learns the rest)."""
     accel_max_z_mps2: float = 6.0
     """Vertical acceleration command limit, m/s²."""
+    drag_ff_per_m: float = 0.00706
+    """Drag feed-forward k in a = k |v| v, 1/m: ½ ρ C_D S / m of the F450 model
+    (ρ 1.225 kg/m³, C_D 1.0, S 0.016129 m², m 1.4 kg)."""
 
     def __post_init__(self) -> None:
         ratio = self.physics_hz / self.vel_hz
@@ -99,8 +102,9 @@ class Controller:
         ee = vel_sp_ned[1] - vel_ned[1]
         ed = vel_sp_ned[2] - vel_ned[2]
         a_xy_max = G_MPS2 * math.tan(self.angle_max_rad)
-        a_n = c.kp_vel_xy * en + self.i_n
-        a_e = c.kp_vel_xy * ee + self.i_e
+        speed = math.hypot(vel_ned[0], vel_ned[1])
+        a_n = c.kp_vel_xy * en + self.i_n + c.drag_ff_per_m * speed * vel_ned[0]
+        a_e = c.kp_vel_xy * ee + self.i_e + c.drag_ff_per_m * speed * vel_ned[1]
         a_d = c.kp_vel_z * ed + self.i_d
         a_xy = math.hypot(a_n, a_e)
         sat_xy = a_xy > a_xy_max

@@ -478,7 +478,7 @@ class Vehicle:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, "Guided: setpoint timeout, holding")
                 vel = _to_target(self.pos_ned, g.target_ned_m, v_xy, v_up, v_dn, accel)
             else:
-                vel = g.vel_ned_mps
+                vel = self._velocity_with_position(accel)
         elif kind == "rtl_climb":
             rtl_d = -max(p["RTL_ALT"] / 100.0, -d)
             vel = (0.0, 0.0, _approach(rtl_d - d, v_dn, v_up, accel))
@@ -497,7 +497,27 @@ class Vehicle:
             vel = (hn, he, v_land)
             self._touchdown_check()
         vel = self._fence_limit(vel, accel)
+        sp = math.hypot(vel[0], vel[1])
+        if sp > self.cfg.v_max_mps:  # v_max bounds every mode's horizontal speed
+            vel = (vel[0] * self.cfg.v_max_mps / sp, vel[1] * self.cfg.v_max_mps / sp, vel[2])
         return vel, g.yaw_rad, g.yaw_rate_rps
+
+    def _velocity_with_position(self, accel: float) -> tuple[float, float, float]:
+        """Velocity setpoint tracked as ArduCopter's guided velocity mode does: a position
+        target advances at the commanded velocity and the position error (leashed to 2 m) is
+        fed back, so holding vz = 0 holds the altitude rather than drifting."""
+        g = self.guid
+        dt = 1.0 / TICK_HZ
+        vn, ve, vd = g.vel_ned_mps
+        tn, te, td = g.target_ned_m
+        tn, te, td = tn + vn * dt, te + ve * dt, td + vd * dt
+        n, e, d = self.pos_ned
+        leash = 2.0
+        tn, te, td = (n + max(-leash, min(leash, tn - n)), e + max(-leash, min(leash, te - e)),
+                      d + max(-leash, min(leash, td - d)))
+        g.target_ned_m = (tn, te, td)
+        k = 1.0
+        return vn + k * (tn - n), ve + k * (te - e), vd + k * (td - d)
 
     def _brake_hold(self) -> None:
         """Hold where the vehicle will stop, not where it is (no overshoot-and-return)."""
@@ -836,6 +856,8 @@ class Vehicle:
             g.kind = "position"
             g.target_ned_m = pos
         else:
+            if g.kind != "velocity":
+                g.target_ned_m = self.pos_ned
             g.kind = "velocity"
             g.vel_ned_mps = vel
         g.yaw_rad = m.yaw if use_yaw else (None if use_yaw_rate else (g.yaw_rad if g.yaw_rad is not None else yaw))
