@@ -135,34 +135,50 @@ class Controller:
 
     def esc(self, roll: float, pitch: float, yaw: float, p: float, q: float, r: float
             ) -> tuple[float, float, float, float]:
-        """Attitude + rate loops and mixer → ESC commands (FR, AL, FL, AR), 0..1."""
+        """Attitude + rate loops and mixer → ESC commands (FR, AL, FL, AR), 0..1.
+
+        Runs every physics step, so clamps are written as comparisons (min/max calls cost
+        more than the arithmetic here)."""
         c = self.c
         dt = self.dt_s
         rmax = c.rate_max_rp_rps
-        p_sp = max(-rmax, min(rmax, c.kp_att * (self.roll_sp - roll)))
-        q_sp = max(-rmax, min(rmax, c.kp_att * (self.pitch_sp - pitch)))
+        p_sp = c.kp_att * (self.roll_sp - roll)
+        p_sp = rmax if p_sp > rmax else (-rmax if p_sp < -rmax else p_sp)
+        q_sp = c.kp_att * (self.pitch_sp - pitch)
+        q_sp = rmax if q_sp > rmax else (-rmax if q_sp < -rmax else q_sp)
         if self.yaw_sp is not None:
-            r_sp = c.kp_yaw * wrap_pi(self.yaw_sp - yaw)
+            e = self.yaw_sp - yaw
+            if e > math.pi:
+                e -= 2.0 * math.pi
+            elif e < -math.pi:
+                e += 2.0 * math.pi
+            r_sp = c.kp_yaw * e
         else:
             r_sp = self.yaw_rate_sp
         ymax = c.rate_max_yaw_rps
-        r_sp = max(-ymax, min(ymax, r_sp))
+        r_sp = ymax if r_sp > ymax else (-ymax if r_sp < -ymax else r_sp)
         ep, eq, er = p_sp - p, q_sp - q, r_sp - r
-        self.i_p = max(-0.05, min(0.05, self.i_p + c.ki_rate_rp * ep * dt))
-        self.i_q = max(-0.05, min(0.05, self.i_q + c.ki_rate_rp * eq * dt))
-        self.i_r = max(-0.05, min(0.05, self.i_r + c.ki_rate_yaw * er * dt))
-        u_roll = c.kp_rate_rp * ep + self.i_p
-        u_pitch = c.kp_rate_rp * eq + self.i_q
-        u_yaw = max(-0.1, min(0.1, c.kp_rate_yaw * er + self.i_r))
+        i_p = self.i_p + c.ki_rate_rp * ep * dt
+        i_q = self.i_q + c.ki_rate_rp * eq * dt
+        i_r = self.i_r + c.ki_rate_yaw * er * dt
+        self.i_p = i_p = 0.05 if i_p > 0.05 else (-0.05 if i_p < -0.05 else i_p)
+        self.i_q = i_q = 0.05 if i_q > 0.05 else (-0.05 if i_q < -0.05 else i_q)
+        self.i_r = i_r = 0.05 if i_r > 0.05 else (-0.05 if i_r < -0.05 else i_r)
+        u_roll = c.kp_rate_rp * ep + i_p
+        u_pitch = c.kp_rate_rp * eq + i_q
+        u_yaw = c.kp_rate_yaw * er + i_r
+        u_yaw = 0.1 if u_yaw > 0.1 else (-0.1 if u_yaw < -0.1 else u_yaw)
         # Collective: thrust ∝ ESC², tilt-compensated by the actual attitude.
-        tilt = max(0.5, math.cos(roll) * math.cos(pitch))
+        tilt = math.cos(roll) * math.cos(pitch)
+        if tilt < 0.5:
+            tilt = 0.5
         t = self.up_mps2 / tilt / G_MPS2
-        thr = c.hover_throttle * math.sqrt(max(t, 0.0))
-        thr = max(0.05, min(0.95, thr))
+        thr = c.hover_throttle * math.sqrt(t) if t > 0.0 else 0.0
+        thr = 0.95 if thr > 0.95 else (0.05 if thr < 0.05 else thr)
         self.throttle = thr
         fr = thr - u_roll + u_pitch + u_yaw
         al = thr + u_roll - u_pitch + u_yaw
         fl = thr + u_roll + u_pitch - u_yaw
         ar = thr - u_roll - u_pitch - u_yaw
-        return (min(1.0, max(0.0, fr)), min(1.0, max(0.0, al)),
-                min(1.0, max(0.0, fl)), min(1.0, max(0.0, ar)))
+        return (1.0 if fr > 1.0 else (0.0 if fr < 0.0 else fr), 1.0 if al > 1.0 else (0.0 if al < 0.0 else al),
+                1.0 if fl > 1.0 else (0.0 if fl < 0.0 else fl), 1.0 if ar > 1.0 else (0.0 if ar < 0.0 else ar))

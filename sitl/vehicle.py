@@ -111,6 +111,8 @@ DEBUG = False
 """Tests set this to re-raise handler errors instead of counting them."""
 TICK_HZ = 50.0
 """Rate of mode logic, failsafes and telemetry scheduling (= the velocity loop)."""
+LOCKSTEP_QUANTUM_S = 0.1
+"""Under lockstep a vehicle may run this far (5 ticks) ahead of the slowest one."""
 
 
 @dataclass(frozen=True)
@@ -238,7 +240,7 @@ class Vehicle:
                                                 config.v_max_mps))
         if config.lockstep_file:
             self.clock: WallClock | LockstepClock = LockstepClock(
-                config.lockstep_file, config.lockstep_index, 1.0 / TICK_HZ)
+                config.lockstep_file, config.lockstep_index, LOCKSTEP_QUANTUM_S)
         else:
             self.clock = WallClock(config.speedup)
         self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=1)

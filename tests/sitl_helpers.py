@@ -145,3 +145,75 @@ def env_without_mavlink20() -> dict:
     env = dict(os.environ)
     env.pop("MAVLINK20", None)
     return env
+
+
+class SwarmProbe:
+    """One UDP socket that pokes N vehicles with a GCS heartbeat every second and tallies what
+    each sends back: heartbeats, position messages, and the vehicle clock (time_boot_ms)."""
+
+    def __init__(self, base_port: int, n: int) -> None:
+        self.ports = [base_port + 10 * i for i in range(n)]
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.mav = mavlink.MAVLink(None, 255, 190)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.reset()
+
+    def reset(self) -> None:
+        n = len(self.ports)
+        self.heartbeats = [[] for _ in range(n)]  # wall times
+        self.positions = [0] * n  # GLOBAL_POSITION_INT count
+        self.first_ms: list[int | None] = [None] * n
+        self.last_ms: list[int | None] = [None] * n
+
+    def poke(self) -> None:
+        hb = self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(self.mav)
+        for p in self.ports:
+            self.sock.sendto(hb, ("127.0.0.1", p))
+
+    def run(self, wall_s: float) -> None:
+        end = time.monotonic() + wall_s
+        next_poke = 0.0
+        while (now := time.monotonic()) < end:
+            if now >= next_poke:
+                self.poke()
+                next_poke = now + 1.0
+            select.select([self.sock], [], [], 0.05)
+            while True:
+                try:
+                    data, _ = self.sock.recvfrom(4096)
+                except BlockingIOError:
+                    break
+                self.parser.buf, self.parser.buf_index = bytearray(), 0
+                for m in self.parser.parse_buffer(data) or []:
+                    i = m.get_srcSystem() - 1
+                    if not 0 <= i < len(self.ports):
+                        continue
+                    t = m.get_type()
+                    if t == "HEARTBEAT":
+                        self.heartbeats[i].append(time.monotonic())
+                    elif t == "GLOBAL_POSITION_INT":
+                        self.positions[i] += 1
+                        if self.first_ms[i] is None:
+                            self.first_ms[i] = m.time_boot_ms
+                        self.last_ms[i] = m.time_boot_ms
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def children_of(pid: int) -> list[int]:
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return []
+    return [int(x) for x in text.split()]
+
+
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of a process, seconds (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
