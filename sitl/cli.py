@@ -53,7 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--v-max", type=float, default=25.0, help="v_max, m/s (default 25)")
     p.add_argument("--physics-hz", type=float, default=250.0, help="JSBSim rate, Hz (default 250)")
     p.add_argument("--out", action="append", default=[], metavar="HOST:PORT",
-                   help="one vehicle: also stream telemetry to HOST:PORT (ArduPilot SITL's --out)")
+                   help="also stream telemetry to HOST:PORT, e.g. a ground station listening on 14550 "
+                        "(ArduPilot SITL's --out; repeatable)")
     return p
 
 
@@ -66,6 +67,13 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     if len(vals) != n or not all(math.isfinite(v) for v in vals):
         raise UsageError(f"{what} {text!r}: expected {n} comma-separated numbers")
     return vals
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit() or not (1 <= int(port) <= 65535):
+        raise UsageError(f"--out {text!r}: expected HOST:PORT")
+    return host, int(port)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -96,10 +104,7 @@ def _run_vehicle(args) -> int:
     lat, lon, alt = _floats(args.home, 3, "--home") if args.home else PX4_HOME
     outs = []
     for o in args.out:
-        host, _, port = o.rpartition(":")
-        if not host or not port.isdigit():
-            raise UsageError(f"--out {o!r}: expected HOST:PORT")
-        outs.append((host, int(port)))
+        outs.append(_host_port(o))
     if args.speedup is not None and not (0.01 <= args.speedup <= 1000):
         raise UsageError(f"--speedup {args.speedup}: must be in [0.01, 1000]")
     cfg = VehicleConfig(
@@ -153,6 +158,8 @@ def _run_launcher(args) -> int:
             raise UsageError(f"spawn height {s.agl_m:g} m: must be in [0, 1000]")
     if args.fence:
         _fence(args)  # validate here: one line now rather than N failed children
+    for o in args.out:
+        _host_port(o)
     return launch(spawns, base_port=args.base_port, host=args.host, speedup=args.speedup,
                   lockstep=args.lockstep, fence=args.fence, v_max_mps=args.v_max,
-                  physics_hz=args.physics_hz)
+                  physics_hz=args.physics_hz, outs=tuple(args.out))

@@ -26,7 +26,7 @@ class Spawn:
 
 def vehicle_argv(i: int, s: Spawn, base_port: int, host: str, speedup: float,
                  lockstep_file: str | None, fence: str | None, v_max_mps: float,
-                 physics_hz: float) -> list[str]:
+                 physics_hz: float, outs: tuple[str, ...] = ()) -> list[str]:
     argv = [sys.executable, "-m", "sitl", "--instance", str(i), "--base-port", str(base_port),
             "--host", host, "--home", f"{s.lat_deg!r},{s.lon_deg!r},{s.ground_alt_m!r}",
             "--spawn-agl-m", repr(s.agl_m), "--v-max", repr(v_max_mps), "--physics-hz", repr(physics_hz)]
@@ -36,13 +36,15 @@ def vehicle_argv(i: int, s: Spawn, base_port: int, host: str, speedup: float,
         argv += ["--speedup", repr(speedup)]
     if fence:
         argv += ["--fence", fence]
+    for o in outs:
+        argv += ["--out", o]
     return argv
 
 
 def launch(spawns: list[Spawn], base_port: int = 14550, host: str = "127.0.0.1",
            speedup: float = 1.0, lockstep: bool = False, fence: str | None = None,
-           v_max_mps: float = 25.0, physics_hz: float = 250.0, out=sys.stdout,
-           ready_timeout_s: float = 60.0) -> int:
+           v_max_mps: float = 25.0, physics_hz: float = 250.0, outs: tuple[str, ...] = (),
+           out=sys.stdout, ready_timeout_s: float = 60.0) -> int:
     """Run until SIGINT/SIGTERM or until a vehicle dies; returns the exit status."""
     tmp = tempfile.TemporaryDirectory(prefix="sitl-")
     clock_file = None
@@ -59,7 +61,8 @@ def launch(spawns: list[Spawn], base_port: int = 14550, host: str = "127.0.0.1",
     rc = 0
     try:
         for i, s in enumerate(spawns):
-            argv = vehicle_argv(i, s, base_port, host, speedup, clock_file, fence, v_max_mps, physics_hz)
+            argv = vehicle_argv(i, s, base_port, host, speedup, clock_file, fence, v_max_mps, physics_hz,
+                                outs)
             # Children ignore SIGINT (a terminal's Ctrl-C reaches the whole group): the
             # launcher decides when they stop, with SIGTERM.
             procs.append(subprocess.Popen(argv, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,

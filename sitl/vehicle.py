@@ -1080,7 +1080,7 @@ class Vehicle:
             cells = [min(int(v * 1000), 65534)] + [65535] * 9
             return mav.battery_status_encode(0, C.MAV_BATTERY_FUNCTION_ALL, C.MAV_BATTERY_TYPE_LIPO,
                                              32767, cells, int(cur * 100), int(self.consumed_mah),
-                                             int(self.consumed_mah * 3.6 * 14.8 / 100 * 10), rem)
+                                             int(self.consumed_mah * 3.6 * 14.8 / 100), rem)
         if msgid == C.MAVLINK_MSG_ID_SYSTEM_TIME:
             return mav.system_time_encode(int((self.start_unix_s + self.sim_s) * 1e6), t_ms)
         raise KeyError(msgid)

@@ -78,8 +78,8 @@ def test_skyfleet_sitl_places_vehicles_at_the_scenario_positions_and_stops_clean
     try:
         urls = [ln.split()[2] for ln in la.lines[:n]]
         assert urls == [f"udpout:127.0.0.1:{base + 10 * i}" for i in range(n)]
-        scenario = load_scenario("baseline", [f"n_uav={n}"])
-        enu = initial_uav_positions(scenario, 3)
+        scenario = load_scenario("baseline")
+        enu = initial_uav_positions(scenario, 3)[:n]  # vehicles 1..n fly the scenario's UAVs 1..n
         f = scenario.flight
         for i in range(n):
             conn = connect(base + 10 * i)
@@ -172,3 +172,31 @@ def test_sitl_does_not_import_skyfleet():
                 names = [node.module]
             assert not any(n.split(".")[0] == "skyfleet" for n in names), f"{f} imports skyfleet"
     assert Path(REPO / "sitl" / "models" / "aircraft" / "F450" / "F450.xml").exists()
+
+
+def test_out_streams_to_a_listening_ground_station():
+    """QGC-style: the GCS listens (udpin) and never sends first; --out makes the vehicle stream."""
+    from pymavlink import mavutil
+
+    gcs_port = free_base_port(1)
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}")
+    n, base = 2, free_base_port(2)
+    la = Launcher([sys.executable, "-m", "sitl", "--vehicles", str(n), "--base-port", str(base),
+                   "--out", f"127.0.0.1:{gcs_port}", "--speedup", "2"], n)
+    try:
+        seen = set()
+        end = time.monotonic() + 10
+        while len(seen) < n and time.monotonic() < end:
+            m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+            if m is not None:
+                seen.add(m.get_srcSystem())
+        assert seen == {1, 2}
+        # ...and the GCS can command through the same socket (the vehicle answers the sender).
+        gcs.mav.srcSystem = 255
+        gcs.target_system = 2
+        gcs.mav.command_long_send(2, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
+        ack = recv(gcs, "COMMAND_ACK", 5.0, cond=lambda m: m.get_srcSystem() == 2)
+        assert ack is not None and ack.result == 3  # MAV_RESULT_UNSUPPORTED
+    finally:
+        assert la.stop() == 0
+        gcs.close()

@@ -35,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V",
                    help="override a scenario field, e.g. --set flight.v_max_mps=20")
     p.add_argument("--seed", type=int, default=None, help="layout seed (default: the scenario's)")
+    p.add_argument("--out", action="append", default=[], metavar="HOST:PORT",
+                   help="also stream every vehicle's telemetry to HOST:PORT (e.g. a ground station "
+                        "listening on 14550 while the vehicles use --base-port 14560)")
     p.add_argument("--on-ground", action="store_true",
                    help="spawn disarmed on the ground under the scenario positions, not at altitude")
 
@@ -55,12 +58,13 @@ def sitl_argv(args: argparse.Namespace) -> list[str]:
     from skyfleet.lacnet.layout import initial_uav_positions
 
     overrides = list(args.overrides)
-    if args.vehicles is not None:
-        if not (1 <= args.vehicles <= 254):
-            raise UsageError(f"--vehicles {args.vehicles}: must be in 1..254")
-        overrides.append(f"n_uav={args.vehicles}")
+    if args.vehicles is not None and not (1 <= args.vehicles <= 254):
+        raise UsageError(f"--vehicles {args.vehicles}: must be in 1..254")
     scenario = load_scenario(args.scenario, overrides)
-    n = scenario.n_uav
+    n = scenario.n_uav if args.vehicles is None else args.vehicles
+    if n > scenario.n_uav:
+        # More vehicles than the scenario has aircraft: lay out a scenario of n.
+        scenario = load_scenario(args.scenario, [*overrides, f"n_uav={n}"])
     if not (1 <= n <= 254):
         raise UsageError(f"n_uav = {n}: sitl runs 1..254 vehicles")
     last_port = args.base_port + 10 * (n - 1)
@@ -70,12 +74,19 @@ def sitl_argv(args: argparse.Namespace) -> list[str]:
     if not args.lockstep and not (0.01 <= args.speedup <= 1000.0):
         raise UsageError(f"--speedup {args.speedup}: must be in [0.01, 1000]")
     f = scenario.flight
-    enu = initial_uav_positions(scenario, args.seed)
+    # Vehicle i flies the scenario's aircraft i: with fewer vehicles than aircraft, the first n
+    # positions of the scenario's own layout (so a 2-vehicle run sits where UAVs 1-2 would).
+    enu = initial_uav_positions(scenario, args.seed)[:n]
     argv = [sys.executable, "-m", "sitl", "--vehicles", str(n), "--base-port", str(args.base_port),
             "--home", f"{f.origin_lat_deg!r},{f.origin_lon_deg!r},{f.origin_alt_m!r}",
             "--fence", f"{f.origin_lat_deg!r},{f.origin_lon_deg!r},{f.area_x_m!r},{f.area_y_m!r}",
             "--v-max", repr(float(f.v_max_mps))]
     argv += ["--lockstep"] if args.lockstep else ["--speedup", repr(float(args.speedup))]
+    for o in args.out:
+        host, _, port = o.rpartition(":")
+        if not host or not port.isdigit() or not (1 <= int(port) <= 65535):
+            raise UsageError(f"--out {o!r}: expected HOST:PORT")
+        argv += ["--out", o]
     for east_m, north_m, up_m in enu:
         lat, lon, _ = enu_to_geodetic(float(east_m), float(north_m), 0.0, f.origin_lat_deg,
                                       f.origin_lon_deg, f.origin_alt_m)
