@@ -1,0 +1,255 @@
+"""Hybrid-action MADDPG (paper Sec. IV-C, Algorithm 1, Eqs. 22-24), all agents batched.
+
+`HybridMADDPG.update` reads top to bottom: targets (Eq. 23) → critic (Eq. 22) → actor (Eq. 24)
+→ Polyak. The N actors and the N critics are stacks of networks (`networks.StackedMLP`), so
+one update is a handful of batched matmuls instead of a Python loop over agents; with
+`share_actor` / `share_critic` one network serves every agent and reads a one-hot agent id.
+
+Tensors in `update` are (N, B, …): agent first, batch second.
+Joint action per agent: [one-hot target (K+1), controls u (4) in [−1, 1]] (u absent when
+`discrete_only`).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from skyfleet.brain.networks import CentralCritic, DualHeadActor, polyak_
+
+
+@dataclass(frozen=True)
+class LearnerSpec:
+    """Shapes and hyper-parameters of the learner (the checkpoint stores it)."""
+
+    n_agents: int
+    obs_dim: int
+    state_dim: int
+    n_targets: int
+    """K + 1 (slot 0 = compute locally)."""
+    n_controls: int = 4
+    hidden: tuple[int, ...] = (256, 256, 128)
+    gamma: float = 0.99
+    tau: float = 0.01
+    lr_actor: float = 1.0e-4
+    lr_critic: float = 1.0e-3
+    share_actor: bool = False
+    """One actor for all agents, with a one-hot agent id appended to the observation."""
+    share_critic: bool = False
+    """One critic for all agents, with a one-hot agent id appended to its input."""
+    discrete_only: bool = False
+    """Ablation: no continuous head; controls fixed at hover, full power, full CPU."""
+    zero_features: tuple[int, ...] = ()
+    """Observation indices zeroed before the actor sees them (ablation: reputation hidden)."""
+    logit_reg: float = 1.0e-3
+    """Weight of mean(logit²) in the actor loss (keeps the Gumbel logits bounded)."""
+
+    @property
+    def act_dim(self) -> int:
+        return self.n_targets + (0 if self.discrete_only else self.n_controls)
+
+    @property
+    def actor_in(self) -> int:
+        return self.obs_dim + (self.n_agents if self.share_actor else 0)
+
+    @property
+    def critic_in(self) -> int:
+        extra = self.n_agents if self.share_critic else 0
+        return self.state_dim + self.obs_dim + self.n_agents * self.act_dim + extra
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        d["zero_features"] = list(self.zero_features)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> LearnerSpec:
+        d = dict(d)
+        d["hidden"] = tuple(d["hidden"])
+        d["zero_features"] = tuple(d.get("zero_features", ()))
+        return cls(**d)
+
+
+class HybridMADDPG:
+    """N dual-head actors μ_θn, N centralised critics Q_φn, their targets, two Adam optimisers."""
+
+    def __init__(self, spec: LearnerSpec, seed: int = 0) -> None:
+        self.spec = s = spec
+        with torch.random.fork_rng():  # seeded init without touching the global RNG
+            torch.manual_seed(seed)
+            n_a = 1 if s.share_actor else s.n_agents
+            n_c = 1 if s.share_critic else s.n_agents
+            self.actor = DualHeadActor(
+                n_a, s.actor_in, s.n_targets, s.hidden, s.n_controls, s.discrete_only
+            )
+            self.critic = CentralCritic(n_c, s.critic_in, s.hidden)
+        self.actor_targ = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_targ = copy.deepcopy(self.critic).requires_grad_(False)
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=s.lr_actor)
+        self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=s.lr_critic)
+        self._eye = torch.eye(s.n_agents)
+        self._zero = torch.tensor(list(s.zero_features), dtype=torch.long)
+        self.gumbel = torch.Generator().manual_seed(seed + 1)
+        self.updates = 0
+
+    # ------------------------------------------------------------------ input plumbing
+
+    def actor_input(self, obs: torch.Tensor) -> torch.Tensor:
+        """obs (B, N, D) → actor input (n_nets, B', D'): agents first; shared: agents folded
+        into the batch and a one-hot id appended."""
+        x = obs.transpose(0, 1)  # (N, B, D)
+        if self._zero.numel():
+            x = x.index_fill(-1, self._zero, 0.0)
+        if not self.spec.share_actor:
+            return x
+        n, b, _ = x.shape
+        ids = self._eye[:, None, :].expand(n, b, n)
+        return torch.cat([x, ids], dim=-1).reshape(1, n * b, -1)
+
+    def _unfold(self, t: torch.Tensor, b: int) -> torch.Tensor:
+        """(1, N·B, …) → (N, B, …) for a shared actor; identity otherwise."""
+        return t.reshape(self.spec.n_agents, b, *t.shape[2:]) if self.spec.share_actor else t
+
+    def run_actor(self, actor, obs, mask, temperature=None, generator=None):
+        """Actor pass on (B, N, …) inputs; returns logits, one-hot, u as (N, B, …)."""
+        b = obs.shape[0]
+        m = mask.transpose(0, 1)
+        if self.spec.share_actor:
+            m = m.reshape(1, -1, m.shape[-1])
+        out = actor(self.actor_input(obs), m, temperature, generator)
+        return self._unfold(out.logits, b), self._unfold(out.onehot, b), self._unfold(out.u, b)
+
+    def joint_action(self, onehot: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """(N, B, K+1), (N, B, 4) → (B, N, act_dim)."""
+        a = onehot if self.spec.discrete_only else torch.cat([onehot, u], dim=-1)
+        return a.transpose(0, 1)
+
+    def critic_input(self, state, obs, joint) -> torch.Tensor:
+        """state (B, S), obs (B, N, D), joint (N_c, B, N, act_dim) or (B, N, act_dim) →
+        (N, B, critic_in), one row per agent's critic (shared: (1, N·B, …) with agent id)."""
+        s = self.spec
+        n, b = s.n_agents, state.shape[0]
+        if joint.dim() == 3:
+            joint = joint.unsqueeze(0).expand(n, b, n, s.act_dim)
+        parts = [
+            state.unsqueeze(0).expand(n, b, s.state_dim),
+            obs.transpose(0, 1),
+            joint.reshape(n, b, n * s.act_dim),
+        ]
+        if s.share_critic:
+            parts.append(self._eye[:, None, :].expand(n, b, n))
+            return torch.cat(parts, dim=-1).reshape(1, n * b, -1)
+        return torch.cat(parts, dim=-1)
+
+    def q_values(self, critic, state, obs, joint) -> torch.Tensor:
+        """(N, B) Q_n for every agent n."""
+        q = critic(self.critic_input(state, obs, joint))
+        return q.reshape(self.spec.n_agents, state.shape[0])
+
+    # ------------------------------------------------------------------ acting
+
+    @torch.no_grad()
+    def act(
+        self,
+        obs: np.ndarray,
+        mask: np.ndarray,
+        temperature: float | None,
+        noise_std: float,
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One slot for all agents: obs (N, D), mask (N, K+1) → target (N,), u (N, 4) in
+        [−1, 1]. temperature None and noise_std 0: the deterministic policy."""
+        o = torch.from_numpy(np.asarray(obs, np.float32))[None]
+        m = torch.from_numpy(np.asarray(mask))[None]
+        _, onehot, u = self.run_actor(self.actor, o, m, temperature, self.gumbel)
+        target = onehot[:, 0].argmax(-1).numpy()
+        u = u[:, 0].numpy().astype(np.float64)
+        if noise_std > 0 and not self.spec.discrete_only:
+            u = np.clip(u + rng.normal(0.0, noise_std, u.shape), -1.0, 1.0)
+        return target, u
+
+    # ------------------------------------------------------------------ learning
+
+    def update(self, batch: dict[str, np.ndarray], temperature: float) -> dict[str, float]:
+        """One gradient step of every critic and actor on a minibatch (numpy arrays (B, …))."""
+        s = self.spec
+        t = {k: torch.from_numpy(v) for k, v in batch.items()}
+        obs, state, mask = t["obs"], t["state"], t["mask"]
+        reward = t["reward"].T  # (N, B)
+        onehot = F.one_hot(t["target"], s.n_targets).float()  # (B, N, K+1)
+        taken = onehot if s.discrete_only else torch.cat([onehot, t["u"]], dim=-1)
+
+        # 1. targets (Eq. 23): y_n = r_n + γ Q'_n(s', o', a') with a'_j = μ'_j(o'_j)
+        with torch.no_grad():
+            _, oh_next, u_next = self.run_actor(
+                self.actor_targ, t["next_obs"], t["next_mask"], temperature=None
+            )
+            q_next = self.q_values(
+                self.critic_targ, t["next_state"], t["next_obs"], self.joint_action(oh_next, u_next)
+            )
+            y = reward + s.gamma * (1.0 - t["done"])[None, :] * q_next
+
+        # 2. critic (Eq. 22): minimise the MSBE of every agent's critic
+        q = self.q_values(self.critic, state, obs, taken)
+        critic_loss = F.mse_loss(q, y)
+        self.opt_critic.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.opt_critic.step()
+
+        # 3. actor (Eq. 24): ∇_θn Q_n(s, o_n, a_1…a_n…a_N)|a_n = μ_θn(o_n); the other agents'
+        # actions are the replayed (detached) ones; the straight-through Gumbel sample carries
+        # the gradient of the discrete head, the tanh head that of the controls.
+        logits, oh_live, u_live = self.run_actor(
+            self.actor, obs, mask, temperature=temperature, generator=self.gumbel
+        )
+        live = self.joint_action(oh_live, u_live).transpose(0, 1)  # (N, B, act_dim)
+        own = self._eye[:, None, :, None].bool()  # (N, 1, N, 1): critic n swaps in agent n
+        joint = torch.where(own, live[:, :, None, :], taken[None])  # (N, B, N, act_dim)
+        self.critic.requires_grad_(False)
+        q_pi = self.q_values(self.critic, state, obs, joint)
+        self.critic.requires_grad_(True)
+        valid = mask.transpose(0, 1).bool()
+        reg = logits.masked_fill(~valid, 0.0).pow(2).mean()
+        actor_loss = -q_pi.mean() + s.logit_reg * reg
+        self.opt_actor.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.opt_actor.step()
+
+        # 4. Polyak: φ' ← τφ + (1−τ)φ', θ' ← τθ + (1−τ)θ'
+        polyak_(self.critic_targ, self.critic, s.tau)
+        polyak_(self.actor_targ, self.actor, s.tau)
+        self.updates += 1
+        return {
+            "critic_loss": critic_loss.item(),
+            "actor_loss": actor_loss.item(),
+            "q_mean": q.detach().mean().item(),
+        }
+
+    # ------------------------------------------------------------------ persistence
+
+    def state_dict(self) -> dict:
+        return {
+            "spec": self.spec.to_dict(),
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_targ": self.actor_targ.state_dict(),
+            "critic_targ": self.critic_targ.state_dict(),
+            "opt_actor": self.opt_actor.state_dict(),
+            "opt_critic": self.opt_critic.state_dict(),
+            "gumbel": self.gumbel.get_state(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        for name in ("actor", "critic", "actor_targ", "critic_targ", "opt_actor", "opt_critic"):
+            getattr(self, name).load_state_dict(d[name])
+        self.gumbel.set_state(d["gumbel"])
+        self.updates = int(d["updates"])
+
+
+__all__ = ["HybridMADDPG", "LearnerSpec"]

@@ -1,0 +1,169 @@
+"""Small batched `nn.Module`s for the hybrid-action MADDPG: one weight tensor holds every agent's
+layer, so the N actors (and the N critics) run as one batched matmul instead of a Python loop.
+
+Shapes: a stack of `n_nets` networks maps x (n_nets, B, in) to (n_nets, B, out). With parameter
+sharing, `n_nets = 1` and the agents are folded into the batch (the agent id is then part of
+the input, see `hybrid_maddpg.ActorSpec`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+NEG_INF = -1.0e9
+"""Logit given to masked (absent) targets: exp(NEG_INF − max) is exactly 0 in float32."""
+
+
+class StackedLinear(nn.Module):
+    """`n_nets` independent affine layers: y[a] = x[a] @ W[a] + b[a]."""
+
+    def __init__(self, n_nets: int, d_in: int, d_out: int) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(n_nets, d_in, d_out))
+        self.bias = nn.Parameter(torch.empty(n_nets, 1, d_out))
+        bound = 1.0 / math.sqrt(d_in)  # nn.Linear's default init, per network
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class StackedMLP(nn.Module):
+    """ReLU MLP d_in → hidden… → d_out for `n_nets` networks at once (no activation at the end)."""
+
+    def __init__(self, n_nets: int, d_in: int, hidden: tuple[int, ...], d_out: int) -> None:
+        super().__init__()
+        dims = (d_in, *hidden, d_out)
+        self.layers = nn.ModuleList(
+            StackedLinear(n_nets, a, b) for a, b in zip(dims[:-1], dims[1:], strict=True)
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for layer in self.layers[:-1]:
+            x = F.relu(layer(x))
+        return self.layers[-1](x)
+
+
+@dataclass(frozen=True)
+class ActorOut:
+    """One actor pass. logits: (n, B, K+1) masked; onehot: (n, B, K+1) the chosen target (hard
+    one-hot, straight-through gradient where sampled); u: (n, B, 4) controls in [−1, 1]."""
+
+    logits: torch.Tensor
+    onehot: torch.Tensor
+    u: torch.Tensor
+
+
+class DualHeadActor(nn.Module):
+    """The paper's dual-head actor μ_θ (Sec. IV-C-1).
+
+    A shared encoder o → h (hidden[:-1] widths, then hidden[-1] features); a discrete head
+    h → K+1 target logits (absent neighbours masked to −1e9); a continuous head
+    [h, one-hot(target)] → hidden[-1] → 4 controls through tanh, i.e. conditioned on the
+    selected discrete action. With `discrete_only` the continuous head is absent and u = 0.
+    """
+
+    def __init__(
+        self,
+        n_nets: int,
+        obs_dim: int,
+        n_targets: int,
+        hidden: tuple[int, ...],
+        n_controls: int = 4,
+        discrete_only: bool = False,
+    ) -> None:
+        super().__init__()
+        self.n_targets, self.n_controls, self.discrete_only = n_targets, n_controls, discrete_only
+        self.encoder = StackedMLP(n_nets, obs_dim, hidden[:-1], hidden[-1])
+        self.disc_head = StackedLinear(n_nets, hidden[-1], n_targets)
+        self.cont_head = (
+            None
+            if discrete_only
+            else StackedMLP(n_nets, hidden[-1] + n_targets, (hidden[-1],), n_controls)
+        )
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.encoder(obs))
+
+    def masked_logits(self, h: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        return self.disc_head(h).masked_fill(mask == 0, NEG_INF)
+
+    def controls(self, h: torch.Tensor, onehot: torch.Tensor) -> torch.Tensor:
+        if self.cont_head is None:  # hover at full power and full CPU: u = [0, 0, 1, 1]
+            u = h.new_zeros((*h.shape[:-1], self.n_controls))
+            u[..., 2:] = 1.0
+            return u
+        return torch.tanh(self.cont_head(torch.cat([h, onehot], dim=-1)))
+
+    def forward(
+        self,
+        obs: torch.Tensor,
+        mask: torch.Tensor,
+        temperature: float | None = None,
+        generator: torch.Generator | None = None,
+    ) -> ActorOut:
+        """temperature None: deterministic (argmax) target; else a straight-through
+        Gumbel-Softmax sample at that temperature."""
+        h = self.features(obs)
+        logits = self.masked_logits(h, mask)
+        if temperature is None:
+            onehot = F.one_hot(logits.argmax(-1), self.n_targets).to(logits.dtype)
+        else:
+            onehot = gumbel_softmax_st(logits, temperature, generator)
+        return ActorOut(logits, onehot, self.controls(h, onehot))
+
+
+def gumbel_softmax_st(
+    logits: torch.Tensor, temperature: float, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """Straight-through Gumbel-Softmax: forward is the hard one-hot of argmax(logits + g),
+    backward is the gradient of softmax((logits + g) / temperature). Masked logits (−1e9) keep
+    probability 0 in both."""
+    u = torch.rand(logits.shape, generator=generator, dtype=logits.dtype, device=logits.device)
+    e = -torch.log(u.clamp_min(1e-20))  # Exp(1) sample
+    g = -torch.log(e.clamp_min(1e-20))  # Gumbel(0, 1)
+    soft = F.softmax((logits + g) / temperature, dim=-1)
+    hard = F.one_hot(soft.argmax(-1), logits.shape[-1]).to(soft.dtype)
+    return hard + soft - soft.detach()
+
+
+class CentralCritic(nn.Module):
+    """Q_φ_n(s, o_n, a_1…a_N) for every agent n at once (`n_nets` = N, or 1 when shared).
+
+    Input per agent: the global state s, the agent's own observation o_n (so the critic can read
+    which neighbour each of its target slots is), and the joint action (every agent's target
+    one-hot and controls u). hidden: the paper's 3-layer MLP widths.
+    """
+
+    def __init__(self, n_nets: int, d_in: int, hidden: tuple[int, ...]) -> None:
+        super().__init__()
+        self.net = StackedMLP(n_nets, d_in, hidden, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x).squeeze(-1)
+
+
+def polyak_(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """θ' ← τ θ + (1 − τ) θ' for every parameter, in place (Algorithm 1, last step)."""
+    with torch.no_grad():
+        t_params = list(target.parameters())
+        s_params = list(source.parameters())
+        torch._foreach_lerp_(t_params, s_params, tau)
+
+
+__all__ = [
+    "NEG_INF",
+    "ActorOut",
+    "CentralCritic",
+    "DualHeadActor",
+    "StackedLinear",
+    "StackedMLP",
+    "gumbel_softmax_st",
+    "polyak_",
+]

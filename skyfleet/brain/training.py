@@ -1,0 +1,285 @@
+"""The training loop of Algorithm 1 around `HybridMADDPG`: act with exploration, step the env's
+array API, store joint transitions, update every `update_every` env steps; log one CSV row per
+episode; checkpoint every `checkpoint_every` episodes (weights, optimisers, RNG states, resolved
+scenario, package versions); resume from an output directory.
+
+Network sizes, γ, τ, learning rates, batch and replay size come from the scenario's `[brain]`
+section; the loop's own knobs (schedules, update frequency, sharing, ablations) are
+`TrainConfig`.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import platform
+import sys
+import time
+import tomllib
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from skyfleet.brain.export import ControlDecoding, decode_controls, save_actor
+from skyfleet.brain.hybrid_maddpg import HybridMADDPG, LearnerSpec
+from skyfleet.brain.policy import actor_arrays, resolve_checkpoint
+from skyfleet.brain.replay import Replay, ReplaySpec
+from skyfleet.config import Scenario, replace, scenario_from_dict, scenario_to_toml
+from skyfleet.errors import UsageError
+
+CSV_FIELDS = (
+    "episode", "env_steps", "updates", "reward", "tcr", "delay_s", "energy_task_j", "trust",
+    "malicious_share", "offload_share", "temperature", "noise_std", "critic_loss", "actor_loss",
+    "wall_s",
+)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Knobs of the training loop (not in the scenario's `[brain]` section)."""
+
+    episodes: int = 300
+    episode_slots: int | None = None
+    """Slots per training episode (None: the scenario's `sim.slots`)."""
+    seed: int = 0
+    update_every: int = 1
+    """Env steps between update rounds (Algorithm 1: 1)."""
+    updates_per: int = 1
+    """Gradient steps per update round."""
+    warmup_steps: int = 1000
+    """Env steps of exploration before the first update (and at least one batch)."""
+    temp_start: float = 1.0
+    """Gumbel-Softmax temperature at episode 0."""
+    temp_end: float = 0.5
+    """Temperature after `anneal_episodes` (linear in between)."""
+    noise_start: float = 0.3
+    """Std of the Gaussian noise on u ∈ [−1, 1] at episode 0."""
+    noise_end: float = 0.05
+    anneal_episodes: int = 150
+    share_actor: bool = True
+    """One actor with an agent-id input (False: N actors, the paper's layout)."""
+    share_critic: bool = True
+    """One centralised critic with an agent-id input (False: N critics)."""
+    discrete_only: bool = False
+    """Ablation: offloading head only; hover at full power and full CPU."""
+    rep_obs: bool = True
+    """Ablation off: reputation features zeroed in the actor's observation."""
+    logit_reg: float = 1.0e-3
+    checkpoint_every: int = 50
+    """Episodes between checkpoints (the last episode always checkpoints)."""
+    keep_checkpoints: int = 3
+    threads: int = 1
+    """torch intra-op threads."""
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "update_every", "updates_per", "checkpoint_every", "threads"):
+            if getattr(self, name) < 1:
+                raise UsageError(f"{name} = {getattr(self, name)}: expected a positive integer")
+        if self.episode_slots is not None and self.episode_slots < 1:
+            raise UsageError(f"episode_slots = {self.episode_slots}: expected a positive integer")
+        if not (self.temp_start > 0 and self.temp_end > 0):
+            raise UsageError("Gumbel temperatures must be > 0")
+
+    def schedule(self, episode: int) -> tuple[float, float]:
+        """(temperature, noise std) for an episode: linear from start to end."""
+        f = min(1.0, episode / max(self.anneal_episodes, 1))
+        return (
+            self.temp_start + f * (self.temp_end - self.temp_start),
+            self.noise_start + f * (self.noise_end - self.noise_start),
+        )
+
+
+def reputation_features(env) -> tuple[int, ...]:
+    """Observation indices of the reputation features (own + every neighbour slot)."""
+    lay = env.layout
+    return (lay.own_index("reputation"), *map(int, lay.nbr_index("reputation")))
+
+
+def versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__}
+    for pkg in ("skyfleet", "pettingzoo"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = "unknown"
+    return out
+
+
+class Trainer:
+    """One training run on one scenario; `run()` trains to `cfg.episodes`."""
+
+    def __init__(self, scenario: Scenario, cfg: TrainConfig, out_dir: str | Path | None) -> None:
+        from skyfleet.lacnet.env import LacnetEnv
+
+        torch.set_num_threads(cfg.threads)
+        if cfg.episode_slots is not None:
+            scenario = replace(scenario, **{"sim.slots": cfg.episode_slots})
+        self.scenario, self.cfg = scenario, cfg
+        self.out = None if out_dir is None else Path(out_dir)
+        self.env = env = LacnetEnv(scenario, seed=cfg.seed)
+        self.decoding = ControlDecoding.from_env(env)
+        b = scenario.brain
+        self.spec = LearnerSpec(
+            n_agents=env.n,
+            obs_dim=env.layout.dim,
+            state_dim=env.state_dim,
+            n_targets=env.k + 1,
+            hidden=tuple(b.hidden),
+            gamma=b.gamma,
+            tau=b.tau,
+            lr_actor=b.lr_actor,
+            lr_critic=b.lr_critic,
+            share_actor=cfg.share_actor,
+            share_critic=cfg.share_critic,
+            discrete_only=cfg.discrete_only,
+            zero_features=() if cfg.rep_obs else reputation_features(env),
+            logit_reg=cfg.logit_reg,
+        )
+        self.learner = HybridMADDPG(self.spec, seed=cfg.seed)
+        cap = min(b.replay_size, cfg.episodes * scenario.sim.slots)
+        self.replay = Replay(ReplaySpec(cap, env.n, env.layout.dim, env.state_dim, env.k + 1))
+        ss = np.random.SeedSequence([cfg.seed, 0xB12A])
+        self.rng_explore, self.rng_sample = (np.random.default_rng(s) for s in ss.spawn(2))
+        self.episode = 0
+        self.env_steps = 0
+        self.rows: list[dict[str, Any]] = []
+
+    # ------------------------------------------------------------------ loop
+
+    def episode_seed(self, episode: int) -> int:
+        return int(np.random.SeedSequence([self.cfg.seed, episode]).generate_state(1)[0])
+
+    def run_episode(self) -> dict[str, Any]:
+        cfg, env, learner, replay = self.cfg, self.env, self.learner, self.replay
+        t0 = time.perf_counter()
+        temperature, noise = cfg.schedule(self.episode)
+        obs = env.reset_arrays(self.episode_seed(self.episode)).copy()
+        state, mask = env.state(), env.action_mask.copy()
+        total, losses = 0.0, []
+        batch = self.scenario.brain.batch_size
+        slots = self.scenario.sim.slots
+        for t in range(slots):
+            target, u = learner.act(obs, mask, temperature, noise, self.rng_explore)
+            reward = env.step_arrays(target, decode_controls(u, obs, self.decoding))
+            nobs, nstate, nmask = env.observations.copy(), env.state(), env.action_mask.copy()
+            # the episode ends on a time limit, not a terminal state: bootstrap through it
+            replay.add(obs, state, mask, target, u, reward, nobs, nstate, nmask, done=False)
+            obs, state, mask = nobs, nstate, nmask
+            total += float(reward.mean())
+            self.env_steps += 1
+            ready = replay.size >= max(cfg.warmup_steps, batch)
+            if ready and self.env_steps % cfg.update_every == 0:
+                for _ in range(cfg.updates_per):
+                    losses.append(learner.update(replay.sample(batch, self.rng_sample), temperature))
+            del t
+        m = env.summary()
+        self.episode += 1
+        row = {
+            "episode": self.episode,
+            "env_steps": self.env_steps,
+            "updates": learner.updates,
+            "reward": total,
+            "tcr": m["tcr"],
+            "delay_s": m["delay_s"],
+            "energy_task_j": m["energy_task_j"],
+            "trust": m["trust"] if m["trust"] is not None else float("nan"),
+            "malicious_share": m["malicious_share"],
+            "offload_share": m["offload_share"],
+            "temperature": temperature,
+            "noise_std": noise,
+            "critic_loss": float(np.mean([x["critic_loss"] for x in losses])) if losses else float("nan"),
+            "actor_loss": float(np.mean([x["actor_loss"] for x in losses])) if losses else float("nan"),
+            "wall_s": time.perf_counter() - t0,
+        }
+        self.rows.append(row)
+        return row
+
+    def run(self, progress=None) -> list[dict[str, Any]]:
+        """Train until `cfg.episodes` episodes are done; checkpoint and log as configured."""
+        if self.out is not None:
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "scenario.toml").write_text(scenario_to_toml(self.scenario))
+        while self.episode < self.cfg.episodes:
+            row = self.run_episode()
+            if self.out is not None:
+                self._log(row)
+                last = self.episode == self.cfg.episodes
+                if last or self.episode % self.cfg.checkpoint_every == 0:
+                    self.save_checkpoint()
+            if progress is not None:
+                progress(row)
+        return self.rows
+
+    # ------------------------------------------------------------------ outputs
+
+    def _log(self, row: dict[str, Any]) -> None:
+        path = self.out / "train.csv"
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+            if new:
+                w.writeheader()
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+
+    def checkpoint(self) -> dict[str, Any]:
+        return {
+            "kind": "skyfleet-train-checkpoint/1",
+            "learner": self.learner.state_dict(),
+            "train_config": asdict(self.cfg),
+            "scenario_toml": scenario_to_toml(self.scenario),
+            "scenario_name": self.scenario.name,
+            "uses_chain": bool(self.scenario.trust.enabled),
+            "decoding": asdict(self.decoding),
+            "episode": self.episode,
+            "env_steps": self.env_steps,
+            "rng_explore": self.rng_explore.bit_generator.state,
+            "rng_sample": self.rng_sample.bit_generator.state,
+            "versions": versions(),
+            "argv": sys.argv,
+        }
+
+    def save_checkpoint(self) -> Path:
+        d = self.out / "checkpoints"
+        d.mkdir(parents=True, exist_ok=True)
+        path = d / f"ep_{self.episode:06d}.pt"
+        tmp = path.with_suffix(".tmp")
+        ckpt = self.checkpoint()
+        torch.save(ckpt, tmp)
+        tmp.replace(path)
+        arrays, meta = actor_arrays(ckpt)
+        save_actor(self.out / "actor.npz", arrays, meta)
+        for old in sorted(d.glob("ep_*.pt"))[: -self.cfg.keep_checkpoints]:
+            old.unlink()
+        return path
+
+    @classmethod
+    def resume(cls, out_dir: str | Path, episodes: int | None = None) -> Trainer:
+        """Continue a run from its latest checkpoint (optionally to more episodes). The replay
+        buffer is not checkpointed: it refills from the resumed policy (warm-up included)."""
+        path = resolve_checkpoint(out_dir)
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        cfg_d = dict(ckpt["train_config"])
+        if episodes is not None:
+            cfg_d["episodes"] = episodes
+        cfg = TrainConfig(**cfg_d)
+        sc = scenario_from_dict(tomllib.loads(ckpt["scenario_toml"]), f"{path} (scenario)")
+        tr = cls(sc, dataclasses.replace(cfg, episode_slots=None), out_dir)
+        tr.cfg = cfg
+        tr.learner.load_state_dict(ckpt["learner"])
+        tr.episode, tr.env_steps = int(ckpt["episode"]), int(ckpt["env_steps"])
+        tr.rng_explore.bit_generator.state = ckpt["rng_explore"]
+        tr.rng_sample.bit_generator.state = ckpt["rng_sample"]
+        return tr
+
+
+def summary_line(row: dict[str, Any]) -> str:
+    return json.dumps({k: row[k] for k in ("episode", "reward", "tcr", "malicious_share")})
+
+
+__all__ = ["CSV_FIELDS", "TrainConfig", "Trainer", "reputation_features", "versions"]
