@@ -271,6 +271,9 @@ class TrustConfig:
 
     enabled: bool = True
     """Run with the chain (False: DRL-noBC / w/o-blockchain; reputation is then only measured)."""
+    engine: str = "pbft"
+    """How the chain is simulated: "pbft" runs the SS-PBFT replicas and ledger (T_BC, E_BC measured
+    from the messages sent); "closed_form" charges the paper's Eqs. 15-16 (fast, for training)."""
     block_interval_s: float = 2.0
     """Block interval, s; must divide the slot or be a whole number of slots."""
     tx_size_bytes: int = 256
@@ -299,6 +302,8 @@ class TrustConfig:
     """Checkpoint interval K, blocks."""
 
     def __post_init__(self) -> None:
+        _check(self.engine in ("pbft", "closed_form"), "engine", self.engine,
+               'one of "pbft", "closed_form"')
         _in(self, "block_interval_s", 0.0, 3600.0, lo_open=True)
         _in(self, "tx_size_bytes", 1, 1 << 20)
         _in(self, "msg_size_bytes", 1, 1 << 20)
@@ -450,6 +455,15 @@ class Scenario:
         # Blocks are cut on the chain's own clock (every block_interval_s of sim time), so the
         # block interval need not divide the slot; the SIL setpoint stream must.
         _divides("sim.slot_s", slot, "flight.setpoint_hz period", 1.0 / self.flight.setpoint_hz)
+        if self.trust.enabled:
+            need = 3 * self.trust.shard_f + 1
+            _check(
+                self.n_uav >= need,
+                "n_uav",
+                self.n_uav,
+                f"at least 3f+1 = {need} aircraft for a shard with trust.shard_f = "
+                f"{self.trust.shard_f} (or trust.enabled = false)",
+            )
         # d_min separation must be achievable inside the area.
         cell = self.flight.d_min_m
         capacity = (self.flight.area_x_m // max(cell, 1e-9) + 1) * (

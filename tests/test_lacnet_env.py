@@ -12,6 +12,10 @@ from skyfleet.lacnet.env import LacnetEnv
 from skyfleet.lacnet.tasks import TaskGenerators, device_rates
 
 
+FAST = {"trust.engine": "closed_form"}
+"""Mechanics tests run the closed-form chain (the PBFT chain has its own tests)."""
+
+
 def _episode(env, scheme="greedy", seed=0, slots=60):
     env.reset_arrays(seed)
     s = make_scheme(scheme)
@@ -23,12 +27,12 @@ def _episode(env, scheme="greedy", seed=0, slots=60):
 
 @pytest.mark.parametrize("name", shipped_scenarios())
 def test_parallel_api(name):
-    env = skyfleet.make_env(name, seed=5, **{"sim.slots": 25})
+    env = skyfleet.make_env(name, seed=5, **FAST, **{"sim.slots": 25})
     parallel_api_test(env, num_cycles=30)
 
 
 def test_hybrid_action_space_is_declared():
-    env = skyfleet.make_env("baseline", seed=1)
+    env = skyfleet.make_env("baseline", seed=1, **FAST)
     sp = env.action_space("uav_3")
     assert isinstance(sp, spaces.Dict)
     assert sp["target"] == spaces.Discrete(env.k + 1)
@@ -44,16 +48,16 @@ def test_hybrid_action_space_is_declared():
 
 
 def test_same_seed_same_summary_other_seed_differs():
-    a = _episode(skyfleet.make_env("baseline", seed=2), seed=11)
-    b = _episode(skyfleet.make_env("baseline", seed=2), seed=11)
-    c = _episode(skyfleet.make_env("baseline", seed=2), seed=12)
+    a = _episode(skyfleet.make_env("baseline", seed=2, **FAST), seed=11)
+    b = _episode(skyfleet.make_env("baseline", seed=2, **FAST), seed=11)
+    c = _episode(skyfleet.make_env("baseline", seed=2, **FAST), seed=12)
     a.pop("wall_s", None), b.pop("wall_s", None), c.pop("wall_s", None)
     assert a == b
     assert a != c
 
 
 def test_dict_step_equals_array_step():
-    e1, e2 = skyfleet.make_env("baseline", seed=3), skyfleet.make_env("baseline", seed=3)
+    e1, e2 = skyfleet.make_env("baseline", seed=3, **FAST), skyfleet.make_env("baseline", seed=3, **FAST)
     e1.reset(seed=4)
     e2.reset_arrays(4)
     rng = np.random.default_rng(0)
@@ -68,7 +72,7 @@ def test_dict_step_equals_array_step():
 
 
 def test_masked_target_falls_back_to_local_and_is_counted():
-    env = skyfleet.make_env("baseline", seed=0, n_uav=3)  # 2 neighbours, K = 6 slots
+    env = skyfleet.make_env("baseline", seed=0, n_uav=3, **{"trust.shard_f": 0})  # 2 neighbours, K = 6 slots
     env.reset_arrays(0)
     assert env.action_mask[:, 3:].sum() == 0
     env.step_arrays(np.full(3, 6), np.column_stack([np.zeros((3, 2)), env.control_high[:, 2:]]))
@@ -77,7 +81,7 @@ def test_masked_target_falls_back_to_local_and_is_counted():
 
 
 def test_observation_decodes_to_physical_values():
-    env = skyfleet.make_env("baseline", seed=0)
+    env = skyfleet.make_env("baseline", seed=0, **FAST)
     env.reset_arrays(0)
     lay, s = env.layout, env.scales
     obs = env.observations
@@ -93,7 +97,7 @@ def test_observation_decodes_to_physical_values():
 
 
 def test_sybil_identities_only_without_admission_control():
-    sc = load_scenario("baseline", ["n_uav=8", "adversary.byzantine_fraction=0.25"])
+    sc = load_scenario("baseline", ["n_uav=8", "adversary.byzantine_fraction=0.25", 'trust.engine="closed_form"'])
     on = LacnetEnv(sc, seed=0)
     on.reset_arrays(0)
     assert on.adv.n_identities == 8 + 2 * 2
@@ -107,7 +111,8 @@ def test_sybil_identities_only_without_admission_control():
 
 
 def test_byzantine_providers_drop_about_p_drop():
-    sc = load_scenario("baseline", ["adversary.p_tamper=0.0", "adversary.dos_tasks_per_slot=0.0"])
+    sc = load_scenario("baseline", ["adversary.p_tamper=0.0", "adversary.dos_tasks_per_slot=0.0",
+                                    'trust.engine="closed_form"'])
     env = LacnetEnv(sc, seed=0)
     env.reset_arrays(0)
     ok_mal = tot_mal = 0
@@ -144,7 +149,7 @@ def test_task_generators_rates_and_ranges():
 
 def test_capacity_exceeds_load_in_baseline_but_not_in_high_load():
     for name, more in (("baseline", True), ("high_load", False)):
-        env = skyfleet.make_env(name, seed=0)
+        env = skyfleet.make_env(name, seed=0, **FAST)
         env.reset_arrays(0)
         capacity_hz = env.cpu_max_hz.sum()
         load_hz = env.gen.offered_load_hz(env.dt)
@@ -153,13 +158,13 @@ def test_capacity_exceeds_load_in_baseline_but_not_in_high_load():
 
 def test_offloading_matters_in_baseline():
     """The local scheme completes at most 70 % of the tasks (mean of five layouts)."""
-    tcr = [_episode(skyfleet.make_env("baseline", seed=s), "local", seed=s, slots=300)["tcr"]
+    tcr = [_episode(skyfleet.make_env("baseline", seed=s, **FAST), "local", seed=s, slots=300)["tcr"]
            for s in range(5)]
     assert np.mean(tcr) <= 0.70, tcr
 
 
 def test_separation_and_speed_hold_under_random_controls():
-    env = skyfleet.make_env("baseline", seed=0)
+    env = skyfleet.make_env("baseline", seed=0, **FAST)
     env.reset_arrays(0)
     rng = np.random.default_rng(1)
     prev = env.fleet.pos_enu_m.copy()

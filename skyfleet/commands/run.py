@@ -23,6 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override a scenario value, e.g. tasks.arrival_rate=0.9 (repeatable)")
     p.add_argument("--no-chain", action="store_true", help="run without the chain")
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
+    p.add_argument("--ledger", metavar="FILE", help="write the chain's ledger to a SQLite file")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--progress", action="store_true", help="progress bar even if not a TTY")
 
@@ -57,8 +58,15 @@ def main(args: argparse.Namespace) -> int:
         sc = replace(sc, **{"sim.slots": slots})
     if args.no_chain:
         sc = replace(sc, **{"trust.enabled": False})
+    if args.ledger:
+        if not sc.trust.enabled or sc.trust.engine != "pbft":
+            raise UsageError("--ledger needs the chain on with trust.engine = \"pbft\"")
+        if Path(args.ledger).exists():
+            raise UsageError(f"--ledger = {args.ledger!r}: file exists (a ledger is never overwritten)")
+        if not Path(args.ledger).resolve().parent.is_dir():
+            raise UsageError(f"--ledger = {args.ledger!r}: its directory does not exist")
     seed = sc.seed if seed is None else seed
-    env = LacnetEnv(sc, seed=seed)
+    env = LacnetEnv(sc, seed=seed, ledger_path=args.ledger)
     scheme = make_scheme(args.scheme)
     recorder = None
     if args.record:
@@ -90,6 +98,7 @@ def main(args: argparse.Namespace) -> int:
             "seed": seed,
             "wall_s": wall,
             "record": args.record,
+            "ledger": args.ledger,
         }
     )
     if args.json:
@@ -115,6 +124,14 @@ def format_summary(out: dict) -> str:
         f"  trust            {trust}",
         f"  to malicious     {out['malicious_share']:.1%} of offloads ({n_mal} malicious aircraft)",
     ]
+    if out.get("engine") == "pbft":
+        lines.append(
+            f"  chain            {out['blocks']} blocks, {out['txs']} txs, "
+            f"{out['consensus_msgs']} consensus messages, {out['view_changes']} view changes, "
+            f"{out['rejected']} rejected (Sybil)"
+        )
     if out.get("record"):
         lines.append(f"  recording        {out['record']}")
+    if out.get("ledger"):
+        lines.append(f"  ledger           {out['ledger']}")
     return "\n".join(lines)

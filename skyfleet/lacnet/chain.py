@@ -1,49 +1,109 @@
-"""What the simulator needs from the trust layer, and the two models of it shipped here.
+"""What the simulator needs from the trust layer, and the three models of it.
 
-The env calls a `ChainModel` for three things: (1) per offloaded task, the latency and energy
-that recording it on chain adds (T_BC, E_BC); (2) feedback transactions, which change
-reputation only once they take effect (committed, when a chain runs); (3) admission: whether
-forged (Sybil) identities are let in.
+The env talks to a `ChainModel` at four points of a slot: (1) at the offloading decision, the
+provider's hash commitment of its continuous parameters (`commit`); (2) per offloaded task, the
+latency and energy recording it adds (`task_overhead`); (3) the requester's signed record and
+feedback once it learns the outcome (`submit`), which changes reputation only once it takes
+effect; (4) the end of the slot (`advance`), when blocks due by then are cut. Admission control
+decides whether forged (Sybil) identities are let in.
 
-`NoChain` is the DRL-noBC / w/o-blockchain setting: no overhead, no admission control, and the
-reputation is still computed from the same feedback — immediately, off chain — so that the
-metrics can score trust-agnostic schemes; the agents do not observe it.
-
-`ClosedFormChain` charges the paper's analytical overhead (Eqs. 15-16) and applies feedback at
-the first block boundary after submission. The trust-layer issue replaces it with SS-PBFT
-replicas whose T_BC and E_BC are measured from the messages they send; this model then serves as
-the cross-check.
+- `NoChain` — DRL-noBC / w/o blockchain: no overhead, no admission control. Reputation is still
+  computed from the same feedback, immediately and off chain, so the metrics can score
+  trust-agnostic schemes; the agents do not observe it.
+- `ClosedFormChain` — the paper's analytical overhead (Eqs. 15-16); feedback takes effect at
+  the first block boundary after it is sent. Fast: for training and sweeps.
+- `PbftChain` — the real thing: `skyfleet.trust.TrustLayer` with Ed25519 identities, signed
+  transactions, SS-PBFT per shard over the simulated A2A network, a SQLite ledger and the
+  reputation contract (credibility-weighted feedback, commitment audit). T_BC and E_BC are what
+  its messages cost.
 """
 
 from __future__ import annotations
 
+import hashlib
+import math
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
 from skyfleet.comms import channel
-from skyfleet.config import CommsConfig, TrustConfig
+from skyfleet.config import CommsConfig, Scenario, TrustConfig
 from skyfleet.trust.reputation import ReputationTable
+
+
+@dataclass(frozen=True)
+class Offloads:
+    """Offloaded tasks of one slot (arrays shaped (J,))."""
+
+    task_id: np.ndarray
+    requester: np.ndarray
+    """Physical aircraft that offloaded the task."""
+    provider: np.ndarray
+    """Identity chosen as provider (a Sybil identity when forged ones are admitted)."""
+    cycles: np.ndarray
+    price: np.ndarray
+    """ResourcePrice: one unit per 10⁹ CPU cycles of the task."""
+    f_commit_hz: np.ndarray
+    """CPU frequency the provider committed to (its allocation in the slot)."""
+    p_tx_w: np.ndarray
+
+
+@dataclass(frozen=True)
+class Outcomes:
+    """What the requesters learn about offloaded tasks (arrays shaped (J,))."""
+
+    time_s: np.ndarray
+    """When the requester learns it (result back, tamper detected, or timeout)."""
+    ok: np.ndarray
+    """Correct result within T_k^max."""
+    deadline_met: np.ndarray
+    hash_ok: np.ndarray
+    """False for a tampered result (forged hash)."""
+    t_compute_s: np.ndarray
+    """Service time the provider reports with its result (0 when no result came back)."""
+
+
+@dataclass
+class ChainTick:
+    """What `advance` did in one slot."""
+
+    e_bc_j: np.ndarray
+    """Chain energy spent by each aircraft in the slot's blocks, J (N,)."""
+    blocks: int = 0
+    txs: int = 0
+    msgs: int = 0
+    bytes: int = 0
+    view_changes: int = 0
 
 
 class ChainModel(Protocol):
     enabled: bool
     admits_sybils: bool
-    reputation: ReputationTable
+
+    @property
+    def score(self) -> np.ndarray:
+        """Fused reputation per identity, (I,)."""
+        ...
+
+    def commit(self, slot: int, offloads: Offloads) -> None: ...
 
     def task_overhead(
         self, snr_mean_lin: np.ndarray, p_tx_w: np.ndarray, rate_bps: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(T_BC s, E_BC J) per offloaded task recorded on chain."""
+        """(T_BC s, E_BC J) per offloaded task at decision time."""
         ...
 
-    def submit_feedback(
-        self, time_s: np.ndarray, provider: np.ndarray, feedback: np.ndarray, malicious: np.ndarray
-    ) -> None: ...
+    def submit(self, slot: int, offloads: Offloads, outcomes: Outcomes) -> None: ...
 
-    def advance(self, t_end_s: float) -> int:
-        """Apply every feedback that has taken effect by `t_end_s`; returns how many."""
+    def forge_identities(self, slot: int, attackers: np.ndarray) -> None:
+        """Byzantine `attackers` try to act under forged identities this slot."""
         ...
+
+    def advance(self, t_end_s: float, pos_enu_m: np.ndarray, speed_mps: np.ndarray) -> ChainTick:
+        ...
+
+    def stats(self) -> dict: ...
 
 
 class _FeedbackQueue:
@@ -53,7 +113,9 @@ class _FeedbackQueue:
         self._parts: list[tuple[np.ndarray, ...]] = []
         self._time = np.zeros(0)
         self._rest: tuple[np.ndarray, ...] = (
-            np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, dtype=bool)
+            np.zeros(0, dtype=np.int64),
+            np.zeros(0),
+            np.zeros(0, dtype=bool),
         )
 
     def push(self, time_s, provider, feedback, malicious) -> None:
@@ -88,23 +150,42 @@ class NoChain:
     enabled = False
     admits_sybils = True
 
-    def __init__(self, n_identities: int, trust: TrustConfig) -> None:
+    def __init__(self, n_uav: int, n_identities: int, trust: TrustConfig) -> None:
+        self.n_uav = n_uav
         self.reputation = ReputationTable(n_identities, trust)
         self._queue = _FeedbackQueue()
+
+    @property
+    def score(self) -> np.ndarray:
+        return self.reputation.score
+
+    def commit(self, slot: int, offloads: Offloads) -> None:
+        pass
 
     def task_overhead(self, snr_mean_lin, p_tx_w, rate_bps):
         z = np.zeros(np.shape(rate_bps))
         return z, z
 
-    def submit_feedback(self, time_s, provider, feedback, malicious) -> None:
-        self._queue.push(time_s, provider, feedback, malicious)
+    def submit(self, slot: int, offloads: Offloads, outcomes: Outcomes) -> None:
+        # feedback 1 for a correct, timely result; a detected tamper is a malicious act
+        self._queue.push(
+            outcomes.time_s, offloads.provider, outcomes.ok.astype(np.float64), ~outcomes.hash_ok
+        )
 
-    def advance(self, t_end_s: float) -> int:
-        due = self._queue.pop_until(t_end_s)
-        if due is None:
-            return 0
-        self.reputation.update(*due)
-        return int(due[0].size)
+    def forge_identities(self, slot: int, attackers: np.ndarray) -> None:
+        pass
+
+    def _apply_until(self, t: float) -> None:
+        due = self._queue.pop_until(t)
+        if due is not None:
+            self.reputation.update(*due)
+
+    def advance(self, t_end_s, pos_enu_m, speed_mps) -> ChainTick:
+        self._apply_until(t_end_s)
+        return ChainTick(np.zeros(self.n_uav))
+
+    def stats(self) -> dict:
+        return {}
 
 
 class ClosedFormChain(NoChain):
@@ -113,19 +194,19 @@ class ClosedFormChain(NoChain):
     enabled = True
     admits_sybils = False
 
-    def __init__(self, n_identities: int, trust: TrustConfig, comms: CommsConfig) -> None:
-        super().__init__(n_identities, trust)
+    def __init__(self, n_uav: int, n_identities: int, trust: TrustConfig, comms: CommsConfig):
+        super().__init__(n_uav, n_identities, trust)
         self.trust = trust
-        self.comms = comms
         self.shard_size = 3 * trust.shard_f + 1
         self._snr_th = channel.snr_threshold(trust.r_min_bps, comms.bandwidth_hz)
         self._k_a2a = 10.0 ** (comms.k_a2a_db / 10.0)
+        self._blocks = 0
+        self._next_block = trust.block_interval_s
 
     def task_overhead(self, snr_mean_lin, p_tx_w, rate_bps):
         """Eq. 16 energy for the shard's consensus messages plus local validation; latency of
         disseminating the transaction to the shard with the expected number of attempts."""
-        p_out = channel.outage_probability(self._k_a2a, snr_mean_lin, self._snr_th)
-        p_out = np.minimum(p_out, 0.999)
+        p_out = np.minimum(channel.outage_probability(self._k_a2a, snr_mean_lin, self._snr_th), 0.999)
         msg_bits = 8.0 * self.trust.msg_size_bytes
         e_bc = self.trust.e_validation_j + channel.consensus_tx_energy_j(
             self.shard_size, p_tx_w, msg_bits, rate_bps, p_out
@@ -133,13 +214,216 @@ class ClosedFormChain(NoChain):
         t_bc = 8.0 * self.trust.tx_size_bytes / rate_bps / (1.0 - p_out)
         return t_bc, e_bc
 
-    def advance(self, t_end_s: float) -> int:
-        # feedback submitted at τ is committed in the block closing at the next multiple of the
-        # block interval after τ
+    def advance(self, t_end_s, pos_enu_m, speed_mps) -> ChainTick:
+        # feedback sent at τ is committed in the block cut at the next block boundary after τ
         bi = self.trust.block_interval_s
-        committed_by = np.floor(t_end_s / bi + 1e-9) * bi
-        due = self._queue.pop_until(committed_by - 1e-12)
-        if due is None:
-            return 0
-        self.reputation.update(*due)
-        return int(due[0].size)
+        n_blocks = 0
+        while self._next_block <= t_end_s + 1e-9:
+            self._apply_until(self._next_block - 1e-12)
+            self._next_block += bi
+            n_blocks += 1
+        self._blocks += n_blocks
+        return ChainTick(np.zeros(self.n_uav), blocks=n_blocks)
+
+    def stats(self) -> dict:
+        return {"blocks": self._blocks, "engine": "closed_form"}
+
+
+class _Score:
+    """`ReputationTable`-like view of the on-chain scores, padded to the identity count."""
+
+    def __init__(self, chain: PbftChain) -> None:
+        self._chain = chain
+
+    @property
+    def score(self) -> np.ndarray:
+        return self._chain.score
+
+
+@dataclass
+class _Pending:
+    """Requester records waiting for their release time (and their commitment's block)."""
+
+    after_round: int
+    time_s: float
+    args: dict = field(default_factory=dict)
+
+
+class PbftChain:
+    """`skyfleet.trust.TrustLayer` behind the env's chain interface."""
+
+    enabled = True
+    admits_sybils = False
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        n_identities: int,
+        seed: int,
+        byzantine: np.ndarray,
+        ledger_path: str = ":memory:",
+    ) -> None:
+        from skyfleet.trust.audit import SALT_BYTES, CommittedParams
+        from skyfleet.trust.chain import TrustLayer, channel_link_fn
+        from skyfleet.trust.identity import Identity
+
+        self._params_cls, self._salt_bytes, self._identity_cls = (
+            CommittedParams, SALT_BYTES, Identity)
+        self.n_uav = n = scenario.n_uav
+        self.n_identities = n_identities
+        self.trust = scenario.trust
+        self.seed = seed
+        self.layer = TrustLayer(
+            n,
+            scenario.trust,
+            seed,
+            link_fn=channel_link_fn(scenario.comms, scenario.trust),
+            ledger_path=ledger_path,
+            adversary={int(j): "double" for j in np.flatnonzero(byzantine)},
+        )
+        self.reputation = _Score(self)
+        self._closed = ClosedFormChain(n, n_identities, scenario.trust, scenario.comms)
+        self._pending: list[_Pending] = []
+        self._next_block = scenario.trust.block_interval_s
+        self._t_bc_measured: float | None = None
+        self._forged = 0
+        self._lies = 0
+
+    @property
+    def score(self) -> np.ndarray:
+        rep = self.layer.reputation
+        out = np.full(self.n_identities, self.trust.r_init)
+        k = min(self.n_uav, rep.size)
+        out[:k] = rep[:k]
+        return out
+
+    def _salt(self, task_id: int) -> bytes:
+        return hashlib.sha256(f"salt:{self.seed}:{task_id}".encode()).digest()[: self._salt_bytes]
+
+    def commit(self, slot: int, offloads: Offloads) -> None:
+        for k in range(offloads.task_id.size):
+            prov = int(offloads.provider[k])
+            if prov >= self.n_uav:  # a forged identity cannot sign as a member
+                continue
+            tid = int(offloads.task_id[k])
+            self.layer.commit_offload(
+                slot,
+                int(offloads.requester[k]),
+                prov,
+                tid,
+                float(offloads.price[k]),
+                self._params_cls(float(offloads.f_commit_hz[k]), float(offloads.p_tx_w[k])),
+                self._salt(tid),
+            )
+
+    def task_overhead(self, snr_mean_lin, p_tx_w, rate_bps):
+        """Latency: the chain's last measured T_BC (closed form until a block has run); the
+        energy is charged per node when the blocks really run (`advance`)."""
+        t_cf, _ = self._closed.task_overhead(snr_mean_lin, p_tx_w, rate_bps)
+        t = t_cf if self._t_bc_measured is None else np.full(np.shape(rate_bps), self._t_bc_measured)
+        return t, np.zeros(np.shape(rate_bps))
+
+    def submit(self, slot: int, offloads: Offloads, outcomes: Outcomes) -> None:
+        # the record may only be ordered after the block that carries its commitment
+        after = self.layer.round
+        for k in range(offloads.task_id.size):
+            prov = int(offloads.provider[k])
+            if prov >= self.n_uav:
+                continue
+            tid = int(offloads.task_id[k])
+            ok = bool(outcomes.ok[k])
+            hash_ok = bool(outcomes.hash_ok[k])
+            digest = hashlib.sha256(f"result:{self.seed}:{tid}:{int(hash_ok)}".encode()).digest()
+            self._pending.append(
+                _Pending(
+                    after,
+                    float(outcomes.time_s[k]),
+                    dict(
+                        slot=slot,
+                        requester=int(offloads.requester[k]),
+                        provider=prov,
+                        task_id=tid,
+                        price=float(offloads.price[k]),
+                        result_hash=digest,
+                        success=ok,
+                        deadline_met=bool(outcomes.deadline_met[k]),
+                        hash_ok=hash_ok,
+                        params=self._params_cls(
+                            float(offloads.f_commit_hz[k]), float(offloads.p_tx_w[k])
+                        ),
+                        salt=self._salt(tid),
+                        cycles=float(offloads.cycles[k]),
+                        t_compute_s=float(outcomes.t_compute_s[k]),
+                    ),
+                )
+            )
+
+    def forge_identities(self, slot: int, attackers: np.ndarray) -> None:
+        """Each attacker signs a glowing record for itself under a key the CA never admitted;
+        the membership check rejects it (counted in `sybil_rejected`)."""
+        from skyfleet.trust.tx import OffloadRecord
+
+        for a in attackers.tolist():
+            fake_id = self.n_uav + 1000 + int(a)
+            key = self._identity_cls.from_seed(fake_id, f"sybil:{self.seed}:{a}".encode())
+            tid = (1 << 40) + slot * 1000 + int(a)
+            tx = OffloadRecord(
+                slot, fake_id, int(a), tid, 0, b"\0" * 32, True, True, True,
+                1e9, 0.1, self._salt(tid), 1e9, 1.0,
+            ).signed(key)
+            self.layer.submit(tx)
+            self._forged += 1
+
+    def advance(self, t_end_s, pos_enu_m, speed_mps) -> ChainTick:
+        tick = ChainTick(np.zeros(self.n_uav))
+        bi = self.trust.block_interval_s
+        while self._next_block <= t_end_s + 1e-9:
+            bt = self._next_block
+            keep = []
+            for p in self._pending:
+                if p.time_s <= bt and self.layer.round > p.after_round:
+                    self.layer.record_offload(**p.args)
+                else:
+                    keep.append(p)
+            self._pending = keep
+            rep = self.layer.step(bt, pos_enu_m, speed_mps)
+            tick.e_bc_j += rep.e_bc_j[: self.n_uav]
+            tick.blocks += len(rep.blocks)
+            tick.txs += rep.txs_committed
+            tick.msgs += rep.msgs
+            tick.bytes += rep.bytes
+            tick.view_changes += rep.view_changes
+            if rep.blocks and math.isfinite(rep.t_bc_s):
+                self._t_bc_measured = float(rep.t_bc_s)
+            self._next_block += bi
+        return tick
+
+    def stats(self) -> dict:
+        tot = self.layer.totals
+        return {
+            "engine": "pbft",
+            "blocks": tot["blocks"],
+            "txs": tot["txs"],
+            "consensus_msgs": tot["msgs"],
+            "consensus_bytes": tot["bytes"],
+            "view_changes": tot["view_changes"],
+            "sybil_attempts": self._forged,
+            "rejected": self.layer.membership.rejected,
+            "t_bc_s_last": self._t_bc_measured,
+        }
+
+
+def make_chain(
+    scenario: Scenario,
+    n_identities: int,
+    seed: int,
+    byzantine: np.ndarray,
+    ledger_path: str | None = None,
+) -> ChainModel:
+    """The chain model a scenario asks for (``trust.enabled``, ``trust.engine``)."""
+    n = scenario.n_uav
+    if not scenario.trust.enabled:
+        return NoChain(n, n_identities, scenario.trust)
+    if scenario.trust.engine == "closed_form":
+        return ClosedFormChain(n, n_identities, scenario.trust, scenario.comms)
+    return PbftChain(scenario, n_identities, seed, byzantine, ledger_path or ":memory:")

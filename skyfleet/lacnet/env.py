@@ -29,14 +29,16 @@ from skyfleet.comms import channel
 from skyfleet.config import Scenario, load_scenario, replace
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.flight.propulsion import propulsion_power_w
-from skyfleet.lacnet.adversaries import Adversaries
-from skyfleet.lacnet.chain import ChainModel, ClosedFormChain, NoChain
+from skyfleet.lacnet.adversaries import BYZANTINE, HONEST, Adversaries
+from skyfleet.lacnet.chain import ChainModel, Offloads, Outcomes, make_chain
 from skyfleet.lacnet.layout import device_positions, initial_uav_positions
 from skyfleet.lacnet.metrics import EpisodeMetrics
 from skyfleet.lacnet.offloading import computation_energy_j, schedule_fifo, transmission_energy_j
 from skyfleet.lacnet.tasks import TaskGenerators, device_rates, draw_tasks
 
 OBS_BOUND = 1.0e3
+DECLINE_NOTICE_S = 1.0e-3
+"""Time for a provider's decline to reach the requester, s."""
 
 
 @dataclass(frozen=True)
@@ -120,8 +122,12 @@ class LacnetEnv(ParallelEnv):
 
     metadata = {"name": "lacnet_v0", "render_modes": [], "is_parallelizable": True}
 
-    def __init__(self, scenario: Scenario, seed: int | None = None) -> None:
+    def __init__(
+        self, scenario: Scenario, seed: int | None = None, ledger_path: str | None = None
+    ) -> None:
         self.scenario = sc = scenario
+        self.ledger_path = ledger_path
+        """SQLite file for the chain's ledger (pbft engine); None keeps it in memory."""
         self.n = n = sc.n_uav
         self.k = sc.comms.neighbor_slots
         self.dt = sc.sim.slot_s
@@ -208,13 +214,15 @@ class LacnetEnv(ParallelEnv):
         self._rng_task, self._rng_chan, self._rng_beh, self._rng_dos = r_task, r_chan, r_beh, r_dos
         self.adv = Adversaries(sc.adversary, self.n, sc.n_byzantine, sc.n_selfish, r_adv)
         n_id = self.adv.n_identities
-        self.chain: ChainModel = (
-            ClosedFormChain(n_id, sc.trust, sc.comms) if sc.trust.enabled else NoChain(n_id, sc.trust)
+        self.chain: ChainModel = make_chain(
+            sc, n_id, int(seed), self.adv.role == BYZANTINE, self.ledger_path
         )
+        self._task_seq = 0
         admitted = np.ones(n_id, dtype=bool)
         admitted[self.n :] = self.chain.admits_sybils
         self._admitted = admitted
         self._own_identity = self.adv.identity_owner[None, :] == np.arange(self.n)[:, None]
+        self._admission = np.append(self.adv.role == HONEST, False)
         self._p_max = np.full(self.n, sc.comms.p_tx_max_w)
         self.fleet = KinematicFleet(sc.flight, self.n, self.dt)
         self.fleet.reset(initial_uav_positions(sc, seed))
@@ -266,7 +274,7 @@ class LacnetEnv(ParallelEnv):
         valid = nbr >= 0
         nb_id = np.where(valid, nbr, 0)
         nb_phys = owner[nb_id]
-        rep = self.chain.reputation.score
+        rep = self.chain.score
         rep_obs = self.chain.enabled
         backlog = np.maximum(self.busy_until - t_now, 0.0)
         # --- own features
@@ -359,7 +367,7 @@ class LacnetEnv(ParallelEnv):
                 self.cpu_max_hz / s.cpu_hz,
                 self._backlog / s.time_s,
                 self.f_alloc / s.cpu_hz,
-                self.chain.reputation.score[:n],
+                self.chain.score[:n],
                 cnt / s.count,
                 cyc / s.cycles,
             ]
@@ -442,7 +450,7 @@ class LacnetEnv(ParallelEnv):
         dos_prov = np.zeros(0, dtype=np.int64)
         fake = None
         if dos.any():
-            rep = self.chain.reputation.score
+            rep = self.chain.score
             nbr_ok = self._nbr >= 0
             nb_rep = np.where(nbr_ok, rep[np.maximum(self._nbr, 0)], -np.inf)
             best = self._nbr[np.arange(n), np.argmax(nb_rep, axis=1)]
@@ -451,39 +459,84 @@ class LacnetEnv(ParallelEnv):
                 dos_victim = self.adv.identity_owner[best[attackers]]
                 dos_prov = np.repeat(dos_victim, dos[attackers])
                 fake = draw_tasks(sc.tasks, int(dos_prov.size), self._rng_dos)
-        # --- 3. queue every job that reaches a CPU
+        # --- 3. queue every job that reaches a CPU. Honest providers run admission control on
+        # offloaded jobs (decline what they cannot finish in time; the requester then computes
+        # it itself); DoS fake jobs a victim declines are discarded (virtual CPU n).
         q_idx = np.flatnonzero(queued)
         j_prov = prov[q_idx]
         j_arr = arrival[q_idx]
         j_cyc = cycles[q_idx]
         j_f = self.f_alloc[j_prov] * cpu_frac[q_idx]
         j_dl = deadline_abs[q_idx]
+        j_adm = off[q_idx] & self._admission[j_prov]
+        j_fb = home[q_idx]
+        j_fb_f = self.f_alloc[j_fb]
         if fake is not None:
             j_prov = np.concatenate([j_prov, dos_prov])
             j_arr = np.concatenate([j_arr, np.full(dos_prov.size, t0)])
             j_cyc = np.concatenate([j_cyc, fake.cycles])
             j_f = np.concatenate([j_f, self.f_alloc[dos_prov]])
             j_dl = np.concatenate([j_dl, t0 + fake.deadline_s])
-        sched = schedule_fifo(j_prov, j_arr, j_cyc, j_f, j_dl, self.busy_until)
-        e_comp_jobs = computation_energy_j(sc.tasks.kappa, j_f, sched.cycles_done)
+            j_adm = np.concatenate([j_adm, self._admission[dos_prov]])
+            j_fb = np.concatenate([j_fb, np.full(dos_prov.size, n)])
+            j_fb_f = np.concatenate([j_fb_f, np.full(dos_prov.size, 1e30)])
+        busy = np.append(self.busy_until, t0)
+        sched = schedule_fifo(
+            j_prov, j_arr, j_cyc, j_f, j_dl, busy, j_adm, j_fb, j_fb_f, DECLINE_NOTICE_S
+        )
+        self.busy_until = busy[:n]
+        on_fleet = sched.cpu < n
+        e_comp_jobs = np.where(
+            on_fleet, computation_energy_j(sc.tasks.kappa, sched.f_hz, sched.cycles_done), 0.0
+        )
         e_comp = np.zeros(n_t)
         e_comp[q_idx] = e_comp_jobs[: q_idx.size]
         finish = np.full(n_t, np.inf)
         finish[q_idx] = sched.finish_s[: q_idx.size]
-        latency = finish - t0 + t_bc
+        declined = np.zeros(n_t, dtype=bool)
+        declined[q_idx] = sched.declined[: q_idx.size]
+        latency = finish - t0 + np.where(declined, 0.0, t_bc)
         ok = queued & (latency <= b.deadline_s + 1e-9)
+        accepted = off & ~declined
         # --- failure rule: the requester learns of a failure at T^max (at once for a detected
         # tamper) and recomputes the task itself at full speed — charged, not queued.
         detect = np.where(tampered, arrival - t0, b.deadline_s)
         retry_s = cycles / self.cpu_max_hz[home]
         e_retry = np.where(ok, 0.0, computation_energy_j(sc.tasks.kappa, self.cpu_max_hz[home], cycles))
         delay = np.where(ok, latency, detect + retry_s)
-        # --- 4. feedback on offloaded tasks, effective when the chain commits it
-        if off.any():
-            fb_time = np.where(ok, t0 + latency, t0 + detect)[off]
-            self.chain.submit_feedback(
-                fb_time, prov_id[off], ok[off].astype(np.float64), tampered[off]
+        # --- 4. commitments and the requesters' records, effective when the chain commits them
+        if accepted.any():
+            n_off = int(np.count_nonzero(accepted))
+            offl = Offloads(
+                task_id=self._task_seq + np.arange(n_off),
+                requester=home[accepted],
+                provider=prov_id[accepted],
+                cycles=cycles[accepted],
+                price=cycles[accepted] / 1e9,
+                f_commit_hz=self.f_alloc[prov[accepted]],
+                p_tx_w=p_tx[prov[accepted]],
             )
+            self._task_seq += n_off
+            self.chain.commit(self.slot, offl)
+            returned = np.zeros(n_t, dtype=bool)
+            returned[q_idx] = sched.on_time[: q_idx.size]
+            t_service = np.zeros(n_t)
+            t_service[q_idx] = sched.finish_s[: q_idx.size] - sched.start_s[: q_idx.size]
+            self.chain.submit(
+                self.slot,
+                offl,
+                Outcomes(
+                    time_s=np.where(ok, t0 + latency, t0 + detect)[accepted],
+                    ok=ok[accepted],
+                    deadline_met=(ok | tampered)[accepted],
+                    hash_ok=~tampered[accepted],
+                    t_compute_s=np.where(returned, t_service, 0.0)[accepted],
+                ),
+            )
+        byz_on = self.adv.role == BYZANTINE
+        if self.chain.enabled and sc.adversary.sybil_identities and self.adv.attacking(self.slot):
+            if byz_on.any():
+                self.chain.forge_identities(self.slot, np.flatnonzero(byz_on))
         # --- 5. energy per aircraft
         speed_before = self.fleet.speed_mps.copy()
         self.fleet.step(ctrl[:, :2])
@@ -492,9 +545,9 @@ class LacnetEnv(ParallelEnv):
         e_uav = e_prop.copy()
         task_e = e_tx + e_comp + e_bc + e_retry
         np.add.at(e_uav, home, e_tx + e_bc + e_retry)
-        np.add.at(e_uav, j_prov, e_comp_jobs)
+        np.add.at(e_uav, np.minimum(sched.cpu, n - 1), e_comp_jobs)  # virtual CPU: 0 J
         # --- 6. reward
-        rep = self.chain.reputation.score
+        rep = self.chain.score
         d_cost = np.bincount(home, np.where(ok, latency, rw.fail_delay_factor * b.deadline_s), n)
         trust_term = np.zeros(n)
         if self.chain.enabled and off.any():
@@ -516,13 +569,15 @@ class LacnetEnv(ParallelEnv):
             fake_jobs=int(dos_prov.size),
         )
         t_end = t0 + dt
-        self.chain.advance(t_end)
+        tick = self.chain.advance(t_end, self.fleet.pos_enu_m, self.fleet.speed_mps)
+        if tick.blocks:
+            self.metrics.add_chain(tick)
         self.last = SlotRecord(
             slot=self.slot,
             time_s=t_end,
             pos_enu_m=self.fleet.pos_enu_m.copy(),
             backlog_s=np.maximum(self.busy_until - t_end, 0.0),
-            reputation=self.chain.reputation.score[:n].copy(),
+            reputation=self.chain.score[:n].copy(),
             offload_from=home[off],
             offload_to=prov[off],
             offload_ok=ok[off],
@@ -538,7 +593,7 @@ class LacnetEnv(ParallelEnv):
     def summary(self) -> dict[str, Any]:
         """Episode metrics so far (keys as in `skyfleet run --json`)."""
         out = self.metrics.summary(self.dt)
-        rep = self.chain.reputation.score
+        rep = self.chain.score
         out["nodes"] = [
             {
                 "id": i,
@@ -549,6 +604,7 @@ class LacnetEnv(ParallelEnv):
             for i in range(self.n)
         ]
         out["chain"] = self.chain.enabled
+        out.update(self.chain.stats())
         return out
 
 

@@ -39,6 +39,8 @@ class EpisodeMetrics:
         self.held = 0
         self.fake_jobs = 0
         self.invalid_actions = 0
+        self.bc_energy_sum = 0.0
+        self.blocks = 0
 
     def add_slot(
         self,
@@ -67,6 +69,14 @@ class EpisodeMetrics:
         self.held += held
         self.fake_jobs += fake_jobs
 
+    def add_chain(self, tick: Any) -> None:
+        """Energy the chain's blocks cost (pbft engine): shared by the tasks, spent by the fleet."""
+        e = float(np.sum(tick.e_bc_j))
+        self.bc_energy_sum += e
+        self.task_energy_sum += e
+        self.system_energy_sum += e
+        self.blocks += tick.blocks
+
     def summary(self, slot_s: float) -> dict[str, Any]:
         t = max(self.tasks, 1)
         s = max(self.slots, 1)
@@ -87,5 +97,6 @@ class EpisodeMetrics:
             "separation_holds": self.held,
             "dos_fake_jobs": self.fake_jobs,
             "invalid_actions": self.invalid_actions,
+            "energy_bc_j": self.bc_energy_sum,
             "slot_s": slot_s,
         }

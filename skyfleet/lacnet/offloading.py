@@ -5,11 +5,14 @@ queue adds the wait behind earlier jobs at the provider. Each job runs at the CP
 provider allocated when it accepted the job (the paper's f_j^edge "allocated by aircraft j to
 this task"). A job that cannot start before its deadline is abandoned without using the CPU; one
 that starts but would finish late is aborted at its deadline (its cycles so far are spent).
+An honest provider runs admission control: it declines at once an offloaded job it cannot finish
+by the deadline, and the requester computes it itself.
 Computation energy (Eq. 11) is κ f² times the cycles actually executed.
 """
 
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +30,12 @@ class Schedule:
     """CPU cycles actually executed (less than the job when aborted or abandoned)."""
     on_time: np.ndarray
     """True where the job completes no later than its deadline."""
+    cpu: np.ndarray
+    """CPU that ran the job (its fallback CPU if the provider turned it down)."""
+    f_hz: np.ndarray
+    """Frequency the job ran at."""
+    declined: np.ndarray
+    """True where the provider's admission control turned the job down."""
 
 
 def schedule_fifo(
@@ -36,6 +45,10 @@ def schedule_fifo(
     f_hz: np.ndarray,
     deadline_abs_s: np.ndarray,
     busy_until_s: np.ndarray,
+    admission: np.ndarray | None = None,
+    fallback_cpu: np.ndarray | None = None,
+    fallback_f_hz: np.ndarray | None = None,
+    fallback_delay_s: float = 0.0,
 ) -> Schedule:
     """Queue jobs on their providers' CPUs in arrival order; updates `busy_until_s` in place.
 
@@ -43,32 +56,50 @@ def schedule_fifo(
     cycles: (J,) work; f_hz: (J,) frequency the job runs at; deadline_abs_s: (J,) absolute
     deadline (inf: run to completion). busy_until_s: (P,) when each CPU becomes free.
 
+    Admission control (optional): where `admission` is True, a provider that cannot finish the
+    job by its deadline turns it down at once; the job then joins `fallback_cpu` (the
+    requester's own CPU) `fallback_delay_s` later at `fallback_f_hz`, with the same deadline.
+
     A FIFO queue is a sequential recursion (each start depends on the previous end on the same
-    CPU, and abandon/abort make it non-linear), so after one vectorised sort the jobs are walked
-    once as Python scalars: O(J log J), and for the tens of jobs of a slot several times faster
-    than numpy rounds over tiny arrays.
+    CPU; abandon, abort and fallback make it non-linear), so the jobs are walked once in arrival
+    order as Python scalars through a heap: O(J log J), and for the tens of jobs of a slot
+    several times faster than numpy rounds over tiny arrays.
     """
     j = int(provider.size)
     if j == 0:
         e = np.zeros(0)
-        return Schedule(e, e, e, np.zeros(0, dtype=bool))
-    order = np.lexsort((arrival_s, provider)).tolist()
-    prov = provider.tolist()
+        zi = np.zeros(0, dtype=np.int64)
+        zb = np.zeros(0, dtype=bool)
+        return Schedule(e, e, e, zb, zi, e, zb)
+    cpu = provider.tolist()
     arr = arrival_s.tolist()
-    dur = (cycles / f_hz).tolist()
-    dl = deadline_abs_s.tolist()
+    cyc = cycles.tolist()
     f = f_hz.tolist()
+    dl = deadline_abs_s.tolist()
+    adm = [False] * j if admission is None else admission.tolist()
+    fb_cpu = cpu if fallback_cpu is None else fallback_cpu.tolist()
+    fb_f = f if fallback_f_hz is None else fallback_f_hz.tolist()
     busy = busy_until_s.tolist()
     start = [0.0] * j
     finish = [0.0] * j
     done = [0.0] * j
+    declined = [False] * j
     inf = float("inf")
-    for k in order:
-        p = prov[k]
-        s = arr[k] if arr[k] > busy[p] else busy[p]
+    # (arrival, cpu, index): ties in arrival are served in CPU then index order
+    heap = sorted(zip(arr, cpu, range(j), strict=True))
+    while heap:
+        a, p, k = heapq.heappop(heap)
+        s = a if a > busy[p] else busy[p]
+        full = s + cyc[k] / f[k]
+        if adm[k] and not declined[k] and full > dl[k]:
+            declined[k] = True
+            p2 = fb_cpu[k]
+            cpu[k] = p2
+            f[k] = fb_f[k]
+            heapq.heappush(heap, (a + fallback_delay_s, p2, k))
+            continue
         start[k] = s
         if s < dl[k]:
-            full = s + dur[k]
             end = full if full < dl[k] else dl[k]
             finish[k] = full
             done[k] = (end - s) * f[k]
@@ -77,9 +108,14 @@ def schedule_fifo(
             finish[k] = inf
     busy_until_s[:] = busy
     finish_a = np.array(finish)
-    # clip rounding so a completed job reports exactly its cycles
     return Schedule(
-        np.array(start), finish_a, np.minimum(np.array(done), cycles), finish_a <= deadline_abs_s
+        np.array(start),
+        finish_a,
+        np.minimum(np.array(done), cycles),  # clip rounding: a completed job did its cycles
+        finish_a <= deadline_abs_s,
+        np.array(cpu, dtype=np.int64),
+        np.array(f),
+        np.array(declined),
     )
 
 
