@@ -25,9 +25,25 @@ from sitl_helpers import SwarmProbe, children_of, cpu_seconds, free_base_port  #
 
 
 def _launch(n: int, base: int, clock: list[str]) -> subprocess.Popen:
-    p = subprocess.Popen([sys.executable, "-m", "sitl", "--vehicles", str(n), "--base-port", str(base),
-                          "--spawn-agl-m", "20", "--spacing-m", "60", *clock], cwd=ROOT,
-                         stdout=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sitl",
+            "--vehicles",
+            str(n),
+            "--base-port",
+            str(base),
+            "--spawn-agl-m",
+            "20",
+            "--spacing-m",
+            "60",
+            *clock,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     for _ in range(n + 1):
         p.stdout.readline()
     return p
@@ -59,20 +75,31 @@ def realtime(n: int, seconds: float) -> None:
         _stop(p)
         probe.close()
     hb_rates = [len(h) / wall for h in probe.heartbeats]
-    gaps = [max((b - a for a, b in zip(h, h[1:], strict=False)), default=float("inf"))
-            for h in probe.heartbeats]
+    gaps = [
+        max((b - a for a, b in zip(h, h[1:], strict=False)), default=float("inf"))
+        for h in probe.heartbeats
+    ]
     pos_rates = [c / wall for c in probe.positions]
-    print(f"real time, {n} vehicles, {wall:.1f} s wall (load average before: {load0:.2f}, "
-          f"{os.cpu_count()} CPUs):")
-    print(f"  heartbeat  Hz per vehicle: min {min(hb_rates):.2f}  max {max(hb_rates):.2f}; "
-          f"largest gap {max(gaps):.2f} s")
-    print(f"  GLOBAL_POSITION_INT Hz per vehicle: min {min(pos_rates):.1f}  max {max(pos_rates):.1f}")
+    print(
+        f"real time, {n} vehicles, {wall:.1f} s wall (load average before: {load0:.2f}, "
+        f"{os.cpu_count()} CPUs):"
+    )
+    print(
+        f"  heartbeat  Hz per vehicle: min {min(hb_rates):.2f}  max {max(hb_rates):.2f}; "
+        f"largest gap {max(gaps):.2f} s"
+    )
+    print(
+        f"  GLOBAL_POSITION_INT Hz per vehicle: min {min(pos_rates):.1f}  max {max(pos_rates):.1f}"
+    )
     sim = [(b - a) / 1000 / wall for a, b in zip(probe.first_ms, probe.last_ms, strict=True)]
     print(f"  sim/wall per vehicle: min {min(sim):.3f}  max {max(sim):.3f}")
     vals = sorted(cpu.values())
-    print(f"  CPU per vehicle (% of one core): min {vals[0]:.1f}  median {vals[len(vals) // 2]:.1f}  "
-          f"max {vals[-1]:.1f}; total {sum(vals):.0f}% of one core = {sum(vals) / os.cpu_count():.0f}% "
-          f"of the machine")
+    print(
+        f"  CPU per vehicle (% of one core): min {vals[0]:.1f}  median {vals[len(vals) // 2]:.1f}  "
+        f"max {vals[-1]:.1f}; total {sum(vals):.0f}% of one core = "
+        f"{sum(vals) / os.cpu_count():.0f}% "
+        f"of the machine"
+    )
 
 
 def lockstep(n: int, seconds: float) -> None:
@@ -90,11 +117,16 @@ def lockstep(n: int, seconds: float) -> None:
     finally:
         _stop(p)
         probe.close()
-    rtf = [(b - a) / 1000 / wall for a, b in zip(probe.first_ms, probe.last_ms, strict=True)
-           if a is not None and b is not None]
+    rtf = [
+        (b - a) / 1000 / wall
+        for a, b in zip(probe.first_ms, probe.last_ms, strict=True)
+        if a is not None and b is not None
+    ]
     print(f"lockstep, {n} vehicles, {wall:.1f} s wall:")
-    print(f"  real-time factor: slowest {min(rtf):.2f}x  fastest {max(rtf):.2f}x "
-          f"(sim seconds per wall second)")
+    print(
+        f"  real-time factor: slowest {min(rtf):.2f}x  fastest {max(rtf):.2f}x "
+        f"(sim seconds per wall second)"
+    )
     print(f"  vehicles' CPU since start: {cpu_total:.1f} s")
 
 

@@ -45,8 +45,15 @@ class AirframeConfig:
 class Airframe:
     """One JSBSim F450. `reset_*` places it; `step(esc)` advances one physics step."""
 
-    def __init__(self, config: AirframeConfig, lat_deg: float, lon_deg: float,
-                 ground_alt_m: float, agl_m: float, yaw_rad: float = 0.0) -> None:
+    def __init__(
+        self,
+        config: AirframeConfig,
+        lat_deg: float,
+        lon_deg: float,
+        ground_alt_m: float,
+        agl_m: float,
+        yaw_rad: float = 0.0,
+    ) -> None:
         self.config = config
         self.dt_s = 1.0 / config.physics_hz
         # JSBSim prints its banner through std::cout; keep the vehicle's stdout for its own
@@ -70,7 +77,14 @@ class Airframe:
         fdm["ic/terrain-elevation-ft"] = ground_alt_m / FT_M
         fdm["ic/h-agl-ft"] = (max(agl_m, 0.0) + GEAR_HEIGHT_M) / FT_M
         fdm["ic/psi-true-deg"] = float(__import__("math").degrees(yaw_rad))
-        for key in ("ic/u-fps", "ic/v-fps", "ic/w-fps", "ic/p-rad_sec", "ic/q-rad_sec", "ic/r-rad_sec"):
+        for key in (
+            "ic/u-fps",
+            "ic/v-fps",
+            "ic/w-fps",
+            "ic/p-rad_sec",
+            "ic/q-rad_sec",
+            "ic/r-rad_sec",
+        ):
             fdm[key] = 0.0
         if not fdm.run_ic():
             raise RuntimeError("JSBSim rejected the initial conditions")
@@ -108,7 +122,11 @@ class Airframe:
     # --- state, SI ---------------------------------------------------------------------
     def attitude_rad(self) -> tuple[float, float, float]:
         """(roll, pitch, yaw) Euler angles, rad, NED → body FRD."""
-        return self._phi.get_double_value(), self._theta.get_double_value(), self._psi.get_double_value()
+        return (
+            self._phi.get_double_value(),
+            self._theta.get_double_value(),
+            self._psi.get_double_value(),
+        )
 
     def rates_frd_rps(self) -> tuple[float, float, float]:
         """Body rates (p, q, r) about FRD axes, rad/s."""
@@ -116,13 +134,19 @@ class Airframe:
 
     def vel_ned_mps(self) -> tuple[float, float, float]:
         """Velocity over ground in NED, m/s."""
-        return (self._vn.get_double_value() * FT_M, self._ve.get_double_value() * FT_M,
-                self._vd.get_double_value() * FT_M)
+        return (
+            self._vn.get_double_value() * FT_M,
+            self._ve.get_double_value() * FT_M,
+            self._vd.get_double_value() * FT_M,
+        )
 
     def geodetic(self) -> tuple[float, float, float]:
         """(lat_deg, lon_deg, alt_m above sea level) of the CG."""
-        return (self._lat.get_double_value(), self._lon.get_double_value(),
-                self._h_sl.get_double_value() * FT_M)
+        return (
+            self._lat.get_double_value(),
+            self._lon.get_double_value(),
+            self._h_sl.get_double_value() * FT_M,
+        )
 
     def agl_m(self) -> float:
         """Height of the gear above the terrain, m (0 when resting on it)."""

@@ -32,29 +32,59 @@ def build_parser() -> argparse.ArgumentParser:
     who = p.add_mutually_exclusive_group()
     who.add_argument("--instance", type=int, help="run one vehicle: port base+10*I, sysid I+1")
     who.add_argument("--vehicles", type=int, help="launch N vehicle processes (default 1)")
-    p.add_argument("--base-port", type=int, default=14550, help="UDP port of instance 0 (default 14550)")
+    p.add_argument(
+        "--base-port", type=int, default=14550, help="UDP port of instance 0 (default 14550)"
+    )
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    p.add_argument("--home", default=None, metavar="LAT,LON,ALT",
-                   help="spawn point / grid corner and its terrain altitude AMSL (default PX4 SITL's)")
-    p.add_argument("--at", action="append", default=[], metavar="LAT,LON,AGL",
-                   help="launcher: one vehicle's spawn point and height above ground (repeat N times)")
-    p.add_argument("--spacing-m", type=float, default=10.0, help="launcher grid spacing, m (default 10)")
-    p.add_argument("--spawn-agl-m", type=float, default=0.0,
-                   help="0: spawn on the ground, disarmed; > 0: armed and hovering this high in LOITER")
+    p.add_argument(
+        "--home",
+        default=None,
+        metavar="LAT,LON,ALT",
+        help="spawn point / grid corner and its terrain altitude AMSL (default PX4 SITL's)",
+    )
+    p.add_argument(
+        "--at",
+        action="append",
+        default=[],
+        metavar="LAT,LON,AGL",
+        help="launcher: one vehicle's spawn point and height above ground (repeat N times)",
+    )
+    p.add_argument(
+        "--spacing-m", type=float, default=10.0, help="launcher grid spacing, m (default 10)"
+    )
+    p.add_argument(
+        "--spawn-agl-m",
+        type=float,
+        default=0.0,
+        help="0: spawn on the ground, disarmed; > 0: armed and hovering this high in LOITER",
+    )
     p.add_argument("--yaw-deg", type=float, default=0.0, help="initial heading, deg from north")
     clock = p.add_mutually_exclusive_group()
-    clock.add_argument("--speedup", type=float, default=1.0, help="sim time per wall time (default 1)")
-    clock.add_argument("--lockstep", action="store_true",
-                       help="launcher: vehicles share one clock and run as fast as the CPUs allow")
+    clock.add_argument(
+        "--speedup", type=float, default=1.0, help="sim time per wall time (default 1)"
+    )
+    clock.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="launcher: vehicles share one clock and run as fast as the CPUs allow",
+    )
     p.add_argument("--lockstep-file", help=argparse.SUPPRESS)
     p.add_argument("--lockstep-index", type=int, default=0, help=argparse.SUPPRESS)
-    p.add_argument("--fence", metavar="LAT,LON,EAST_M,NORTH_M",
-                   help="geofence: rectangle EAST_M x NORTH_M from its south-west corner LAT,LON")
+    p.add_argument(
+        "--fence",
+        metavar="LAT,LON,EAST_M,NORTH_M",
+        help="geofence: rectangle EAST_M x NORTH_M from its south-west corner LAT,LON",
+    )
     p.add_argument("--v-max", type=float, default=25.0, help="v_max, m/s (default 25)")
     p.add_argument("--physics-hz", type=float, default=250.0, help="JSBSim rate, Hz (default 250)")
-    p.add_argument("--out", action="append", default=[], metavar="HOST:PORT",
-                   help="also stream telemetry to HOST:PORT, e.g. a ground station listening on 14550 "
-                        "(ArduPilot SITL's --out; repeatable)")
+    p.add_argument(
+        "--out",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="also stream telemetry to HOST:PORT, e.g. a ground station listening on 14550 "
+        "(ArduPilot SITL's --out; repeatable)",
+    )
     return p
 
 
@@ -108,20 +138,37 @@ def _run_vehicle(args) -> int:
     if args.speedup is not None and not (0.01 <= args.speedup <= 1000):
         raise UsageError(f"--speedup {args.speedup}: must be in [0.01, 1000]")
     cfg = VehicleConfig(
-        instance=args.instance, base_port=args.base_port, bind_host=args.host, lat_deg=lat, lon_deg=lon,
-        ground_alt_m=alt, spawn_agl_m=args.spawn_agl_m, yaw_deg=args.yaw_deg, physics_hz=args.physics_hz,
-        speedup=args.speedup, lockstep_file=args.lockstep_file, lockstep_index=args.lockstep_index,
-        v_max_mps=args.v_max, fence=_fence(args), extra_out=tuple(outs))
+        instance=args.instance,
+        base_port=args.base_port,
+        bind_host=args.host,
+        lat_deg=lat,
+        lon_deg=lon,
+        ground_alt_m=alt,
+        spawn_agl_m=args.spawn_agl_m,
+        yaw_deg=args.yaw_deg,
+        physics_hz=args.physics_hz,
+        speedup=args.speedup,
+        lockstep_file=args.lockstep_file,
+        lockstep_index=args.lockstep_index,
+        v_max_mps=args.v_max,
+        fence=_fence(args),
+        extra_out=tuple(outs),
+    )
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         sock.bind((cfg.bind_host, cfg.port))
     except OSError as err:
         sock.close()
-        raise UsageError(f"cannot listen on udp {cfg.bind_host}:{cfg.port}: {err.strerror}") from None
+        raise UsageError(
+            f"cannot listen on udp {cfg.bind_host}:{cfg.port}: {err.strerror}"
+        ) from None
     vehicle = Vehicle(cfg, sock)
     vehicle.install_signal_handlers()
-    print(f"vehicle {cfg.sysid}: udpout:{cfg.bind_host}:{cfg.port} (sysid {cfg.sysid}, "
-          f"lat {lat:.7f} lon {lon:.7f}, {args.spawn_agl_m:g} m AGL)", flush=True)
+    print(
+        f"vehicle {cfg.sysid}: udpout:{cfg.bind_host}:{cfg.port} (sysid {cfg.sysid}, "
+        f"lat {lat:.7f} lon {lon:.7f}, {args.spawn_agl_m:g} m AGL)",
+        flush=True,
+    )
     vehicle.run()
     return 0
 
@@ -134,8 +181,10 @@ def _run_launcher(args) -> int:
     if not (1 <= n <= 254):
         raise UsageError(f"--vehicles {n}: must be in 1..254")
     if args.base_port + 10 * (n - 1) > 65535 or args.base_port < 1024:
-        raise UsageError(f"--base-port {args.base_port}: ports up to {args.base_port + 10 * (n - 1)} "
-                         "must lie in 1024..65535")
+        raise UsageError(
+            f"--base-port {args.base_port}: ports up to {args.base_port + 10 * (n - 1)} "
+            "must lie in 1024..65535"
+        )
     if not args.lockstep and not (0.01 <= args.speedup <= 1000):
         raise UsageError(f"--speedup {args.speedup}: must be in [0.01, 1000]")
     lat, lon, alt = _floats(args.home, 3, "--home") if args.home else PX4_HOME
@@ -151,7 +200,9 @@ def _run_launcher(args) -> int:
         side = math.ceil(math.sqrt(n))
         spawns = []
         for i in range(n):
-            la, lo, _ = origin.to_geodetic(args.spacing_m * (i // side), args.spacing_m * (i % side), 0.0)
+            la, lo, _ = origin.to_geodetic(
+                args.spacing_m * (i // side), args.spacing_m * (i % side), 0.0
+            )
             spawns.append(Spawn(la, lo, alt, args.spawn_agl_m))
     for s in spawns:
         if not (0 <= s.agl_m <= 1000):
@@ -160,6 +211,14 @@ def _run_launcher(args) -> int:
         _fence(args)  # validate here: one line now rather than N failed children
     for o in args.out:
         _host_port(o)
-    return launch(spawns, base_port=args.base_port, host=args.host, speedup=args.speedup,
-                  lockstep=args.lockstep, fence=args.fence, v_max_mps=args.v_max,
-                  physics_hz=args.physics_hz, outs=tuple(args.out))
+    return launch(
+        spawns,
+        base_port=args.base_port,
+        host=args.host,
+        speedup=args.speedup,
+        lockstep=args.lockstep,
+        fence=args.fence,
+        v_max_mps=args.v_max,
+        physics_hz=args.physics_hz,
+        outs=tuple(args.out),
+    )

@@ -92,9 +92,16 @@ class Controller:
         self.up_mps2 = G_MPS2
         self.throttle = 0.0
 
-    def velocity(self, vel_sp_ned: tuple[float, float, float], vel_ned: tuple[float, float, float],
-                 yaw_rad: float, yaw_sp_rad: float | None, yaw_rate_sp_rps: float,
-                 roll_rad: float, pitch_rad: float) -> None:
+    def velocity(
+        self,
+        vel_sp_ned: tuple[float, float, float],
+        vel_ned: tuple[float, float, float],
+        yaw_rad: float,
+        yaw_sp_rad: float | None,
+        yaw_rate_sp_rps: float,
+        roll_rad: float,
+        pitch_rad: float,
+    ) -> None:
         """Velocity loop: NED velocity setpoint → roll/pitch/yaw-rate setpoints and thrust."""
         c = self.c
         dt = self.vel_dt_s
@@ -133,8 +140,9 @@ class Controller:
         self.yaw_sp = yaw_sp_rad
         self.yaw_rate_sp = yaw_rate_sp_rps
 
-    def esc(self, roll: float, pitch: float, yaw: float, p: float, q: float, r: float
-            ) -> tuple[float, float, float, float]:
+    def esc(
+        self, roll: float, pitch: float, yaw: float, p: float, q: float, r: float
+    ) -> tuple[float, float, float, float]:
         """Attitude + rate loops and mixer → ESC commands (FR, AL, FL, AR), 0..1.
 
         Runs every physics step, so clamps are written as comparisons (min/max calls cost
@@ -180,5 +188,9 @@ class Controller:
         al = thr + u_roll - u_pitch + u_yaw
         fl = thr + u_roll + u_pitch - u_yaw
         ar = thr - u_roll - u_pitch - u_yaw
-        return (1.0 if fr > 1.0 else (0.0 if fr < 0.0 else fr), 1.0 if al > 1.0 else (0.0 if al < 0.0 else al),
-                1.0 if fl > 1.0 else (0.0 if fl < 0.0 else fl), 1.0 if ar > 1.0 else (0.0 if ar < 0.0 else ar))
+        return (
+            1.0 if fr > 1.0 else (0.0 if fr < 0.0 else fr),
+            1.0 if al > 1.0 else (0.0 if al < 0.0 else al),
+            1.0 if fl > 1.0 else (0.0 if fl < 0.0 else fl),
+            1.0 if ar > 1.0 else (0.0 if ar < 0.0 else ar),
+        )

@@ -31,8 +31,12 @@ class GeoOrigin:
         lat = math.radians(self.lat_deg)
         s2 = math.sin(lat) ** 2
         # Meridian and prime-vertical radii of curvature at the origin.
-        object.__setattr__(self, "_r_north_m", WGS84_A_M * (1 - WGS84_E2) / (1 - WGS84_E2 * s2) ** 1.5)
-        object.__setattr__(self, "_r_east_m", WGS84_A_M / math.sqrt(1 - WGS84_E2 * s2) * math.cos(lat))
+        object.__setattr__(
+            self, "_r_north_m", WGS84_A_M * (1 - WGS84_E2) / (1 - WGS84_E2 * s2) ** 1.5
+        )
+        object.__setattr__(
+            self, "_r_east_m", WGS84_A_M / math.sqrt(1 - WGS84_E2 * s2) * math.cos(lat)
+        )
 
     def to_ned_m(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
         """Geodetic → (north, east, down) metres from the origin."""
@@ -40,7 +44,9 @@ class GeoOrigin:
         east_m = math.radians(lon_deg - self.lon_deg) * self._r_east_m  # type: ignore[attr-defined]
         return north_m, east_m, self.alt_m - alt_m
 
-    def to_geodetic(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
+    def to_geodetic(
+        self, north_m: float, east_m: float, down_m: float
+    ) -> tuple[float, float, float]:
         """(north, east, down) metres from the origin → (lat_deg, lon_deg, alt_m)."""
         lat_deg = self.lat_deg + math.degrees(north_m / self._r_north_m)  # type: ignore[attr-defined]
         lon_deg = self.lon_deg + math.degrees(east_m / self._r_east_m)  # type: ignore[attr-defined]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import signal
 import subprocess
 import sys
@@ -24,12 +23,37 @@ class Spawn:
     agl_m: float
 
 
-def vehicle_argv(i: int, s: Spawn, base_port: int, host: str, speedup: float,
-                 lockstep_file: str | None, fence: str | None, v_max_mps: float,
-                 physics_hz: float, outs: tuple[str, ...] = ()) -> list[str]:
-    argv = [sys.executable, "-m", "sitl", "--instance", str(i), "--base-port", str(base_port),
-            "--host", host, "--home", f"{s.lat_deg!r},{s.lon_deg!r},{s.ground_alt_m!r}",
-            "--spawn-agl-m", repr(s.agl_m), "--v-max", repr(v_max_mps), "--physics-hz", repr(physics_hz)]
+def vehicle_argv(
+    i: int,
+    s: Spawn,
+    base_port: int,
+    host: str,
+    speedup: float,
+    lockstep_file: str | None,
+    fence: str | None,
+    v_max_mps: float,
+    physics_hz: float,
+    outs: tuple[str, ...] = (),
+) -> list[str]:
+    argv = [
+        sys.executable,
+        "-m",
+        "sitl",
+        "--instance",
+        str(i),
+        "--base-port",
+        str(base_port),
+        "--host",
+        host,
+        "--home",
+        f"{s.lat_deg!r},{s.lon_deg!r},{s.ground_alt_m!r}",
+        "--spawn-agl-m",
+        repr(s.agl_m),
+        "--v-max",
+        repr(v_max_mps),
+        "--physics-hz",
+        repr(physics_hz),
+    ]
     if lockstep_file:
         argv += ["--lockstep-file", lockstep_file, "--lockstep-index", str(i)]
     else:
@@ -41,10 +65,19 @@ def vehicle_argv(i: int, s: Spawn, base_port: int, host: str, speedup: float,
     return argv
 
 
-def launch(spawns: list[Spawn], base_port: int = 14550, host: str = "127.0.0.1",
-           speedup: float = 1.0, lockstep: bool = False, fence: str | None = None,
-           v_max_mps: float = 25.0, physics_hz: float = 250.0, outs: tuple[str, ...] = (),
-           out=sys.stdout, ready_timeout_s: float = 60.0) -> int:
+def launch(
+    spawns: list[Spawn],
+    base_port: int = 14550,
+    host: str = "127.0.0.1",
+    speedup: float = 1.0,
+    lockstep: bool = False,
+    fence: str | None = None,
+    v_max_mps: float = 25.0,
+    physics_hz: float = 250.0,
+    outs: tuple[str, ...] = (),
+    out=sys.stdout,
+    ready_timeout_s: float = 60.0,
+) -> int:
     """Run until SIGINT/SIGTERM or until a vehicle dies; returns the exit status."""
     tmp = tempfile.TemporaryDirectory(prefix="sitl-")
     clock_file = None
@@ -61,27 +94,43 @@ def launch(spawns: list[Spawn], base_port: int = 14550, host: str = "127.0.0.1",
     rc = 0
     try:
         for i, s in enumerate(spawns):
-            argv = vehicle_argv(i, s, base_port, host, speedup, clock_file, fence, v_max_mps, physics_hz,
-                                outs)
+            argv = vehicle_argv(
+                i, s, base_port, host, speedup, clock_file, fence, v_max_mps, physics_hz, outs
+            )
             # Children ignore SIGINT (a terminal's Ctrl-C reaches the whole group): the
             # launcher decides when they stop, with SIGTERM.
-            procs.append(subprocess.Popen(argv, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
-                                          preexec_fn=_ignore_sigint, text=True))
+            procs.append(
+                subprocess.Popen(
+                    argv,
+                    stdout=subprocess.PIPE,
+                    stdin=subprocess.DEVNULL,
+                    preexec_fn=_ignore_sigint,
+                    text=True,
+                )
+            )
         deadline = time.monotonic() + ready_timeout_s
         for i, p in enumerate(procs):
             line = _read_ready(p, deadline)
             if line is None:
-                print(f"sitl: vehicle {i + 1} failed to start (exit status {p.poll()})", file=sys.stderr)
+                print(
+                    f"sitl: vehicle {i + 1} failed to start (exit status {p.poll()})",
+                    file=sys.stderr,
+                )
                 return 1
             print(line, file=out, flush=True)
         mode = "lockstep" if lockstep else f"speed-up {speedup:g}x"
-        print(f"sitl: {len(procs)} vehicle(s) running ({mode}); Ctrl-C or SIGTERM stops them",
-              file=out, flush=True)
+        print(
+            f"sitl: {len(procs)} vehicle(s) running ({mode}); Ctrl-C or SIGTERM stops them",
+            file=out,
+            flush=True,
+        )
         while stop["sig"] is None:
             for i, p in enumerate(procs):
                 if p.poll() is not None:
-                    print(f"sitl: vehicle {i + 1} exited with status {p.returncode}; stopping all",
-                          file=sys.stderr)
+                    print(
+                        f"sitl: vehicle {i + 1} exited with status {p.returncode}; stopping all",
+                        file=sys.stderr,
+                    )
                     return 1
             time.sleep(0.2)
         return rc
@@ -129,6 +178,3 @@ def _stop_all(procs: list[subprocess.Popen], grace_s: float = 5.0) -> None:
             p.wait()
         if p.stdout:
             p.stdout.close()
-
-
-

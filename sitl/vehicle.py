@@ -37,8 +37,16 @@ from sitl.params import ParamTable, default_params
 
 # --- ArduCopter custom modes (ArduCopter/mode.h) -----------------------------------------
 STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 3, 4, 5, 6, 9, 17
-MODE_NAMES = {STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
-              LOITER: "LOITER", RTL: "RTL", LAND: "LAND", BRAKE: "BRAKE"}
+MODE_NAMES = {
+    STABILIZE: "STABILIZE",
+    ALT_HOLD: "ALT_HOLD",
+    AUTO: "AUTO",
+    GUIDED: "GUIDED",
+    LOITER: "LOITER",
+    RTL: "RTL",
+    LAND: "LAND",
+    BRAKE: "BRAKE",
+}
 FLYABLE_MODES = {GUIDED, LOITER, RTL, LAND, BRAKE}
 """Modes this vehicle can fly without a pilot's sticks (others are refused)."""
 ARMABLE_MODES = {GUIDED, LOITER}
@@ -68,12 +76,18 @@ CAPABILITIES = (
 )
 
 SENSORS = (
-    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-    | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_AHRS
     | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
 )
 PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
@@ -95,14 +109,20 @@ DEFAULT_INTERVALS_S: dict[int, float] = {
 
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (
-        mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-        mavlink.MAVLINK_MSG_ID_GPS_RAW_INT),
+        mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+        mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+        mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+    ),
     mavlink.MAV_DATA_STREAM_POSITION: (
-        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    ),
     mavlink.MAV_DATA_STREAM_EXTRA1: (mavlink.MAVLINK_MSG_ID_ATTITUDE,),
     mavlink.MAV_DATA_STREAM_EXTRA2: (mavlink.MAVLINK_MSG_ID_VFR_HUD,),
-    mavlink.MAV_DATA_STREAM_EXTRA3: (mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
-                                     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME),
+    mavlink.MAV_DATA_STREAM_EXTRA3: (
+        mavlink.MAVLINK_MSG_ID_BATTERY_STATUS,
+        mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+    ),
 }
 """REQUEST_DATA_STREAM groups (the older stream-rate API many scripts still use)."""
 
@@ -127,7 +147,8 @@ class Fence:
     def __post_init__(self) -> None:
         if not (self.size_east_m > 0 and self.size_north_m > 0):
             raise ValueError(
-                f"fence size {self.size_east_m} x {self.size_north_m} m: both must be > 0")
+                f"fence size {self.size_east_m} x {self.size_north_m} m: both must be > 0"
+            )
 
 
 @dataclass(frozen=True)
@@ -161,11 +182,15 @@ class VehicleConfig:
 
     def __post_init__(self) -> None:
         if not (0 <= self.instance <= 254):
-            raise ValueError(f"instance = {self.instance}: must be in 0..254 (sysid = instance + 1)")
+            raise ValueError(
+                f"instance = {self.instance}: must be in 0..254 (sysid = instance + 1)"
+            )
         port = self.base_port + 10 * self.instance
         if not (1024 <= self.base_port and port <= 65535):
             raise ValueError(
-                f"base_port = {self.base_port}, instance {self.instance}: port {port} outside 1024..65535")
+                f"base_port = {self.base_port}, instance {self.instance}: "
+                f"port {port} outside 1024..65535"
+            )
         if not (-90 < self.lat_deg < 90 and -180 <= self.lon_deg <= 180):
             raise ValueError(f"spawn ({self.lat_deg}, {self.lon_deg}) is not a lat/lon in degrees")
         if not (0.0 <= self.spawn_agl_m <= 1000.0):
@@ -191,7 +216,7 @@ class Counters:
     bad_frames: int = 0
     """Malformed, truncated, bad-CRC or unknown-id frames and raw garbage (errors_comm)."""
     refused: int = 0
-    """Well-formed messages refused: NaN / out-of-range setpoints and command parameters (errors_count1)."""
+    """Well-formed but refused: NaN / out-of-range setpoints and parameters (errors_count1)."""
     foreign: int = 0
     """Messages addressed to another system or component, dropped (errors_count2)."""
     frames: int = 0
@@ -233,14 +258,24 @@ class Vehicle:
         self.cfg = config
         self.sysid = config.sysid
         self.origin = GeoOrigin(config.lat_deg, config.lon_deg, config.ground_alt_m)
-        self.airframe = Airframe(AirframeConfig(config.physics_hz), config.lat_deg, config.lon_deg,
-                                 config.ground_alt_m, config.spawn_agl_m, math.radians(config.yaw_deg))
+        self.airframe = Airframe(
+            AirframeConfig(config.physics_hz),
+            config.lat_deg,
+            config.lon_deg,
+            config.ground_alt_m,
+            config.spawn_agl_m,
+            math.radians(config.yaw_deg),
+        )
         self.ctl = Controller(ControlConfig(physics_hz=config.physics_hz, vel_hz=TICK_HZ))
-        self.params = ParamTable(default_params(self.sysid, config.speedup if not config.lockstep_file else 0.0,
-                                                config.v_max_mps))
+        self.params = ParamTable(
+            default_params(
+                self.sysid, config.speedup if not config.lockstep_file else 0.0, config.v_max_mps
+            )
+        )
         if config.lockstep_file:
             self.clock: WallClock | LockstepClock = LockstepClock(
-                config.lockstep_file, config.lockstep_index, LOCKSTEP_QUANTUM_S)
+                config.lockstep_file, config.lockstep_index, LOCKSTEP_QUANTUM_S
+            )
         else:
             self.clock = WallClock(config.speedup)
         self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
@@ -366,7 +401,9 @@ class Vehicle:
     def _refresh_state(self) -> None:
         af = self.airframe
         self.lat_deg, self.lon_deg, self.alt_amsl_m = af.geodetic()
-        self.pos_ned = self.origin.to_ned_m(self.lat_deg, self.lon_deg, self.alt_amsl_m - GEAR_HEIGHT_M)
+        self.pos_ned = self.origin.to_ned_m(
+            self.lat_deg, self.lon_deg, self.alt_amsl_m - GEAR_HEIGHT_M
+        )
         self.vel_ned = af.vel_ned_mps()
         self.att = af.attitude_rad()
         self.rates = af.rates_frd_rps()
@@ -410,7 +447,10 @@ class Vehicle:
                 return mavlink.MAV_RESULT_ACCEPTED, ""
             if not force and self.params["ARMING_CHECK"]:
                 if self.mode not in ARMABLE_MODES:
-                    return mavlink.MAV_RESULT_FAILED, f"PreArm: Mode {MODE_NAMES[self.mode]} not armable"
+                    return (
+                        mavlink.MAV_RESULT_FAILED,
+                        f"PreArm: Mode {MODE_NAMES[self.mode]} not armable",
+                    )
                 if not self.landed:
                     return mavlink.MAV_RESULT_FAILED, "PreArm: not landed"
             self.armed = True
@@ -473,8 +513,10 @@ class Vehicle:
             vel = _to_target(self.pos_ned, g.target_ned_m, v_xy, v_up, v_dn, accel)
         elif kind == "velocity":
             timeout = p["GUID_TIMEOUT"]
-            if (self.sim_s - g.last_setpoint_sim_s > timeout
-                    and time.monotonic() - g.last_setpoint_wall_s > timeout):
+            if (
+                self.sim_s - g.last_setpoint_sim_s > timeout
+                and time.monotonic() - g.last_setpoint_wall_s > timeout
+            ):
                 self._brake_hold()
                 g.timed_out = True
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, "Guided: setpoint timeout, holding")
@@ -494,7 +536,9 @@ class Vehicle:
                 g.target_ned_m = (0.0, 0.0, 0.0)
         else:  # land
             tn, te, _ = g.target_ned_m
-            v_land = p["LAND_SPEED"] / 100.0 if self.agl_m < 10.0 else max(v_dn, p["LAND_SPEED"] / 100.0)
+            v_land = (
+                p["LAND_SPEED"] / 100.0 if self.agl_m < 10.0 else max(v_dn, p["LAND_SPEED"] / 100.0)
+            )
             hn, he, _ = _to_target(self.pos_ned, (tn, te, d), v_xy, v_up, v_dn, accel)
             vel = (hn, he, v_land)
             self._touchdown_check()
@@ -515,8 +559,11 @@ class Vehicle:
         tn, te, td = tn + vn * dt, te + ve * dt, td + vd * dt
         n, e, d = self.pos_ned
         leash = 2.0
-        tn, te, td = (n + max(-leash, min(leash, tn - n)), e + max(-leash, min(leash, te - e)),
-                      d + max(-leash, min(leash, td - d)))
+        tn, te, td = (
+            n + max(-leash, min(leash, tn - n)),
+            e + max(-leash, min(leash, te - e)),
+            d + max(-leash, min(leash, td - d)),
+        )
         g.target_ned_m = (tn, te, td)
         k = 1.0
         return vn + k * (tn - n), ve + k * (te - e), vd + k * (td - d)
@@ -577,15 +624,24 @@ class Vehicle:
             return
         if self.landed and self.agl_m > 0.3:
             self.landed = False
-        if (self.last_gcs_sim_s is not None and self.params["FS_GCS_ENABLE"] and not self.landed
-                and not self.gcs_failsafe and self.mode not in (RTL, LAND)):
+        if (
+            self.last_gcs_sim_s is not None
+            and self.params["FS_GCS_ENABLE"]
+            and not self.landed
+            and not self.gcs_failsafe
+            and self.mode not in (RTL, LAND)
+        ):
             timeout = self.params["FS_GCS_TIMEOUT"]
-            if (self.sim_s - self.last_gcs_sim_s > timeout
-                    and time.monotonic() - self.last_gcs_wall_s > timeout):
+            if (
+                self.sim_s - self.last_gcs_sim_s > timeout
+                and time.monotonic() - self.last_gcs_wall_s > timeout
+            ):
                 action = LAND if self.params["FS_GCS_ENABLE"] == 5 else RTL
                 self._set_mode(action)
                 self.gcs_failsafe = True
-                self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"GCS Failsafe: {MODE_NAMES[action]}")
+                self.statustext(
+                    mavlink.MAV_SEVERITY_CRITICAL, f"GCS Failsafe: {MODE_NAMES[action]}"
+                )
 
     # ======================================================================================
     # Socket
@@ -618,7 +674,9 @@ class Vehicle:
                 if DEBUG:
                     raise
                 self.counters.refused += 1
-                self.statustext(mavlink.MAV_SEVERITY_ERROR, f"bad {m.get_type()}: {type(err).__name__}")
+                self.statustext(
+                    mavlink.MAV_SEVERITY_ERROR, f"bad {m.get_type()}: {type(err).__name__}"
+                )
 
     def _dispatch(self, m, addr: tuple) -> None:
         mtype = m.get_type()
@@ -666,14 +724,20 @@ class Vehicle:
     # Handlers
     # ======================================================================================
     def _on_heartbeat(self, m, addr) -> None:
-        if m.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER) or \
-                m.get_srcSystem() == self.params["SYSID_MYGCS"]:
+        if (
+            m.type in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
+            or m.get_srcSystem() == self.params["SYSID_MYGCS"]
+        ):
             self.last_gcs_sim_s = self.sim_s
             self.last_gcs_wall_s = time.monotonic()
 
     def _ack(self, m, addr, command: int, result: int, reason: str = "") -> None:
-        self._send(self.mav.command_ack_encode(command, result, 0, 0, m.get_srcSystem(),
-                                               m.get_srcComponent()), addr)
+        self._send(
+            self.mav.command_ack_encode(
+                command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()
+            ),
+            addr,
+        )
         if result != mavlink.MAV_RESULT_ACCEPTED:
             self.counters.nacks += 1
             if reason:
@@ -787,9 +851,13 @@ class Vehicle:
     def _on_setpoint_local(self, m, addr) -> None:
         pos = (m.x, m.y, m.z)
         frame = m.coordinate_frame
-        if frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
-                         mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED,
-                         mavlink.MAV_FRAME_BODY_FRD):
+        if frame not in (
+            mavlink.MAV_FRAME_LOCAL_NED,
+            mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
+            mavlink.MAV_FRAME_BODY_NED,
+            mavlink.MAV_FRAME_BODY_OFFSET_NED,
+            mavlink.MAV_FRAME_BODY_FRD,
+        ):
             self.counters.refused += 1
             return
         self._setpoint(m, frame, pos)
@@ -801,7 +869,10 @@ class Vehicle:
         if not (mask & POS_IGNORE) == POS_IGNORE:
             if frame in (mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL):
                 alt = m.alt
-            elif frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT):
+            elif frame in (
+                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            ):
                 alt = m.alt + self.origin.alt_m
             else:
                 self.counters.refused += 1
@@ -843,8 +914,11 @@ class Vehicle:
         if self.mode != GUIDED or not self.armed or self.landed or self.guid.kind == "takeoff":
             return  # as ArduCopter: setpoints are only for a flying vehicle in GUIDED
         yaw = self.att[2]
-        body = frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED,
-                         mavlink.MAV_FRAME_BODY_FRD)
+        body = frame in (
+            mavlink.MAV_FRAME_BODY_NED,
+            mavlink.MAV_FRAME_BODY_OFFSET_NED,
+            mavlink.MAV_FRAME_BODY_FRD,
+        )
         cy, sy = math.cos(yaw), math.sin(yaw)
         if body:
             vel = (vel[0] * cy - vel[1] * sy, vel[0] * sy + vel[1] * cy, vel[2])
@@ -862,7 +936,11 @@ class Vehicle:
                 g.target_ned_m = self.pos_ned
             g.kind = "velocity"
             g.vel_ned_mps = vel
-        g.yaw_rad = m.yaw if use_yaw else (None if use_yaw_rate else (g.yaw_rad if g.yaw_rad is not None else yaw))
+        g.yaw_rad = (
+            m.yaw
+            if use_yaw
+            else (None if use_yaw_rate else (g.yaw_rad if g.yaw_rad is not None else yaw))
+        )
         g.yaw_rate_rps = m.yaw_rate if use_yaw_rate else 0.0
         g.last_setpoint_sim_s = self.sim_s
         g.last_setpoint_wall_s = time.monotonic()
@@ -871,7 +949,9 @@ class Vehicle:
     # --- parameters ---------------------------------------------------------------------
     def _param_value(self, i: int):
         p = self.params.by_index(i)
-        return self.mav.param_value_encode(p.name.encode(), float(p.value), p.ptype, len(self.params), i)
+        return self.mav.param_value_encode(
+            p.name.encode(), float(p.value), p.ptype, len(self.params), i
+        )
 
     def _on_param_request_list(self, m, addr) -> None:
         for i in range(len(self.params)):
@@ -907,19 +987,46 @@ class Vehicle:
     def _on_mission_request_list(self, m, addr) -> None:
         mtype = getattr(m, "mission_type", 0)
         count = len(self.mission.items.get(mtype, []))
-        self._send(self.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), count, mtype), addr)
+        self._send(
+            self.mav.mission_count_encode(m.get_srcSystem(), m.get_srcComponent(), count, mtype),
+            addr,
+        )
 
     def _on_mission_request(self, m, addr) -> None:
         mtype = getattr(m, "mission_type", 0)
         items = self.mission.items.get(mtype, [])
         if not (0 <= m.seq < len(items)):
-            self._send(self.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(),
-                                                   mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype), addr)
+            self._send(
+                self.mav.mission_ack_encode(
+                    m.get_srcSystem(),
+                    m.get_srcComponent(),
+                    mavlink.MAV_MISSION_INVALID_SEQUENCE,
+                    mtype,
+                ),
+                addr,
+            )
             return
         it = items[m.seq]
-        self._send(self.mav.mission_item_int_encode(
-            m.get_srcSystem(), m.get_srcComponent(), m.seq, it.frame, it.command, 0, it.autocontinue,
-            it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, mtype), addr)
+        self._send(
+            self.mav.mission_item_int_encode(
+                m.get_srcSystem(),
+                m.get_srcComponent(),
+                m.seq,
+                it.frame,
+                it.command,
+                0,
+                it.autocontinue,
+                it.param1,
+                it.param2,
+                it.param3,
+                it.param4,
+                it.x,
+                it.y,
+                it.z,
+                mtype,
+            ),
+            addr,
+        )
 
     def _on_mission_count(self, m, addr) -> None:
         mtype = getattr(m, "mission_type", 0)
@@ -933,7 +1040,10 @@ class Vehicle:
             return self._mission_ack(m, addr, mavlink.MAV_MISSION_ACCEPTED, mtype)
         ms.upload_type, ms.upload_count, ms.upload_items = mtype, m.count, []
         ms.upload_peer = (m.get_srcSystem(), m.get_srcComponent())
-        self._send(self.mav.mission_request_int_encode(m.get_srcSystem(), m.get_srcComponent(), 0, mtype), addr)
+        self._send(
+            self.mav.mission_request_int_encode(m.get_srcSystem(), m.get_srcComponent(), 0, mtype),
+            addr,
+        )
 
     def _on_mission_item(self, m, addr) -> None:
         ms = self.mission
@@ -942,9 +1052,18 @@ class Vehicle:
             return self._mission_ack(m, addr, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
         src = (m.get_srcSystem(), m.get_srcComponent())
         if m.get_type() == "MISSION_ITEM":  # float lat/lon: store as the INT form
-            m = _Item(m.frame, m.command, m.autocontinue, m.param1, m.param2, m.param3, m.param4,
-                      int(m.x * 1e7) if math.isfinite(m.x) else 0,
-                      int(m.y * 1e7) if math.isfinite(m.y) else 0, m.z)
+            m = _Item(
+                m.frame,
+                m.command,
+                m.autocontinue,
+                m.param1,
+                m.param2,
+                m.param3,
+                m.param4,
+                int(m.x * 1e7) if math.isfinite(m.x) else 0,
+                int(m.y * 1e7) if math.isfinite(m.y) else 0,
+                m.z,
+            )
         ms.upload_items.append(m)
         if len(ms.upload_items) == ms.upload_count:
             ms.items[mtype] = ms.upload_items
@@ -967,7 +1086,10 @@ class Vehicle:
             self._send(self.mav.mission_current_encode(m.seq))
 
     def _mission_ack(self, m, addr, result: int, mtype: int) -> None:
-        self._send(self.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(), result, mtype), addr)
+        self._send(
+            self.mav.mission_ack_encode(m.get_srcSystem(), m.get_srcComponent(), result, mtype),
+            addr,
+        )
 
     # --- streams, time ------------------------------------------------------------------
     def _on_request_data_stream(self, m, addr) -> None:
@@ -1017,18 +1139,30 @@ class Vehicle:
             status = C.MAV_STATE_ACTIVE
         else:
             status = C.MAV_STATE_STANDBY
-        return self.mav.heartbeat_encode(C.MAV_TYPE_QUADROTOR, C.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
-                                         self.mode, status, 3)
+        return self.mav.heartbeat_encode(
+            C.MAV_TYPE_QUADROTOR, C.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode, status, 3
+        )
 
     def _autopilot_version(self):
         sw = (0 << 24) | (1 << 16) | (0 << 8) | mavlink.FIRMWARE_VERSION_TYPE_DEV
-        return self.mav.autopilot_version_encode(CAPABILITIES, sw, 0, 0, 0, bytes(8), bytes(8), bytes(8),
-                                                 0, 0, self.sysid, bytes(18))
+        return self.mav.autopilot_version_encode(
+            CAPABILITIES, sw, 0, 0, 0, bytes(8), bytes(8), bytes(8), 0, 0, self.sysid, bytes(18)
+        )
 
     def _home_position(self):
         return self.mav.home_position_encode(
-            int(self.origin.lat_deg * 1e7), int(self.origin.lon_deg * 1e7), int(self.origin.alt_m * 1000),
-            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(self.sim_s * 1e6))
+            int(self.origin.lat_deg * 1e7),
+            int(self.origin.lon_deg * 1e7),
+            int(self.origin.alt_m * 1000),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            int(self.sim_s * 1e6),
+        )
 
     def _telemetry_msg(self, msgid: int):
         C = mavlink
@@ -1041,9 +1175,16 @@ class Vehicle:
         hdg_cdeg = int(math.degrees(yaw) * 100) % 36000
         if msgid == C.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             return mav.global_position_int_encode(
-                t_ms, int(round(self.lat_deg * 1e7)), int(round(self.lon_deg * 1e7)),
-                int(round((self.alt_amsl_m - GEAR_HEIGHT_M) * 1000)), int(round(-d * 1000)),
-                _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), hdg_cdeg)
+                t_ms,
+                int(round(self.lat_deg * 1e7)),
+                int(round(self.lon_deg * 1e7)),
+                int(round((self.alt_amsl_m - GEAR_HEIGHT_M) * 1000)),
+                int(round(-d * 1000)),
+                _i16(vn * 100),
+                _i16(ve * 100),
+                _i16(vd * 100),
+                hdg_cdeg,
+            )
         if msgid == C.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return mav.local_position_ned_encode(t_ms, n, e, d, vn, ve, vd)
         if msgid == C.MAVLINK_MSG_ID_ATTITUDE:
@@ -1051,16 +1192,29 @@ class Vehicle:
             return mav.attitude_encode(t_ms, roll, pitch, yaw, p, q, r)
         if msgid == C.MAVLINK_MSG_ID_VFR_HUD:
             gs = math.hypot(vn, ve)
-            return mav.vfr_hud_encode(gs, gs, int(math.degrees(yaw)) % 360,
-                                      int(self.ctl.throttle * 100) if self.armed else 0,
-                                      self.alt_amsl_m - GEAR_HEIGHT_M, -vd)
+            return mav.vfr_hud_encode(
+                gs,
+                gs,
+                int(math.degrees(yaw)) % 360,
+                int(self.ctl.throttle * 100) if self.armed else 0,
+                self.alt_amsl_m - GEAR_HEIGHT_M,
+                -vd,
+            )
         if msgid == C.MAVLINK_MSG_ID_GPS_RAW_INT:
             gs = math.hypot(vn, ve)
             cog = int(math.degrees(math.atan2(ve, vn)) * 100) % 36000 if gs > 0.2 else 0
             return mav.gps_raw_int_encode(
-                int(self.sim_s * 1e6), C.GPS_FIX_TYPE_3D_FIX, int(round(self.lat_deg * 1e7)),
-                int(round(self.lon_deg * 1e7)), int(round((self.alt_amsl_m - GEAR_HEIGHT_M) * 1000)),
-                80, 120, min(int(gs * 100), 65534), cog, 14)
+                int(self.sim_s * 1e6),
+                C.GPS_FIX_TYPE_3D_FIX,
+                int(round(self.lat_deg * 1e7)),
+                int(round(self.lon_deg * 1e7)),
+                int(round((self.alt_amsl_m - GEAR_HEIGHT_M) * 1000)),
+                80,
+                120,
+                min(int(gs * 100), 65534),
+                cog,
+                14,
+            )
         if msgid == C.MAVLINK_MSG_ID_SYS_STATUS:
             return self._sys_status()
         if msgid == C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
@@ -1078,9 +1232,17 @@ class Vehicle:
         if msgid == C.MAVLINK_MSG_ID_BATTERY_STATUS:
             v, cur, rem = self._battery()
             cells = [min(int(v * 1000), 65534)] + [65535] * 9
-            return mav.battery_status_encode(0, C.MAV_BATTERY_FUNCTION_ALL, C.MAV_BATTERY_TYPE_LIPO,
-                                             32767, cells, int(cur * 100), int(self.consumed_mah),
-                                             int(self.consumed_mah * 3.6 * 14.8 / 100), rem)
+            return mav.battery_status_encode(
+                0,
+                C.MAV_BATTERY_FUNCTION_ALL,
+                C.MAV_BATTERY_TYPE_LIPO,
+                32767,
+                cells,
+                int(cur * 100),
+                int(self.consumed_mah),
+                int(self.consumed_mah * 3.6 * 14.8 / 100),
+                rem,
+            )
         if msgid == C.MAVLINK_MSG_ID_SYSTEM_TIME:
             return mav.system_time_encode(int((self.start_unix_s + self.sim_s) * 1e6), t_ms)
         raise KeyError(msgid)
@@ -1109,9 +1271,20 @@ class Vehicle:
         total = c.frames + c.bad_frames
         drop = int(10000 * c.bad_frames / total) if total else 0
         return self.mav.sys_status_encode(
-            SENSORS | GEOFENCE | PREARM, SENSORS | GEOFENCE | PREARM, health, self.load_permille,
-            int(v * 1000), int(cur * 100), rem, min(drop, 10000), min(c.bad_frames, 65535),
-            min(c.refused, 65535), min(c.foreign, 65535), min(c.nacks, 65535), 0)
+            SENSORS | GEOFENCE | PREARM,
+            SENSORS | GEOFENCE | PREARM,
+            health,
+            self.load_permille,
+            int(v * 1000),
+            int(cur * 100),
+            rem,
+            min(drop, 10000),
+            min(c.bad_frames, 65535),
+            min(c.refused, 65535),
+            min(c.foreign, 65535),
+            min(c.nacks, 65535),
+            0,
+        )
 
 
 # --- helpers ----------------------------------------------------------------------------
@@ -1173,4 +1346,3 @@ def _axis_limit(x: float, v: float, lo: float, hi: float, accel: float) -> tuple
         if -v > vmax:
             v, breached = -vmax, breached or (x - lo) < 1.0
     return v, breached
-

@@ -44,16 +44,30 @@ def free_base_port(n: int = 1) -> int:
 class VehicleProcess:
     """`python -m sitl --instance 0 ...` as a subprocess; `stop()` always reaps it."""
 
-    def __init__(self, *extra: str, base_port: int | None = None, instance: int = 0,
-                 speedup: float | None = 4.0) -> None:
+    def __init__(
+        self,
+        *extra: str,
+        base_port: int | None = None,
+        instance: int = 0,
+        speedup: float | None = 4.0,
+    ) -> None:
         self.base_port = base_port if base_port is not None else free_base_port(instance + 1)
         self.port = self.base_port + 10 * instance
-        argv = [sys.executable, "-m", "sitl", "--instance", str(instance),
-                "--base-port", str(self.base_port), *extra]
+        argv = [
+            sys.executable,
+            "-m",
+            "sitl",
+            "--instance",
+            str(instance),
+            "--base-port",
+            str(self.base_port),
+            *extra,
+        ]
         if speedup is not None:
             argv += ["--speedup", str(speedup)]
-        self.proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True)
+        self.proc = subprocess.Popen(
+            argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
         r, _, _ = select.select([self.proc.stdout], [], [], 30.0)
         line = self.proc.stdout.readline() if r else ""
         if not line:
@@ -81,9 +95,10 @@ class VehicleProcess:
 
 
 def connect(port: int, source_system: int = 255, timeout_s: float = 10.0):
-    """A pymavlink GCS link to a vehicle: udpout, announce with a GCS heartbeat, wait for its own."""
-    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=source_system,
-                                      source_component=190)
+    """A pymavlink GCS link to a vehicle: udpout, send a GCS heartbeat, wait for the vehicle's."""
+    conn = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=source_system, source_component=190
+    )
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         gcs_heartbeat(conn)
@@ -130,15 +145,27 @@ def command(conn, cmd: int, *params: float, timeout_s: float = 5.0):
 
 
 def set_mode(conn, custom_mode: int, timeout_s: float = 5.0):
-    return command(conn, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                   custom_mode, timeout_s=timeout_s)
+    return command(
+        conn,
+        mavlink.MAV_CMD_DO_SET_MODE,
+        mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        custom_mode,
+        timeout_s=timeout_s,
+    )
 
 
-def velocity_setpoint(conn, vn: float, ve: float, vd: float, frame: int = mavlink.MAV_FRAME_LOCAL_NED,
-                      target_system: int = 1) -> None:
+def velocity_setpoint(
+    conn,
+    vn: float,
+    ve: float,
+    vd: float,
+    frame: int = mavlink.MAV_FRAME_LOCAL_NED,
+    target_system: int = 1,
+) -> None:
     mask = 0b0000_1101_1100_0111  # use velocity only; ignore position, accel, yaw, yaw rate
-    conn.mav.set_position_target_local_ned_send(0, target_system, 1, frame, mask, 0, 0, 0,
-                                                vn, ve, vd, 0, 0, 0, 0, 0)
+    conn.mav.set_position_target_local_ned_send(
+        0, target_system, 1, frame, mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0
+    )
 
 
 def env_without_mavlink20() -> dict:
@@ -170,7 +197,9 @@ class SwarmProbe:
         self.last_ms: list[int | None] = [None] * n
 
     def poke(self) -> None:
-        hb = self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(self.mav)
+        hb = self.mav.heartbeat_encode(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+        ).pack(self.mav)
         for p in self.ports:
             self.sock.sendto(hb, ("127.0.0.1", p))
 

@@ -74,8 +74,13 @@ def test_gcs_link_lost_rtl_then_lands_and_disarms(airborne):
     hb = recv(conn, "HEARTBEAT", 10.0, cond=lambda m: m.custom_mode == RTL, heartbeat=False)
     assert hb is not None, "no RTL after the GCS link went silent"
     assert hb.system_status == mavlink.MAV_STATE_CRITICAL
-    hb = recv(conn, "HEARTBEAT", 40.0, heartbeat=False,
-              cond=lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    hb = recv(
+        conn,
+        "HEARTBEAT",
+        40.0,
+        heartbeat=False,
+        cond=lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
+    )
     assert hb is not None, "RTL did not land and disarm"
     g = recv(conn, "GLOBAL_POSITION_INT", 3.0, heartbeat=False)
     assert abs(g.relative_alt) < 300
@@ -87,7 +92,9 @@ _EDGE_E_M = 15.0  # home is 15 m west of the fence's east edge
 _corner = HOME.to_geodetic(-100.0, -(200.0 - _EDGE_E_M), 0.0)
 
 
-@pytest.mark.parametrize("airborne", [("--fence", f"{_corner[0]!r},{_corner[1]!r},200,200")], indirect=True)
+@pytest.mark.parametrize(
+    "airborne", [("--fence", f"{_corner[0]!r},{_corner[1]!r},200,200")], indirect=True
+)
 def test_fence_holds_at_the_edge(airborne):
     v, conn = airborne
     assert set_mode(conn, GUIDED).result == mavlink.MAV_RESULT_ACCEPTED

@@ -65,7 +65,9 @@ def test_connect_params_guided_arm_takeoff_fly_north_land(vehicle):
     assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
     ack = command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
-    assert recv(conn, "HEARTBEAT", 3, cond=lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert recv(
+        conn, "HEARTBEAT", 3, cond=lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    )
     ack = command(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 30.0)
     assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
 
@@ -106,7 +108,9 @@ def test_connect_params_guided_arm_takeoff_fly_north_land(vehicle):
     # Land: descends, touches down, disarms by itself.
     ack = command(conn, mavlink.MAV_CMD_NAV_LAND)
     assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
-    hb = recv(conn, "HEARTBEAT", 60.0, cond=lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    hb = recv(
+        conn, "HEARTBEAT", 60.0, cond=lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    )
     assert hb is not None, "did not land and disarm"
     assert hb.custom_mode == LAND
     g2 = recv(conn, "GLOBAL_POSITION_INT", 3.0)

@@ -18,10 +18,24 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_helpers import VehicleProcess, command, connect, gcs_heartbeat, latest, recv
 
 GUIDED = 4
-STATEFUL = {"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET", "MISSION_COUNT", "MISSION_ITEM",
-            "MISSION_ITEM_INT", "MISSION_CLEAR_ALL", "SET_POSITION_TARGET_LOCAL_NED",
-            "SET_POSITION_TARGET_GLOBAL_INT", "REQUEST_DATA_STREAM", "MISSION_REQUEST_LIST",
-            "PARAM_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST", "PARAM_REQUEST_READ"}
+STATEFUL = {
+    "COMMAND_LONG",
+    "COMMAND_INT",
+    "SET_MODE",
+    "PARAM_SET",
+    "MISSION_COUNT",
+    "MISSION_ITEM",
+    "MISSION_ITEM_INT",
+    "MISSION_CLEAR_ALL",
+    "SET_POSITION_TARGET_LOCAL_NED",
+    "SET_POSITION_TARGET_GLOBAL_INT",
+    "REQUEST_DATA_STREAM",
+    "MISSION_REQUEST_LIST",
+    "PARAM_REQUEST_LIST",
+    "MISSION_REQUEST_INT",
+    "MISSION_REQUEST",
+    "PARAM_REQUEST_READ",
+}
 """Types that change state (or make the vehicle answer in bulk) when well-formed and for us."""
 
 
@@ -35,10 +49,15 @@ def _seed_frames() -> list[bytes]:
         mav.command_int_encode(1, 1, 6, mavlink.MAV_CMD_DO_SET_MODE, 0, 0, 1, 6, 0, 0, 0, 0, 0),
         mav.set_mode_encode(1, 1, 9),
         mav.param_set_encode(1, 1, b"GUID_TIMEOUT", 1.0, mavlink.MAV_PARAM_TYPE_REAL32),
-        mav.set_position_target_local_ned_encode(0, 1, 1, 1, 0xDC7, 0, 0, 0, 5, 0, 0, 0, 0, 0, 0, 0),
-        mav.set_position_target_local_ned_encode(0, 1, 1, 1, 0xDC7, 0, 0, 0, nan, 0, 0, 0, 0, 0, 0, 0),
-        mav.set_position_target_global_int_encode(0, 1, 1, 6, 0xDF8, 473977420, 85455940, 20, 0, 0, 0,
-                                                  0, 0, 0, 0, 0),
+        mav.set_position_target_local_ned_encode(
+            0, 1, 1, 1, 0xDC7, 0, 0, 0, 5, 0, 0, 0, 0, 0, 0, 0
+        ),
+        mav.set_position_target_local_ned_encode(
+            0, 1, 1, 1, 0xDC7, 0, 0, 0, nan, 0, 0, 0, 0, 0, 0, 0
+        ),
+        mav.set_position_target_global_int_encode(
+            0, 1, 1, 6, 0xDF8, 473977420, 85455940, 20, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
         mav.mission_count_encode(1, 1, 3, 0),
         mav.mission_item_int_encode(1, 1, 0, 6, 16, 0, 1, 0, 0, 0, 0, 473977420, 85455940, 20, 0),
         mav.request_data_stream_encode(1, 1, 0, 50, 1),
@@ -67,7 +86,11 @@ def _mutate(rng: random.Random, seed: bytes) -> bytes:
             g[0] = rng.choice((0xFD, 0xFE))
         return bytes(g)
     if kind < 0.25:  # truncated or extended, CRC untouched (so: bad CRC or wrong length)
-        return bytes(f[: rng.randrange(1, len(f))]) if rng.random() < 0.6 else bytes(f + rng.randbytes(8))
+        return (
+            bytes(f[: rng.randrange(1, len(f))])
+            if rng.random() < 0.6
+            else bytes(f + rng.randbytes(8))
+        )
     # byte flips anywhere in header and payload, then a CRC that matches the mutated frame
     body = f[:-2]
     for _ in range(rng.randrange(1, 5)):
@@ -122,7 +145,13 @@ def _snapshot(conn):
     count = recv(conn, "MISSION_COUNT", 3.0).count
     hb = latest(conn, "HEARTBEAT", 3.0)
     pos = latest(conn, "LOCAL_POSITION_NED", 3.0)
-    return params, count, hb.base_mode, hb.custom_mode, (round(pos.x, 1), round(pos.y, 1), round(pos.z, 1))
+    return (
+        params,
+        count,
+        hb.base_mode,
+        hb.custom_mode,
+        (round(pos.x, 1), round(pos.y, 1), round(pos.z, 1)),
+    )
 
 
 def run_fuzz(n_frames: int, rate_hz: float) -> None:

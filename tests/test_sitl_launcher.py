@@ -23,18 +23,24 @@ from skyfleet.config import load_scenario
 try:
     from skyfleet.lacnet.layout import initial_uav_positions
 except ImportError:  # the lead's layout module not there yet: the same contract, locally
+
     def initial_uav_positions(scenario, seed=None):
         rng = np.random.default_rng(scenario.seed if seed is None else seed)
         f = scenario.flight
-        return np.column_stack([rng.uniform(0, f.area_x_m, scenario.n_uav),
-                                rng.uniform(0, f.area_y_m, scenario.n_uav),
-                                rng.uniform(f.altitude_min_m, f.altitude_max_m, scenario.n_uav)])
+        return np.column_stack(
+            [
+                rng.uniform(0, f.area_x_m, scenario.n_uav),
+                rng.uniform(0, f.area_y_m, scenario.n_uav),
+                rng.uniform(f.altitude_min_m, f.altitude_max_m, scenario.n_uav),
+            ]
+        )
 
 
 class Launcher:
     def __init__(self, argv: list[str], n: int, timeout_s: float = 60.0) -> None:
-        self.proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True)
+        self.proc = subprocess.Popen(
+            argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
         self.lines: list[str] = []
         q: queue.Queue = queue.Queue()
         threading.Thread(target=lambda: [q.put(x) for x in self.proc.stdout], daemon=True).start()
@@ -73,8 +79,25 @@ def _port_free(port: int) -> bool:
 
 def test_skyfleet_sitl_places_vehicles_at_the_scenario_positions_and_stops_cleanly():
     n, base = 2, free_base_port(2)
-    la = Launcher([sys.executable, "-m", "skyfleet", "sitl", "--vehicles", str(n), "--base-port", str(base),
-                   "--speedup", "2", "--scenario", "baseline", "--seed", "3"], n)
+    la = Launcher(
+        [
+            sys.executable,
+            "-m",
+            "skyfleet",
+            "sitl",
+            "--vehicles",
+            str(n),
+            "--base-port",
+            str(base),
+            "--speedup",
+            "2",
+            "--scenario",
+            "baseline",
+            "--seed",
+            "3",
+        ],
+        n,
+    )
     try:
         urls = [ln.split()[2] for ln in la.lines[:n]]
         assert urls == [f"udpout:127.0.0.1:{base + 10 * i}" for i in range(n)]
@@ -86,8 +109,11 @@ def test_skyfleet_sitl_places_vehicles_at_the_scenario_positions_and_stops_clean
             assert conn.target_system == i + 1
             g = recv(conn, "GLOBAL_POSITION_INT", 3.0)
             north = math.radians(g.lat / 1e7 - f.origin_lat_deg) * 6_359_000.0
-            east = math.radians(g.lon / 1e7 - f.origin_lon_deg) * 6_388_000.0 * math.cos(
-                math.radians(f.origin_lat_deg))
+            east = (
+                math.radians(g.lon / 1e7 - f.origin_lon_deg)
+                * 6_388_000.0
+                * math.cos(math.radians(f.origin_lat_deg))
+            )
             assert abs(east - enu[i, 0]) < 0.02 * enu[i, 0] + 1.0
             assert abs(north - enu[i, 1]) < 0.02 * enu[i, 1] + 1.0
             assert abs(g.relative_alt / 1000 - enu[i, 2]) < 1.0  # spawned hovering at H_n
@@ -104,47 +130,78 @@ def test_skyfleet_sitl_places_vehicles_at_the_scenario_positions_and_stops_clean
 
 def test_python_m_sitl_lockstep_runs_faster_than_real_time_and_in_step():
     n, base = 2, free_base_port(2)
-    la = Launcher([sys.executable, "-m", "sitl", "--vehicles", str(n), "--base-port", str(base),
-                   "--lockstep", "--spawn-agl-m", "10"], n)
+    la = Launcher(
+        [
+            sys.executable,
+            "-m",
+            "sitl",
+            "--vehicles",
+            str(n),
+            "--base-port",
+            str(base),
+            "--lockstep",
+            "--spawn-agl-m",
+            "10",
+        ],
+        n,
+    )
     try:
         conns = [connect(base + 10 * i) for i in range(n)]
         t0 = [recv(c, "LOCAL_POSITION_NED", 3.0).time_boot_ms for c in conns]
         w0 = time.monotonic()
         time.sleep(2.0)
-        t1 = []
+        t1, read_at = [], []
         for c in conns:
             while c.recv_match(blocking=False) is not None:
                 pass
             t1.append(recv(c, "LOCAL_POSITION_NED", 3.0).time_boot_ms)
+            read_at.append(time.monotonic())
         wall = time.monotonic() - w0
         rtf = [(b - a) / 1000 / wall for a, b in zip(t0, t1, strict=True)]
         assert min(rtf) > 1.5, rtf
-        assert abs(t1[0] - t1[1]) < 1000  # one shared clock (a quantum + read skew)
+        # One shared clock: the vehicles differ by a quantum (0.1 s) plus what the swarm ran
+        # while the reads were in flight (at ~100x real time, 5 ms of wall is 0.5 s of sim). The
+        # exact quantum rule is checked in-process in test_sitl_model.py.
+        skew_allowed_ms = 500 + max(rtf) * (read_at[1] - read_at[0] + 0.01) * 1000
+        assert abs(t1[0] - t1[1]) < skew_allowed_ms, (t1, skew_allowed_ms)
         for c in conns:
             c.close()
     finally:
         assert la.stop(signal.SIGINT) == 0
 
 
-@pytest.mark.parametrize("args,needle", [
-    (["--vehicles", "2", "--at", "47.4,8.5,10"], "--at given 1 times"),
-    (["--vehicles", "1", "--home", "abc"], "--home"),
-    (["--vehicles", "0"], "--vehicles 0"),
-    (["--instance", "0", "--speedup", "-1"], "--speedup"),
-    (["--vehicles", "1", "--fence", "1,2,3"], "--fence"),
-])
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--vehicles", "2", "--at", "47.4,8.5,10"], "--at given 1 times"),
+        (["--vehicles", "1", "--home", "abc"], "--home"),
+        (["--vehicles", "0"], "--vehicles 0"),
+        (["--instance", "0", "--speedup", "-1"], "--speedup"),
+        (["--vehicles", "1", "--fence", "1,2,3"], "--fence"),
+    ],
+)
 def test_python_m_sitl_usage_errors_are_one_line(args, needle):
-    r = subprocess.run([sys.executable, "-m", "sitl", *args], cwd=REPO, capture_output=True, text=True,
-                       timeout=30)
+    r = subprocess.run(
+        [sys.executable, "-m", "sitl", *args], cwd=REPO, capture_output=True, text=True, timeout=30
+    )
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr, r.stderr
 
 
 def test_skyfleet_sitl_usage_errors_are_one_line():
-    for args in (["--vehicles", "0"], ["--base-port", "65530", "--vehicles", "3"], ["--scenario", "nope"],
-                 ["--speedup", "0"]):
-        r = subprocess.run([sys.executable, "-m", "skyfleet", "sitl", *args], cwd=REPO, capture_output=True,
-                           text=True, timeout=30)
+    for args in (
+        ["--vehicles", "0"],
+        ["--base-port", "65530", "--vehicles", "3"],
+        ["--scenario", "nope"],
+        ["--speedup", "0"],
+    ):
+        r = subprocess.run(
+            [sys.executable, "-m", "skyfleet", "sitl", *args],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
         assert r.returncode == 2, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
@@ -154,11 +211,20 @@ def test_port_in_use_is_one_line():
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", base))
     try:
-        r = subprocess.run([sys.executable, "-m", "sitl", "--instance", "0", "--base-port", str(base)],
-                           cwd=REPO, capture_output=True, text=True, timeout=30)
+        r = subprocess.run(
+            [sys.executable, "-m", "sitl", "--instance", "0", "--base-port", str(base)],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
     finally:
         s.close()
-    assert r.returncode == 2 and "cannot listen" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert (
+        r.returncode == 2
+        and "cannot listen" in r.stderr
+        and len(r.stderr.strip().splitlines()) == 1
+    )
 
 
 def test_sitl_does_not_import_skyfleet():
@@ -181,8 +247,22 @@ def test_out_streams_to_a_listening_ground_station():
     gcs_port = free_base_port(1)
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}")
     n, base = 2, free_base_port(2)
-    la = Launcher([sys.executable, "-m", "sitl", "--vehicles", str(n), "--base-port", str(base),
-                   "--out", f"127.0.0.1:{gcs_port}", "--speedup", "2"], n)
+    la = Launcher(
+        [
+            sys.executable,
+            "-m",
+            "sitl",
+            "--vehicles",
+            str(n),
+            "--base-port",
+            str(base),
+            "--out",
+            f"127.0.0.1:{gcs_port}",
+            "--speedup",
+            "2",
+        ],
+        n,
+    )
     try:
         seen = set()
         end = time.monotonic() + 10

@@ -39,8 +39,9 @@ _gcs = mavlink.MAVLink(None, 255, 190)
 
 
 def _setpoint(v: Vehicle, vn: float, ve: float, vd: float) -> None:
-    msg = _gcs.set_position_target_local_ned_encode(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0xDC7, 0, 0, 0,
-                                                    vn, ve, vd, 0, 0, 0, 0, 0)
+    msg = _gcs.set_position_target_local_ned_encode(
+        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0xDC7, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0
+    )
     v.handle_datagram(msg.pack(_gcs), ("127.0.0.1", 9))
 
 

@@ -42,7 +42,9 @@ def test_heartbeat_identity_and_rate(link):
             hbs.append((time.monotonic(), m))
     m = hbs[-1][1]
     assert (m.get_srcSystem(), m.get_srcComponent()) == (1, 1)
-    assert m.type == mavlink.MAV_TYPE_QUADROTOR and m.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert (
+        m.type == mavlink.MAV_TYPE_QUADROTOR and m.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    )
     assert m.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert m.system_status == mavlink.MAV_STATE_STANDBY and m.mavlink_version == 3
@@ -57,9 +59,13 @@ def test_autopilot_version_both_ways(link):
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
     av = recv(conn, "AUTOPILOT_VERSION", 2.0)
     caps = av.capabilities
-    for bit in (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2, mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
-                mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT, mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT,
-                mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED):
+    for bit in (
+        mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2,
+        mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+        mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT,
+        mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT,
+        mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+    ):
         assert caps & bit
     ack = command(conn, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
@@ -70,9 +76,24 @@ def test_unknown_command_unsupported_and_command_int(link):
     v, conn = link
     ack = command(conn, 31999)  # no such MAV_CMD
     assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
-    conn.mav.command_int_send(1, 1, 0, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 0,
-                              mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
-    ack = recv(conn, "COMMAND_ACK", 2.0, cond=lambda m: m.command == mavlink.MAV_CMD_REQUEST_MESSAGE)
+    conn.mav.command_int_send(
+        1,
+        1,
+        0,
+        mavlink.MAV_CMD_REQUEST_MESSAGE,
+        0,
+        0,
+        mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+    ack = recv(
+        conn, "COMMAND_ACK", 2.0, cond=lambda m: m.command == mavlink.MAV_CMD_REQUEST_MESSAGE
+    )
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
     home = recv(conn, "HOME_POSITION", 2.0)
     assert abs(home.latitude / 1e7 - 47.397742) < 1e-6 and abs(home.altitude / 1000 - 488.0) < 0.01
@@ -95,15 +116,30 @@ def test_modes_set_mode_and_do_set_mode(link):
     hb = recv(conn, "HEARTBEAT", 3.0, cond=lambda m: m.custom_mode == GUIDED)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
     # Takeoff while disarmed is refused; so is an altitude out of range.
-    assert command(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == mavlink.MAV_RESULT_FAILED
-    assert command(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float("nan")).result == \
-        mavlink.MAV_RESULT_DENIED
+    assert (
+        command(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result
+        == mavlink.MAV_RESULT_FAILED
+    )
+    assert (
+        command(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float("nan")).result
+        == mavlink.MAV_RESULT_DENIED
+    )
 
 
 def test_telemetry_set_and_default_rates(link):
     v, conn = link
-    wanted = {"SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_RAW_INT", "GLOBAL_POSITION_INT",
-              "LOCAL_POSITION_NED", "ATTITUDE", "VFR_HUD", "BATTERY_STATUS", "SYSTEM_TIME"}
+    wanted = {
+        "SYS_STATUS",
+        "EXTENDED_SYS_STATE",
+        "HOME_POSITION",
+        "GPS_RAW_INT",
+        "GLOBAL_POSITION_INT",
+        "LOCAL_POSITION_NED",
+        "ATTITUDE",
+        "VFR_HUD",
+        "BATTERY_STATUS",
+        "SYSTEM_TIME",
+    }
     seen = set()
     end = time.monotonic() + 3.0
     while time.monotonic() < end and seen != wanted:
@@ -129,16 +165,27 @@ def test_message_interval_set_get_and_data_stream(link):
     command(conn, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, gpi)
     mi = recv(conn, "MESSAGE_INTERVAL", 2.0, cond=lambda m: m.message_id == gpi)
     assert mi.interval_us == 40_000
-    assert command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 10).result == mavlink.MAV_RESULT_DENIED
-    assert command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 12345, 1e5).result == \
-        mavlink.MAV_RESULT_UNSUPPORTED
-    assert command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, -1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 10).result
+        == mavlink.MAV_RESULT_DENIED
+    )
+    assert (
+        command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 12345, 1e5).result
+        == mavlink.MAV_RESULT_UNSUPPORTED
+    )
+    assert (
+        command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, -1).result
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     time.sleep(0.3)
     conn.recv_match(type="GLOBAL_POSITION_INT", blocking=False)
     while conn.recv_match(blocking=False) is not None:
         pass
     assert recv(conn, "GLOBAL_POSITION_INT", 1.0) is None
-    assert command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 0).result == mavlink.MAV_RESULT_ACCEPTED
+    assert (
+        command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 0).result
+        == mavlink.MAV_RESULT_ACCEPTED
+    )
     assert _rate_hz(conn, "GLOBAL_POSITION_INT") == pytest.approx(10.0, rel=0.15)
     # The older REQUEST_DATA_STREAM: attitude (EXTRA1) at 20 Hz, then back to 10.
     conn.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_EXTRA1, 20, 1)
@@ -156,21 +203,38 @@ def test_parameter_read_set_and_refusals(link):
     p = _param(conn, "GUID_TIMEOUT")
     assert p.param_value == pytest.approx(3.0) and p.param_type == mavlink.MAV_PARAM_TYPE_REAL32
     conn.mav.param_request_read_send(1, 1, b"", p.param_index)
-    assert recv(conn, "PARAM_VALUE", 2.0, cond=lambda m: m.param_index == p.param_index).param_id == \
-        "GUID_TIMEOUT"
+    assert (
+        recv(conn, "PARAM_VALUE", 2.0, cond=lambda m: m.param_index == p.param_index).param_id
+        == "GUID_TIMEOUT"
+    )
     conn.mav.param_set_send(1, 1, b"GUID_TIMEOUT", 1.5, mavlink.MAV_PARAM_TYPE_REAL32)
-    assert recv(conn, "PARAM_VALUE", 2.0, cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value == 1.5
+    assert (
+        recv(conn, "PARAM_VALUE", 2.0, cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value
+        == 1.5
+    )
     # Out of range, read-only and NaN: refused; the answer carries the value still in force.
     conn.mav.param_set_send(1, 1, b"GUID_TIMEOUT", 99.0, mavlink.MAV_PARAM_TYPE_REAL32)
-    assert recv(conn, "PARAM_VALUE", 2.0, cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value == 1.5
+    assert (
+        recv(conn, "PARAM_VALUE", 2.0, cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value
+        == 1.5
+    )
     conn.mav.param_set_send(1, 1, b"SYSID_THISMAV", 7, mavlink.MAV_PARAM_TYPE_INT32)
-    assert recv(conn, "PARAM_VALUE", 2.0, cond=lambda m: m.param_id == "SYSID_THISMAV").param_value == 1
+    assert (
+        recv(conn, "PARAM_VALUE", 2.0, cond=lambda m: m.param_id == "SYSID_THISMAV").param_value
+        == 1
+    )
     conn.mav.param_set_send(1, 1, b"GUID_TIMEOUT", float("nan"), mavlink.MAV_PARAM_TYPE_REAL32)
-    assert recv(conn, "PARAM_VALUE", 2.0, cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value == 1.5
+    assert (
+        recv(conn, "PARAM_VALUE", 2.0, cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value
+        == 1.5
+    )
     conn.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, mavlink.MAV_PARAM_TYPE_REAL32)
     assert recv(conn, "PARAM_VALUE", 1.0, cond=lambda m: m.param_id == "NO_SUCH_PARAM") is None
     conn.mav.param_set_send(1, 1, b"GUID_TIMEOUT", 3.0, mavlink.MAV_PARAM_TYPE_REAL32)
-    assert recv(conn, "PARAM_VALUE", 2.0, cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value == 3.0
+    assert (
+        recv(conn, "PARAM_VALUE", 2.0, cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value
+        == 3.0
+    )
 
 
 def test_mission_protocol_count_upload_download_clear(link):
@@ -185,9 +249,23 @@ def test_mission_protocol_count_upload_download_clear(link):
     for seq in range(2):
         req = recv(conn, "MISSION_REQUEST_INT", 2.0)
         assert req.seq == seq
-        conn.mav.mission_item_int_send(1, 1, seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                                       mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
-                                       473977420 + seq * 1000, 85455940, 20.0, mavlink.MAV_MISSION_TYPE_MISSION)
+        conn.mav.mission_item_int_send(
+            1,
+            1,
+            seq,
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            mavlink.MAV_CMD_NAV_WAYPOINT,
+            0,
+            1,
+            0,
+            0,
+            0,
+            0,
+            473977420 + seq * 1000,
+            85455940,
+            20.0,
+            mavlink.MAV_MISSION_TYPE_MISSION,
+        )
     assert recv(conn, "MISSION_ACK", 2.0).type == mavlink.MAV_MISSION_ACCEPTED
     conn.mav.mission_request_list_send(1, 1, mavlink.MAV_MISSION_TYPE_MISSION)
     assert recv(conn, "MISSION_COUNT", 2.0).count == 2

@@ -16,9 +16,24 @@ from sitl_helpers import REPO, SwarmProbe, free_base_port
 def test_20_vehicles_real_time_heartbeats_and_position_rates():
     n = 20
     base = free_base_port(n)
-    p = subprocess.Popen([sys.executable, "-m", "sitl", "--vehicles", str(n), "--base-port", str(base),
-                          "--spawn-agl-m", "20", "--spacing-m", "60"], cwd=REPO, stdout=subprocess.PIPE,
-                         text=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sitl",
+            "--vehicles",
+            str(n),
+            "--base-port",
+            str(base),
+            "--spawn-agl-m",
+            "20",
+            "--spacing-m",
+            "60",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     probe = SwarmProbe(base, n)
     try:
         lines = [p.stdout.readline() for _ in range(n + 1)]

@@ -22,35 +22,71 @@ WGS84_E2 = (1.0 / 298.257223563) * (2.0 - 1.0 / 298.257223563)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--vehicles", type=int, default=None, metavar="N",
-                   help="number of vehicles (default: the scenario's n_uav)")
-    p.add_argument("--base-port", type=int, default=14550, metavar="P",
-                   help="UDP port of vehicle 1; vehicle i listens on P + 10 (i - 1) (default 14550)")
+    p.add_argument(
+        "--vehicles",
+        type=int,
+        default=None,
+        metavar="N",
+        help="number of vehicles (default: the scenario's n_uav)",
+    )
+    p.add_argument(
+        "--base-port",
+        type=int,
+        default=14550,
+        metavar="P",
+        help="UDP port of vehicle 1; vehicle i listens on P + 10 (i - 1) (default 14550)",
+    )
     clock = p.add_mutually_exclusive_group()
-    clock.add_argument("--speedup", type=float, default=1.0, metavar="X",
-                       help="sim time per wall time (default 1: real time)")
-    clock.add_argument("--lockstep", action="store_true",
-                       help="vehicles share one clock and run as fast as the CPUs allow")
+    clock.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="sim time per wall time (default 1: real time)",
+    )
+    clock.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="vehicles share one clock and run as fast as the CPUs allow",
+    )
     p.add_argument("--scenario", default="baseline", help="shipped scenario name or TOML path")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V",
-                   help="override a scenario field, e.g. --set flight.v_max_mps=20")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="K=V",
+        help="override a scenario field, e.g. --set flight.v_max_mps=20",
+    )
     p.add_argument("--seed", type=int, default=None, help="layout seed (default: the scenario's)")
-    p.add_argument("--out", action="append", default=[], metavar="HOST:PORT",
-                   help="also stream every vehicle's telemetry to HOST:PORT (e.g. a ground station "
-                        "listening on 14550 while the vehicles use --base-port 14560)")
-    p.add_argument("--on-ground", action="store_true",
-                   help="spawn disarmed on the ground under the scenario positions, not at altitude")
+    p.add_argument(
+        "--out",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="also stream every vehicle's telemetry to HOST:PORT (e.g. a ground station "
+        "listening on 14550 while the vehicles use --base-port 14560)",
+    )
+    p.add_argument(
+        "--on-ground",
+        action="store_true",
+        help="spawn disarmed on the ground under the scenario positions, not at altitude",
+    )
 
 
-def enu_to_geodetic(east_m: float, north_m: float, up_m: float, lat0_deg: float, lon0_deg: float,
-                    alt0_m: float) -> tuple[float, float, float]:
+def enu_to_geodetic(
+    east_m: float, north_m: float, up_m: float, lat0_deg: float, lon0_deg: float, alt0_m: float
+) -> tuple[float, float, float]:
     """ENU metres from a geodetic origin → (lat_deg, lon_deg, alt_m), WGS-84 tangent plane."""
     lat0 = math.radians(lat0_deg)
     s2 = math.sin(lat0) ** 2
     r_north_m = WGS84_A_M * (1 - WGS84_E2) / (1 - WGS84_E2 * s2) ** 1.5
     r_east_m = WGS84_A_M / math.sqrt(1 - WGS84_E2 * s2) * math.cos(lat0)
-    return (lat0_deg + math.degrees(north_m / r_north_m), lon0_deg + math.degrees(east_m / r_east_m),
-            alt0_m + up_m)
+    return (
+        lat0_deg + math.degrees(north_m / r_north_m),
+        lon0_deg + math.degrees(east_m / r_east_m),
+        alt0_m + up_m,
+    )
 
 
 def sitl_argv(args: argparse.Namespace) -> list[str]:
@@ -69,18 +105,31 @@ def sitl_argv(args: argparse.Namespace) -> list[str]:
         raise UsageError(f"n_uav = {n}: sitl runs 1..254 vehicles")
     last_port = args.base_port + 10 * (n - 1)
     if args.base_port < 1024 or last_port > 65535:
-        raise UsageError(f"--base-port {args.base_port}: ports {args.base_port}..{last_port} "
-                         "must lie in 1024..65535")
+        raise UsageError(
+            f"--base-port {args.base_port}: ports {args.base_port}..{last_port} "
+            "must lie in 1024..65535"
+        )
     if not args.lockstep and not (0.01 <= args.speedup <= 1000.0):
         raise UsageError(f"--speedup {args.speedup}: must be in [0.01, 1000]")
     f = scenario.flight
     # Vehicle i flies the scenario's aircraft i: with fewer vehicles than aircraft, the first n
     # positions of the scenario's own layout (so a 2-vehicle run sits where UAVs 1-2 would).
     enu = initial_uav_positions(scenario, args.seed)[:n]
-    argv = [sys.executable, "-m", "sitl", "--vehicles", str(n), "--base-port", str(args.base_port),
-            "--home", f"{f.origin_lat_deg!r},{f.origin_lon_deg!r},{f.origin_alt_m!r}",
-            "--fence", f"{f.origin_lat_deg!r},{f.origin_lon_deg!r},{f.area_x_m!r},{f.area_y_m!r}",
-            "--v-max", repr(float(f.v_max_mps))]
+    argv = [
+        sys.executable,
+        "-m",
+        "sitl",
+        "--vehicles",
+        str(n),
+        "--base-port",
+        str(args.base_port),
+        "--home",
+        f"{f.origin_lat_deg!r},{f.origin_lon_deg!r},{f.origin_alt_m!r}",
+        "--fence",
+        f"{f.origin_lat_deg!r},{f.origin_lon_deg!r},{f.area_x_m!r},{f.area_y_m!r}",
+        "--v-max",
+        repr(float(f.v_max_mps)),
+    ]
     argv += ["--lockstep"] if args.lockstep else ["--speedup", repr(float(args.speedup))]
     for o in args.out:
         host, _, port = o.rpartition(":")
@@ -88,8 +137,9 @@ def sitl_argv(args: argparse.Namespace) -> list[str]:
             raise UsageError(f"--out {o!r}: expected HOST:PORT")
         argv += ["--out", o]
     for east_m, north_m, up_m in enu:
-        lat, lon, _ = enu_to_geodetic(float(east_m), float(north_m), 0.0, f.origin_lat_deg,
-                                      f.origin_lon_deg, f.origin_alt_m)
+        lat, lon, _ = enu_to_geodetic(
+            float(east_m), float(north_m), 0.0, f.origin_lat_deg, f.origin_lon_deg, f.origin_alt_m
+        )
         agl = 0.0 if args.on_ground else float(up_m)
         argv += ["--at", f"{lat!r},{lon!r},{agl!r}"]
     return argv
