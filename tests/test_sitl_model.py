@@ -134,3 +134,77 @@ def test_lockstep_clock_lets_each_vehicle_run_one_quantum_ahead(tmp_path):
     a.close()
     with pytest.raises(ValueError, match="lockstep index 5"):
         LockstepClock(path, 5, 0.02)
+
+
+def _target(
+    v: Vehicle, frame: int, mask: int, x=0.0, y=0.0, z=0.0, vx=0.0, vy=0.0, vz=0.0, yaw=0.0
+):
+    msg = _gcs.set_position_target_local_ned_encode(
+        0, 1, 1, frame, mask, x, y, z, vx, vy, vz, 0, 0, 0, yaw, 0
+    )
+    v.handle_datagram(msg.pack(_gcs), ("127.0.0.1", 9))
+
+
+def test_body_frame_velocity_follows_the_heading():
+    v = _vehicle(spawn_agl_m=20.0, yaw_deg=90.0)  # nose east
+    v._set_mode(GUIDED)
+    _run(v, 5.0, lambda v: _target(v, mavlink.MAV_FRAME_BODY_NED, 0xDC7, vx=4.0))
+    vn, ve, _ = v.vel_ned
+    assert ve == pytest.approx(4.0, abs=0.2) and abs(vn) < 0.2
+
+
+def test_position_targets_local_offset_and_global_with_yaw():
+    v = _vehicle(spawn_agl_m=20.0)
+    v._set_mode(GUIDED)
+    _target(v, mavlink.MAV_FRAME_LOCAL_NED, 0b1001_1111_1000, x=30.0, y=-10.0, z=-25.0, yaw=1.0)
+    _run(v, 20.0)
+    assert v.pos_ned == pytest.approx((30.0, -10.0, -25.0), abs=0.3)
+    assert v.att[2] == pytest.approx(1.0, abs=0.05)
+    _target(v, mavlink.MAV_FRAME_LOCAL_OFFSET_NED, 0b1101_1111_1000, x=0.0, y=10.0, z=0.0)
+    _run(v, 15.0)
+    assert v.pos_ned == pytest.approx((30.0, 0.0, -25.0), abs=0.3)
+    lat, lon, _ = v.origin.to_geodetic(-5.0, 5.0, 0.0)
+    msg = _gcs.set_position_target_global_int_encode(
+        0,
+        1,
+        1,
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        0b1101_1111_1000,
+        int(lat * 1e7),
+        int(lon * 1e7),
+        15.0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+    v.handle_datagram(msg.pack(_gcs), ("127.0.0.1", 9))
+    _run(v, 20.0)
+    assert v.pos_ned == pytest.approx((-5.0, 5.0, -15.0), abs=0.3)
+
+
+def test_fence_ceiling_stops_a_climb():
+    v = _vehicle(spawn_agl_m=20.0)
+    v.params.set("FENCE_ALT_MAX", 30.0)
+    v._set_mode(GUIDED)
+    _run(v, 15.0, lambda v: _setpoint(v, 0.0, 0.0, -3.0))
+    assert 27.0 < -v.pos_ned[2] <= 28.3 and abs(v.vel_ned[2]) < 0.2
+    assert v.fence_breached
+
+
+def test_auto_disarm_on_the_ground_and_arming_refused_in_rtl():
+    v = _vehicle()
+    v.params.set("DISARM_DELAY", 2)
+    v._set_mode(GUIDED)
+    assert v._arm(True, False)[0] == mavlink.MAV_RESULT_ACCEPTED
+    _run(v, 1.5)
+    assert v.armed
+    _run(v, 1.0)
+    assert not v.armed
+    v._set_mode(sv.RTL)
+    assert v._arm(True, False)[0] == mavlink.MAV_RESULT_FAILED
+    assert v._arm(True, True)[0] == mavlink.MAV_RESULT_ACCEPTED  # forced
