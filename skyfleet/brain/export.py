@@ -79,6 +79,7 @@ class NumpyActor:
         if meta.get("format") != FORMAT:
             raise ValueError(f"not a skyfleet actor file (format {meta.get('format')!r})")
         self.meta = meta
+        self.arrays = arrays
         self.n_agents = int(meta["n_agents"])
         self.obs_dim = int(meta["obs_dim"])
         self.n_targets = int(meta["n_targets"])

@@ -59,7 +59,7 @@ class LearnerSpec:
     @property
     def critic_in(self) -> int:
         extra = self.n_agents if self.share_critic else 0
-        return self.state_dim + self.obs_dim + self.n_agents * self.act_dim + extra
+        return self.state_dim + self.obs_dim + (1 + self.n_agents) * self.act_dim + extra
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -130,15 +130,19 @@ class HybridMADDPG:
         return a.transpose(0, 1)
 
     def critic_input(self, state, obs, joint) -> torch.Tensor:
-        """state (B, S), obs (B, N, D), joint (N_c, B, N, act_dim) or (B, N, act_dim) →
-        (N, B, critic_in), one row per agent's critic (shared: (1, N·B, …) with agent id)."""
+        """state (B, S), obs (B, N, D), joint (N, B, N, act_dim) (critic n's joint action) or
+        (B, N, act_dim) (one for all) → (N, B, critic_in): per agent n [s, o_n, a_n, a_1…a_N]
+        (shared critic: (1, N·B, …) with a one-hot agent id). a_n is repeated in front so that
+        a shared critic need not find agent n's block among the N by its id."""
         s = self.spec
         n, b = s.n_agents, state.shape[0]
         if joint.dim() == 3:
             joint = joint.unsqueeze(0).expand(n, b, n, s.act_dim)
+        ids = torch.arange(n)
         parts = [
             state.unsqueeze(0).expand(n, b, s.state_dim),
             obs.transpose(0, 1),
+            joint[ids, :, ids],  # (N, B, act_dim): agent n's own action
             joint.reshape(n, b, n * s.act_dim),
         ]
         if s.share_critic:
@@ -177,58 +181,67 @@ class HybridMADDPG:
 
     def update(self, batch: dict[str, np.ndarray], temperature: float) -> dict[str, float]:
         """One gradient step of every critic and actor on a minibatch (numpy arrays (B, …))."""
-        s = self.spec
-        t = {k: torch.from_numpy(v) for k, v in batch.items()}
-        obs, state, mask = t["obs"], t["state"], t["mask"]
-        reward = t["reward"].T  # (N, B)
-        onehot = F.one_hot(t["target"], s.n_targets).float()  # (B, N, K+1)
-        taken = onehot if s.discrete_only else torch.cat([onehot, t["u"]], dim=-1)
+        t = self.tensors(batch)
 
         # 1. targets (Eq. 23): y_n = r_n + γ Q'_n(s', o', a') with a'_j = μ'_j(o'_j)
-        with torch.no_grad():
-            _, oh_next, u_next = self.run_actor(
-                self.actor_targ, t["next_obs"], t["next_mask"], temperature=None
-            )
-            q_next = self.q_values(
-                self.critic_targ, t["next_state"], t["next_obs"], self.joint_action(oh_next, u_next)
-            )
-            y = reward + s.gamma * (1.0 - t["done"])[None, :] * q_next
+        y = self.td_targets(t)
 
         # 2. critic (Eq. 22): minimise the MSBE of every agent's critic
-        q = self.q_values(self.critic, state, obs, taken)
+        q = self.q_values(self.critic, t["state"], t["obs"], t["taken"])
         critic_loss = F.mse_loss(q, y)
         self.opt_critic.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.opt_critic.step()
 
-        # 3. actor (Eq. 24): ∇_θn Q_n(s, o_n, a_1…a_n…a_N)|a_n = μ_θn(o_n); the other agents'
-        # actions are the replayed (detached) ones; the straight-through Gumbel sample carries
-        # the gradient of the discrete head, the tanh head that of the controls.
-        logits, oh_live, u_live = self.run_actor(
-            self.actor, obs, mask, temperature=temperature, generator=self.gumbel
-        )
-        live = self.joint_action(oh_live, u_live).transpose(0, 1)  # (N, B, act_dim)
-        own = self._eye[:, None, :, None].bool()  # (N, 1, N, 1): critic n swaps in agent n
-        joint = torch.where(own, live[:, :, None, :], taken[None])  # (N, B, N, act_dim)
-        self.critic.requires_grad_(False)
-        q_pi = self.q_values(self.critic, state, obs, joint)
+        # 3. actor (Eq. 24): ascend Q_n(s, o_n, a_1…a_n…a_N)|a_n = μ_θn(o_n)
+        self.critic.requires_grad_(False)  # the actor step leaves the critics untouched
+        q_pi, reg = self.actor_objective(t, temperature)
         self.critic.requires_grad_(True)
-        valid = mask.transpose(0, 1).bool()
-        reg = logits.masked_fill(~valid, 0.0).pow(2).mean()
-        actor_loss = -q_pi.mean() + s.logit_reg * reg
+        actor_loss = -q_pi.mean() + self.spec.logit_reg * reg
         self.opt_actor.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.opt_actor.step()
 
         # 4. Polyak: φ' ← τφ + (1−τ)φ', θ' ← τθ + (1−τ)θ'
-        polyak_(self.critic_targ, self.critic, s.tau)
-        polyak_(self.actor_targ, self.actor, s.tau)
+        polyak_(self.critic_targ, self.critic, self.spec.tau)
+        polyak_(self.actor_targ, self.actor, self.spec.tau)
         self.updates += 1
         return {
             "critic_loss": critic_loss.item(),
             "actor_loss": actor_loss.item(),
             "q_mean": q.detach().mean().item(),
         }
+
+    def tensors(self, batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        """Minibatch as tensors, plus `taken`: the replayed joint action (B, N, act_dim)."""
+        s = self.spec
+        t = {k: torch.from_numpy(np.asarray(v)) for k, v in batch.items()}
+        onehot = F.one_hot(t["target"].long(), s.n_targets).float()  # (B, N, K+1)
+        t["taken"] = onehot if s.discrete_only else torch.cat([onehot, t["u"].float()], dim=-1)
+        return t
+
+    @torch.no_grad()
+    def td_targets(self, t: dict[str, torch.Tensor]) -> torch.Tensor:
+        """(N, B) y_n = r_n + γ (1 − done) Q'_n(s', o', μ'(o')); μ' deterministic (argmax)."""
+        _, oh_next, u_next = self.run_actor(self.actor_targ, t["next_obs"], t["next_mask"])
+        a_next = self.joint_action(oh_next, u_next)
+        q_next = self.q_values(self.critic_targ, t["next_state"], t["next_obs"], a_next)
+        return t["reward"].T + self.spec.gamma * (1.0 - t["done"])[None, :] * q_next
+
+    def actor_objective(self, t: dict[str, torch.Tensor], temperature: float):
+        """(q_pi (N, B), logit regulariser): critic n sees agent n's live action μ_θn(o_n) and
+        the other agents' replayed (detached) actions. The straight-through Gumbel sample
+        carries the discrete head's gradient; the tanh head carries that of the controls."""
+        logits, oh_live, u_live = self.run_actor(
+            self.actor, t["obs"], t["mask"], temperature=temperature, generator=self.gumbel
+        )
+        live = self.joint_action(oh_live, u_live).transpose(0, 1)  # (N, B, act_dim)
+        own = self._eye[:, None, :, None].bool()  # (N, 1, N, 1): critic n swaps in agent n
+        joint = torch.where(own, live[:, :, None, :], t["taken"][None])  # (N, B, N, act_dim)
+        q_pi = self.q_values(self.critic, t["state"], t["obs"], joint)
+        valid = t["mask"].transpose(0, 1).bool()
+        reg = logits.masked_fill(~valid, 0.0).pow(2).mean()
+        return q_pi, reg
 
     # ------------------------------------------------------------------ persistence
 

@@ -29,6 +29,9 @@ SCHEMES: dict[str, str] = {
     "random": "skyfleet.brain.schemes.fixed:RandomScheme",
     "local": "skyfleet.brain.schemes.fixed:LocalScheme",
     "greedy": "skyfleet.brain.schemes.fixed:GreedyScheme",
+    # trained hybrid-MADDPG actors (numpy runtime); `--policy` picks the weights
+    "skychain": "skyfleet.brain.policy:SkyChainScheme",
+    "drl-nobc": "skyfleet.brain.policy:DrlNoBcScheme",
 }
 
 

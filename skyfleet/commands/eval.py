@@ -1,0 +1,90 @@
+"""`skyfleet eval`: run a trained policy (deterministic actor) for E episodes of a scenario and
+report the episode metrics with the same keys as `skyfleet run` (numbers are means over the
+episodes; `per_episode` lists each episode's summary)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from skyfleet.config import load_scenario, replace
+from skyfleet.errors import UsageError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", required=True, help="bundled, an actor .npz, a checkpoint .pt or a training directory")
+    p.add_argument("--scenario", default="baseline", help="shipped name or path to a TOML file")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V",
+                   help="override a scenario value (repeatable)")
+    p.add_argument("--episodes", type=int, default=1, help="episodes to evaluate")
+    p.add_argument("--slots", type=int, default=None, help="slots per episode (default: scenario's)")
+    p.add_argument("--seed", type=int, default=None, help="first episode seed (default: scenario's)")
+    p.add_argument("--no-chain", action="store_true", help="evaluate without the chain")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def evaluate(scheme, sc, seed: int, episodes: int) -> dict:
+    """Mean of `env.summary()` over `episodes` episodes (seeds seed, seed+1, …)."""
+    from skyfleet.lacnet.env import LacnetEnv
+
+    env = LacnetEnv(sc, seed=seed)
+    per = []
+    t0 = time.perf_counter()
+    for e in range(episodes):
+        env.reset_arrays(seed + e)
+        scheme.reset(env, seed + e)
+        for _ in range(sc.sim.slots):
+            env.step_arrays(*scheme.act(env.observations, env.action_mask))
+        s = env.summary()
+        s["episode_seed"] = seed + e
+        per.append(s)
+    out: dict = {}
+    for key, v in per[-1].items():
+        vals = [p[key] for p in per]
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            out[key] = v
+        elif all(isinstance(x, int | float) for x in vals):
+            if key == "slots":
+                out[key] = v
+            else:
+                out[key] = int(np.sum(vals)) if isinstance(v, int) else float(np.mean(vals))
+        else:
+            good = [x for x in vals if x is not None]
+            out[key] = float(np.mean(good)) if good else None
+    if any(p.get("trust") is not None for p in per):
+        out["trust"] = float(np.mean([p["trust"] for p in per if p.get("trust") is not None]))
+    out["wall_s"] = time.perf_counter() - t0
+    out["per_episode"] = [{k: v for k, v in p.items() if k != "nodes"} for p in per]
+    return out
+
+
+def main(args: argparse.Namespace) -> int:
+    from skyfleet.brain.policy import load_scheme_policy
+
+    if args.episodes < 1:
+        raise UsageError(f"--episodes = {args.episodes}: expected a positive integer")
+    if args.slots is not None and args.slots < 1:
+        raise UsageError(f"--slots = {args.slots}: expected a positive integer")
+    sc = load_scenario(args.scenario, args.overrides)
+    if args.slots is not None:
+        sc = replace(sc, **{"sim.slots": args.slots})
+    if args.no_chain:
+        sc = replace(sc, **{"trust.enabled": False})
+    seed = sc.seed if args.seed is None else args.seed
+    from skyfleet.lacnet.env import LacnetEnv
+
+    scheme = load_scheme_policy(args.policy, LacnetEnv(sc, seed=seed))
+    out = evaluate(scheme, sc, seed, args.episodes)
+    out.update({"scenario": sc.name, "scheme": scheme.name, "policy": str(args.policy),
+                "seed": seed, "episodes": args.episodes, "record": None})
+    if args.json:
+        print(json.dumps(out))
+    else:
+        from skyfleet.commands.run import format_summary
+
+        print(f"policy {args.policy}  ({args.episodes} episode(s), means)")
+        print(format_summary(out))
+    return 0

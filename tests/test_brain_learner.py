@@ -1,0 +1,155 @@
+"""The hybrid MADDPG update: critic target on a hand example, the actor's gradient paths,
+Polyak after a step, batched agents against a per-agent loop, determinism."""
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from skyfleet.brain.hybrid_maddpg import HybridMADDPG, LearnerSpec  # noqa: E402
+from skyfleet.brain.replay import Replay, ReplaySpec  # noqa: E402
+
+torch.set_num_threads(1)
+N, D, S, A = 3, 5, 4, 3
+
+
+def _batch(b=6, seed=0, n=N):
+    rng = np.random.default_rng(seed)
+    mask = np.ones((b, n, A), np.int8)
+    mask[:, :, 2] = rng.integers(0, 2, (b, n))
+    return {
+        "obs": rng.normal(size=(b, n, D)).astype(np.float32),
+        "state": rng.normal(size=(b, S)).astype(np.float32),
+        "mask": mask,
+        "target": rng.integers(0, 2, (b, n)),
+        "u": rng.uniform(-1, 1, (b, n, 4)).astype(np.float32),
+        "reward": rng.normal(size=(b, n)).astype(np.float32),
+        "next_obs": rng.normal(size=(b, n, D)).astype(np.float32),
+        "next_state": rng.normal(size=(b, S)).astype(np.float32),
+        "next_mask": mask.copy(),
+        "done": np.zeros(b, np.float32),
+    }
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_critic_target_on_a_hand_example(shared):
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), gamma=0.9, share_actor=shared, share_critic=shared)
+    learner = HybridMADDPG(spec, seed=0)
+    # make the target critic a constant: Q' = 3 for every agent and input
+    with torch.no_grad():
+        for p in learner.critic_targ.parameters():
+            p.zero_()
+        learner.critic_targ.net.layers[-1].bias.fill_(3.0)
+    b = _batch(2)
+    b["reward"] = np.array([[1.0, 2.0, 0.0], [-1.0, 0.5, 4.0]], np.float32)
+    b["done"] = np.array([0.0, 1.0], np.float32)
+    y = learner.td_targets(learner.tensors(b))
+    # y_n = r_n + γ (1 − done) Q' : first sample bootstraps (+2.7), the second does not
+    expected = np.array([[3.7, 4.7, 2.7], [-1.0, 0.5, 4.0]], np.float32).T
+    np.testing.assert_allclose(y.numpy(), expected, rtol=0, atol=1e-6)
+
+
+def test_critic_target_uses_target_actor_on_next_observation():
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), gamma=0.5)
+    learner = HybridMADDPG(spec, seed=1)
+    t = learner.tensors(_batch(4))
+    _, oh, u = learner.run_actor(learner.actor_targ, t["next_obs"], t["next_mask"])
+    q = learner.q_values(learner.critic_targ, t["next_state"], t["next_obs"], learner.joint_action(oh, u))
+    ref = t["reward"].T + 0.5 * q
+    torch.testing.assert_close(learner.td_targets(t), ref)
+
+
+def test_actor_gradient_for_agent_n_comes_only_from_its_own_action():
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8))
+    learner = HybridMADDPG(spec, seed=0)
+    t = learner.tensors(_batch(8))
+    q_pi, _ = learner.actor_objective(t, temperature=1.0)
+    learner.actor.zero_grad()
+    q_pi[0].sum().backward()  # critic of agent 0 only
+    g = learner.actor.encoder.layers[0].weight.grad.abs().sum(dim=(1, 2))
+    assert g[0] > 0
+    assert torch.all(g[1:] == 0)  # the other agents' actions are the replayed, detached ones
+
+
+def test_update_leaves_actor_gradients_out_of_the_critic_and_moves_targets_by_tau():
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), tau=0.1)
+    learner = HybridMADDPG(spec, seed=0)
+    b = _batch(8)
+    critic_before = [p.detach().clone() for p in learner.critic.parameters()]
+    targ_before = [p.detach().clone() for p in learner.critic_targ.parameters()]
+    # the critic step alone, done by hand on a copy, must equal what update() does
+    import copy
+
+    ref = copy.deepcopy(learner)
+    t = ref.tensors(b)
+    y = ref.td_targets(t)
+    loss = torch.nn.functional.mse_loss(ref.q_values(ref.critic, t["state"], t["obs"], t["taken"]), y)
+    ref.opt_critic.zero_grad()
+    loss.backward()
+    ref.opt_critic.step()
+    learner.update(b, temperature=1.0)
+    for p, q in zip(learner.critic.parameters(), ref.critic.parameters(), strict=True):
+        torch.testing.assert_close(p, q)  # the actor step did not touch the critic
+    for pt, p0, p in zip(learner.critic_targ.parameters(), targ_before, learner.critic.parameters(), strict=True):
+        torch.testing.assert_close(pt, 0.9 * p0 + 0.1 * p.detach())
+    assert any(not torch.equal(a, b) for a, b in zip(critic_before, learner.critic.parameters(), strict=True))
+
+
+def test_batched_agents_equal_a_per_agent_loop():
+    """The stacked networks give each agent exactly what a separate network would."""
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8))
+    learner = HybridMADDPG(spec, seed=0)
+    t = learner.tensors(_batch(5))
+    logits, oh, u = learner.run_actor(learner.actor, t["obs"], t["mask"])
+    for n in range(N):
+        x = t["obs"][:, n]
+        h = x
+        layers = learner.actor.encoder.layers
+        for i, layer in enumerate(layers):
+            h = h @ layer.weight[n] + layer.bias[n, 0]
+            h = torch.relu(h)  # encoder output is ReLU'd by features()
+            if i == len(layers) - 1:
+                break
+        lg = h @ learner.actor.disc_head.weight[n] + learner.actor.disc_head.bias[n, 0]
+        lg = lg.masked_fill(t["mask"][:, n] == 0, -1e9)
+        torch.testing.assert_close(logits[n], lg)
+
+
+def test_training_steps_reduce_the_critic_error_on_a_fixed_batch():
+    spec = LearnerSpec(N, D, S, A, hidden=(16, 16), lr_critic=1e-2, gamma=0.0)
+    learner = HybridMADDPG(spec, seed=0)
+    b = _batch(32)
+    losses = [learner.update(b, 1.0)["critic_loss"] for _ in range(60)]
+    assert losses[-1] < 0.2 * losses[0]
+
+
+def test_same_seed_same_updates():
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), share_actor=True)
+    runs = []
+    for _ in range(2):
+        learner = HybridMADDPG(spec, seed=7)
+        rng = np.random.default_rng(0)
+        rep = Replay(ReplaySpec(64, N, D, S, A))
+        for i in range(20):
+            b = _batch(1, seed=i)
+            rep.add(*(b[k][0] for k in ("obs", "state", "mask", "target", "u", "reward",
+                                       "next_obs", "next_state", "next_mask")), done=False)
+        out = [learner.update(rep.sample(8, rng), 0.8) for _ in range(5)]
+        act = learner.act(_batch(1)["obs"][0], np.ones((N, A), np.int8), 1.0, 0.2, np.random.default_rng(1))
+        runs.append((out, act, [p.detach().clone() for p in learner.actor.parameters()]))
+    assert runs[0][0] == runs[1][0]
+    np.testing.assert_array_equal(runs[0][1][0], runs[1][1][0])
+    np.testing.assert_array_equal(runs[0][1][1], runs[1][1][1])
+    for a, b in zip(runs[0][2], runs[1][2], strict=True):
+        assert torch.equal(a, b)
+
+
+def test_act_respects_mask_and_bounds():
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8))
+    learner = HybridMADDPG(spec, seed=0)
+    mask = np.array([[1, 0, 0], [1, 1, 0], [1, 0, 1]], np.int8)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        target, u = learner.act(np.random.default_rng(_).normal(size=(N, D)), mask, 1.0, 0.5, rng)
+        assert np.all(mask[np.arange(N), target] == 1)
+        assert np.all(np.abs(u) <= 1.0)

@@ -1,0 +1,119 @@
+"""Pure numerics of the brain's building blocks: batched layers, masking, straight-through
+Gumbel-Softmax, Polyak averaging."""
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from skyfleet.brain.networks import (  # noqa: E402
+    NEG_INF,
+    DualHeadActor,
+    StackedLinear,
+    StackedMLP,
+    gumbel_softmax_st,
+    polyak_,
+)
+
+torch.set_num_threads(1)
+
+
+def test_stacked_linear_equals_one_matmul_per_network():
+    torch.manual_seed(0)
+    layer = StackedLinear(3, 5, 4)
+    x = torch.randn(3, 7, 5)
+    y = layer(x)
+    assert y.shape == (3, 7, 4)
+    for a in range(3):
+        ref = x[a] @ layer.weight[a] + layer.bias[a, 0]
+        torch.testing.assert_close(y[a], ref)
+
+
+def test_stacked_mlp_networks_are_independent():
+    torch.manual_seed(0)
+    mlp = StackedMLP(4, 6, (8, 8), 2)
+    x = torch.randn(4, 5, 6, requires_grad=True)
+    mlp(x)[2].sum().backward()
+    g = x.grad.abs().sum(dim=(1, 2))
+    assert g[2] > 0 and torch.all(g[[0, 1, 3]] == 0)
+
+
+def test_actor_shapes_and_bounds():
+    torch.manual_seed(0)
+    actor = DualHeadActor(n_nets=3, obs_dim=10, n_targets=7, hidden=(16, 16, 8))
+    obs = torch.randn(3, 5, 10)
+    mask = torch.ones(3, 5, 7, dtype=torch.int8)
+    out = actor(obs, mask, temperature=1.0)
+    assert out.logits.shape == (3, 5, 7) and out.onehot.shape == (3, 5, 7)
+    assert out.u.shape == (3, 5, 4)
+    assert torch.all(out.u.abs() <= 1.0)
+    torch.testing.assert_close(out.onehot.sum(-1), torch.ones(3, 5))
+    hard = torch.nn.functional.one_hot(out.onehot.argmax(-1), 7).float()
+    torch.testing.assert_close(out.onehot.detach(), hard, atol=1e-6, rtol=0)
+
+
+def test_masked_targets_are_never_chosen():
+    torch.manual_seed(1)
+    actor = DualHeadActor(n_nets=1, obs_dim=4, n_targets=7, hidden=(8, 8))
+    # bias the masked slots up so that only the mask can keep them out
+    with torch.no_grad():
+        actor.disc_head.bias[..., 3:] += 50.0
+    obs = torch.randn(1, 2000, 4)
+    mask = torch.ones(1, 2000, 7, dtype=torch.int8)
+    mask[..., 3:] = 0
+    g = torch.Generator().manual_seed(0)
+    for temperature in (None, 1.0, 0.1):
+        out = actor(obs, mask, temperature, g)
+        chosen = out.onehot.argmax(-1)
+        assert int(chosen.max()) < 3
+        assert torch.all(out.logits[..., 3:] == NEG_INF)
+    soft = torch.softmax(out.logits, -1)
+    assert torch.all(soft[..., 3:] == 0)
+
+
+def test_straight_through_gumbel_forward_hard_backward_soft():
+    logits = torch.tensor([[1.0, 2.0, 0.5, NEG_INF]], requires_grad=True)
+    g = torch.Generator().manual_seed(3)
+    y = gumbel_softmax_st(logits, 0.7, g)
+    hard = torch.nn.functional.one_hot(y.argmax(-1), 4).float()
+    torch.testing.assert_close(y.detach(), hard, atol=1e-6, rtol=0)  # forward: hard one-hot
+    (y * torch.tensor([[1.0, -1.0, 2.0, 5.0]])).sum().backward()
+    grad = logits.grad[0]
+    assert torch.all(torch.isfinite(grad))
+    assert grad[:3].abs().sum() > 0  # gradient reaches the live logits
+    assert grad[3] == 0  # and not the masked one
+
+
+def test_continuous_head_is_conditioned_on_the_target_and_passes_gradient_to_it():
+    torch.manual_seed(0)
+    actor = DualHeadActor(n_nets=1, obs_dim=4, n_targets=3, hidden=(8, 8))
+    h = actor.features(torch.randn(1, 1, 4))
+    u0 = actor.controls(h, torch.tensor([[[1.0, 0.0, 0.0]]]))
+    u1 = actor.controls(h, torch.tensor([[[0.0, 1.0, 0.0]]]))
+    assert not torch.allclose(u0, u1)
+    # through the straight-through sample, the control loss reaches the discrete logits
+    obs = torch.randn(1, 8, 4)
+    mask = torch.ones(1, 8, 3, dtype=torch.int8)
+    out = actor(obs, mask, temperature=1.0, generator=torch.Generator().manual_seed(0))
+    out.u.sum().backward()
+    assert actor.disc_head.weight.grad.abs().sum() > 0
+
+
+def test_discrete_only_actor_hovers_at_full_power_and_cpu():
+    actor = DualHeadActor(n_nets=1, obs_dim=4, n_targets=3, hidden=(8, 8), discrete_only=True)
+    out = actor(torch.randn(1, 2, 4), torch.ones(1, 2, 3, dtype=torch.int8))
+    torch.testing.assert_close(out.u, torch.tensor([[[0.0, 0.0, 1.0, 1.0]] * 2]))
+    assert actor.cont_head is None
+
+
+def test_polyak_update_by_hand():
+    src, tgt = StackedLinear(1, 2, 1), StackedLinear(1, 2, 1)
+    with torch.no_grad():
+        src.weight.copy_(torch.tensor([[[1.0], [3.0]]]))
+        src.bias.fill_(2.0)
+        tgt.weight.copy_(torch.tensor([[[-1.0], [1.0]]]))
+        tgt.bias.fill_(0.0)
+    polyak_(tgt, src, 0.25)  # 0.25·src + 0.75·tgt
+    torch.testing.assert_close(tgt.weight, torch.tensor([[[-0.5], [1.5]]]))
+    torch.testing.assert_close(tgt.bias, torch.full((1, 1, 1), 0.5))
+    np.testing.assert_array_equal(src.weight.detach().numpy().ravel(), [1.0, 3.0])
