@@ -113,6 +113,8 @@ class SlotRecord:
     offload_from: np.ndarray
     offload_to: np.ndarray
     offload_ok: np.ndarray
+    offload_identity: np.ndarray
+    """Identity chosen for each offloaded task (a Sybil identity when admitted)."""
     n_tasks: int
     n_ok: int
 
@@ -581,6 +583,7 @@ class LacnetEnv(ParallelEnv):
             offload_from=home[off],
             offload_to=prov[off],
             offload_ok=ok[off],
+            offload_identity=prov_id[off],
             n_tasks=n_t,
             n_ok=int(np.count_nonzero(ok)),
         )

@@ -1,0 +1,115 @@
+"""The env with the real chain (trust.engine = pbft) and with its closed-form model."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from skyfleet.brain.schemes import make_scheme
+from skyfleet.config import load_scenario
+from skyfleet.lacnet.env import LacnetEnv
+
+
+def _run(name, engine, slots, scheme="greedy", seed=0, extra=()):
+    sc = load_scenario(name, [f'trust.engine="{engine}"', f"sim.slots={slots}", *extra])
+    env = LacnetEnv(sc, seed=seed)
+    env.reset_arrays(seed)
+    s = make_scheme(scheme)
+    s.reset(env, seed)
+    for _ in range(slots):
+        env.step_arrays(*s.act(env.observations, env.action_mask))
+    return env
+
+
+def test_reputation_changes_only_through_committed_blocks():
+    sc = load_scenario("baseline", ['trust.engine="pbft"', "sim.slots=10"])
+    env = LacnetEnv(sc, seed=1)
+    env.reset_arrays(1)
+    s = make_scheme("greedy")
+    s.reset(env, 1)
+    r0 = env.chain.score.copy()
+    env.step_arrays(*s.act(env.observations, env.action_mask))  # t = 2.5 s: one block at 2 s
+    # the first block carries only commitments (records wait for them): nothing rated yet
+    np.testing.assert_array_equal(env.chain.score, r0)
+    assert env.chain.layer.totals["blocks"] >= 1
+    for _ in range(4):
+        env.step_arrays(*s.act(env.observations, env.action_mask))
+    assert not np.array_equal(env.chain.score, r0)
+    out = env.summary()
+    assert out["engine"] == "pbft" and out["txs"] > 0 and out["consensus_msgs"] > out["txs"]
+    assert out["energy_bc_j"] > 0.0
+    # forged Sybil records are rejected by membership, one per Byzantine node and slot
+    assert out["sybil_attempts"] == 2 * 5 and out["rejected"] >= out["sybil_attempts"]
+    assert env.chain.layer.verify().ok
+
+
+@pytest.mark.parametrize("name", ["baseline", "high_threat"])
+def test_greedy_isolates_every_malicious_node_closed_form(name):
+    env = _run(name, "closed_form", 300)
+    rep = env.chain.score[: env.n]
+    mal = env.adv.malicious
+    assert rep[mal].max() < rep[~mal].min(), (rep[mal], rep[~mal].min())
+
+
+def test_greedy_isolates_every_malicious_node_pbft():
+    env = _run("baseline", "pbft", 160)
+    rep = env.chain.score[: env.n]
+    mal = env.adv.malicious
+    assert rep[mal].max() < rep[~mal].min(), (rep[mal], rep[~mal].min())
+
+
+@pytest.mark.slow
+def test_greedy_isolates_every_malicious_node_pbft_high_threat():
+    env = _run("high_threat", "pbft", 300)
+    rep = env.chain.score[: env.n]
+    mal = env.adv.malicious
+    assert rep[mal].max() < rep[~mal].min(), (rep[mal], rep[~mal].min())
+
+
+def test_free_riders_are_caught_by_the_commitment_audit():
+    # selfish nodes commit to their allocated CPU and then run at 10 % of it
+    env = _run("baseline", "pbft", 80, extra=["adversary.byzantine_fraction=0.0",
+                                               "adversary.selfish_fraction=0.1"])
+    rep = env.chain.score[: env.n]
+    selfish = env.adv.malicious
+    assert selfish.sum() == 2
+    assert env.chain.layer.contract.totals.lies > 0
+    assert rep[selfish].max() < rep[~selfish].min()
+
+
+def test_run_ledger_file_verifies(tmp_path, cli):
+    db = tmp_path / "run.db"
+    r = cli("run", "--slots", "12", "--ledger", str(db), "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert {"blocks", "txs", "consensus_msgs", "view_changes"} <= set(out)
+    v = cli("ledger", "verify", str(db))
+    assert v.returncode == 0, v.stdout + v.stderr
+    assert f"{out['blocks']} blocks" in v.stdout
+    again = cli("run", "--slots", "2", "--ledger", str(db))
+    assert again.returncode == 2 and "file exists" in again.stderr
+
+
+def test_closed_form_and_pbft_agree_on_the_order_of_overhead():
+    a = _run("baseline", "closed_form", 20).summary()
+    b = _run("baseline", "pbft", 20).summary()
+    # both charge milliseconds of T_BC and well under a joule per task
+    assert b["t_bc_s_last"] is not None and 0.0 < b["t_bc_s_last"] < 0.5
+    assert abs(a["tcr"] - b["tcr"]) < 0.1
+    assert b["energy_bc_j"] / b["tasks"] < 1.0
+
+
+def test_no_torch_or_rerun_in_a_pbft_run():
+    code = (
+        "import sys; from skyfleet.commands.run import main; import argparse\n"
+        "from skyfleet.cli import build_parser\n"
+        "a = build_parser('run').parse_args(['run', '--slots', '2', '--json'])\n"
+        "import io, contextlib\n"
+        "with contextlib.redirect_stdout(io.StringIO()): main(a)\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'rerun')))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]"
