@@ -280,3 +280,33 @@ def test_out_streams_to_a_listening_ground_station():
     finally:
         assert la.stop() == 0
         gcs.close()
+
+
+def test_skyfleet_sitl_argv_carries_scenario_fence_vmax_clock_and_spawn():
+    import argparse
+
+    from skyfleet.commands.sitl import add_arguments, sitl_argv
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    args = p.parse_args(
+        [
+            "--vehicles",
+            "3",
+            "--lockstep",
+            "--on-ground",
+            "--set",
+            "flight.v_max_mps=20",
+            "--out",
+            "127.0.0.1:14550",
+        ]
+    )
+    argv = sitl_argv(args)
+    assert argv[1:3] == ["-m", "sitl"] and "--lockstep" in argv and "--speedup" not in argv
+    assert argv[argv.index("--v-max") + 1] == "20.0"
+    f = load_scenario("baseline").flight
+    fence = [float(x) for x in argv[argv.index("--fence") + 1].split(",")]
+    assert fence == [f.origin_lat_deg, f.origin_lon_deg, f.area_x_m, f.area_y_m]
+    ats = [argv[i + 1] for i, a in enumerate(argv) if a == "--at"]
+    assert len(ats) == 3 and all(a.endswith(",0.0") for a in ats)  # --on-ground
+    assert argv[argv.index("--out") + 1] == "127.0.0.1:14550"
