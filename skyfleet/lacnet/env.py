@@ -141,6 +141,7 @@ class LacnetEnv(ParallelEnv):
         hw_rng = np.random.default_rng(np.random.SeedSequence([self._base_seed, 0xC0DE]))
         self.cpu_max_hz = hw_rng.uniform(sc.tasks.cpu_min_hz, sc.tasks.cpu_max_hz, n)
         self.cpu_min_hz = sc.tasks.f_alloc_min_fraction * self.cpu_max_hz
+        self._capacity_cycles = float(self.cpu_max_hz.sum() * self.dt)
         self.dev_pos = device_positions(sc, self._base_seed)
         self.dev_rate = device_rates(sc.tasks, hw_rng)
         self.a2g = channel.A2GChannel(sc.comms)
@@ -569,6 +570,9 @@ class LacnetEnv(ParallelEnv):
             propulsion_j=e_prop,
             held=int(np.count_nonzero(getattr(self.fleet, "held", np.zeros(0)))),
             fake_jobs=int(dos_prov.size),
+            cycles_done=float(sched.cycles_done[on_fleet].sum()),
+            capacity_cycles=self._capacity_cycles,
+            offered_cycles=float(cycles.sum()),
         )
         t_end = t0 + dt
         tick = self.chain.advance(t_end, self.fleet.pos_enu_m, self.fleet.speed_mps)

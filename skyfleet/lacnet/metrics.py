@@ -14,6 +14,8 @@
   None when nothing was offloaded.
 - malicious_share: share of offloaded tasks sent to a malicious aircraft (Byzantine or selfish;
   a Sybil identity counts as its owner).
+- offered_load: real tasks' cycles released / the fleet's cycles at f^max over the same time.
+- cpu_utilization: cycles executed (fake DoS jobs included) / the fleet's cycles at f^max.
 """
 
 from __future__ import annotations
@@ -41,6 +43,9 @@ class EpisodeMetrics:
         self.invalid_actions = 0
         self.bc_energy_sum = 0.0
         self.blocks = 0
+        self.cycles_done = 0.0
+        self.capacity_cycles = 0.0
+        self.offered_cycles = 0.0
 
     def add_slot(
         self,
@@ -55,8 +60,14 @@ class EpisodeMetrics:
         propulsion_j: np.ndarray,
         held: int,
         fake_jobs: int,
+        cycles_done: float = 0.0,
+        capacity_cycles: float = 0.0,
+        offered_cycles: float = 0.0,
     ) -> None:
         self.slots += 1
+        self.cycles_done += cycles_done
+        self.capacity_cycles += capacity_cycles
+        self.offered_cycles += offered_cycles
         self.tasks += int(ok.size)
         self.ok += int(np.count_nonzero(ok))
         self.delay_sum += float(delay_s.sum())
@@ -98,5 +109,7 @@ class EpisodeMetrics:
             "dos_fake_jobs": self.fake_jobs,
             "invalid_actions": self.invalid_actions,
             "energy_bc_j": self.bc_energy_sum,
+            "offered_load": self.offered_cycles / max(self.capacity_cycles, 1e-30),
+            "cpu_utilization": self.cycles_done / max(self.capacity_cycles, 1e-30),
             "slot_s": slot_s,
         }
