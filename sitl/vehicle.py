@@ -649,7 +649,7 @@ class Vehicle:
     def poll_socket(self) -> None:
         for _ in range(256):
             try:
-                data, addr = self.sock.recvfrom(4096)
+                data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # e.g. ICMP port unreachable surfaced on a later recv
