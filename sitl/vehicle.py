@@ -254,8 +254,16 @@ class Mission:
 class Vehicle:
     """The autopilot. `run()` is the process's main loop; `tick()` and `handle()` are testable."""
 
-    def __init__(self, config: VehicleConfig, sock: socket.socket | None = None) -> None:
+    def __init__(
+        self,
+        config: VehicleConfig,
+        sock: socket.socket | None = None,
+        wall_s: Callable[[], float] = time.monotonic,
+    ) -> None:
+        """`wall_s` is the wall clock the link timeouts read (passed in so tests can drive it);
+        the sim clock is the airframe's."""
         self.cfg = config
+        self.wall_s = wall_s
         self.sysid = config.sysid
         self.origin = GeoOrigin(config.lat_deg, config.lon_deg, config.ground_alt_m)
         self.airframe = Airframe(
@@ -515,7 +523,7 @@ class Vehicle:
             timeout = p["GUID_TIMEOUT"]
             if (
                 self.sim_s - g.last_setpoint_sim_s > timeout
-                and time.monotonic() - g.last_setpoint_wall_s > timeout
+                and self.wall_s() - g.last_setpoint_wall_s > timeout
             ):
                 self._brake_hold()
                 g.timed_out = True
@@ -634,7 +642,7 @@ class Vehicle:
             timeout = self.params["FS_GCS_TIMEOUT"]
             if (
                 self.sim_s - self.last_gcs_sim_s > timeout
-                and time.monotonic() - self.last_gcs_wall_s > timeout
+                and self.wall_s() - self.last_gcs_wall_s > timeout
             ):
                 action = LAND if self.params["FS_GCS_ENABLE"] == 5 else RTL
                 self._set_mode(action)
@@ -704,7 +712,7 @@ class Vehicle:
         if addr not in self.peers and len(self.peers) >= MAX_PEERS:
             oldest = min(self.peers, key=self.peers.__getitem__)
             del self.peers[oldest]
-        self.peers[addr] = time.monotonic()
+        self.peers[addr] = self.wall_s()
 
     def _send(self, msg, addr: tuple | None = None) -> None:
         """Pack once; send to `addr`, or to every peer and --out destination."""
@@ -729,7 +737,7 @@ class Vehicle:
             or m.get_srcSystem() == self.params["SYSID_MYGCS"]
         ):
             self.last_gcs_sim_s = self.sim_s
-            self.last_gcs_wall_s = time.monotonic()
+            self.last_gcs_wall_s = self.wall_s()
 
     def _ack(self, m, addr, command: int, result: int, reason: str = "") -> None:
         self._send(
@@ -943,7 +951,7 @@ class Vehicle:
         )
         g.yaw_rate_rps = m.yaw_rate if use_yaw_rate else 0.0
         g.last_setpoint_sim_s = self.sim_s
-        g.last_setpoint_wall_s = time.monotonic()
+        g.last_setpoint_wall_s = self.wall_s()
         g.timed_out = False
 
     # --- parameters ---------------------------------------------------------------------

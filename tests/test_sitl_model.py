@@ -18,11 +18,12 @@ from sitl.vehicle import GUIDED, Vehicle, VehicleConfig
 sv.DEBUG = True  # handler errors raise here instead of being counted
 
 
-def _vehicle(**kw) -> Vehicle:
+def _vehicle(wall=None, **kw) -> Vehicle:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
-    v = Vehicle(VehicleConfig(**kw), s)
-    return v
+    if wall is None:
+        return Vehicle(VehicleConfig(**kw), s)
+    return Vehicle(VehicleConfig(**kw), s, wall_s=wall)
 
 
 def _run(v: Vehicle, seconds: float, each_tick=None) -> list[tuple]:
@@ -208,3 +209,30 @@ def test_auto_disarm_on_the_ground_and_arming_refused_in_rtl():
     v._set_mode(sv.RTL)
     assert v._arm(True, False)[0] == mavlink.MAV_RESULT_FAILED
     assert v._arm(True, True)[0] == mavlink.MAV_RESULT_ACCEPTED  # forced
+
+
+class FakeWall:
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_link_timeouts_need_silence_on_both_clocks():
+    wall = FakeWall()
+    v = _vehicle(wall=wall, spawn_agl_m=20.0)
+    v._set_mode(GUIDED)
+    v.params.set("GUID_TIMEOUT", 1.0)
+    v.params.set("FS_GCS_TIMEOUT", 2.0)
+    hb = _gcs.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    v.handle_datagram(hb.pack(_gcs), ("127.0.0.1", 9))
+    _setpoint(v, 3.0, 0.0, 0.0)
+    _run(v, 5.0)  # 5 s of sim time, no wall time: the client is slow, not gone
+    assert v.guid.kind == "velocity" and v.mode == GUIDED
+    wall.t += 1.5  # now silent on both clocks for > GUID_TIMEOUT, < FS_GCS_TIMEOUT
+    _run(v, 0.1)
+    assert v.guid.kind == "hold" and v.guid.timed_out and v.mode == GUIDED
+    wall.t += 1.0
+    _run(v, 0.1)
+    assert v.mode == sv.RTL and v.gcs_failsafe
