@@ -47,6 +47,9 @@ class LearnerSpec:
     """Observation indices zeroed before the actor sees them (ablation: reputation hidden)."""
     logit_reg: float = 1.0e-3
     """Weight of mean(logit²) in the actor loss (keeps the Gumbel logits bounded)."""
+    u_init: tuple[float, ...] | None = (0.0, 0.0, 0.9, 0.9)
+    """Initial controls u of the continuous head (default: hover, ~95% power and CPU — the
+    fixed schemes' operating point); None: plain init (u ≈ 0, i.e. mid-range power/CPU)."""
 
     @property
     def act_dim(self) -> int:
@@ -65,6 +68,7 @@ class LearnerSpec:
         d = asdict(self)
         d["hidden"] = list(self.hidden)
         d["zero_features"] = list(self.zero_features)
+        d["u_init"] = None if self.u_init is None else list(self.u_init)
         return d
 
     @classmethod
@@ -72,6 +76,7 @@ class LearnerSpec:
         d = dict(d)
         d["hidden"] = tuple(d["hidden"])
         d["zero_features"] = tuple(d.get("zero_features", ()))
+        d["u_init"] = None if d.get("u_init") is None else tuple(d["u_init"])
         return cls(**d)
 
 
@@ -88,6 +93,8 @@ class HybridMADDPG:
                 n_a, s.actor_in, s.n_targets, s.hidden, s.n_controls, s.discrete_only
             )
             self.critic = CentralCritic(n_c, s.critic_in, s.hidden)
+            if s.u_init is not None:
+                self.actor.init_controls(s.u_init)
         self.actor_targ = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_targ = copy.deepcopy(self.critic).requires_grad_(False)
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=s.lr_actor)

@@ -88,6 +88,15 @@ class DualHeadActor(nn.Module):
             else StackedMLP(n_nets, hidden[-1] + n_targets, (hidden[-1],), n_controls)
         )
 
+    def init_controls(self, u0: tuple[float, ...]) -> None:
+        """Start the continuous head near u = u0 (last layer: weights ×0.1, bias atanh(u0))."""
+        if self.cont_head is None:
+            return
+        last = self.cont_head.layers[-1]
+        with torch.no_grad():
+            last.weight.mul_(0.1)
+            last.bias.copy_(torch.atanh(torch.tensor(u0, dtype=last.bias.dtype)).expand_as(last.bias))
+
     def features(self, obs: torch.Tensor) -> torch.Tensor:
         return F.relu(self.encoder(obs))
 

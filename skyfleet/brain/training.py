@@ -69,6 +69,9 @@ class TrainConfig:
     rep_obs: bool = True
     """Ablation off: reputation features zeroed in the actor's observation."""
     logit_reg: float = 1.0e-3
+    team_reward: float = 0.0
+    """c in r'_i = (1 − c)·r_i + c·mean_j r_j, the reward the critics learn (0: the paper's
+    per-agent r_i; the env's r_i is what the CSV logs either way)."""
     checkpoint_every: int = 50
     """Episodes between checkpoints (the last episode always checkpoints)."""
     keep_checkpoints: int = 3
@@ -169,7 +172,8 @@ class Trainer:
             reward = env.step_arrays(target, decode_controls(u, obs, self.decoding))
             nobs, nstate, nmask = env.observations.copy(), env.state(), env.action_mask.copy()
             # the episode ends on a time limit, not a terminal state: bootstrap through it
-            replay.add(obs, state, mask, target, u, reward, nobs, nstate, nmask, done=False)
+            r_train = (1.0 - cfg.team_reward) * reward + cfg.team_reward * reward.mean()
+            replay.add(obs, state, mask, target, u, r_train, nobs, nstate, nmask, done=False)
             obs, state, mask = nobs, nstate, nmask
             total += float(reward.mean())
             self.env_steps += 1

@@ -1,0 +1,117 @@
+"""Training loop and CLI: determinism under a seed, checkpoints and --resume, the CSV log,
+export/eval round trip, one-line errors for a policy of another shape."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from skyfleet.brain.policy import load_policy, resolve_checkpoint  # noqa: E402
+from skyfleet.brain.training import CSV_FIELDS, TrainConfig, Trainer  # noqa: E402
+from skyfleet.config import load_scenario  # noqa: E402
+
+SETS = ["n_uav=5", "trust.engine=closed_form", "brain.hidden=[16,16,8]", "brain.batch_size=16"]
+CLI_SETS = [x for s in SETS for x in ("--set", s)]
+
+
+def _trainer(out=None, episodes=2, seed=0, **kw):
+    sc = load_scenario("baseline", SETS)
+    cfg = TrainConfig(episodes=episodes, episode_slots=12, seed=seed, warmup_steps=12,
+                      update_every=2, checkpoint_every=1, **kw)
+    return Trainer(sc, cfg, out)
+
+
+def _strip(rows):
+    nan = lambda v: None if isinstance(v, float) and v != v else v  # noqa: E731 - NaN == NaN
+    return [{k: nan(v) for k, v in r.items() if k != "wall_s"} for r in rows]
+
+
+def test_same_seed_same_training_and_another_seed_differs():
+    a, b, c = _trainer(), _trainer(), _trainer(seed=1)
+    ra, rb, rc = a.run(), b.run(), c.run()
+    assert _strip(ra) == _strip(rb)
+    assert ra[-1]["updates"] > 0
+    for p, q in zip(a.learner.actor.parameters(), b.learner.actor.parameters(), strict=True):
+        assert torch.equal(p, q)
+    assert _strip(ra) != _strip(rc)
+
+
+def test_checkpoint_round_trip_and_resume(tmp_path):
+    out = tmp_path / "run"
+    tr = _trainer(out, episodes=2)
+    tr.run()
+    ckpt = resolve_checkpoint(out)
+    assert ckpt.name == "ep_000002.pt"
+    data = torch.load(ckpt, weights_only=False)
+    assert data["episode"] == 2 and data["env_steps"] == 24
+    assert "torch" in data["versions"] and "[brain]" in data["scenario_toml"]
+    res = Trainer.resume(out, episodes=3)
+    assert (res.episode, res.env_steps) == (2, 24)
+    for p, q in zip(res.learner.actor.parameters(), tr.learner.actor.parameters(), strict=True):
+        assert torch.equal(p, q)
+    for p, q in zip(res.learner.critic_targ.parameters(), tr.learner.critic_targ.parameters(), strict=True):
+        assert torch.equal(p, q)
+    assert res.learner.opt_critic.state_dict()["state"].keys() == tr.learner.opt_critic.state_dict()["state"].keys()
+    assert res.rng_explore.bit_generator.state == tr.rng_explore.bit_generator.state
+    res.run()
+    rows = list(csv.DictReader(open(out / "train.csv")))
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3]
+    assert tuple(rows[0].keys()) == CSV_FIELDS
+    assert resolve_checkpoint(out).name == "ep_000003.pt"
+    # the exported actor (actor.npz) equals the checkpoint's actor
+    a_npz, a_ckpt = load_policy(out / "actor.npz"), load_policy(out)
+    for k in a_ckpt.arrays:
+        np.testing.assert_array_equal(a_npz.arrays[k], a_ckpt.arrays[k])
+
+
+def test_cli_train_export_eval(tmp_path, cli):
+    out = tmp_path / "t"
+    r = cli("train", *CLI_SETS, "--episodes", "2", "--episode-slots", "10", "--warmup", "10",
+            "--out", str(out), "--quiet")
+    assert r.returncode == 0, r.stderr
+    r = cli("export", "--policy", str(out), "--out", str(tmp_path / "a.npz"))
+    assert r.returncode == 0, r.stderr
+    r = cli("eval", "--policy", str(tmp_path / "a.npz"), *CLI_SETS, "--slots", "8", "--episodes", "2", "--json")
+    assert r.returncode == 0, r.stderr
+    ev = json.loads(r.stdout)
+    r = cli("run", "--scheme", "greedy", *CLI_SETS, "--slots", "8", "--json")
+    run_keys = set(json.loads(r.stdout))
+    assert run_keys - {"ledger"} <= set(ev)
+    assert ev["episodes"] == 2 and len(ev["per_episode"]) == 2 and ev["slots"] == 8
+    assert 0.0 <= ev["tcr"] <= 1.0
+    # a directory, a checkpoint file and the npz give the same actor
+    ckpt = next((out / "checkpoints").glob("ep_*.pt"))
+    r2 = cli("eval", "--policy", str(ckpt), *CLI_SETS, "--slots", "8", "--episodes", "2", "--json")
+    assert json.loads(r2.stdout)["tcr"] == ev["tcr"]
+
+
+@pytest.mark.parametrize(
+    "other, word",
+    [(["--set", "n_uav=6"], "aircraft 5 (scenario has 6)"),
+     (["--set", "comms.neighbor_slots=4"], "neighbour slots 6 (scenario has 4)")],
+)
+def test_policy_of_another_shape_fails_in_one_line(tmp_path, cli, other, word):
+    out = tmp_path / "t"
+    _trainer(out, episodes=1).run()
+    r = cli("eval", "--policy", str(out), *CLI_SETS, *other, "--slots", "3")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and word in lines[0], r.stderr
+
+
+def test_cli_usage_errors_are_one_line(tmp_path, cli):
+    r = cli("eval", "--policy", str(tmp_path / "missing.npz"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    r = cli("eval", "--policy", str(tmp_path / "junk.npz"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    (tmp_path / "d").mkdir()
+    r = cli("eval", "--policy", str(tmp_path / "d"))
+    assert r.returncode == 2 and "no checkpoint" in r.stderr
+    r = cli("train", "--episodes", "1")
+    assert r.returncode == 2 and "--out" in r.stderr
+    r = cli("export", "--policy", "bundled", "--out", str(tmp_path / "x.txt"))
+    assert r.returncode == 2 and ".npz" in r.stderr
