@@ -253,7 +253,10 @@ class LacnetEnv(ParallelEnv):
         # runs at the slot's instantaneous rate on that link. Only the links of devices that
         # emitted a task this slot are drawn.
         batch = self.gen.emit()
-        active, col = np.unique(batch.device, return_inverse=True)
+        seen = np.bincount(batch.device, minlength=sc.tasks.n_devices) > 0
+        active = np.flatnonzero(seen)
+        lut = np.cumsum(seen) - 1
+        col = lut[batch.device]
         a2g = self.a2g.sample(pos, self.dev_pos[active], self._rng_chan)
         home = np.argmax(a2g.mean_gain_lin[:, col], axis=0)
         g = a2g.gain_lin[home, col]
@@ -412,6 +415,7 @@ class LacnetEnv(ParallelEnv):
         ctrl = np.minimum(np.maximum(control, self._ctrl_low), self._ctrl_high)
         p_tx = ctrl[:, 2]
         self.f_alloc = ctrl[:, 3]
+        rep = self.chain.score  # the reputations the agents saw (they change in `advance`)
         # --- 1. decode the discrete target (a masked or out-of-range slot computes locally)
         t_ok = (target >= 0) & (target <= self.k)
         slot_idx = np.minimum(np.maximum(target, 0), self.k)
@@ -453,7 +457,6 @@ class LacnetEnv(ParallelEnv):
         dos_prov = np.zeros(0, dtype=np.int64)
         fake = None
         if dos.any():
-            rep = self.chain.score
             nbr_ok = self._nbr >= 0
             nb_rep = np.where(nbr_ok, rep[np.maximum(self._nbr, 0)], -np.inf)
             best = self._nbr[np.arange(n), np.argmax(nb_rep, axis=1)]
@@ -545,12 +548,13 @@ class LacnetEnv(ParallelEnv):
         self.fleet.step(ctrl[:, :2])
         speed = 0.5 * (speed_before + self.fleet.speed_mps)
         e_prop = propulsion_power_w(speed, sc.flight) * dt
-        e_uav = e_prop.copy()
         task_e = e_tx + e_comp + e_bc + e_retry
-        np.add.at(e_uav, home, e_tx + e_bc + e_retry)
-        np.add.at(e_uav, np.minimum(sched.cpu, n - 1), e_comp_jobs)  # virtual CPU: 0 J
+        e_uav = (
+            e_prop
+            + np.bincount(home, e_tx + e_bc + e_retry, n)
+            + np.bincount(np.minimum(sched.cpu, n - 1), e_comp_jobs, n)  # virtual CPU: 0 J
+        )
         # --- 6. reward
-        rep = self.chain.score
         d_cost = np.bincount(home, np.where(ok, latency, rw.fail_delay_factor * b.deadline_s), n)
         trust_term = np.zeros(n)
         if self.chain.enabled and off.any():
@@ -568,7 +572,7 @@ class LacnetEnv(ParallelEnv):
             trust=rep[prov_id[off]],
             uav_energy_j=e_uav,
             propulsion_j=e_prop,
-            held=int(np.count_nonzero(getattr(self.fleet, "held", np.zeros(0)))),
+            held=int(np.count_nonzero(self.fleet.held)),
             fake_jobs=int(dos_prov.size),
             cycles_done=float(sched.cycles_done[on_fleet].sum()),
             capacity_cycles=self._capacity_cycles,
