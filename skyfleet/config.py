@@ -478,11 +478,12 @@ class Scenario:
 
     @property
     def n_byzantine(self) -> int:
-        return int(round(self.adversary.byzantine_fraction * self.n_uav))
+        """Byzantine aircraft: the fraction of N rounded half up (10 % of 5 is 1)."""
+        return int(math.floor(self.adversary.byzantine_fraction * self.n_uav + 0.5 + 1e-9))
 
     @property
     def n_selfish(self) -> int:
-        return int(round(self.adversary.selfish_fraction * self.n_uav))
+        return int(math.floor(self.adversary.selfish_fraction * self.n_uav + 0.5 + 1e-9))
 
 
 SECTIONS: dict[str, type] = {
@@ -724,6 +725,45 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
+def load_sweep(name_or_path: str | Path) -> tuple[str, list[tuple[Any, Scenario]]]:
+    """A sweep file (``[sweep]`` with ``base``, ``axis`` and ``values``): the axis label and one
+    (value, Scenario) per point. ``axis`` is a dotted key, or a list of keys set to the same
+    value (e.g. density_min and density_max for a fixed C)."""
+    data, source, _ = _read_toml(
+        f"sweep_{name_or_path}" if isinstance(name_or_path, str) and "/" not in name_or_path
+        and not str(name_or_path).startswith("sweep_") else name_or_path
+    )
+    sw = data.get("sweep")
+    if not isinstance(sw, dict):
+        raise ScenarioError("sweep", sw, "a [sweep] table with base, axis and values", source)
+    base, axis, values = sw.get("base"), sw.get("axis"), sw.get("values")
+    keys = [axis] if isinstance(axis, str) else axis
+    if not isinstance(base, str):
+        raise ScenarioError("sweep.base", base, "the name of a shipped scenario", source)
+    if not (isinstance(keys, list) and keys and all(isinstance(k, str) for k in keys)):
+        raise ScenarioError("sweep.axis", axis, "a dotted key or a list of them", source)
+    if not (isinstance(values, list) and values):
+        raise ScenarioError("sweep.values", values, "a non-empty list", source)
+    points = []
+    for v in values:
+        sets = [f"{k}={_toml_value(v)}" for k in keys]
+        try:
+            points.append((v, load_scenario(base, sets)))
+        except ScenarioError as err:
+            raise ScenarioError(err.key, err.value, err.expected, source) from None
+    label = keys[0] if len(keys) == 1 else "+".join(keys)
+    return label, points
+
+
+def sweep_names() -> list[str]:
+    root = resources.files("skyfleet") / "scenarios"
+    return sorted(
+        p.name[len("sweep_") : -5]
+        for p in root.iterdir()
+        if p.name.startswith("sweep_") and p.name.endswith(".toml")
+    )
+
+
 def replace(sc: Scenario, **changes: Any) -> Scenario:
     """`dataclasses.replace` that also accepts dotted section keys (``tasks.arrival_rate=0.9``)."""
     top: dict[str, Any] = {}
@@ -760,6 +800,8 @@ __all__ = [
     "apply_overrides",
     "field_docs",
     "load_scenario",
+    "load_sweep",
+    "sweep_names",
     "replace",
     "scenario_from_dict",
     "scenario_to_toml",

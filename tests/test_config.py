@@ -143,3 +143,17 @@ def test_cli_show_loads_back(cli, tmp_path):
     p.write_text(r.stdout)
     sc = load_scenario(str(p))
     assert sc == load_scenario("high_threat", ["n_uav=15"])
+
+
+def test_sweeps_cover_the_paper_axes():
+    from skyfleet.config import load_sweep, sweep_names
+
+    assert set(sweep_names()) == {"n_uav", "arrival_rate", "density"}
+    _, pts = load_sweep("n_uav")
+    assert [v for v, _ in pts] == [5, 10, 15, 20, 25]
+    assert [sc.n_byzantine for _, sc in pts] == [1, 1, 2, 2, 3]  # 10 %, rounded half up
+    _, pts = load_sweep("arrival_rate")
+    assert [sc.tasks.arrival_rate for _, sc in pts] == [0.1, 0.3, 0.5, 0.7, 0.9]
+    _, pts = load_sweep("density")
+    assert pts[0][1].tasks.density_min_cycles_per_bit == pts[0][1].tasks.density_max_cycles_per_bit == 500
+    assert pts[-1][1].tasks.density_min_cycles_per_bit == 2500

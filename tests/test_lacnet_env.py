@@ -175,3 +175,41 @@ def test_separation_and_speed_hold_under_random_controls():
         assert d.min() >= 50.0 - 1e-6
         assert np.linalg.norm(pos - prev, axis=1).max() <= 25.0 * env.dt + 1e-6
         prev = pos.copy()
+
+
+def test_reward_is_the_papers_formula_with_its_normalisation():
+    env = skyfleet.make_env("baseline", seed=4, **FAST)
+    env.reset_arrays(4)
+    s = make_scheme("greedy")
+    s.reset(env, 4)
+    rw = env.scenario.reward
+    for _ in range(20):
+        r = env.step_arrays(*s.act(env.observations, env.action_mask))
+        last = env.last
+        expect = -(rw.w_d * last.delay_cost_s / rw.delay_ref_s + rw.w_e * last.energy_j / rw.energy_ref_j)
+        expect += rw.w_r * last.trust_term
+        np.testing.assert_allclose(r, expect, rtol=1e-12)
+    assert (env.last.trust_term > 0).any()
+
+
+def test_an_idle_hovering_aircraft_spends_exactly_hover_power():
+    # no tasks, no DoS: E_i = P_prop(0) * slot = 168.49 W * 2.5 s
+    env = skyfleet.make_env("baseline", seed=0, **FAST, **{"tasks.arrival_rate": 0.0,
+                                                            "adversary.dos_tasks_per_slot": 0.0})
+    env.reset_arrays(0)
+    env.step_arrays(np.zeros(env.n, dtype=np.int64),
+                    np.column_stack([np.zeros((env.n, 2)), env.control_high[:, 2:]]))
+    np.testing.assert_allclose(env.last.energy_j, 168.49 * 2.5, rtol=2e-4)
+    np.testing.assert_allclose(env.last.delay_cost_s, 0.0)
+
+
+def test_no_chain_means_no_trust_term_and_no_overhead():
+    env = skyfleet.make_env("baseline", seed=1, **{"trust.enabled": False})
+    env.reset_arrays(1)
+    s = make_scheme("random")
+    s.reset(env, 1)
+    for _ in range(10):
+        env.step_arrays(*s.act(env.observations, env.action_mask))
+        assert not env.last.trust_term.any()
+    out = env.summary()
+    assert out["chain"] is False and "blocks" not in out

@@ -117,6 +117,12 @@ class SlotRecord:
     """Identity chosen for each offloaded task (a Sybil identity when admitted)."""
     n_tasks: int
     n_ok: int
+    delay_cost_s: np.ndarray
+    """Per agent: Σ latency of completed + fail_delay_factor·T^max of failed tasks, s (N,)."""
+    energy_j: np.ndarray
+    """Per agent: its energy in the slot (the E_i of the reward), J (N,)."""
+    trust_term: np.ndarray
+    """Per agent: Σ R_j over its offloaded tasks (0 without the chain) (N,)."""
 
 
 class LacnetEnv(ParallelEnv):
@@ -594,6 +600,9 @@ class LacnetEnv(ParallelEnv):
             offload_identity=prov_id[off],
             n_tasks=n_t,
             n_ok=int(np.count_nonzero(ok)),
+            delay_cost_s=d_cost,
+            energy_j=e_uav,
+            trust_term=trust_term,
         )
         self.slot += 1
         self._observe()
