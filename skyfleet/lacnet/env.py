@@ -233,6 +233,7 @@ class LacnetEnv(ParallelEnv):
         self._own_identity = self.adv.identity_owner[None, :] == np.arange(self.n)[:, None]
         self._admission = np.append(self.adv.role == HONEST, False)
         self._p_max = np.full(self.n, sc.comms.p_tx_max_w)
+        self._rows = np.arange(self.n)[:, None]
         self.fleet = KinematicFleet(sc.flight, self.n, self.dt)
         self.fleet.reset(initial_uav_positions(sc, seed))
         self.gen = TaskGenerators(sc.tasks, self.dev_rate, r_task)
@@ -278,7 +279,7 @@ class LacnetEnv(ParallelEnv):
         d[d > sc.comms.a2a_range_m] = np.inf
         kk = min(k, d.shape[1])
         idx = np.argsort(d, axis=1, kind="stable")[:, :kk]
-        dsel = np.take_along_axis(d, idx, axis=1)
+        dsel = d[self._rows, idx]
         nbr = np.where(np.isfinite(dsel), idx, -1)
         if kk < k:
             nbr = np.pad(nbr, ((0, 0), (0, k - kk)), constant_values=-1)
