@@ -132,8 +132,10 @@ def end_to_end(slots: int) -> dict:
     from skyfleet.config import load_scenario
 
     sc = load_scenario("baseline", ["trust.engine=closed_form", "brain.hidden=[128,128,64]",
-                                    "brain.batch_size=128", "brain.lr_actor=1e-3", "brain.gamma=0.95"])
-    tr = Trainer(sc, TrainConfig(episodes=2, episode_slots=slots, update_every=4, warmup_steps=slots), None)
+                                    "brain.batch_size=128", "brain.gamma=0.95"])
+    cfg = TrainConfig(episodes=2, episode_slots=slots, update_every=4, warmup_steps=slots,
+                      hover=True, team_reward=1.0)
+    tr = Trainer(sc, cfg, None)
     tr.run_episode()  # warm-up episode fills the replay
     t0 = time.perf_counter()
     tr.run_episode()

@@ -33,6 +33,7 @@ def _actor_file(tmp_path, env, **flags):
     meta = {
         "n_agents": spec.n_agents, "obs_dim": spec.obs_dim, "n_targets": spec.n_targets,
         "n_controls": 4, "share_actor": spec.share_actor, "discrete_only": spec.discrete_only,
+        "hover": spec.hover,
         "zero_features": list(spec.zero_features), "decoding": ControlDecoding.from_env(env),
     }
     return learner, save_actor(tmp_path / "actor.npz", arrays, meta)
@@ -40,7 +41,8 @@ def _actor_file(tmp_path, env, **flags):
 
 @pytest.mark.parametrize(
     "flags",
-    [{}, {"share_actor": True}, {"discrete_only": True}, {"share_actor": True, "zero_features": (8, 20)}],
+    [{}, {"share_actor": True}, {"discrete_only": True}, {"hover": True},
+     {"share_actor": True, "zero_features": (8, 20)}],
 )
 def test_numpy_actor_matches_torch(tmp_path, env, flags):
     learner, path = _actor_file(tmp_path, env, **flags)

@@ -153,3 +153,20 @@ def test_act_respects_mask_and_bounds():
         target, u = learner.act(np.random.default_rng(_).normal(size=(N, D)), mask, 1.0, 0.5, rng)
         assert np.all(mask[np.arange(N), target] == 1)
         assert np.all(np.abs(u) <= 1.0)
+
+
+def test_critic_warmup_step_leaves_the_actor_alone():
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8))
+    learner = HybridMADDPG(spec, seed=0)
+    before = [p.detach().clone() for p in learner.actor.parameters()]
+    out = learner.update(_batch(8), 1.0, train_actor=False)
+    assert out["actor_loss"] == 0.0
+    for p, q in zip(before, learner.actor.parameters(), strict=True):
+        assert torch.equal(p, q)
+
+
+def test_hover_holds_velocities_and_their_noise():
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), hover=True)
+    learner = HybridMADDPG(spec, seed=0)
+    _, u = learner.act(_batch(1)["obs"][0], np.ones((N, A), np.int8), 1.0, 0.5, np.random.default_rng(0))
+    assert np.all(u[:, :2] == 0) and np.any(u[:, 2:] != 0)

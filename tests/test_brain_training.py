@@ -115,3 +115,42 @@ def test_cli_usage_errors_are_one_line(tmp_path, cli):
     assert r.returncode == 2 and "--out" in r.stderr
     r = cli("export", "--policy", "bundled", "--out", str(tmp_path / "x.txt"))
     assert r.returncode == 2 and ".npz" in r.stderr
+
+
+def test_shrunk_training_run_beats_its_start_and_the_fixed_baselines():
+    """4 aircraft, 12 episodes × 40 slots: from a plain init (mid-range power and CPU), the
+    learner must beat its own untrained policy and the `random` and `local` schemes on
+    held-out episodes (measured margins ≈ 5-7 reward units over 3 training seeds)."""
+    import dataclasses
+
+    from skyfleet.brain.export import NumpyActor
+    from skyfleet.brain.hybrid_maddpg import HybridMADDPG
+    from skyfleet.brain.policy import PolicyScheme, actor_arrays
+    from skyfleet.brain.schemes import make_scheme
+    from skyfleet.lacnet.env import LacnetEnv
+
+    sc = load_scenario("baseline", ["n_uav=4", "tasks.n_devices=10", "trust.engine=closed_form",
+                                    "brain.hidden=[32,32,16]", "brain.batch_size=32",
+                                    "brain.lr_actor=1e-3", "brain.gamma=0.9"])
+    cfg = TrainConfig(episodes=12, episode_slots=40, seed=0, warmup_steps=80, update_every=1,
+                      anneal_episodes=10, team_reward=1.0, hover=True, critic_warmup=100)
+    tr = Trainer(sc, cfg, None)
+    tr.learner = HybridMADDPG(dataclasses.replace(tr.spec, u_init=None), seed=0)
+
+    def evaluate(scheme):
+        env = LacnetEnv(tr.scenario, seed=0)
+        total = 0.0
+        for s in range(3):
+            env.reset_arrays(1000 + s)
+            scheme.reset(env, s)
+            for _ in range(tr.scenario.sim.slots):
+                total += env.step_arrays(*scheme.act(env.observations, env.action_mask)).mean()
+        return total / 3
+
+    policy = lambda: PolicyScheme(NumpyActor(*actor_arrays(tr.checkpoint())))  # noqa: E731
+    before = evaluate(policy())
+    tr.run()
+    after = evaluate(policy())
+    assert after > before + 2.0
+    assert after > evaluate(make_scheme("random")) + 2.0
+    assert after > evaluate(make_scheme("local"))

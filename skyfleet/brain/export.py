@@ -86,6 +86,7 @@ class NumpyActor:
         self.n_controls = int(meta["n_controls"])
         self.shared = bool(meta["share_actor"])
         self.discrete_only = bool(meta["discrete_only"])
+        self.hover = bool(meta.get("hover", False))
         self.zero_features = np.asarray(meta["zero_features"], dtype=np.int64)
         self.decoding = ControlDecoding(**meta["decoding"])
         self.encoder = _layers(arrays, "encoder.layers")
@@ -121,7 +122,10 @@ class NumpyActor:
             z = np.matmul(z, w[pick]) + b[pick]
             if i < len(self.cont) - 1:
                 z = np.maximum(z, 0.0)
-        return logits, np.tanh(z[:, 0])
+        u = np.tanh(z[:, 0])
+        if self.hover:
+            u[:, :2] = 0.0
+        return logits, u
 
     def act_batch(self, obs: np.ndarray, mask: np.ndarray | None = None, agents=None):
         """obs (B, obs_dim) → target (B,), control (B, 4) physical."""

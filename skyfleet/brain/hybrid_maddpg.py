@@ -43,6 +43,8 @@ class LearnerSpec:
     """One critic for all agents, with a one-hot agent id appended to its input."""
     discrete_only: bool = False
     """Ablation: no continuous head; controls fixed at hover, full power, full CPU."""
+    hover: bool = False
+    """Velocities held at 0 (no trajectory control); P_tx and f_alloc still learned."""
     zero_features: tuple[int, ...] = ()
     """Observation indices zeroed before the actor sees them (ablation: reputation hidden)."""
     logit_reg: float = 1.0e-3
@@ -90,7 +92,7 @@ class HybridMADDPG:
             n_a = 1 if s.share_actor else s.n_agents
             n_c = 1 if s.share_critic else s.n_agents
             self.actor = DualHeadActor(
-                n_a, s.actor_in, s.n_targets, s.hidden, s.n_controls, s.discrete_only
+                n_a, s.actor_in, s.n_targets, s.hidden, s.n_controls, s.discrete_only, s.hover
             )
             self.critic = CentralCritic(n_c, s.critic_in, s.hidden)
             if s.u_init is not None:
@@ -181,13 +183,19 @@ class HybridMADDPG:
         target = onehot[:, 0].argmax(-1).numpy()
         u = u[:, 0].numpy().astype(np.float64)
         if noise_std > 0 and not self.spec.discrete_only:
-            u = np.clip(u + rng.normal(0.0, noise_std, u.shape), -1.0, 1.0)
+            noise = rng.normal(0.0, noise_std, u.shape)
+            if self.spec.hover:
+                noise[:, :2] = 0.0  # held velocities stay held
+            u = np.clip(u + noise, -1.0, 1.0)
         return target, u
 
     # ------------------------------------------------------------------ learning
 
-    def update(self, batch: dict[str, np.ndarray], temperature: float) -> dict[str, float]:
-        """One gradient step of every critic and actor on a minibatch (numpy arrays (B, …))."""
+    def update(
+        self, batch: dict[str, np.ndarray], temperature: float, train_actor: bool = True
+    ) -> dict[str, float]:
+        """One gradient step of every critic and (unless `train_actor` is False: critic warm-up)
+        every actor on a minibatch (numpy arrays (B, …))."""
         t = self.tensors(batch)
 
         # 1. targets (Eq. 23): y_n = r_n + γ Q'_n(s', o', a') with a'_j = μ'_j(o'_j)
@@ -201,13 +209,15 @@ class HybridMADDPG:
         self.opt_critic.step()
 
         # 3. actor (Eq. 24): ascend Q_n(s, o_n, a_1…a_n…a_N)|a_n = μ_θn(o_n)
-        self.critic.requires_grad_(False)  # the actor step leaves the critics untouched
-        q_pi, reg = self.actor_objective(t, temperature)
-        self.critic.requires_grad_(True)
-        actor_loss = -q_pi.mean() + self.spec.logit_reg * reg
-        self.opt_actor.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.opt_actor.step()
+        actor_loss = torch.zeros(())
+        if train_actor:
+            self.critic.requires_grad_(False)  # the actor step leaves the critics untouched
+            q_pi, reg = self.actor_objective(t, temperature)
+            self.critic.requires_grad_(True)
+            actor_loss = -q_pi.mean() + self.spec.logit_reg * reg
+            self.opt_actor.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            self.opt_actor.step()
 
         # 4. Polyak: φ' ← τφ + (1−τ)φ', θ' ← τθ + (1−τ)θ'
         polyak_(self.critic_targ, self.critic, self.spec.tau)

@@ -66,7 +66,8 @@ class DualHeadActor(nn.Module):
     A shared encoder o → h (hidden[:-1] widths, then hidden[-1] features); a discrete head
     h → K+1 target logits (absent neighbours masked to −1e9); a continuous head
     [h, one-hot(target)] → hidden[-1] → 4 controls through tanh, i.e. conditioned on the
-    selected discrete action. With `discrete_only` the continuous head is absent and u = 0.
+    selected discrete action. With `discrete_only` the continuous head is absent (hover at full
+    power and CPU); with `hover` the velocity outputs are held at 0.
     """
 
     def __init__(
@@ -77,9 +78,11 @@ class DualHeadActor(nn.Module):
         hidden: tuple[int, ...],
         n_controls: int = 4,
         discrete_only: bool = False,
+        hover: bool = False,
     ) -> None:
         super().__init__()
         self.n_targets, self.n_controls, self.discrete_only = n_targets, n_controls, discrete_only
+        self.hover = hover  # velocities held at 0 (u[0:2] = 0); P_tx and f_alloc still learned
         self.encoder = StackedMLP(n_nets, obs_dim, hidden[:-1], hidden[-1])
         self.disc_head = StackedLinear(n_nets, hidden[-1], n_targets)
         self.cont_head = (
@@ -108,7 +111,10 @@ class DualHeadActor(nn.Module):
             u = h.new_zeros((*h.shape[:-1], self.n_controls))
             u[..., 2:] = 1.0
             return u
-        return torch.tanh(self.cont_head(torch.cat([h, onehot], dim=-1)))
+        u = torch.tanh(self.cont_head(torch.cat([h, onehot], dim=-1)))
+        if self.hover:
+            u = torch.cat([torch.zeros_like(u[..., :2]), u[..., 2:]], dim=-1)
+        return u
 
     def forward(
         self,

@@ -54,6 +54,7 @@ def actor_arrays(ckpt: dict) -> tuple[dict[str, np.ndarray], dict]:
         "n_controls": spec["n_controls"],
         "share_actor": spec["share_actor"],
         "discrete_only": spec["discrete_only"],
+        "hover": spec.get("hover", False),
         "zero_features": list(spec["zero_features"]),
         "hidden": list(spec["hidden"]),
         "decoding": ckpt["decoding"],

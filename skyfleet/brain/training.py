@@ -66,6 +66,10 @@ class TrainConfig:
     """One centralised critic with an agent-id input (False: N critics)."""
     discrete_only: bool = False
     """Ablation: offloading head only; hover at full power and full CPU."""
+    hover: bool = False
+    """Velocities held at 0 (no trajectory control); P_tx and f_alloc still learned."""
+    critic_warmup: int = 0
+    """Updates of the critics alone before the actors start to follow them."""
     rep_obs: bool = True
     """Ablation off: reputation features zeroed in the actor's observation."""
     logit_reg: float = 1.0e-3
@@ -84,6 +88,8 @@ class TrainConfig:
                 raise UsageError(f"{name} = {getattr(self, name)}: expected a positive integer")
         if self.episode_slots is not None and self.episode_slots < 1:
             raise UsageError(f"episode_slots = {self.episode_slots}: expected a positive integer")
+        if not 0.0 <= self.team_reward <= 1.0:
+            raise UsageError(f"team_reward = {self.team_reward}: expected a value in [0, 1]")
         if not (self.temp_start > 0 and self.temp_end > 0):
             raise UsageError("Gumbel temperatures must be > 0")
 
@@ -141,6 +147,7 @@ class Trainer:
             share_actor=cfg.share_actor,
             share_critic=cfg.share_critic,
             discrete_only=cfg.discrete_only,
+            hover=cfg.hover,
             zero_features=() if cfg.rep_obs else reputation_features(env),
             logit_reg=cfg.logit_reg,
         )
@@ -180,7 +187,9 @@ class Trainer:
             ready = replay.size >= max(cfg.warmup_steps, batch)
             if ready and self.env_steps % cfg.update_every == 0:
                 for _ in range(cfg.updates_per):
-                    losses.append(learner.update(replay.sample(batch, self.rng_sample), temperature))
+                    train_actor = learner.updates >= cfg.critic_warmup
+                    b = replay.sample(batch, self.rng_sample)
+                    losses.append(learner.update(b, temperature, train_actor))
             del t
         m = env.summary()
         self.episode += 1

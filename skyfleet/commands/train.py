@@ -43,6 +43,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-rep-obs", action="store_true", help="ablation: hide reputations from the actor")
     p.add_argument("--discrete-only", action="store_true",
                    help="ablation: offloading head only (hover, full power, full CPU)")
+    p.add_argument("--hover", action="store_true",
+                   help="hold velocities at 0 (no trajectory control); P_tx, f_alloc still learned")
+    p.add_argument("--team-reward", type=float, default=0.0, metavar="C",
+                   help="critics learn (1-C)*r_i + C*mean_j r_j (0: the paper's per-agent reward)")
+    p.add_argument("--critic-warmup", type=int, default=0, metavar="U",
+                   help="updates of the critics alone before the actors follow")
     p.add_argument("--checkpoint-every", type=int, default=50, help="episodes between checkpoints")
     p.add_argument("--threads", type=int, default=1, help="torch threads (this machine: 2 cores)")
     p.add_argument("--progress", action="store_true", help="progress bar even if not a TTY")
@@ -89,6 +95,9 @@ def main(args: argparse.Namespace) -> int:
             share_actor=not args.per_agent,
             share_critic=not args.per_agent,
             discrete_only=args.discrete_only,
+            hover=args.hover,
+            team_reward=args.team_reward,
+            critic_warmup=args.critic_warmup,
             rep_obs=not args.no_rep_obs,
             checkpoint_every=args.checkpoint_every,
             threads=args.threads,
