@@ -12,6 +12,7 @@ torch = pytest.importorskip("torch")
 from skyfleet.brain.export import ControlDecoding, NumpyActor, decode_controls, load_actor, save_actor  # noqa: E402
 from skyfleet.brain.hybrid_maddpg import HybridMADDPG, LearnerSpec  # noqa: E402
 from skyfleet.brain.policy import FORMAT  # noqa: E402
+from skyfleet.brain.training import slot_features  # noqa: E402
 from skyfleet.config import load_scenario  # noqa: E402
 from skyfleet.lacnet.env import LacnetEnv  # noqa: E402
 
@@ -27,13 +28,15 @@ def env():
 
 
 def _actor_file(tmp_path, env, **flags):
+    if flags.pop("slot", False):
+        flags.update(slot_index=slot_features(env), slot_actor=True)
     spec = LearnerSpec(env.n, env.layout.dim, env.state_dim, env.k + 1, hidden=(32, 32, 16), **flags)
     learner = HybridMADDPG(spec, seed=3)
-    arrays = {k: v.detach().numpy() for k, v in learner.actor.state_dict().items()}
+    arrays = {k: v.detach().numpy() for k, v in learner.actor.state_dict().items() if k != "slot_index"}
     meta = {
         "n_agents": spec.n_agents, "obs_dim": spec.obs_dim, "n_targets": spec.n_targets,
         "n_controls": 4, "share_actor": spec.share_actor, "discrete_only": spec.discrete_only,
-        "hover": spec.hover,
+        "hover": spec.hover, "slot_index": spec.slot_index if spec.slot_actor else None,
         "zero_features": list(spec.zero_features), "decoding": ControlDecoding.from_env(env),
     }
     return learner, save_actor(tmp_path / "actor.npz", arrays, meta)
@@ -42,7 +45,8 @@ def _actor_file(tmp_path, env, **flags):
 @pytest.mark.parametrize(
     "flags",
     [{}, {"share_actor": True}, {"discrete_only": True}, {"hover": True},
-     {"share_actor": True, "zero_features": (8, 20)}],
+     {"share_actor": True, "zero_features": (8, 20)}, {"slot": True},
+     {"slot": True, "share_actor": True, "zero_features": (8, 20)}],
 )
 def test_numpy_actor_matches_torch(tmp_path, env, flags):
     learner, path = _actor_file(tmp_path, env, **flags)

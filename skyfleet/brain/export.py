@@ -90,7 +90,12 @@ class NumpyActor:
         self.zero_features = np.asarray(meta["zero_features"], dtype=np.int64)
         self.decoding = ControlDecoding(**meta["decoding"])
         self.encoder = _layers(arrays, "encoder.layers")
-        self.disc = (arrays["disc_head.weight"], arrays["disc_head.bias"])
+        si = meta.get("slot_index")
+        self.slot_index = None if si is None else np.asarray(si, dtype=np.int64)
+        if self.slot_index is None:
+            self.disc = [(arrays["disc_head.weight"], arrays["disc_head.bias"])]
+        else:  # per-slot scorer on [h, slot features]
+            self.disc = _layers(arrays, "disc_head.layers")
         self.cont = [] if self.discrete_only else _layers(arrays, "cont_head.layers")
 
     # ---------------------------------------------------------------- batched forward
@@ -108,8 +113,19 @@ class NumpyActor:
         h = x[:, None, :]  # (B, 1, in): each row meets its own agent's weights
         for w, b in self.encoder:
             h = np.maximum(np.matmul(h, w[pick]) + b[pick], 0.0)
-        w, b = self.disc
-        logits = (np.matmul(h, w[pick]) + b[pick])[:, 0]
+        if self.slot_index is None:
+            w, b = self.disc[0]
+            logits = (np.matmul(h, w[pick]) + b[pick])[:, 0]
+        else:
+            padded = np.concatenate([x[:, : self.obs_dim], np.zeros((len(x), 1), np.float32)], 1)
+            table = padded[:, self.slot_index]  # (B, K+1, F)
+            k1 = table.shape[1]
+            z = np.concatenate([np.repeat(h, k1, axis=1), table], axis=-1)  # (B, K+1, H+F)
+            for i, (w, b) in enumerate(self.disc):
+                z = np.matmul(z, w[pick]) + b[pick]
+                if i < len(self.disc) - 1:
+                    z = np.maximum(z, 0.0)
+            logits = z[..., 0]
         logits = np.where(np.asarray(mask) == 0, np.float32(NEG_INF), logits)
         target = np.argmax(logits, axis=1)
         if self.discrete_only:

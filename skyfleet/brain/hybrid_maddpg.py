@@ -49,6 +49,14 @@ class LearnerSpec:
     """Observation indices zeroed before the actor sees them (ablation: reputation hidden)."""
     logit_reg: float = 1.0e-3
     """Weight of mean(logit²) in the actor loss (keeps the Gumbel logits bounded)."""
+    slot_index: tuple[tuple[int, ...], ...] | None = None
+    """(K+1, F) observation indices of each target slot's features (−1: none; row 0 = the
+    agent itself). When set, critic n also reads the features of the slot agent n chose,
+    Σ_k onehot_k · feat_k (differentiable through the straight-through sample)."""
+    slot_critic: bool = True
+    """Critics read the chosen slot's features (needs `slot_index`)."""
+    slot_actor: bool = False
+    """The discrete head scores each slot from [h, its features] (needs `slot_index`)."""
     u_init: tuple[float, ...] | None = (0.0, 0.0, 0.9, 0.9)
     """Initial controls u of the continuous head (default: hover, ~95% power and CPU — the
     fixed schemes' operating point); None: plain init (u ≈ 0, i.e. mid-range power/CPU)."""
@@ -64,6 +72,8 @@ class LearnerSpec:
     @property
     def critic_in(self) -> int:
         extra = self.n_agents if self.share_critic else 0
+        if self.slot_index is not None and self.slot_critic:
+            extra += len(self.slot_index[0])
         return self.state_dim + self.obs_dim + (1 + self.n_agents) * self.act_dim + extra
 
     def to_dict(self) -> dict:
@@ -71,6 +81,7 @@ class LearnerSpec:
         d["hidden"] = list(self.hidden)
         d["zero_features"] = list(self.zero_features)
         d["u_init"] = None if self.u_init is None else list(self.u_init)
+        d["slot_index"] = None if self.slot_index is None else [list(r) for r in self.slot_index]
         return d
 
     @classmethod
@@ -79,6 +90,8 @@ class LearnerSpec:
         d["hidden"] = tuple(d["hidden"])
         d["zero_features"] = tuple(d.get("zero_features", ()))
         d["u_init"] = None if d.get("u_init") is None else tuple(d["u_init"])
+        si = d.get("slot_index")
+        d["slot_index"] = None if si is None else tuple(tuple(r) for r in si)
         return cls(**d)
 
 
@@ -92,7 +105,8 @@ class HybridMADDPG:
             n_a = 1 if s.share_actor else s.n_agents
             n_c = 1 if s.share_critic else s.n_agents
             self.actor = DualHeadActor(
-                n_a, s.actor_in, s.n_targets, s.hidden, s.n_controls, s.discrete_only, s.hover
+                n_a, s.actor_in, s.n_targets, s.hidden, s.n_controls, s.discrete_only, s.hover,
+                s.slot_index if s.slot_actor else None,
             )
             self.critic = CentralCritic(n_c, s.critic_in, s.hidden)
             if s.u_init is not None:
@@ -103,6 +117,12 @@ class HybridMADDPG:
         self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=s.lr_critic)
         self._eye = torch.eye(s.n_agents)
         self._zero = torch.tensor(list(s.zero_features), dtype=torch.long)
+        # slot features gather from obs padded with one zero column (index −1 → that column)
+        self._slot = (
+            torch.tensor(s.slot_index, dtype=torch.long)
+            if s.slot_index is not None and s.slot_critic
+            else None
+        )
         self.gumbel = torch.Generator().manual_seed(seed + 1)
         self.updates = 0
 
@@ -148,12 +168,18 @@ class HybridMADDPG:
         if joint.dim() == 3:
             joint = joint.unsqueeze(0).expand(n, b, n, s.act_dim)
         ids = torch.arange(n)
+        own = joint[ids, :, ids]  # (N, B, act_dim): agent n's own action
+        obs_n = obs.transpose(0, 1)  # (N, B, D)
         parts = [
             state.unsqueeze(0).expand(n, b, s.state_dim),
-            obs.transpose(0, 1),
-            joint[ids, :, ids],  # (N, B, act_dim): agent n's own action
+            obs_n,
+            own,
             joint.reshape(n, b, n * s.act_dim),
         ]
+        if self._slot is not None:
+            padded = torch.cat([obs_n, obs_n.new_zeros(n, b, 1)], dim=-1)
+            table = padded[..., self._slot]  # (N, B, K+1, F)
+            parts.append((own[..., : s.n_targets, None] * table).sum(-2))
         if s.share_critic:
             parts.append(self._eye[:, None, :].expand(n, b, n))
             return torch.cat(parts, dim=-1).reshape(1, n * b, -1)

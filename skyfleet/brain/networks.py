@@ -64,7 +64,9 @@ class DualHeadActor(nn.Module):
     """The paper's dual-head actor μ_θ (Sec. IV-C-1).
 
     A shared encoder o → h (hidden[:-1] widths, then hidden[-1] features); a discrete head
-    h → K+1 target logits (absent neighbours masked to −1e9); a continuous head
+    h → K+1 target logits (absent neighbours masked to −1e9) — either one linear layer, or, with
+    `slot_index`, one small scorer applied to [h, features of slot k] for every slot k (so the
+    head ranks slots by what it sees of them, not by their position); a continuous head
     [h, one-hot(target)] → hidden[-1] → 4 controls through tanh, i.e. conditioned on the
     selected discrete action. With `discrete_only` the continuous head is absent (hover at full
     power and CPU); with `hover` the velocity outputs are held at 0.
@@ -79,12 +81,19 @@ class DualHeadActor(nn.Module):
         n_controls: int = 4,
         discrete_only: bool = False,
         hover: bool = False,
+        slot_index: tuple[tuple[int, ...], ...] | None = None,
     ) -> None:
         super().__init__()
         self.n_targets, self.n_controls, self.discrete_only = n_targets, n_controls, discrete_only
         self.hover = hover  # velocities held at 0 (u[0:2] = 0); P_tx and f_alloc still learned
         self.encoder = StackedMLP(n_nets, obs_dim, hidden[:-1], hidden[-1])
-        self.disc_head = StackedLinear(n_nets, hidden[-1], n_targets)
+        if slot_index is None:  # one linear layer h → K+1 logits
+            self.slot_index = None
+            self.disc_head: nn.Module = StackedLinear(n_nets, hidden[-1], n_targets)
+        else:  # one scorer shared by the K+1 slots: logit_k = g([h, feat_k])
+            self.register_buffer("slot_index", torch.tensor(slot_index, dtype=torch.long))
+            n_feat = len(slot_index[0])
+            self.disc_head = StackedMLP(n_nets, hidden[-1] + n_feat, (hidden[-1],), 1)
         self.cont_head = (
             None
             if discrete_only
@@ -103,8 +112,15 @@ class DualHeadActor(nn.Module):
     def features(self, obs: torch.Tensor) -> torch.Tensor:
         return F.relu(self.encoder(obs))
 
-    def masked_logits(self, h: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        return self.disc_head(h).masked_fill(mask == 0, NEG_INF)
+    def masked_logits(self, h: torch.Tensor, mask: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        if self.slot_index is None:
+            logits = self.disc_head(h)
+        else:
+            table = slot_table(obs, self.slot_index)  # (n, B, K+1, F)
+            n, b, k1, _ = table.shape
+            z = torch.cat([h.unsqueeze(2).expand(n, b, k1, h.shape[-1]), table], dim=-1)
+            logits = self.disc_head(z.reshape(n, b * k1, -1)).reshape(n, b, k1)
+        return logits.masked_fill(mask == 0, NEG_INF)
 
     def controls(self, h: torch.Tensor, onehot: torch.Tensor) -> torch.Tensor:
         if self.cont_head is None:  # hover at full power and full CPU: u = [0, 0, 1, 1]
@@ -126,12 +142,18 @@ class DualHeadActor(nn.Module):
         """temperature None: deterministic (argmax) target; else a straight-through
         Gumbel-Softmax sample at that temperature."""
         h = self.features(obs)
-        logits = self.masked_logits(h, mask)
+        logits = self.masked_logits(h, mask, obs)
         if temperature is None:
             onehot = F.one_hot(logits.argmax(-1), self.n_targets).to(logits.dtype)
         else:
             onehot = gumbel_softmax_st(logits, temperature, generator)
         return ActorOut(logits, onehot, self.controls(h, onehot))
+
+
+def slot_table(obs: torch.Tensor, slot_index: torch.Tensor) -> torch.Tensor:
+    """obs (…, D), slot_index (K+1, F) with −1 for "none" → (…, K+1, F) slot features."""
+    padded = torch.cat([obs, obs.new_zeros((*obs.shape[:-1], 1))], dim=-1)
+    return padded[..., slot_index]
 
 
 def gumbel_softmax_st(

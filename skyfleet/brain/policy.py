@@ -45,7 +45,11 @@ def resolve_checkpoint(path: str | Path) -> Path:
 def actor_arrays(ckpt: dict) -> tuple[dict[str, np.ndarray], dict]:
     """Actor weights of a loaded checkpoint as numpy arrays + the runtime's meta."""
     spec = ckpt["learner"]["spec"]
-    arrays = {k: v.detach().cpu().numpy() for k, v in ckpt["learner"]["actor"].items()}
+    arrays = {
+        k: v.detach().cpu().numpy()
+        for k, v in ckpt["learner"]["actor"].items()
+        if k != "slot_index"  # a buffer, carried in meta
+    }
     meta = {
         "format": FORMAT,
         "n_agents": spec["n_agents"],
@@ -55,6 +59,7 @@ def actor_arrays(ckpt: dict) -> tuple[dict[str, np.ndarray], dict]:
         "share_actor": spec["share_actor"],
         "discrete_only": spec["discrete_only"],
         "hover": spec.get("hover", False),
+        "slot_index": spec.get("slot_index") if spec.get("slot_actor") else None,
         "zero_features": list(spec["zero_features"]),
         "hidden": list(spec["hidden"]),
         "decoding": ckpt["decoding"],

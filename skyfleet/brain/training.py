@@ -70,6 +70,10 @@ class TrainConfig:
     """Velocities held at 0 (no trajectory control); P_tx and f_alloc still learned."""
     critic_warmup: int = 0
     """Updates of the critics alone before the actors start to follow them."""
+    slot_critic: bool = True
+    """Critics also read the features of the slot each agent chose (see `LearnerSpec`)."""
+    slot_actor: bool = True
+    """The actor's discrete head scores each slot from its features (see `DualHeadActor`)."""
     rep_obs: bool = True
     """Ablation off: reputation features zeroed in the actor's observation."""
     logit_reg: float = 1.0e-3
@@ -100,6 +104,19 @@ class TrainConfig:
             self.temp_start + f * (self.temp_end - self.temp_start),
             self.noise_start + f * (self.noise_end - self.noise_start),
         )
+
+
+def slot_features(env) -> tuple[tuple[int, ...], ...]:
+    """(K+1, 8) observation indices of each target slot's features for the critic: row 0 the
+    agent itself (mask, −, −, −, backlog, cpu_max, reputation, f_alloc), row k neighbour slot k
+    (mask, dx, dy, rate, backlog, cpu_max, reputation, f_alloc); −1 = absent (0)."""
+    lay = env.layout
+    own = (-1, -1, -1, -1, lay.own_index("backlog"), lay.own_index("cpu_max"),
+           lay.own_index("reputation"), lay.own_index("f_alloc"))
+    rows = [own]
+    for k in range(env.k):
+        rows.append(tuple(int(lay.nbr_index(name)[k]) for name in lay.nbr_names))
+    return tuple(rows)
 
 
 def reputation_features(env) -> tuple[int, ...]:
@@ -150,6 +167,9 @@ class Trainer:
             hover=cfg.hover,
             zero_features=() if cfg.rep_obs else reputation_features(env),
             logit_reg=cfg.logit_reg,
+            slot_index=slot_features(env) if (cfg.slot_critic or cfg.slot_actor) else None,
+            slot_critic=cfg.slot_critic,
+            slot_actor=cfg.slot_actor,
         )
         self.learner = HybridMADDPG(self.spec, seed=cfg.seed)
         cap = min(b.replay_size, cfg.episodes * scenario.sim.slots)
