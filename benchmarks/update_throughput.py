@@ -79,24 +79,31 @@ class LoopMADDPG:
         for i in range(n):
             b = {k: torch.from_numpy(v) for k, v in replay.sample(batch, rng).items()}
             o, o2 = b["obs"], b["next_obs"]
-            act = torch.cat([F.one_hot(b["target"], o.shape[-1] * 0 + b["mask"].shape[-1]).float(), b["u"]], -1)
+            act = torch.cat(
+                [F.one_hot(b["target"], o.shape[-1] * 0 + b["mask"].shape[-1]).float(), b["u"]], -1
+            )
             with torch.no_grad():
-                a2 = torch.stack([self.actors_t[j](o2[:, j], b["next_mask"][:, j]) for j in range(n)], 1)
+                a2 = torch.stack(
+                    [self.actors_t[j](o2[:, j], b["next_mask"][:, j]) for j in range(n)], 1
+                )
                 y = b["reward"][:, i] + self.gamma * self.critics_t[i](
-                    torch.cat([o2.flatten(1), a2.flatten(1)], -1)).squeeze(-1)
+                    torch.cat([o2.flatten(1), a2.flatten(1)], -1)
+                ).squeeze(-1)
             q = self.critics[i](torch.cat([o.flatten(1), act.flatten(1)], -1)).squeeze(-1)
             loss = F.mse_loss(q, y)
             self.opt_c[i].zero_grad()
             loss.backward()
             self.opt_c[i].step()
             a_i = self.actors[i](o[:, i], b["mask"][:, i], 1.0)
-            joint = torch.cat([act[:, :i], a_i[:, None], act[:, i + 1:]], 1)
+            joint = torch.cat([act[:, :i], a_i[:, None], act[:, i + 1 :]], 1)
             pl = -self.critics[i](torch.cat([o.flatten(1), joint.flatten(1)], -1)).mean()
             self.opt_a[i].zero_grad()
             pl.backward()
             self.opt_a[i].step()
         with torch.no_grad():
-            for src, tgt in zip(self.actors + self.critics, self.actors_t + self.critics_t, strict=True):
+            for src, tgt in zip(
+                self.actors + self.critics, self.actors_t + self.critics_t, strict=True
+            ):
                 for p, pt in zip(src.parameters(), tgt.parameters(), strict=True):
                     pt.lerp_(p, self.tau)
 
@@ -131,10 +138,23 @@ def end_to_end(slots: int) -> dict:
     from skyfleet.brain.training import TrainConfig, Trainer
     from skyfleet.config import load_scenario
 
-    sc = load_scenario("baseline", ["trust.engine=closed_form", "brain.hidden=[128,128,64]",
-                                    "brain.batch_size=128", "brain.gamma=0.95"])
-    cfg = TrainConfig(episodes=2, episode_slots=slots, update_every=4, warmup_steps=slots,
-                      hover=True, team_reward=1.0)
+    sc = load_scenario(
+        "baseline",
+        [
+            "trust.engine=closed_form",
+            "brain.hidden=[128,128,64]",
+            "brain.batch_size=128",
+            "brain.gamma=0.95",
+        ],
+    )
+    cfg = TrainConfig(
+        episodes=2,
+        episode_slots=slots,
+        update_every=4,
+        warmup_steps=slots,
+        hover=True,
+        team_reward=1.0,
+    )
     tr = Trainer(sc, cfg, None)
     tr.run_episode()  # warm-up episode fills the replay
     t0 = time.perf_counter()
@@ -150,9 +170,20 @@ def decision_time(n, d, a, hidden, reps=2000) -> float:
     lr = HybridMADDPG(spec)
     arrays = {k: v.detach().numpy() for k, v in lr.actor.state_dict().items()}
     dec = ControlDecoding(25.0, 0.01, 0.1, 0.1, 2e9, 5)
-    actor = NumpyActor(arrays, {"format": "skyfleet-actor/1", "n_agents": n, "obs_dim": d,
-                                "n_targets": a, "n_controls": 4, "share_actor": True,
-                                "discrete_only": False, "zero_features": [], "decoding": dec.__dict__})
+    actor = NumpyActor(
+        arrays,
+        {
+            "format": "skyfleet-actor/1",
+            "n_agents": n,
+            "obs_dim": d,
+            "n_targets": a,
+            "n_controls": 4,
+            "share_actor": True,
+            "discrete_only": False,
+            "zero_features": [],
+            "decoding": dec.__dict__,
+        },
+    )
     o = np.random.default_rng(0).normal(size=d).astype(np.float32)
     actor(o)
     t0 = time.perf_counter()
@@ -179,13 +210,23 @@ def main() -> None:
     s = n * 11
     rep = filled_replay(n, d, s, a)
     rng = np.random.default_rng(0)
-    out = {"n": n, "batch": args.batch, "hidden": list(hidden), "threads": args.threads,
-           "device": "cpu", "torch": torch.__version__}
+    out = {
+        "n": n,
+        "batch": args.batch,
+        "hidden": list(hidden),
+        "threads": args.threads,
+        "device": "cpu",
+        "torch": torch.__version__,
+    }
     loop = LoopMADDPG(n, d, s, a, hidden)
     out["loop_updates_per_s"] = rate(lambda: loop.update(rep, args.batch, rng), args.seconds)
     for name, shared in (("batched", False), ("batched_shared", True)):
-        lr = HybridMADDPG(LearnerSpec(n, d, s, a, hidden=hidden, share_actor=shared, share_critic=shared))
-        out[f"{name}_updates_per_s"] = rate(lambda lr=lr: lr.update(rep.sample(args.batch, rng), 1.0), args.seconds)
+        lr = HybridMADDPG(
+            LearnerSpec(n, d, s, a, hidden=hidden, share_actor=shared, share_critic=shared)
+        )
+        out[f"{name}_updates_per_s"] = rate(
+            lambda lr=lr: lr.update(rep.sample(args.batch, rng), 1.0), args.seconds
+        )
     out["ratio_batched_vs_loop"] = out["batched_updates_per_s"] / out["loop_updates_per_s"]
     out["ratio_shared_vs_loop"] = out["batched_shared_updates_per_s"] / out["loop_updates_per_s"]
     out["end_to_end"] = end_to_end(args.e2e_slots)
@@ -193,15 +234,24 @@ def main() -> None:
     if args.json:
         print(json.dumps(out))
         return
-    print(f"one update of all {n} agents, batch {args.batch}, hidden {hidden}, {args.threads} thread(s), CPU")
+    print(
+        f"one update of all {n} agents, batch {args.batch}, hidden {hidden}, "
+        f"{args.threads} thread(s), CPU"
+    )
     print(f"  paper-spec per-agent loop   {out['loop_updates_per_s']:8.3f} updates/s")
-    print(f"  batched, per-agent nets     {out['batched_updates_per_s']:8.3f} updates/s"
-          f"  (x{out['ratio_batched_vs_loop']:.2f})")
-    print(f"  batched, shared nets + id   {out['batched_shared_updates_per_s']:8.3f} updates/s"
-          f"  (x{out['ratio_shared_vs_loop']:.2f})")
+    print(
+        f"  batched, per-agent nets     {out['batched_updates_per_s']:8.3f} updates/s"
+        f"  (x{out['ratio_batched_vs_loop']:.2f})"
+    )
+    print(
+        f"  batched, shared nets + id   {out['batched_shared_updates_per_s']:8.3f} updates/s"
+        f"  (x{out['ratio_shared_vs_loop']:.2f})"
+    )
     e = out["end_to_end"]
-    print(f"end-to-end training (convergence config, {e['slots']}-slot episode): "
-          f"{e['env_steps_per_s']:.1f} env steps/s")
+    print(
+        f"end-to-end training (convergence config, {e['slots']}-slot episode): "
+        f"{e['env_steps_per_s']:.1f} env steps/s"
+    )
     print(f"numpy actor, one decision ({hidden}): {out['numpy_actor_decision_ms']:.3f} ms")
 
 

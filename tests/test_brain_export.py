@@ -9,7 +9,13 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from skyfleet.brain.export import ControlDecoding, NumpyActor, decode_controls, load_actor, save_actor  # noqa: E402
+from skyfleet.brain.export import (  # noqa: E402
+    ControlDecoding,
+    NumpyActor,
+    decode_controls,
+    load_actor,
+    save_actor,
+)
 from skyfleet.brain.hybrid_maddpg import HybridMADDPG, LearnerSpec  # noqa: E402
 from skyfleet.brain.policy import FORMAT  # noqa: E402
 from skyfleet.brain.training import slot_features  # noqa: E402
@@ -30,23 +36,39 @@ def env():
 def _actor_file(tmp_path, env, **flags):
     if flags.pop("slot", False):
         flags.update(slot_index=slot_features(env), slot_actor=True)
-    spec = LearnerSpec(env.n, env.layout.dim, env.state_dim, env.k + 1, hidden=(32, 32, 16), **flags)
+    spec = LearnerSpec(
+        env.n, env.layout.dim, env.state_dim, env.k + 1, hidden=(32, 32, 16), **flags
+    )
     learner = HybridMADDPG(spec, seed=3)
-    arrays = {k: v.detach().numpy() for k, v in learner.actor.state_dict().items() if k != "slot_index"}
+    arrays = {
+        k: v.detach().numpy() for k, v in learner.actor.state_dict().items() if k != "slot_index"
+    }
     meta = {
-        "n_agents": spec.n_agents, "obs_dim": spec.obs_dim, "n_targets": spec.n_targets,
-        "n_controls": 4, "share_actor": spec.share_actor, "discrete_only": spec.discrete_only,
-        "hover": spec.hover, "slot_index": spec.slot_index if spec.slot_actor else None,
-        "zero_features": list(spec.zero_features), "decoding": ControlDecoding.from_env(env),
+        "n_agents": spec.n_agents,
+        "obs_dim": spec.obs_dim,
+        "n_targets": spec.n_targets,
+        "n_controls": 4,
+        "share_actor": spec.share_actor,
+        "discrete_only": spec.discrete_only,
+        "hover": spec.hover,
+        "slot_index": spec.slot_index if spec.slot_actor else None,
+        "zero_features": list(spec.zero_features),
+        "decoding": ControlDecoding.from_env(env),
     }
     return learner, save_actor(tmp_path / "actor.npz", arrays, meta)
 
 
 @pytest.mark.parametrize(
     "flags",
-    [{}, {"share_actor": True}, {"discrete_only": True}, {"hover": True},
-     {"share_actor": True, "zero_features": (8, 20)}, {"slot": True},
-     {"slot": True, "share_actor": True, "zero_features": (8, 20)}],
+    [
+        {},
+        {"share_actor": True},
+        {"discrete_only": True},
+        {"hover": True},
+        {"share_actor": True, "zero_features": (8, 20)},
+        {"slot": True},
+        {"slot": True, "share_actor": True, "zero_features": (8, 20)},
+    ],
 )
 def test_numpy_actor_matches_torch(tmp_path, env, flags):
     learner, path = _actor_file(tmp_path, env, **flags)
@@ -57,15 +79,21 @@ def test_numpy_actor_matches_torch(tmp_path, env, flags):
     obs = rng.normal(size=(b, env.n, env.layout.dim)).astype(np.float32)
     mask = rng.integers(0, 2, (b, env.n, env.k + 1)).astype(np.int8)
     mask[..., 0] = 1
-    logits_t, oh_t, u_t = learner.run_actor(learner.actor, torch.from_numpy(obs), torch.from_numpy(mask))
+    logits_t, oh_t, u_t = learner.run_actor(
+        learner.actor, torch.from_numpy(obs), torch.from_numpy(mask)
+    )
     agents = np.tile(np.arange(env.n), b)
-    logits_n, u_n = actor.forward(obs.reshape(-1, env.layout.dim), mask.reshape(-1, env.k + 1), agents)
+    logits_n, u_n = actor.forward(
+        obs.reshape(-1, env.layout.dim), mask.reshape(-1, env.k + 1), agents
+    )
     lt = logits_t.transpose(0, 1).reshape(-1, env.k + 1).detach().numpy()
     ut = u_t.transpose(0, 1).reshape(-1, 4).detach().numpy()
     live = mask.reshape(-1, env.k + 1) == 1
     np.testing.assert_allclose(logits_n[live], lt[live], atol=1e-5, rtol=0)
     np.testing.assert_allclose(u_n, ut, atol=1e-5, rtol=0)
-    np.testing.assert_array_equal(np.argmax(logits_n, 1), oh_t.transpose(0, 1).reshape(-1, env.k + 1).argmax(1).numpy())
+    np.testing.assert_array_equal(
+        np.argmax(logits_n, 1), oh_t.transpose(0, 1).reshape(-1, env.k + 1).argmax(1).numpy()
+    )
     # single-observation call
     target, control = actor(obs[0, 2], mask[0, 2], agent=2)
     assert target == int(oh_t[2, 0].argmax()) and mask[0, 2, target] == 1

@@ -33,7 +33,9 @@ def _batch(b=6, seed=0, n=N):
 
 @pytest.mark.parametrize("shared", [False, True])
 def test_critic_target_on_a_hand_example(shared):
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), gamma=0.9, share_actor=shared, share_critic=shared)
+    spec = LearnerSpec(
+        N, D, S, A, hidden=(8, 8), gamma=0.9, share_actor=shared, share_critic=shared
+    )
     learner = HybridMADDPG(spec, seed=0)
     # make the target critic a constant: Q' = 3 for every agent and input
     with torch.no_grad():
@@ -54,7 +56,9 @@ def test_critic_target_uses_target_actor_on_next_observation():
     learner = HybridMADDPG(spec, seed=1)
     t = learner.tensors(_batch(4))
     _, oh, u = learner.run_actor(learner.actor_targ, t["next_obs"], t["next_mask"])
-    q = learner.q_values(learner.critic_targ, t["next_state"], t["next_obs"], learner.joint_action(oh, u))
+    q = learner.q_values(
+        learner.critic_targ, t["next_state"], t["next_obs"], learner.joint_action(oh, u)
+    )
     ref = t["reward"].T + 0.5 * q
     torch.testing.assert_close(learner.td_targets(t), ref)
 
@@ -83,16 +87,23 @@ def test_update_leaves_actor_gradients_out_of_the_critic_and_moves_targets_by_ta
     ref = copy.deepcopy(learner)
     t = ref.tensors(b)
     y = ref.td_targets(t)
-    loss = torch.nn.functional.mse_loss(ref.q_values(ref.critic, t["state"], t["obs"], t["taken"]), y)
+    loss = torch.nn.functional.mse_loss(
+        ref.q_values(ref.critic, t["state"], t["obs"], t["taken"]), y
+    )
     ref.opt_critic.zero_grad()
     loss.backward()
     ref.opt_critic.step()
     learner.update(b, temperature=1.0)
     for p, q in zip(learner.critic.parameters(), ref.critic.parameters(), strict=True):
         torch.testing.assert_close(p, q)  # the actor step did not touch the critic
-    for pt, p0, p in zip(learner.critic_targ.parameters(), targ_before, learner.critic.parameters(), strict=True):
+    for pt, p0, p in zip(
+        learner.critic_targ.parameters(), targ_before, learner.critic.parameters(), strict=True
+    ):
         torch.testing.assert_close(pt, 0.9 * p0 + 0.1 * p.detach())
-    assert any(not torch.equal(a, b) for a, b in zip(critic_before, learner.critic.parameters(), strict=True))
+    assert any(
+        not torch.equal(a, b)
+        for a, b in zip(critic_before, learner.critic.parameters(), strict=True)
+    )
 
 
 def test_batched_agents_equal_a_per_agent_loop():
@@ -132,10 +143,27 @@ def test_same_seed_same_updates():
         rep = Replay(ReplaySpec(64, N, D, S, A))
         for i in range(20):
             b = _batch(1, seed=i)
-            rep.add(*(b[k][0] for k in ("obs", "state", "mask", "target", "u", "reward",
-                                       "next_obs", "next_state", "next_mask")), done=False)
+            rep.add(
+                *(
+                    b[k][0]
+                    for k in (
+                        "obs",
+                        "state",
+                        "mask",
+                        "target",
+                        "u",
+                        "reward",
+                        "next_obs",
+                        "next_state",
+                        "next_mask",
+                    )
+                ),
+                done=False,
+            )
         out = [learner.update(rep.sample(8, rng), 0.8) for _ in range(5)]
-        act = learner.act(_batch(1)["obs"][0], np.ones((N, A), np.int8), 1.0, 0.2, np.random.default_rng(1))
+        act = learner.act(
+            _batch(1)["obs"][0], np.ones((N, A), np.int8), 1.0, 0.2, np.random.default_rng(1)
+        )
         runs.append((out, act, [p.detach().clone() for p in learner.actor.parameters()]))
     assert runs[0][0] == runs[1][0]
     np.testing.assert_array_equal(runs[0][1][0], runs[1][1][0])
@@ -168,5 +196,7 @@ def test_critic_warmup_step_leaves_the_actor_alone():
 def test_hover_holds_velocities_and_their_noise():
     spec = LearnerSpec(N, D, S, A, hidden=(8, 8), hover=True)
     learner = HybridMADDPG(spec, seed=0)
-    _, u = learner.act(_batch(1)["obs"][0], np.ones((N, A), np.int8), 1.0, 0.5, np.random.default_rng(0))
+    _, u = learner.act(
+        _batch(1)["obs"][0], np.ones((N, A), np.int8), 1.0, 0.5, np.random.default_rng(0)
+    )
     assert np.all(u[:, :2] == 0) and np.any(u[:, 2:] != 0)

@@ -19,8 +19,15 @@ CLI_SETS = [x for s in SETS for x in ("--set", s)]
 
 def _trainer(out=None, episodes=2, seed=0, **kw):
     sc = load_scenario("baseline", SETS)
-    cfg = TrainConfig(episodes=episodes, episode_slots=12, seed=seed, warmup_steps=12,
-                      update_every=2, checkpoint_every=1, **kw)
+    cfg = TrainConfig(
+        episodes=episodes,
+        episode_slots=12,
+        seed=seed,
+        warmup_steps=12,
+        update_every=2,
+        checkpoint_every=1,
+        **kw,
+    )
     return Trainer(sc, cfg, out)
 
 
@@ -52,9 +59,14 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
     assert (res.episode, res.env_steps) == (2, 24)
     for p, q in zip(res.learner.actor.parameters(), tr.learner.actor.parameters(), strict=True):
         assert torch.equal(p, q)
-    for p, q in zip(res.learner.critic_targ.parameters(), tr.learner.critic_targ.parameters(), strict=True):
+    for p, q in zip(
+        res.learner.critic_targ.parameters(), tr.learner.critic_targ.parameters(), strict=True
+    ):
         assert torch.equal(p, q)
-    assert res.learner.opt_critic.state_dict()["state"].keys() == tr.learner.opt_critic.state_dict()["state"].keys()
+    assert (
+        res.learner.opt_critic.state_dict()["state"].keys()
+        == tr.learner.opt_critic.state_dict()["state"].keys()
+    )
     assert res.rng_explore.bit_generator.state == tr.rng_explore.bit_generator.state
     res.run()
     rows = list(csv.DictReader(open(out / "train.csv")))
@@ -69,12 +81,33 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
 
 def test_cli_train_export_eval(tmp_path, cli):
     out = tmp_path / "t"
-    r = cli("train", *CLI_SETS, "--episodes", "2", "--episode-slots", "10", "--warmup", "10",
-            "--out", str(out), "--quiet")
+    r = cli(
+        "train",
+        *CLI_SETS,
+        "--episodes",
+        "2",
+        "--episode-slots",
+        "10",
+        "--warmup",
+        "10",
+        "--out",
+        str(out),
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr
     r = cli("export", "--policy", str(out), "--out", str(tmp_path / "a.npz"))
     assert r.returncode == 0, r.stderr
-    r = cli("eval", "--policy", str(tmp_path / "a.npz"), *CLI_SETS, "--slots", "8", "--episodes", "2", "--json")
+    r = cli(
+        "eval",
+        "--policy",
+        str(tmp_path / "a.npz"),
+        *CLI_SETS,
+        "--slots",
+        "8",
+        "--episodes",
+        "2",
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     ev = json.loads(r.stdout)
     r = cli("run", "--scheme", "greedy", *CLI_SETS, "--slots", "8", "--json")
@@ -90,8 +123,10 @@ def test_cli_train_export_eval(tmp_path, cli):
 
 @pytest.mark.parametrize(
     "other, word",
-    [(["--set", "n_uav=6"], "aircraft 5 (scenario has 6)"),
-     (["--set", "comms.neighbor_slots=4"], "neighbour slots 6 (scenario has 4)")],
+    [
+        (["--set", "n_uav=6"], "aircraft 5 (scenario has 6)"),
+        (["--set", "comms.neighbor_slots=4"], "neighbour slots 6 (scenario has 4)"),
+    ],
 )
 def test_policy_of_another_shape_fails_in_one_line(tmp_path, cli, other, word):
     out = tmp_path / "t"
@@ -129,11 +164,29 @@ def test_shrunk_training_run_beats_its_start_and_the_fixed_baselines():
     from skyfleet.brain.schemes import make_scheme
     from skyfleet.lacnet.env import LacnetEnv
 
-    sc = load_scenario("baseline", ["n_uav=4", "tasks.n_devices=10", "trust.engine=closed_form",
-                                    "brain.hidden=[32,32,16]", "brain.batch_size=32",
-                                    "brain.lr_actor=1e-3", "brain.gamma=0.9"])
-    cfg = TrainConfig(episodes=12, episode_slots=40, seed=0, warmup_steps=80, update_every=1,
-                      anneal_episodes=10, team_reward=1.0, hover=True, critic_warmup=100)
+    sc = load_scenario(
+        "baseline",
+        [
+            "n_uav=4",
+            "tasks.n_devices=10",
+            "trust.engine=closed_form",
+            "brain.hidden=[32,32,16]",
+            "brain.batch_size=32",
+            "brain.lr_actor=1e-3",
+            "brain.gamma=0.9",
+        ],
+    )
+    cfg = TrainConfig(
+        episodes=12,
+        episode_slots=40,
+        seed=0,
+        warmup_steps=80,
+        update_every=1,
+        anneal_episodes=10,
+        team_reward=1.0,
+        hover=True,
+        critic_warmup=100,
+    )
     tr = Trainer(sc, cfg, None)
     tr.learner = HybridMADDPG(dataclasses.replace(tr.spec, u_init=None), seed=0)
 

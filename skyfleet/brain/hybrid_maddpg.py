@@ -105,7 +105,13 @@ class HybridMADDPG:
             n_a = 1 if s.share_actor else s.n_agents
             n_c = 1 if s.share_critic else s.n_agents
             self.actor = DualHeadActor(
-                n_a, s.actor_in, s.n_targets, s.hidden, s.n_controls, s.discrete_only, s.hover,
+                n_a,
+                s.actor_in,
+                s.n_targets,
+                s.hidden,
+                s.n_controls,
+                s.discrete_only,
+                s.hover,
                 s.slot_index if s.slot_actor else None,
             )
             self.critic = CentralCritic(n_c, s.critic_in, s.hidden)

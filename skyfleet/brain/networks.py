@@ -107,7 +107,9 @@ class DualHeadActor(nn.Module):
         last = self.cont_head.layers[-1]
         with torch.no_grad():
             last.weight.mul_(0.1)
-            last.bias.copy_(torch.atanh(torch.tensor(u0, dtype=last.bias.dtype)).expand_as(last.bias))
+            last.bias.copy_(
+                torch.atanh(torch.tensor(u0, dtype=last.bias.dtype)).expand_as(last.bias)
+            )
 
     def features(self, obs: torch.Tensor) -> torch.Tensor:
         return F.relu(self.encoder(obs))

@@ -35,7 +35,9 @@ def resolve_checkpoint(path: str | Path) -> Path:
     if p.is_dir():
         found = sorted((p / "checkpoints").glob(CHECKPOINT_GLOB)) or sorted(p.glob(CHECKPOINT_GLOB))
         if not found:
-            raise UsageError(f"{p}: no checkpoint (checkpoints/{CHECKPOINT_GLOB}) in this directory")
+            raise UsageError(
+                f"{p}: no checkpoint (checkpoints/{CHECKPOINT_GLOB}) in this directory"
+            )
         return found[-1]
     if not p.is_file():
         raise UsageError(f"{p}: no such policy file or directory")
@@ -105,7 +107,11 @@ def check_shape(n_agents: int, k: int, obs_dim: int, env: Any, source: str) -> N
     """One-line UsageError naming every dimension where the policy and the scenario differ."""
     have = {"aircraft": env.n, "neighbour slots": env.k, "observation size": env.layout.dim}
     want = {"aircraft": n_agents, "neighbour slots": k, "observation size": obs_dim}
-    bad = [f"{name} {want[name]} (scenario has {have[name]})" for name in want if want[name] != have[name]]
+    bad = [
+        f"{name} {want[name]} (scenario has {have[name]})"
+        for name in want
+        if want[name] != have[name]
+    ]
     if bad:
         raise UsageError(f"{source}: policy shape does not match the scenario: {', '.join(bad)}")
 
@@ -144,7 +150,9 @@ class DrlNoBcScheme(PolicyScheme):
 
     def __init__(self, policy: str | Path | NumpyActor | None = None) -> None:
         if policy is None:
-            raise UsageError("--scheme drl-nobc needs --policy PATH (a policy trained with --no-chain)")
+            raise UsageError(
+                "--scheme drl-nobc needs --policy PATH (a policy trained with --no-chain)"
+            )
         super().__init__(policy, "drl-nobc")
 
 

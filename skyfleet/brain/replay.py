@@ -56,8 +56,16 @@ class Replay:
         return {
             name: getattr(self, name)[idx]
             for name in (
-                "obs", "state", "mask", "target", "u", "reward",
-                "next_obs", "next_state", "next_mask", "done",
+                "obs",
+                "state",
+                "mask",
+                "target",
+                "u",
+                "reward",
+                "next_obs",
+                "next_state",
+                "next_mask",
+                "done",
             )
         }
 

@@ -32,8 +32,20 @@ from skyfleet.config import Scenario, replace, scenario_from_dict, scenario_to_t
 from skyfleet.errors import UsageError
 
 CSV_FIELDS = (
-    "episode", "env_steps", "updates", "reward", "tcr", "delay_s", "energy_task_j", "trust",
-    "malicious_share", "offload_share", "temperature", "noise_std", "critic_loss", "actor_loss",
+    "episode",
+    "env_steps",
+    "updates",
+    "reward",
+    "tcr",
+    "delay_s",
+    "energy_task_j",
+    "trust",
+    "malicious_share",
+    "offload_share",
+    "temperature",
+    "noise_std",
+    "critic_loss",
+    "actor_loss",
     "wall_s",
 )
 
@@ -111,8 +123,16 @@ def slot_features(env) -> tuple[tuple[int, ...], ...]:
     agent itself (mask, −, −, −, backlog, cpu_max, reputation, f_alloc), row k neighbour slot k
     (mask, dx, dy, rate, backlog, cpu_max, reputation, f_alloc); −1 = absent (0)."""
     lay = env.layout
-    own = (-1, -1, -1, -1, lay.own_index("backlog"), lay.own_index("cpu_max"),
-           lay.own_index("reputation"), lay.own_index("f_alloc"))
+    own = (
+        -1,
+        -1,
+        -1,
+        -1,
+        lay.own_index("backlog"),
+        lay.own_index("cpu_max"),
+        lay.own_index("reputation"),
+        lay.own_index("f_alloc"),
+    )
     rows = [own]
     for k in range(env.k):
         rows.append(tuple(int(lay.nbr_index(name)[k]) for name in lay.nbr_names))
@@ -226,8 +246,12 @@ class Trainer:
             "offload_share": m["offload_share"],
             "temperature": temperature,
             "noise_std": noise,
-            "critic_loss": float(np.mean([x["critic_loss"] for x in losses])) if losses else float("nan"),
-            "actor_loss": float(np.mean([x["actor_loss"] for x in losses])) if losses else float("nan"),
+            "critic_loss": float(np.mean([x["critic_loss"] for x in losses]))
+            if losses
+            else float("nan"),
+            "actor_loss": float(np.mean([x["actor_loss"] for x in losses]))
+            if losses
+            else float("nan"),
             "wall_s": time.perf_counter() - t0,
         }
         self.rows.append(row)

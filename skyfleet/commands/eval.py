@@ -15,13 +15,27 @@ from skyfleet.errors import UsageError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--policy", required=True, help="bundled, an actor .npz, a checkpoint .pt or a training directory")
+    p.add_argument(
+        "--policy",
+        required=True,
+        help="bundled, an actor .npz, a checkpoint .pt or a training directory",
+    )
     p.add_argument("--scenario", default="baseline", help="shipped name or path to a TOML file")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V",
-                   help="override a scenario value (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="K=V",
+        help="override a scenario value (repeatable)",
+    )
     p.add_argument("--episodes", type=int, default=1, help="episodes to evaluate")
-    p.add_argument("--slots", type=int, default=None, help="slots per episode (default: scenario's)")
-    p.add_argument("--seed", type=int, default=None, help="first episode seed (default: scenario's)")
+    p.add_argument(
+        "--slots", type=int, default=None, help="slots per episode (default: scenario's)"
+    )
+    p.add_argument(
+        "--seed", type=int, default=None, help="first episode seed (default: scenario's)"
+    )
     p.add_argument("--no-chain", action="store_true", help="evaluate without the chain")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
@@ -78,8 +92,16 @@ def main(args: argparse.Namespace) -> int:
 
     scheme = load_scheme_policy(args.policy, LacnetEnv(sc, seed=seed))
     out = evaluate(scheme, sc, seed, args.episodes)
-    out.update({"scenario": sc.name, "scheme": scheme.name, "policy": str(args.policy),
-                "seed": seed, "episodes": args.episodes, "record": None})
+    out.update(
+        {
+            "scenario": sc.name,
+            "scheme": scheme.name,
+            "policy": str(args.policy),
+            "seed": seed,
+            "episodes": args.episodes,
+            "record": None,
+        }
+    )
     if args.json:
         print(json.dumps(out))
     else:

@@ -10,7 +10,11 @@ from skyfleet.errors import UsageError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--policy", required=True, help="bundled, an actor .npz, a checkpoint .pt or a training directory")
+    p.add_argument(
+        "--policy",
+        required=True,
+        help="bundled, an actor .npz, a checkpoint .pt or a training directory",
+    )
     p.add_argument("--out", required=True, help="output file, e.g. actor.npz")
 
 
@@ -26,7 +30,9 @@ def main(args: argparse.Namespace) -> int:
     actor = load_policy(args.policy)
     save_actor(out, actor.arrays, actor.meta)
     n_params = sum(int(a.size) for a in actor.arrays.values())
-    print(f"wrote {out}: obs_dim {actor.obs_dim}, {actor.n_targets} targets, "
-          f"{'shared' if actor.shared else 'per-agent'} actor for {actor.n_agents} aircraft, "
-          f"{n_params} parameters")
+    print(
+        f"wrote {out}: obs_dim {actor.obs_dim}, {actor.n_targets} targets, "
+        f"{'shared' if actor.shared else 'per-agent'} actor for {actor.n_agents} aircraft, "
+        f"{n_params} parameters"
+    )
     return 0

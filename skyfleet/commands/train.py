@@ -20,35 +20,70 @@ from skyfleet.progress import Progress
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="baseline", help="shipped name or path to a TOML file")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V",
-                   help="override a scenario value, e.g. brain.batch_size=256 (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="K=V",
+        help="override a scenario value, e.g. brain.batch_size=256 (repeatable)",
+    )
     p.add_argument("--episodes", type=int, default=None, help="episodes to train (default 300)")
-    p.add_argument("--episode-slots", type=int, default=None,
-                   help="slots per training episode (default: scenario's sim.slots)")
+    p.add_argument(
+        "--episode-slots",
+        type=int,
+        default=None,
+        help="slots per training episode (default: scenario's sim.slots)",
+    )
     p.add_argument("--seed", type=int, default=0, help="training seed")
     p.add_argument("--out", help="output directory (must be new or empty)")
-    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint")
+    p.add_argument(
+        "--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint"
+    )
     p.add_argument("--update-every", type=int, default=1, help="env steps between update rounds")
     p.add_argument("--updates-per", type=int, default=1, help="gradient steps per update round")
     p.add_argument("--warmup", type=int, default=1000, help="exploration steps before updates")
     p.add_argument("--temp-start", type=float, default=1.0, help="Gumbel temperature at start")
     p.add_argument("--temp-end", type=float, default=0.5, help="Gumbel temperature after annealing")
     p.add_argument("--noise-start", type=float, default=0.3, help="control noise std at start")
-    p.add_argument("--noise-end", type=float, default=0.05, help="control noise std after annealing")
+    p.add_argument(
+        "--noise-end", type=float, default=0.05, help="control noise std after annealing"
+    )
     p.add_argument("--anneal-episodes", type=int, default=150, help="episodes of linear annealing")
-    p.add_argument("--per-agent", action="store_true",
-                   help="N actors and N critics (the paper's layout) instead of shared ones with an id")
+    p.add_argument(
+        "--per-agent",
+        action="store_true",
+        help="N actors and N critics (the paper's layout) instead of shared ones with an id",
+    )
     p.add_argument("--no-chain", action="store_true", help="ablation: train without the chain")
     p.add_argument("--no-trust-reward", action="store_true", help="ablation: w_R = 0")
-    p.add_argument("--no-rep-obs", action="store_true", help="ablation: hide reputations from the actor")
-    p.add_argument("--discrete-only", action="store_true",
-                   help="ablation: offloading head only (hover, full power, full CPU)")
-    p.add_argument("--hover", action="store_true",
-                   help="hold velocities at 0 (no trajectory control); P_tx, f_alloc still learned")
-    p.add_argument("--team-reward", type=float, default=0.0, metavar="C",
-                   help="critics learn (1-C)*r_i + C*mean_j r_j (0: the paper's per-agent reward)")
-    p.add_argument("--critic-warmup", type=int, default=0, metavar="U",
-                   help="updates of the critics alone before the actors follow")
+    p.add_argument(
+        "--no-rep-obs", action="store_true", help="ablation: hide reputations from the actor"
+    )
+    p.add_argument(
+        "--discrete-only",
+        action="store_true",
+        help="ablation: offloading head only (hover, full power, full CPU)",
+    )
+    p.add_argument(
+        "--hover",
+        action="store_true",
+        help="hold velocities at 0 (no trajectory control); P_tx, f_alloc still learned",
+    )
+    p.add_argument(
+        "--team-reward",
+        type=float,
+        default=0.0,
+        metavar="C",
+        help="critics learn (1-C)*r_i + C*mean_j r_j (0: the paper's per-agent reward)",
+    )
+    p.add_argument(
+        "--critic-warmup",
+        type=int,
+        default=0,
+        metavar="U",
+        help="updates of the critics alone before the actors follow",
+    )
     p.add_argument("--checkpoint-every", type=int, default=50, help="episodes between checkpoints")
     p.add_argument("--threads", type=int, default=1, help="torch threads (this machine: 2 cores)")
     p.add_argument("--progress", action="store_true", help="progress bar even if not a TTY")
@@ -74,7 +109,9 @@ def main(args: argparse.Namespace) -> int:
             raise UsageError("--out DIR is required (or --resume DIR)")
         out = Path(args.out)
         if out.exists() and any(out.iterdir()):
-            raise UsageError(f"--out = {args.out!r}: directory is not empty (use --resume to continue)")
+            raise UsageError(
+                f"--out = {args.out!r}: directory is not empty (use --resume to continue)"
+            )
         sc = load_scenario(args.scenario, args.overrides)
         if args.no_chain:
             sc = replace(sc, **{"trust.enabled": False})
@@ -118,6 +155,8 @@ def main(args: argparse.Namespace) -> int:
 
     trainer.run(progress=report)
     bar.close()
-    print(f"trained {trainer.episode} episodes, {trainer.env_steps} env steps, "
-          f"{trainer.learner.updates} updates; outputs in {trainer.out}")
+    print(
+        f"trained {trainer.episode} episodes, {trainer.env_steps} env steps, "
+        f"{trainer.learner.updates} updates; outputs in {trainer.out}"
+    )
     return 0
