@@ -5,7 +5,11 @@ included) on one thread. Also prints the cost per slot divided by N·(M + N) —
 A2G (N×M) and A2A (N×N) channel state — which should stay flat if the cost per slot grows no
 faster than N·(M + N).
 
-    python benchmarks/env_throughput.py [--slots 1000] [--scheme greedy] [--no-chain] [--json]
+    python benchmarks/env_throughput.py [--slots 1000] [--scheme greedy] [--no-chain]
+                                        [--engine closed_form|pbft] [--json]
+
+The fast-path figure the issue targets is `--no-chain`; `--engine pbft` runs the real SS-PBFT
+chain (use fewer slots: it costs tens of ms per block).
 """
 
 from __future__ import annotations
@@ -24,9 +28,11 @@ from skyfleet.config import load_scenario, replace  # noqa: E402
 from skyfleet.lacnet.env import LacnetEnv  # noqa: E402
 
 
-def measure(n: int, slots: int, scheme_name: str, chain: bool, repeats: int = 3) -> dict:
+def measure(
+    n: int, slots: int, scheme_name: str, chain: bool, engine: str = "closed_form", repeats: int = 3
+) -> dict:
     sc = load_scenario("baseline", [f"n_uav={n}", f"sim.slots={slots}"])
-    sc = replace(sc, **{"trust.enabled": chain})
+    sc = replace(sc, **{"trust.enabled": chain, "trust.engine": engine})
     env = LacnetEnv(sc, seed=0)
     best = float("inf")
     for r in range(repeats):
@@ -53,14 +59,19 @@ def main() -> None:
     p.add_argument("--slots", type=int, default=1000)
     p.add_argument("--scheme", default="greedy")
     p.add_argument("--no-chain", action="store_true")
+    p.add_argument("--engine", default="closed_form", choices=["closed_form", "pbft"])
+    p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
-    rows = [measure(n, a.slots, a.scheme, not a.no_chain) for n in (5, 10, 15, 20, 25)]
+    rows = [
+        measure(n, a.slots, a.scheme, not a.no_chain, a.engine, a.repeats)
+        for n in (5, 10, 15, 20, 25)
+    ]
     if a.json:
         print(json.dumps(rows))
         return
-    print(f"scheme {a.scheme}, chain {'off' if a.no_chain else 'on (closed-form model)'}, "
-          f"{a.slots} slots, best of 3, one thread")
+    chain = "off" if a.no_chain else f"on ({a.engine})"
+    print(f"scheme {a.scheme}, chain {chain}, {a.slots} slots, best of {a.repeats}, one thread")
     print(f"{'N':>3} {'slots/s':>9} {'agent-steps/s':>14} {'us/slot':>8} {'ns per N(M+N)':>14}")
     for r in rows:
         print(f"{r['n']:>3} {r['slots_per_s']:>9.0f} {r['agent_steps_per_s']:>14.0f} "
