@@ -117,3 +117,23 @@ def test_polyak_update_by_hand():
     torch.testing.assert_close(tgt.weight, torch.tensor([[[-0.5], [1.5]]]))
     torch.testing.assert_close(tgt.bias, torch.full((1, 1, 1), 0.5))
     np.testing.assert_array_equal(src.weight.detach().numpy().ravel(), [1.0, 3.0])
+
+
+def test_convergence_point_on_a_synthetic_curve(tmp_path):
+    from skyfleet.brain.convergence import convergence_point, summarize, write_svg
+
+    ep = np.arange(300)
+    reward = -100 + 50 * (1 - np.exp(-ep / 40.0))  # plateau ≈ −50, start ≈ −100
+    hit, r0, r_inf = convergence_point(reward, window=1, tail=20)
+    # progress (R − R0)/(R∞ − R0) ≥ 0.95 ⇔ exp(−e/40) ≤ ~0.05 ⇒ e ≈ 40·ln 20 ≈ 120
+    assert 100 <= hit <= 125
+    assert convergence_point(-reward, window=1)[0] is None  # a run that gets worse
+    d = tmp_path / "run"
+    d.mkdir()
+    lines = ["episode,env_steps,reward,tcr,malicious_share,wall_s"]
+    lines += [f"{i + 1},{(i + 1) * 10},{r},0.8,0.01,0.1" for i, r in enumerate(reward)]
+    (d / "train.csv").write_text("\n".join(lines) + "\n")
+    s = summarize([str(d)], window=1, tail=20)["runs"][0]
+    assert s["env_steps_95"] == 10 * s["episode_95"]
+    write_svg([str(d)], tmp_path / "c.svg", window=5, baselines={"greedy": -60.0})
+    assert (tmp_path / "c.svg").read_text().startswith("<svg")
