@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from skyfleet.brain.schemes import make_scheme, scheme_names
+from skyfleet.brain.schemes import make_scheme, scheme_class, scheme_names
 from skyfleet.config import load_scenario, replace
 from skyfleet.errors import UsageError
 from skyfleet.progress import Progress
@@ -21,6 +21,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=str, default=None, help="episode seed (default: scenario's)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V",
                    help="override a scenario value, e.g. tasks.arrival_rate=0.9 (repeatable)")
+    p.add_argument("--policy", metavar="PATH|bundled",
+                   help="weights of a learned scheme: an exported actor .npz, a checkpoint, a "
+                        "training output directory (its latest checkpoint), or 'bundled'")
     p.add_argument("--no-chain", action="store_true", help="run without the chain")
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
     p.add_argument("--ledger", metavar="FILE", help="write the chain's ledger to a SQLite file")
@@ -67,7 +70,12 @@ def main(args: argparse.Namespace) -> int:
             raise UsageError(f"--ledger = {args.ledger!r}: its directory does not exist")
     seed = sc.seed if seed is None else seed
     env = LacnetEnv(sc, seed=seed, ledger_path=args.ledger)
-    scheme = make_scheme(args.scheme)
+    learned = getattr(scheme_class(args.scheme), "needs_policy", False)
+    if args.policy and not learned:
+        raise UsageError(f"--policy: scheme {args.scheme!r} does not take trained weights")
+    scheme = make_scheme(args.scheme, policy=args.policy) if learned and args.policy else (
+        make_scheme(args.scheme)
+    )
     recorder = None
     if args.record:
         from skyfleet.record.rerun_recorder import RerunRecorder

@@ -39,6 +39,12 @@ def scheme_names() -> list[str]:
     return list(SCHEMES)
 
 
+def scheme_class(name: str) -> type:
+    """The class behind a scheme name (imported; KeyError if unknown)."""
+    module, cls = SCHEMES[name].split(":")
+    return getattr(importlib.import_module(module), cls)
+
+
 def make_scheme(name: str, **kwargs: Any) -> Scheme:
     """Instantiate a scheme by name; KeyError if unknown."""
     module, cls = SCHEMES[name].split(":")
