@@ -125,6 +125,10 @@ def test_user_file_extends_a_shipped_scenario(tmp_path):
         (["run", "--slots", "ten"], "--slots = 'ten'"),
         (["run", "--scenario", "/nonexistent/x.toml"], "x.toml: file not found"),
         (["run", "--record", "out.txt", "--slots", "2"], "--record = 'out.txt'"),
+        (["run", "--scheme", "local", "--policy", "bundled", "--slots", "2"],
+         "scheme 'local' does not take trained weights"),
+        (["run", "--no-chain", "--ledger", "x.db", "--slots", "2"], "--ledger needs the chain on"),
+        (["scenario", "sweep", "nosuch"], "--scenario = 'sweep_nosuch'"),
     ],
 )
 def test_cli_bad_input_is_one_line(cli, args, fragment):
