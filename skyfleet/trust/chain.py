@@ -9,11 +9,20 @@ with its QC to the other shards, appends the batches to the ledger in shard orde
 the reputation contract on them and checkpoints every K blocks. The returned `BlockReport`
 carries what was really sent (messages, bytes, attempts), the measured T_BC and the per-node
 E_BC, so the simulator takes latency and energy from the protocol, not from a formula.
+
+With `range_m` set (e.g. `CommsConfig.a2a_range_m`) `step` also handles partitions itself
+(paper Sec. III-E, "checkpoint-based fast synchronization"): the connectivity components at
+these positions each run consensus on their own side chain (`sync.ChainView` based at the
+ledger's latest checkpoint; components under 3f+1 wait), reconnecting components merge their
+side chains with `sync.merge_partitions`, reconnected nodes fast-sync from their latest stable
+checkpoint, and once the swarm is one component the merged blocks are written to the ledger.
 """
 
 from __future__ import annotations
 
+import copy
 import math
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -21,14 +30,15 @@ import numpy as np
 
 from skyfleet.config import CommsConfig, TrustConfig
 from skyfleet.trust.audit import CommittedParams, commitment
-from skyfleet.trust.blocks import Batch, Block, Checkpoint, fault_bound, quorum
+from skyfleet.trust.blocks import GENESIS_PREV, Batch, Block, Checkpoint, fault_bound, quorum
 from skyfleet.trust.contract import ReputationContract
 from skyfleet.trust.driver import Colluder, DoubleVoter, Handler, ShardRun, Silent
 from skyfleet.trust.identity import Consortium
 from skyfleet.trust.ledger import Ledger
 from skyfleet.trust.network import Link, LinkModel, SimNetwork
 from skyfleet.trust.pbft import VOTE_WIRE_BYTES, Decided, PbftInstance
-from skyfleet.trust.sharding import Sharding, greedy_shards
+from skyfleet.trust.sharding import Sharding, components, greedy_shards
+from skyfleet.trust.sync import ChainView, merge_partitions
 from skyfleet.trust.tx import (
     PRICE_SCALE,
     CommitmentTx,
@@ -49,7 +59,9 @@ LinkFn = Callable[[np.ndarray, np.random.Generator], tuple[LinkModel, np.ndarray
 
 def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None = None) -> LinkFn:
     """Link model from `skyfleet.comms.channel.A2AChannel`: Shannon rate, Eq. 15 outage
-    against R_min, propagation delay d/c, and the ITU-R P.1410 LoS probability."""
+    against R_min, propagation delay d/c, and the ITU-R P.1410 LoS probability. The returned
+    function carries `range_m` = `comms.a2a_range_m` (pass it to `TrustLayer(range_m=…)` to
+    turn on automatic partition handling)."""
     from skyfleet.comms.channel import A2AChannel
 
     chan = A2AChannel(comms)
@@ -69,6 +81,7 @@ def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None
 
         return link, los
 
+    make.range_m = comms.a2a_range_m  # type: ignore[attr-defined]
     return make
 
 
@@ -104,6 +117,19 @@ class BlockReport:
     failed_shards: int
     relaxed: tuple[int, ...] = ()
     rejected: int = 0
+    partitions: tuple[tuple[int, ...], ...] = ()
+    """Connectivity components this round (one of all nodes when `range_m` is None)."""
+    block_partition: tuple[int, ...] = ()
+    """Per block in `blocks`: index of the component (in `partitions`) that committed it."""
+    waiting: tuple[int, ...] = ()
+    """Nodes in components smaller than 3f+1: no consensus, their transactions wait."""
+    merged: bool = False
+    """Side chains were merged this round (components reconnected)."""
+    healed_blocks: int = 0
+    """Merged side blocks written to the ledger this round (the swarm is whole again)."""
+    synced_blocks: int = 0
+    """Blocks fetched by fast sync this round, summed over the reconnected nodes."""
+    synced_per_node: dict[int, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -122,6 +148,9 @@ class TrustLayer:
     max_shard_size: int | None = None
     view_timeout_s: float = VIEW_TIMEOUT_S
     weighted_feedback: bool = True
+    range_m: float | None = None
+    """A2A range for partition detection (`CommsConfig.a2a_range_m`, also
+    `channel_link_fn(...).range_m`); None = the swarm is never partitioned (as before)."""
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x7255]))
@@ -134,15 +163,41 @@ class TrustLayer:
         self.mempool: dict[bytes, Tx] = {}
         self.round = 0
         self.decisions: list[tuple[int, object, bytes]] = []
-        self.totals = {"blocks": 0, "txs": 0, "msgs": 0, "bytes": 0, "view_changes": 0}
+        self.totals = {
+            "blocks": 0,
+            "txs": 0,
+            "msgs": 0,
+            "bytes": 0,
+            "view_changes": 0,
+            "partitions": 0,
+            "merges": 0,
+            "synced_blocks": 0,
+        }
+        # partition mode: the ledger keeps the common prefix; each component's side chain is
+        # a ChainView based at the ledger's latest checkpoint (`_stable`)
+        self._stable: tuple[int, bytes, ReputationContract] = (
+            -1,
+            GENESIS_PREV,
+            copy.deepcopy(self.contract),
+        )
+        self._fork: ChainView | None = None
+        self._sides: list[tuple[tuple[int, ...], ChainView]] | None = None
 
     # -- transactions ----------------------------------------------------------------------
 
     @property
     def reputation(self) -> np.ndarray:
         """On-chain fused reputation indexed by node id, (≥ n,) — changed only by committed
-        transactions (longer than n once a node has rejoined under a new id)."""
+        transactions (longer than n once a node has rejoined under a new id). During a
+        partition: the view of the largest component (ties: lowest id)."""
+        if self._sides:
+            comp, view = max(self._sides, key=lambda cv: (len(cv[0]), -min(cv[0])))
+            return view.contract.score
         return self.contract.score
+
+    @property
+    def partitioned(self) -> bool:
+        return self._sides is not None
 
     def submit(self, tx: Tx) -> bool:
         """Queue a signed transaction; an outsider's or a forged one is rejected (counted in
@@ -218,22 +273,34 @@ class TrustLayer:
         self.consortium.rejoin(old_id, new_id, self.seed)
         self.membership.admit(self.consortium.record)
         self.ledger.add_membership(self.consortium.record)
-        self.contract.admit_new(new_id, rejoin_of=old_id)
+        held = [self.contract, self._stable[2]]
+        for view in ([self._fork] if self._fork else []) + [v for _, v in self._sides or []]:
+            held += view.contracts()
+        done: set[int] = set()
+        for c in held:  # during a partition every side (and its snapshots) admits it
+            if id(c) not in done:
+                done.add(id(c))
+                c.admit_new(new_id, rejoin_of=old_id)
         return new_id
 
     # -- one block interval ----------------------------------------------------------------
 
     def shard(
-        self, los_prob: np.ndarray, speed_mps: np.ndarray, nodes: list[int] | None = None
+        self,
+        los_prob: np.ndarray,
+        speed_mps: np.ndarray,
+        nodes: list[int] | None = None,
+        reputation: np.ndarray | None = None,
     ) -> Sharding:
         ids = self.consortium.identities if nodes is None else nodes
         alive = np.array(sorted(i for i in ids if i < los_prob.shape[0]))
+        rep = self.reputation if reputation is None else reputation
         if self.flat:
-            order = sorted(alive.tolist(), key=lambda j: (-self.reputation[j], speed_mps[j], j))
+            order = sorted(alive.tolist(), key=lambda j: (-rep[j], speed_mps[j], j))
             return Sharding((tuple(order),), ())
         return greedy_shards(
             los_prob,
-            self.reputation,
+            rep,
             speed_mps,
             f=self.cfg.shard_f,
             p_th=self.cfg.p_th_shard,
@@ -251,11 +318,40 @@ class TrustLayer:
     ) -> BlockReport:
         """One block interval. `pos_enu_m` (N, 3) and `speed_mps` (N,) index nodes by id;
         `nodes` restricts consensus to a subset (the nodes reachable on one side of a
-        partition, say); the others neither vote nor receive."""
+        partition, say); the others neither vote nor receive.
+
+        With `range_m` set the layer finds the connectivity components itself: each
+        component of ≥ 3f+1 nodes runs its own consensus on its own side chain (the ledger
+        keeps the common prefix), smaller ones wait; when components reconnect their side
+        chains are merged (`sync.merge_partitions`), and once the swarm is whole again the
+        merged blocks are written to the ledger. `nodes` then restricts the nodes present."""
         pos = np.asarray(pos_enu_m, float)
         speed = np.zeros(pos.shape[0]) if speed_mps is None else np.asarray(speed_mps, float)
         link, los = self.link_fn(pos, self.rng)
-        sharding = self.shard(los, speed, nodes)
+        ids = self.consortium.identities if nodes is None else nodes
+        alive = sorted(i for i in ids if i < los.shape[0])
+        if self.range_m is None:
+            comps: tuple[tuple[int, ...], ...] = (tuple(alive),)
+        else:
+            comps = components(pos, alive, self.range_m)
+        merged, synced, healed = self._regroup(comps)
+        sides = self._sides
+        min_size = 3 * self.cfg.shard_f + 1
+        shard_list: list[tuple[int, ...]] = []
+        shard_comp: list[int] = []
+        relaxed: list[int] = []
+        waiting: list[int] = []
+        for ci, comp in enumerate(comps):
+            if self.range_m is not None and len(comp) < min_size:
+                waiting += comp
+                continue
+            rep = sides[ci][1].contract.score if sides is not None else None
+            sh = self.shard(los, speed, list(comp), reputation=rep)
+            shard_list += sh.shards
+            shard_comp += [ci] * len(sh.shards)
+            relaxed += sh.relaxed
+        sharding = Sharding(tuple(shard_list), tuple(sorted(relaxed)))
+        comp_of = {j: ci for ci, comp in enumerate(comps) for j in comp}
         shard_of = sharding.shard_of()
         r = self.round
         self.round += 1
@@ -293,6 +389,7 @@ class TrustLayer:
         t_done = 0.0
         view_changes = sum(h.pbft.stats.view_changes for hs in handlers.values() for h in hs)
         failed = 0
+        block_comp: list[int] = []
         for s, members in enumerate(sharding.shards):
             honest = [h for m in members for h in handlers[m] if not h.byzantine]
             done = [h for h in honest if h.decided is not None]
@@ -306,7 +403,8 @@ class TrustLayer:
             latencies.append(t_commit)
             validated[list(members)] += len(dec.batch.txs)
             # dissemination: the first f+1 members (≥ 1 honest) send batch + QC to the others
-            outsiders = [j for j in shard_of if j not in set(members)]
+            mine = set(members)
+            outsiders = [j for j in shard_of if j not in mine and comp_of[j] == comp_of[members[0]]]
             t_dis = t_commit
             senders = [h for h in done][: fault_bound(len(members)) + 1]
             for h in senders:
@@ -315,7 +413,12 @@ class TrustLayer:
                     net.send(h.node_id, j, dec, h.pbft.decided_at, dec.wire_bytes())
                     t_dis = max(t_dis, net.busy_until[h.node_id] + ln.delay_s)
             t_done = max(t_done, t_dis)
-            blocks.append(self._append(dec, members, handlers, net, t_commit))
+            if sides is None:
+                blocks.append(self._append(dec, members, handlers, net, t_commit))
+            else:
+                view = sides[shard_comp[s]][1]
+                blocks.append(self._append_side(view, dec, members, net, t_commit))
+            block_comp.append(shard_comp[s])
         net.clear()
         for h in blocks:
             for raw in h.batch.txs:
@@ -346,6 +449,13 @@ class TrustLayer:
             failed,
             sharding.relaxed,
             self.membership.rejected,
+            comps,
+            tuple(block_comp),
+            tuple(sorted(waiting)),
+            merged,
+            healed,
+            sum(synced.values()),
+            synced,
         )
 
     def _append(self, dec: Decided, members, handlers, net: SimNetwork, t: float) -> Block:
@@ -372,7 +482,112 @@ class TrustLayer:
                     if a != b:
                         net.send(a, b, _CheckpointVote(), t, _CheckpointVote.wire_bytes())
         self.ledger.append(block, cp)
+        if cp is not None and self.range_m is not None:
+            self._stable = (height, block.hash, copy.deepcopy(self.contract))
         return block
+
+    # -- partitions ------------------------------------------------------------------------
+
+    def _append_side(self, view: ChainView, dec: Decided, members, net: SimNetwork, t: float):
+        """A side's committed batch goes onto its side chain (verified + executed there)."""
+        block = Block(
+            view.height,
+            view.head_hash,
+            dec.batch,
+            dec.view,
+            members[dec.view % len(members)],
+            dec.qc,
+        )
+        view.append(block)
+        k = self.cfg.checkpoint_blocks
+        if block.height % k == k - 1:
+            for a in members:  # CHECKPOINT messages inside the shard
+                for b in members:
+                    if a != b:
+                        net.send(a, b, _CheckpointVote(), t, _CheckpointVote.wire_bytes())
+        return block
+
+    def _fork_view(self) -> ChainView:
+        """The common prefix as a view: based at the ledger's latest checkpoint, holding the
+        ledger blocks above it."""
+        view = ChainView(self.membership, self.cfg, self.n, base=self._stable)
+        for b in self.ledger.blocks_from(self._stable[0] + 1):
+            view.append(b)
+        return view
+
+    def _regroup(self, comps: tuple[tuple[int, ...], ...]) -> tuple[bool, dict[int, int], int]:
+        """Map this round's components onto side chains: split a side whose nodes fell into
+        several components (each gets a copy), merge the sides that meet in one component,
+        and write the merged chain to the ledger when one component remains.
+        Returns (merged, {node: blocks fetched by fast sync}, blocks written at heal)."""
+        if self.range_m is None or (self._sides is None and len(comps) <= 1):
+            return False, {}, 0
+        if self._sides is None:
+            self._fork = self._fork_view()
+            self._sides = [(tuple(sorted(self.consortium.identities)), self._fork.copy())]
+        assert self._fork is not None
+        old = self._sides
+        side_of = {j: i for i, (mem, _) in enumerate(old) for j in mem}
+        users = Counter(o for comp in comps for o in {side_of.get(j, -1) for j in comp})
+        self.totals["partitions"] += sum(1 for o, u in users.items() if o >= 0 and u > 1)
+        fork = self._fork
+
+        def view_of(o: int) -> ChainView:
+            return fork if o < 0 else old[o][1]
+
+        new: list[tuple[tuple[int, ...], ChainView]] = []
+        merged = False
+        synced: dict[int, int] = {}
+        for comp in comps:
+            olds = sorted({side_of.get(j, -1) for j in comp})
+            if len(olds) == 1:
+                o = olds[0]
+                view = view_of(o) if o >= 0 and users[o] == 1 else view_of(o).copy()
+            else:
+                sides = [
+                    (view_of(o).blocks, [j for j in comp if side_of.get(j, -1) == o]) for o in olds
+                ]
+                view, _ = merge_partitions(fork, sides)
+                merged = True
+                self.totals["merges"] += 1
+                for o in olds:
+                    _, fetched = view_of(o).sync_plan(view)
+                    for j in comp:
+                        if side_of.get(j, -1) == o:
+                            synced[j] = fetched
+            new.append((comp, view))
+        self._sides = new
+        self.totals["synced_blocks"] += sum(synced.values())
+        healed = 0
+        if len(comps) == 1:
+            healed = self._heal(*new[0])
+            self._sides = self._fork = None
+        return merged, synced, healed
+
+    def _heal(self, comp: tuple[int, ...], view: ChainView) -> int:
+        """Write the merged chain above the ledger head to the ledger; the checkpoints in it
+        are signed by a quorum of the (honest) reconnected nodes, which all re-executed it.
+        The contract becomes the merged chain's: the checkpoint snapshot re-executed on
+        the merged block order."""
+        head = self.ledger.head_height
+        if view.hash_at(head) != self.ledger.head_hash:
+            raise RuntimeError("merged chain does not extend the ledger's common prefix")
+        honest = [m for m in comp if m not in self.adversary]
+        signers = honest[: quorum(len(comp))]
+        for h in range(head + 1, view.height):
+            b = view.block_at(h)
+            cp = None
+            if h in view.checkpoints:
+                bh, sd, snap = view.checkpoints[h]
+                cp0 = Checkpoint(h, bh, sd, ())
+                sigs = tuple(
+                    (m, self.consortium.identities[m].sign(cp0.sign_bytes())) for m in signers
+                )
+                cp = Checkpoint(h, bh, sd, sigs)
+                self._stable = (h, bh, snap)
+            self.ledger.append(b, cp)
+        self.contract = copy.deepcopy(view.contract)
+        return view.height - (head + 1)
 
     def verify(self):
         return self.ledger.verify()

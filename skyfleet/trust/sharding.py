@@ -94,3 +94,32 @@ def greedy_shards(
         shards.append(tuple(ids))
     shards.sort(key=lambda s: min(s))
     return Sharding(tuple(shards), tuple(sorted(int(nodes[i]) for i in relaxed)))
+
+
+def components(
+    pos_enu_m: np.ndarray, nodes: list[int] | np.ndarray, range_m: float
+) -> tuple[tuple[int, ...], ...]:
+    """Connectivity components of `nodes` at these positions: two nodes are linked when
+    their 3-D distance is ≤ `range_m`. Each component sorted by id; components sorted by
+    their lowest id."""
+    ids = sorted(int(i) for i in nodes)
+    if not ids:
+        return ()
+    p = np.asarray(pos_enu_m, float)[ids]
+    d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
+    adj = d <= range_m
+    seen = np.zeros(len(ids), bool)
+    out = []
+    for s in range(len(ids)):
+        if seen[s]:
+            continue
+        stack, comp = [s], []
+        seen[s] = True
+        while stack:
+            a = stack.pop()
+            comp.append(ids[a])
+            for b in np.flatnonzero(adj[a] & ~seen):
+                seen[b] = True
+                stack.append(int(b))
+        out.append(tuple(sorted(comp)))
+    return tuple(sorted(out, key=min))
