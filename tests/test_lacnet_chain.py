@@ -113,3 +113,19 @@ def test_no_torch_or_rerun_in_a_pbft_run():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_a_partitioned_swarm_keeps_a_valid_ledger(tmp_path):
+    """A short A2A range splits the swarm: sides run their own consensus and merge on heal."""
+    db = tmp_path / "p.db"
+    sc = load_scenario("baseline", ['trust.engine="pbft"', "sim.slots=40", "comms.a2a_range_m=700.0",
+                                    "n_uav=12"])
+    env = LacnetEnv(sc, seed=2, ledger_path=str(db))
+    env.reset_arrays(2)
+    s = make_scheme("random")
+    s.reset(env, 2)
+    for _ in range(40):
+        env.step_arrays(*s.act(env.observations, env.action_mask))
+    out = env.summary()
+    assert out["partitions"] > 0
+    assert env.chain.layer.verify().ok

@@ -280,6 +280,7 @@ class PbftChain:
             link_fn=channel_link_fn(scenario.comms, scenario.trust),
             ledger_path=ledger_path,
             adversary={int(j): "double" for j in np.flatnonzero(byzantine)},
+            range_m=scenario.comms.a2a_range_m,  # beyond it the swarm is partitioned
         )
         self.reputation = _Score(self)
         self._closed = ClosedFormChain(n, n_identities, scenario.trust, scenario.comms)
@@ -287,7 +288,7 @@ class PbftChain:
         self._next_block = scenario.trust.block_interval_s
         self._t_bc_measured: float | None = None
         self._forged = 0
-        self._lies = 0
+        self._partitioned_blocks = 0
 
     @property
     def score(self) -> np.ndarray:
@@ -393,6 +394,7 @@ class PbftChain:
             tick.msgs += rep.msgs
             tick.bytes += rep.bytes
             tick.view_changes += rep.view_changes
+            self._partitioned_blocks += int(len(rep.partitions) > 1)
             if rep.blocks and math.isfinite(rep.t_bc_s):
                 self._t_bc_measured = float(rep.t_bc_s)
             self._next_block += bi
@@ -410,6 +412,8 @@ class PbftChain:
             "sybil_attempts": self._forged,
             "rejected": self.layer.membership.rejected,
             "t_bc_s_last": self._t_bc_measured,
+            "partitions": tot.get("partitions", 0),
+            "merges": tot.get("merges", 0),
         }
 
 
