@@ -145,15 +145,11 @@ def end_to_end(slots: int) -> dict:
             "brain.hidden=[128,128,64]",
             "brain.batch_size=128",
             "brain.gamma=0.95",
+            "brain.lr_actor=1e-3",
         ],
     )
     cfg = TrainConfig(
-        episodes=2,
-        episode_slots=slots,
-        update_every=4,
-        warmup_steps=slots,
-        hover=True,
-        team_reward=1.0,
+        episodes=2, episode_slots=slots, update_every=4, warmup_steps=slots, discrete_only=True
     )
     tr = Trainer(sc, cfg, None)
     tr.run_episode()  # warm-up episode fills the replay

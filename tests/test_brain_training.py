@@ -95,6 +95,9 @@ def test_cli_train_export_eval(tmp_path, cli):
         "--quiet",
     )
     assert r.returncode == 0, r.stderr
+    r = cli("train", "--resume", str(out), "--episodes", "3", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert len(list(csv.DictReader(open(out / "train.csv")))) == 3
     r = cli("export", "--policy", str(out), "--out", str(tmp_path / "a.npz"))
     assert r.returncode == 0, r.stderr
     r = cli(
