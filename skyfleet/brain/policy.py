@@ -156,10 +156,13 @@ class DrlNoBcScheme(PolicyScheme):
         super().__init__(policy, "drl-nobc")
 
 
-def load_scheme_policy(path_or_bundled: str | Path, env: Any = None, name: str = "skychain"):
+def load_scheme_policy(path_or_bundled: str | Path, env: Any = None, name: str | None = None):
     """What `skyfleet run --scheme NAME --policy PATH|bundled` calls: the scheme, shape-checked
-    against `env` when given (UsageError in one line otherwise)."""
-    scheme = PolicyScheme(path_or_bundled, name)
+    against `env` when given (UsageError in one line otherwise). name None: "skychain" for a
+    policy trained with the chain, "drl-nobc" for one trained without."""
+    scheme = PolicyScheme(path_or_bundled, name or "skychain")
+    if name is None and not scheme.uses_chain:
+        scheme.name = "drl-nobc"
     if env is not None:
         a = scheme.actor
         check_shape(a.n_agents, a.n_targets - 1, a.obs_dim, env, scheme.source)
