@@ -6,7 +6,7 @@ name says ``_db``/``_dbm``; gains ``_lin`` are linear power ratios (|h|², not a
 Positions are ENU metres (x east, y north, z up). Random numbers come only from the
 `numpy.random.Generator` passed in.
 
-Models (and where the paper leaves them open, see docs/deviations-flight-comms.md):
+Models (and where the paper leaves them open, see docs/paper-deviations.md ("flight" and "comms")):
 
 * A2G LoS probability: the sigmoid of Al-Hourani et al. 2014 / Gapeyenko et al. 2021 (Eq. 2)
   with the elevation angle in degrees.
