@@ -327,7 +327,10 @@ class TrustLayer:
         merged blocks are written to the ledger. `nodes` then restricts the nodes present."""
         pos = np.asarray(pos_enu_m, float)
         speed = np.zeros(pos.shape[0]) if speed_mps is None else np.asarray(speed_mps, float)
-        link, los = self.link_fn(pos, self.rng)
+        link_fn = self.link_fn
+        if link_fn is None:
+            raise RuntimeError("TrustLayer.link_fn is unset (it is filled in by __post_init__)")
+        link, los = link_fn(pos, self.rng)
         ids = self.consortium.identities if nodes is None else nodes
         alive = sorted(i for i in ids if i < los.shape[0])
         if self.range_m is None:
@@ -358,8 +361,8 @@ class TrustLayer:
         time_ms = int(round(now_s * 1000))
         # transactions go to the shard of their signer, in a canonical order
         per_shard: list[list[bytes]] = [[] for _ in sharding.shards]
-        for h in sorted(self.mempool):
-            tx = self.mempool[h]
+        for txh in sorted(self.mempool):
+            tx = self.mempool[txh]
             s = shard_of.get(tx.signer)
             if s is not None:
                 per_shard[s].append(tx.to_bytes())
@@ -392,25 +395,34 @@ class TrustLayer:
         block_comp: list[int] = []
         for s, members in enumerate(sharding.shards):
             honest = [h for m in members for h in handlers[m] if not h.byzantine]
-            done = [h for h in honest if h.decided is not None]
-            for h in done:
-                self.decisions.append((h.node_id, (r, s), h.decided.batch.digest))
+            # (handler, its decision, its decision time) of each honest member that decided
+            done: list[tuple[Handler, Decided, float]] = []
+            for h in honest:
+                h_dec = h.decided
+                if h_dec is None:
+                    continue
+                h_at = h.pbft.decided_at
+                if h_at is None:
+                    raise RuntimeError(f"node {h.node_id} decided {(r, s)} without a decision time")
+                done.append((h, h_dec, h_at))
+            for h, h_dec, _ in done:
+                self.decisions.append((h.node_id, (r, s), h_dec.batch.digest))
             if not done:
                 failed += 1
                 continue
-            dec = done[0].decided
-            t_commit = max(h.pbft.decided_at for h in done)
+            dec = done[0][1]
+            t_commit = max(h_at for _, _, h_at in done)
             latencies.append(t_commit)
             validated[list(members)] += len(dec.batch.txs)
             # dissemination: the first f+1 members (≥ 1 honest) send batch + QC to the others
             mine = set(members)
             outsiders = [j for j in shard_of if j not in mine and comp_of[j] == comp_of[members[0]]]
             t_dis = t_commit
-            senders = [h for h in done][: fault_bound(len(members)) + 1]
-            for h in senders:
+            senders = done[: fault_bound(len(members)) + 1]
+            for h, _, h_at in senders:
                 for j in outsiders:
                     ln = link(h.node_id, j, t_commit)
-                    net.send(h.node_id, j, dec, h.pbft.decided_at, dec.wire_bytes())
+                    net.send(h.node_id, j, dec, h_at, dec.wire_bytes())
                     t_dis = max(t_dis, net.busy_until[h.node_id] + ln.delay_s)
             t_done = max(t_done, t_dis)
             if sides is None:
@@ -420,8 +432,8 @@ class TrustLayer:
                 blocks.append(self._append_side(view, dec, members, net, t_commit))
             block_comp.append(shard_comp[s])
         net.clear()
-        for h in blocks:
-            for raw in h.batch.txs:
+        for blk in blocks:
+            for raw in blk.batch.txs:
                 self.mempool.pop(tx_hash(decode_tx(raw)), None)
         e = validated * self.cfg.e_validation_j
         for node, ej in net.acct.energy_j.items():

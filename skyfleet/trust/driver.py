@@ -122,7 +122,10 @@ class ShardRun:
             self._emit(h, i, h.on_message(msg, now), now)
         return []
 
-    def _fire(self, node: int, idx: int, now: float) -> list:
+    def _fire(self, node: int, idx: object, now: float) -> list:
+        # SimNetwork hands back the timer key `_emit` registered: the handler's index
+        if not isinstance(idx, int):
+            raise TypeError(f"timer key for node {node} is {idx!r}, not a handler index")
         hs = self.handlers.get(node, ())
         if idx < len(hs):
             h = hs[idx]

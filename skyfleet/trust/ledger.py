@@ -84,6 +84,8 @@ class Ledger:
         row = conn.execute(
             "SELECT height, hash FROM blocks ORDER BY height DESC LIMIT 1"
         ).fetchone()
+        self.head_height: int
+        self.head_hash: bytes
         self.head_height, self.head_hash = (row[0], bytes(row[1])) if row else (-1, GENESIS_PREV)
 
     @staticmethod
