@@ -74,8 +74,10 @@ def main() -> None:
     print(f"scheme {a.scheme}, chain {chain}, {a.slots} slots, best of {a.repeats}, one thread")
     print(f"{'N':>3} {'slots/s':>9} {'agent-steps/s':>14} {'us/slot':>8} {'ns per N(M+N)':>14}")
     for r in rows:
-        print(f"{r['n']:>3} {r['slots_per_s']:>9.0f} {r['agent_steps_per_s']:>14.0f} "
-              f"{r['us_per_slot']:>8.0f} {r['ns_per_link']:>14.1f}")
+        print(
+            f"{r['n']:>3} {r['slots_per_s']:>9.0f} {r['agent_steps_per_s']:>14.0f} "
+            f"{r['us_per_slot']:>8.0f} {r['ns_per_link']:>14.1f}"
+        )
 
 
 if __name__ == "__main__":

@@ -26,8 +26,12 @@ from skyfleet.lacnet.env import LacnetEnv
 ATTACKS = {
     "drop": ["adversary.p_drop=1.0", "adversary.p_tamper=0.0"],
     "tamper": ["adversary.p_drop=0.0", "adversary.p_tamper=1.0"],
-    "on-off": ["adversary.p_drop=1.0", "adversary.p_tamper=0.0", "adversary.on_slots=10",
-               "adversary.off_slots=10"],
+    "on-off": [
+        "adversary.p_drop=1.0",
+        "adversary.p_tamper=0.0",
+        "adversary.on_slots=10",
+        "adversary.off_slots=10",
+    ],
     "free-ride": ["adversary.byzantine_fraction=0.0", "adversary.selfish_fraction=0.1"],
 }
 
@@ -35,8 +39,13 @@ ATTACKS = {
 def measure(attack: str, slots: int, threshold: float, engine: str, seed: int) -> dict:
     sc = load_scenario(
         "baseline",
-        [*ATTACKS[attack], f"sim.slots={slots}", f'trust.engine="{engine}"',
-         "adversary.dos_tasks_per_slot=0.0", "adversary.sybil_identities=0"],
+        [
+            *ATTACKS[attack],
+            f"sim.slots={slots}",
+            f'trust.engine="{engine}"',
+            "adversary.dos_tasks_per_slot=0.0",
+            "adversary.sybil_identities=0",
+        ],
     )
     env = LacnetEnv(sc, seed=seed)
     env.reset_arrays(seed)
@@ -76,17 +85,24 @@ def main() -> None:
     p.add_argument("--engine", default="pbft", choices=["pbft", "closed_form"])
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args()
-    print(f"baseline, random scheme, {a.slots} slots, engine {a.engine}, isolation below "
-          f"R = {a.threshold}, seed {a.seed}")
-    print(f"{'attack':<10} {'isolated':>8} {'median':>7} {'max':>5} {'FP rate':>8} "
-          f"{'max R mal':>9} {'min R honest':>12}")
+    print(
+        f"baseline, random scheme, {a.slots} slots, engine {a.engine}, isolation below "
+        f"R = {a.threshold}, seed {a.seed}"
+    )
+    print(
+        f"{'attack':<10} {'isolated':>8} {'median':>7} {'max':>5} {'FP rate':>8} "
+        f"{'max R mal':>9} {'min R honest':>12}"
+    )
     for attack in ATTACKS:
         r = measure(attack, a.slots, a.threshold, a.engine, a.seed)
         med = "never" if r["median_interactions"] is None else f"{r['median_interactions']:.0f}"
         mx = "-" if r["max_interactions"] is None else str(r["max_interactions"])
-        print(f"{attack:<10} {r['isolated']:>3}/{r['malicious']:<4} {med:>7} {mx:>5} "
-              f"{r['false_positive_rate']:>8.2f} {r['final_malicious_max']:>9.3f} "
-              f"{r['final_honest_min']:>12.3f}", flush=True)
+        print(
+            f"{attack:<10} {r['isolated']:>3}/{r['malicious']:<4} {med:>7} {mx:>5} "
+            f"{r['false_positive_rate']:>8.2f} {r['final_malicious_max']:>9.3f} "
+            f"{r['final_honest_min']:>12.3f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

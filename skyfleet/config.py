@@ -302,8 +302,12 @@ class TrustConfig:
     """Checkpoint interval K, blocks."""
 
     def __post_init__(self) -> None:
-        _check(self.engine in ("pbft", "closed_form"), "engine", self.engine,
-               'one of "pbft", "closed_form"')
+        _check(
+            self.engine in ("pbft", "closed_form"),
+            "engine",
+            self.engine,
+            'one of "pbft", "closed_form"',
+        )
         _in(self, "block_interval_s", 0.0, 3600.0, lo_open=True)
         _in(self, "tx_size_bytes", 1, 1 << 20)
         _in(self, "msg_size_bytes", 1, 1 << 20)
@@ -313,7 +317,9 @@ class TrustConfig:
         _in(self, "shard_f", 0, 100)
         _in(self, "beta_s", 0.0, 1.0, lo_open=True)
         _in(self, "beta_l", 0.0, 1.0, lo_open=True)
-        _check(self.beta_l < self.beta_s, "beta_l", self.beta_l, f"a value < beta_s = {self.beta_s}")
+        _check(
+            self.beta_l < self.beta_s, "beta_l", self.beta_l, f"a value < beta_s = {self.beta_s}"
+        )
         _in(self, "fusion_lambda", 0.0, 1.0, lo_open=True)
         _check(self.fusion_lambda < 1.0, "fusion_lambda", self.fusion_lambda, "a value in (0, 1)")
         _in(self, "r_init", 0.0, 1.0)
@@ -334,7 +340,7 @@ class AdversaryConfig:
     p_tamper: float = 0.05
     """Probability that a Byzantine provider returns a tampered result with a forged hash."""
     dos_tasks_per_slot: float = 0.5
-    """Fake task requests each Byzantine node floods per slot at its highest-reputation neighbour."""
+    """Fake task requests a Byzantine node floods per slot at its best-reputed neighbour."""
     sybil_identities: int = 2
     """Forged identities each Byzantine node presents to its neighbours (admission control
     rejects them when the chain runs)."""
@@ -590,8 +596,10 @@ def _read_toml(name_or_path: str | Path) -> tuple[dict[str, Any], str, str]:
     p = Path(name_or_path)
     shipped = resources.files("skyfleet") / "scenarios" / f"{name_or_path}.toml"
     if isinstance(name_or_path, str) and "/" not in name_or_path and shipped.is_file():
-        text, source, stem = shipped.read_text(encoding="utf-8"), f"{name_or_path}.toml", str(
-            name_or_path
+        text, source, stem = (
+            shipped.read_text(encoding="utf-8"),
+            f"{name_or_path}.toml",
+            str(name_or_path),
         )
     elif p.suffix == ".toml" or p.exists() or "/" in str(name_or_path):
         try:
@@ -599,7 +607,9 @@ def _read_toml(name_or_path: str | Path) -> tuple[dict[str, Any], str, str]:
         except FileNotFoundError:
             raise ScenarioError("", None, "file not found", str(p)) from None
         except (IsADirectoryError, PermissionError, UnicodeDecodeError) as err:
-            raise ScenarioError("", None, f"cannot read file ({err.__class__.__name__})", str(p))
+            raise ScenarioError(
+                "", None, f"cannot read file ({err.__class__.__name__})", str(p)
+            ) from None
         source, stem = str(p), p.stem
     else:
         names = ", ".join(shipped_scenarios())
@@ -730,8 +740,11 @@ def load_sweep(name_or_path: str | Path) -> tuple[str, list[tuple[Any, Scenario]
     (value, Scenario) per point. ``axis`` is a dotted key, or a list of keys set to the same
     value (e.g. density_min and density_max for a fixed C)."""
     data, source, _ = _read_toml(
-        f"sweep_{name_or_path}" if isinstance(name_or_path, str) and "/" not in name_or_path
-        and not str(name_or_path).startswith("sweep_") else name_or_path
+        f"sweep_{name_or_path}"
+        if isinstance(name_or_path, str)
+        and "/" not in name_or_path
+        and not str(name_or_path).startswith("sweep_")
+        else name_or_path
     )
     sw = data.get("sweep")
     if not isinstance(sw, dict):
@@ -807,4 +820,3 @@ __all__ = [
     "scenario_to_toml",
     "shipped_scenarios",
 ]
-

@@ -9,8 +9,17 @@ from pathlib import Path
 
 import pytest
 
-KEYS = {"delay_s", "energy_task_j", "energy_system_j", "tcr", "trust", "malicious_share",
-        "slots", "wall_s", "nodes"}
+KEYS = {
+    "delay_s",
+    "energy_task_j",
+    "energy_system_j",
+    "tcr",
+    "trust",
+    "malicious_share",
+    "slots",
+    "wall_s",
+    "nodes",
+}
 
 
 def _rerun_cli() -> str:
@@ -20,8 +29,18 @@ def _rerun_cli() -> str:
 
 def test_run_json_and_record(cli, tmp_path):
     rrd = tmp_path / "x.rrd"
-    r = cli("run", "--scenario", "baseline", "--scheme", "greedy", "--slots", "40", "--json",
-            "--record", str(rrd))
+    r = cli(
+        "run",
+        "--scenario",
+        "baseline",
+        "--scheme",
+        "greedy",
+        "--slots",
+        "40",
+        "--json",
+        "--record",
+        str(rrd),
+    )
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert KEYS <= set(out)
@@ -35,15 +54,26 @@ def test_run_json_and_record(cli, tmp_path):
     assert v.returncode == 0, v.stdout + v.stderr
     # the recording holds the entities the docs promise
     p = subprocess.run([exe, "rrd", "print", str(rrd)], capture_output=True, text=True)
-    for entity in ("/world/devices", "/world/uav/0", "/world/offloads",
-                   "/timeline/reputation/uav_0", "/timeline/backlog_s/uav_19"):
+    for entity in (
+        "/world/devices",
+        "/world/uav/0",
+        "/world/offloads",
+        "/timeline/reputation/uav_0",
+        "/timeline/backlog_s/uav_19",
+    ):
         assert entity in p.stdout, entity
 
 
 def test_run_is_deterministic_across_processes(cli):
-    a = json.loads(cli("run", "--scheme", "random", "--slots", "30", "--seed", "7", "--json").stdout)
-    b = json.loads(cli("run", "--scheme", "random", "--slots", "30", "--seed", "7", "--json").stdout)
-    c = json.loads(cli("run", "--scheme", "random", "--slots", "30", "--seed", "8", "--json").stdout)
+    a = json.loads(
+        cli("run", "--scheme", "random", "--slots", "30", "--seed", "7", "--json").stdout
+    )
+    b = json.loads(
+        cli("run", "--scheme", "random", "--slots", "30", "--seed", "7", "--json").stdout
+    )
+    c = json.loads(
+        cli("run", "--scheme", "random", "--slots", "30", "--seed", "8", "--json").stdout
+    )
     for d in (a, b, c):
         d.pop("wall_s")
     assert a == b and a != c

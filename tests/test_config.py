@@ -34,15 +34,28 @@ def test_simulation_parameters_table_is_in_the_baseline():
     assert b.sim.slots == 2000 and t.n_devices == 50 and b.adversary.byzantine_fraction == 0.1
     assert (c.los_a, c.los_b, c.bandwidth_hz, c.p_device_w) == (9.61, 0.16, 20e6, 0.1)
     assert (c.noise_dbm_per_hz, c.shadow_los_db, c.shadow_nlos_db, c.k_a2a_db) == (
-        -174.0, 4.0, 12.0, 20.0)
+        -174.0,
+        4.0,
+        12.0,
+        20.0,
+    )
     assert (t.data_min_bits, t.data_max_bits) == (0.5e6, 2.0e6)
     assert (t.density_min_cycles_per_bit, t.density_max_cycles_per_bit) == (500.0, 2500.0)
     assert (t.cpu_min_hz, t.cpu_max_hz) == (1e9, 2e9)
     assert (f.v_max_mps, f.d_min_m, round(f.p0_w, 1), round(f.pi_w, 1)) == (25.0, 50.0, 79.9, 88.6)
     assert (tr.block_interval_s, tr.tx_size_bytes, tr.msg_size_bytes, tr.r_min_bps) == (
-        2.0, 256, 128, 1e6)
+        2.0,
+        256,
+        128,
+        1e6,
+    )
     assert (tr.e_validation_j, tr.p_th_shard, tr.beta_s, tr.beta_l, tr.fusion_lambda) == (
-        0.002, 0.8, 0.3, 0.05, 0.4)
+        0.002,
+        0.8,
+        0.3,
+        0.05,
+        0.4,
+    )
     assert tr.checkpoint_blocks == 10
     assert br.hidden == (256, 256, 128) and (br.lr_actor, br.lr_critic) == (1e-4, 1e-3)
     assert (br.gamma, br.replay_size, br.batch_size) == (0.99, 1_000_000, 1024)
@@ -76,10 +89,13 @@ def test_overrides_and_replace():
     [
         ("tasks.bogus=1", "tasks.bogus = 1: expected a known key of [tasks]"),
         ("tasks.n_devices=1.5", "tasks.n_devices = 1.5: expected an integer"),
-        ("tasks.arrival_rate=\"lots\"", "tasks.arrival_rate = 'lots': expected a number"),
+        ('tasks.arrival_rate="lots"', "tasks.arrival_rate = 'lots': expected a number"),
         ("trust.beta_s=1.5", "trust.beta_s = 1.5: expected a value in (0.0, 1.0]"),
         ("flight.setpoint_hz=3.0", "expected a period that divides sim.slot_s = 2.5"),
-        ("tasks.deadline_max_s=1.0", "tasks.deadline_max_s = 1.0: expected a value >= deadline_min_s"),
+        (
+            "tasks.deadline_max_s=1.0",
+            "tasks.deadline_max_s = 1.0: expected a value >= deadline_min_s",
+        ),
         ("bogus=1", "bogus = 1: expected a known top-level key"),
     ],
 )
@@ -125,8 +141,10 @@ def test_user_file_extends_a_shipped_scenario(tmp_path):
         (["run", "--slots", "ten"], "--slots = 'ten'"),
         (["run", "--scenario", "/nonexistent/x.toml"], "x.toml: file not found"),
         (["run", "--record", "out.txt", "--slots", "2"], "--record = 'out.txt'"),
-        (["run", "--scheme", "local", "--policy", "bundled", "--slots", "2"],
-         "scheme 'local' does not take trained weights"),
+        (
+            ["run", "--scheme", "local", "--policy", "bundled", "--slots", "2"],
+            "scheme 'local' does not take trained weights",
+        ),
         (["run", "--no-chain", "--ledger", "x.db", "--slots", "2"], "--ledger needs the chain on"),
         (["scenario", "sweep", "nosuch"], "--scenario = 'sweep_nosuch'"),
     ],
@@ -159,5 +177,9 @@ def test_sweeps_cover_the_paper_axes():
     _, pts = load_sweep("arrival_rate")
     assert [sc.tasks.arrival_rate for _, sc in pts] == [0.1, 0.3, 0.5, 0.7, 0.9]
     _, pts = load_sweep("density")
-    assert pts[0][1].tasks.density_min_cycles_per_bit == pts[0][1].tasks.density_max_cycles_per_bit == 500
+    assert (
+        pts[0][1].tasks.density_min_cycles_per_bit
+        == pts[0][1].tasks.density_max_cycles_per_bit
+        == 500
+    )
     assert pts[-1][1].tasks.density_min_cycles_per_bit == 2500

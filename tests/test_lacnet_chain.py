@@ -70,8 +70,12 @@ def test_greedy_isolates_every_malicious_node_pbft_high_threat():
 
 def test_free_riders_are_caught_by_the_commitment_audit():
     # selfish nodes commit to their allocated CPU and then run at 10 % of it
-    env = _run("baseline", "pbft", 80, extra=["adversary.byzantine_fraction=0.0",
-                                               "adversary.selfish_fraction=0.1"])
+    env = _run(
+        "baseline",
+        "pbft",
+        80,
+        extra=["adversary.byzantine_fraction=0.0", "adversary.selfish_fraction=0.1"],
+    )
     rep = env.chain.score[: env.n]
     selfish = env.adv.malicious
     assert selfish.sum() == 2
@@ -118,8 +122,9 @@ def test_no_torch_or_rerun_in_a_pbft_run():
 def test_a_partitioned_swarm_keeps_a_valid_ledger(tmp_path):
     """A short A2A range splits the swarm: sides run their own consensus and merge on heal."""
     db = tmp_path / "p.db"
-    sc = load_scenario("baseline", ['trust.engine="pbft"', "sim.slots=40", "comms.a2a_range_m=700.0",
-                                    "n_uav=12"])
+    sc = load_scenario(
+        "baseline", ['trust.engine="pbft"', "sim.slots=40", "comms.a2a_range_m=700.0", "n_uav=12"]
+    )
     env = LacnetEnv(sc, seed=2, ledger_path=str(db))
     env.reset_arrays(2)
     s = make_scheme("random")

@@ -11,7 +11,6 @@ from skyfleet.config import load_scenario, replace, shipped_scenarios
 from skyfleet.lacnet.env import LacnetEnv
 from skyfleet.lacnet.tasks import TaskGenerators, device_rates
 
-
 FAST = {"trust.engine": "closed_form"}
 """Mechanics tests run the closed-form chain (the PBFT chain has its own tests)."""
 
@@ -38,7 +37,11 @@ def test_hybrid_action_space_is_declared():
     assert sp["target"] == spaces.Discrete(env.k + 1)
     box = sp["control"]
     assert box.shape == (4,)
-    assert box.high[0] == 25.0 and box.low[2] == pytest.approx(0.01) and box.high[2] == pytest.approx(0.1)
+    assert (
+        box.high[0] == 25.0
+        and box.low[2] == pytest.approx(0.01)
+        and box.high[2] == pytest.approx(0.1)
+    )
     assert box.high[3] == pytest.approx(env.cpu_max_hz[3], rel=1e-6)
     assert 1e9 <= env.cpu_max_hz.min() and env.cpu_max_hz.max() <= 2e9
     obs, infos = env.reset(seed=1)
@@ -57,7 +60,10 @@ def test_same_seed_same_summary_other_seed_differs():
 
 
 def test_dict_step_equals_array_step():
-    e1, e2 = skyfleet.make_env("baseline", seed=3, **FAST), skyfleet.make_env("baseline", seed=3, **FAST)
+    e1, e2 = (
+        skyfleet.make_env("baseline", seed=3, **FAST),
+        skyfleet.make_env("baseline", seed=3, **FAST),
+    )
     e1.reset(seed=4)
     e2.reset_arrays(4)
     rng = np.random.default_rng(0)
@@ -72,7 +78,9 @@ def test_dict_step_equals_array_step():
 
 
 def test_masked_target_falls_back_to_local_and_is_counted():
-    env = skyfleet.make_env("baseline", seed=0, n_uav=3, **{"trust.shard_f": 0})  # 2 neighbours, K = 6 slots
+    env = skyfleet.make_env(
+        "baseline", seed=0, n_uav=3, **{"trust.shard_f": 0}
+    )  # 2 neighbours, K = 6 slots
     env.reset_arrays(0)
     assert env.action_mask[:, 3:].sum() == 0
     env.step_arrays(np.full(3, 6), np.column_stack([np.zeros((3, 2)), env.control_high[:, 2:]]))
@@ -86,7 +94,9 @@ def test_observation_decodes_to_physical_values():
     lay, s = env.layout, env.scales
     obs = env.observations
     np.testing.assert_allclose(obs[:, 0] * s.length_m, env.fleet.pos_enu_m[:, 0], rtol=1e-5)
-    np.testing.assert_allclose(obs[:, lay.own_index("cpu_max")] * s.cpu_hz, env.cpu_max_hz, rtol=1e-5)
+    np.testing.assert_allclose(
+        obs[:, lay.own_index("cpu_max")] * s.cpu_hz, env.cpu_max_hz, rtol=1e-5
+    )
     cnt = np.bincount(env._home, minlength=env.n)
     np.testing.assert_allclose(obs[:, lay.batch_index("count")] * s.count, cnt, rtol=1e-6)
     # neighbour slots are the nearest admitted identities, in order of distance
@@ -97,7 +107,9 @@ def test_observation_decodes_to_physical_values():
 
 
 def test_sybil_identities_only_without_admission_control():
-    sc = load_scenario("baseline", ["n_uav=8", "adversary.byzantine_fraction=0.25", 'trust.engine="closed_form"'])
+    sc = load_scenario(
+        "baseline", ["n_uav=8", "adversary.byzantine_fraction=0.25", 'trust.engine="closed_form"']
+    )
     on = LacnetEnv(sc, seed=0)
     on.reset_arrays(0)
     assert on.adv.n_identities == 8 + 2 * 2
@@ -111,8 +123,14 @@ def test_sybil_identities_only_without_admission_control():
 
 
 def test_byzantine_providers_drop_about_p_drop():
-    sc = load_scenario("baseline", ["adversary.p_tamper=0.0", "adversary.dos_tasks_per_slot=0.0",
-                                    'trust.engine="closed_form"'])
+    sc = load_scenario(
+        "baseline",
+        [
+            "adversary.p_tamper=0.0",
+            "adversary.dos_tasks_per_slot=0.0",
+            'trust.engine="closed_form"',
+        ],
+    )
     env = LacnetEnv(sc, seed=0)
     env.reset_arrays(0)
     ok_mal = tot_mal = 0
@@ -120,7 +138,9 @@ def test_byzantine_providers_drop_about_p_drop():
         mal_slots = np.zeros(env.n, dtype=np.int64)
         for i in range(env.n):  # offload to a malicious neighbour wherever one is offered
             nb = env.neighbor_ids[i]
-            hit = np.flatnonzero((nb >= 0) & env.adv.malicious[env.adv.identity_owner[np.maximum(nb, 0)]])
+            hit = np.flatnonzero(
+                (nb >= 0) & env.adv.malicious[env.adv.identity_owner[np.maximum(nb, 0)]]
+            )
             mal_slots[i] = hit[0] + 1 if hit.size else 0
         env.step_arrays(mal_slots, np.column_stack([np.zeros((env.n, 2)), env.control_high[:, 2:]]))
         last = env.last
@@ -158,8 +178,10 @@ def test_capacity_exceeds_load_in_baseline_but_not_in_high_load():
 
 def test_offloading_matters_in_baseline():
     """The local scheme completes at most 70 % of the tasks (mean of five layouts)."""
-    tcr = [_episode(skyfleet.make_env("baseline", seed=s, **FAST), "local", seed=s, slots=300)["tcr"]
-           for s in range(5)]
+    tcr = [
+        _episode(skyfleet.make_env("baseline", seed=s, **FAST), "local", seed=s, slots=300)["tcr"]
+        for s in range(5)
+    ]
     assert np.mean(tcr) <= 0.70, tcr
 
 
@@ -186,7 +208,9 @@ def test_reward_is_the_papers_formula_with_its_normalisation():
     for _ in range(20):
         r = env.step_arrays(*s.act(env.observations, env.action_mask))
         last = env.last
-        expect = -(rw.w_d * last.delay_cost_s / rw.delay_ref_s + rw.w_e * last.energy_j / rw.energy_ref_j)
+        expect = -(
+            rw.w_d * last.delay_cost_s / rw.delay_ref_s + rw.w_e * last.energy_j / rw.energy_ref_j
+        )
         expect += rw.w_r * last.trust_term
         np.testing.assert_allclose(r, expect, rtol=1e-12)
     assert (env.last.trust_term > 0).any()
@@ -194,11 +218,17 @@ def test_reward_is_the_papers_formula_with_its_normalisation():
 
 def test_an_idle_hovering_aircraft_spends_exactly_hover_power():
     # no tasks, no DoS: E_i = P_prop(0) * slot = 168.49 W * 2.5 s
-    env = skyfleet.make_env("baseline", seed=0, **FAST, **{"tasks.arrival_rate": 0.0,
-                                                            "adversary.dos_tasks_per_slot": 0.0})
+    env = skyfleet.make_env(
+        "baseline",
+        seed=0,
+        **FAST,
+        **{"tasks.arrival_rate": 0.0, "adversary.dos_tasks_per_slot": 0.0},
+    )
     env.reset_arrays(0)
-    env.step_arrays(np.zeros(env.n, dtype=np.int64),
-                    np.column_stack([np.zeros((env.n, 2)), env.control_high[:, 2:]]))
+    env.step_arrays(
+        np.zeros(env.n, dtype=np.int64),
+        np.column_stack([np.zeros((env.n, 2)), env.control_high[:, 2:]]),
+    )
     np.testing.assert_allclose(env.last.energy_j, 168.49 * 2.5, rtol=2e-4)
     np.testing.assert_allclose(env.last.delay_cost_s, 0.0)
 

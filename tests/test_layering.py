@@ -45,8 +45,9 @@ def test_the_checker_sees_a_violation(tmp_path):
 
 def test_importing_core_layers_loads_no_heavy_framework():
     code = (
-        "import sys, skyfleet.flight.kinematics, skyfleet.comms.channel, skyfleet.trust.reputation, "
-        "skyfleet.config, skyfleet.lacnet.layout\n"
+        "import sys, skyfleet.flight.kinematics, skyfleet.comms.channel, "
+        "skyfleet.trust.reputation, skyfleet.trust.chain, skyfleet.config, "
+        "skyfleet.lacnet.layout\n"
         "bad = sorted(m for m in sys.modules if m.split('.')[0] in "
         f"{sorted(HEAVY)!r})\nprint(','.join(bad))"
     )

@@ -9,8 +9,9 @@ from skyfleet.lacnet.offloading import computation_energy_j, schedule_fifo, tran
 def test_single_job_latency_is_dc_over_f():
     # paper Eq. 9: 1 Mbit at 1000 cycles/bit on 2 GHz -> 0.5 s
     busy = np.zeros(1)
-    s = schedule_fifo(np.array([0]), np.array([0.0]), np.array([1e9]), np.array([2e9]),
-                      np.array([10.0]), busy)
+    s = schedule_fifo(
+        np.array([0]), np.array([0.0]), np.array([1e9]), np.array([2e9]), np.array([10.0]), busy
+    )
     assert s.finish_s[0] == pytest.approx(0.5) and s.on_time[0]
     assert s.cycles_done[0] == pytest.approx(1e9) and busy[0] == pytest.approx(0.5)
 
@@ -34,8 +35,14 @@ def test_fifo_order_wait_and_parallel_cpus():
 
 def test_backlog_carries_over_and_idle_gap():
     busy = np.array([3.0])
-    s = schedule_fifo(np.array([0, 0]), np.array([1.0, 10.0]), np.array([1e9, 1e9]),
-                      np.array([1e9, 1e9]), np.array([np.inf, np.inf]), busy)
+    s = schedule_fifo(
+        np.array([0, 0]),
+        np.array([1.0, 10.0]),
+        np.array([1e9, 1e9]),
+        np.array([1e9, 1e9]),
+        np.array([np.inf, np.inf]),
+        busy,
+    )
     np.testing.assert_allclose(s.start_s, [3.0, 10.0])  # waits for the backlog; then idle
     np.testing.assert_allclose(busy, [11.0])
 
@@ -44,8 +51,14 @@ def test_abandon_and_abort_at_deadline():
     busy = np.array([4.0])
     # job 0 cannot start before its deadline (3 s): abandoned, no CPU used.
     # job 1 starts at 4 s, needs 2 s, deadline 5 s: aborted at 5 s after 1 s of work.
-    s = schedule_fifo(np.array([0, 0]), np.array([0.0, 0.5]), np.array([1e9, 2e9]),
-                      np.array([1e9, 1e9]), np.array([3.0, 5.0]), busy)
+    s = schedule_fifo(
+        np.array([0, 0]),
+        np.array([0.0, 0.5]),
+        np.array([1e9, 2e9]),
+        np.array([1e9, 1e9]),
+        np.array([3.0, 5.0]),
+        busy,
+    )
     assert s.cycles_done[0] == 0.0 and not s.on_time[0] and np.isinf(s.finish_s[0])
     assert s.cycles_done[1] == pytest.approx(1e9) and not s.on_time[1]
     assert busy[0] == pytest.approx(5.0)

@@ -19,11 +19,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scheme", default="greedy", help=f"one of: {', '.join(scheme_names())}")
     p.add_argument("--slots", type=str, default=None, help="slots to run (default: scenario's)")
     p.add_argument("--seed", type=str, default=None, help="episode seed (default: scenario's)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V",
-                   help="override a scenario value, e.g. tasks.arrival_rate=0.9 (repeatable)")
-    p.add_argument("--policy", metavar="PATH|bundled",
-                   help="weights of a learned scheme: an exported actor .npz, a checkpoint, a "
-                        "training output directory (its latest checkpoint), or 'bundled'")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="K=V",
+        help="override a scenario value, e.g. tasks.arrival_rate=0.9 (repeatable)",
+    )
+    p.add_argument(
+        "--policy",
+        metavar="PATH|bundled",
+        help="weights of a learned scheme: an exported actor .npz, a checkpoint, a "
+        "training output directory (its latest checkpoint), or 'bundled'",
+    )
     p.add_argument("--no-chain", action="store_true", help="run without the chain")
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
     p.add_argument("--ledger", metavar="FILE", help="write the chain's ledger to a SQLite file")
@@ -63,9 +72,11 @@ def main(args: argparse.Namespace) -> int:
         sc = replace(sc, **{"trust.enabled": False})
     if args.ledger:
         if not sc.trust.enabled or sc.trust.engine != "pbft":
-            raise UsageError("--ledger needs the chain on with trust.engine = \"pbft\"")
+            raise UsageError('--ledger needs the chain on with trust.engine = "pbft"')
         if Path(args.ledger).exists():
-            raise UsageError(f"--ledger = {args.ledger!r}: file exists (a ledger is never overwritten)")
+            raise UsageError(
+                f"--ledger = {args.ledger!r}: file exists (a ledger is never overwritten)"
+            )
         if not Path(args.ledger).resolve().parent.is_dir():
             raise UsageError(f"--ledger = {args.ledger!r}: its directory does not exist")
     seed = sc.seed if seed is None else seed
@@ -73,8 +84,10 @@ def main(args: argparse.Namespace) -> int:
     learned = getattr(scheme_class(args.scheme), "needs_policy", False)
     if args.policy and not learned:
         raise UsageError(f"--policy: scheme {args.scheme!r} does not take trained weights")
-    scheme = make_scheme(args.scheme, policy=args.policy) if learned and args.policy else (
-        make_scheme(args.scheme)
+    scheme = (
+        make_scheme(args.scheme, policy=args.policy)
+        if learned and args.policy
+        else (make_scheme(args.scheme))
     )
     recorder = None
     if args.record:

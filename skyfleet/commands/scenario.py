@@ -14,9 +14,12 @@ from skyfleet.config import (
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("action", choices=["list", "show", "sweep"],
-                   help="list: shipped scenarios and sweeps; show NAME: resolved TOML; "
-                        "sweep NAME: the points of a sweep axis")
+    p.add_argument(
+        "action",
+        choices=["list", "show", "sweep"],
+        help="list: shipped scenarios and sweeps; show NAME: resolved TOML; "
+        "sweep NAME: the points of a sweep axis",
+    )
     p.add_argument("name", nargs="?", default="baseline", help="shipped name or TOML path")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V")
 
@@ -31,9 +34,11 @@ def main(args: argparse.Namespace) -> int:
     if args.action == "sweep":
         label, points = load_sweep(args.name)
         for value, sc in points:
-            print(f"{label} = {value}: n_uav={sc.n_uav} lambda={sc.tasks.arrival_rate} "
-                  f"C=[{sc.tasks.density_min_cycles_per_bit:g}, "
-                  f"{sc.tasks.density_max_cycles_per_bit:g}]")
+            print(
+                f"{label} = {value}: n_uav={sc.n_uav} lambda={sc.tasks.arrival_rate} "
+                f"C=[{sc.tasks.density_min_cycles_per_bit:g}, "
+                f"{sc.tasks.density_max_cycles_per_bit:g}]"
+            )
         return 0
     print(scenario_to_toml(load_scenario(args.name, args.overrides)), end="")
     return 0

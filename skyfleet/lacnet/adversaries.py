@@ -37,7 +37,12 @@ class Adversaries:
     """Roles of the N aircraft and their Sybil identities."""
 
     def __init__(
-        self, cfg: AdversaryConfig, n: int, n_byzantine: int, n_selfish: int, rng: np.random.Generator
+        self,
+        cfg: AdversaryConfig,
+        n: int,
+        n_byzantine: int,
+        n_selfish: int,
+        rng: np.random.Generator,
     ) -> None:
         self.cfg = cfg
         self.n = n

@@ -100,8 +100,9 @@ class ChainModel(Protocol):
         """Byzantine `attackers` try to act under forged identities this slot."""
         ...
 
-    def advance(self, t_end_s: float, pos_enu_m: np.ndarray, speed_mps: np.ndarray) -> ChainTick:
-        ...
+    def advance(
+        self, t_end_s: float, pos_enu_m: np.ndarray, speed_mps: np.ndarray
+    ) -> ChainTick: ...
 
     def stats(self) -> dict: ...
 
@@ -206,7 +207,9 @@ class ClosedFormChain(NoChain):
     def task_overhead(self, snr_mean_lin, p_tx_w, rate_bps):
         """Eq. 16 energy for the shard's consensus messages plus local validation; latency of
         disseminating the transaction to the shard with the expected number of attempts."""
-        p_out = np.minimum(channel.outage_probability(self._k_a2a, snr_mean_lin, self._snr_th), 0.999)
+        p_out = np.minimum(
+            channel.outage_probability(self._k_a2a, snr_mean_lin, self._snr_th), 0.999
+        )
         msg_bits = 8.0 * self.trust.msg_size_bytes
         e_bc = self.trust.e_validation_j + channel.consensus_tx_energy_j(
             self.shard_size, p_tx_w, msg_bits, rate_bps, p_out
@@ -268,7 +271,10 @@ class PbftChain:
         from skyfleet.trust.identity import Identity
 
         self._params_cls, self._salt_bytes, self._identity_cls = (
-            CommittedParams, SALT_BYTES, Identity)
+            CommittedParams,
+            SALT_BYTES,
+            Identity,
+        )
         self.n_uav = n = scenario.n_uav
         self.n_identities = n_identities
         self.trust = scenario.trust
@@ -321,7 +327,11 @@ class PbftChain:
         """Latency: the chain's last measured T_BC (closed form until a block has run); the
         energy is charged per node when the blocks really run (`advance`)."""
         t_cf, _ = self._closed.task_overhead(snr_mean_lin, p_tx_w, rate_bps)
-        t = t_cf if self._t_bc_measured is None else np.full(np.shape(rate_bps), self._t_bc_measured)
+        t = (
+            t_cf
+            if self._t_bc_measured is None
+            else np.full(np.shape(rate_bps), self._t_bc_measured)
+        )
         return t, np.zeros(np.shape(rate_bps))
 
     def submit(self, slot: int, offloads: Offloads, outcomes: Outcomes) -> None:
@@ -369,8 +379,20 @@ class PbftChain:
             key = self._identity_cls.from_seed(fake_id, f"sybil:{self.seed}:{a}".encode())
             tid = (1 << 40) + slot * 1000 + int(a)
             tx = OffloadRecord(
-                slot, fake_id, int(a), tid, 0, b"\0" * 32, True, True, True,
-                1e9, 0.1, self._salt(tid), 1e9, 1.0,
+                slot,
+                fake_id,
+                int(a),
+                tid,
+                0,
+                b"\0" * 32,
+                True,
+                True,
+                True,
+                1e9,
+                0.1,
+                self._salt(tid),
+                1e9,
+                1.0,
             ).signed(key)
             self.layer.submit(tx)
             self._forged += 1

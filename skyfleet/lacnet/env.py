@@ -50,11 +50,26 @@ class ObsLayout:
 
     k: int
     own_names: tuple[str, ...] = (
-        "x", "y", "altitude", "vx", "vy", "cpu_max", "backlog", "f_alloc", "reputation",
+        "x",
+        "y",
+        "altitude",
+        "vx",
+        "vy",
+        "cpu_max",
+        "backlog",
+        "f_alloc",
+        "reputation",
     )
     batch_names: tuple[str, ...] = ("count", "bits", "cycles", "min_deadline", "upload")
     nbr_names: tuple[str, ...] = (
-        "mask", "dx", "dy", "rate", "backlog", "cpu_max", "reputation", "f_alloc",
+        "mask",
+        "dx",
+        "dy",
+        "rate",
+        "backlog",
+        "cpu_max",
+        "reputation",
+        "f_alloc",
     )
 
     @property
@@ -173,11 +188,11 @@ class LacnetEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ spaces
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - one space object per agent, env-lifetime
+    @functools.cache  # noqa: B019 - one space object per agent, env-lifetime
     def observation_space(self, agent: str) -> spaces.Space:
         return self._obs_space
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Space:
         i = self.possible_agents.index(agent)
         c = self.scenario.comms
@@ -196,7 +211,12 @@ class LacnetEnv(ParallelEnv):
         c = self.scenario.comms
         v = self.scenario.flight.v_max_mps
         return np.column_stack(
-            [np.full(self.n, -v), np.full(self.n, -v), np.full(self.n, c.p_tx_min_w), self.cpu_min_hz]
+            [
+                np.full(self.n, -v),
+                np.full(self.n, -v),
+                np.full(self.n, c.p_tx_min_w),
+                self.cpu_min_hz,
+            ]
         )
 
     @property
@@ -414,7 +434,7 @@ class LacnetEnv(ParallelEnv):
         [v_x m/s, v_y m/s, P_tx W, f_alloc Hz]. Returns rewards (N,)."""
         sc, n, dt = self.scenario, self.n, self.dt
         t0 = self.slot * dt
-        trust_cfg, rw = sc.trust, sc.reward
+        rw = sc.reward
         target = np.asarray(target, dtype=np.int64)
         control = np.asarray(control, dtype=np.float64)
         if not np.all(np.isfinite(control)):
@@ -515,7 +535,9 @@ class LacnetEnv(ParallelEnv):
         # tamper) and recomputes the task itself at full speed — charged, not queued.
         detect = np.where(tampered, arrival - t0, b.deadline_s)
         retry_s = cycles / self.cpu_max_hz[home]
-        e_retry = np.where(ok, 0.0, computation_energy_j(sc.tasks.kappa, self.cpu_max_hz[home], cycles))
+        e_retry = np.where(
+            ok, 0.0, computation_energy_j(sc.tasks.kappa, self.cpu_max_hz[home], cycles)
+        )
         delay = np.where(ok, latency, detect + retry_s)
         # --- 4. commitments and the requesters' records, effective when the chain commits them
         if accepted.any():
@@ -565,7 +587,7 @@ class LacnetEnv(ParallelEnv):
         d_cost = np.bincount(home, np.where(ok, latency, rw.fail_delay_factor * b.deadline_s), n)
         trust_term = np.zeros(n)
         if self.chain.enabled and off.any():
-            trust_term = np.bincount(home[off], rep[prov_id[off]], n)
+            trust_term = np.bincount(home[off], rep[prov_id[off]], n).astype(np.float64)
         rewards = -(rw.w_d * d_cost / rw.delay_ref_s + rw.w_e * e_uav / rw.energy_ref_j)
         rewards += rw.w_r * trust_term
         # --- 7. metrics, then the next slot
@@ -629,7 +651,9 @@ class LacnetEnv(ParallelEnv):
         return out
 
 
-def make_env(name_or_path: str = "baseline", seed: int | None = None, **overrides: Any) -> LacnetEnv:
+def make_env(
+    name_or_path: str = "baseline", seed: int | None = None, **overrides: Any
+) -> LacnetEnv:
     """Build the env from a shipped scenario name, a TOML path, or a `Scenario`."""
     sc = name_or_path if isinstance(name_or_path, Scenario) else load_scenario(name_or_path)
     if overrides:

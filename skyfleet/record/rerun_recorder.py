@@ -29,7 +29,9 @@ class RerunRecorder:
         ax, ay = sc.flight.area_x_m, sc.flight.area_y_m
         corners = [[0, 0, 0], [ax, 0, 0], [ax, ay, 0], [0, ay, 0], [0, 0, 0]]
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        self.rec.log("world/area", rr.LineStrips3D([corners], colors=[[120, 120, 120]]), static=True)
+        self.rec.log(
+            "world/area", rr.LineStrips3D([corners], colors=[[120, 120, 120]]), static=True
+        )
         self.rec.log(
             "world/devices",
             rr.Points3D(env.dev_pos, radii=6.0, colors=[[90, 200, 90]]),
@@ -50,8 +52,12 @@ class RerunRecorder:
         for i in range(pos.shape[0]):
             self.rec.log(
                 f"world/uav/{i}",
-                rr.Points3D(pos[i : i + 1], radii=12.0, colors=self._colors[i : i + 1],
-                            labels=[self._labels[i]]),
+                rr.Points3D(
+                    pos[i : i + 1],
+                    radii=12.0,
+                    colors=self._colors[i : i + 1],
+                    labels=[self._labels[i]],
+                ),
             )
             self.rec.log(
                 f"world/uav/{i}/trail", rr.LineStrips3D([trail[i]], colors=self._colors[i : i + 1])
