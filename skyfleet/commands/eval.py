@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 
+from skyfleet.commands import add_scenario_arguments
 from skyfleet.config import load_scenario, replace
 from skyfleet.errors import UsageError
 
@@ -20,15 +21,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         required=True,
         help="bundled, an actor .npz, a checkpoint .pt or a training directory",
     )
-    p.add_argument("--scenario", default="baseline", help="shipped name or path to a TOML file")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="K=V",
-        help="override a scenario value (repeatable)",
-    )
+    add_scenario_arguments(p)
     p.add_argument("--episodes", type=int, default=1, help="episodes to evaluate")
     p.add_argument(
         "--slots", type=int, default=None, help="slots per episode (default: scenario's)"

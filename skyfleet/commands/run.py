@@ -9,24 +9,17 @@ import time
 from pathlib import Path
 
 from skyfleet.brain.schemes import make_scheme, scheme_class, scheme_names
+from skyfleet.commands import add_scenario_arguments
 from skyfleet.config import load_scenario, replace
 from skyfleet.errors import UsageError
 from skyfleet.progress import Progress
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="baseline", help="shipped name or path to a TOML file")
+    add_scenario_arguments(p)
     p.add_argument("--scheme", default="greedy", help=f"one of: {', '.join(scheme_names())}")
     p.add_argument("--slots", type=str, default=None, help="slots to run (default: scenario's)")
     p.add_argument("--seed", type=str, default=None, help="episode seed (default: scenario's)")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="K=V",
-        help="override a scenario value, e.g. tasks.arrival_rate=0.9 (repeatable)",
-    )
     p.add_argument(
         "--policy",
         metavar="PATH|bundled",

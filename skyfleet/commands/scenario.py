@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from skyfleet.commands import add_overrides_argument
 from skyfleet.config import (
     load_scenario,
     load_sweep,
@@ -21,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "sweep NAME: the points of a sweep axis",
     )
     p.add_argument("name", nargs="?", default="baseline", help="shipped name or TOML path")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="K=V")
+    add_overrides_argument(p)
 
 
 def main(args: argparse.Namespace) -> int:

@@ -15,6 +15,7 @@ import subprocess
 import sys
 
 from skyfleet.cli import UsageError
+from skyfleet.commands import add_scenario_arguments
 from skyfleet.config import load_scenario
 
 WGS84_A_M = 6378137.0
@@ -49,15 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="vehicles share one clock and run as fast as the CPUs allow",
     )
-    p.add_argument("--scenario", default="baseline", help="shipped scenario name or TOML path")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="K=V",
-        help="override a scenario field, e.g. --set flight.v_max_mps=20",
-    )
+    add_scenario_arguments(p)
     p.add_argument("--seed", type=int, default=None, help="layout seed (default: the scenario's)")
     p.add_argument(
         "--out",

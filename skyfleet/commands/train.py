@@ -13,21 +13,14 @@ import argparse
 import sys
 from pathlib import Path
 
+from skyfleet.commands import add_scenario_arguments
 from skyfleet.config import load_scenario, replace
 from skyfleet.errors import UsageError
 from skyfleet.progress import Progress
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="baseline", help="shipped name or path to a TOML file")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="K=V",
-        help="override a scenario value, e.g. brain.batch_size=256 (repeatable)",
-    )
+    add_scenario_arguments(p)
     p.add_argument("--episodes", type=int, default=None, help="episodes to train (default 300)")
     p.add_argument(
         "--episode-slots",
