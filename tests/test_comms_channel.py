@@ -376,3 +376,26 @@ def test_a2a_determinism_and_no_global_rng() -> None:
     b = chan.sample(pos, rng(3)).gain_lin
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(np.random.get_state()[1], state)
+
+
+def test_a2g_pairs_and_mean_gain_agree_with_the_full_sample():
+    from skyfleet.comms.channel import A2GChannel
+    from skyfleet.config import CommsConfig
+
+    ch = A2GChannel(CommsConfig())
+    rng = np.random.default_rng(0)
+    uav = np.column_stack([rng.uniform(0, 2000, (6, 2)), rng.uniform(50, 100, 6)])
+    dev = np.column_stack([rng.uniform(0, 2000, (9, 2)), np.zeros(9)])
+    full = ch.sample(uav, dev, np.random.default_rng(1))
+    np.testing.assert_allclose(ch.mean_gain_lin(uav, dev), full.mean_gain_lin, rtol=1e-12)
+    i = np.array([0, 3, 5, 5])
+    j = np.array([1, 2, 8, 0])
+    pairs = ch.sample_pairs(uav[i], dev[j], np.random.default_rng(1))
+    np.testing.assert_allclose(pairs.mean_gain_lin, full.mean_gain_lin[i, j], rtol=1e-12)
+    np.testing.assert_allclose(pairs.elev_deg, full.elev_deg[i, j], rtol=1e-12)
+    np.testing.assert_allclose(pairs.dist_m, full.dist_m[i, j], rtol=1e-12)
+    # the gain's spread around its mean follows the same model (many draws of one link)
+    many = ch.sample_pairs(np.repeat(uav[:1], 20000, 0), np.repeat(dev[:1], 20000, 0), rng)
+    ref = ch.sample(uav[:1], np.repeat(dev[:1], 20000, 0), np.random.default_rng(2))
+    a, b = np.log(many.gain_lin), np.log(ref.gain_lin[0])
+    assert abs(a.mean() - b.mean()) < 0.1 and abs(a.std() - b.std()) < 0.1

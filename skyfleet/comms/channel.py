@@ -325,8 +325,35 @@ class A2GChannel:
         self, uav_pos_enu_m: ArrayLike, dev_pos_enu_m: ArrayLike, rng: np.random.Generator
     ) -> A2GSample:
         """Draw one slot: LoS state, shadowing and fading for every (aircraft, device) link."""
+        _, dist, elev = self.geometry(uav_pos_enu_m, dev_pos_enu_m)
+        return self._draw(dist, elev, rng)
+
+    def sample_pairs(
+        self, uav_pos_enu_m: ArrayLike, dev_pos_enu_m: ArrayLike, rng: np.random.Generator
+    ) -> A2GSample:
+        """Draw one slot for L given links: aircraft row l with device row l (both (L, 3));
+        every field of the result has shape (L,). Same model as `sample`."""
+        uav = np.asarray(uav_pos_enu_m, float)
+        dev = np.asarray(dev_pos_enu_m, float)
+        if uav.shape != dev.shape or uav.ndim != 2 or uav.shape[1] != 3:
+            raise ValueError(f"expected two (L, 3) arrays, got {uav.shape} and {dev.shape}")
+        d = uav - dev
+        r2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+        horiz = np.sqrt(r2)
+        dist = np.sqrt(r2 + d[:, 2] * d[:, 2])
+        elev = np.degrees(np.arctan2(d[:, 2], horiz))
+        return self._draw(dist, elev, rng)
+
+    def mean_gain_lin(self, uav_pos_enu_m: ArrayLike, dev_pos_enu_m: ArrayLike) -> FloatArray:
+        """10^(−PL/10) with PL the expected path loss of Eq. 3, (N, M); no randomness."""
         cfg = self.cfg
         _, dist, elev = self.geometry(uav_pos_enu_m, dev_pos_enu_m)
+        p_los = 1.0 / (1.0 + cfg.los_a * np.exp(-cfg.los_b * (elev - cfg.los_a)))
+        fs_gain = self._fs_gain / np.maximum(dist * dist, 1e-6)
+        return fs_gain * np.exp(_NEG_DB_TO_LN * (cfg.eta_nlos_db + self._d_eta * p_los))
+
+    def _draw(self, dist: FloatArray, elev: FloatArray, rng: np.random.Generator) -> A2GSample:
+        cfg = self.cfg
         shape = dist.shape
         p_los = 1.0 / (1.0 + cfg.los_a * np.exp(-cfg.los_b * (elev - cfg.los_a)))
         # Free-space gain (c / (4π f d))², the linear form of the FSPL term of Eq. 4.

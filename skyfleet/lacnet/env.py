@@ -284,9 +284,11 @@ class LacnetEnv(ParallelEnv):
         active = np.flatnonzero(seen)
         lut = np.cumsum(seen) - 1
         col = lut[batch.device]
-        a2g = self.a2g.sample(pos, self.dev_pos[active], self._rng_chan)
-        home = np.argmax(a2g.mean_gain_lin[:, col], axis=0)
-        g = a2g.gain_lin[home, col]
+        mean_g = self.a2g.mean_gain_lin(pos, self.dev_pos[active])  # (N, M_active)
+        assoc = np.argmax(mean_g, axis=0)  # the aircraft each active device attaches to
+        link = self.a2g.sample_pairs(pos[assoc], self.dev_pos[active], self._rng_chan)
+        home = assoc[col]
+        g = link.gain_lin[col]
         up_rate = channel.shannon_rate_bps(
             sc.comms.bandwidth_hz, sc.comms.p_device_w, g, self.noise_w
         )
