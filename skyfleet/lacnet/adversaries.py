@@ -52,6 +52,7 @@ class Adversaries:
         role[chosen[n_byzantine : n_byzantine + n_selfish]] = SELFISH
         self.role = role
         byz = np.flatnonzero(role == BYZANTINE)
+        self._byz = byz
         sybil_owner = np.repeat(byz, cfg.sybil_identities)
         self.identity_owner = np.r_[np.arange(n), sybil_owner].astype(np.int64)
         """Physical aircraft behind each identity; identities n.. are forged (Sybil)."""
@@ -87,7 +88,7 @@ class Adversaries:
 
     def dos_counts(self, slot: int, rng: np.random.Generator) -> np.ndarray:
         """(N,) number of fake requests each aircraft floods this slot."""
-        rate = np.where(self.role == BYZANTINE, self.cfg.dos_tasks_per_slot, 0.0)
-        if not self.attacking(slot):
-            rate = np.zeros_like(rate)
-        return rng.poisson(rate)
+        counts = np.zeros(self.n, dtype=np.int64)
+        if self.attacking(slot) and self.cfg.dos_tasks_per_slot > 0 and self._byz.size:
+            counts[self._byz] = rng.poisson(self.cfg.dos_tasks_per_slot, self._byz.size)
+        return counts

@@ -21,6 +21,7 @@ decides whether forged (Sybil) identities are let in.
 from __future__ import annotations
 
 import hashlib
+import heapq
 import math
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -108,43 +109,46 @@ class ChainModel(Protocol):
 
 
 class _FeedbackQueue:
-    """Feedback events waiting to take effect, applied in time order."""
+    """Feedback events waiting to take effect, released in time order (ties: arrival order).
+
+    A heap of Python tuples: a slot pushes and pops a few tens of events, for which this is
+    several times cheaper than re-concatenating and sorting numpy arrays every slot.
+    """
 
     def __init__(self) -> None:
-        self._parts: list[tuple[np.ndarray, ...]] = []
-        self._time = np.zeros(0)
-        self._rest: tuple[np.ndarray, ...] = (
-            np.zeros(0, dtype=np.int64),
-            np.zeros(0),
-            np.zeros(0, dtype=bool),
-        )
+        self._heap: list[tuple[float, int, int, float, bool]] = []
+        self._seq = 0
 
     def push(self, time_s, provider, feedback, malicious) -> None:
-        self._parts.append((time_s, provider, feedback, malicious))
-
-    def _merge(self) -> None:
-        if self._parts:
-            cols = list(zip((self._time, *self._rest), *self._parts, strict=False))
-            merged = [np.concatenate(c) for c in cols]
-            self._time, self._rest = merged[0], tuple(merged[1:])
-            self._parts.clear()
+        seq = self._seq
+        for k, ev in enumerate(
+            zip(
+                np.asarray(time_s, dtype=np.float64).tolist(),
+                np.asarray(provider, dtype=np.int64).tolist(),
+                np.asarray(feedback, dtype=np.float64).tolist(),
+                np.asarray(malicious, dtype=bool).tolist(),
+                strict=True,
+            )
+        ):
+            heapq.heappush(self._heap, (ev[0], seq + k, ev[1], ev[2], ev[3]))
+        self._seq = seq + len(np.atleast_1d(time_s))
 
     def __len__(self) -> int:
-        self._merge()
-        return int(self._time.size)
+        return len(self._heap)
 
     def pop_until(self, t: float):
-        self._merge()
-        due = self._time <= t
-        if not due.any():
+        """(provider, feedback, malicious) arrays of the events due by `t`, or None."""
+        heap = self._heap
+        if not heap or heap[0][0] > t:
             return None
-        idx = np.flatnonzero(due)
-        idx = idx[np.argsort(self._time[idx], kind="stable")]
-        out = tuple(c[idx] for c in self._rest)
-        keep = ~due
-        self._time = self._time[keep]
-        self._rest = tuple(c[keep] for c in self._rest)
-        return out
+        due = []
+        while heap and heap[0][0] <= t:
+            due.append(heapq.heappop(heap))
+        return (
+            np.fromiter((e[2] for e in due), np.int64, len(due)),
+            np.fromiter((e[3] for e in due), np.float64, len(due)),
+            np.fromiter((e[4] for e in due), bool, len(due)),
+        )
 
 
 class NoChain:
