@@ -21,25 +21,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from sitl_helpers import SwarmProbe, children_of, cpu_seconds, free_base_port  # noqa: E402
+from sitl_helpers import (  # noqa: E402
+    SwarmProbe,
+    children_of,
+    cpu_seconds,
+    free_base_port,
+    sitl_argv,
+)
 
 
 def _launch(n: int, base: int, clock: list[str]) -> subprocess.Popen:
     p = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "sitl",
-            "--vehicles",
-            str(n),
-            "--base-port",
-            str(base),
-            "--spawn-agl-m",
-            "20",
-            "--spacing-m",
-            "60",
-            *clock,
-        ],
+        sitl_argv(n, base, "--spawn-agl-m", "20", "--spacing-m", "60", *clock),
         cwd=ROOT,
         stdout=subprocess.PIPE,
         text=True,

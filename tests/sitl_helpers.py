@@ -21,6 +21,11 @@ from pymavlink.dialects.v20 import common as mavlink
 REPO = Path(__file__).resolve().parents[1]
 
 
+def sitl_argv(n: int, base: int, *extra: str) -> list[str]:
+    """`python -m sitl --vehicles n --base-port base …extra` for this interpreter."""
+    return [sys.executable, "-m", "sitl", "--vehicles", str(n), "--base-port", str(base), *extra]
+
+
 def free_base_port(n: int = 1) -> int:
     """A base port P such that P, P+10, ... P+10(n-1) are free for UDP on 127.0.0.1."""
     rng = random.Random()

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sitl_helpers import REPO, connect, free_base_port, recv
+from sitl_helpers import REPO, connect, free_base_port, recv, sitl_argv
 
 from skyfleet.config import load_scenario
 
@@ -131,18 +131,7 @@ def test_skyfleet_sitl_places_vehicles_at_the_scenario_positions_and_stops_clean
 def test_python_m_sitl_lockstep_runs_faster_than_real_time_and_in_step():
     n, base = 2, free_base_port(2)
     la = Launcher(
-        [
-            sys.executable,
-            "-m",
-            "sitl",
-            "--vehicles",
-            str(n),
-            "--base-port",
-            str(base),
-            "--lockstep",
-            "--spawn-agl-m",
-            "10",
-        ],
+        sitl_argv(n, base, "--lockstep", "--spawn-agl-m", "10"),
         n,
     )
     try:
@@ -248,19 +237,7 @@ def test_out_streams_to_a_listening_ground_station():
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}")
     n, base = 2, free_base_port(2)
     la = Launcher(
-        [
-            sys.executable,
-            "-m",
-            "sitl",
-            "--vehicles",
-            str(n),
-            "--base-port",
-            str(base),
-            "--out",
-            f"127.0.0.1:{gcs_port}",
-            "--speedup",
-            "2",
-        ],
+        sitl_argv(n, base, "--out", f"127.0.0.1:{gcs_port}", "--speedup", "2"),
         n,
     )
     try:

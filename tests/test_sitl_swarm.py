@@ -6,10 +6,9 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import sys
 
 import pytest
-from sitl_helpers import REPO, SwarmProbe, free_base_port
+from sitl_helpers import REPO, SwarmProbe, free_base_port, sitl_argv
 
 
 @pytest.mark.slow
@@ -17,19 +16,7 @@ def test_20_vehicles_real_time_heartbeats_and_position_rates():
     n = 20
     base = free_base_port(n)
     p = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "sitl",
-            "--vehicles",
-            str(n),
-            "--base-port",
-            str(base),
-            "--spawn-agl-m",
-            "20",
-            "--spacing-m",
-            "60",
-        ],
+        sitl_argv(n, base, "--spawn-agl-m", "20", "--spacing-m", "60"),
         cwd=REPO,
         stdout=subprocess.PIPE,
         text=True,

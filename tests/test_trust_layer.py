@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from trust_helpers import offload
 
 from skyfleet.comms.channel import consensus_tx_energy_j
 from skyfleet.config import TrustConfig
-from skyfleet.trust.audit import CommittedParams
 from skyfleet.trust.chain import TrustLayer
 from skyfleet.trust.network import constant_link
 from skyfleet.trust.pbft import VOTE_WIRE_BYTES
@@ -17,8 +17,6 @@ from skyfleet.trust.sharding import greedy_shards
 from skyfleet.trust.sync import ChainView, merge_partitions
 
 CFG = TrustConfig()
-P = CommittedParams(1.5e9, 0.1)
-SALT = bytes(16)
 
 
 def _pos(n, seed=0):
@@ -32,25 +30,6 @@ def _fixed_link(rate=2e6, p_out=0.0, los=1.0):
         return constant_link(rate, 1e-4, p_out, 0.1), np.full((n, n), los)
 
     return make
-
-
-def _offload(layer, slot, req, prov, task, ok=True):
-    layer.commit_offload(slot, req, prov, task, 1.0, P, SALT)
-    layer.record_offload(
-        slot,
-        req,
-        prov,
-        task,
-        1.0,
-        result_hash=b"\x01" * 32,
-        success=ok,
-        deadline_met=ok,
-        hash_ok=ok,
-        params=P,
-        salt=SALT,
-        cycles=1.5e9,
-        t_compute_s=1.0,
-    )
 
 
 def test_sharding_respects_3f_plus_1_threshold_and_primary_order():
@@ -84,7 +63,7 @@ def test_reputation_changes_only_through_committed_blocks_and_ledger_verifies(tm
     for r in range(12):
         for req in range(12):
             task += 1
-            _offload(layer, r, req, (req + 1) % 12, task, ok=(req + 1) % 12 != 5)
+            offload(layer, r, req, (req + 1) % 12, task, ok=(req + 1) % 12 != 5)
         before = layer.reputation.copy()
         assert np.array_equal(before, layer.reputation)  # submit alone changes nothing
         rep = layer.step(2.0 * r, pos)
@@ -126,7 +105,7 @@ def test_sharded_sends_fewer_messages_than_flat_at_n25():
 def test_fast_sync_fetches_only_blocks_after_the_latest_checkpoint():
     layer = TrustLayer(5, CFG, seed=5, link_fn=_fixed_link())
     for r in range(25):
-        _offload(layer, r, r % 5, (r + 1) % 5, r)
+        offload(layer, r, r % 5, (r + 1) % 5, r)
         layer.step(2.0 * r, _pos(5))
     full = layer.chain_view()
     stale = layer.chain_view(upto=13)  # disconnected after block 13
@@ -140,11 +119,11 @@ def test_partition_sides_commit_independently_and_merge_without_losing_txs():
     def side(nodes, extra_rounds):
         layer = TrustLayer(8, CFG, seed=9, link_fn=_fixed_link())
         for r in range(12):  # before the partition: everyone together
-            _offload(layer, r, r % 8, (r + 3) % 8, r)
+            offload(layer, r, r % 8, (r + 3) % 8, r)
             layer.step(2.0 * r, _pos(8))
         for r in range(12, 12 + extra_rounds):  # partition: this side only
             a, b = nodes[r % 4], nodes[(r + 1) % 4]
-            _offload(layer, r, a, b, 1000 * nodes[0] + r)
+            offload(layer, r, a, b, 1000 * nodes[0] + r)
             layer.step(2.0 * r, _pos(8), nodes=nodes)
         return layer
 
@@ -169,7 +148,7 @@ def test_layer_whitewash_and_outsider_tx(tmp_path):
 
     layer = TrustLayer(5, CFG, seed=4, link_fn=_fixed_link(), ledger_path=str(tmp_path / "w.db"))
     for r in range(8):
-        _offload(layer, r, 0, 4, r, ok=False)
+        offload(layer, r, 0, 4, r, ok=False)
         layer.step(2.0 * r, _pos(5))
     sunk = layer.reputation[4]
     new = layer.whitewash(4)
@@ -177,7 +156,7 @@ def test_layer_whitewash_and_outsider_tx(tmp_path):
     sybil = Identity.from_seed(6, b"z" * 32)
     assert not layer.submit(CommitmentTx(9, 0, 6, 1, 1, bytes(32)).signed(sybil))
     assert layer.membership.rejected >= 1
-    _offload(layer, 9, 0, 5, 99)  # the new identity works after re-admission
+    offload(layer, 9, 0, 5, 99)  # the new identity works after re-admission
     pos6 = _pos(6)
     rep = layer.step(18.0, pos6)
     assert rep.txs_committed == 2
@@ -189,7 +168,7 @@ def test_layer_is_deterministic_per_seed():
         layer = TrustLayer(10, CFG, seed=8)
         out = []
         for r in range(3):
-            _offload(layer, r, r, (r + 2) % 10, r)
+            offload(layer, r, r, (r + 2) % 10, r)
             rep = layer.step(2.0 * r, _pos(10, r))
             out.append((rep.msgs, rep.bytes, [b.hash for b in rep.blocks], rep.e_bc_j.tolist()))
         return out

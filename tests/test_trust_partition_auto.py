@@ -5,9 +5,9 @@ when the swarm reconnects; reconnected nodes fast-sync from their latest stable 
 from __future__ import annotations
 
 import numpy as np
+from trust_helpers import offload
 
 from skyfleet.config import CommsConfig, TrustConfig
-from skyfleet.trust.audit import CommittedParams
 from skyfleet.trust.chain import TrustLayer, channel_link_fn
 from skyfleet.trust.contract import ReputationContract
 from skyfleet.trust.network import constant_link
@@ -16,8 +16,6 @@ from skyfleet.trust.sharding import components
 from skyfleet.trust.tx import decode_tx
 
 CFG = TrustConfig()
-P = CommittedParams(1.5e9, 0.1)
-SALT = bytes(16)
 RANGE = CommsConfig().a2a_range_m
 N = 8
 TOGETHER, SPLIT, AFTER = 12, 8, 3  # block intervals
@@ -40,25 +38,6 @@ def _pos(groups, apart):
     return pos
 
 
-def _offload(layer, slot, req, prov, task, ok=True):
-    layer.commit_offload(slot, req, prov, task, 1.0, P, SALT)
-    layer.record_offload(
-        slot,
-        req,
-        prov,
-        task,
-        1.0,
-        result_hash=b"\x01" * 32,
-        success=ok,
-        deadline_met=ok,
-        hash_ok=ok,
-        params=P,
-        salt=SALT,
-        cycles=1.5e9,
-        t_compute_s=1.0,
-    )
-
-
 def _run(groups, *, range_m=RANGE, seed=9, split=SPLIT):
     layer = TrustLayer(N, CFG, seed=seed, link_fn=_fixed_link(), range_m=range_m)
     reports, task = [], 0
@@ -69,7 +48,7 @@ def _run(groups, *, range_m=RANGE, seed=9, split=SPLIT):
             m = len(members)
             req, prov = members[r % m], members[(r + 1) % m]
             task += 1
-            _offload(layer, r, req, prov, task, ok=prov != 7)
+            offload(layer, r, req, prov, task, ok=prov != 7)
         reports.append(layer.step(2.0 * r, _pos(groups, apart)))
         layer.heads.append(layer.ledger.head_height)  # type: ignore[attr-defined]
     return layer, reports
@@ -196,7 +175,7 @@ def test_three_way_split_with_a_channel_link():
     reps = []
     for r, centres in enumerate(plan):
         for members in groups:
-            _offload(layer, r, members[r % 4], members[(r + 1) % 4], 100 * r + members[0])
+            offload(layer, r, members[r % 4], members[(r + 1) % 4], 100 * r + members[0])
         reps.append(layer.step(2.0 * r, pos(centres)))
     assert [len(r.partitions) for r in reps] == [1, 1, 3, 3, 3, 2, 2, 1]
     assert all(sorted(r.block_partition) == [0, 1, 2] for r in reps[2:5])
