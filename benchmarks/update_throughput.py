@@ -146,11 +146,12 @@ def end_to_end(slots: int) -> dict:
             "brain.batch_size=128",
             "brain.gamma=0.95",
             "brain.lr_actor=1e-3",
+            "brain.update_every=4",
+            f"brain.warmup_steps={slots}",
+            "brain.discrete_only=true",
         ],
     )
-    cfg = TrainConfig(
-        episodes=2, episode_slots=slots, update_every=4, warmup_steps=slots, discrete_only=True
-    )
+    cfg = TrainConfig(episodes=2, episode_slots=slots)
     tr = Trainer(sc, cfg, None)
     tr.run_episode()  # warm-up episode fills the replay
     t0 = time.perf_counter()

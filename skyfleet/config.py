@@ -402,7 +402,10 @@ class RewardConfig:
 
 @dataclass(frozen=True)
 class BrainConfig:
-    """Hybrid-action MADDPG hyper-parameters (paper's Table defaults)."""
+    """Hybrid-action MADDPG: the paper's hyper-parameters (Table defaults), then the training
+    loop's knobs (schedules, update frequency, sharing, ablations, stabilisers). Every field is
+    settable in a scenario's ``[brain]`` section or with ``--set brain.<field>=…``; a
+    checkpoint stores the resolved scenario, so a resumed run keeps them."""
 
     gamma: float = 0.99
     """Discount factor γ."""
@@ -418,6 +421,53 @@ class BrainConfig:
     """Replay buffer capacity, transitions."""
     tau: float = 0.01
     """Polyak factor τ of the target networks."""
+    update_every: int = 1
+    """Env steps between update rounds (Algorithm 1: 1)."""
+    updates_per: int = 1
+    """Gradient steps per update round."""
+    warmup_steps: int = 1000
+    """Env steps of exploration before the first update (and at least one batch)."""
+    critic_warmup: int = 0
+    """Updates of the critics alone before the actors start to follow them."""
+    temp_start: float = 1.0
+    """Gumbel-Softmax temperature at episode 0."""
+    temp_end: float = 0.5
+    """Temperature after `anneal_episodes` (linear in between)."""
+    noise_start: float = 0.3
+    """Std of the Gaussian exploration noise on the controls u ∈ [−1, 1] at episode 0."""
+    noise_end: float = 0.05
+    """Noise std after `anneal_episodes`."""
+    anneal_episodes: int = 150
+    """Episodes of linear annealing of temperature and noise."""
+    share_actor: bool = True
+    """One actor with a one-hot agent-id input (false: N actors, the paper's layout)."""
+    share_critic: bool = True
+    """One centralised critic with an agent-id input (false: N critics)."""
+    discrete_only: bool = False
+    """Ablation: offloading head only; hover at full power and full CPU."""
+    hover: bool = False
+    """Velocities held at 0 (no trajectory control); P_tx and f_alloc still learned."""
+    team_reward: float = 0.0
+    """c in r'_i = (1 − c)·r_i + c·mean_j r_j, the reward the critics learn (0: the paper's
+    per-agent r_i; training logs the env's r_i either way)."""
+    rep_obs: bool = True
+    """Ablation off: reputation features zeroed in the actor's observation."""
+    slot_actor: bool = True
+    """The discrete head scores each target slot from its features (false: linear head)."""
+    slot_critic: bool = True
+    """Critics also read the features of the slot each agent chose."""
+    logit_reg: float = 1.0e-3
+    """Weight of mean(logit²) in the actor loss."""
+    twin_critics: bool = False
+    """Two critics per agent, TD targets from the smaller (clipped double Q, TD3/MATD3)."""
+    target_noise: float = 0.0
+    """Std of the clipped noise on the target actors' controls (target-policy smoothing)."""
+    target_noise_clip: float = 0.5
+    """|noise| bound of the target-policy smoothing."""
+    policy_delay: int = 1
+    """Critic updates per actor (and Polyak) update."""
+    invert_gradients: bool = False
+    """Scale the actor's control gradient by the room left to the bound it pushes towards."""
 
     def __post_init__(self) -> None:
         _in(self, "gamma", 0.0, 1.0)
@@ -433,6 +483,16 @@ class BrainConfig:
         _in(self, "batch_size", 1, 1 << 20)
         _in(self, "replay_size", 1, 1 << 30)
         _in(self, "tau", 0.0, 1.0, lo_open=True)
+        for name in ("update_every", "updates_per", "policy_delay", "anneal_episodes"):
+            _in(self, name, 1, 1 << 30)
+        for name in ("warmup_steps", "critic_warmup"):
+            _in(self, name, 0, 1 << 40)
+        for name in ("temp_start", "temp_end"):
+            _in(self, name, 0.0, 1.0e3, lo_open=True)
+        for name in ("noise_start", "noise_end", "target_noise", "target_noise_clip"):
+            _in(self, name, 0.0, 10.0)
+        _in(self, "team_reward", 0.0, 1.0)
+        _in(self, "logit_reg", 0.0, 1.0e3)
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,8 @@
 """The hybrid MADDPG update: critic target on a hand example, the actor's gradient paths,
 Polyak after a step, batched agents against a per-agent loop, determinism."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -58,7 +60,7 @@ def test_critic_target_uses_target_actor_on_next_observation():
     _, oh, u = learner.run_actor(learner.actor_targ, t["next_obs"], t["next_mask"])
     q = learner.q_values(
         learner.critic_targ, t["next_state"], t["next_obs"], learner.joint_action(oh, u)
-    )
+    )[0]
     ref = t["reward"].T + 0.5 * q
     torch.testing.assert_close(learner.td_targets(t), ref)
 
@@ -88,7 +90,7 @@ def test_update_leaves_actor_gradients_out_of_the_critic_and_moves_targets_by_ta
     t = ref.tensors(b)
     y = ref.td_targets(t)
     loss = torch.nn.functional.mse_loss(
-        ref.q_values(ref.critic, t["state"], t["obs"], t["taken"]), y
+        ref.q_values(ref.critic, t["state"], t["obs"], t["taken"])[0], y
     )
     ref.opt_critic.zero_grad()
     loss.backward()
@@ -200,3 +202,93 @@ def test_hover_holds_velocities_and_their_noise():
         _batch(1)["obs"][0], np.ones((N, A), np.int8), 1.0, 0.5, np.random.default_rng(0)
     )
     assert np.all(u[:, :2] == 0) and np.any(u[:, 2:] != 0)
+
+
+def test_twin_critics_bootstrap_from_the_smaller_target_q():
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), gamma=0.5, twin_critics=True)
+    learner = HybridMADDPG(spec, seed=0)
+    with torch.no_grad():  # target critic 1 says Q' = 3, target critic 2 says Q' = −1
+        for p in learner.critic_targ.parameters():
+            p.zero_()
+        bias = learner.critic_targ.net.layers[-1].bias  # (2N, 1, 1): stack 1 then stack 2
+        bias[:N].fill_(3.0)
+        bias[N:].fill_(-1.0)
+    t = learner.tensors(_batch(4))
+    y = learner.td_targets(t)
+    torch.testing.assert_close(y, t["reward"].T - 0.5)
+    q = learner.q_values(learner.critic, t["state"], t["obs"], t["taken"])
+    assert q.shape == (2, N, 4) and not torch.equal(q[0], q[1])  # two independent critics
+
+
+def test_target_policy_smoothing_is_clipped_and_spares_held_velocities():
+    spec = LearnerSpec(
+        N, D, S, A, hidden=(8, 8), gamma=0.5, target_noise=5.0, target_noise_clip=0.1, hover=True
+    )
+    learner = HybridMADDPG(spec, seed=0)
+    t = learner.tensors(_batch(64))
+    _, oh, u = learner.run_actor(learner.actor_targ, t["next_obs"], t["next_mask"])
+    seen = []
+    orig = learner.q_values
+
+    def spy(critic, state, obs, joint):
+        seen.append(joint.clone())
+        return orig(critic, state, obs, joint)
+
+    learner.q_values = spy
+    learner.td_targets(t)
+    u_used = seen[0][..., A:].transpose(0, 1)  # (N, B, 4)
+    delta = u_used - u
+    assert torch.all(delta[..., :2] == 0)  # hover: no noise on the held velocities
+    assert delta[..., 2:].abs().max() <= 0.1 + 1e-6 and delta[..., 2:].abs().max() > 0.05
+
+
+def test_policy_delay_steps_the_actor_and_the_targets_every_second_update():
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), policy_delay=2)
+    learner = HybridMADDPG(spec, seed=0)
+    b = _batch(8)
+
+    def snap(m):
+        return [p.detach().clone() for p in m.parameters()]
+
+    def moved(before, m):
+        return any(not torch.equal(x, y) for x, y in zip(before, m.parameters(), strict=True))
+
+    a0, t0, c0 = snap(learner.actor), snap(learner.critic_targ), snap(learner.critic)
+    learner.update(b, 1.0)  # update 0: actor and Polyak
+    assert moved(a0, learner.actor) and moved(t0, learner.critic_targ)
+    a1, t1 = snap(learner.actor), snap(learner.critic_targ)
+    out = learner.update(b, 1.0)  # update 1: critic only
+    assert not moved(a1, learner.actor) and not moved(t1, learner.critic_targ)
+    assert out["actor_loss"] == 0.0 and moved(c0, learner.critic)
+
+
+def test_inverting_gradients_by_hand():
+    from skyfleet.brain.hybrid_maddpg import invert_gradient
+
+    u = torch.tensor([-1.0, -0.5, 0.0, 0.5, 1.0])
+    up = invert_gradient(torch.full((5,), -2.0), u)  # loss falls as u rises
+    down = invert_gradient(torch.full((5,), 2.0), u)
+    torch.testing.assert_close(up, torch.tensor([-2.0, -1.5, -1.0, -0.5, 0.0]))
+    torch.testing.assert_close(down, torch.tensor([0.0, 0.5, 1.0, 1.5, 2.0]))
+
+
+def test_critics_read_controls_relative_to_the_initial_operating_point():
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), u_init=(0.0, 0.0, 0.9, 0.9))
+    learner = HybridMADDPG(spec, seed=0)
+    t = learner.tensors(_batch(4))
+    x = learner.critic_input(t["state"], t["obs"], t["taken"])
+    # per agent n: [s (S), o_n (D), a_n (A one-hot, 4 controls), …]
+    own_u = x[..., S + D + A : S + D + A + 4]
+    expected = t["u"].transpose(0, 1) - torch.tensor([0.0, 0.0, 0.9, 0.9])
+    torch.testing.assert_close(own_u, expected)
+    plain = HybridMADDPG(dataclasses.replace(spec, center_controls=False), seed=0)
+    x = plain.critic_input(t["state"], t["obs"], t["taken"])
+    torch.testing.assert_close(x[..., S + D + A : S + D + A + 4], t["u"].transpose(0, 1))
+
+
+def test_init_value_starts_the_critics_at_the_discounted_mean_reward():
+    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), gamma=0.9, twin_critics=True)
+    learner = HybridMADDPG(spec, seed=0)
+    learner.init_value(-0.5)
+    for critic in (learner.critic, learner.critic_targ):
+        torch.testing.assert_close(critic.net.layers[-1].bias, torch.full((2 * N, 1, 1), -5.0))

@@ -17,17 +17,9 @@ SETS = ["n_uav=5", "trust.engine=closed_form", "brain.hidden=[16,16,8]", "brain.
 CLI_SETS = [x for s in SETS for x in ("--set", s)]
 
 
-def _trainer(out=None, episodes=2, seed=0, **kw):
-    sc = load_scenario("baseline", SETS)
-    cfg = TrainConfig(
-        episodes=episodes,
-        episode_slots=12,
-        seed=seed,
-        warmup_steps=12,
-        update_every=2,
-        checkpoint_every=1,
-        **kw,
-    )
+def _trainer(out=None, episodes=2, seed=0, sets=()):
+    sc = load_scenario("baseline", [*SETS, "brain.warmup_steps=12", "brain.update_every=2", *sets])
+    cfg = TrainConfig(episodes=episodes, episode_slots=12, seed=seed, checkpoint_every=1)
     return Trainer(sc, cfg, out)
 
 
@@ -90,11 +82,21 @@ def test_cli_train_export_eval(tmp_path, cli):
         "10",
         "--warmup",
         "10",
+        "--hover",
+        "--update-every",
+        "2",
+        "--per-agent",
         "--out",
         str(out),
         "--quiet",
     )
     assert r.returncode == 0, r.stderr
+    # the learning shorthands are brain-section values of the resolved scenario
+    brain = load_scenario(str(out / "scenario.toml")).brain
+    assert (brain.hover, brain.update_every, brain.warmup_steps) == (True, 2, 10)
+    assert not brain.share_actor and not brain.share_critic and not brain.discrete_only
+    r = cli("train", "--resume", str(out), "--episodes", "3", "--hover", "--quiet")
+    assert r.returncode == 2 and "--resume keeps the run's own scenario" in r.stderr
     r = cli("train", "--resume", str(out), "--episodes", "3", "--quiet")
     assert r.returncode == 0, r.stderr
     assert len(list(csv.DictReader(open(out / "train.csv")))) == 3
@@ -177,19 +179,14 @@ def test_shrunk_training_run_beats_its_start_and_the_fixed_baselines():
             "brain.batch_size=32",
             "brain.lr_actor=1e-3",
             "brain.gamma=0.9",
+            "brain.warmup_steps=80",
+            "brain.anneal_episodes=10",
+            "brain.team_reward=1.0",
+            "brain.hover=true",
+            "brain.critic_warmup=100",
         ],
     )
-    cfg = TrainConfig(
-        episodes=12,
-        episode_slots=40,
-        seed=0,
-        warmup_steps=80,
-        update_every=1,
-        anneal_episodes=10,
-        team_reward=1.0,
-        hover=True,
-        critic_warmup=100,
-    )
+    cfg = TrainConfig(episodes=12, episode_slots=40, seed=0)
     tr = Trainer(sc, cfg, None)
     tr.learner = HybridMADDPG(dataclasses.replace(tr.spec, u_init=None), seed=0)
 

@@ -183,3 +183,13 @@ def test_sweeps_cover_the_paper_axes():
         == 500
     )
     assert pts[-1][1].tasks.density_min_cycles_per_bit == 2500
+
+
+def test_training_recipe_keeps_the_baseline_shape():
+    """A policy trained on `train_baseline` must run on `baseline`: same fleet, same slots of
+    neighbours, same tasks; only the chain engine, the episode length and [brain] differ."""
+    base, train = load_scenario("baseline"), load_scenario("train_baseline")
+    assert train.n_uav == base.n_uav and train.comms == base.comms and train.tasks == base.tasks
+    assert train.adversary == base.adversary and train.reward == base.reward
+    assert train.trust.engine == "closed_form" and train.sim.slots == 100
+    assert train.brain.hover and train.brain.twin_critics and train.brain.team_reward == 1.0

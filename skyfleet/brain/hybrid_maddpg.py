@@ -60,6 +60,28 @@ class LearnerSpec:
     u_init: tuple[float, ...] | None = (0.0, 0.0, 0.9, 0.9)
     """Initial controls u of the continuous head (default: hover, ~95% power and CPU — the
     fixed schemes' operating point); None: plain init (u ≈ 0, i.e. mid-range power/CPU)."""
+    center_controls: bool = True
+    """Critics read u − u_init instead of u. Replayed controls sit near the head's initial
+    operating point (u ≈ 0.9), so uncentred they act as extra bias inputs: while the critic's
+    value scale is still moving, their weights absorb the shift and give every control a
+    spurious slope that the actor then follows (measured: P_tx and f_alloc both driven to
+    their floors within ~12 actor steps, with identical slopes although P_tx barely matters)."""
+    twin_critics: bool = False
+    """Two critics per agent; TD targets take the smaller target Q (clipped double Q, the
+    TD3 / MATD3 cure for a critic the actor exploits). The actor ascends the first."""
+    target_noise: float = 0.0
+    """Std of the Gaussian noise on the target actors' controls u' (target-policy smoothing)."""
+    target_noise_clip: float = 0.5
+    """|noise| bound of the target-policy smoothing."""
+    policy_delay: int = 1
+    """Critic updates per actor update (the actor and the Polyak steps run every d-th)."""
+    invert_gradients: bool = False
+    """Scale the actor's gradient on u by the room left towards the bound it pushes to
+    (Hausknecht & Stone's inverting gradients for bounded parameterised actions)."""
+
+    @property
+    def n_q(self) -> int:
+        return 2 if self.twin_critics else 1
 
     @property
     def act_dim(self) -> int:
@@ -114,7 +136,7 @@ class HybridMADDPG:
                 s.hover,
                 s.slot_index if s.slot_actor else None,
             )
-            self.critic = CentralCritic(n_c, s.critic_in, s.hidden)
+            self.critic = CentralCritic(n_c * s.n_q, s.critic_in, s.hidden)
             if s.u_init is not None:
                 self.actor.init_controls(s.u_init)
         self.actor_targ = copy.deepcopy(self.actor).requires_grad_(False)
@@ -122,6 +144,11 @@ class HybridMADDPG:
         self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=s.lr_actor)
         self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=s.lr_critic)
         self._eye = torch.eye(s.n_agents)
+        # critic-side offset of the joint action: 0 on the one-hots, u_init on the controls
+        offset = torch.zeros(s.act_dim)
+        if s.center_controls and s.u_init is not None and not s.discrete_only:
+            offset[s.n_targets :] = torch.tensor(s.u_init)
+        self._act_offset = offset
         self._zero = torch.tensor(list(s.zero_features), dtype=torch.long)
         # slot features gather from obs padded with one zero column (index −1 → that column)
         self._slot = (
@@ -130,6 +157,7 @@ class HybridMADDPG:
             else None
         )
         self.gumbel = torch.Generator().manual_seed(seed + 1)
+        self.smoothing = torch.Generator().manual_seed(seed + 2)
         self.updates = 0
 
     # ------------------------------------------------------------------ input plumbing
@@ -173,6 +201,7 @@ class HybridMADDPG:
         n, b = s.n_agents, state.shape[0]
         if joint.dim() == 3:
             joint = joint.unsqueeze(0).expand(n, b, n, s.act_dim)
+        joint = joint - self._act_offset
         ids = torch.arange(n)
         own = joint[ids, :, ids]  # (N, B, act_dim): agent n's own action
         obs_n = obs.transpose(0, 1)  # (N, B, D)
@@ -192,9 +221,19 @@ class HybridMADDPG:
         return torch.cat(parts, dim=-1)
 
     def q_values(self, critic, state, obs, joint) -> torch.Tensor:
-        """(N, B) Q_n for every agent n."""
-        q = critic(self.critic_input(state, obs, joint))
-        return q.reshape(self.spec.n_agents, state.shape[0])
+        """(n_q, N, B) Q_n for every agent n from each of the n_q (1 or 2, twin) critics."""
+        x = self.critic_input(state, obs, joint)
+        q = critic(x.repeat(self.spec.n_q, 1, 1) if self.spec.n_q > 1 else x)
+        return q.reshape(self.spec.n_q, self.spec.n_agents, state.shape[0])
+
+    @torch.no_grad()
+    def init_value(self, mean_reward: float) -> None:
+        """Start every critic (and its target) at Q = r̄ / (1 − γ), the value of a policy that
+        earns the replay's mean reward forever, so the first updates learn the value's shape
+        rather than its scale (output bias of the last layer; its weights are left as drawn)."""
+        q0 = mean_reward / (1.0 - self.spec.gamma)
+        for critic in (self.critic, self.critic_targ):
+            critic.net.layers[-1].bias.fill_(q0)
 
     # ------------------------------------------------------------------ acting
 
@@ -233,16 +272,17 @@ class HybridMADDPG:
         # 1. targets (Eq. 23): y_n = r_n + γ Q'_n(s', o', a') with a'_j = μ'_j(o'_j)
         y = self.td_targets(t)
 
-        # 2. critic (Eq. 22): minimise the MSBE of every agent's critic
+        # 2. critic (Eq. 22): minimise the MSBE of every agent's critic (of both, when twin)
         q = self.q_values(self.critic, t["state"], t["obs"], t["taken"])
-        critic_loss = F.mse_loss(q, y)
+        critic_loss = F.mse_loss(q, y.expand_as(q))
         self.opt_critic.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.opt_critic.step()
 
         # 3. actor (Eq. 24): ascend Q_n(s, o_n, a_1…a_n…a_N)|a_n = μ_θn(o_n)
         actor_loss = torch.zeros(())
-        if train_actor:
+        delayed = self.updates % self.spec.policy_delay != 0
+        if train_actor and not delayed:
             self.critic.requires_grad_(False)  # the actor step leaves the critics untouched
             q_pi, reg = self.actor_objective(t, temperature)
             self.critic.requires_grad_(True)
@@ -251,9 +291,10 @@ class HybridMADDPG:
             actor_loss.backward()
             self.opt_actor.step()
 
-        # 4. Polyak: φ' ← τφ + (1−τ)φ', θ' ← τθ + (1−τ)θ'
-        polyak_(self.critic_targ, self.critic, self.spec.tau)
-        polyak_(self.actor_targ, self.actor, self.spec.tau)
+        # 4. Polyak: φ' ← τφ + (1−τ)φ', θ' ← τθ + (1−τ)θ' (with the actor, when delayed)
+        if not delayed:
+            polyak_(self.critic_targ, self.critic, self.spec.tau)
+            polyak_(self.actor_targ, self.actor, self.spec.tau)
         self.updates += 1
         return {
             "critic_loss": critic_loss.item(),
@@ -271,11 +312,20 @@ class HybridMADDPG:
 
     @torch.no_grad()
     def td_targets(self, t: dict[str, torch.Tensor]) -> torch.Tensor:
-        """(N, B) y_n = r_n + γ (1 − done) Q'_n(s', o', μ'(o')); μ' deterministic (argmax)."""
+        """(N, B) y_n = r_n + γ (1 − done) Q'_n(s', o', μ'(o')); μ' deterministic (argmax),
+        its controls smoothed by clipped noise when `target_noise` > 0; twin: min of the two Q'."""
+        s = self.spec
         _, oh_next, u_next = self.run_actor(self.actor_targ, t["next_obs"], t["next_mask"])
+        if s.target_noise > 0 and not s.discrete_only:
+            eps = torch.randn(u_next.shape, generator=self.smoothing) * s.target_noise
+            eps = eps.clamp(-s.target_noise_clip, s.target_noise_clip)
+            if s.hover:
+                eps[..., :2] = 0.0
+            u_next = (u_next + eps).clamp(-1.0, 1.0)
         a_next = self.joint_action(oh_next, u_next)
         q_next = self.q_values(self.critic_targ, t["next_state"], t["next_obs"], a_next)
-        return t["reward"].T + self.spec.gamma * (1.0 - t["done"])[None, :] * q_next
+        q_next = q_next.min(dim=0).values
+        return t["reward"].T + s.gamma * (1.0 - t["done"])[None, :] * q_next
 
     def actor_objective(self, t: dict[str, torch.Tensor], temperature: float):
         """(q_pi (N, B), logit regulariser): critic n sees agent n's live action μ_θn(o_n) and
@@ -284,10 +334,13 @@ class HybridMADDPG:
         logits, oh_live, u_live = self.run_actor(
             self.actor, t["obs"], t["mask"], temperature=temperature, generator=self.gumbel
         )
+        if self.spec.invert_gradients and not self.spec.discrete_only and u_live.requires_grad:
+            u_now = u_live.detach()
+            u_live.register_hook(lambda g: invert_gradient(g, u_now))
         live = self.joint_action(oh_live, u_live).transpose(0, 1)  # (N, B, act_dim)
         own = self._eye[:, None, :, None].bool()  # (N, 1, N, 1): critic n swaps in agent n
         joint = torch.where(own, live[:, :, None, :], t["taken"][None])  # (N, B, N, act_dim)
-        q_pi = self.q_values(self.critic, t["state"], t["obs"], joint)
+        q_pi = self.q_values(self.critic, t["state"], t["obs"], joint)[0]
         valid = t["mask"].transpose(0, 1).bool()
         reg = logits.masked_fill(~valid, 0.0).pow(2).mean()
         return q_pi, reg
@@ -304,6 +357,7 @@ class HybridMADDPG:
             "opt_actor": self.opt_actor.state_dict(),
             "opt_critic": self.opt_critic.state_dict(),
             "gumbel": self.gumbel.get_state(),
+            "smoothing": self.smoothing.get_state(),
             "updates": self.updates,
         }
 
@@ -311,7 +365,16 @@ class HybridMADDPG:
         for name in ("actor", "critic", "actor_targ", "critic_targ", "opt_actor", "opt_critic"):
             getattr(self, name).load_state_dict(d[name])
         self.gumbel.set_state(d["gumbel"])
+        if "smoothing" in d:
+            self.smoothing.set_state(d["smoothing"])
         self.updates = int(d["updates"])
 
 
-__all__ = ["HybridMADDPG", "LearnerSpec"]
+def invert_gradient(grad: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """Inverting gradients for u ∈ [−1, 1] (Hausknecht & Stone 2016): a step that raises u
+    (loss gradient < 0) is scaled by (1 − u)/2, one that lowers it by (u + 1)/2, so the
+    actor slows down as it nears a bound instead of being driven into it."""
+    return grad * torch.where(grad < 0, (1.0 - u) * 0.5, (u + 1.0) * 0.5)
+
+
+__all__ = ["HybridMADDPG", "LearnerSpec", "invert_gradient"]

@@ -51,6 +51,10 @@ class Replay:
         self.pos = (i + 1) % self.spec.capacity
         self.size = min(self.size + 1, self.spec.capacity)
 
+    def reward_mean(self) -> float:
+        """Mean reward over every agent and stored transition (0 when empty)."""
+        return float(self.reward[: self.size].mean()) if self.size else 0.0
+
     def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         idx = rng.integers(0, self.size, batch_size)
         return {

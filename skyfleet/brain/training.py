@@ -3,9 +3,9 @@ array API, store joint transitions, update every `update_every` env steps; log o
 episode; checkpoint every `checkpoint_every` episodes (weights, optimisers, RNG states, resolved
 scenario, package versions); resume from an output directory.
 
-Network sizes, γ, τ, learning rates, batch and replay size come from the scenario's `[brain]`
-section; the loop's own knobs (schedules, update frequency, sharing, ablations) are
-`TrainConfig`.
+Everything that shapes learning — network sizes, γ, τ, learning rates, batch and replay size,
+and the loop's knobs (schedules, update frequency, sharing, ablations, stabilisers) — comes
+from the scenario's `[brain]` section; `TrainConfig` says only how long and where.
 """
 
 from __future__ import annotations
@@ -28,7 +28,13 @@ from skyfleet.brain.export import ControlDecoding, decode_controls, save_actor
 from skyfleet.brain.hybrid_maddpg import HybridMADDPG, LearnerSpec
 from skyfleet.brain.policy import actor_arrays, resolve_checkpoint
 from skyfleet.brain.replay import Replay, ReplaySpec
-from skyfleet.config import Scenario, replace, scenario_from_dict, scenario_to_toml
+from skyfleet.config import (
+    BrainConfig,
+    Scenario,
+    replace,
+    scenario_from_dict,
+    scenario_to_toml,
+)
 from skyfleet.errors import UsageError
 
 CSV_FIELDS = (
@@ -52,46 +58,13 @@ CSV_FIELDS = (
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Knobs of the training loop (not in the scenario's `[brain]` section)."""
+    """How long and where to train. Everything that shapes the learning — the paper's
+    hyper-parameters and the loop's knobs — is the scenario's `[brain]` section."""
 
     episodes: int = 300
     episode_slots: int | None = None
     """Slots per training episode (None: the scenario's `sim.slots`)."""
     seed: int = 0
-    update_every: int = 1
-    """Env steps between update rounds (Algorithm 1: 1)."""
-    updates_per: int = 1
-    """Gradient steps per update round."""
-    warmup_steps: int = 1000
-    """Env steps of exploration before the first update (and at least one batch)."""
-    temp_start: float = 1.0
-    """Gumbel-Softmax temperature at episode 0."""
-    temp_end: float = 0.5
-    """Temperature after `anneal_episodes` (linear in between)."""
-    noise_start: float = 0.3
-    """Std of the Gaussian noise on u ∈ [−1, 1] at episode 0."""
-    noise_end: float = 0.05
-    anneal_episodes: int = 150
-    share_actor: bool = True
-    """One actor with an agent-id input (False: N actors, the paper's layout)."""
-    share_critic: bool = True
-    """One centralised critic with an agent-id input (False: N critics)."""
-    discrete_only: bool = False
-    """Ablation: offloading head only; hover at full power and full CPU."""
-    hover: bool = False
-    """Velocities held at 0 (no trajectory control); P_tx and f_alloc still learned."""
-    critic_warmup: int = 0
-    """Updates of the critics alone before the actors start to follow them."""
-    slot_critic: bool = True
-    """Critics also read the features of the slot each agent chose (see `LearnerSpec`)."""
-    slot_actor: bool = True
-    """The actor's discrete head scores each slot from its features (see `DualHeadActor`)."""
-    rep_obs: bool = True
-    """Ablation off: reputation features zeroed in the actor's observation."""
-    logit_reg: float = 1.0e-3
-    team_reward: float = 0.0
-    """c in r'_i = (1 − c)·r_i + c·mean_j r_j, the reward the critics learn (0: the paper's
-    per-agent r_i; the env's r_i is what the CSV logs either way)."""
     checkpoint_every: int = 50
     """Episodes between checkpoints (the last episode always checkpoints)."""
     keep_checkpoints: int = 3
@@ -99,23 +72,27 @@ class TrainConfig:
     """torch intra-op threads."""
 
     def __post_init__(self) -> None:
-        for name in ("episodes", "update_every", "updates_per", "checkpoint_every", "threads"):
+        for name in ("episodes", "checkpoint_every", "keep_checkpoints", "threads"):
             if getattr(self, name) < 1:
                 raise UsageError(f"{name} = {getattr(self, name)}: expected a positive integer")
         if self.episode_slots is not None and self.episode_slots < 1:
             raise UsageError(f"episode_slots = {self.episode_slots}: expected a positive integer")
-        if not 0.0 <= self.team_reward <= 1.0:
-            raise UsageError(f"team_reward = {self.team_reward}: expected a value in [0, 1]")
-        if not (self.temp_start > 0 and self.temp_end > 0):
-            raise UsageError("Gumbel temperatures must be > 0")
 
-    def schedule(self, episode: int) -> tuple[float, float]:
-        """(temperature, noise std) for an episode: linear from start to end."""
-        f = min(1.0, episode / max(self.anneal_episodes, 1))
-        return (
-            self.temp_start + f * (self.temp_end - self.temp_start),
-            self.noise_start + f * (self.noise_end - self.noise_start),
-        )
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """From a checkpoint's `train_config` (keys of older layouts are ignored)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+def schedule(brain: BrainConfig, episode: int) -> tuple[float, float]:
+    """(Gumbel temperature, control noise std) for an episode: linear from start to end over
+    `anneal_episodes`, then held."""
+    f = min(1.0, episode / brain.anneal_episodes)
+    return (
+        brain.temp_start + f * (brain.temp_end - brain.temp_start),
+        brain.noise_start + f * (brain.noise_end - brain.noise_start),
+    )
 
 
 def slot_features(env) -> tuple[tuple[int, ...], ...]:
@@ -181,15 +158,20 @@ class Trainer:
             tau=b.tau,
             lr_actor=b.lr_actor,
             lr_critic=b.lr_critic,
-            share_actor=cfg.share_actor,
-            share_critic=cfg.share_critic,
-            discrete_only=cfg.discrete_only,
-            hover=cfg.hover,
-            zero_features=() if cfg.rep_obs else reputation_features(env),
-            logit_reg=cfg.logit_reg,
-            slot_index=slot_features(env) if (cfg.slot_critic or cfg.slot_actor) else None,
-            slot_critic=cfg.slot_critic,
-            slot_actor=cfg.slot_actor,
+            share_actor=b.share_actor,
+            share_critic=b.share_critic,
+            discrete_only=b.discrete_only,
+            hover=b.hover,
+            zero_features=() if b.rep_obs else reputation_features(env),
+            logit_reg=b.logit_reg,
+            slot_index=slot_features(env) if (b.slot_critic or b.slot_actor) else None,
+            slot_critic=b.slot_critic,
+            slot_actor=b.slot_actor,
+            twin_critics=b.twin_critics,
+            target_noise=b.target_noise,
+            target_noise_clip=b.target_noise_clip,
+            policy_delay=b.policy_delay,
+            invert_gradients=b.invert_gradients,
         )
         self.learner = HybridMADDPG(self.spec, seed=cfg.seed)
         cap = min(b.replay_size, cfg.episodes * scenario.sim.slots)
@@ -206,28 +188,31 @@ class Trainer:
         return int(np.random.SeedSequence([self.cfg.seed, episode]).generate_state(1)[0])
 
     def run_episode(self) -> dict[str, Any]:
-        cfg, env, learner, replay = self.cfg, self.env, self.learner, self.replay
+        env, learner, replay = self.env, self.learner, self.replay
+        bc = self.scenario.brain
         t0 = time.perf_counter()
-        temperature, noise = cfg.schedule(self.episode)
+        temperature, noise = schedule(bc, self.episode)
         obs = env.reset_arrays(self.episode_seed(self.episode)).copy()
         state, mask = env.state(), env.action_mask.copy()
         total, losses = 0.0, []
-        batch = self.scenario.brain.batch_size
+        batch = bc.batch_size
         slots = self.scenario.sim.slots
         for t in range(slots):
             target, u = learner.act(obs, mask, temperature, noise, self.rng_explore)
             reward = env.step_arrays(target, decode_controls(u, obs, self.decoding))
             nobs, nstate, nmask = env.observations.copy(), env.state(), env.action_mask.copy()
             # the episode ends on a time limit, not a terminal state: bootstrap through it
-            r_train = (1.0 - cfg.team_reward) * reward + cfg.team_reward * reward.mean()
+            r_train = (1.0 - bc.team_reward) * reward + bc.team_reward * reward.mean()
             replay.add(obs, state, mask, target, u, r_train, nobs, nstate, nmask, done=False)
             obs, state, mask = nobs, nstate, nmask
             total += float(reward.mean())
             self.env_steps += 1
-            ready = replay.size >= max(cfg.warmup_steps, batch)
-            if ready and self.env_steps % cfg.update_every == 0:
-                for _ in range(cfg.updates_per):
-                    train_actor = learner.updates >= cfg.critic_warmup
+            ready = replay.size >= max(bc.warmup_steps, batch)
+            if ready and self.env_steps % bc.update_every == 0:
+                if learner.updates == 0:
+                    learner.init_value(replay.reward_mean())
+                for _ in range(bc.updates_per):
+                    train_actor = learner.updates >= bc.critic_warmup
                     b = replay.sample(batch, self.rng_sample)
                     losses.append(learner.update(b, temperature, train_actor))
             del t
@@ -324,7 +309,7 @@ class Trainer:
         cfg_d = dict(ckpt["train_config"])
         if episodes is not None:
             cfg_d["episodes"] = episodes
-        cfg = TrainConfig(**cfg_d)
+        cfg = TrainConfig.from_dict(cfg_d)
         sc = scenario_from_dict(tomllib.loads(ckpt["scenario_toml"]), f"{path} (scenario)")
         tr = cls(sc, dataclasses.replace(cfg, episode_slots=None), out_dir)
         tr.cfg = cfg
@@ -339,4 +324,4 @@ def summary_line(row: dict[str, Any]) -> str:
     return json.dumps({k: row[k] for k in ("episode", "reward", "tcr", "malicious_share")})
 
 
-__all__ = ["CSV_FIELDS", "TrainConfig", "Trainer", "reputation_features", "versions"]
+__all__ = ["CSV_FIELDS", "TrainConfig", "Trainer", "reputation_features", "schedule", "versions"]

@@ -18,6 +18,44 @@ from skyfleet.config import load_scenario, replace
 from skyfleet.errors import UsageError
 from skyfleet.progress import Progress
 
+BRAIN_FLAGS: tuple[tuple[str, str, type, str], ...] = (
+    ("--update-every", "update_every", int, "env steps between update rounds"),
+    ("--updates-per", "updates_per", int, "gradient steps per update round"),
+    ("--warmup", "warmup_steps", int, "exploration steps before updates"),
+    ("--critic-warmup", "critic_warmup", int, "updates of the critics alone first"),
+    ("--temp-start", "temp_start", float, "Gumbel temperature at start"),
+    ("--temp-end", "temp_end", float, "Gumbel temperature after annealing"),
+    ("--noise-start", "noise_start", float, "control noise std at start"),
+    ("--noise-end", "noise_end", float, "control noise std after annealing"),
+    ("--anneal-episodes", "anneal_episodes", int, "episodes of linear annealing"),
+    ("--team-reward", "team_reward", float, "critics learn (1-C)*r_i + C*mean_j r_j"),
+    ("--per-agent", "per_agent", bool, "N actors and N critics instead of shared ones + id"),
+    ("--no-rep-obs", "no_rep_obs", bool, "ablation: hide reputations from the actor"),
+    ("--discrete-only", "discrete_only", bool, "ablation: offloading head only"),
+    ("--hover", "hover", bool, "hold velocities at 0; P_tx and f_alloc still learned"),
+    ("--twin-critics", "twin_critics", bool, "clipped double Q (TD3/MATD3)"),
+)
+"""(flag, field, type, help). Bool flags set true; --per-agent and --no-rep-obs set the
+negated brain fields (share_actor/share_critic, rep_obs)."""
+
+
+def brain_overrides(args: argparse.Namespace) -> list[str]:
+    """The `--set brain.…` strings the learning shorthands stand for (only those given)."""
+    out = []
+    for _flag, fld, kind, _text in BRAIN_FLAGS:
+        v = getattr(args, fld)
+        if v is None:
+            continue
+        if fld == "per_agent":
+            out += ["brain.share_actor=false", "brain.share_critic=false"]
+        elif fld == "no_rep_obs":
+            out.append("brain.rep_obs=false")
+        elif kind is bool:
+            out.append(f"brain.{fld}=true")
+        else:
+            out.append(f"brain.{fld}={v!r}")
+    return out
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_scenario_arguments(p)
@@ -33,50 +71,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint"
     )
-    p.add_argument("--update-every", type=int, default=1, help="env steps between update rounds")
-    p.add_argument("--updates-per", type=int, default=1, help="gradient steps per update round")
-    p.add_argument("--warmup", type=int, default=1000, help="exploration steps before updates")
-    p.add_argument("--temp-start", type=float, default=1.0, help="Gumbel temperature at start")
-    p.add_argument("--temp-end", type=float, default=0.5, help="Gumbel temperature after annealing")
-    p.add_argument("--noise-start", type=float, default=0.3, help="control noise std at start")
-    p.add_argument(
-        "--noise-end", type=float, default=0.05, help="control noise std after annealing"
+    g = p.add_argument_group(
+        "learning (shorthands for --set brain.FIELD=…; defaults: the scenario's [brain])"
     )
-    p.add_argument("--anneal-episodes", type=int, default=150, help="episodes of linear annealing")
-    p.add_argument(
-        "--per-agent",
-        action="store_true",
-        help="N actors and N critics (the paper's layout) instead of shared ones with an id",
-    )
+    for flag, fld, kind, text in BRAIN_FLAGS:
+        if kind is bool:
+            g.add_argument(flag, dest=fld, action="store_const", const=True, help=text)
+        else:
+            g.add_argument(flag, dest=fld, type=kind, metavar=fld.upper(), help=text)
     p.add_argument("--no-chain", action="store_true", help="ablation: train without the chain")
     p.add_argument("--no-trust-reward", action="store_true", help="ablation: w_R = 0")
-    p.add_argument(
-        "--no-rep-obs", action="store_true", help="ablation: hide reputations from the actor"
-    )
-    p.add_argument(
-        "--discrete-only",
-        action="store_true",
-        help="ablation: offloading head only (hover, full power, full CPU)",
-    )
-    p.add_argument(
-        "--hover",
-        action="store_true",
-        help="hold velocities at 0 (no trajectory control); P_tx, f_alloc still learned",
-    )
-    p.add_argument(
-        "--team-reward",
-        type=float,
-        default=0.0,
-        metavar="C",
-        help="critics learn (1-C)*r_i + C*mean_j r_j (0: the paper's per-agent reward)",
-    )
-    p.add_argument(
-        "--critic-warmup",
-        type=int,
-        default=0,
-        metavar="U",
-        help="updates of the critics alone before the actors follow",
-    )
     p.add_argument("--checkpoint-every", type=int, default=50, help="episodes between checkpoints")
     p.add_argument("--threads", type=int, default=1, help="torch threads (this machine: 2 cores)")
     p.add_argument("--progress", action="store_true", help="progress bar even if not a TTY")
@@ -91,6 +95,11 @@ def main(args: argparse.Namespace) -> int:
             raise UsageError("--resume continues in its own directory: drop --out")
         if args.episodes is not None and args.episodes < 1:
             raise UsageError(f"--episodes = {args.episodes}: expected a positive integer")
+        given = brain_overrides(args) + list(args.overrides)
+        if given or args.no_chain or args.no_trust_reward:
+            raise UsageError(
+                "--resume keeps the run's own scenario: drop --set and the learning flags"
+            )
         trainer = Trainer.resume(args.resume, episodes=args.episodes)
         if trainer.episode >= trainer.cfg.episodes:
             raise UsageError(
@@ -105,7 +114,7 @@ def main(args: argparse.Namespace) -> int:
             raise UsageError(
                 f"--out = {args.out!r}: directory is not empty (use --resume to continue)"
             )
-        sc = load_scenario(args.scenario, args.overrides)
+        sc = load_scenario(args.scenario, [*args.overrides, *brain_overrides(args)])
         if args.no_chain:
             sc = replace(sc, **{"trust.enabled": False})
         if args.no_trust_reward:
@@ -114,21 +123,6 @@ def main(args: argparse.Namespace) -> int:
             episodes=300 if args.episodes is None else args.episodes,
             episode_slots=args.episode_slots,
             seed=args.seed,
-            update_every=args.update_every,
-            updates_per=args.updates_per,
-            warmup_steps=args.warmup,
-            temp_start=args.temp_start,
-            temp_end=args.temp_end,
-            noise_start=args.noise_start,
-            noise_end=args.noise_end,
-            anneal_episodes=args.anneal_episodes,
-            share_actor=not args.per_agent,
-            share_critic=not args.per_agent,
-            discrete_only=args.discrete_only,
-            hover=args.hover,
-            team_reward=args.team_reward,
-            critic_warmup=args.critic_warmup,
-            rep_obs=not args.no_rep_obs,
             checkpoint_every=args.checkpoint_every,
             threads=args.threads,
         )
