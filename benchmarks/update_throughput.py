@@ -2,8 +2,9 @@
 (Algorithm 1: N separate actors and critics, a minibatch per agent, N target actors queried for
 every critic) against skyfleet's batched `HybridMADDPG.update` (agents stacked in one tensor;
 per-agent networks, and shared networks with an agent id). Prints updates/s for each and the
-ratio, then the end-to-end training throughput (env steps/s, updates included) of the
-convergence configuration, and the numpy actor's time per decision.
+ratio, the same for the training recipe's learner (shared, twin critics, policy delay 2), then
+the end-to-end training throughput (env steps/s, updates included) of the `train_baseline`
+recipe, and the numpy actor's time per decision.
 
     python benchmarks/update_throughput.py [--n 20] [--batch 1024] [--hidden 256,256,128]
         [--seconds 10] [--threads 1] [--json]
@@ -20,6 +21,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import copy  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import time  # noqa: E402
 
@@ -134,25 +136,12 @@ def rate(fn, seconds: float) -> float:
 
 
 def end_to_end(slots: int) -> dict:
-    """Env steps/s of the convergence configuration (docs/brain.md), updates included."""
+    """Env steps/s of the training recipe (`train_baseline`), updates included."""
     from skyfleet.brain.training import TrainConfig, Trainer
     from skyfleet.config import load_scenario
 
-    sc = load_scenario(
-        "baseline",
-        [
-            "trust.engine=closed_form",
-            "brain.hidden=[128,128,64]",
-            "brain.batch_size=128",
-            "brain.gamma=0.95",
-            "brain.lr_actor=1e-3",
-            "brain.update_every=4",
-            f"brain.warmup_steps={slots}",
-            "brain.discrete_only=true",
-        ],
-    )
-    cfg = TrainConfig(episodes=2, episode_slots=slots)
-    tr = Trainer(sc, cfg, None)
+    sc = load_scenario("train_baseline", [f"brain.warmup_steps={slots}"])
+    tr = Trainer(sc, TrainConfig(episodes=2, episode_slots=slots), None)
     tr.run_episode()  # warm-up episode fills the replay
     t0 = time.perf_counter()
     tr.run_episode()
@@ -217,15 +206,20 @@ def main() -> None:
     }
     loop = LoopMADDPG(n, d, s, a, hidden)
     out["loop_updates_per_s"] = rate(lambda: loop.update(rep, args.batch, rng), args.seconds)
-    for name, shared in (("batched", False), ("batched_shared", True)):
-        lr = HybridMADDPG(
-            LearnerSpec(n, d, s, a, hidden=hidden, share_actor=shared, share_critic=shared)
-        )
+    recipe = {"twin_critics": True, "target_noise": 0.2, "policy_delay": 2, "hover": True}
+    for name, shared, extra in (
+        ("batched", False, {}),
+        ("batched_shared", True, {}),
+        ("batched_shared_td3", True, recipe),
+    ):
+        spec = LearnerSpec(n, d, s, a, hidden=hidden, share_actor=shared, share_critic=shared)
+        lr = HybridMADDPG(dataclasses.replace(spec, **extra))
         out[f"{name}_updates_per_s"] = rate(
             lambda lr=lr: lr.update(rep.sample(args.batch, rng), 1.0), args.seconds
         )
     out["ratio_batched_vs_loop"] = out["batched_updates_per_s"] / out["loop_updates_per_s"]
     out["ratio_shared_vs_loop"] = out["batched_shared_updates_per_s"] / out["loop_updates_per_s"]
+    out["ratio_td3_vs_loop"] = out["batched_shared_td3_updates_per_s"] / out["loop_updates_per_s"]
     out["end_to_end"] = end_to_end(args.e2e_slots)
     out["numpy_actor_decision_ms"] = 1e3 * decision_time(n, d, a, hidden)
     if args.json:
@@ -244,9 +238,13 @@ def main() -> None:
         f"  batched, shared nets + id   {out['batched_shared_updates_per_s']:8.3f} updates/s"
         f"  (x{out['ratio_shared_vs_loop']:.2f})"
     )
+    print(
+        f"  shared + twin critics, d=2  {out['batched_shared_td3_updates_per_s']:8.3f} updates/s"
+        f"  (x{out['ratio_td3_vs_loop']:.2f})  (train_baseline's learner)"
+    )
     e = out["end_to_end"]
     print(
-        f"end-to-end training (convergence config, {e['slots']}-slot episode): "
+        f"end-to-end training (train_baseline, {e['slots']}-slot episode): "
         f"{e['env_steps_per_s']:.1f} env steps/s"
     )
     print(f"numpy actor, one decision ({hidden}): {out['numpy_actor_decision_ms']:.3f} ms")

@@ -13,6 +13,8 @@ def test_bundled_policy_is_shipped_and_fits_the_baseline():
     actor = load_policy("bundled")
     assert (actor.n_agents, actor.n_targets, actor.obs_dim) == (20, 7, 62)
     assert bundled_path().stat().st_size < 1_000_000
+    # the hybrid actor of `train_baseline`: the continuous head is there (trajectory held)
+    assert not actor.discrete_only and actor.hover
 
 
 def test_skychain_scheme_runs_the_bundled_policy_without_torch():
