@@ -458,6 +458,9 @@ class BrainConfig:
     """Critics also read the features of the slot each agent chose."""
     logit_reg: float = 1.0e-3
     """Weight of mean(logit²) in the actor loss."""
+    gumbel_estimator: str = "st"
+    """Gradient estimator of the discrete head: "st" (straight-through Gumbel-Softmax), "rao"
+    (Rao-Blackwellised ST, Paulus et al. 2021) or "soft" (relaxed, no straight-through)."""
     twin_critics: bool = False
     """Two critics per agent, TD targets from the smaller (clipped double Q, TD3/MATD3)."""
     target_noise: float = 0.0
@@ -493,6 +496,13 @@ class BrainConfig:
             _in(self, name, 0.0, 10.0)
         _in(self, "team_reward", 0.0, 1.0)
         _in(self, "logit_reg", 0.0, 1.0e3)
+        estimators = ("st", "rao", "soft")
+        _check(
+            self.gumbel_estimator in estimators,
+            "gumbel_estimator",
+            self.gumbel_estimator,
+            "one of " + ", ".join(f'"{e}"' for e in estimators),
+        )
 
 
 @dataclass(frozen=True)

@@ -84,6 +84,51 @@ def test_straight_through_gumbel_forward_hard_backward_soft():
     assert grad[3] == 0  # and not the masked one
 
 
+def test_rao_blackwellised_draws_are_gumbels_conditioned_on_the_chosen_target():
+    logits = torch.tensor([[1.0, 2.0, 0.5, -0.3]]).expand(500, 4)
+    g = torch.Generator().manual_seed(0)
+    d = torch.nn.functional.one_hot(torch.randint(0, 4, (500,), generator=g), 4).float()
+    from skyfleet.brain.networks import conditional_gumbel
+
+    perturbed = conditional_gumbel(logits, d, 8, g)  # (8, 500, 4) perturbed logits
+    # every conditional draw keeps the chosen target on top …
+    assert torch.all(perturbed.argmax(-1) == d.argmax(-1))
+    # … and the top value is Gumbel(log Z): mean log Z + Euler-Mascheroni γ (unconditioned)
+    top = (perturbed * d).sum(-1)
+    expected = torch.logsumexp(logits[0], -1) + 0.5772
+    assert abs(top.mean().item() - expected.item()) < 0.05
+
+
+def test_rao_blackwellised_estimator_is_hard_forward_and_unbiased_against_st():
+    from skyfleet.brain.networks import gumbel_rao_st
+
+    base = torch.tensor([1.0, 2.0, 0.5, NEG_INF])
+    w = torch.tensor([1.0, -1.0, 2.0, 5.0])
+    grads, freq = {}, None
+    for name, fn in (("st", gumbel_softmax_st), ("rao", gumbel_rao_st)):
+        logits = base.repeat(20000, 1).requires_grad_(True)
+        y = fn(logits, 0.7, torch.Generator().manual_seed(1))
+        hard = torch.nn.functional.one_hot(y.argmax(-1), 4).float()
+        torch.testing.assert_close(y.detach(), hard, atol=1e-6, rtol=0)
+        (y * w).sum().backward()
+        grads[name] = logits.grad.mean(0)
+        assert torch.all(logits.grad[:, 3] == 0)  # never the masked target
+        freq = y.detach().mean(0)
+    # the hard samples follow softmax(logits); the mean gradients agree (same expectation)
+    torch.testing.assert_close(freq, torch.softmax(base, -1), atol=0.015, rtol=0)
+    torch.testing.assert_close(grads["rao"], grads["st"], atol=0.02, rtol=0)
+
+
+def test_soft_estimator_is_the_relaxed_sample_with_the_st_argmax():
+    from skyfleet.brain.networks import gumbel_softmax_soft
+
+    logits = torch.randn(64, 5)
+    soft = gumbel_softmax_soft(logits, 0.5, torch.Generator().manual_seed(4))
+    st = gumbel_softmax_st(logits, 0.5, torch.Generator().manual_seed(4))
+    torch.testing.assert_close(soft.sum(-1), torch.ones(64))
+    assert torch.equal(soft.argmax(-1), st.argmax(-1)) and not torch.equal(soft, st.detach())
+
+
 def test_continuous_head_is_conditioned_on_the_target_and_passes_gradient_to_it():
     torch.manual_seed(0)
     actor = DualHeadActor(n_nets=1, obs_dim=4, n_targets=3, hidden=(8, 8))

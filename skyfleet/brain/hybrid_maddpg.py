@@ -66,6 +66,9 @@ class LearnerSpec:
     value scale is still moving, their weights absorb the shift and give every control a
     spurious slope that the actor then follows (measured: P_tx and f_alloc both driven to
     their floors within ~12 actor steps, with identical slopes although P_tx barely matters)."""
+    gumbel_estimator: str = "st"
+    """Discrete-action gradient estimator: "st" (straight-through Gumbel-Softmax), "rao"
+    (Rao-Blackwellised ST), "soft" (relaxed, no straight-through); `networks.ESTIMATORS`."""
     twin_critics: bool = False
     """Two critics per agent; TD targets take the smaller target Q (clipped double Q, the
     TD3 / MATD3 cure for a critic the actor exploits). The actor ascends the first."""
@@ -135,6 +138,7 @@ class HybridMADDPG:
                 s.discrete_only,
                 s.hover,
                 s.slot_index if s.slot_actor else None,
+                s.gumbel_estimator,
             )
             self.critic = CentralCritic(n_c * s.n_q, s.critic_in, s.hidden)
             if s.u_init is not None:

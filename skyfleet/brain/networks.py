@@ -82,9 +82,11 @@ class DualHeadActor(nn.Module):
         discrete_only: bool = False,
         hover: bool = False,
         slot_index: tuple[tuple[int, ...], ...] | None = None,
+        estimator: str = "st",
     ) -> None:
         super().__init__()
         self.n_targets, self.n_controls, self.discrete_only = n_targets, n_controls, discrete_only
+        self.sample = ESTIMATORS[estimator]  # how a temperature turns logits into a target
         self.hover = hover  # velocities held at 0 (u[0:2] = 0); P_tx and f_alloc still learned
         self.encoder = StackedMLP(n_nets, obs_dim, hidden[:-1], hidden[-1])
         if slot_index is None:  # one linear layer h → K+1 logits
@@ -141,14 +143,14 @@ class DualHeadActor(nn.Module):
         temperature: float | None = None,
         generator: torch.Generator | None = None,
     ) -> ActorOut:
-        """temperature None: deterministic (argmax) target; else a straight-through
-        Gumbel-Softmax sample at that temperature."""
+        """temperature None: deterministic (argmax) target; else a Gumbel sample at that
+        temperature through the actor's estimator (`ESTIMATORS`)."""
         h = self.features(obs)
         logits = self.masked_logits(h, mask, obs)
         if temperature is None:
             onehot = F.one_hot(logits.argmax(-1), self.n_targets).to(logits.dtype)
         else:
-            onehot = gumbel_softmax_st(logits, temperature, generator)
+            onehot = self.sample(logits, temperature, generator)
         return ActorOut(logits, onehot, self.controls(h, onehot))
 
 
@@ -170,6 +172,57 @@ def gumbel_softmax_st(
     soft = F.softmax((logits + g) / temperature, dim=-1)
     hard = F.one_hot(soft.argmax(-1), logits.shape[-1]).to(soft.dtype)
     return hard + soft - soft.detach()
+
+
+def gumbel_softmax_soft(
+    logits: torch.Tensor, temperature: float, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """Relaxed Gumbel-Softmax (no straight-through): forward and backward are the soft sample
+    softmax((logits + g) / temperature); its argmax is the same target the ST sample picks.
+    The critic then sees a soft action where the replay holds hard ones."""
+    u = torch.rand(logits.shape, generator=generator, dtype=logits.dtype, device=logits.device)
+    g = -torch.log((-torch.log(u.clamp_min(1e-20))).clamp_min(1e-20))
+    return F.softmax((logits + g) / temperature, dim=-1)
+
+
+RAO_SAMPLES = 8
+"""Conditional Gumbel draws averaged by the Rao-Blackwellised estimator."""
+
+
+def gumbel_rao_st(
+    logits: torch.Tensor, temperature: float, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """Rao-Blackwellised straight-through Gumbel-Softmax (Paulus et al., ICLR 2021): forward is
+    the hard one-hot D of argmax(logits + g); backward is the gradient of the mean over
+    `RAO_SAMPLES` draws of softmax((logits + g') / T) with g' drawn from the Gumbels
+    *conditioned on* argmax = D — same mean gradient as ST-GS, lower variance.
+
+    Conditional draw (E ~ Exp(1), log Z = logsumexp(logits)): the chosen class gets the top
+    value log Z − log E_i; every other j the truncated −log(E_j e^{−θ_j} + E_i e^{−log Z})."""
+    hard = F.one_hot(gumbel_softmax_st(logits, 1.0, generator).argmax(-1), logits.shape[-1])
+    d = hard.to(logits.dtype)
+    perturbed = conditional_gumbel(logits.detach(), d, RAO_SAMPLES, generator)
+    noise = perturbed - logits.detach()  # held fixed: the gradient flows through `logits`
+    soft = F.softmax((logits + noise) / temperature, dim=-1).mean(0)
+    return d + soft - soft.detach()
+
+
+@torch.no_grad()
+def conditional_gumbel(
+    logits: torch.Tensor, d: torch.Tensor, k: int, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """k draws (k, …, K) of logits + Gumbel noise conditioned on argmax = the one-hot d."""
+    u = torch.rand((k, *logits.shape), generator=generator, dtype=logits.dtype)
+    log_e = torch.log((-torch.log(u.clamp_min(1e-20))).clamp_min(1e-30))  # log Exp(1)
+    log_z = torch.logsumexp(logits, dim=-1, keepdim=True)
+    log_ei = (d * log_e).sum(-1, keepdim=True)
+    top = log_z - log_ei
+    rest = -torch.logaddexp(log_e - logits, log_ei - log_z)
+    return torch.where(d.bool(), top, rest)
+
+
+ESTIMATORS = {"st": gumbel_softmax_st, "rao": gumbel_rao_st, "soft": gumbel_softmax_soft}
+"""Discrete-action gradient estimators, by `brain.gumbel_estimator` name."""
 
 
 class CentralCritic(nn.Module):
@@ -203,6 +256,10 @@ __all__ = [
     "DualHeadActor",
     "StackedLinear",
     "StackedMLP",
+    "ESTIMATORS",
+    "conditional_gumbel",
+    "gumbel_rao_st",
+    "gumbel_softmax_soft",
     "gumbel_softmax_st",
     "polyak_",
 ]

@@ -167,6 +167,7 @@ class Trainer:
             slot_index=slot_features(env) if (b.slot_critic or b.slot_actor) else None,
             slot_critic=b.slot_critic,
             slot_actor=b.slot_actor,
+            gumbel_estimator=b.gumbel_estimator,
             twin_critics=b.twin_critics,
             target_noise=b.target_noise,
             target_noise_clip=b.target_noise_clip,
