@@ -160,16 +160,20 @@ def slot_table(obs: torch.Tensor, slot_index: torch.Tensor) -> torch.Tensor:
     return padded[..., slot_index]
 
 
+def gumbel_noise(logits: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Gumbel(0, 1) noise shaped like `logits`: −log(−log U), U ~ Uniform(0, 1)."""
+    u = torch.rand(logits.shape, generator=generator, dtype=logits.dtype, device=logits.device)
+    e = -torch.log(u.clamp_min(1e-20))  # Exp(1) sample
+    return -torch.log(e.clamp_min(1e-20))
+
+
 def gumbel_softmax_st(
     logits: torch.Tensor, temperature: float, generator: torch.Generator | None = None
 ) -> torch.Tensor:
     """Straight-through Gumbel-Softmax: forward is the hard one-hot of argmax(logits + g),
     backward is the gradient of softmax((logits + g) / temperature). Masked logits (−1e9) keep
     probability 0 in both."""
-    u = torch.rand(logits.shape, generator=generator, dtype=logits.dtype, device=logits.device)
-    e = -torch.log(u.clamp_min(1e-20))  # Exp(1) sample
-    g = -torch.log(e.clamp_min(1e-20))  # Gumbel(0, 1)
-    soft = F.softmax((logits + g) / temperature, dim=-1)
+    soft = F.softmax((logits + gumbel_noise(logits, generator)) / temperature, dim=-1)
     hard = F.one_hot(soft.argmax(-1), logits.shape[-1]).to(soft.dtype)
     return hard + soft - soft.detach()
 
@@ -180,9 +184,7 @@ def gumbel_softmax_soft(
     """Relaxed Gumbel-Softmax (no straight-through): forward and backward are the soft sample
     softmax((logits + g) / temperature); its argmax is the same target the ST sample picks.
     The critic then sees a soft action where the replay holds hard ones."""
-    u = torch.rand(logits.shape, generator=generator, dtype=logits.dtype, device=logits.device)
-    g = -torch.log((-torch.log(u.clamp_min(1e-20))).clamp_min(1e-20))
-    return F.softmax((logits + g) / temperature, dim=-1)
+    return F.softmax((logits + gumbel_noise(logits, generator)) / temperature, dim=-1)
 
 
 RAO_SAMPLES = 8
@@ -199,8 +201,9 @@ def gumbel_rao_st(
 
     Conditional draw (E ~ Exp(1), log Z = logsumexp(logits)): the chosen class gets the top
     value log Z − log E_i; every other j the truncated −log(E_j e^{−θ_j} + E_i e^{−log Z})."""
-    hard = F.one_hot(gumbel_softmax_st(logits, 1.0, generator).argmax(-1), logits.shape[-1])
-    d = hard.to(logits.dtype)
+    with torch.no_grad():
+        pick = (logits + gumbel_noise(logits, generator)).argmax(-1)
+    d = F.one_hot(pick, logits.shape[-1]).to(logits.dtype)
     perturbed = conditional_gumbel(logits.detach(), d, RAO_SAMPLES, generator)
     noise = perturbed - logits.detach()  # held fixed: the gradient flows through `logits`
     soft = F.softmax((logits + noise) / temperature, dim=-1).mean(0)
