@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from skyfleet.brain.networks import CentralCritic, DualHeadActor, polyak_
+from skyfleet.brain.networks import CentralCritic, DualHeadActor, polyak_, slot_table
 
 
 @dataclass(frozen=True)
@@ -154,7 +154,7 @@ class HybridMADDPG:
             offset[s.n_targets :] = torch.tensor(s.u_init)
         self._act_offset = offset
         self._zero = torch.tensor(list(s.zero_features), dtype=torch.long)
-        # slot features gather from obs padded with one zero column (index −1 → that column)
+        # the chosen slot's features for the critic (`networks.slot_table`; −1 → 0)
         self._slot = (
             torch.tensor(s.slot_index, dtype=torch.long)
             if s.slot_index is not None and s.slot_critic
@@ -216,8 +216,7 @@ class HybridMADDPG:
             joint.reshape(n, b, n * s.act_dim),
         ]
         if self._slot is not None:
-            padded = torch.cat([obs_n, obs_n.new_zeros(n, b, 1)], dim=-1)
-            table = padded[..., self._slot]  # (N, B, K+1, F)
+            table = slot_table(obs_n, self._slot)  # (N, B, K+1, F)
             parts.append((own[..., : s.n_targets, None] * table).sum(-2))
         if s.share_critic:
             parts.append(self._eye[:, None, :].expand(n, b, n))

@@ -148,31 +148,18 @@ class Trainer:
         self.env = env = LacnetEnv(scenario, seed=cfg.seed)
         self.decoding = ControlDecoding.from_env(env)
         b = scenario.brain
+        # every [brain] field the learner has a namesake for passes straight through
+        common = {f.name for f in dataclasses.fields(LearnerSpec)} & {
+            f.name for f in dataclasses.fields(BrainConfig)
+        }
         self.spec = LearnerSpec(
             n_agents=env.n,
             obs_dim=env.layout.dim,
             state_dim=env.state_dim,
             n_targets=env.k + 1,
-            hidden=tuple(b.hidden),
-            gamma=b.gamma,
-            tau=b.tau,
-            lr_actor=b.lr_actor,
-            lr_critic=b.lr_critic,
-            share_actor=b.share_actor,
-            share_critic=b.share_critic,
-            discrete_only=b.discrete_only,
-            hover=b.hover,
             zero_features=() if b.rep_obs else reputation_features(env),
-            logit_reg=b.logit_reg,
             slot_index=slot_features(env) if (b.slot_critic or b.slot_actor) else None,
-            slot_critic=b.slot_critic,
-            slot_actor=b.slot_actor,
-            gumbel_estimator=b.gumbel_estimator,
-            twin_critics=b.twin_critics,
-            target_noise=b.target_noise,
-            target_noise_clip=b.target_noise_clip,
-            policy_delay=b.policy_delay,
-            invert_gradients=b.invert_gradients,
+            **{name: getattr(b, name) for name in sorted(common)},
         )
         self.learner = HybridMADDPG(self.spec, seed=cfg.seed)
         cap = min(b.replay_size, cfg.episodes * scenario.sim.slots)
