@@ -14,11 +14,11 @@ import sys
 from pathlib import Path
 
 from skyfleet.commands import add_scenario_arguments
-from skyfleet.config import load_scenario, replace
+from skyfleet.config import load_scenario
 from skyfleet.errors import UsageError
 from skyfleet.progress import Progress
 
-BRAIN_FLAGS: tuple[tuple[str, str, type, str], ...] = (
+VALUE_FLAGS: tuple[tuple[str, str, type, str], ...] = (
     ("--update-every", "update_every", int, "env steps between update rounds"),
     ("--updates-per", "updates_per", int, "gradient steps per update round"),
     ("--warmup", "warmup_steps", int, "exploration steps before updates"),
@@ -29,31 +29,39 @@ BRAIN_FLAGS: tuple[tuple[str, str, type, str], ...] = (
     ("--noise-end", "noise_end", float, "control noise std after annealing"),
     ("--anneal-episodes", "anneal_episodes", int, "episodes of linear annealing"),
     ("--team-reward", "team_reward", float, "critics learn (1-C)*r_i + C*mean_j r_j"),
-    ("--per-agent", "per_agent", bool, "N actors and N critics instead of shared ones + id"),
-    ("--no-rep-obs", "no_rep_obs", bool, "ablation: hide reputations from the actor"),
-    ("--discrete-only", "discrete_only", bool, "ablation: offloading head only"),
-    ("--hover", "hover", bool, "hold velocities at 0; P_tx and f_alloc still learned"),
-    ("--twin-critics", "twin_critics", bool, "clipped double Q (TD3/MATD3)"),
 )
-"""(flag, field, type, help). Bool flags set true; --per-agent and --no-rep-obs set the
-negated brain fields (share_actor/share_critic, rep_obs)."""
+"""(flag, brain field, type, help): `--flag V` stands for `--set brain.field=V`."""
+
+SWITCHES: tuple[tuple[str, tuple[str, ...], str], ...] = (
+    (
+        "--per-agent",
+        ("brain.share_actor=false", "brain.share_critic=false"),
+        "N actors and N critics instead of shared ones + id",
+    ),
+    ("--no-rep-obs", ("brain.rep_obs=false",), "ablation: hide reputations from the actor"),
+    ("--discrete-only", ("brain.discrete_only=true",), "ablation: offloading head only"),
+    ("--hover", ("brain.hover=true",), "hold velocities at 0; P_tx and f_alloc still learned"),
+    ("--twin-critics", ("brain.twin_critics=true",), "clipped double Q (TD3/MATD3)"),
+    ("--no-chain", ("trust.enabled=false",), "ablation: train without the chain"),
+    ("--no-trust-reward", ("reward.w_r=0.0",), "ablation: w_R = 0"),
+)
+"""(flag, the `--set` strings it stands for, help)."""
 
 
-def brain_overrides(args: argparse.Namespace) -> list[str]:
-    """The `--set brain.…` strings the learning shorthands stand for (only those given)."""
-    out = []
-    for _flag, fld, kind, _text in BRAIN_FLAGS:
-        v = getattr(args, fld)
-        if v is None:
-            continue
-        if fld == "per_agent":
-            out += ["brain.share_actor=false", "brain.share_critic=false"]
-        elif fld == "no_rep_obs":
-            out.append("brain.rep_obs=false")
-        elif kind is bool:
-            out.append(f"brain.{fld}=true")
-        else:
-            out.append(f"brain.{fld}={v!r}")
+def _dest(flag: str) -> str:
+    return flag.lstrip("-").replace("-", "_")
+
+
+def shorthand_overrides(args: argparse.Namespace) -> list[str]:
+    """The `--set` strings the given shorthands stand for (only those given)."""
+    out = [
+        f"brain.{fld}={getattr(args, fld)!r}"
+        for _flag, fld, _kind, _text in VALUE_FLAGS
+        if getattr(args, fld) is not None
+    ]
+    for flag, sets, _text in SWITCHES:
+        if getattr(args, _dest(flag)):
+            out += sets
     return out
 
 
@@ -71,16 +79,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint"
     )
-    g = p.add_argument_group(
-        "learning (shorthands for --set brain.FIELD=…; defaults: the scenario's [brain])"
-    )
-    for flag, fld, kind, text in BRAIN_FLAGS:
-        if kind is bool:
-            g.add_argument(flag, dest=fld, action="store_const", const=True, help=text)
-        else:
-            g.add_argument(flag, dest=fld, type=kind, metavar=fld.upper(), help=text)
-    p.add_argument("--no-chain", action="store_true", help="ablation: train without the chain")
-    p.add_argument("--no-trust-reward", action="store_true", help="ablation: w_R = 0")
+    g = p.add_argument_group("learning (shorthands for --set; defaults: the scenario's values)")
+    for flag, fld, kind, text in VALUE_FLAGS:
+        g.add_argument(flag, dest=fld, type=kind, metavar=fld.upper(), help=text)
+    for flag, _sets, text in SWITCHES:
+        g.add_argument(flag, action="store_true", help=text)
     p.add_argument("--checkpoint-every", type=int, default=50, help="episodes between checkpoints")
     p.add_argument("--threads", type=int, default=1, help="torch threads (this machine: 2 cores)")
     p.add_argument("--progress", action="store_true", help="progress bar even if not a TTY")
@@ -95,8 +98,7 @@ def main(args: argparse.Namespace) -> int:
             raise UsageError("--resume continues in its own directory: drop --out")
         if args.episodes is not None and args.episodes < 1:
             raise UsageError(f"--episodes = {args.episodes}: expected a positive integer")
-        given = brain_overrides(args) + list(args.overrides)
-        if given or args.no_chain or args.no_trust_reward:
+        if args.overrides or shorthand_overrides(args):
             raise UsageError(
                 "--resume keeps the run's own scenario: drop --set and the learning flags"
             )
@@ -114,11 +116,7 @@ def main(args: argparse.Namespace) -> int:
             raise UsageError(
                 f"--out = {args.out!r}: directory is not empty (use --resume to continue)"
             )
-        sc = load_scenario(args.scenario, [*args.overrides, *brain_overrides(args)])
-        if args.no_chain:
-            sc = replace(sc, **{"trust.enabled": False})
-        if args.no_trust_reward:
-            sc = replace(sc, **{"reward.w_r": 0.0})
+        sc = load_scenario(args.scenario, [*args.overrides, *shorthand_overrides(args)])
         cfg = TrainConfig(
             episodes=300 if args.episodes is None else args.episodes,
             episode_slots=args.episode_slots,
