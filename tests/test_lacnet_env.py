@@ -46,8 +46,24 @@ def test_hybrid_action_space_is_declared():
     assert 1e9 <= env.cpu_max_hz.min() and env.cpu_max_hz.max() <= 2e9
     obs, infos = env.reset(seed=1)
     assert obs["uav_0"].shape == (env.layout.dim,) and obs["uav_0"].dtype == np.float32
-    assert infos["uav_0"]["action_mask"].shape == (env.k + 1,)
+    mask = infos["uav_0"]["action_mask"]
+    assert set(mask) == {"target", "control"} and mask["control"] is None
+    assert mask["target"].shape == (env.k + 1,) and mask["target"].dtype == np.int8
     assert env.state().shape == env.state_space.shape
+
+
+def test_info_mask_is_what_the_action_space_samples_with():
+    """`action_space(a).sample(mask=infos[a]["action_mask"])` (PettingZoo's own sampler) only
+    draws targets the mask allows: slot 0 and the occupied neighbour slots."""
+    env = skyfleet.make_env("baseline", seed=3, **FAST)
+    _, infos = env.reset(seed=3)
+    for i, a in enumerate(env.agents):
+        m = infos[a]["action_mask"]["target"]
+        np.testing.assert_array_equal(m, env.action_mask[i])
+        sp = env.action_space(a)
+        sp.seed(i)
+        drawn = {int(sp.sample(mask=infos[a]["action_mask"])["target"]) for _ in range(200)}
+        assert drawn <= set(np.flatnonzero(m).tolist()) and 0 in m.nonzero()[0]
 
 
 def test_same_seed_same_summary_other_seed_differs():
@@ -214,6 +230,31 @@ def test_reward_is_the_papers_formula_with_its_normalisation():
         expect += rw.w_r * last.trust_term
         np.testing.assert_allclose(r, expect, rtol=1e-12)
     assert (env.last.trust_term > 0).any()
+
+
+def test_pbft_chain_energy_is_in_the_reward_as_in_the_metrics():
+    """Under the pbft engine each aircraft's measured chain energy is part of its E_i: the
+    per-aircraft energies summed over the episode equal the metrics' system energy (which
+    counts the chain's blocks), and the reward is the paper's formula on that E_i."""
+    env = skyfleet.make_env("baseline", seed=4, **{"trust.engine": "pbft"})
+    env.reset_arrays(4)
+    s = make_scheme("greedy")
+    s.reset(env, 4)
+    rw = env.scenario.reward
+    total, with_chain = 0.0, 0
+    for _ in range(6):
+        e_before = env.metrics.bc_energy_sum
+        r = env.step_arrays(*s.act(env.observations, env.action_mask))
+        last = env.last
+        total += float(last.energy_j.sum())
+        e_chain = env.metrics.bc_energy_sum - e_before
+        with_chain += e_chain > 0
+        expect = -(
+            rw.w_d * last.delay_cost_s / rw.delay_ref_s + rw.w_e * last.energy_j / rw.energy_ref_j
+        )
+        np.testing.assert_allclose(r, expect + rw.w_r * last.trust_term, rtol=1e-12)
+    assert with_chain >= 2 and env.metrics.bc_energy_sum > 0
+    assert total == pytest.approx(env.metrics.system_energy_sum, rel=1e-12)
 
 
 def test_an_idle_hovering_aircraft_spends_exactly_hover_power():

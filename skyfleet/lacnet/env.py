@@ -260,7 +260,7 @@ class LacnetEnv(ParallelEnv):
         self.slot = 0
         self.busy_until = np.zeros(self.n)
         self.f_alloc = self.cpu_max_hz.copy()
-        self.metrics = EpisodeMetrics(self.n, sc.sim.slots)
+        self.metrics = EpisodeMetrics(self.n, sc.sim.slots, sc.tasks.reliability)
         self.last: SlotRecord | None = None
         self.agents = list(self.possible_agents)
         self._observe()
@@ -383,7 +383,12 @@ class LacnetEnv(ParallelEnv):
         return {a: self._obs[i] for i, a in enumerate(self.agents)}
 
     def _info_dict(self) -> dict[str, dict]:
-        return {a: {"action_mask": self._mask[i]} for i, a in enumerate(self.agents)}
+        # the mask takes the form the declared Dict action space's `sample(mask=...)` accepts:
+        # one entry per sub-space, an int8 mask for the discrete target, None for the Box
+        return {
+            a: {"action_mask": {"target": self._mask[i], "control": None}}
+            for i, a in enumerate(self.agents)
+        }
 
     def state(self) -> np.ndarray:
         """Global state for centralised critics: per aircraft (x, y, H, v_x, v_y, f^max, backlog,
@@ -608,11 +613,17 @@ class LacnetEnv(ParallelEnv):
             cycles_done=float(sched.cycles_done[on_fleet].sum()),
             capacity_cycles=self._capacity_cycles,
             offered_cycles=float(cycles.sum()),
+            requester=home,
         )
         t_end = t0 + dt
         tick = self.chain.advance(t_end, self.fleet.pos_enu_m, self.fleet.speed_mps)
         if tick.blocks:
             self.metrics.add_chain(tick)
+            # the pbft engine measures each aircraft's chain energy in the slot's blocks (the
+            # closed form charges it per task above, as e_bc): it is part of E_i, so the reward
+            if tick.e_bc_j.any():
+                e_uav = e_uav + tick.e_bc_j
+                rewards -= rw.w_e * tick.e_bc_j / rw.energy_ref_j
         self.last = SlotRecord(
             slot=self.slot,
             time_s=t_end,
