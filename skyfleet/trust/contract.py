@@ -102,13 +102,16 @@ class ReputationContract:
             if key in self.rated:
                 rep.ignore("duplicate-rating")
                 continue
+            verdict = audit(cmt, tx.params, tx.salt, tx.cycles, tx.t_compute_s)
+            if verdict == "bad-opening":
+                # an opening that does not match the commitment proves nothing: the record is
+                # ignored and changes nothing (not even the one-rating-per-task set)
+                rep.ignore("bad-opening")
+                continue
             self.rated.add(key)
             score = self.table.score
             w = float(score[tx.requester] / max(score.max(), 1e-12)) if self.weighted else 1.0
-            verdict = audit(cmt, tx.params, tx.salt, tx.cycles, tx.t_compute_s)
             malicious = verdict == "lie" and w >= MIN_ACCUSER_WEIGHT
-            if verdict == "bad-opening":
-                rep.ignore("bad-opening")
             rep.lies += int(malicious)
             fb = 0.0 if malicious else float(tx.feedback and tx.hash_ok)
             for _ in range(AUDIT_SEVERITY if malicious else 1):
