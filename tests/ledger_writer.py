@@ -1,6 +1,8 @@
-"""A child process for the crash-safety test: appends signed blocks to a file ledger forever,
+"""A test-only ledger writer: signed blocks with commit QCs and quorum-signed checkpoints.
+
+Run as a child process by the crash-safety test, it appends blocks to a file ledger forever,
 printing `ack H` after each `append` returns (i.e. after COMMIT). Usage:
-`python -m skyfleet.trust._ledger_writer FILE SEED`."""
+`python tests/ledger_writer.py FILE SEED`."""
 
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ from skyfleet.trust.blocks import Batch, Block, Checkpoint, quorum, vote_bytes
 from skyfleet.trust.contract import ReputationContract
 from skyfleet.trust.identity import Consortium
 from skyfleet.trust.ledger import Ledger
-from skyfleet.trust.tx import CommitmentTx
+from skyfleet.trust.tx import CommitmentTx, decode_tx
 
 N = 4
 
@@ -38,12 +40,16 @@ def make_block(cons: Consortium, height: int, prev: bytes, n_tx: int = 3) -> Blo
 
 
 def extend(
-    ledger: Ledger, cons: Consortium, contract: ReputationContract, count: int, ack=None
+    ledger: Ledger,
+    cons: Consortium,
+    contract: ReputationContract,
+    count: int,
+    ack=None,
+    cp_signers=None,
 ) -> None:
-    """Append `count` blocks (with checkpoints every K), replaying `contract` alongside."""
+    """Append `count` blocks (with checkpoints every K, signed by a quorum of the N members or
+    by `cp_signers`), replaying `contract` alongside."""
     k = ledger.cfg.checkpoint_blocks
-    from skyfleet.trust.tx import decode_tx
-
     for _ in range(count):
         h = ledger.head_height + 1
         block = make_block(cons, h, ledger.head_hash)
@@ -51,8 +57,12 @@ def extend(
         cp = None
         if h % k == k - 1:
             c0 = Checkpoint(h, block.hash, contract.state_digest(), ())
+            signers = range(quorum(N)) if cp_signers is None else cp_signers
             cp = Checkpoint(
-                h, block.hash, c0.state_digest, ((0, cons.identities[0].sign(c0.sign_bytes())),)
+                h,
+                block.hash,
+                c0.state_digest,
+                tuple((m, cons.identities[m].sign(c0.sign_bytes())) for m in signers),
             )
         ledger.append(block, cp)
         if ack:
@@ -65,8 +75,6 @@ def main() -> None:
     cfg = TrustConfig()
     ledger = Ledger.open(path) if os.path.exists(path) else Ledger.create(path, cons.record, cfg, N)
     contract = ReputationContract(N, cfg)
-    from skyfleet.trust.tx import decode_tx
-
     for b in ledger.blocks_from(0):
         contract.execute([decode_tx(t) for t in b.batch.txs], b.height)
     out = sys.stdout

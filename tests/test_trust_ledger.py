@@ -9,18 +9,21 @@ import sqlite3
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
+from ledger_writer import N, extend, make_block
 
 from skyfleet.cli import main as cli_main
 from skyfleet.config import TrustConfig
-from skyfleet.trust._ledger_writer import N, extend, make_block
+from skyfleet.trust.blocks import decode_qc, encode_qc
 from skyfleet.trust.contract import ReputationContract
 from skyfleet.trust.identity import Consortium
 from skyfleet.trust.ledger import Ledger, LedgerError
 from skyfleet.trust.merkle import merkle_root
 
 SEED = 11
+WRITER = Path(__file__).with_name("ledger_writer.py")
 
 
 def _ledger(path, blocks=25):
@@ -130,6 +133,32 @@ def test_wrong_checkpoint_state_digest_detected(tmp_path):
     assert not res.ok and res.height == 19 and "state digest" in res.reason
 
 
+def test_checkpoint_needs_a_quorum_of_distinct_valid_signatures(tmp_path):
+    """A checkpoint is valid only with 2f+1 = 3 of 4 distinct member signatures that verify,
+    as a commit QC; the failure names the checkpoint's height."""
+    cons = Consortium.create(N, SEED)
+    for name, signers in (("one", [0]), ("two", [0, 1]), ("dup", [0, 0, 1])):
+        p = str(tmp_path / f"{name}.db")
+        led = Ledger.create(p, cons.record, TrustConfig(), N)
+        extend(led, cons, ReputationContract(N, TrustConfig()), 12, cp_signers=signers)
+        res = led.verify()
+        assert not res.ok and res.height == 9, (name, res)
+        assert "checkpoint" in res.reason and ("quorum is 3 of 4" in res.reason or name == "dup")
+        led.close()
+    # a third signature over another message (a forged vote) does not make a quorum
+    p = str(tmp_path / "forged.db")
+    _ledger(p, 12).close()
+    c = sqlite3.connect(p)
+    good = decode_qc(c.execute("SELECT sigs FROM checkpoints WHERE height=9").fetchone()[0])
+    c.close()
+    forged = good[:2] + ((good[2][0], cons.identities[good[2][0]].sign(b"something else")),)
+    _tamper(p, "UPDATE checkpoints SET sigs=? WHERE height=9", (encode_qc(forged),))
+    res = Ledger.open(p).verify()
+    assert not res.ok and res.height == 9 and "does not verify" in res.reason
+    _tamper(p, "UPDATE checkpoints SET sigs=? WHERE height=9", (encode_qc(good),))
+    assert Ledger.open(p).verify().ok
+
+
 def test_deleted_block_detected(tmp_path):
     p = str(tmp_path / "l.db")
     _ledger(p).close()
@@ -177,7 +206,7 @@ def _kill_cycles(path, kills, seed=0):
     acked = -1
     for _ in range(kills):
         proc = subprocess.Popen(
-            [sys.executable, "-m", "skyfleet.trust._ledger_writer", path, str(SEED)],
+            [sys.executable, str(WRITER), path, str(SEED)],
             stdout=subprocess.PIPE,
             text=True,
         )

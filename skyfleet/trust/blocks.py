@@ -120,20 +120,28 @@ def decode_qc(raw: bytes) -> tuple[tuple[int, bytes], ...]:
     )
 
 
+def check_quorum(
+    sigs: tuple[tuple[int, bytes], ...], msg: bytes, n: int, membership: Membership, what: str
+) -> str | None:
+    """None if `sigs` holds a quorum (2f+1 of `n`) of distinct member signatures that all
+    verify on `msg`; else why not, naming `what` was signed."""
+    need = quorum(n)
+    signers = {nid for nid, _ in sigs}
+    if len(signers) != len(sigs):
+        return f"{what} has duplicate signers"
+    if len(signers) < need:
+        return f"{what} has {len(signers)} signatures, quorum is {need} of {n}"
+    for nid, sig in sigs:
+        if not membership.verify(nid, sig, msg):
+            return f"{what} signature of node {nid} does not verify"
+    return None
+
+
 def check_qc(block: Block, membership: Membership) -> str | None:
     """None if the QC holds a quorum of distinct, valid member COMMIT signatures."""
     b = block.batch
-    need = quorum(b.shard_n)
-    signers = {nid for nid, _ in block.qc}
-    if len(signers) != len(block.qc):
-        return "QC has duplicate signers"
-    if len(signers) < need:
-        return f"QC has {len(signers)} signatures, quorum is {need} of {b.shard_n}"
     msg = vote_bytes(b"C", b.round, b.shard, block.view, b.digest)
-    for nid, sig in block.qc:
-        if not membership.verify(nid, sig, msg):
-            return f"QC signature of node {nid} does not verify"
-    return None
+    return check_quorum(block.qc, msg, b.shard_n, membership, "QC")
 
 
 def checkpoint_bytes(height: int, block_hash: bytes, state_digest: bytes) -> bytes:

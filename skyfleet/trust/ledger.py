@@ -25,6 +25,7 @@ from skyfleet.trust.blocks import (
     Block,
     Checkpoint,
     check_qc,
+    check_quorum,
     decode_qc,
     encode_qc,
 )
@@ -277,12 +278,16 @@ class Ledger:
                     return bad("checkpoint block hash does not match the block")
                 if sd != contract.state_digest():
                     return bad("checkpoint state digest does not match the replayed contract")
-                cp = Checkpoint(height, bh, sd, decode_qc(sigs_raw))
+                try:
+                    cp = Checkpoint(height, bh, sd, decode_qc(sigs_raw))
+                except Exception as err:  # struct.error, ValueError
+                    return bad(f"malformed checkpoint signatures ({err})")
                 if not cp.sigs:
                     return bad("checkpoint is unsigned")
-                for nid, sig in cp.sigs:
-                    if not mem.verify(nid, sig, cp.sign_bytes()):
-                        return bad(f"checkpoint signature of node {nid} does not verify")
+                # a quorum of the checkpointed block's shard vouches for the state, as its QC
+                why = check_quorum(cp.sigs, cp.sign_bytes(), h["shard_n"], mem, "checkpoint")
+                if why:
+                    return bad(why)
         if ckpts:
             h = min(ckpts)
             return VerifyResult(False, h, "checkpoint without a matching block")
