@@ -487,13 +487,15 @@ class Vehicle:
             return mavlink.MAV_RESULT_FAILED, "Takeoff needs GUIDED"
         if not self.armed:
             return mavlink.MAV_RESULT_FAILED, "Takeoff: not armed"
-        n, e, _ = self.pos_ned if not self.landed else (self.pos_ned[0], self.pos_ned[1], 0.0)
+        if not self.landed:
+            # as ArduCopter (Mode::do_user_takeoff): no second takeoff while flying
+            return mavlink.MAV_RESULT_FAILED, "Takeoff: already flying"
+        n, e = self.pos_ned[0], self.pos_ned[1]
         g = self.guid
         g.kind = "takeoff"
         g.target_ned_m = (n, e, -alt_rel_m)
         g.yaw_rad = self.att[2]
-        if self.landed:
-            self.ctl.reset()
+        self.ctl.reset()
         self.statustext(mavlink.MAV_SEVERITY_INFO, f"Takeoff to {alt_rel_m:.1f} m")
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
@@ -919,8 +921,10 @@ class Vehicle:
         if use_yaw_rate and abs(m.yaw_rate) > 2 * math.pi:
             self.counters.refused += 1
             return
-        if self.mode != GUIDED or not self.armed or self.landed or self.guid.kind == "takeoff":
-            return  # as ArduCopter: setpoints are only for a flying vehicle in GUIDED
+        if self.mode != GUIDED or not self.armed or self.landed:
+            # as ArduCopter: setpoints are only for a flying vehicle in GUIDED; once airborne
+            # they take over a takeoff in progress
+            return
         yaw = self.att[2]
         body = frame in (
             mavlink.MAV_FRAME_BODY_NED,

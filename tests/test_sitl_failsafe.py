@@ -129,3 +129,45 @@ def test_bad_setpoints_refused_counted_and_ignored(airborne):
     assert st is not None
     end = _settled(conn, 1.0)
     assert math.hypot(end.x - start.x, end.y - start.y) < 0.5 and abs(end.vx) < 0.2
+
+
+def test_takeoff_refused_while_airborne_and_setpoints_still_fly(airborne):
+    """As ArduCopter (`Mode::do_user_takeoff`): a takeoff while flying is MAV_RESULT_FAILED and
+    changes nothing — the vehicle holds 20 m and velocity setpoints keep flying it."""
+    v, conn = airborne
+    assert set_mode(conn, GUIDED).result == mavlink.MAV_RESULT_ACCEPTED
+    ack = command(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)
+    assert ack is not None and ack.result == mavlink.MAV_RESULT_FAILED
+    start = latest(conn, "LOCAL_POSITION_NED")
+    while True:  # 4 m/s north for 2 s of vehicle time
+        velocity_setpoint(conn, 4.0, 0.0, 0.0)
+        m = recv(conn, "LOCAL_POSITION_NED", 2.0)
+        if m.time_boot_ms - start.time_boot_ms >= 2000:
+            break
+    assert m.vx > 3.5 and m.x - start.x > 4.0
+    assert abs(-m.z - 20.0) < 1.0  # no descent toward the 5 m "takeoff altitude"
+
+
+def test_velocity_setpoints_take_over_a_takeoff_in_progress():
+    """A takeoff from the ground to 30 m is accepted; once airborne, a velocity setpoint takes
+    over (ArduCopter's GUIDED sub-mode switch): the vehicle moves north and stops climbing
+    toward 30 m."""
+    v = VehicleProcess(speedup=4.0)
+    conn = connect(v.port)
+    try:
+        assert set_mode(conn, GUIDED).result == mavlink.MAV_RESULT_ACCEPTED
+        assert command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+        ack = command(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 30.0)
+        assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        up = recv(conn, "LOCAL_POSITION_NED", 20.0, cond=lambda m: -m.z > 5.0)
+        assert up is not None, "never left the ground"
+        while True:  # 3 m/s north, no climb, for 3 s of vehicle time
+            velocity_setpoint(conn, 3.0, 0.0, 0.0)
+            m = recv(conn, "LOCAL_POSITION_NED", 2.0)
+            if m.time_boot_ms - up.time_boot_ms >= 3000:
+                break
+        assert m.vx > 2.5 and m.x - up.x > 3.0
+        assert -m.z < 20.0 and abs(m.vz) < 1.0  # climb stopped well short of 30 m
+    finally:
+        conn.close()
+        v.stop()
