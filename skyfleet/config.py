@@ -233,6 +233,9 @@ class TaskConfig:
     """Smallest maximum tolerable latency T_k^max, s (paper: silent)."""
     deadline_max_s: float = 7.5
     """Largest maximum tolerable latency T_k^max, s (paper: silent)."""
+    reliability: float = 0.95
+    """Completion reliability ε_k of constraint C5, Pr(T_total ≤ T_k^max) ≥ ε_k; measured per
+    requester over the episode (`c5_*` metrics), not enforced on the policy."""
     cpu_min_hz: float = 1.0e9
     """Lowest maximum CPU frequency f_n^max drawn for an aircraft, Hz."""
     cpu_max_hz: float = 2.0e9
@@ -246,6 +249,7 @@ class TaskConfig:
         _in(self, "n_devices", 1, 100_000)
         _in(self, "arrival_rate", 0.0, 100.0)
         _in(self, "arrival_spread", 0.0, 1.0)
+        _in(self, "reliability", 0.0, 1.0, lo_open=True)
         _in(self, "hotspots", 0, 10_000)
         _in(self, "hotspot_fraction", 0.0, 1.0)
         _in(self, "hotspot_std_m", 0.0, 1e6)

@@ -16,6 +16,9 @@
   a Sybil identity counts as its owner).
 - offered_load: real tasks' cycles released / the fleet's cycles at f^max over the same time.
 - cpu_utilization: cycles executed (fake DoS jobs included) / the fleet's cycles at f^max.
+- c5_*: the paper's chance constraint C5, Pr(T_total ≤ T_k^max) ≥ ε_k, read per requester over
+  the episode: `c5_reliability` is ε_k, `c5_min_requester_tcr` the lowest completion rate of an
+  aircraft's own tasks, `c5_met_share` the share of aircraft (with tasks) whose rate is ≥ ε_k.
 """
 
 from __future__ import annotations
@@ -26,8 +29,11 @@ import numpy as np
 
 
 class EpisodeMetrics:
-    def __init__(self, n_uav: int, slots: int) -> None:
+    def __init__(self, n_uav: int, slots: int, reliability: float = 0.95) -> None:
         self.n_uav = n_uav
+        self.reliability = reliability
+        self.tasks_by_requester = np.zeros(n_uav, dtype=np.int64)
+        self.ok_by_requester = np.zeros(n_uav, dtype=np.int64)
         self.slots = 0
         self.tasks = 0
         self.ok = 0
@@ -63,8 +69,12 @@ class EpisodeMetrics:
         cycles_done: float = 0.0,
         capacity_cycles: float = 0.0,
         offered_cycles: float = 0.0,
+        requester: np.ndarray | None = None,
     ) -> None:
         self.slots += 1
+        if requester is not None:
+            self.tasks_by_requester += np.bincount(requester, minlength=self.n_uav)
+            self.ok_by_requester += np.bincount(requester[ok], minlength=self.n_uav)
         self.cycles_done += cycles_done
         self.capacity_cycles += capacity_cycles
         self.offered_cycles += offered_cycles
@@ -112,4 +122,14 @@ class EpisodeMetrics:
             "offered_load": self.offered_cycles / max(self.capacity_cycles, 1e-30),
             "cpu_utilization": self.cycles_done / max(self.capacity_cycles, 1e-30),
             "slot_s": slot_s,
+            **self._c5(),
+        }
+
+    def _c5(self) -> dict[str, Any]:
+        has = self.tasks_by_requester > 0
+        rate = self.ok_by_requester[has] / self.tasks_by_requester[has]
+        return {
+            "c5_reliability": self.reliability,
+            "c5_min_requester_tcr": float(rate.min()) if rate.size else None,
+            "c5_met_share": float(np.mean(rate >= self.reliability)) if rate.size else None,
         }
