@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from skyfleet.brain.schemes import make_scheme
-from skyfleet.config import load_scenario
+from skyfleet.config import CommsConfig, TrustConfig, load_scenario
+from skyfleet.lacnet.chain import ClosedFormChain, Offloads, Outcomes
 from skyfleet.lacnet.env import LacnetEnv
 
 
@@ -68,19 +69,61 @@ def test_greedy_isolates_every_malicious_node_pbft_high_threat():
     assert rep[mal].max() < rep[~mal].min(), (rep[mal], rep[~mal].min())
 
 
-def test_free_riders_are_caught_by_the_commitment_audit():
-    # selfish nodes commit to their allocated CPU and then run at 10 % of it
+@pytest.mark.parametrize("engine", ["pbft", "closed_form"])
+def test_free_riders_are_caught_by_the_commitment_audit(engine):
+    # selfish nodes commit to their allocated CPU and then run at 10 % of it; both engines run
+    # the same contract and audit
     env = _run(
         "baseline",
-        "pbft",
+        engine,
         80,
         extra=["adversary.byzantine_fraction=0.0", "adversary.selfish_fraction=0.1"],
     )
     rep = env.chain.score[: env.n]
     selfish = env.adv.malicious
     assert selfish.sum() == 2
-    assert env.chain.layer.contract.totals.lies > 0
+    assert env.summary()["audit_lies"] > 0
     assert rep[selfish].max() < rep[~selfish].min()
+
+
+def _offloads(task_ids, req, prov):
+    k = len(task_ids)
+    return Offloads(
+        task_id=np.array(task_ids),
+        requester=np.full(k, req),
+        provider=np.full(k, prov),
+        cycles=np.full(k, 1.5e9),
+        price=np.full(k, 1.5),
+        f_commit_hz=np.full(k, 1.5e9),
+        p_tx_w=np.full(k, 0.1),
+    )
+
+
+def test_closed_form_runs_the_contract_at_block_boundaries_by_hand():
+    """Two tasks of requester 0 on provider 1, decided in slot 0: a success released at 1.0 s,
+    a tampered result at 1.5 s. The commitments execute in the block at 2 s, the records (after
+    their commitments' block) in the block at 4 s, in release order. The tamper is an ordinary
+    failure (F = 0) weighted by the requester's credibility w = R_0 / max R, as on chain."""
+    cfg = TrustConfig()
+    ch = ClosedFormChain(3, 3, cfg, CommsConfig())
+    off = _offloads([10, 11], 0, 1)
+    ch.commit(0, off)
+    outcomes = Outcomes(
+        time_s=np.array([1.0, 1.5]),
+        ok=np.array([True, False]),
+        deadline_met=np.array([True, True]),
+        hash_ok=np.array([True, False]),
+        t_compute_s=np.array([1.0, 1.0]),
+    )
+    ch.submit(0, off, outcomes)
+    ch.advance(2.5, None, None)  # block at 2 s: commitments only
+    assert ch.score[1] == pytest.approx(0.5, abs=1e-15)
+    ch.advance(5.0, None, None)  # block at 4 s: both records
+    s, l = 0.7 * 0.5 + 0.3, 0.95 * 0.5 + 0.05  # the success: 0.65, 0.525
+    w = 0.5 / (0.4 * s + 0.6 * l)  # requester 0 at R_init against provider 1's 0.575
+    s, l = (1 - 0.3 * w) * s, (1 - 0.05 * w) * l
+    assert ch.score[1] == pytest.approx(0.4 * s + 0.6 * l, abs=1e-12)
+    assert ch.stats()["audit_lies"] == 0 and ch.stats()["blocks"] == 2
 
 
 def test_run_ledger_file_verifies(tmp_path, cli):

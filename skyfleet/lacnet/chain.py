@@ -30,7 +30,9 @@ import numpy as np
 
 from skyfleet.comms import channel
 from skyfleet.config import CommsConfig, Scenario, TrustConfig
-from skyfleet.trust.reputation import ReputationTable
+from skyfleet.trust.audit import SALT_BYTES, CommittedParams, commitment
+from skyfleet.trust.contract import ReputationContract
+from skyfleet.trust.tx import PRICE_SCALE, CommitmentTx, OffloadRecord, Tx
 
 
 @dataclass(frozen=True)
@@ -108,47 +110,98 @@ class ChainModel(Protocol):
     def stats(self) -> dict: ...
 
 
-class _FeedbackQueue:
-    """Feedback events waiting to take effect, released in time order (ties: arrival order).
+class _ContractFeed:
+    """The on-chain `ReputationContract` fed without consensus, for the model engines.
 
-    A heap of Python tuples: a slot pushes and pops a few tens of events, for which this is
-    several times cheaper than re-concatenating and sorting numpy arrays every slot.
+    The providers' commitments and the requesters' records are the same `CommitmentTx` and
+    `OffloadRecord` the pbft engine signs and orders (unsigned here: no replica checks them), and
+    the same contract — proof of interaction, one rating per task, credibility weighting, the
+    commitment audit — executes them, so every engine applies one set of reputation rules. What
+    the model engines decide is only *when* a batch executes (`execute_due`).
+
+    Records wait in a heap by release time (ties: arrival order); a slot pushes and pops a few
+    tens of them, for which a heap of tuples is cheaper than sorting numpy arrays every slot.
     """
 
-    def __init__(self) -> None:
-        self._heap: list[tuple[float, int, int, float, bool]] = []
+    def __init__(self, n_identities: int, trust: TrustConfig) -> None:
+        self.contract = ReputationContract(n_identities, trust)
+        self._commitments: list[tuple[int, CommitmentTx]] = []
+        self._heap: list[tuple[float, int, int, OffloadRecord]] = []
         self._seq = 0
 
-    def push(self, time_s, provider, feedback, malicious) -> None:
-        seq = self._seq
-        for k, ev in enumerate(
-            zip(
-                np.asarray(time_s, dtype=np.float64).tolist(),
-                np.asarray(provider, dtype=np.int64).tolist(),
-                np.asarray(feedback, dtype=np.float64).tolist(),
-                np.asarray(malicious, dtype=bool).tolist(),
-                strict=True,
+    def commit(self, slot: int, offloads: Offloads, batch: int) -> None:
+        """Queue the commitments of `offloads` for the batch numbered `batch`."""
+        for k, tid in enumerate(offloads.task_id.tolist()):
+            tx = CommitmentTx(
+                slot,
+                int(offloads.requester[k]),
+                int(offloads.provider[k]),
+                tid,
+                int(round(float(offloads.price[k]) * PRICE_SCALE)),
+                commitment(_params(offloads, k), _model_salt(tid)),
             )
-        ):
-            heapq.heappush(self._heap, (ev[0], seq + k, ev[1], ev[2], ev[3]))
-        self._seq = seq + len(np.atleast_1d(time_s))
+            self._commitments.append((batch, tx))
+
+    def submit(self, slot: int, offloads: Offloads, outcomes: Outcomes, after: int) -> None:
+        """Queue the records of `offloads`, each executable at its release time in a batch
+        numbered above `after` (the batch that carries its commitment)."""
+        for k, tid in enumerate(offloads.task_id.tolist()):
+            ok, hash_ok = bool(outcomes.ok[k]), bool(outcomes.hash_ok[k])
+            tx = OffloadRecord(
+                slot,
+                int(offloads.requester[k]),
+                int(offloads.provider[k]),
+                tid,
+                int(round(float(offloads.price[k]) * PRICE_SCALE)),
+                _RESULT_OK if hash_ok else _RESULT_FORGED,
+                ok,
+                bool(outcomes.deadline_met[k]),
+                hash_ok,
+                float(offloads.f_commit_hz[k]),
+                float(offloads.p_tx_w[k]),
+                _model_salt(tid),
+                float(offloads.cycles[k]),
+                float(outcomes.t_compute_s[k]),
+            )
+            heapq.heappush(self._heap, (float(outcomes.time_s[k]), self._seq, after, tx))
+            self._seq += 1
 
     def __len__(self) -> int:
         return len(self._heap)
 
-    def pop_until(self, t: float):
-        """(provider, feedback, malicious) arrays of the events due by `t`, or None."""
-        heap = self._heap
-        if not heap or heap[0][0] > t:
-            return None
-        due = []
+    def execute_due(self, t: float, batch: int) -> None:
+        """Execute, as batch number `batch`, the commitments queued for it or earlier, then the
+        records released by `t` whose commitment's batch came before this one."""
+        txs: list[Tx] = []
+        if self._commitments:
+            keep = []
+            for b, tx in self._commitments:
+                (txs if b <= batch else keep).append(tx)
+            self._commitments = keep
+        heap, later = self._heap, []
         while heap and heap[0][0] <= t:
-            due.append(heapq.heappop(heap))
-        return (
-            np.fromiter((e[2] for e in due), np.int64, len(due)),
-            np.fromiter((e[3] for e in due), np.float64, len(due)),
-            np.fromiter((e[4] for e in due), bool, len(due)),
-        )
+            item = heapq.heappop(heap)
+            if item[2] < batch:
+                txs.append(item[3])
+            else:
+                later.append(item)
+        for item in later:  # released, but its commitment is in this batch: the next one
+            heapq.heappush(heap, item)
+        if txs:
+            self.contract.execute(txs)
+
+
+_RESULT_OK = bytes(32)
+_RESULT_FORGED = b"\xff" * 32
+
+
+def _model_salt(task_id: int) -> bytes:
+    """The opening salt of a model-engine commitment (nothing is secret without consensus)."""
+    return task_id.to_bytes(SALT_BYTES, "big")
+
+
+def _params(offloads: Offloads, k: int) -> CommittedParams:
+    return CommittedParams(float(offloads.f_commit_hz[k]), float(offloads.p_tx_w[k]))
 
 
 class NoChain:
@@ -157,44 +210,39 @@ class NoChain:
 
     def __init__(self, n_uav: int, n_identities: int, trust: TrustConfig) -> None:
         self.n_uav = n_uav
-        self.reputation = ReputationTable(n_identities, trust)
-        self._queue = _FeedbackQueue()
+        self._feed = _ContractFeed(n_identities, trust)
+        self._batch = 0
 
     @property
     def score(self) -> np.ndarray:
-        return self.reputation.score
+        return self._feed.contract.score
 
     def commit(self, slot: int, offloads: Offloads) -> None:
-        pass
+        self._feed.commit(slot, offloads, self._batch)
 
     def task_overhead(self, snr_mean_lin, p_tx_w, rate_bps):
         z = np.zeros(np.shape(rate_bps))
         return z, z
 
     def submit(self, slot: int, offloads: Offloads, outcomes: Outcomes) -> None:
-        # feedback 1 for a correct, timely result; a detected tamper is a malicious act
-        self._queue.push(
-            outcomes.time_s, offloads.provider, outcomes.ok.astype(np.float64), ~outcomes.hash_ok
-        )
+        # off chain, a record takes effect when the requester learns the outcome
+        self._feed.submit(slot, offloads, outcomes, self._batch - 1)
 
     def forge_identities(self, slot: int, attackers: np.ndarray) -> None:
         pass
 
-    def _apply_until(self, t: float) -> None:
-        due = self._queue.pop_until(t)
-        if due is not None:
-            self.reputation.update(*due)
-
     def advance(self, t_end_s, pos_enu_m, speed_mps) -> ChainTick:
-        self._apply_until(t_end_s)
+        self._feed.execute_due(t_end_s, self._batch)
         return ChainTick(np.zeros(self.n_uav))
 
     def stats(self) -> dict:
-        return {}
+        return {"audit_lies": self._feed.contract.totals.lies}
 
 
 class ClosedFormChain(NoChain):
-    """The paper's closed-form chain overhead; feedback takes effect at the next block."""
+    """The paper's closed-form chain overhead; the contract executes at block boundaries: a
+    commitment in the first block after the decision, a record in the first block after its
+    release that follows its commitment's block."""
 
     enabled = True
     admits_sybils = False
@@ -207,6 +255,10 @@ class ClosedFormChain(NoChain):
         self._k_a2a = 10.0 ** (comms.k_a2a_db / 10.0)
         self._blocks = 0
         self._next_block = trust.block_interval_s
+        self._batch = 1  # the next block's number
+
+    def submit(self, slot: int, offloads: Offloads, outcomes: Outcomes) -> None:
+        self._feed.submit(slot, offloads, outcomes, self._batch)
 
     def task_overhead(self, snr_mean_lin, p_tx_w, rate_bps):
         """Eq. 16 energy for the shard's consensus messages plus local validation; latency of
@@ -222,18 +274,19 @@ class ClosedFormChain(NoChain):
         return t_bc, e_bc
 
     def advance(self, t_end_s, pos_enu_m, speed_mps) -> ChainTick:
-        # feedback sent at τ is committed in the block cut at the next block boundary after τ
+        # what is sent by τ is in the block cut at the next block boundary after τ
         bi = self.trust.block_interval_s
         n_blocks = 0
         while self._next_block <= t_end_s + 1e-9:
-            self._apply_until(self._next_block - 1e-12)
+            self._feed.execute_due(self._next_block - 1e-12, self._batch)
+            self._batch += 1
             self._next_block += bi
             n_blocks += 1
         self._blocks += n_blocks
         return ChainTick(np.zeros(self.n_uav), blocks=n_blocks)
 
     def stats(self) -> dict:
-        return {"blocks": self._blocks, "engine": "closed_form"}
+        return {"blocks": self._blocks, "engine": "closed_form", **super().stats()}
 
 
 class _Score:
@@ -438,6 +491,7 @@ class PbftChain:
             "sybil_attempts": self._forged,
             "rejected": self.layer.membership.rejected,
             "t_bc_s_last": self._t_bc_measured,
+            "audit_lies": self.layer.contract.totals.lies,
             "partitions": tot.get("partitions", 0),
             "merges": tot.get("merges", 0),
         }
