@@ -6,8 +6,7 @@ import sys
 
 import numpy as np
 import pytest
-
-torch = pytest.importorskip("torch")
+import torch
 
 from skyfleet.brain.export import (  # noqa: E402
     ControlDecoding,

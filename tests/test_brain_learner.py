@@ -5,8 +5,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-
-torch = pytest.importorskip("torch")
+import torch
 
 from skyfleet.brain.hybrid_maddpg import HybridMADDPG, LearnerSpec  # noqa: E402
 from skyfleet.brain.replay import Replay, ReplaySpec  # noqa: E402

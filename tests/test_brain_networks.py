@@ -2,9 +2,7 @@
 Gumbel-Softmax, Polyak averaging."""
 
 import numpy as np
-import pytest
-
-torch = pytest.importorskip("torch")
+import torch
 
 from skyfleet.brain.networks import (  # noqa: E402
     NEG_INF,

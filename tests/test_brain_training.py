@@ -6,8 +6,7 @@ import json
 
 import numpy as np
 import pytest
-
-torch = pytest.importorskip("torch")
+import torch
 
 from skyfleet.brain.policy import load_policy, resolve_checkpoint  # noqa: E402
 from skyfleet.brain.training import CSV_FIELDS, TrainConfig, Trainer  # noqa: E402
@@ -119,7 +118,10 @@ def test_cli_train_export_eval(tmp_path, cli):
     run_keys = set(json.loads(r.stdout))
     assert run_keys - {"ledger"} <= set(ev)
     assert ev["episodes"] == 2 and len(ev["per_episode"]) == 2 and ev["slots"] == 8
-    assert 0.0 <= ev["tcr"] <= 1.0
+    per = ev["per_episode"]  # eval reports the mean of the episodes' own rates
+    assert all(e["tcr"] == pytest.approx(e["completed"] / e["tasks"], abs=1e-15) for e in per)
+    assert ev["tcr"] == pytest.approx((per[0]["tcr"] + per[1]["tcr"]) / 2, abs=1e-15)
+    assert [e["episode_seed"] for e in per] == [per[0]["episode_seed"], per[0]["episode_seed"] + 1]
     # a directory, a checkpoint file and the npz give the same actor
     ckpt = next((out / "checkpoints").glob("ep_*.pt"))
     r2 = cli("eval", "--policy", str(ckpt), *CLI_SETS, "--slots", "8", "--episodes", "2", "--json")

@@ -44,7 +44,21 @@ def test_run_json_and_record(cli, tmp_path):
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert KEYS <= set(out)
-    assert out["slots"] == 40 and 0.0 <= out["tcr"] <= 1.0
+    assert out["slots"] == 40
+    assert out["tcr"] == pytest.approx(out["completed"] / out["tasks"], abs=1e-15)
+    # the CLI runs what the Python API runs: the same seed, scheme and scenario in-process
+    from skyfleet import make_env
+    from skyfleet.brain.schemes import make_scheme
+
+    env = make_env("baseline", seed=0, **{"sim.slots": 40})
+    env.reset_arrays(0)
+    s = make_scheme("greedy")
+    s.reset(env, 0)
+    for _ in range(40):
+        env.step_arrays(*s.act(env.observations, env.action_mask))
+    here = env.summary()
+    assert (here["tasks"], here["completed"]) == (out["tasks"], out["completed"])
+    assert here["tcr"] == pytest.approx(out["tcr"], abs=1e-15)
     assert len(out["nodes"]) == 20 and sum(n["malicious"] for n in out["nodes"]) == 2
     assert {"id", "malicious", "reputation"} <= set(out["nodes"][0])
     exe = _rerun_cli()

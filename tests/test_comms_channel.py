@@ -277,7 +277,10 @@ def test_a2g_los_fraction_and_fading_without_shadowing() -> None:
     uav, dev = _uav_and_ring(m, 500.0, 100.0)  # θ ≈ 11.3°, P_LoS ≈ 0.12
     s = chan.sample(uav, dev, rng(11))
     p = float(s.p_los[0, 0])
-    assert 0.05 < p < 0.3
+    # Al-Hourani's sigmoid by hand: θ = atan(100/500) = 11.31°, a = 9.61, b = 0.16
+    theta = math.degrees(math.atan2(100.0, 500.0))
+    assert p == pytest.approx(1 / (1 + 9.61 * math.exp(-0.16 * (theta - 9.61))), rel=1e-9)
+    assert p == pytest.approx(0.1202, abs=1e-4)
     assert abs(s.los.mean() - p) < 5 * math.sqrt(p * (1 - p) / m)
     fs = 10 ** (-ch.fspl_db(s.dist_m[0, 0], cfg.carrier_hz) / 10)
     fad_los = s.gain_lin[s.los] / (fs * 10 ** (-cfg.eta_los_db / 10))
@@ -399,3 +402,17 @@ def test_a2g_pairs_and_mean_gain_agree_with_the_full_sample():
     ref = ch.sample(uav[:1], np.repeat(dev[:1], 20000, 0), np.random.default_rng(2))
     a, b = np.log(many.gain_lin), np.log(ref.gain_lin[0])
     assert abs(a.mean() - b.mean()) < 0.1 and abs(a.std() - b.std()) < 0.1
+
+
+@pytest.mark.parametrize(
+    "elev_deg, expect",
+    # 1 / (1 + 9.61 exp(-0.16 (θ - 9.61))), worked by hand for the urban (a, b) of the table
+    [(5.0, 0.047408), (15.0, 0.197752), (30.0, 0.730979), (60.0, 0.996980), (89.0, 0.999971)],
+)
+def test_a2g_p_los_at_several_elevations(elev_deg, expect) -> None:
+    chan = ch.A2GChannel(CommsConfig())
+    h = 80.0
+    uav = np.array([[1000.0, 1000.0, h]])
+    dev = np.array([[1000.0 + h / math.tan(math.radians(elev_deg)), 1000.0]])
+    p = float(chan.sample(uav, dev, rng(0)).p_los[0, 0])
+    assert p == pytest.approx(expect, abs=1e-5)

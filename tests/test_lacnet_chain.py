@@ -142,8 +142,10 @@ def test_run_ledger_file_verifies(tmp_path, cli):
 def test_closed_form_and_pbft_agree_on_the_order_of_overhead():
     a = _run("baseline", "closed_form", 20).summary()
     b = _run("baseline", "pbft", 20).summary()
-    # both charge milliseconds of T_BC and well under a joule per task
-    assert b["t_bc_s_last"] is not None and 0.0 < b["t_bc_s_last"] < 0.5
+    # both charge about a millisecond of T_BC and well under a joule per task: at the A2A
+    # rates of the scenario (≥ 94 Mbit/s within range at 0.1 W, 20 MHz) a 4-7 node block of
+    # a few kB serialises in 0.1-10 ms (the empty-block case is derived in test_trust_layer)
+    assert b["t_bc_s_last"] is not None and 1e-4 < b["t_bc_s_last"] < 1e-2
     assert abs(a["tcr"] - b["tcr"]) < 0.1
     assert b["energy_bc_j"] / b["tasks"] < 1.0
 

@@ -138,11 +138,14 @@ def test_sybil_identities_only_without_admission_control():
     assert np.any(on.observations[:, on.layout.nbr_index("reputation")] > 0.0)
 
 
-def test_byzantine_providers_drop_about_p_drop():
+def _success_on_malicious(p_drop: float) -> tuple[int, int]:
+    """Offload to a malicious neighbour wherever one is offered, for 120 slots: (completed,
+    offloaded to a malicious node)."""
     sc = load_scenario(
         "baseline",
         [
             "adversary.p_tamper=0.0",
+            f"adversary.p_drop={p_drop}",
             "adversary.dos_tasks_per_slot=0.0",
             'trust.engine="closed_form"',
         ],
@@ -152,7 +155,7 @@ def test_byzantine_providers_drop_about_p_drop():
     ok_mal = tot_mal = 0
     for _ in range(120):
         mal_slots = np.zeros(env.n, dtype=np.int64)
-        for i in range(env.n):  # offload to a malicious neighbour wherever one is offered
+        for i in range(env.n):
             nb = env.neighbor_ids[i]
             hit = np.flatnonzero(
                 (nb >= 0) & env.adv.malicious[env.adv.identity_owner[np.maximum(nb, 0)]]
@@ -163,8 +166,21 @@ def test_byzantine_providers_drop_about_p_drop():
         to_mal = env.adv.malicious[last.offload_to]
         tot_mal += int(to_mal.sum())
         ok_mal += int((last.offload_ok & to_mal).sum())
-    assert tot_mal > 300
-    assert ok_mal / tot_mal < 0.1 + 4 * np.sqrt(0.09 / tot_mal) + 0.02
+    return ok_mal, tot_mal
+
+
+def test_byzantine_providers_drop_about_p_drop():
+    """A Byzantine provider drops a task with p_drop = 0.9, so at most 1 − p_drop = 0.1 of the
+    tasks sent to it succeed; of those it keeps, at least the share that succeeds when it drops
+    nothing (dropping only lightens its queue): 0.1·s₀ ≤ rate ≤ 0.1, within 4σ."""
+    ok_mal, tot_mal = _success_on_malicious(0.9)
+    ok0, tot0 = _success_on_malicious(0.0)
+    assert tot_mal > 300 and tot0 > 300
+    lo, hi = 0.1 * ok0 / tot0, 0.1
+    rate = ok_mal / tot_mal
+    sd = lambda p: np.sqrt(p * (1 - p) / tot_mal)  # noqa: E731 (binomial σ at a bound)
+    assert lo - 4 * sd(lo) <= rate <= hi + 4 * sd(hi), (rate, lo)
+    assert lo - 4 * sd(lo) > 0  # a provider that drops everything fails the test
 
 
 def test_task_generators_rates_and_ranges():

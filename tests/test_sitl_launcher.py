@@ -14,26 +14,11 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 from sitl_helpers import REPO, connect, free_base_port, recv, sitl_argv
 
 from skyfleet.config import load_scenario
-
-try:
-    from skyfleet.lacnet.layout import initial_uav_positions
-except ImportError:  # the lead's layout module not there yet: the same contract, locally
-
-    def initial_uav_positions(scenario, seed=None):
-        rng = np.random.default_rng(scenario.seed if seed is None else seed)
-        f = scenario.flight
-        return np.column_stack(
-            [
-                rng.uniform(0, f.area_x_m, scenario.n_uav),
-                rng.uniform(0, f.area_y_m, scenario.n_uav),
-                rng.uniform(f.altitude_min_m, f.altitude_max_m, scenario.n_uav),
-            ]
-        )
+from skyfleet.lacnet.layout import initial_uav_positions
 
 
 class Launcher:
@@ -104,18 +89,19 @@ def test_skyfleet_sitl_places_vehicles_at_the_scenario_positions_and_stops_clean
         scenario = load_scenario("baseline")
         enu = initial_uav_positions(scenario, 3)[:n]  # vehicles 1..n fly the scenario's UAVs 1..n
         f = scenario.flight
+        # WGS84 meridian and prime-vertical radii of curvature at the origin's latitude
+        a, e2 = 6_378_137.0, (1 / 298.257223563) * (2 - 1 / 298.257223563)
+        s2 = math.sin(math.radians(f.origin_lat_deg)) ** 2
+        r_north = a * (1 - e2) / (1 - e2 * s2) ** 1.5
+        r_east = a / math.sqrt(1 - e2 * s2) * math.cos(math.radians(f.origin_lat_deg))
         for i in range(n):
             conn = connect(base + 10 * i)
             assert conn.target_system == i + 1
             g = recv(conn, "GLOBAL_POSITION_INT", 3.0)
-            north = math.radians(g.lat / 1e7 - f.origin_lat_deg) * 6_359_000.0
-            east = (
-                math.radians(g.lon / 1e7 - f.origin_lon_deg)
-                * 6_388_000.0
-                * math.cos(math.radians(f.origin_lat_deg))
-            )
-            assert abs(east - enu[i, 0]) < 0.02 * enu[i, 0] + 1.0
-            assert abs(north - enu[i, 1]) < 0.02 * enu[i, 1] + 1.0
+            north = math.radians(g.lat / 1e7 - f.origin_lat_deg) * r_north
+            east = math.radians(g.lon / 1e7 - f.origin_lon_deg) * r_east
+            # 1e-7 deg of GLOBAL_POSITION_INT is 1.1 cm; the rest is the hover's drift
+            assert abs(east - enu[i, 0]) < 0.3 and abs(north - enu[i, 1]) < 0.3
             assert abs(g.relative_alt / 1000 - enu[i, 2]) < 1.0  # spawned hovering at H_n
             assert abs(g.alt / 1000 - f.origin_alt_m - enu[i, 2]) < 1.0
             hb = recv(conn, "HEARTBEAT", 3.0)

@@ -60,16 +60,19 @@ def test_reputation_changes_only_through_committed_blocks_and_ledger_verifies(tm
     )
     pos = _pos(12)
     task = 0
+    moved = 0
     for r in range(12):
+        before = layer.reputation.copy()
         for req in range(12):
             task += 1
             offload(layer, r, req, (req + 1) % 12, task, ok=(req + 1) % 12 != 5)
-        before = layer.reputation.copy()
-        assert np.array_equal(before, layer.reputation)  # submit alone changes nothing
+        np.testing.assert_array_equal(layer.reputation, before)  # submit alone changes nothing
         rep = layer.step(2.0 * r, pos)
+        moved += not np.array_equal(layer.reputation, before)  # a committed block does
         assert rep.blocks and rep.failed_shards == 0
         assert rep.t_bc_s < CFG.block_interval_s
         assert rep.e_bc_j.shape == (12,) and (rep.e_bc_j > 0).all()
+    assert moved >= 10  # every block after the first (commitments only) carries records
     assert not check_agreement(layer.decisions)
     assert layer.reputation[5] < layer.reputation[[0, 1, 2, 3]].min()
     assert layer.verify().ok
@@ -90,6 +93,23 @@ def test_measured_consensus_energy_matches_eq16():
         e += [rep.e_bc_j[j] for j in rep.shards[0] if j != primary]
     closed = float(consensus_tx_energy_j(2 * 3, 0.1, 8 * VOTE_WIRE_BYTES, rate, p_out))
     assert np.mean(e) == pytest.approx(closed, rel=0.05)
+
+
+@pytest.mark.parametrize("rate", [2e6, 4e6])
+def test_measured_t_bc_of_an_empty_block_by_hand(rate):
+    """Four nodes, one link of rate R, delay δ = 0.1 ms, no outage; a sender's messages leave one
+    after another. Airtimes: PRE-PREPARE a = 8·(109 + 16)/R (vote header + empty batch), vote
+    v = 8·109/R. Node 0 (primary) sends the PRE-PREPARE to 1, 2, 3: arrivals a+δ, 2a+δ, 3a+δ;
+    each backup then sends PREPARE to the others in id order. Node 1 holds the PRE-PREPARE and
+    its own PREPARE and reaches the quorum of 3 with node 2's PREPARE at 2a+2δ+2v (after its own
+    sends end at a+δ+3v, since a+δ > v); its COMMITs to 0, 2, 3 leave then, the one to node 3
+    arriving at 2a+5v+3δ. Node 3 decides on it (its own COMMIT and node 0's came earlier), last
+    of the four: T_BC = 2a + 5v + 3δ."""
+    layer = TrustLayer(4, CFG, seed=1, link_fn=_fixed_link(rate, 0.0), flat=True)
+    rep = layer.step(0.0, _pos(4))
+    a, v, delta = 8 * (VOTE_WIRE_BYTES + 16) / rate, 8 * VOTE_WIRE_BYTES / rate, 1e-4
+    assert VOTE_WIRE_BYTES == 109 and rep.blocks[0].batch.wire_bytes() == 16
+    assert rep.t_bc_s == pytest.approx(2 * a + 5 * v + 3 * delta, rel=1e-9)
 
 
 def test_sharded_sends_fewer_messages_than_flat_at_n25():
