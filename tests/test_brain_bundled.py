@@ -4,6 +4,8 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
+from scipy import stats
 
 from skyfleet.brain.policy import bundled_path, load_policy
 
@@ -48,3 +50,58 @@ def test_export_of_the_bundled_policy_round_trips(tmp_path, cli):
     tb, cb = b.act_batch(obs)
     np.testing.assert_array_equal(ta, tb)
     np.testing.assert_array_equal(ca, cb)
+
+
+def test_policy_shape_error_names_each_dimension_in_one_line(cli):
+    import skyfleet
+    from skyfleet.brain.policy import check_shape
+    from skyfleet.errors import UsageError
+
+    env = skyfleet.make_env("baseline", seed=0, **{"trust.engine": "closed_form"})
+    check_shape(20, 6, 62, env, "p.npz")  # the bundled shape fits the baseline
+    with pytest.raises(UsageError) as err:
+        check_shape(20, 6, 61, env, "p.npz")
+    assert str(err.value) == (
+        "p.npz: policy shape does not match the scenario: observation size 61 (scenario has 62)"
+    )
+    with pytest.raises(UsageError, match=r"aircraft 21 \(scenario has 20\), neighbour slots 5"):
+        check_shape(21, 5, 62, env, "p.npz")
+    r = cli("run", "--scheme", "skychain", "--policy", "bundled", "--set", "n_uav=10")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "aircraft 20 (scenario has 10)" in r.stderr
+
+
+def test_scenario_list_names_every_shipped_scenario_and_sweep(cli):
+    r = cli("scenario", "list")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.split("\n")
+    assert lines[:4] == ["baseline", "high_load", "high_threat", "train_baseline"]
+    assert {"sweep arrival_rate", "sweep density", "sweep n_uav"} <= set(lines)
+
+
+@pytest.mark.slow
+def test_bundled_policy_figures_over_six_seeds():
+    """The README's figure: the bundled policy on the baseline, closed-form chain, 1000 slots,
+    seeds 1-6 gives TCR 0.884 ± 0.018 (mean ± 95 % CI) and 0.06 % of offloads to malicious
+    nodes. The band: the mean within ±0.03 of 0.884, every seed above greedy's mean (0.774),
+    and under 0.5 % malicious share on every seed."""
+    import skyfleet
+    from skyfleet.brain.schemes import make_scheme
+
+    tcr, mal = [], []
+    for seed in range(1, 7):
+        env = skyfleet.make_env(
+            "baseline", seed=seed, **{"trust.engine": "closed_form", "sim.slots": 1000}
+        )
+        s = make_scheme("skychain", policy="bundled")
+        env.reset_arrays(seed)
+        s.reset(env, seed)
+        for _ in range(1000):
+            env.step_arrays(*s.act(env.observations, env.action_mask))
+        out = env.summary()
+        tcr.append(out["tcr"])
+        mal.append(out["malicious_share"])
+    m = float(np.mean(tcr))
+    half = stats.t.ppf(0.975, 5) * np.std(tcr, ddof=1) / np.sqrt(6)
+    assert abs(m - 0.884) < 0.03, (tcr, half)
+    assert min(tcr) > 0.774 and max(mal) < 0.005, (tcr, mal)

@@ -209,3 +209,34 @@ def test_shrunk_training_run_beats_its_start_and_the_fixed_baselines():
     assert after > before + 2.0
     assert after > evaluate(make_scheme("random")) + 2.0
     assert after > evaluate(make_scheme("local"))
+
+
+def test_train_no_chain_then_drl_nobc_runs_it(cli, tmp_path):
+    """`train --no-chain` writes a policy that knows it was trained without the chain; `run
+    --scheme drl-nobc` flies it with the chain off, and without --policy it fails in one line."""
+    out = tmp_path / "nobc"
+    r = cli(
+        "train",
+        *CLI_SETS,
+        "--set",
+        "brain.warmup_steps=10",
+        "--episode-slots",
+        "10",
+        "--episodes",
+        "1",
+        "--no-chain",
+        "--out",
+        str(out),
+        "--quiet",
+    )
+    assert r.returncode == 0, r.stderr
+    assert load_scenario(str(out / "scenario.toml")).trust.enabled is False
+    assert load_policy(resolve_checkpoint(out)).meta["uses_chain"] is False
+    r = cli("run", "--scheme", "drl-nobc", "--policy", str(out), *CLI_SETS, "--no-chain",
+            "--slots", "6", "--json")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    ran = json.loads(r.stdout)
+    assert ran["scheme"] == "drl-nobc" and ran["chain"] is False and ran["slots"] == 6
+    r = cli("run", "--scheme", "drl-nobc", "--slots", "2")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "needs --policy" in r.stderr

@@ -179,3 +179,25 @@ def test_a_partitioned_swarm_keeps_a_valid_ledger(tmp_path):
     out = env.summary()
     assert out["partitions"] > 0
     assert env.chain.layer.verify().ok
+
+
+def test_closed_form_t_bc_and_e_bc_are_eqs_15_and_16_by_hand():
+    """N_s = 3f+1 = 4 messages of S_msg = 128 B at P = 0.1 W over R = 50 Mbit/s, with the outage
+    of Eq. 15 (Rician K = 20 dB: P_out is the non-central χ² CDF of 2(K+1)γ_th/γ̄ with 2 degrees
+    of freedom and non-centrality 2K), plus E_validation = 2 mJ; T_BC = 8·S_tx / R / (1 − P_out)."""
+    from scipy.stats import ncx2
+
+    cfg, comms = TrustConfig(), CommsConfig()
+    ch = ClosedFormChain(3, 3, cfg, comms)
+    snr = np.array([0.03, 0.04, 1.0])
+    rate = np.full(3, 50e6)
+    t_bc, e_bc = ch.task_overhead(snr, np.full(3, 0.1), rate)
+    k = 10 ** (comms.k_a2a_db / 10)
+    g_th = 2 ** (cfg.r_min_bps / comms.bandwidth_hz) - 1
+    p_out = ncx2.cdf(2 * (k + 1) * g_th / snr, 2, 2 * k)
+    assert comms.k_a2a_db == 20.0 and cfg.msg_size_bytes == 128 and cfg.tx_size_bytes == 256
+    e_hand = 0.002 + 4 * 0.1 * (8 * 128 / 50e6) / (1 - p_out)
+    t_hand = 8 * 256 / 50e6 / (1 - p_out)
+    np.testing.assert_allclose(e_bc, e_hand, rtol=1e-9)
+    np.testing.assert_allclose(t_bc, t_hand, rtol=1e-9)
+    assert p_out[0] > 0.8 and 0.1 < p_out[1] < 0.3 and p_out[2] < 1e-20  # across the curve

@@ -1,5 +1,6 @@
-"""DESIGN.md's layers: flight, comms and trust import no torch, PettingZoo, gymnasium or rerun;
-skyfleet never imports sitl. Checked on the source (every import statement) and at run time."""
+"""The layers of docs/architecture.md: flight, comms and trust import no torch, PettingZoo,
+gymnasium or rerun; skyfleet never imports sitl. Checked on the source (every import statement)
+and at run time."""
 
 import ast
 import subprocess

@@ -93,3 +93,32 @@ def test_many_jobs_match_a_sequential_reference():
         else:
             assert s.cycles_done[k] == 0.0
     np.testing.assert_allclose(busy, ref_busy)
+
+
+def test_admission_control_declines_what_cannot_finish_and_the_requester_falls_back():
+    """Provider CPU 0 is busy until 3 s; a 1 s job (1e9 cycles at 1 GHz) arriving at 0.5 s with
+    deadline 2 s would finish at 4 s: an honest provider (admission on) turns it down at once,
+    and the job joins the requester's CPU 1 a notice of 0.1 s later at its 2 GHz: 0.6 → 1.1 s.
+    Without admission control it waits and finishes late at 4 s."""
+    kw = dict(
+        provider=np.array([0]),
+        arrival_s=np.array([0.5]),
+        cycles=np.array([1e9]),
+        f_hz=np.array([1e9]),
+        deadline_abs_s=np.array([2.0]),
+    )
+    busy = np.array([3.0, 0.0])
+    s = schedule_fifo(
+        **kw,
+        busy_until_s=busy,
+        admission=np.array([True]),
+        fallback_cpu=np.array([1]),
+        fallback_f_hz=np.array([2e9]),
+        fallback_delay_s=0.1,
+    )
+    assert s.declined[0] and s.cpu[0] == 1
+    assert s.start_s[0] == pytest.approx(0.6) and s.finish_s[0] == pytest.approx(1.1)
+    assert s.on_time[0] and busy.tolist() == pytest.approx([3.0, 1.1])
+    busy = np.array([3.0, 0.0])
+    late = schedule_fifo(**kw, busy_until_s=busy, admission=np.array([False]))
+    assert not late.declined[0] and late.cpu[0] == 0 and not late.on_time[0]

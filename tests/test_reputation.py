@@ -1,4 +1,4 @@
-"""Dual-track reputation (paper Eqs. 16-18), hand-computed."""
+"""Dual-track reputation (paper Eqs. 17-19), hand-computed."""
 
 import numpy as np
 import pytest

@@ -1,6 +1,6 @@
-"""Hybrid-action MADDPG (paper Sec. IV-C, Algorithm 1, Eqs. 22-24), all agents batched.
+"""Hybrid-action MADDPG (paper Sec. IV-C, Algorithm 1, Eqs. 24-26), all agents batched.
 
-`HybridMADDPG.update` reads top to bottom: targets (Eq. 23) → critic (Eq. 22) → actor (Eq. 24)
+`HybridMADDPG.update` reads top to bottom: targets (Eq. 25) → critic (Eq. 24) → actor (Eq. 26)
 → Polyak. The N actors and the N critics are stacks of networks (`networks.StackedMLP`), so
 one update is a handful of batched matmuls instead of a Python loop over agents; with
 `share_actor` / `share_critic` one network serves every agent and reads a one-hot agent id.
@@ -272,17 +272,17 @@ class HybridMADDPG:
         every actor on a minibatch (numpy arrays (B, …))."""
         t = self.tensors(batch)
 
-        # 1. targets (Eq. 23): y_n = r_n + γ Q'_n(s', o', a') with a'_j = μ'_j(o'_j)
+        # 1. targets (Eq. 25): y_n = r_n + γ Q'_n(s', o', a') with a'_j = μ'_j(o'_j)
         y = self.td_targets(t)
 
-        # 2. critic (Eq. 22): minimise the MSBE of every agent's critic (of both, when twin)
+        # 2. critic (Eq. 24): minimise the MSBE of every agent's critic (of both, when twin)
         q = self.q_values(self.critic, t["state"], t["obs"], t["taken"])
         critic_loss = F.mse_loss(q, y.expand_as(q))
         self.opt_critic.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.opt_critic.step()
 
-        # 3. actor (Eq. 24): ascend Q_n(s, o_n, a_1…a_n…a_N)|a_n = μ_θn(o_n)
+        # 3. actor (Eq. 26): ascend Q_n(s, o_n, a_1…a_n…a_N)|a_n = μ_θn(o_n)
         actor_loss = torch.zeros(())
         delayed = self.updates % self.spec.policy_delay != 0
         if train_actor and not delayed:

@@ -8,10 +8,14 @@ effect; (4) the end of the slot (`advance`), when blocks due by then are cut. Ad
 decides whether forged (Sybil) identities are let in.
 
 - `NoChain` — DRL-noBC / w/o blockchain: no overhead, no admission control. Reputation is still
-  computed from the same feedback, immediately and off chain, so the metrics can score
-  trust-agnostic schemes; the agents do not observe it.
-- `ClosedFormChain` — the paper's analytical overhead (Eqs. 15-16); feedback takes effect at
-  the first block boundary after it is sent. Fast: for training and sweeps.
+  computed by the same contract, from each record as soon as the requester learns the outcome
+  (off chain), so the metrics can score trust-agnostic schemes; the agents do not observe it.
+- `ClosedFormChain` — the paper's analytical overhead (Eqs. 15-16); the same contract executes
+  at block boundaries (a record in the first block after its release that follows its
+  commitment's block). Fast: for training and sweeps.
+
+All three run `skyfleet.trust.contract.ReputationContract` on the same transaction types, so
+the reputation rules are one set everywhere (see docs/architecture.md).
 - `PbftChain` — the real thing: `skyfleet.trust.TrustLayer` with Ed25519 identities, signed
   transactions, SS-PBFT per shard over the simulated A2A network, a SQLite ledger and the
   reputation contract (credibility-weighted feedback, commitment audit). T_BC and E_BC are what
@@ -174,10 +178,8 @@ class _ContractFeed:
         records released by `t` whose commitment's batch came before this one."""
         txs: list[Tx] = []
         if self._commitments:
-            keep = []
-            for b, tx in self._commitments:
-                (txs if b <= batch else keep).append(tx)
-            self._commitments = keep
+            txs += [tx for b, tx in self._commitments if b <= batch]
+            self._commitments = [(b, tx) for b, tx in self._commitments if b > batch]
         heap, later = self._heap, []
         while heap and heap[0][0] <= t:
             item = heapq.heappop(heap)

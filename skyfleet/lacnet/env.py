@@ -1,6 +1,6 @@
 """The LACNet Dec-POMDP as a PettingZoo `ParallelEnv` with `state()` for centralised critics.
 
-One `step` is one slot of length Δt (DESIGN.md, "The slot loop"):
+One `step` is one slot of length Δt (docs/architecture.md, "Where each concern lives"):
 
 1. the tasks released at the start of the slot sit on the aircraft with the best A2G link
    (uploaded from their device at the instantaneous A2G rate);

@@ -1,4 +1,4 @@
-"""The paper's dual-track reputation (Eqs. 16-18), vectorised over nodes.
+"""The paper's dual-track reputation (Eqs. 17-19), vectorised over nodes.
 
 Short-term track: R_s <- (1-β_s) R_s + β_s·F on normal feedback, R_s <- R_s − β_s·R_penalty on a
 verified malicious act, R_init for a new node. Long-term track: R_l <- (1-β_l) R_l + β_l·F.
@@ -61,7 +61,8 @@ class ReputationTable:
         """Apply feedback events in order.
 
         provider: (E,) node index of each event; feedback: (E,) in {0, 1}; malicious: (E,) bool,
-        True where the act was verified malicious (tampered hash, failed commitment audit).
+        True for a verified malicious act (the contract passes a verified commitment lie; a
+        tampered result or a drop is an ordinary failure, feedback 0).
         Events for the same node compose sequentially, in the order given.
         """
         provider = np.asarray(provider, dtype=np.int64)
