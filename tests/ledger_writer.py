@@ -1,4 +1,5 @@
-"""A test-only ledger writer: signed blocks with commit QCs and quorum-signed checkpoints.
+"""A test-only ledger writer: signed blocks with commit QCs, order certificates and
+quorum-signed checkpoints, under a CA-signed genesis.
 
 Run as a child process by the crash-safety test, it appends blocks to a file ledger forever,
 printing `ack H` after each `append` returns (i.e. after COMMIT). Usage:
@@ -6,6 +7,7 @@ printing `ack H` after each `append` returns (i.e. after COMMIT). Usage:
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 
@@ -13,6 +15,7 @@ from skyfleet.config import TrustConfig
 from skyfleet.trust.audit import CommittedParams, commitment
 from skyfleet.trust.blocks import Batch, Block, Checkpoint, quorum, vote_bytes
 from skyfleet.trust.contract import ReputationContract
+from skyfleet.trust.genesis import make_genesis
 from skyfleet.trust.identity import Consortium
 from skyfleet.trust.ledger import Ledger
 from skyfleet.trust.tx import CommitmentTx, decode_tx
@@ -36,7 +39,21 @@ def make_block(cons: Consortium, height: int, prev: bytes, n_tx: int = 3) -> Blo
     batch = Batch(height, 0, N, height * 2000, tuple(txs))
     msg = vote_bytes(b"C", batch.round, 0, 0, batch.digest)
     qc = tuple((m, cons.identities[m].sign(msg)) for m in range(quorum(N)))
-    return Block(height, prev, batch, 0, 0, qc)
+    return order_sign(cons, Block(height, prev, batch, 0, 0, qc))
+
+
+def order_sign(cons: Consortium, block: Block, signers=None) -> Block:
+    """`block` with an order certificate over its (height, prev_hash, hash)."""
+    signers = range(quorum(N)) if signers is None else signers
+    sigs = tuple((m, cons.identities[m].sign(block.order_bytes())) for m in signers)
+    return dataclasses.replace(block, order_sigs=sigs)
+
+
+def new_ledger(path: str, seed: int, cfg: TrustConfig | None = None, *, weighted: bool = True):
+    """A fresh ledger and its (test-key) consortium, bound to the ledger's chain."""
+    cons = Consortium.deterministic_for_tests(N, seed)
+    g = make_genesis(cons, cfg or TrustConfig(), N, bytes(16), weighted_feedback=weighted)
+    return Ledger.create(path, g), cons
 
 
 def extend(
@@ -71,10 +88,13 @@ def extend(
 
 def main() -> None:
     path, seed = sys.argv[1], int(sys.argv[2])
-    cons = Consortium.create(N, seed)
-    cfg = TrustConfig()
-    ledger = Ledger.open(path) if os.path.exists(path) else Ledger.create(path, cons.record, cfg, N)
-    contract = ReputationContract(N, cfg)
+    if os.path.exists(path):
+        ledger = Ledger.open(path)
+        cons = Consortium.deterministic_for_tests(N, seed)
+        cons.bind(ledger.chain_id)
+    else:
+        ledger, cons = new_ledger(path, seed)
+    contract = ReputationContract(N, ledger.cfg)
     for b in ledger.blocks_from(0):
         contract.execute([decode_tx(t) for t in b.batch.txs], b.height)
     out = sys.stdout

@@ -8,7 +8,7 @@ import pytest
 
 from skyfleet.config import TrustConfig
 from skyfleet.trust.audit import CommittedParams, audit, commitment, infer_cpu_hz
-from skyfleet.trust.contract import ReputationContract
+from skyfleet.trust.contract import RATING_WAIT_BLOCKS, ReputationContract
 from skyfleet.trust.identity import Consortium, ConsortiumCA, Identity
 from skyfleet.trust.tx import (
     CommitmentTx,
@@ -23,15 +23,19 @@ P = CommittedParams(1.5e9, 0.1)
 
 
 def test_keys_are_deterministic_per_seed():
-    a, b, c = Consortium.create(3, 1), Consortium.create(3, 1), Consortium.create(3, 2)
+    a, b, c = (
+        Consortium.deterministic_for_tests(3, 1),
+        Consortium.deterministic_for_tests(3, 1),
+        Consortium.deterministic_for_tests(3, 2),
+    )
     assert a.identities[2].public_bytes == b.identities[2].public_bytes
     assert a.identities[2].public_bytes != c.identities[2].public_bytes
     assert a.record.check()
 
 
 def test_membership_record_must_be_signed_by_the_ca():
-    cons = Consortium.create(3, 1)
-    rogue = ConsortiumCA(b"x" * 32).issue(5, list(cons.identities.values()))
+    cons = Consortium.deterministic_for_tests(3, 1)
+    rogue = ConsortiumCA.from_seed(b"x" * 32).issue(5, list(cons.identities.values()))
     mem = cons.membership()
     try:
         mem.admit(rogue)
@@ -53,7 +57,7 @@ def _record(cons, req, prov, task, *, ok=True, f=P.f_alloc_hz, t=1.0, cycles=1.5
 
 
 def test_tx_encoding_is_deterministic_round_trips_and_fits_budget():
-    cons = Consortium.create(4, 1)
+    cons = Consortium.deterministic_for_tests(4, 1)
     c, r = _commit(cons, 0, 1, 42), _record(cons, 0, 1, 42)
     for tx in (c, r):
         raw = tx.to_bytes()
@@ -63,7 +67,7 @@ def test_tx_encoding_is_deterministic_round_trips_and_fits_budget():
 
 
 def test_sybil_identities_and_forged_signatures_are_rejected_and_counted():
-    cons = Consortium.create(4, 1)
+    cons = Consortium.deterministic_for_tests(4, 1)
     mem = cons.membership()
     sybil = Identity.from_seed(9, b"s" * 32)  # an outsider's self-made identity
     forged = CommitmentTx(3, 0, 9, 1, 1, commitment(P, SALT)).signed(sybil)
@@ -80,7 +84,7 @@ def test_sybil_identities_and_forged_signatures_are_rejected_and_counted():
 
 
 def test_whitewashing_rejoin_starts_at_r_init_and_old_id_is_revoked():
-    cons = Consortium.create(4, 1)
+    cons = Consortium.deterministic_for_tests(4, 1)
     mem = cons.membership()
     k = ReputationContract(4, CFG)
     for t in range(10):  # node 3 is bad: it collects failure feedback
@@ -98,19 +102,38 @@ def test_whitewashing_rejoin_starts_at_r_init_and_old_id_is_revoked():
     good.admit_new(4, rejoin_of=2)
     assert good.score[2] > CFG.r_init and good.score[4] == CFG.r_init  # good history is lost
     assert not mem.is_member(3)
-    assert not verify_tx(_commit(Consortium.create(4, 1), 0, 3, 99), mem)
+    assert not verify_tx(_commit(Consortium.deterministic_for_tests(4, 1), 0, 3, 99), mem)
     assert verify_tx(CommitmentTx(3, 0, 4, 1, 1, commitment(P, SALT)).signed(new), mem)
 
 
 def test_contract_is_deterministic_and_needs_a_commitment():
-    cons = Consortium.create(4, 1)
+    cons = Consortium.deterministic_for_tests(4, 1)
     txs = [_commit(cons, 0, 1, 1), _record(cons, 0, 1, 1), _record(cons, 2, 1, 7, ok=False)]
     a, b = ReputationContract(4, CFG), ReputationContract(4, CFG)
     ra = a.execute(txs, 0)
     b.execute(txs, 0)
     assert a.state_digest() == b.state_digest()
-    assert ra.applied == 1 and ra.ignored == {"no-commitment": 1}
+    # the record without a commitment waits (it moves nothing) ...
+    assert ra.applied == 1 and ra.ignored == {} and set(a.waiting) == {(2, 1, 7)}
     assert a.execute([_record(cons, 0, 1, 1)]).ignored == {"duplicate-rating": 1}
+    # ... and expires, counted, after RATING_WAIT_BLOCKS blocks with no commitment
+    reports = [a.execute([], h) for h in range(2, 2 + RATING_WAIT_BLOCKS)]
+    assert sum(r.ignored.get("no-commitment", 0) for r in reports) == 1 and not a.waiting
+    assert a.totals.ignored["no-commitment"] == 1
+
+
+def test_a_record_ordered_before_its_commitment_waits_for_it():
+    """Same round, provider's commitment in a higher-numbered shard: the record's block comes
+    first. It waits, and is applied when the commitment executes (within the bound)."""
+    cons = Consortium.deterministic_for_tests(4, 1)
+    c = ReputationContract(4, CFG)
+    c.execute([_record(cons, 2, 1, 7, ok=False)], 0)
+    assert c.score[1] == pytest.approx(CFG.r_init)
+    for h in range(1, RATING_WAIT_BLOCKS - 1):
+        c.execute([], h)
+    rep = c.execute([_commit(cons, 2, 1, 7)], RATING_WAIT_BLOCKS - 1)
+    assert rep.applied == 1 and not c.waiting
+    assert c.score[1] == pytest.approx(0.4 * 0.7 * 0.5 + 0.6 * 0.95 * 0.5)
 
 
 def test_audit_detects_a_lie_about_cpu_frequency():
@@ -123,7 +146,7 @@ def test_audit_detects_a_lie_about_cpu_frequency():
 
 
 def test_verified_lie_gets_the_severe_deduction():
-    cons = Consortium.create(4, 1)
+    cons = Consortium.deterministic_for_tests(4, 1)
     k = ReputationContract(4, CFG)
     rep = k.execute([_commit(cons, 0, 1, 1), _record(cons, 0, 1, 1, t=4.0, cycles=3e9)])
     assert rep.lies == 1
@@ -137,7 +160,7 @@ def test_bad_mouthing_colluders_cannot_sink_an_honest_node():
     """3 colluders (6, 7, 8) who are themselves caught dropping tasks rate honest node 0 as
     failed after every task it serves them; 5 honest requesters rate it truthfully."""
     n = 9
-    cons = Consortium.create(n, 1)
+    cons = Consortium.deterministic_for_tests(n, 1)
     results = {}
     for weighted in (True, False):
         k = ReputationContract(n, CFG, weighted=weighted)

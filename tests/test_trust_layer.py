@@ -9,7 +9,7 @@ from trust_helpers import offload
 
 from skyfleet.comms.channel import consensus_tx_energy_j
 from skyfleet.config import TrustConfig
-from skyfleet.trust.chain import TrustLayer
+from skyfleet.trust.chain import DETERMINISTIC_KEYS, TrustLayer
 from skyfleet.trust.network import constant_link
 from skyfleet.trust.pbft import VOTE_WIRE_BYTES
 from skyfleet.trust.safety import check_agreement
@@ -80,9 +80,10 @@ def test_reputation_changes_only_through_committed_blocks_and_ledger_verifies(tm
 
 
 def test_measured_consensus_energy_matches_eq16():
-    """A backup in a 4-node shard sends 2(N_s − 1) votes per block; with outage p_out and
-    retransmission until delivery, its radio energy must match Eq. 16 with N_s → 2(N_s−1)
-    messages of the real vote size."""
+    """A backup in a 4-node shard sends per block 2(N_s − 1) votes (PREPARE, COMMIT) and
+    N_s − 1 ORDER votes, and every K = 10 blocks N_s − 1 CHECKPOINT votes (the last two of
+    VOTE + 8 bytes); with outage p_out and retransmission until delivery, its radio energy
+    must match Eq. 16 with N_s → those message counts and sizes."""
     p_out, rate = 0.3, 2e6
     layer = TrustLayer(4, CFG, seed=1, link_fn=_fixed_link(rate, p_out), flat=True)
     e = []
@@ -91,8 +92,11 @@ def test_measured_consensus_energy_matches_eq16():
         primary = rep.shards[0][0]
         assert rep.view_changes == 0
         e += [rep.e_bc_j[j] for j in rep.shards[0] if j != primary]
-    closed = float(consensus_tx_energy_j(2 * 3, 0.1, 8 * VOTE_WIRE_BYTES, rate, p_out))
-    assert np.mean(e) == pytest.approx(closed, rel=0.05)
+    votes = consensus_tx_energy_j(2 * 3, 0.1, 8 * VOTE_WIRE_BYTES, rate, p_out)
+    height_votes = consensus_tx_energy_j(
+        3 * (1 + 1 / 10), 0.1, 8 * (VOTE_WIRE_BYTES + 8), rate, p_out
+    )
+    assert np.mean(e) == pytest.approx(float(votes + height_votes), rel=0.05)
 
 
 @pytest.mark.parametrize("rate", [2e6, 4e6])
@@ -137,7 +141,7 @@ def test_fast_sync_fetches_only_blocks_after_the_latest_checkpoint():
 
 def test_partition_sides_commit_independently_and_merge_without_losing_txs():
     def side(nodes, extra_rounds):
-        layer = TrustLayer(8, CFG, seed=9, link_fn=_fixed_link())
+        layer = TrustLayer(8, CFG, seed=9, link_fn=_fixed_link(), keys=DETERMINISTIC_KEYS)
         for r in range(12):  # before the partition: everyone together
             offload(layer, r, r % 8, (r + 3) % 8, r)
             layer.step(2.0 * r, _pos(8))
@@ -184,13 +188,20 @@ def test_layer_whitewash_and_outsider_tx(tmp_path):
 
 
 def test_layer_is_deterministic_per_seed():
-    def run():
-        layer = TrustLayer(10, CFG, seed=8)
-        out = []
+    def run(keys):
+        layer = TrustLayer(10, CFG, seed=8, keys=keys)
+        out, hashes = [], []
         for r in range(3):
             offload(layer, r, r, (r + 2) % 10, r)
+            offload(layer, r, (r + 5) % 10, (r + 1) % 10, 100 + r, ok=False)
             rep = layer.step(2.0 * r, _pos(10, r))
-            out.append((rep.msgs, rep.bytes, [b.hash for b in rep.blocks], rep.e_bc_j.tolist()))
-        return out
+            out.append((rep.msgs, rep.bytes, rep.t_bc_s, rep.e_bc_j.tolist(), rep.shards))
+            hashes.append([b.hash for b in rep.blocks])
+        return out, hashes, layer.reputation.tolist(), layer.genesis.ca_public
 
-    assert run() == run()
+    a, b = run(DETERMINISTIC_KEYS), run(DETERMINISTIC_KEYS)
+    assert a == b  # test keys: the same seed gives the same chain, byte for byte
+    # fresh CSPRNG keys (the default): other keys, other hashes — and the same numbers
+    c, d = run(None), run(None)
+    assert c[3] != d[3] and c[3] != a[3] and c[1] != d[1]
+    assert c[0] == d[0] == a[0] and c[2] == d[2] == a[2]

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from ledger_writer import N, extend, make_block
+from ledger_writer import N, extend, make_block, new_ledger
 
 from skyfleet.cli import main as cli_main
 from skyfleet.config import TrustConfig
@@ -27,8 +27,7 @@ WRITER = Path(__file__).with_name("ledger_writer.py")
 
 
 def _ledger(path, blocks=25):
-    cons = Consortium.create(N, SEED)
-    led = Ledger.create(str(path), cons.record, TrustConfig(), N)
+    led, cons = new_ledger(str(path), SEED)
     extend(led, cons, ReputationContract(N, TrustConfig()), blocks)
     return led
 
@@ -51,13 +50,13 @@ def test_clean_ledger_verifies_with_checkpoints(tmp_path):
     res = led.verify()
     assert res.ok and res.blocks == 25
     assert led.latest_checkpoint().height == 19
-    mem = Ledger.create(":memory:", Consortium.create(N, SEED).record, TrustConfig(), N)
+    mem, _ = new_ledger(":memory:", SEED)
     assert mem.verify().ok
 
 
 def test_append_rejects_a_block_that_does_not_extend_the_head(tmp_path):
     led = _ledger(tmp_path / "l.db", 2)
-    cons = Consortium.create(N, SEED)
+    cons = Consortium.deterministic_for_tests(N, SEED)
     with pytest.raises(LedgerError):
         led.append(make_block(cons, 5, led.head_hash))
 
@@ -136,10 +135,9 @@ def test_wrong_checkpoint_state_digest_detected(tmp_path):
 def test_checkpoint_needs_a_quorum_of_distinct_valid_signatures(tmp_path):
     """A checkpoint is valid only with 2f+1 = 3 of 4 distinct member signatures that verify,
     as a commit QC; the failure names the checkpoint's height."""
-    cons = Consortium.create(N, SEED)
     for name, signers in (("one", [0]), ("two", [0, 1]), ("dup", [0, 0, 1])):
         p = str(tmp_path / f"{name}.db")
-        led = Ledger.create(p, cons.record, TrustConfig(), N)
+        led, cons = new_ledger(p, SEED)
         extend(led, cons, ReputationContract(N, TrustConfig()), 12, cp_signers=signers)
         res = led.verify()
         assert not res.ok and res.height == 9, (name, res)
@@ -151,6 +149,8 @@ def test_checkpoint_needs_a_quorum_of_distinct_valid_signatures(tmp_path):
     c = sqlite3.connect(p)
     good = decode_qc(c.execute("SELECT sigs FROM checkpoints WHERE height=9").fetchone()[0])
     c.close()
+    cons = Consortium.deterministic_for_tests(N, SEED)
+    cons.bind(Ledger.open(p).chain_id)
     forged = good[:2] + ((good[2][0], cons.identities[good[2][0]].sign(b"something else")),)
     _tamper(p, "UPDATE checkpoints SET sigs=? WHERE height=9", (encode_qc(forged),))
     res = Ledger.open(p).verify()

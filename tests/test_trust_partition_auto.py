@@ -8,7 +8,7 @@ import numpy as np
 from trust_helpers import offload
 
 from skyfleet.config import CommsConfig, TrustConfig
-from skyfleet.trust.chain import TrustLayer, channel_link_fn
+from skyfleet.trust.chain import DETERMINISTIC_KEYS, TrustLayer, channel_link_fn
 from skyfleet.trust.contract import ReputationContract
 from skyfleet.trust.network import constant_link
 from skyfleet.trust.safety import check_agreement
@@ -38,8 +38,8 @@ def _pos(groups, apart):
     return pos
 
 
-def _run(groups, *, range_m=RANGE, seed=9, split=SPLIT):
-    layer = TrustLayer(N, CFG, seed=seed, link_fn=_fixed_link(), range_m=range_m)
+def _run(groups, *, range_m=RANGE, seed=9, split=SPLIT, keys=DETERMINISTIC_KEYS):
+    layer = TrustLayer(N, CFG, seed=seed, link_fn=_fixed_link(), range_m=range_m, keys=keys)
     reports, task = [], 0
     layer.heads = []  # type: ignore[attr-defined]
     for r in range(TOGETHER + split + AFTER):

@@ -12,7 +12,7 @@ from skyfleet.trust.network import Faults, SimNetwork, constant_link
 from skyfleet.trust.pbft import PbftInstance
 from skyfleet.trust.safety import check_agreement
 
-CONS = Consortium.create(10, seed=7)
+CONS = Consortium.deterministic_for_tests(10, seed=7)
 TIMEOUT = 0.05
 
 
@@ -127,7 +127,7 @@ def test_negative_control_f_plus_one_byzantine_is_flagged():
 
 
 def test_outsider_votes_are_rejected_and_counted():
-    outsider = Consortium.create(1, seed=99).identities[0]
+    outsider = Consortium.deterministic_for_tests(1, seed=99).identities[0]
     members = (0, 1, 2, 3)
     inst = (0, 0)
     p = _instance(1, inst, members)

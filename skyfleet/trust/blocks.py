@@ -12,8 +12,10 @@ import math
 import struct
 from dataclasses import dataclass
 
+from skyfleet.config import TrustConfig
 from skyfleet.trust.identity import Membership, sha256
 from skyfleet.trust.merkle import merkle_root
+from skyfleet.trust.tx import TxError, decode_tx, verify_tx
 
 GENESIS_PREV = b"\x00" * 32
 _HEADER_FMT = ">Q32s32sQIHHIHI"  # height prev merkle time_ms round shard shard_n view proposer n_tx
@@ -68,6 +70,13 @@ class Block:
     view: int
     proposer: int
     qc: tuple[tuple[int, bytes], ...]
+    order_sigs: tuple[tuple[int, bytes], ...] = ()
+    """The order certificate: a quorum of the shard signs `order_bytes(height, prev, hash)`
+    once the block's place in the chain is fixed (the commit QC covers only the batch), so a
+    removed, reordered or duplicated block fails at its exact height."""
+
+    def order_bytes(self) -> bytes:
+        return order_bytes(self.height, self.prev_hash, self.hash)
 
     def header(self) -> bytes:
         b = self.batch
@@ -142,6 +151,46 @@ def check_qc(block: Block, membership: Membership) -> str | None:
     b = block.batch
     msg = vote_bytes(b"C", b.round, b.shard, block.view, b.digest)
     return check_quorum(block.qc, msg, b.shard_n, membership, "QC")
+
+
+def order_bytes(height: int, prev_hash: bytes, block_hash: bytes) -> bytes:
+    return b"SKYORDR1" + struct.pack(">Q", height) + prev_hash + block_hash
+
+
+def check_order(block: Block, membership: Membership) -> str | None:
+    """None if the block's order certificate is a quorum of its shard size."""
+    return check_quorum(
+        block.order_sigs, block.order_bytes(), block.batch.shard_n, membership, "order certificate"
+    )
+
+
+def check_block(
+    block: Block, membership: Membership, cfg: TrustConfig, *, order: bool = True
+) -> str | None:
+    """Everything a block must satisfy on its own, whoever serves it (the ledger on disk, a
+    peer in fast sync or a partition merge); None if it does. The shard size must lie between
+    the signed parameters' 3f+1 and the members in force — the header's claim alone never
+    sets the quorum, so a QC always needs a quorum of a real shard. Every transaction decodes
+    canonically and is signed by an admitted member."""
+    b = block.batch
+    lo, hi = 3 * cfg.shard_f + 1, len(membership.record.members)
+    if not lo <= b.shard_n <= max(hi, lo):
+        return f"shard size {b.shard_n} outside [{lo}, {max(hi, lo)}] (3f+1 to the members)"
+    why = check_qc(block, membership)
+    if why:
+        return why
+    if order:
+        why = check_order(block, membership)
+        if why:
+            return why
+    for i, raw in enumerate(b.txs):
+        try:
+            tx = decode_tx(raw)
+        except TxError as err:
+            return f"transaction {i}: {err}"
+        if not verify_tx(tx, membership):
+            return f"transaction {i}: signature of node {tx.signer} does not verify"
+    return None
 
 
 def checkpoint_bytes(height: int, block_hash: bytes, state_digest: bytes) -> bytes:

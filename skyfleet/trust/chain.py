@@ -21,7 +21,9 @@ checkpoint, and once the swarm is one component the merged blocks are written to
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
+import os
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,7 +35,8 @@ from skyfleet.trust.audit import CommittedParams, commitment
 from skyfleet.trust.blocks import GENESIS_PREV, Batch, Block, Checkpoint, fault_bound, quorum
 from skyfleet.trust.contract import ReputationContract
 from skyfleet.trust.driver import Colluder, DoubleVoter, Handler, ShardRun, Silent
-from skyfleet.trust.identity import Consortium
+from skyfleet.trust.genesis import NONCE_BYTES, make_change, make_genesis
+from skyfleet.trust.identity import Consortium, Membership, sha256
 from skyfleet.trust.ledger import Ledger
 from skyfleet.trust.network import Link, LinkModel, SimNetwork
 from skyfleet.trust.pbft import VOTE_WIRE_BYTES, Decided, PbftInstance
@@ -85,8 +88,25 @@ def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None
     return make
 
 
+DETERMINISTIC_KEYS = "deterministic-test-keys"
+
+
+def make_consortium(n: int, seed: int, keys: str | None) -> Consortium:
+    """The consortium of `TrustLayer(keys=...)`: fresh CSPRNG keys (None), a key store
+    directory (loaded, or created with fresh keys), or seed-derived test keys."""
+    if keys == DETERMINISTIC_KEYS:
+        return Consortium.deterministic_for_tests(n, seed)
+    if keys is None:
+        return Consortium.generate(n)
+    if os.path.exists(os.path.join(keys, "ca.key")):
+        return Consortium.load(keys, n)
+    cons = Consortium.generate(n)
+    cons.save(keys)
+    return cons
+
+
 class _CheckpointVote:
-    """Accounting stand-in for a PBFT CHECKPOINT message (round, height, digest, sig)."""
+    """Accounting stand-in for a CHECKPOINT or ORDER message (round, height, digest, sig)."""
 
     inst = None
 
@@ -151,12 +171,24 @@ class TrustLayer:
     range_m: float | None = None
     """A2A range for partition detection (`CommsConfig.a2a_range_m`, also
     `channel_link_fn(...).range_m`); None = the swarm is never partitioned (as before)."""
+    keys: str | None = None
+    """Where the consortium's keys come from: None — fresh from the OS CSPRNG; a directory —
+    the key store there (created with fresh keys if empty); "deterministic-test-keys" — keys
+    derived from `seed`, for reproducible tests only (anyone who knows the seed has them)."""
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x7255]))
-        self.consortium = Consortium.create(self.n, self.seed)
+        self.consortium = make_consortium(self.n, self.seed, self.keys)
+        nonce = (
+            sha256(b"genesis-nonce" + self.seed.to_bytes(8, "big"))[:NONCE_BYTES]
+            if self.consortium.deterministic
+            else os.urandom(NONCE_BYTES)
+        )
+        self.genesis = make_genesis(
+            self.consortium, self.cfg, self.n, nonce, weighted_feedback=self.weighted_feedback
+        )
         self.membership = self.consortium.membership()
-        self.ledger = Ledger.create(self.ledger_path, self.consortium.record, self.cfg, self.n)
+        self.ledger = Ledger.create(self.ledger_path, self.genesis)
         self.contract = ReputationContract(self.n, self.cfg, weighted=self.weighted_feedback)
         if self.link_fn is None:
             self.link_fn = channel_link_fn(CommsConfig(), self.cfg)
@@ -272,7 +304,10 @@ class TrustLayer:
         new_id = max(self.consortium.identities) + 1
         self.consortium.rejoin(old_id, new_id, self.seed)
         self.membership.admit(self.consortium.record)
-        self.ledger.add_membership(self.consortium.record)
+        change = make_change(
+            self.consortium, self.ledger.head_height + 1, old_id, new_id, self.genesis.chain_id
+        )
+        self.ledger.add_membership_change(change)
         held = [self.contract, self._stable[2]]
         for view in ([self._fork] if self._fork else []) + [v for _, v in self._sides or []]:
             held += view.contracts()
@@ -361,8 +396,8 @@ class TrustLayer:
         time_ms = int(round(now_s * 1000))
         # transactions go to the shard of their signer, in a canonical order
         per_shard: list[list[bytes]] = [[] for _ in sharding.shards]
-        for txh in sorted(self.mempool):
-            tx = self.mempool[txh]
+        # (by content, not by hash: the order, and so every number, must not depend on keys)
+        for tx in sorted(self.mempool.values(), key=lambda t: t.encode()):
             s = shard_of.get(tx.signer)
             if s is not None:
                 per_shard[s].append(tx.to_bytes())
@@ -471,6 +506,8 @@ class TrustLayer:
         )
 
     def _append(self, dec: Decided, members, handlers, net: SimNetwork, t: float) -> Block:
+        """Place a decided batch at the next height: the shard's honest quorum signs its order
+        certificate (and, every K blocks, the checkpoint), then it goes to the ledger."""
         height = self.ledger.head_height + 1
         block = Block(
             height,
@@ -480,23 +517,47 @@ class TrustLayer:
             members[dec.view % len(members)],
             dec.qc,
         )
+        honest = [m for m in members if not handlers[m][0].byzantine]
+        signers = honest[: quorum(len(members))]
+        block = self._order_signed(block, signers, members, net, t)
         self.contract.execute([decode_tx(raw) for raw in dec.batch.txs], height)
         cp = None
-        k = self.cfg.checkpoint_blocks
-        if height % k == k - 1:
-            honest = [m for m in members if not handlers[m][0].byzantine]
-            signers = honest[: quorum(len(members))]
-            cp0 = Checkpoint(height, block.hash, self.contract.state_digest(), ())
-            sigs = tuple((m, self.consortium.identities[m].sign(cp0.sign_bytes())) for m in signers)
-            cp = Checkpoint(height, block.hash, cp0.state_digest, sigs)
-            for a in members:  # CHECKPOINT messages inside the shard
-                for b in members:
-                    if a != b:
-                        net.send(a, b, _CheckpointVote(), t, _CheckpointVote.wire_bytes())
+        if self._checkpoint_due(height):
+            cp = self._checkpoint(height, block.hash, self.contract.state_digest(), signers)
+            self._vote_messages(members, net, t)
         self.ledger.append(block, cp)
         if cp is not None and self.range_m is not None:
             self._stable = (height, block.hash, copy.deepcopy(self.contract))
         return block
+
+    # -- the one quorum-signing path: order certificates and checkpoints -------------------
+
+    def _quorum_sign(self, signers, msg: bytes) -> tuple[tuple[int, bytes], ...]:
+        return tuple((m, self.consortium.identities[m].sign(msg)) for m in signers)
+
+    def _order_signed(self, block: Block, signers, members, net, t: float | None) -> Block:
+        """`block` with its order certificate; with `net`, the ORDER votes are sent too."""
+        if net is not None and t is not None:
+            self._vote_messages(members, net, t)
+        return dataclasses.replace(
+            block, order_sigs=self._quorum_sign(signers, block.order_bytes())
+        )
+
+    def _checkpoint(self, height: int, block_hash: bytes, digest: bytes, signers) -> Checkpoint:
+        cp0 = Checkpoint(height, block_hash, digest, ())
+        return Checkpoint(height, block_hash, digest, self._quorum_sign(signers, cp0.sign_bytes()))
+
+    def _checkpoint_due(self, height: int) -> bool:
+        k = self.cfg.checkpoint_blocks
+        return height % k == k - 1
+
+    @staticmethod
+    def _vote_messages(members, net: SimNetwork, t: float) -> None:
+        """One vote-sized message from every member to every other (CHECKPOINT or ORDER)."""
+        for a in members:
+            for b in members:
+                if a != b:
+                    net.send(a, b, _CheckpointVote(), t, _CheckpointVote.wire_bytes())
 
     # -- partitions ------------------------------------------------------------------------
 
@@ -511,18 +572,16 @@ class TrustLayer:
             dec.qc,
         )
         view.append(block)
-        k = self.cfg.checkpoint_blocks
-        if block.height % k == k - 1:
-            for a in members:  # CHECKPOINT messages inside the shard
-                for b in members:
-                    if a != b:
-                        net.send(a, b, _CheckpointVote(), t, _CheckpointVote.wire_bytes())
+        if self._checkpoint_due(block.height):
+            self._vote_messages(members, net, t)
         return block
 
     def _fork_view(self) -> ChainView:
         """The common prefix as a view: based at the ledger's latest checkpoint, holding the
         ledger blocks above it."""
-        view = ChainView(self.membership, self.cfg, self.n, base=self._stable)
+        view = ChainView(
+            self.membership, self.cfg, self.n, base=self._stable, weighted=self.weighted_feedback
+        )
         for b in self.ledger.blocks_from(self._stable[0] + 1):
             view.append(b)
         return view
@@ -587,15 +646,11 @@ class TrustLayer:
         honest = [m for m in comp if m not in self.adversary]
         signers = honest[: quorum(len(comp))]
         for h in range(head + 1, view.height):
-            b = view.block_at(h)
+            b = self._order_signed(view.block_at(h), signers, comp, None, None)
             cp = None
             if h in view.checkpoints:
                 bh, sd, snap = view.checkpoints[h]
-                cp0 = Checkpoint(h, bh, sd, ())
-                sigs = tuple(
-                    (m, self.consortium.identities[m].sign(cp0.sign_bytes())) for m in signers
-                )
-                cp = Checkpoint(h, bh, sd, sigs)
+                cp = self._checkpoint(h, bh, sd, signers)
                 self._stable = (h, bh, snap)
             self.ledger.append(b, cp)
         self.contract = copy.deepcopy(view.contract)
@@ -608,7 +663,14 @@ class TrustLayer:
         """This ledger as a `sync.ChainView` (for fast sync / partition merge)."""
         from skyfleet.trust.sync import ChainView
 
-        view = ChainView(self.membership, self.cfg, self.n)
+        g = self.genesis
+        view = ChainView(
+            Membership(g.record, g.ca_public, g.chain_id),
+            self.cfg,
+            self.n,
+            weighted=self.weighted_feedback,
+            changes=self.ledger.changes,
+        )
         last = self.ledger.head_height if upto is None else upto
         for b in self.ledger.blocks_from(0):
             if b.height > last:

@@ -6,9 +6,10 @@ else changes the table, so replicas that agree on the ledger agree on every repu
 
 Bad-mouthing and ballot-stuffing defences (see docs/trust.md):
 
-1. *Proof of interaction*: an `OffloadRecord` counts only if the provider's signed
-   `CommitmentTx` for the same (requester, provider, task) was committed earlier. A colluder
-   cannot rate a node that never accepted its task.
+1. *Proof of interaction*: an `OffloadRecord` counts only once the provider's signed
+   `CommitmentTx` for the same (requester, provider, task) is committed (a record that
+   arrives first waits for it, `RATING_WAIT_BLOCKS` at most). A colluder cannot rate a node
+   that never accepted its task.
 2. *One rating per task*: a second record for the same (requester, provider, task) is ignored.
 3. *Credibility weighting*: the update step is scaled by w = R_requester / max_k R_k (the
    submitter's fused reputation relative to the best node), so low-reputation raters move
@@ -37,6 +38,8 @@ AUDIT_SEVERITY = 3
 """A verified commitment lie applies the malicious branch of Eq. 17 this many times (the
 paper's "severe deduction and credit forfeiture" is not quantified; one application equals a
 plain failure at R_s = R_penalty). Not a TrustConfig field yet."""
+RATING_WAIT_BLOCKS = 10
+"""Executed blocks a record may wait for its provider's commitment before it expires."""
 MIN_ACCUSER_WEIGHT = 0.5
 """Below this credibility a requester's audit accusation counts only as a failure feedback."""
 
@@ -62,6 +65,11 @@ class ReputationContract:
         self.rated: set[tuple[int, int, int]] = set()
         self.height = -1
         self.totals = ExecReport()
+        self.waiting: dict[tuple[int, int, int], tuple[int, OffloadRecord]] = {}
+        """Records whose commitment is not executed yet: key → (block count when seen, tx)."""
+        self.blocks_executed = 0
+        self.known: set[int] = set(range(n))
+        """Ids admitted so far (a record naming any other id is ignored: no table growth)."""
 
     @property
     def score(self) -> np.ndarray:
@@ -71,6 +79,7 @@ class ReputationContract:
         """A (re-)admitted identity starts at R_init. For an insider's rejoin (`rejoin_of`:
         its revoked id, known to the CA) each track starts at min(R_init, old value), so
         whitewashing never lifts a sunk reputation and drops any good history."""
+        self.known.add(node_id)
         self.table.grow(node_id + 1)
         self.table.reset_node(node_id)
         if rejoin_of is not None and rejoin_of < self.table.n:
@@ -79,48 +88,71 @@ class ReputationContract:
             t.long[node_id] = min(t.long[node_id], t.long[rejoin_of])
 
     def execute(self, txs: Iterable[Tx], height: int | None = None) -> ExecReport:
+        """Execute one block's transactions in order. A record whose commitment has not been
+        executed yet waits for it (blocks are ordered by shard, so a same-round commitment of
+        a higher-numbered shard comes later) for at most `RATING_WAIT_BLOCKS` blocks, then
+        expires and is counted (`no-commitment`)."""
         rep = ExecReport()
+        self.blocks_executed += 1
         for tx in txs:
-            need = max(tx.requester, tx.provider) + 1
-            if need > self.table.n:
-                self.table.grow(need)
+            if tx.requester not in self.known or tx.provider not in self.known:
+                rep.ignore("unknown-node")
+                continue
             key = (tx.requester, tx.provider, tx.task_id)
             if isinstance(tx, CommitmentTx):
                 if key in self.commitments:
                     rep.ignore("duplicate-commitment")
-                else:
-                    self.commitments[key] = tx.commitment
+                    continue
+                self.commitments[key] = tx.commitment
+                waiting = self.waiting.pop(key, None)
+                if waiting is not None:
+                    self._rate(waiting[1], rep)
                 continue
             assert isinstance(tx, OffloadRecord)
             if tx.requester == tx.provider:
                 rep.ignore("self-rating")
                 continue
-            cmt = self.commitments.get(key)
-            if cmt is None:
-                rep.ignore("no-commitment")
+            if key not in self.commitments:
+                if key in self.waiting:
+                    rep.ignore("duplicate-rating")
+                else:
+                    self.waiting[key] = (self.blocks_executed, tx)
                 continue
-            if key in self.rated:
-                rep.ignore("duplicate-rating")
-                continue
-            verdict = audit(cmt, tx.params, tx.salt, tx.cycles, tx.t_compute_s)
-            if verdict == "bad-opening":
-                # an opening that does not match the commitment proves nothing: the record is
-                # ignored and changes nothing (not even the one-rating-per-task set)
-                rep.ignore("bad-opening")
-                continue
-            self.rated.add(key)
-            score = self.table.score
-            w = float(score[tx.requester] / max(score.max(), 1e-12)) if self.weighted else 1.0
-            malicious = verdict == "lie" and w >= MIN_ACCUSER_WEIGHT
-            rep.lies += int(malicious)
-            fb = 0.0 if malicious else float(tx.feedback and tx.hash_ok)
-            for _ in range(AUDIT_SEVERITY if malicious else 1):
-                self.table.update_weighted(tx.provider, fb, malicious, w)
-            rep.applied += 1
+            self._rate(tx, rep)
+        expired = [
+            k
+            for k, (b, _) in self.waiting.items()
+            if self.blocks_executed - b >= RATING_WAIT_BLOCKS
+        ]
+        for k in expired:
+            del self.waiting[k]
+            rep.ignore("no-commitment")
         if height is not None:
             self.height = height
         self._accumulate(rep)
         return rep
+
+    def _rate(self, tx: OffloadRecord, rep: ExecReport) -> None:
+        """Apply one record whose commitment is known (audit, weighting, Eqs. 17-19)."""
+        key = (tx.requester, tx.provider, tx.task_id)
+        if key in self.rated:
+            rep.ignore("duplicate-rating")
+            return
+        verdict = audit(self.commitments[key], tx.params, tx.salt, tx.cycles, tx.t_compute_s)
+        if verdict == "bad-opening":
+            # an opening that does not match the commitment proves nothing: the record is
+            # ignored and changes nothing (not even the one-rating-per-task set)
+            rep.ignore("bad-opening")
+            return
+        self.rated.add(key)
+        score = self.table.score
+        w = float(score[tx.requester] / max(score.max(), 1e-12)) if self.weighted else 1.0
+        malicious = verdict == "lie" and w >= MIN_ACCUSER_WEIGHT
+        rep.lies += int(malicious)
+        fb = 0.0 if malicious else float(tx.feedback and tx.hash_ok)
+        for _ in range(AUDIT_SEVERITY if malicious else 1):
+            self.table.update_weighted(tx.provider, fb, malicious, w)
+        rep.applied += 1
 
     def _accumulate(self, rep: ExecReport) -> None:
         self.totals.applied += rep.applied
@@ -139,4 +171,10 @@ class ReputationContract:
             parts.append(struct.pack(">HHQ", *key) + self.commitments[key])
         for key in sorted(self.rated):
             parts.append(struct.pack(">HHQ", *key))
+        parts.append(struct.pack(">Q", self.blocks_executed))
+        for key in sorted(self.waiting):
+            b, tx = self.waiting[key]
+            parts.append(struct.pack(">HHQQ", *key, b) + sha256(tx.encode()))
+        for node in sorted(self.known):
+            parts.append(struct.pack(">I", node))
         return sha256(b"".join(parts))

@@ -1,22 +1,42 @@
 """Consortium identities: Ed25519 node keys admitted by a membership record signed by a CA key.
 
-Keys are derived deterministically from a seed (`random.Random` / `np.random.Generator` bytes),
-so a scenario recreates the same consortium. A message or transaction signed by a key that is
+Keys come from the operating system's CSPRNG (`Consortium.generate`) and can be written to and
+read back from a key store directory (`save` / `load`). `Consortium.deterministic_for_tests`
+derives them from an integer seed — anyone who knows the seed knows every key, so it exists
+for reproducible tests only and anything that deploys refuses it (`deterministic` is True).
+
+Every signature a node makes is bound to its chain: `Identity.sign` signs
+``SKYSIG1 ‖ chain_id ‖ data`` and `Membership.verify` checks the same, with chain_id the hash
+of the chain's CA-signed genesis record (`skyfleet.trust.genesis`). A signature from another
+run or chain therefore never verifies here. A message or transaction signed by a key that is
 not in the current membership record is rejected and counted (`Membership.rejected`).
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
 import struct
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
-from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
+from cryptography.hazmat.primitives.serialization import (
+    Encoding,
+    NoEncryption,
+    PrivateFormat,
+    PublicFormat,
+)
 
 SIG_BYTES = 64
 PUB_BYTES = 32
+SIG_DOMAIN = b"SKYSIG1"
+
+
+def signed_bytes(chain_id: bytes, data: bytes) -> bytes:
+    """What a node key really signs: the domain tag, the chain id (length-prefixed) and data."""
+    return SIG_DOMAIN + bytes([len(chain_id)]) + chain_id + data
 
 
 def sha256(data: bytes) -> bytes:
@@ -27,23 +47,35 @@ def _pub_bytes(key: Ed25519PublicKey) -> bytes:
     return key.public_bytes(Encoding.Raw, PublicFormat.Raw)
 
 
+def _private_bytes(key: Ed25519PrivateKey) -> bytes:
+    return key.private_bytes(Encoding.Raw, PrivateFormat.Raw, NoEncryption())
+
+
 @dataclass
 class Identity:
-    """A node's signing identity: `node_id` (u16 on the wire) and its Ed25519 key."""
+    """A node's signing identity: `node_id` (u16 on the wire), its Ed25519 key, and the chain
+    its signatures are bound to (empty until the chain's genesis is made)."""
 
     node_id: int
     private_key: Ed25519PrivateKey = field(repr=False)
+    chain_id: bytes = b""
 
     @classmethod
     def from_seed(cls, node_id: int, seed32: bytes) -> Identity:
+        """A key derived from `seed32`: tests and simulated outsiders only."""
         return cls(node_id, Ed25519PrivateKey.from_private_bytes(sha256(b"skyfleet-key" + seed32)))
+
+    @classmethod
+    def generate(cls, node_id: int) -> Identity:
+        """A fresh key from the operating system's CSPRNG."""
+        return cls(node_id, Ed25519PrivateKey.generate())
 
     @property
     def public_bytes(self) -> bytes:
         return _pub_bytes(self.private_key.public_key())
 
     def sign(self, data: bytes) -> bytes:
-        return self.private_key.sign(data)
+        return self.private_key.sign(signed_bytes(self.chain_id, data))
 
 
 def verify_sig(pub: bytes, sig: bytes, data: bytes) -> bool:
@@ -95,11 +127,24 @@ def encode_membership_body(epoch: int, members: tuple[tuple[int, bytes], ...]) -
 
 
 class ConsortiumCA:
-    """The scenario's certificate authority: admits node keys and signs membership records."""
+    """The consortium's certificate authority: admits node keys, signs membership records and
+    the genesis record."""
 
-    def __init__(self, seed32: bytes) -> None:
-        self._key = Ed25519PrivateKey.from_private_bytes(sha256(b"skyfleet-ca" + seed32))
+    def __init__(self, key: Ed25519PrivateKey) -> None:
+        self._key = key
         self.public = _pub_bytes(self._key.public_key())
+
+    @classmethod
+    def from_seed(cls, seed32: bytes) -> ConsortiumCA:
+        return cls(Ed25519PrivateKey.from_private_bytes(sha256(b"skyfleet-ca" + seed32)))
+
+    @classmethod
+    def generate(cls) -> ConsortiumCA:
+        return cls(Ed25519PrivateKey.generate())
+
+    def sign(self, data: bytes) -> bytes:
+        """A CA signature over `data` (genesis and membership-change records)."""
+        return self._key.sign(data)
 
     def issue(self, epoch: int, identities: list[Identity] | dict[int, bytes]) -> MembershipRecord:
         if isinstance(identities, dict):
@@ -117,8 +162,9 @@ class Membership:
     identities and forgeries land here); `admit` replaces the record (a new epoch).
     """
 
-    def __init__(self, record: MembershipRecord, ca_public: bytes) -> None:
+    def __init__(self, record: MembershipRecord, ca_public: bytes, chain_id: bytes = b"") -> None:
         self.ca_public = ca_public
+        self.chain_id = chain_id
         self.rejected = 0
         self.rejected_by_reason: dict[str, int] = {}
         self.record = record
@@ -152,7 +198,7 @@ class Membership:
         if pub is None:
             self._reject("unknown-identity")
             return False
-        if not verify_sig(pub, sig, data):
+        if not verify_sig(pub, sig, signed_bytes(self.chain_id, data)):
             self._reject("bad-signature")
             return False
         return True
@@ -164,30 +210,85 @@ class Membership:
 
 @dataclass
 class Consortium:
-    """A scenario's CA, node identities and the current record; `rejoin` models whitewashing.
+    """A consortium's CA, node identities and the current record; `rejoin` models whitewashing.
 
     A rejoining insider gets a fresh node id (the old one is revoked); the contract starts the
-    new id at R_init, so leaving and coming back never raises a reputation.
+    new id at min(R_init, old), so leaving and coming back never raises a reputation.
     """
 
     ca: ConsortiumCA
     identities: dict[int, Identity]
     record: MembershipRecord
+    deterministic: bool = False
+    """True for seed-derived test keys: refused by anything that deploys."""
+    chain_id: bytes = b""
 
     @classmethod
-    def create(cls, n: int, seed: int) -> Consortium:
-        ca = ConsortiumCA(struct.pack(">Q", seed) * 4)
-        ids = {i: Identity.from_seed(i, struct.pack(">QQ", seed, i) * 2) for i in range(n)}
+    def generate(cls, n: int) -> Consortium:
+        """Fresh CA and node keys from the operating system's CSPRNG."""
+        ca = ConsortiumCA.generate()
+        ids = {i: Identity.generate(i) for i in range(n)}
         return cls(ca, ids, ca.issue(0, list(ids.values())))
 
+    @classmethod
+    def deterministic_for_tests(cls, n: int, seed: int) -> Consortium:
+        """Keys derived from `seed` — recoverable by anyone who knows it. Tests only."""
+        ca = ConsortiumCA.from_seed(struct.pack(">Q", seed) * 4)
+        ids = {i: Identity.from_seed(i, struct.pack(">QQ", seed, i) * 2) for i in range(n)}
+        return cls(ca, ids, ca.issue(0, list(ids.values())), deterministic=True)
+
+    def bind(self, chain_id: bytes) -> None:
+        """Bind every identity's signatures (and this consortium's memberships) to a chain."""
+        self.chain_id = chain_id
+        for ident in self.identities.values():
+            ident.chain_id = chain_id
+
     def membership(self) -> Membership:
-        return Membership(self.record, self.ca.public)
+        return Membership(self.record, self.ca.public, self.chain_id)
 
     def rejoin(self, old_id: int, new_id: int, seed: int) -> Identity:
         if new_id in self.identities:
             raise ValueError(f"node id {new_id} is already admitted")
         del self.identities[old_id]
-        ident = Identity.from_seed(new_id, struct.pack(">QQ", seed, new_id) * 2)
+        ident = (
+            Identity.from_seed(new_id, struct.pack(">QQ", seed, new_id) * 2)
+            if self.deterministic
+            else Identity.generate(new_id)
+        )
+        ident.chain_id = self.chain_id
         self.identities[new_id] = ident
         self.record = self.ca.issue(self.record.epoch + 1, list(self.identities.values()))
         return ident
+
+    # -- key store ---------------------------------------------------------------------------
+
+    def save(self, directory: str | Path) -> None:
+        """Write the CA and node private keys (raw 32 bytes, mode 0600) to `directory`."""
+        if self.deterministic:
+            raise ValueError("deterministic test keys are not written to a key store")
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        keys = {"ca.key": self.ca._key} | {
+            f"node-{i:05d}.key": ident.private_key for i, ident in self.identities.items()
+        }
+        for name, key in keys.items():
+            fd = os.open(d / name, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            with os.fdopen(fd, "wb") as f:
+                f.write(_private_bytes(key))
+
+    @classmethod
+    def load(cls, directory: str | Path, n: int) -> Consortium:
+        """The consortium of a key store written by `save` (nodes 0..n-1 must be there)."""
+        d = Path(directory)
+        try:
+            ca = ConsortiumCA(Ed25519PrivateKey.from_private_bytes((d / "ca.key").read_bytes()))
+            ids = {
+                i: Identity(
+                    i,
+                    Ed25519PrivateKey.from_private_bytes((d / f"node-{i:05d}.key").read_bytes()),
+                )
+                for i in range(n)
+            }
+        except (OSError, ValueError) as err:
+            raise ValueError(f"key store {d}: {err}") from None
+        return cls(ca, ids, ca.issue(0, list(ids.values())))

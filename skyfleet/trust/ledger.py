@@ -1,48 +1,51 @@
-"""The ledger: hash-chained blocks with Merkle roots and checkpoints, in SQLite.
+"""The ledger: hash-chained blocks with Merkle roots, order certificates and checkpoints, in SQLite.
 
 File ledgers run in WAL mode with `synchronous=FULL`; every append is one explicit
-`BEGIN IMMEDIATE` … `COMMIT`, so a block (its transactions and, every K blocks, its
-checkpoint) is either wholly on disk when `append` returns or absent after a crash.
+`BEGIN IMMEDIATE` … `COMMIT`, so a block (its transactions, its order certificate and, every K
+blocks, its checkpoint) is either wholly on disk when `append` returns or absent after a crash.
 `path=":memory:"` gives the in-memory ledger used in training.
 
-The file is self-describing: `meta` holds the CA public key, the signed membership record and
-the trust parameters, so `verify()` can re-check every hash, signature, QC and checkpoint —
-including the contract state digest, by replaying the reputation contract — offline.
+The file is self-describing: `meta` holds the CA-signed genesis record (initial membership,
+trust parameters, contract settings; its hash is the chain id every signature is bound to) and
+the `members` table the CA-signed membership changes, each with the height from which it
+holds. `verify()` uses nothing else: it re-checks every hash, signature, commit QC, order
+certificate and checkpoint — including the contract state digest, by replaying the
+reputation contract — offline, and says how far a quorum-signed checkpoint reaches.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import sqlite3
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-from skyfleet.config import TrustConfig
 from skyfleet.trust.blocks import (
     GENESIS_PREV,
     Batch,
     Block,
     Checkpoint,
-    check_qc,
+    check_block,
     check_quorum,
     decode_qc,
     encode_qc,
 )
 from skyfleet.trust.contract import ReputationContract
-from skyfleet.trust.identity import Membership, MembershipRecord, sha256
-from skyfleet.trust.tx import TxError, decode_tx, verify_tx
+from skyfleet.trust.genesis import Genesis, MembershipChange
+from skyfleet.trust.identity import Membership
+from skyfleet.trust.tx import decode_tx
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value BLOB NOT NULL);
 CREATE TABLE IF NOT EXISTS blocks (
-    height INTEGER PRIMARY KEY, hash BLOB NOT NULL, header BLOB NOT NULL, qc BLOB NOT NULL);
+    height INTEGER PRIMARY KEY, hash BLOB NOT NULL, header BLOB NOT NULL, qc BLOB NOT NULL,
+    order_sigs BLOB NOT NULL);
 CREATE TABLE IF NOT EXISTS txs (
     height INTEGER NOT NULL, idx INTEGER NOT NULL, body BLOB NOT NULL,
     PRIMARY KEY (height, idx));
 CREATE TABLE IF NOT EXISTS checkpoints (
     height INTEGER PRIMARY KEY, block_hash BLOB NOT NULL, state_digest BLOB NOT NULL,
     sigs BLOB NOT NULL);
+CREATE TABLE IF NOT EXISTS members (seq INTEGER PRIMARY KEY, body BLOB NOT NULL);
 """
 
 
@@ -56,12 +59,27 @@ class VerifyResult:
     height: int | None = None
     reason: str = ""
     blocks: int = 0
+    confirmed_height: int = -1
+    """Last height covered by a quorum-signed checkpoint (−1: none yet)."""
+
+    @property
+    def unconfirmed(self) -> range:
+        """Heights after the last quorum-signed checkpoint: their order is signed, the state
+        after them is not yet, and a cut-off tail after them cannot be detected."""
+        return range(self.confirmed_height + 1, self.blocks)
 
     def line(self) -> str:
-        if self.ok:
-            return f"ok: {self.blocks} blocks verified"
-        where = f"height {self.height}" if self.height is not None else "ledger"
-        return f"{where}: {self.reason}"
+        if not self.ok:
+            where = f"height {self.height}" if self.height is not None else "ledger"
+            return f"{where}: {self.reason}"
+        u = self.unconfirmed
+        cp = (
+            f"checkpointed through height {self.confirmed_height}"
+            if self.confirmed_height >= 0
+            else "no checkpoint yet"
+        )
+        tail = f"; heights {u.start}-{u.stop - 1} unconfirmed" if len(u) else ""
+        return f"ok: {self.blocks} blocks verified, {cp}{tail}"
 
 
 class Ledger:
@@ -70,18 +88,29 @@ class Ledger:
     def __init__(self, conn: sqlite3.Connection, path: str) -> None:
         self.conn = conn
         self.path = path
-        meta = dict(conn.execute("SELECT key, value FROM meta").fetchall())
         try:
-            self.ca_public = bytes(meta["ca_public"])
-            self.record = MembershipRecord.decode(bytes(meta["membership"]))
-            params = json.loads(bytes(meta["trust_config"]).decode())
-            self.n_nodes = int(meta["n_nodes"])
-        except (KeyError, ValueError) as err:
+            meta = dict(conn.execute("SELECT key, value FROM meta").fetchall())
+            self.genesis = Genesis.decode(bytes(meta["genesis"]))
+            changes = [
+                MembershipChange.decode(bytes(r[0]))
+                for r in conn.execute("SELECT body FROM members ORDER BY seq")
+            ]
+        except (KeyError, ValueError, sqlite3.DatabaseError) as err:
             raise LedgerError(f"not a skyfleet ledger (meta: {err})") from err
-        self.cfg = TrustConfig(**params)
-        self.membership = Membership(self.record, self.ca_public)
-        for key in sorted(k for k in meta if k.startswith("membership/")):
-            self.membership.extend(MembershipRecord.decode(bytes(meta[key])))
+        if not self.genesis.check():
+            raise LedgerError("not a skyfleet ledger (genesis record not signed by its CA)")
+        g = self.genesis
+        self.chain_id = g.chain_id
+        self.cfg = g.trust
+        self.n_nodes = g.n_nodes
+        self.weighted_feedback = g.weighted_feedback
+        self.ca_public = g.ca_public
+        self.changes = changes
+        """Membership changes in order (each CA-signed with its height)."""
+        self.membership = Membership(g.record, g.ca_public, g.chain_id)
+        for ch in changes:
+            if ch.check(g.ca_public, g.chain_id):
+                self.membership.admit(ch.record)
         row = conn.execute(
             "SELECT height, hash FROM blocks ORDER BY height DESC LIMIT 1"
         ).fetchone()
@@ -98,17 +127,11 @@ class Ledger:
         return conn
 
     @classmethod
-    def create(cls, path: str, record: MembershipRecord, cfg: TrustConfig, n_nodes: int) -> Ledger:
+    def create(cls, path: str, genesis: Genesis) -> Ledger:
         conn = cls._connect(path)
         conn.executescript(_SCHEMA)
-        meta = {
-            "ca_public": record.ca_public,
-            "membership": record.encode(),
-            "trust_config": json.dumps(dataclasses.asdict(cfg), sort_keys=True).encode(),
-            "n_nodes": str(n_nodes).encode(),
-        }
         conn.execute("BEGIN IMMEDIATE")
-        conn.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)", list(meta.items()))
+        conn.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", ("genesis", genesis.encode()))
         conn.execute("COMMIT")
         return cls(conn, path)
 
@@ -127,16 +150,19 @@ class Ledger:
 
     # -- writing ---------------------------------------------------------------------------
 
-    def add_membership(self, record: MembershipRecord) -> None:
-        """Record a new membership epoch (a rejoin); earlier epochs still verify history."""
+    def add_membership_change(self, change: MembershipChange) -> None:
+        """Record a CA-signed membership change (a rejoin: the old id revoked, a new one
+        admitted) that holds from block `change.height` on."""
+        if change.height != self.head_height + 1:
+            raise LedgerError(
+                f"membership change at {change.height}, next block is {self.head_height + 1}"
+            )
         c = self.conn
         c.execute("BEGIN IMMEDIATE")
-        c.execute(
-            "INSERT OR REPLACE INTO meta VALUES (?, ?)",
-            (f"membership/{record.epoch:08d}", record.encode()),
-        )
+        c.execute("INSERT INTO members (body) VALUES (?)", (change.encode(),))
         c.execute("COMMIT")
-        self.membership.extend(record)
+        self.changes.append(change)
+        self.membership.admit(change.record)
 
     def append(self, block: Block, checkpoint: Checkpoint | None = None) -> None:
         """Append `block` (and its checkpoint) atomically; durable when this returns."""
@@ -146,8 +172,14 @@ class Ledger:
         c.execute("BEGIN IMMEDIATE")
         try:
             c.execute(
-                "INSERT INTO blocks VALUES (?, ?, ?, ?)",
-                (block.height, block.hash, block.header(), encode_qc(block.qc)),
+                "INSERT INTO blocks VALUES (?, ?, ?, ?, ?)",
+                (
+                    block.height,
+                    block.hash,
+                    block.header(),
+                    encode_qc(block.qc),
+                    encode_qc(block.order_sigs),
+                ),
             )
             c.executemany(
                 "INSERT INTO txs VALUES (?, ?, ?)",
@@ -173,7 +205,7 @@ class Ledger:
 
     def block(self, height: int) -> Block:
         row = self.conn.execute(
-            "SELECT header, qc FROM blocks WHERE height = ?", (height,)
+            "SELECT header, qc, order_sigs FROM blocks WHERE height = ?", (height,)
         ).fetchone()
         if row is None:
             raise LedgerError(f"no block at height {height}")
@@ -186,7 +218,13 @@ class Ledger:
         )
         batch = Batch(h["round"], h["shard"], h["shard_n"], h["time_ms"], txs)
         return Block(
-            h["height"], h["prev_hash"], batch, h["view"], h["proposer"], decode_qc(bytes(row[1]))
+            h["height"],
+            h["prev_hash"],
+            batch,
+            h["view"],
+            h["proposer"],
+            decode_qc(bytes(row[1])),
+            decode_qc(bytes(row[2])),
         )
 
     def blocks_from(self, height: int) -> Iterator[Block]:
@@ -213,8 +251,9 @@ class Ledger:
 
     def _verify(self) -> VerifyResult:
         k = self.cfg.checkpoint_blocks
-        mem = self.membership
-        contract = ReputationContract(self.n_nodes, self.cfg)
+        g = self.genesis
+        mem = Membership(g.record, g.ca_public, g.chain_id)
+        contract = ReputationContract(self.n_nodes, self.cfg, weighted=self.weighted_feedback)
         try:
             heights = [r[0] for r in self.conn.execute("SELECT height FROM blocks ORDER BY height")]
             ckpts = {
@@ -223,52 +262,45 @@ class Ledger:
             }
         except sqlite3.DatabaseError as err:
             return VerifyResult(False, None, f"unreadable ({err})")
+        changes = list(self.changes)
+        for ch in changes:
+            if not ch.check(g.ca_public, g.chain_id):
+                return VerifyResult(False, ch.height, "membership change not signed by the CA")
+        if [c.height for c in changes] != sorted(c.height for c in changes):
+            return VerifyResult(False, None, "membership changes out of order")
         prev = GENESIS_PREV
+        slots: set[tuple[int, int]] = set()
+        digests: set[bytes] = set()
+        confirmed = -1
         for expect, height in enumerate(heights):
             if height != expect:
                 return VerifyResult(False, expect, "block missing")
-            try:
-                row = self.conn.execute(
-                    "SELECT hash, header, qc FROM blocks WHERE height = ?", (height,)
-                ).fetchone()
-                tx_rows = self.conn.execute(
-                    "SELECT idx, body FROM txs WHERE height = ? ORDER BY idx", (height,)
-                ).fetchall()
-            except sqlite3.DatabaseError as err:
-                return VerifyResult(False, height, f"unreadable ({err})")
-            stored_hash, header, qc_raw = bytes(row[0]), bytes(row[1]), bytes(row[2])
             bad = lambda why, h=height: VerifyResult(False, h, why)  # noqa: E731
+            while changes and changes[0].height <= height:
+                ch = changes.pop(0)
+                mem.admit(ch.record)  # a revoked key verifies only before its revocation
+                contract.admit_new(ch.new_id, rejoin_of=ch.old_id)
             try:
-                h = Block.parse_header(header)
-                qc = decode_qc(qc_raw)
-            except Exception as err:  # struct.error, ValueError
-                return bad(f"malformed header or QC ({err})")
-            if h["height"] != height:
-                return bad(f"header says height {h['height']}")
-            if h["prev_hash"] != prev:
+                block, stored_hash = self._read_block(height)
+            except (sqlite3.DatabaseError, ValueError, KeyError) as err:
+                return bad(f"unreadable or malformed ({err})")
+            if block.height != height:
+                return bad(f"header says height {block.height}")
+            if block.prev_hash != prev:
                 return bad("prev_hash does not match the previous block's hash")
-            txs = tuple(bytes(r[1]) for r in tx_rows)
-            if [r[0] for r in tx_rows] != list(range(len(txs))) or len(txs) != h["n_tx"]:
-                return bad(f"{len(txs)} transactions stored, header says {h['n_tx']}")
-            batch = Batch(h["round"], h["shard"], h["shard_n"], h["time_ms"], txs)
-            if sha256(b"SKYBLOCK" + header) != stored_hash:
+            if block.hash != stored_hash:
                 return bad("block hash does not match its header")
-            if batch.merkle_root != h["merkle_root"]:
-                return bad("Merkle root does not match the transactions")
-            block = Block(height, prev, batch, h["view"], h["proposer"], qc)
-            decoded = []
-            for i, raw in enumerate(txs):
-                try:
-                    tx = decode_tx(raw)
-                except TxError as err:
-                    return bad(f"transaction {i}: {err}")
-                if not verify_tx(tx, mem):
-                    return bad(f"transaction {i}: signature of node {tx.signer} does not verify")
-                decoded.append(tx)
-            why = check_qc(block, mem)
+            why = check_block(block, mem, self.cfg)
             if why:
                 return bad(why)
-            contract.execute(decoded, height)
+            b = block.batch
+            if (b.round, b.shard) in slots:
+                return bad(f"a second block for (round, shard) = ({b.round}, {b.shard})")
+            if b.digest in digests:
+                return bad("batch already in the chain")
+            slots.add((b.round, b.shard))
+            digests.add(b.digest)
+            contract.execute([decode_tx(t) for t in b.txs], height)
             prev = stored_hash
             if height % k == k - 1:
                 if height not in ckpts:
@@ -280,15 +312,49 @@ class Ledger:
                     return bad("checkpoint state digest does not match the replayed contract")
                 try:
                     cp = Checkpoint(height, bh, sd, decode_qc(sigs_raw))
-                except Exception as err:  # struct.error, ValueError
+                except ValueError as err:
                     return bad(f"malformed checkpoint signatures ({err})")
                 if not cp.sigs:
                     return bad("checkpoint is unsigned")
                 # a quorum of the checkpointed block's shard vouches for the state, as its QC
-                why = check_quorum(cp.sigs, cp.sign_bytes(), h["shard_n"], mem, "checkpoint")
+                why = check_quorum(cp.sigs, cp.sign_bytes(), b.shard_n, mem, "checkpoint")
                 if why:
                     return bad(why)
+                confirmed = height
         if ckpts:
-            h = min(ckpts)
-            return VerifyResult(False, h, "checkpoint without a matching block")
-        return VerifyResult(True, None, "", len(heights))
+            return VerifyResult(False, min(ckpts), "checkpoint without a matching block")
+        if changes:
+            return VerifyResult(False, changes[0].height, "membership change after the head")
+        return VerifyResult(True, None, "", len(heights), confirmed)
+
+    def _read_block(self, height: int) -> tuple[Block, bytes]:
+        """The stored block at `height` and its stored hash; ValueError if malformed."""
+        row = self.conn.execute(
+            "SELECT hash, header, qc, order_sigs FROM blocks WHERE height = ?", (height,)
+        ).fetchone()
+        tx_rows = self.conn.execute(
+            "SELECT idx, body FROM txs WHERE height = ? ORDER BY idx", (height,)
+        ).fetchall()
+        stored_hash, header = bytes(row[0]), bytes(row[1])
+        try:
+            h = Block.parse_header(header)
+        except Exception as err:  # struct.error
+            raise ValueError(f"header: {err}") from None
+        txs = tuple(bytes(r[1]) for r in tx_rows)
+        if [r[0] for r in tx_rows] != list(range(len(txs))) or len(txs) != h["n_tx"]:
+            raise ValueError(f"{len(txs)} transactions stored, header says {h['n_tx']}")
+        batch = Batch(h["round"], h["shard"], h["shard_n"], h["time_ms"], txs)
+        if batch.merkle_root != h["merkle_root"]:
+            raise ValueError("Merkle root does not match the transactions")
+        block = Block(
+            h["height"],
+            h["prev_hash"],
+            batch,
+            h["view"],
+            h["proposer"],
+            decode_qc(bytes(row[2])),
+            decode_qc(bytes(row[3])),
+        )
+        if block.header() != header:
+            raise ValueError("header is not in canonical form")
+        return block, stored_hash

@@ -22,6 +22,12 @@ from skyfleet.trust.identity import SIG_BYTES, Identity, Membership
 from skyfleet.trust.tx import TxError, decode_tx, verify_tx
 
 Inst = tuple[int, int]  # (round, shard)
+MAX_VIEWS_AHEAD = 16
+"""Votes, VIEW-CHANGEs and NEW-VIEWs more than this many views from the replica's own are
+dropped (the timeout doubles per view: 16 views is far beyond any block interval)."""
+MAX_VOTES_PER_SENDER = 64
+"""Distinct (phase, view, digest) votes buffered per sender: an honest member casts at most
+two per view it takes part in; the cap bounds what one Byzantine member can make us store."""
 VOTE_WIRE_BYTES = (
     1 + 4 + 2 + 4 + 2 + 32 + SIG_BYTES
 )  # type, round, shard, view, sender, digest, sig
@@ -180,6 +186,10 @@ class PbftInstance:
         self.decided: Decided | None = None
         self.decided_at: float | None = None
         self.stats = InstanceStats()
+        self._vote_count: dict[int, int] = {}
+        """Distinct (phase, view, digest) votes buffered per sender (capped)."""
+        self.answered: set[int] = set()
+        """Members a decided replica has already sent its decision to."""
 
     # -- helpers ---------------------------------------------------------------------------
 
@@ -253,7 +263,10 @@ class PbftInstance:
         return out + self._progress(view, batch.digest, now)
 
     def _record(self, phase: bytes, view: int, digest: bytes, sender: int, sig: bytes) -> None:
-        self.votes.setdefault((phase, view, digest), {})[sender] = sig
+        box = self.votes.setdefault((phase, view, digest), {})
+        if sender not in box:
+            self._vote_count[sender] = self._vote_count.get(sender, 0) + 1
+        box[sender] = sig
 
     def _progress(self, view: int, digest: bytes, now: float) -> list:
         out: list = []
@@ -289,6 +302,14 @@ class PbftInstance:
         if isinstance(msg, PrePrepare):
             return self._on_preprepare(msg, now)
         if isinstance(msg, Vote):
+            if (
+                msg.inst != self.inst
+                or msg.phase not in (b"P", b"C")
+                or not self.view - MAX_VIEWS_AHEAD <= msg.view <= self.view + MAX_VIEWS_AHEAD
+                or self._vote_count.get(msg.sender, 0) >= MAX_VOTES_PER_SENDER
+            ):
+                self.stats.rejected_msgs += 1
+                return []
             if not self._check_vote(msg.phase, msg.view, msg.digest, msg.sender, msg.sig):
                 return []
             self._record(msg.phase, msg.view, msg.digest, msg.sender, msg.sig)
@@ -343,19 +364,25 @@ class PbftInstance:
         )
 
     def _valid_vc(self, vc: ViewChange) -> bool:
-        if vc.sender not in self.members:
+        """A VIEW-CHANGE of this very instance, signed (over this instance) by a member."""
+        if vc.inst != self.inst or vc.sender not in self.members:
             return False
-        if not self.membership.verify(vc.sender, vc.sig, vc_bytes(vc.inst, vc.new_view, vc.cert)):
+        if not self.membership.verify(vc.sender, vc.sig, vc_bytes(self.inst, vc.new_view, vc.cert)):
             return False
         return vc.cert is None or (vc.cert.view < vc.new_view and self._valid_cert(vc.cert))
 
     def _on_view_change(self, vc: ViewChange, now: float, own: bool = False) -> list:
-        if self.decided is not None:
-            # Help a lagging replica: answer with the decision (it carries its own proof).
-            return [] if own else [Send((vc.sender,), self.decided)]
-        if not own and not self._valid_vc(vc):
+        if not own and (vc.new_view > self.view + MAX_VIEWS_AHEAD or not self._valid_vc(vc)):
             self.stats.rejected_msgs += 1
             return []
+        if self.decided is not None:
+            # Help a lagging member: answer its (verified) VIEW-CHANGE with the decision, which
+            # carries its own proof — once per member, so spoofed or repeated requests cannot
+            # make a decided replica an amplifier.
+            if own or vc.sender in self.answered:
+                return []
+            self.answered.add(vc.sender)
+            return [Send((vc.sender,), self.decided)]
         box = self.vcs.setdefault(vc.new_view, {})
         box[vc.sender] = vc
         out: list = []
@@ -388,11 +415,16 @@ class PbftInstance:
         return self.proposal
 
     def _on_new_view(self, nv: NewView, now: float) -> list:
-        if nv.view < self.view or nv.sender != self.primary(nv.view):
+        if (
+            nv.inst != self.inst
+            or nv.view < self.view
+            or nv.view > self.view + MAX_VIEWS_AHEAD
+            or nv.sender != self.primary(nv.view)
+        ):
             self.stats.rejected_msgs += 1
             return []
         if not self.membership.verify(
-            nv.sender, nv.sig, nv_bytes(nv.inst, nv.view, nv.batch.digest)
+            nv.sender, nv.sig, nv_bytes(self.inst, nv.view, nv.batch.digest)
         ):
             self.stats.rejected_msgs += 1
             return []

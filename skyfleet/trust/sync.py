@@ -19,8 +19,9 @@ import copy
 from dataclasses import dataclass
 
 from skyfleet.config import TrustConfig
-from skyfleet.trust.blocks import GENESIS_PREV, Block, check_qc
+from skyfleet.trust.blocks import GENESIS_PREV, Block, check_block
 from skyfleet.trust.contract import ReputationContract
+from skyfleet.trust.genesis import MembershipChange
 from skyfleet.trust.identity import Membership
 from skyfleet.trust.tx import decode_tx
 
@@ -55,15 +56,19 @@ class ChainView:
         n: int,
         *,
         base: tuple[int, bytes, ReputationContract] | None = None,
+        weighted: bool = True,
+        changes: list[MembershipChange] | None = None,
     ) -> None:
         self.membership = membership
         self.cfg = cfg
         self.n = n
+        self.changes = sorted(changes or [], key=lambda c: c.height)
+        """CA-signed membership changes applied as the view passes their heights."""
         self.blocks: list[Block] = []
         self.checkpoints: dict[int, tuple[bytes, bytes, ReputationContract]] = {}
         if base is None:
             self.base_height, self.base_hash = 0, GENESIS_PREV
-            self._root = ReputationContract(n, cfg)
+            self._root = ReputationContract(n, cfg, weighted=weighted)
         else:
             h, bh, snap = base
             self.base_height, self.base_hash = h + 1, bh
@@ -75,7 +80,7 @@ class ChainView:
     def empty_like(self) -> ChainView:
         """A view with this one's base and no blocks above it."""
         v = ChainView.__new__(ChainView)
-        v.membership, v.cfg, v.n = self.membership, self.cfg, self.n
+        v.membership, v.cfg, v.n, v.changes = self.membership, self.cfg, self.n, self.changes
         v.base_height, v.base_hash, v._root = self.base_height, self.base_hash, self._root
         v.blocks = []
         v.checkpoints = {h: c for h, c in self.checkpoints.items() if h < self.base_height}
@@ -121,7 +126,13 @@ class ChainView:
         h = self.height
         if block.height != h or block.prev_hash != self.head_hash:
             raise SyncError(f"height {block.height}: does not extend head {h - 1}")
-        why = check_qc(block, self.membership)
+        for ch in self.changes:
+            if ch.height == h:  # the membership in force at h verifies the block
+                self.membership.admit(ch.record)
+                self.contract.admit_new(ch.new_id, rejoin_of=ch.old_id)
+        # the same per-block checks as `ledger verify`: transaction signatures, the QC
+        # against a real shard size, and the order certificate of a ledger block
+        why = check_block(block, self.membership, self.cfg, order=bool(block.order_sigs))
         if why:
             raise SyncError(f"height {h}: {why}")
         self.contract.execute([decode_tx(t) for t in block.batch.txs], h)

@@ -147,7 +147,16 @@ def _replace_sig(tx, sig):
 
 
 def decode_tx(raw: bytes) -> Tx:
-    """Parse `to_bytes()` output; raises TxError on a wrong kind or length."""
+    """Parse `to_bytes()` output strictly: raises TxError on a wrong kind or length, a flag
+    byte other than 0 or 1, or any encoding that does not re-encode to the same bytes, so the
+    stored bytes are the only ones a valid signature covers."""
+    tx = _decode(raw)
+    if tx.to_bytes() != bytes(raw):
+        raise TxError("transaction is not in canonical form")
+    return tx
+
+
+def _decode(raw: bytes) -> Tx:
     if not raw:
         raise TxError("empty transaction")
     kind = raw[0]
@@ -158,6 +167,8 @@ def decode_tx(raw: bytes) -> Tx:
     if kind == OffloadRecord.KIND and len(raw) == OffloadRecord.SIZE:
         body, sig = raw[:-SIG_BYTES], raw[-SIG_BYTES:]
         v = struct.unpack(_RECORD_FMT, body)
+        if not all(b in (0, 1) for b in v[7:10]):
+            raise TxError(f"flag bytes {v[7:10]} are not 0 or 1")
         return OffloadRecord(
             v[1],
             v[2],
