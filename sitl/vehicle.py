@@ -127,6 +127,8 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
 """REQUEST_DATA_STREAM groups (the older stream-rate API many scripts still use)."""
 
 MAX_PEERS = 16
+PARAM_LIST_PERIOD_S = 1.0
+"""Shortest wall-clock interval between two full parameter lists sent to one sender."""
 DEBUG = False
 """Tests set this to re-raise handler errors instead of counting them."""
 TICK_HZ = 50.0
@@ -295,6 +297,7 @@ class Vehicle:
         sock.setblocking(False)
         self.sock = sock
         self.peers: dict[tuple, float] = {}
+        self._param_list_sent: dict[tuple, float] = {}
         self.counters = Counters()
         self.sim_s = 0.0
         self.ticks = 0
@@ -697,7 +700,6 @@ class Vehicle:
         src = m.get_srcSystem()
         if src == self.sysid and m.get_srcComponent() == 1:
             return  # our own echo
-        self._add_peer(addr)
         target = getattr(m, "target_system", 0)
         if target not in (0, self.sysid):
             self.counters.foreign += 1
@@ -706,6 +708,8 @@ class Vehicle:
         if target != 0 and comp not in (0, 1) and mtype != "HEARTBEAT":
             self.counters.foreign += 1
             return
+        # only a sender that talks to this vehicle becomes a peer (telemetry goes to peers)
+        self._add_peer(addr)
         handler = self.handlers.get(mtype)
         if handler is not None:
             handler(m, addr)
@@ -966,6 +970,16 @@ class Vehicle:
         )
 
     def _on_param_request_list(self, m, addr) -> None:
+        # the full list is ~20 frames for one small request: at most once per
+        # PARAM_LIST_PERIOD_S per sender, so spoofed requests cannot turn it into a flood
+        now = self.wall_s()
+        last = self._param_list_sent.get(addr)
+        if last is not None and now - last < PARAM_LIST_PERIOD_S:
+            self.counters.refused += 1
+            return
+        if len(self._param_list_sent) >= MAX_PEERS:
+            self._param_list_sent.pop(min(self._param_list_sent, key=self._param_list_sent.get))
+        self._param_list_sent[addr] = now
         for i in range(len(self.params)):
             self._send(self._param_value(i), addr)
 
@@ -1060,9 +1074,14 @@ class Vehicle:
     def _on_mission_item(self, m, addr) -> None:
         ms = self.mission
         mtype = getattr(m, "mission_type", 0)
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        if ms.upload_type != -1 and src != ms.upload_peer:
+            # an upload belongs to the sender that started it (as ArduPilot): others' items
+            # are ignored and counted, never appended
+            self.counters.refused += 1
+            return
         if ms.upload_type != mtype or m.seq != len(ms.upload_items):
             return self._mission_ack(m, addr, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype)
-        src = (m.get_srcSystem(), m.get_srcComponent())
         if m.get_type() == "MISSION_ITEM":  # float lat/lon: store as the INT form
             m = _Item(
                 m.frame,

@@ -295,3 +295,70 @@ def test_timesync(link):
     ts = recv(conn, "TIMESYNC", 2.0, cond=lambda m: m.ts1 == 123456789)
     assert ts.tc1 > 0
     gcs_heartbeat(conn)
+
+
+def _spoofer(port: int, sysid: int):
+    """A raw MAVLink 2 sender with its own socket (so its own source address)."""
+    from pymavlink import mavutil
+
+    src = f"udpout:127.0.0.1:{port}"
+    return mavutil.mavlink_connection(src, source_system=sysid, source_component=190)
+
+
+def test_a_mission_upload_belongs_to_the_sender_that_started_it(link):
+    v, conn = link
+    conn.mav.mission_count_send(1, 1, 1, mavlink.MAV_MISSION_TYPE_MISSION)
+    assert recv(conn, "MISSION_REQUEST_INT", 2.0).seq == 0
+    spoof = _spoofer(v.port, 66)
+    args = (
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        mavlink.MAV_CMD_NAV_WAYPOINT,
+        0,
+        1,
+        0,
+        0,
+        0,
+        0,
+    )
+    spoof.mav.mission_item_int_send(1, 1, 0, *args, 111, 222, 5.0, 0)  # injected item: ignored
+    time.sleep(0.3)
+    conn.mav.mission_item_int_send(1, 1, 0, *args, 473977420, 85455940, 20.0, 0)
+    assert recv(conn, "MISSION_ACK", 2.0).type == mavlink.MAV_MISSION_ACCEPTED
+    conn.mav.mission_request_int_send(1, 1, 0, mavlink.MAV_MISSION_TYPE_MISSION)
+    item = recv(conn, "MISSION_ITEM_INT", 2.0)
+    assert item.x == 473977420 and item.z == 20.0
+    conn.mav.mission_clear_all_send(1, 1, mavlink.MAV_MISSION_TYPE_MISSION)
+    assert recv(conn, "MISSION_ACK", 2.0).type == mavlink.MAV_MISSION_ACCEPTED
+    spoof.close()
+
+
+def test_parameter_list_is_rate_limited_per_sender(link):
+    v, conn = link
+    time.sleep(1.1)  # no earlier list inside the period
+    conn.mav.param_request_list_send(1, 1)
+    conn.mav.param_request_list_send(1, 1)  # at once again: refused (no second flood)
+    seen, count = [], None
+    end = time.monotonic() + 0.8
+    while time.monotonic() < end:
+        m = recv(conn, "PARAM_VALUE", 0.2)
+        if m is not None:
+            seen.append(m.param_index)
+            count = m.param_count
+    assert count is not None and count >= 10
+    assert sorted(seen) == list(range(count)), "one full list, not two"
+
+
+def test_foreign_traffic_does_not_push_the_ground_station_out_of_the_peer_table(link):
+    """Twenty spoofed sources, each addressing another system: none becomes a peer, so the real
+    ground station, silent meanwhile, still gets its telemetry."""
+    v, conn = link
+    spoofers = [_spoofer(v.port, 100 + k) for k in range(20)]
+    for s in spoofers:
+        s.mav.command_long_send(7, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    time.sleep(0.3)
+    while conn.recv_match(blocking=False) is not None:
+        pass  # what was sent before the spoofing
+    got = recv(conn, "HEARTBEAT", 2.5, heartbeat=False)
+    assert got is not None, "the ground station was dropped from the peer table"
+    for s in spoofers:
+        s.close()

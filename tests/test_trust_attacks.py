@@ -346,3 +346,22 @@ def test_a_whitewash_is_on_the_ledger_and_replay_equals_the_live_state(tmp_path)
     again = Ledger.open(str(tmp_path / "w.db"))
     assert [c.old_id for c in again.changes] == [4] and again.changes[0].new_id == new
     assert quorum(4) == 3  # (the shard quorum every certificate above was checked against)
+
+
+def test_run_keys_reuses_a_key_store_and_refuses_a_bad_one(cli, tmp_path):
+    keys = tmp_path / "keys"
+    cas = []
+    for k in range(2):
+        db = str(tmp_path / f"k{k}.db")
+        r = cli("run", "--slots", "3", "--ledger", db, "--keys", str(keys), "--json")
+        assert r.returncode == 0, r.stderr
+        cas.append(Ledger.open(db).ca_public)
+    assert cas[0] == cas[1] and (keys / "ca.key").is_file()
+    junk = tmp_path / "junk"
+    junk.mkdir()
+    (junk / "notes.txt").write_text("x")
+    r = cli("run", "--slots", "3", "--keys", str(junk))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "not a skyfleet key store" in r.stderr
+    r = cli("run", "--slots", "3", "--no-chain", "--keys", str(keys))
+    assert r.returncode == 2 and "--keys needs the chain on" in r.stderr

@@ -29,6 +29,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-chain", action="store_true", help="run without the chain")
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
     p.add_argument("--ledger", metavar="FILE", help="write the chain's ledger to a SQLite file")
+    p.add_argument(
+        "--keys",
+        metavar="DIR",
+        help="consortium key store: reuse the keys in DIR, or create it with fresh keys "
+        "(default: fresh keys from the OS CSPRNG, not kept)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--progress", action="store_true", help="progress bar even if not a TTY")
 
@@ -73,7 +79,20 @@ def main(args: argparse.Namespace) -> int:
         if not Path(args.ledger).resolve().parent.is_dir():
             raise UsageError(f"--ledger = {args.ledger!r}: its directory does not exist")
     seed = sc.seed if seed is None else seed
-    env = LacnetEnv(sc, seed=seed, ledger_path=args.ledger)
+    if args.keys:
+        if not sc.trust.enabled or sc.trust.engine != "pbft":
+            raise UsageError('--keys needs the chain on with trust.engine = "pbft"')
+        kd = Path(args.keys)
+        if kd.exists() and not kd.is_dir():
+            raise UsageError(f"--keys = {args.keys!r}: not a directory")
+        if kd.is_dir() and any(kd.iterdir()) and not (kd / "ca.key").is_file():
+            raise UsageError(f"--keys = {args.keys!r}: not a skyfleet key store (no ca.key)")
+    try:
+        env = LacnetEnv(sc, seed=seed, ledger_path=args.ledger, keys=args.keys)
+    except ValueError as err:
+        if not args.keys or "key store" not in str(err):
+            raise
+        raise UsageError(f"--keys = {args.keys!r}: {err}") from None
     learned = getattr(scheme_class(args.scheme), "needs_policy", False)
     if args.policy and not learned:
         raise UsageError(f"--policy: scheme {args.scheme!r} does not take trained weights")

@@ -324,6 +324,7 @@ class PbftChain:
         seed: int,
         byzantine: np.ndarray,
         ledger_path: str = ":memory:",
+        keys: str | None = None,
     ) -> None:
         from skyfleet.trust.audit import SALT_BYTES, CommittedParams
         from skyfleet.trust.chain import TrustLayer, channel_link_fn
@@ -344,6 +345,7 @@ class PbftChain:
             seed,
             link_fn=channel_link_fn(scenario.comms, scenario.trust),
             ledger_path=ledger_path,
+            keys=keys,
             adversary={int(j): "double" for j in np.flatnonzero(byzantine)},
             range_m=scenario.comms.a2a_range_m,  # beyond it the swarm is partitioned
         )
@@ -505,6 +507,7 @@ def make_chain(
     seed: int,
     byzantine: np.ndarray,
     ledger_path: str | None = None,
+    keys: str | None = None,
 ) -> ChainModel:
     """The chain model a scenario asks for (``trust.enabled``, ``trust.engine``)."""
     n = scenario.n_uav
@@ -512,4 +515,4 @@ def make_chain(
         return NoChain(n, n_identities, scenario.trust)
     if scenario.trust.engine == "closed_form":
         return ClosedFormChain(n, n_identities, scenario.trust, scenario.comms)
-    return PbftChain(scenario, n_identities, seed, byzantine, ledger_path or ":memory:")
+    return PbftChain(scenario, n_identities, seed, byzantine, ledger_path or ":memory:", keys)

@@ -146,10 +146,16 @@ class LacnetEnv(ParallelEnv):
     metadata = {"name": "lacnet_v0", "render_modes": [], "is_parallelizable": True}
 
     def __init__(
-        self, scenario: Scenario, seed: int | None = None, ledger_path: str | None = None
+        self,
+        scenario: Scenario,
+        seed: int | None = None,
+        ledger_path: str | None = None,
+        keys: str | None = None,
     ) -> None:
         self.scenario = sc = scenario
         self.ledger_path = ledger_path
+        self.keys = keys
+        """Key store directory for the pbft engine's consortium (None: fresh CSPRNG keys)."""
         """SQLite file for the chain's ledger (pbft engine); None keeps it in memory."""
         self.n = n = sc.n_uav
         self.k = sc.comms.neighbor_slots
@@ -244,7 +250,7 @@ class LacnetEnv(ParallelEnv):
         self.adv = Adversaries(sc.adversary, self.n, sc.n_byzantine, sc.n_selfish, r_adv)
         n_id = self.adv.n_identities
         self.chain: ChainModel = make_chain(
-            sc, n_id, int(seed), self.adv.role == BYZANTINE, self.ledger_path
+            sc, n_id, int(seed), self.adv.role == BYZANTINE, self.ledger_path, self.keys
         )
         self._task_seq = 0
         admitted = np.ones(n_id, dtype=bool)
