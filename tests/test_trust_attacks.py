@@ -365,3 +365,22 @@ def test_run_keys_reuses_a_key_store_and_refuses_a_bad_one(cli, tmp_path):
     assert "not a skyfleet key store" in r.stderr
     r = cli("run", "--slots", "3", "--no-chain", "--keys", str(keys))
     assert r.returncode == 2 and "--keys needs the chain on" in r.stderr
+
+
+def test_a_ledger_re_signed_under_another_ca_is_refused_when_the_ca_is_pinned(tmp_path, capsys):
+    from skyfleet.cli import main as cli_main
+
+    real, cons = new_ledger(str(tmp_path / "real.db"), SEED)
+    extend(real, cons, ReputationContract(N, CFG), 4)
+    ca = real.ca_public.hex()
+    real.close()
+    fake, fcons = new_ledger(str(tmp_path / "fake.db"), SEED + 1)  # everything re-signed
+    extend(fake, fcons, ReputationContract(N, CFG), 4)
+    fake.close()
+    assert cli_main(["ledger", "verify", str(tmp_path / "real.db"), "--ca", ca]) == 0
+    assert f"(CA {ca})" in capsys.readouterr().out
+    assert cli_main(["ledger", "verify", str(tmp_path / "fake.db")]) == 0  # self-consistent
+    capsys.readouterr()
+    assert cli_main(["ledger", "verify", str(tmp_path / "fake.db"), "--ca", ca]) == 1
+    assert "is not the pinned --ca" in capsys.readouterr().out
+    assert cli_main(["ledger", "verify", str(tmp_path / "fake.db"), "--ca", "zz"]) == 2

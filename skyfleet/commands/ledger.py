@@ -1,7 +1,11 @@
-"""`skyfleet ledger verify FILE`: re-check every hash, signature, QC and checkpoint.
+"""`skyfleet ledger verify FILE [--ca HEX]`: re-check every hash, signature, QC, order
+certificate and checkpoint.
 
-Exit 0 when the whole chain checks; exit 1 with one line naming the first bad height and
-what is wrong; a missing or unreadable file is a usage error (one line, exit 2).
+Exit 0 when the whole chain checks (the line says how far a quorum-signed checkpoint reaches
+and prints the CA key); exit 1 with one line naming the first bad height and what is wrong;
+a missing or unreadable file is a usage error (one line, exit 2). A ledger is only as
+trustworthy as its CA: `--ca` pins the consortium's CA public key (hex), so a file re-signed
+from genesis under another CA is refused.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from skyfleet.cli import UsageError
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("action", choices=["verify"])
     p.add_argument("file", help="ledger file (SQLite) written by `skyfleet run --ledger`")
+    p.add_argument("--ca", metavar="HEX", help="expected CA public key (64 hex digits)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -25,14 +30,25 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"no such ledger file: {path}")
     if not os.access(path, os.R_OK):
         raise UsageError(f"cannot read ledger file: {path}")
+    pinned = None
+    if args.ca is not None:
+        try:
+            pinned = bytes.fromhex(args.ca)
+        except ValueError:
+            pinned = b""
+        if len(pinned) != 32:
+            raise UsageError(f"--ca = {args.ca!r}: expected 64 hex digits (an Ed25519 public key)")
     try:
         ledger = Ledger.open(path)
     except LedgerError as err:
         print(f"{path}: {err}")
         return 1
     try:
+        if pinned is not None and ledger.ca_public != pinned:
+            print(f"{path}: ledger: CA key {ledger.ca_public.hex()} is not the pinned --ca")
+            return 1
         res = ledger.verify()
     finally:
         ledger.close()
-    print(f"{path}: {res.line()}")
+    print(f"{path}: {res.line()}" + (f" (CA {ledger.ca_public.hex()})" if res.ok else ""))
     return 0 if res.ok else 1
