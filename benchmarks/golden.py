@@ -1,0 +1,96 @@
+"""Golden numbers: record what the simulator computes, so a refactoring can show it changed none.
+
+    python benchmarks/golden.py record [--out benchmarks/golden.json]   # before a change
+    python benchmarks/golden.py check  [--out benchmarks/golden.json]   # after it
+
+It runs `skyfleet run --json` (wall time, file paths removed) for the baseline, high_load and
+high_threat scenarios × the local, greedy and bundled skychain schemes × seeds 1 and 2 × both
+chain engines (closed form and the real SS-PBFT chain), at `--slots` slots (default 200),
+and `skyfleet eval --policy bundled` on the closed form. `check` exits 1 and lists every run
+whose output differs from the recorded one (key by key), 0 when all are identical. The file
+holds the numbers of the commit that recorded it; record again when a change is meant to move
+them, and say so in the commit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SCENARIOS = ("baseline", "high_load", "high_threat")
+SCHEMES = ("local", "greedy", "skychain")
+SEEDS = (1, 2)
+ENGINES = ("closed_form", "pbft")
+DROP = ("wall_s", "record", "ledger")
+
+
+def _skyfleet(*args: str) -> dict:
+    r = subprocess.run(
+        [sys.executable, "-m", "skyfleet", *args], capture_output=True, text=True, check=False
+    )
+    if r.returncode != 0:
+        raise SystemExit(f"skyfleet {' '.join(args)} failed: {r.stderr.strip()}")
+    out = json.loads(r.stdout)
+    for k in DROP:
+        out.pop(k, None)
+    for p in out.get("per_episode", []):
+        for k in DROP:
+            p.pop(k, None)
+    return out
+
+
+def runs(slots: int) -> dict[str, dict]:
+    out: dict[str, dict] = {}
+    for engine in ENGINES:
+        for sc in SCENARIOS:
+            for scheme in SCHEMES:
+                for seed in SEEDS:
+                    args = ["run", "--scenario", sc, "--scheme", scheme, "--seed", str(seed)]
+                    if scheme == "skychain":
+                        args += ["--policy", "bundled"]
+                    args += ["--set", f'trust.engine="{engine}"', "--slots", str(slots), "--json"]
+                    key = f"run {sc} {scheme} seed {seed} {engine}"
+                    t0 = time.perf_counter()
+                    out[key] = _skyfleet(*args)
+                    print(f"{key}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    ev = ["eval", "--policy", "bundled", "--scenario", "baseline", "--episodes", "2"]
+    ev += ["--set", 'trust.engine="closed_form"', "--slots", str(slots), "--json"]
+    out["eval bundled baseline closed_form"] = _skyfleet(*ev)
+    return out
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("action", choices=["record", "check"])
+    p.add_argument("--out", default=str(Path(__file__).with_name("golden.json")))
+    p.add_argument("--slots", type=int, default=200)
+    a = p.parse_args()
+    if a.action == "record":
+        data = {"slots": a.slots, "runs": runs(a.slots)}
+        Path(a.out).write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+        print(f"recorded {len(data['runs'])} runs to {a.out}")
+        return 0
+    try:
+        want = json.loads(Path(a.out).read_text())
+    except (OSError, ValueError) as err:
+        print(f"{a.out}: cannot read the recorded numbers ({err})", file=sys.stderr)
+        return 2
+    have = runs(int(want["slots"]))
+    bad = []
+    for key, exp in want["runs"].items():
+        got = have.get(key)
+        if got != exp:
+            diff = sorted(k for k in set(exp) | set(got or {}) if (got or {}).get(k) != exp.get(k))
+            bad.append(f"{key}: differs in {', '.join(diff)}")
+    for line in bad:
+        print(line)
+    print(f"{len(want['runs']) - len(bad)} of {len(want['runs'])} runs identical")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
