@@ -290,7 +290,9 @@ class A2GSample(NamedTuple):
 
 
 class A2GChannel:
-    """Probabilistic LoS/NLoS A2G channel of Sec. III-B, sampled once per slot."""
+    """Probabilistic LoS/NLoS A2G channel of Sec. III-B, sampled once per slot. It calls the
+    module's own formula functions (P_LoS, K(θ), the Shannon rate), so the functions the tests
+    check are the ones the simulator runs."""
 
     def __init__(self, cfg: CommsConfig) -> None:
         self.cfg = cfg
@@ -299,8 +301,6 @@ class A2GChannel:
         self._fs_gain = 10.0 ** (-(20.0 * math.log10(cfg.carrier_hz) + _FSPL_CONST_DB) / 10.0)
         self._d_eta = cfg.eta_los_db - cfg.eta_nlos_db
         self._d_sigma = cfg.shadow_los_db - cfg.shadow_nlos_db
-        self._k0_lin = 10.0 ** (cfg.k_a2g_0deg_db / 10.0)
-        self._k2 = math.log(10.0 ** ((cfg.k_a2g_90deg_db - cfg.k_a2g_0deg_db) / 10.0)) / 90.0
 
     def geometry(
         self, uav_pos_enu_m: ArrayLike, dev_pos_enu_m: ArrayLike
@@ -348,14 +348,14 @@ class A2GChannel:
         """10^(−PL/10) with PL the expected path loss of Eq. 3, (N, M); no randomness."""
         cfg = self.cfg
         _, dist, elev = self.geometry(uav_pos_enu_m, dev_pos_enu_m)
-        p_los = 1.0 / (1.0 + cfg.los_a * np.exp(-cfg.los_b * (elev - cfg.los_a)))
+        p_los = a2g_los_probability(elev, cfg.los_a, cfg.los_b)
         fs_gain = self._fs_gain / np.maximum(dist * dist, 1e-6)
         return fs_gain * np.exp(_NEG_DB_TO_LN * (cfg.eta_nlos_db + self._d_eta * p_los))
 
     def _draw(self, dist: FloatArray, elev: FloatArray, rng: np.random.Generator) -> A2GSample:
         cfg = self.cfg
         shape = dist.shape
-        p_los = 1.0 / (1.0 + cfg.los_a * np.exp(-cfg.los_b * (elev - cfg.los_a)))
+        p_los = a2g_los_probability(elev, cfg.los_a, cfg.los_b)
         # Free-space gain (c / (4π f d))², the linear form of the FSPL term of Eq. 4.
         fs_gain = self._fs_gain / np.maximum(dist * dist, 1e-6)
         uni = rng.random((2, *shape))
@@ -367,7 +367,7 @@ class A2GChannel:
         excess_db = (cfg.eta_nlos_db + self._d_eta * losf) + (
             cfg.shadow_nlos_db + self._d_sigma * losf
         ) * z
-        k = losf * (self._k0_lin * np.exp(self._k2 * np.clip(elev, 0.0, 90.0)))
+        k = losf * a2g_k_factor_lin(elev, cfg.k_a2g_0deg_db, cfg.k_a2g_90deg_db)
         fading = _rician_from_polar(k, e, np.cos((2.0 * math.pi) * uni[1]))
         gain = fs_gain * np.exp(_NEG_DB_TO_LN * excess_db) * fading
         mean_excess_db = cfg.eta_nlos_db + self._d_eta * p_los
@@ -381,8 +381,7 @@ class A2GChannel:
         the ground-device power P_m of the config.
         """
         p = self.cfg.p_device_w if p_tx_w is None else np.asarray(p_tx_w, float)
-        snr = p * sample.gain_lin / self.noise_w
-        return self.cfg.bandwidth_hz * np.log2(1.0 + snr)
+        return shannon_rate_bps(self.cfg.bandwidth_hz, p, sample.gain_lin, self.noise_w)
 
 
 # --------------------------------------------------------------------------- A2A channel
@@ -454,7 +453,7 @@ class A2AChannel:
         p = np.asarray(p_tx_w, float)
         if p.ndim == 1:
             p = p[:, None]
-        return self.cfg.bandwidth_hz * np.log2(1.0 + p * sample.gain_lin / self.noise_w)
+        return shannon_rate_bps(self.cfg.bandwidth_hz, p, sample.gain_lin, self.noise_w)
 
     def mean_snr_lin(self, sample: A2ASample, p_tx_w: ArrayLike) -> FloatArray:
         """Mean received SNR γ̄ from i to j (path loss only), (N, N) — the γ of Eq. 15."""
