@@ -152,7 +152,9 @@ def end_to_end(slots: int) -> dict:
 def decision_time(n, d, a, hidden, reps=2000) -> float:
     from skyfleet.brain.export import ControlDecoding, NumpyActor
 
-    spec = LearnerSpec(n, d, n * 11, a, hidden=hidden, share_actor=True)
+    spec = LearnerSpec(
+        n, d, n * 11, a, hidden=hidden, share_actor=True, share_critic=False, slot_actor=False
+    )
     lr = HybridMADDPG(spec)
     arrays = {k: v.detach().numpy() for k, v in lr.actor.state_dict().items()}
     dec = ControlDecoding(25.0, 0.01, 0.1, 0.1, 2e9, 5)
@@ -212,7 +214,9 @@ def main() -> None:
         ("batched_shared", True, {}),
         ("batched_shared_td3", True, recipe),
     ):
-        spec = LearnerSpec(n, d, s, a, hidden=hidden, share_actor=shared, share_critic=shared)
+        spec = LearnerSpec(
+            n, d, s, a, hidden=hidden, share_actor=shared, share_critic=shared, slot_actor=False
+        )
         lr = HybridMADDPG(dataclasses.replace(spec, **extra))
         out[f"{name}_updates_per_s"] = rate(
             lambda lr=lr: lr.update(rep.sample(args.batch, rng), 1.0), args.seconds

@@ -35,8 +35,14 @@ def env():
 def _actor_file(tmp_path, env, **flags):
     if flags.pop("slot", False):
         flags.update(slot_index=slot_features(env), slot_actor=True)
+    per_agent = {"share_actor": False, "share_critic": False, "slot_actor": False}
     spec = LearnerSpec(
-        env.n, env.layout.dim, env.state_dim, env.k + 1, hidden=(32, 32, 16), **flags
+        env.n,
+        env.layout.dim,
+        env.state_dim,
+        env.k + 1,
+        hidden=(32, 32, 16),
+        **{**per_agent, **flags},
     )
     learner = HybridMADDPG(spec, seed=3)
     arrays = {

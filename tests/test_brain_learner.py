@@ -13,6 +13,13 @@ from skyfleet.brain.replay import Replay, ReplaySpec  # noqa: E402
 torch.set_num_threads(1)
 N, D, S, A = 3, 5, 4, 3
 
+PER_AGENT = {"share_actor": False, "share_critic": False, "slot_actor": False}
+"""The tests' learner: one network per agent, no slot scorer (the [brain] defaults share)."""
+
+
+def _spec(**kw):
+    return LearnerSpec(N, D, S, A, **{**PER_AGENT, **kw})
+
 
 def _batch(b=6, seed=0, n=N):
     rng = np.random.default_rng(seed)
@@ -34,9 +41,7 @@ def _batch(b=6, seed=0, n=N):
 
 @pytest.mark.parametrize("shared", [False, True])
 def test_critic_target_on_a_hand_example(shared):
-    spec = LearnerSpec(
-        N, D, S, A, hidden=(8, 8), gamma=0.9, share_actor=shared, share_critic=shared
-    )
+    spec = _spec(hidden=(8, 8), gamma=0.9, share_actor=shared, share_critic=shared)
     learner = HybridMADDPG(spec, seed=0)
     # make the target critic a constant: Q' = 3 for every agent and input
     with torch.no_grad():
@@ -53,7 +58,7 @@ def test_critic_target_on_a_hand_example(shared):
 
 
 def test_critic_target_uses_target_actor_on_next_observation():
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), gamma=0.5)
+    spec = _spec(hidden=(8, 8), gamma=0.5)
     learner = HybridMADDPG(spec, seed=1)
     t = learner.tensors(_batch(4))
     _, oh, u = learner.run_actor(learner.actor_targ, t["next_obs"], t["next_mask"])
@@ -65,7 +70,7 @@ def test_critic_target_uses_target_actor_on_next_observation():
 
 
 def test_actor_gradient_for_agent_n_comes_only_from_its_own_action():
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8))
+    spec = _spec(hidden=(8, 8))
     learner = HybridMADDPG(spec, seed=0)
     t = learner.tensors(_batch(8))
     q_pi, _ = learner.actor_objective(t, temperature=1.0)
@@ -77,7 +82,7 @@ def test_actor_gradient_for_agent_n_comes_only_from_its_own_action():
 
 
 def test_update_leaves_actor_gradients_out_of_the_critic_and_moves_targets_by_tau():
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), tau=0.1)
+    spec = _spec(hidden=(8, 8), tau=0.1)
     learner = HybridMADDPG(spec, seed=0)
     b = _batch(8)
     critic_before = [p.detach().clone() for p in learner.critic.parameters()]
@@ -109,7 +114,7 @@ def test_update_leaves_actor_gradients_out_of_the_critic_and_moves_targets_by_ta
 
 def test_batched_agents_equal_a_per_agent_loop():
     """The stacked networks give each agent exactly what a separate network would."""
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8))
+    spec = _spec(hidden=(8, 8))
     learner = HybridMADDPG(spec, seed=0)
     t = learner.tensors(_batch(5))
     logits, oh, u = learner.run_actor(learner.actor, t["obs"], t["mask"])
@@ -128,7 +133,7 @@ def test_batched_agents_equal_a_per_agent_loop():
 
 
 def test_training_steps_reduce_the_critic_error_on_a_fixed_batch():
-    spec = LearnerSpec(N, D, S, A, hidden=(16, 16), lr_critic=1e-2, gamma=0.0)
+    spec = _spec(hidden=(16, 16), lr_critic=1e-2, gamma=0.0)
     learner = HybridMADDPG(spec, seed=0)
     b = _batch(32)
     losses = [learner.update(b, 1.0)["critic_loss"] for _ in range(60)]
@@ -136,7 +141,7 @@ def test_training_steps_reduce_the_critic_error_on_a_fixed_batch():
 
 
 def test_same_seed_same_updates():
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), share_actor=True)
+    spec = _spec(hidden=(8, 8), share_actor=True)
     runs = []
     for _ in range(2):
         learner = HybridMADDPG(spec, seed=7)
@@ -174,7 +179,7 @@ def test_same_seed_same_updates():
 
 
 def test_act_respects_mask_and_bounds():
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8))
+    spec = _spec(hidden=(8, 8))
     learner = HybridMADDPG(spec, seed=0)
     mask = np.array([[1, 0, 0], [1, 1, 0], [1, 0, 1]], np.int8)
     rng = np.random.default_rng(0)
@@ -185,7 +190,7 @@ def test_act_respects_mask_and_bounds():
 
 
 def test_critic_warmup_step_leaves_the_actor_alone():
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8))
+    spec = _spec(hidden=(8, 8))
     learner = HybridMADDPG(spec, seed=0)
     before = [p.detach().clone() for p in learner.actor.parameters()]
     out = learner.update(_batch(8), 1.0, train_actor=False)
@@ -195,7 +200,7 @@ def test_critic_warmup_step_leaves_the_actor_alone():
 
 
 def test_hover_holds_velocities_and_their_noise():
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), hover=True)
+    spec = _spec(hidden=(8, 8), hover=True)
     learner = HybridMADDPG(spec, seed=0)
     _, u = learner.act(
         _batch(1)["obs"][0], np.ones((N, A), np.int8), 1.0, 0.5, np.random.default_rng(0)
@@ -204,7 +209,7 @@ def test_hover_holds_velocities_and_their_noise():
 
 
 def test_twin_critics_bootstrap_from_the_smaller_target_q():
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), gamma=0.5, twin_critics=True)
+    spec = _spec(hidden=(8, 8), gamma=0.5, twin_critics=True)
     learner = HybridMADDPG(spec, seed=0)
     with torch.no_grad():  # target critic 1 says Q' = 3, target critic 2 says Q' = −1
         for p in learner.critic_targ.parameters():
@@ -220,9 +225,7 @@ def test_twin_critics_bootstrap_from_the_smaller_target_q():
 
 
 def test_target_policy_smoothing_is_clipped_and_spares_held_velocities():
-    spec = LearnerSpec(
-        N, D, S, A, hidden=(8, 8), gamma=0.5, target_noise=5.0, target_noise_clip=0.1, hover=True
-    )
+    spec = _spec(hidden=(8, 8), gamma=0.5, target_noise=5.0, target_noise_clip=0.1, hover=True)
     learner = HybridMADDPG(spec, seed=0)
     t = learner.tensors(_batch(64))
     _, oh, u = learner.run_actor(learner.actor_targ, t["next_obs"], t["next_mask"])
@@ -242,7 +245,7 @@ def test_target_policy_smoothing_is_clipped_and_spares_held_velocities():
 
 
 def test_policy_delay_steps_the_actor_and_the_targets_every_second_update():
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), policy_delay=2)
+    spec = _spec(hidden=(8, 8), policy_delay=2)
     learner = HybridMADDPG(spec, seed=0)
     b = _batch(8)
 
@@ -272,7 +275,7 @@ def test_inverting_gradients_by_hand():
 
 
 def test_critics_read_controls_relative_to_the_initial_operating_point():
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), u_init=(0.0, 0.0, 0.9, 0.9))
+    spec = _spec(hidden=(8, 8), u_init=(0.0, 0.0, 0.9, 0.9))
     learner = HybridMADDPG(spec, seed=0)
     t = learner.tensors(_batch(4))
     x = learner.critic_input(t["state"], t["obs"], t["taken"])
@@ -286,7 +289,7 @@ def test_critics_read_controls_relative_to_the_initial_operating_point():
 
 
 def test_init_value_starts_the_critics_at_the_discounted_mean_reward():
-    spec = LearnerSpec(N, D, S, A, hidden=(8, 8), gamma=0.9, twin_critics=True)
+    spec = _spec(hidden=(8, 8), gamma=0.9, twin_critics=True)
     learner = HybridMADDPG(spec, seed=0)
     learner.init_value(-0.5)
     for critic in (learner.critic, learner.critic_targ):

@@ -13,18 +13,25 @@ Joint action per agent: [one-hot target (K+1), controls u (4) in [−1, 1]] (u a
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
+from typing import Any
 
 import numpy as np
 import torch
 from torch.nn import functional as F
 
 from skyfleet.brain.networks import CentralCritic, DualHeadActor, polyak_, slot_table
+from skyfleet.config import BrainConfig
+
+_BRAIN = BrainConfig()
+"""The `[brain]` defaults: the learner's hyper-parameters have no second set."""
 
 
 @dataclass(frozen=True)
 class LearnerSpec:
-    """Shapes and hyper-parameters of the learner (the checkpoint stores it)."""
+    """Shapes and hyper-parameters of the learner (the checkpoint stores it). Every
+    hyper-parameter that `BrainConfig` also has takes its default from there — one source —
+    and `from_brain` copies a scenario's `[brain]` values over."""
 
     n_agents: int
     obs_dim: int
@@ -32,30 +39,30 @@ class LearnerSpec:
     n_targets: int
     """K + 1 (slot 0 = compute locally)."""
     n_controls: int = 4
-    hidden: tuple[int, ...] = (256, 256, 128)
-    gamma: float = 0.99
-    tau: float = 0.01
-    lr_actor: float = 1.0e-4
-    lr_critic: float = 1.0e-3
-    share_actor: bool = False
+    hidden: tuple[int, ...] = _BRAIN.hidden
+    gamma: float = _BRAIN.gamma
+    tau: float = _BRAIN.tau
+    lr_actor: float = _BRAIN.lr_actor
+    lr_critic: float = _BRAIN.lr_critic
+    share_actor: bool = _BRAIN.share_actor
     """One actor for all agents, with a one-hot agent id appended to the observation."""
-    share_critic: bool = False
+    share_critic: bool = _BRAIN.share_critic
     """One critic for all agents, with a one-hot agent id appended to its input."""
-    discrete_only: bool = False
+    discrete_only: bool = _BRAIN.discrete_only
     """Ablation: no continuous head; controls fixed at hover, full power, full CPU."""
-    hover: bool = False
+    hover: bool = _BRAIN.hover
     """Velocities held at 0 (no trajectory control); P_tx and f_alloc still learned."""
     zero_features: tuple[int, ...] = ()
     """Observation indices zeroed before the actor sees them (ablation: reputation hidden)."""
-    logit_reg: float = 1.0e-3
+    logit_reg: float = _BRAIN.logit_reg
     """Weight of mean(logit²) in the actor loss (keeps the Gumbel logits bounded)."""
     slot_index: tuple[tuple[int, ...], ...] | None = None
     """(K+1, F) observation indices of each target slot's features (−1: none; row 0 = the
     agent itself). When set, critic n also reads the features of the slot agent n chose,
     Σ_k onehot_k · feat_k (differentiable through the straight-through sample)."""
-    slot_critic: bool = True
+    slot_critic: bool = _BRAIN.slot_critic
     """Critics read the chosen slot's features (needs `slot_index`)."""
-    slot_actor: bool = False
+    slot_actor: bool = _BRAIN.slot_actor
     """The discrete head scores each slot from [h, its features] (needs `slot_index`)."""
     u_init: tuple[float, ...] | None = (0.0, 0.0, 0.9, 0.9)
     """Initial controls u of the continuous head (default: hover, ~95% power and CPU — the
@@ -66,19 +73,19 @@ class LearnerSpec:
     value scale is still moving, their weights absorb the shift and give every control a
     spurious slope that the actor then follows (measured: P_tx and f_alloc both driven to
     their floors within ~12 actor steps, with identical slopes although P_tx barely matters)."""
-    gumbel_estimator: str = "st"
+    gumbel_estimator: str = _BRAIN.gumbel_estimator
     """Discrete-action gradient estimator: "st" (straight-through Gumbel-Softmax), "rao"
     (Rao-Blackwellised ST), "soft" (relaxed, no straight-through); `networks.ESTIMATORS`."""
-    twin_critics: bool = False
+    twin_critics: bool = _BRAIN.twin_critics
     """Two critics per agent; TD targets take the smaller target Q (clipped double Q, the
     TD3 / MATD3 cure for a critic the actor exploits). The actor ascends the first."""
-    target_noise: float = 0.0
+    target_noise: float = _BRAIN.target_noise
     """Std of the Gaussian noise on the target actors' controls u' (target-policy smoothing)."""
-    target_noise_clip: float = 0.5
+    target_noise_clip: float = _BRAIN.target_noise_clip
     """|noise| bound of the target-policy smoothing."""
-    policy_delay: int = 1
+    policy_delay: int = _BRAIN.policy_delay
     """Critic updates per actor update (the actor and the Polyak steps run every d-th)."""
-    invert_gradients: bool = False
+    invert_gradients: bool = _BRAIN.invert_gradients
     """Scale the actor's gradient on u by the room left towards the bound it pushes to
     (Hausknecht & Stone's inverting gradients for bounded parameterised actions)."""
 
@@ -100,6 +107,12 @@ class LearnerSpec:
         if self.slot_index is not None and self.slot_critic:
             extra += len(self.slot_index[0])
         return self.state_dim + self.obs_dim + (1 + self.n_agents) * self.act_dim + extra
+
+    @classmethod
+    def from_brain(cls, brain: BrainConfig, **shapes: Any) -> LearnerSpec:
+        """The spec of `shapes` (n_agents, obs_dim, …) with every `[brain]` namesake."""
+        names = {f.name for f in fields(cls)} & {f.name for f in fields(BrainConfig)}
+        return cls(**shapes, **{n: getattr(brain, n) for n in sorted(names - set(shapes))})
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -148,18 +148,14 @@ class Trainer:
         self.env = env = LacnetEnv(scenario, seed=cfg.seed)
         self.decoding = ControlDecoding.from_env(env)
         b = scenario.brain
-        # every [brain] field the learner has a namesake for passes straight through
-        common = {f.name for f in dataclasses.fields(LearnerSpec)} & {
-            f.name for f in dataclasses.fields(BrainConfig)
-        }
-        self.spec = LearnerSpec(
+        self.spec = LearnerSpec.from_brain(
+            b,
             n_agents=env.n,
             obs_dim=env.layout.dim,
             state_dim=env.state_dim,
             n_targets=env.k + 1,
             zero_features=() if b.rep_obs else reputation_features(env),
             slot_index=slot_features(env) if (b.slot_critic or b.slot_actor) else None,
-            **{name: getattr(b, name) for name in sorted(common)},
         )
         self.learner = HybridMADDPG(self.spec, seed=cfg.seed)
         cap = min(b.replay_size, cfg.episodes * scenario.sim.slots)
