@@ -36,16 +36,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def evaluate(scheme, sc, seed: int, episodes: int) -> dict:
     """Mean of `env.summary()` over `episodes` episodes (seeds seed, seed+1, …)."""
     from skyfleet.lacnet.env import LacnetEnv
+    from skyfleet.lacnet.episode import run_episode
 
     env = LacnetEnv(sc, seed=seed)
     per = []
     t0 = time.perf_counter()
     for e in range(episodes):
-        env.reset_arrays(seed + e)
-        scheme.reset(env, seed + e)
-        for _ in range(sc.sim.slots):
-            env.step_arrays(*scheme.act(env.observations, env.action_mask))
-        s = env.summary()
+        s = run_episode(env, scheme, seed + e)
+        s.pop("wall_s")
         s["episode_seed"] = seed + e
         per.append(s)
     out: dict = {}

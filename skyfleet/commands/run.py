@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 from skyfleet.brain.schemes import make_scheme, scheme_class, scheme_names
 from skyfleet.commands import add_scenario_arguments
 from skyfleet.config import load_scenario, replace
 from skyfleet.errors import UsageError
+from skyfleet.lacnet.episode import run_episode
 from skyfleet.progress import Progress
 
 
@@ -106,24 +106,21 @@ def main(args: argparse.Namespace) -> int:
         from skyfleet.record.rerun_recorder import RerunRecorder
 
         recorder = RerunRecorder(args.record)
-    t_start = time.perf_counter()
-    env.reset_arrays(seed)
-    scheme.reset(env, seed)
-    if recorder:
-        recorder.start(env)
     show = args.progress or (sys.stderr.isatty() and sc.sim.slots >= 200)
     bar = Progress(sc.sim.slots, "slots", enabled=show)
-    for _ in range(sc.sim.slots):
-        target, control = scheme.act(env.observations, env.action_mask)
-        env.step_arrays(target, control)
+
+    def after_slot(env) -> None:
         if recorder:
             recorder.log_slot(env)
         bar.update(1)
+
+    out = run_episode(
+        env, scheme, seed, on_slot=after_slot, on_start=recorder.start if recorder else None
+    )
     bar.close()
-    wall = time.perf_counter() - t_start
+    wall = out["wall_s"]
     if recorder:
         recorder.close()
-    out = env.summary()
     out.update(
         {
             "scenario": sc.name,
