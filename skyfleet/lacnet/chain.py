@@ -27,7 +27,7 @@ from __future__ import annotations
 import hashlib
 import heapq
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -35,7 +35,9 @@ import numpy as np
 from skyfleet.comms import channel
 from skyfleet.config import CommsConfig, Scenario, TrustConfig
 from skyfleet.trust.audit import SALT_BYTES, CommittedParams, commitment
+from skyfleet.trust.chain import TrustLayer, channel_link_fn
 from skyfleet.trust.contract import ReputationContract
+from skyfleet.trust.identity import Identity
 from skyfleet.trust.tx import PRICE_SCALE, CommitmentTx, OffloadRecord, Tx
 
 
@@ -302,13 +304,14 @@ class _Score:
         return self._chain.score
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Pending:
-    """Requester records waiting for their release time (and their commitment's block)."""
+    """A requester's record (unsigned until released) waiting for its release time and for the
+    block that carries its commitment."""
 
     after_round: int
     time_s: float
-    args: dict = field(default_factory=dict)
+    record: OffloadRecord
 
 
 class PbftChain:
@@ -326,15 +329,6 @@ class PbftChain:
         ledger_path: str = ":memory:",
         keys: str | None = None,
     ) -> None:
-        from skyfleet.trust.audit import SALT_BYTES, CommittedParams
-        from skyfleet.trust.chain import TrustLayer, channel_link_fn
-        from skyfleet.trust.identity import Identity
-
-        self._params_cls, self._salt_bytes, self._identity_cls = (
-            CommittedParams,
-            SALT_BYTES,
-            Identity,
-        )
         self.n_uav = n = scenario.n_uav
         self.n_identities = n_identities
         self.trust = scenario.trust
@@ -366,7 +360,7 @@ class PbftChain:
         return out
 
     def _salt(self, task_id: int) -> bytes:
-        return hashlib.sha256(f"salt:{self.seed}:{task_id}".encode()).digest()[: self._salt_bytes]
+        return hashlib.sha256(f"salt:{self.seed}:{task_id}".encode()).digest()[:SALT_BYTES]
 
     def commit(self, slot: int, offloads: Offloads) -> None:
         for k in range(offloads.task_id.size):
@@ -380,7 +374,7 @@ class PbftChain:
                 prov,
                 tid,
                 float(offloads.price[k]),
-                self._params_cls(float(offloads.f_commit_hz[k]), float(offloads.p_tx_w[k])),
+                _params(offloads, k),
                 self._salt(tid),
             )
 
@@ -406,38 +400,30 @@ class PbftChain:
             ok = bool(outcomes.ok[k])
             hash_ok = bool(outcomes.hash_ok[k])
             digest = hashlib.sha256(f"result:{self.seed}:{tid}:{int(hash_ok)}".encode()).digest()
-            self._pending.append(
-                _Pending(
-                    after,
-                    float(outcomes.time_s[k]),
-                    dict(
-                        slot=slot,
-                        requester=int(offloads.requester[k]),
-                        provider=prov,
-                        task_id=tid,
-                        price=float(offloads.price[k]),
-                        result_hash=digest,
-                        success=ok,
-                        deadline_met=bool(outcomes.deadline_met[k]),
-                        hash_ok=hash_ok,
-                        params=self._params_cls(
-                            float(offloads.f_commit_hz[k]), float(offloads.p_tx_w[k])
-                        ),
-                        salt=self._salt(tid),
-                        cycles=float(offloads.cycles[k]),
-                        t_compute_s=float(outcomes.t_compute_s[k]),
-                    ),
-                )
+            record = OffloadRecord(
+                slot,
+                int(offloads.requester[k]),
+                prov,
+                tid,
+                int(round(float(offloads.price[k]) * PRICE_SCALE)),
+                digest,
+                ok,
+                bool(outcomes.deadline_met[k]),
+                hash_ok,
+                float(offloads.f_commit_hz[k]),
+                float(offloads.p_tx_w[k]),
+                self._salt(tid),
+                float(offloads.cycles[k]),
+                float(outcomes.t_compute_s[k]),
             )
+            self._pending.append(_Pending(after, float(outcomes.time_s[k]), record))
 
     def forge_identities(self, slot: int, attackers: np.ndarray) -> None:
         """Each attacker signs a glowing record for itself under a key the CA never admitted;
         the membership check rejects it (counted in `sybil_rejected`)."""
-        from skyfleet.trust.tx import OffloadRecord
-
         for a in attackers.tolist():
             fake_id = self.n_uav + 1000 + int(a)
-            key = self._identity_cls.from_seed(fake_id, f"sybil:{self.seed}:{a}".encode())
+            key = Identity.from_seed(fake_id, f"sybil:{self.seed}:{a}".encode())
             tid = (1 << 40) + slot * 1000 + int(a)
             tx = OffloadRecord(
                 slot,
@@ -466,7 +452,7 @@ class PbftChain:
             keep = []
             for p in self._pending:
                 if p.time_s <= bt and self.layer.round > p.after_round:
-                    self.layer.record_offload(**p.args)
+                    self.layer.sign_and_submit(p.record)
                 else:
                     keep.append(p)
             self._pending = keep

@@ -27,6 +27,7 @@ import os
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 
@@ -52,6 +53,7 @@ from skyfleet.trust.tx import (
     verify_tx,
 )
 
+_TxT = TypeVar("_TxT", CommitmentTx, OffloadRecord)
 SPEED_OF_LIGHT_MPS = 299_792_458.0
 VIEW_TIMEOUT_S = 0.25
 """First-view PBFT timeout, s (doubles per view). Not a TrustConfig field yet."""
@@ -257,9 +259,8 @@ class TrustLayer:
             task_id,
             int(round(price * PRICE_SCALE)),
             commitment(params, salt),
-        ).signed(self.consortium.identities[provider])
-        self.submit(tx)
-        return tx
+        )
+        return self.sign_and_submit(tx)
 
     def record_offload(
         self,
@@ -294,9 +295,14 @@ class TrustLayer:
             salt,
             cycles,
             t_compute_s,
-        ).signed(self.consortium.identities[requester])
-        self.submit(tx)
-        return tx
+        )
+        return self.sign_and_submit(tx)
+
+    def sign_and_submit(self, tx: _TxT) -> _TxT:
+        """Sign `tx` with its signer's key (held for the agents) and queue it."""
+        signed = tx.signed(self.consortium.identities[tx.signer])
+        self.submit(signed)
+        return signed
 
     def whitewash(self, old_id: int) -> int:
         """An insider rejoins under a new identity: old id revoked, the new id starts at
