@@ -49,14 +49,9 @@ def test_run_json_and_record(cli, tmp_path):
     # the CLI runs what the Python API runs: the same seed, scheme and scenario in-process
     from skyfleet import make_env
     from skyfleet.brain.schemes import make_scheme
+    from skyfleet.lacnet.episode import run_episode
 
-    env = make_env("baseline", seed=0, **{"sim.slots": 40})
-    env.reset_arrays(0)
-    s = make_scheme("greedy")
-    s.reset(env, 0)
-    for _ in range(40):
-        env.step_arrays(*s.act(env.observations, env.action_mask))
-    here = env.summary()
+    here = run_episode(make_env("baseline", seed=0, **{"sim.slots": 40}), make_scheme("greedy"), 0)
     assert (here["tasks"], here["completed"]) == (out["tasks"], out["completed"])
     assert here["tcr"] == pytest.approx(out["tcr"], abs=1e-15)
     assert len(out["nodes"]) == 20 and sum(n["malicious"] for n in out["nodes"]) == 2
