@@ -154,6 +154,29 @@ class BlockReport:
     synced_per_node: dict[int, int] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class _ShardPlan:
+    """How one block interval is sharded."""
+
+    sharding: Sharding
+    shard_comp: tuple[int, ...]
+    """Per shard: index of its connectivity component."""
+    comp_of: dict[int, int]
+    waiting: tuple[int, ...]
+
+
+@dataclass
+class _Collected:
+    """What the shards of one block interval decided and cost."""
+
+    validated: np.ndarray
+    blocks: list[Block] = field(default_factory=list)
+    latencies: list[float] = field(default_factory=list)
+    block_comp: list[int] = field(default_factory=list)
+    failed: int = 0
+    t_done: float = 0.0
+
+
 @dataclass
 class TrustLayer:
     """The consortium chain of one episode (see module docstring)."""
@@ -372,13 +395,69 @@ class TrustLayer:
         if link_fn is None:
             raise RuntimeError("TrustLayer.link_fn is unset (it is filled in by __post_init__)")
         link, los = link_fn(pos, self.rng)
+        comps = self._components(pos, los, nodes)
+        merged, synced, healed = self._regroup(comps)
+        plan = self._shard(comps, los, speed)
+        r = self.round
+        self.round += 1
+        net = SimNetwork(link, self.rng)
+        handlers = self._replicas(r, plan.sharding, int(round(now_s * 1000)))
+        run = ShardRun(net, handlers)
+        run.start(0.0)
+        run.run(self.cfg.block_interval_s)
+        out = self._collect(r, plan, handlers, link, net, pos.shape[0])
+        net.clear()
+        for blk in out.blocks:
+            for raw in blk.batch.txs:
+                self.mempool.pop(tx_hash(decode_tx(raw)), None)
+        e = out.validated * self.cfg.e_validation_j
+        for node, ej in net.acct.energy_j.items():
+            if node < e.size:
+                e[node] += ej
+        acct = net.acct
+        n_tx = sum(len(b.batch.txs) for b in out.blocks)
+        view_changes = sum(h.pbft.stats.view_changes for hs in handlers.values() for h in hs)
+        self.totals["blocks"] += len(out.blocks)
+        self.totals["txs"] += n_tx
+        self.totals["msgs"] += acct.msgs
+        self.totals["bytes"] += acct.bytes
+        self.totals["view_changes"] += view_changes
+        return BlockReport(
+            round=r,
+            shards=plan.sharding.shards,
+            blocks=out.blocks,
+            txs_committed=n_tx,
+            msgs=acct.msgs,
+            attempts=acct.attempts,
+            bytes=acct.bytes,
+            t_bc_s=out.t_done if out.blocks else math.nan,
+            commit_latency_s=out.latencies,
+            e_bc_j=e,
+            view_changes=view_changes,
+            failed_shards=out.failed,
+            relaxed=plan.sharding.relaxed,
+            rejected=self.membership.rejected,
+            partitions=comps,
+            block_partition=tuple(out.block_comp),
+            waiting=plan.waiting,
+            merged=merged,
+            healed_blocks=healed,
+            synced_blocks=sum(synced.values()),
+            synced_per_node=synced,
+        )
+
+    # -- the phases of one block interval --------------------------------------------------
+
+    def _components(self, pos, los, nodes) -> tuple[tuple[int, ...], ...]:
+        """The connectivity components of the nodes present (one of all without `range_m`)."""
         ids = self.consortium.identities if nodes is None else nodes
         alive = sorted(i for i in ids if i < los.shape[0])
         if self.range_m is None:
-            comps: tuple[tuple[int, ...], ...] = (tuple(alive),)
-        else:
-            comps = components(pos, alive, self.range_m)
-        merged, synced, healed = self._regroup(comps)
+            return (tuple(alive),)
+        return components(pos, alive, self.range_m)
+
+    def _shard(self, comps, los, speed) -> _ShardPlan:
+        """Shard every component of ≥ 3f+1 nodes (smaller ones wait) by its own reputations."""
         sides = self._sides
         min_size = 3 * self.cfg.shard_f + 1
         shard_list: list[tuple[int, ...]] = []
@@ -396,20 +475,20 @@ class TrustLayer:
             relaxed += sh.relaxed
         sharding = Sharding(tuple(shard_list), tuple(sorted(relaxed)))
         comp_of = {j: ci for ci, comp in enumerate(comps) for j in comp}
+        return _ShardPlan(sharding, tuple(shard_comp), comp_of, tuple(sorted(waiting)))
+
+    def _replicas(self, r: int, sharding: Sharding, time_ms: int) -> dict[int, list[Handler]]:
+        """One PBFT replica per member and shard; each shard's proposal holds the mempool's
+        transactions of its signers, ordered by content (not hash: no number may depend on
+        key bytes)."""
         shard_of = sharding.shard_of()
-        r = self.round
-        self.round += 1
-        time_ms = int(round(now_s * 1000))
-        # transactions go to the shard of their signer, in a canonical order
         per_shard: list[list[bytes]] = [[] for _ in sharding.shards]
-        # (by content, not by hash: the order, and so every number, must not depend on keys)
         for tx in sorted(self.mempool.values(), key=lambda t: t.encode()):
             s = shard_of.get(tx.signer)
             if s is not None:
                 per_shard[s].append(tx.to_bytes())
-        net = SimNetwork(link, self.rng)
-        handlers: dict[int, list[Handler]] = {}
         kinds = {"silent": Silent, "double": DoubleVoter, "collude": Colluder}
+        handlers: dict[int, list[Handler]] = {}
         for s, members in enumerate(sharding.shards):
             batch = Batch(r, s, len(members), time_ms, tuple(per_shard[s]))
             for m in members:
@@ -422,94 +501,55 @@ class TrustLayer:
                     view_timeout_s=self.view_timeout_s,
                 )
                 handlers[m] = [kinds.get(self.adversary.get(m, ""), Handler)(inst)]
-        run = ShardRun(net, handlers)
-        run.start(0.0)
-        t_budget = self.cfg.block_interval_s
-        run.run(t_budget)
-        # decisions: the batch an honest member decided (all honest agree — see safety tests)
-        blocks: list[Block] = []
-        latencies: list[float] = []
-        validated = np.zeros(pos.shape[0])
-        t_done = 0.0
-        view_changes = sum(h.pbft.stats.view_changes for hs in handlers.values() for h in hs)
-        failed = 0
-        block_comp: list[int] = []
-        for s, members in enumerate(sharding.shards):
-            honest = [h for m in members for h in handlers[m] if not h.byzantine]
-            # (handler, its decision, its decision time) of each honest member that decided
-            done: list[tuple[Handler, Decided, float]] = []
-            for h in honest:
-                h_dec = h.decided
-                if h_dec is None:
-                    continue
-                h_at = h.pbft.decided_at
-                if h_at is None:
-                    raise RuntimeError(f"node {h.node_id} decided {(r, s)} without a decision time")
-                done.append((h, h_dec, h_at))
-            for h, h_dec, _ in done:
-                self.decisions.append((h.node_id, (r, s), h_dec.batch.digest))
+        return handlers
+
+    def _collect(
+        self, r: int, plan: _ShardPlan, handlers, link, net: SimNetwork, n_nodes: int
+    ) -> _Collected:
+        """Per shard: the honest decision (all honest agree — see the safety tests), its
+        dissemination by f+1 members to the other nodes of the component, and its block."""
+        out = _Collected(validated=np.zeros(n_nodes))
+        shard_of = plan.sharding.shard_of()
+        for s, members in enumerate(plan.sharding.shards):
+            done = self._decided(r, s, members, handlers)
             if not done:
-                failed += 1
+                out.failed += 1
                 continue
             dec = done[0][1]
             t_commit = max(h_at for _, _, h_at in done)
-            latencies.append(t_commit)
-            validated[list(members)] += len(dec.batch.txs)
-            # dissemination: the first f+1 members (≥ 1 honest) send batch + QC to the others
+            out.latencies.append(t_commit)
+            out.validated[list(members)] += len(dec.batch.txs)
             mine = set(members)
-            outsiders = [j for j in shard_of if j not in mine and comp_of[j] == comp_of[members[0]]]
+            comp = plan.comp_of[members[0]]
+            outsiders = [j for j in shard_of if j not in mine and plan.comp_of[j] == comp]
             t_dis = t_commit
-            senders = done[: fault_bound(len(members)) + 1]
-            for h, _, h_at in senders:
+            for h, _, h_at in done[: fault_bound(len(members)) + 1]:
                 for j in outsiders:
                     ln = link(h.node_id, j, t_commit)
                     net.send(h.node_id, j, dec, h_at, dec.wire_bytes())
                     t_dis = max(t_dis, net.busy_until[h.node_id] + ln.delay_s)
-            t_done = max(t_done, t_dis)
-            if sides is None:
-                blocks.append(self._append(dec, members, handlers, net, t_commit))
+            out.t_done = max(out.t_done, t_dis)
+            if self._sides is None:
+                out.blocks.append(self._append(dec, members, handlers, net, t_commit))
             else:
-                view = sides[shard_comp[s]][1]
-                blocks.append(self._append_side(view, dec, members, net, t_commit))
-            block_comp.append(shard_comp[s])
-        net.clear()
-        for blk in blocks:
-            for raw in blk.batch.txs:
-                self.mempool.pop(tx_hash(decode_tx(raw)), None)
-        e = validated * self.cfg.e_validation_j
-        for node, ej in net.acct.energy_j.items():
-            if node < e.size:
-                e[node] += ej
-        acct = net.acct
-        n_tx = sum(len(b.batch.txs) for b in blocks)
-        self.totals["blocks"] += len(blocks)
-        self.totals["txs"] += n_tx
-        self.totals["msgs"] += acct.msgs
-        self.totals["bytes"] += acct.bytes
-        self.totals["view_changes"] += view_changes
-        return BlockReport(
-            r,
-            sharding.shards,
-            blocks,
-            n_tx,
-            acct.msgs,
-            acct.attempts,
-            acct.bytes,
-            t_done if blocks else math.nan,
-            latencies,
-            e,
-            view_changes,
-            failed,
-            sharding.relaxed,
-            self.membership.rejected,
-            comps,
-            tuple(block_comp),
-            tuple(sorted(waiting)),
-            merged,
-            healed,
-            sum(synced.values()),
-            synced,
-        )
+                view = self._sides[plan.shard_comp[s]][1]
+                out.blocks.append(self._append_side(view, dec, members, net, t_commit))
+            out.block_comp.append(plan.shard_comp[s])
+        return out
+
+    def _decided(self, r: int, s: int, members, handlers) -> list[tuple[Handler, Decided, float]]:
+        """(handler, decision, decision time) of each honest member of shard `s` that decided;
+        every decision goes to `self.decisions` for the safety checker."""
+        done: list[tuple[Handler, Decided, float]] = []
+        for h in (h for m in members for h in handlers[m] if not h.byzantine):
+            if h.decided is None:
+                continue
+            if h.pbft.decided_at is None:
+                raise RuntimeError(f"node {h.node_id} decided {(r, s)} without a decision time")
+            done.append((h, h.decided, h.pbft.decided_at))
+        for h, h_dec, _ in done:
+            self.decisions.append((h.node_id, (r, s), h_dec.batch.digest))
+        return done
 
     def _append(self, dec: Decided, members, handlers, net: SimNetwork, t: float) -> Block:
         """Place a decided batch at the next height: the shard's honest quorum signs its order
