@@ -185,7 +185,7 @@ class LacnetEnv(ParallelEnv):
             rate_bps=sc.comms.bandwidth_hz * 10.0,
             range_m=sc.comms.a2a_range_m,
         )
-        self._ctrl_low, self._ctrl_high = self.control_low, self.control_high
+        self._ctrl_low, self._ctrl_high = self._control_bounds()
         self._obs_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.layout.dim,), np.float32)
         self.state_dim = n * 11
         self.state_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.state_dim,), np.float32)
@@ -201,10 +201,8 @@ class LacnetEnv(ParallelEnv):
     @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Space:
         i = self.possible_agents.index(agent)
-        c = self.scenario.comms
-        v = self.scenario.flight.v_max_mps
-        low = np.array([-v, -v, c.p_tx_min_w, self.cpu_min_hz[i]], dtype=np.float32)
-        high = np.array([v, v, c.p_tx_max_w, self.cpu_max_hz[i]], dtype=np.float32)
+        low = self._ctrl_low[i].astype(np.float32)
+        high = self._ctrl_high[i].astype(np.float32)
         return spaces.Dict(
             {
                 "target": spaces.Discrete(self.k + 1),
@@ -212,26 +210,30 @@ class LacnetEnv(ParallelEnv):
             }
         )
 
-    @property
-    def control_low(self) -> np.ndarray:
+    def _control_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The one definition of the continuous action's bounds, (N, 4) each (read-only):
+        [v_x, v_y] within ±v_max, P_tx in [P_min, P_max], f_alloc in [f_min, f^max] per aircraft."""
         c = self.scenario.comms
         v = self.scenario.flight.v_max_mps
-        return np.column_stack(
-            [
-                np.full(self.n, -v),
-                np.full(self.n, -v),
-                np.full(self.n, c.p_tx_min_w),
-                self.cpu_min_hz,
-            ]
+        n = self.n
+        low = np.column_stack(
+            [np.full(n, -v), np.full(n, -v), np.full(n, c.p_tx_min_w), self.cpu_min_hz]
         )
+        high = np.column_stack(
+            [np.full(n, v), np.full(n, v), np.full(n, c.p_tx_max_w), self.cpu_max_hz]
+        )
+        low.flags.writeable = high.flags.writeable = False
+        return low, high
+
+    @property
+    def control_low(self) -> np.ndarray:
+        """(N, 4) lower bounds of [v_x, v_y, P_tx, f_alloc] (read-only)."""
+        return self._ctrl_low
 
     @property
     def control_high(self) -> np.ndarray:
-        c = self.scenario.comms
-        v = self.scenario.flight.v_max_mps
-        return np.column_stack(
-            [np.full(self.n, v), np.full(self.n, v), np.full(self.n, c.p_tx_max_w), self.cpu_max_hz]
-        )
+        """(N, 4) upper bounds of [v_x, v_y, P_tx, f_alloc] (read-only)."""
+        return self._ctrl_high
 
     # ------------------------------------------------------------------ reset
 
