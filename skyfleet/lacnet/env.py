@@ -100,6 +100,10 @@ class ObsLayout:
         return self.nbr_start + np.arange(self.k) * len(self.nbr_names) + self.nbr_names.index(name)
 
 
+STATE_BATCH_FEATURES = ("count", "cycles")
+"""The batch features `state()` carries beside every own feature of `ObsLayout`."""
+
+
 @dataclass(frozen=True)
 class Scales:
     """Physical units per observation unit (see `ObsLayout`)."""
@@ -187,7 +191,7 @@ class LacnetEnv(ParallelEnv):
         )
         self._ctrl_low, self._ctrl_high = self._control_bounds()
         self._obs_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.layout.dim,), np.float32)
-        self.state_dim = n * 11
+        self.state_dim = n * (len(self.layout.own_names) + len(STATE_BATCH_FEATURES))
         self.state_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.state_dim,), np.float32)
         self._episode = 0
         self._rng = np.random.default_rng(np.random.SeedSequence([self._base_seed, 0xE915]))
@@ -320,30 +324,38 @@ class LacnetEnv(ParallelEnv):
         rep = self.chain.score
         rep_obs = self.chain.enabled
         backlog = np.maximum(self.busy_until - t_now, 0.0)
-        # --- own features
-        obs = np.zeros((n, self.layout.dim), dtype=np.float64)
+        # every feature by its ObsLayout name: the layout alone says where each one goes
+        lay = self.layout
+        obs = np.zeros((n, lay.dim), dtype=np.float64)
         vel = self.fleet.vel_enu_mps
-        obs[:, 0] = pos[:, 0] / s.length_m
-        obs[:, 1] = pos[:, 1] / s.length_m
-        obs[:, 2] = pos[:, 2] / s.altitude_m
-        obs[:, 3] = vel[:, 0] / s.speed_mps
-        obs[:, 4] = vel[:, 1] / s.speed_mps
-        obs[:, 5] = self.cpu_max_hz / s.cpu_hz
-        obs[:, 6] = backlog / s.time_s
-        obs[:, 7] = self.f_alloc / s.cpu_hz
-        obs[:, 8] = rep[:n] if rep_obs else 0.0
-        # --- batch features
-        b0 = self.layout.nbr_start - len(self.layout.batch_names)
+        own = {
+            "x": pos[:, 0] / s.length_m,
+            "y": pos[:, 1] / s.length_m,
+            "altitude": pos[:, 2] / s.altitude_m,
+            "vx": vel[:, 0] / s.speed_mps,
+            "vy": vel[:, 1] / s.speed_mps,
+            "cpu_max": self.cpu_max_hz / s.cpu_hz,
+            "backlog": backlog / s.time_s,
+            "f_alloc": self.f_alloc / s.cpu_hz,
+            "reputation": rep[:n] if rep_obs else 0.0,
+        }
+        for name in lay.own_names:
+            obs[:, lay.own_index(name)] = own[name]
         cnt = np.bincount(home, minlength=n)
-        obs[:, b0] = cnt / s.count
-        obs[:, b0 + 1] = np.bincount(home, batch.data_bits, n) / s.bits
-        obs[:, b0 + 2] = np.bincount(home, batch.cycles, n) / s.cycles
         min_dl = np.full(n, sc.tasks.deadline_max_s)
         np.minimum.at(min_dl, home, batch.deadline_s)
-        obs[:, b0 + 3] = np.where(cnt > 0, min_dl, 0.0) / s.time_s
         max_up = np.zeros(n)
         np.maximum.at(max_up, home, self._upload_s)
-        obs[:, b0 + 4] = max_up / s.time_s
+        per_batch = {
+            "count": cnt / s.count,
+            "bits": np.bincount(home, batch.data_bits, n) / s.bits,
+            "cycles": np.bincount(home, batch.cycles, n) / s.cycles,
+            "min_deadline": np.where(cnt > 0, min_dl, 0.0) / s.time_s,
+            "upload": max_up / s.time_s,
+        }
+        for name in lay.batch_names:
+            obs[:, lay.batch_index(name)] = per_batch[name]
+        self._state_src = (own, per_batch)
         # --- neighbour slots: one gather of a per-aircraft feature table
         node = np.column_stack(
             [
@@ -355,17 +367,21 @@ class LacnetEnv(ParallelEnv):
             ]
         )
         g_node = node[nb_phys]  # (N, K, 5)
-        f = np.empty((n, k, len(self.layout.nbr_names)))
-        f[..., 0] = valid
-        f[..., 1] = g_node[..., 0] - node[:, None, 0]
-        f[..., 2] = g_node[..., 1] - node[:, None, 1]
-        f[..., 3] = self._rate_pmax[np.arange(n)[:, None], nb_phys] / s.rate_bps
-        f[..., 4] = g_node[..., 2]
-        f[..., 5] = g_node[..., 3]
-        f[..., 6] = rep[nb_id] if rep_obs else 0.0
-        f[..., 7] = g_node[..., 4]
+        nbr = {
+            "mask": valid,
+            "dx": g_node[..., 0] - node[:, None, 0],
+            "dy": g_node[..., 1] - node[:, None, 1],
+            "rate": self._rate_pmax[np.arange(n)[:, None], nb_phys] / s.rate_bps,
+            "backlog": g_node[..., 2],
+            "cpu_max": g_node[..., 3],
+            "reputation": rep[nb_id] if rep_obs else 0.0,
+            "f_alloc": g_node[..., 4],
+        }
+        f = np.empty((n, k, len(lay.nbr_names)))
+        for j, name in enumerate(lay.nbr_names):
+            f[..., j] = nbr[name]
         f[~valid] = 0.0
-        obs[:, self.layout.nbr_start :] = f.reshape(n, -1)
+        obs[:, lay.nbr_start :] = f.reshape(n, -1)
         np.minimum(obs, OBS_BOUND, out=obs)
         np.maximum(obs, -OBS_BOUND, out=obs)
         self._obs = obs.astype(np.float32)
@@ -399,27 +415,14 @@ class LacnetEnv(ParallelEnv):
         }
 
     def state(self) -> np.ndarray:
-        """Global state for centralised critics: per aircraft (x, y, H, v_x, v_y, f^max, backlog,
-        f_alloc, reputation, batch count, batch cycles), normalised like the observations."""
-        s, n = self.scales, self.n
-        pos, vel = self.fleet.pos_enu_m, self.fleet.vel_enu_mps
-        cnt = np.bincount(self._home, minlength=n)
-        cyc = np.bincount(self._home, self._batch.cycles, n)
-        st = np.column_stack(
-            [
-                pos[:, 0] / s.length_m,
-                pos[:, 1] / s.length_m,
-                pos[:, 2] / s.altitude_m,
-                vel[:, 0] / s.speed_mps,
-                vel[:, 1] / s.speed_mps,
-                self.cpu_max_hz / s.cpu_hz,
-                self._backlog / s.time_s,
-                self.f_alloc / s.cpu_hz,
-                self.chain.score[:n],
-                cnt / s.count,
-                cyc / s.cycles,
-            ]
-        )
+        """Global state for centralised critics: per aircraft the own features of `ObsLayout`
+        (reputation always, even where the actors do not observe it) and the batch's count and
+        cycles, normalised like the observations — taken from the observation's named parts."""
+        own, per_batch = self._state_src
+        rep = self.chain.score[: self.n]
+        cols = [rep if name == "reputation" else own[name] for name in self.layout.own_names]
+        cols += [per_batch[name] for name in STATE_BATCH_FEATURES]
+        st = np.column_stack(cols)
         return np.clip(st, -OBS_BOUND, OBS_BOUND).astype(np.float32).ravel()
 
     # ------------------------------------------------------------------ step
