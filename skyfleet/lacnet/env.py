@@ -367,7 +367,7 @@ class LacnetEnv(ParallelEnv):
             ]
         )
         g_node = node[nb_phys]  # (N, K, 5)
-        nbr = {
+        per_nbr = {
             "mask": valid,
             "dx": g_node[..., 0] - node[:, None, 0],
             "dy": g_node[..., 1] - node[:, None, 1],
@@ -379,7 +379,7 @@ class LacnetEnv(ParallelEnv):
         }
         f = np.empty((n, k, len(lay.nbr_names)))
         for j, name in enumerate(lay.nbr_names):
-            f[..., j] = nbr[name]
+            f[..., j] = per_nbr[name]
         f[~valid] = 0.0
         obs[:, lay.nbr_start :] = f.reshape(n, -1)
         np.minimum(obs, OBS_BOUND, out=obs)
