@@ -14,7 +14,7 @@ from ledger_writer import N, extend, make_block, new_ledger, order_sign
 from trust_helpers import offload
 
 from skyfleet.config import TrustConfig
-from skyfleet.trust.blocks import Batch, Block, quorum, vote_bytes
+from skyfleet.trust.blocks import Batch, Block, vote_bytes
 from skyfleet.trust.chain import TrustLayer
 from skyfleet.trust.contract import ReputationContract
 from skyfleet.trust.genesis import make_genesis
@@ -345,7 +345,6 @@ def test_a_whitewash_is_on_the_ledger_and_replay_equals_the_live_state(tmp_path)
     assert replay.contract.state_digest() == layer.contract.state_digest()
     again = Ledger.open(str(tmp_path / "w.db"))
     assert [c.old_id for c in again.changes] == [4] and again.changes[0].new_id == new
-    assert quorum(4) == 3  # (the shard quorum every certificate above was checked against)
 
 
 def test_run_keys_reuses_a_key_store_and_refuses_a_bad_one(cli, tmp_path):

@@ -138,42 +138,16 @@ class _ContractFeed:
     def commit(self, slot: int, offloads: Offloads, batch: int) -> None:
         """Queue the commitments of `offloads` for the batch numbered `batch`."""
         for k, tid in enumerate(offloads.task_id.tolist()):
-            tx = CommitmentTx(
-                slot,
-                int(offloads.requester[k]),
-                int(offloads.provider[k]),
-                tid,
-                int(round(float(offloads.price[k]) * PRICE_SCALE)),
-                commitment(_params(offloads, k), _model_salt(tid)),
-            )
-            self._commitments.append((batch, tx))
+            self._commitments.append((batch, _commitment_tx(slot, offloads, k, _model_salt(tid))))
 
     def submit(self, slot: int, offloads: Offloads, outcomes: Outcomes, after: int) -> None:
         """Queue the records of `offloads`, each executable at its release time in a batch
         numbered above `after` (the batch that carries its commitment)."""
         for k, tid in enumerate(offloads.task_id.tolist()):
-            ok, hash_ok = bool(outcomes.ok[k]), bool(outcomes.hash_ok[k])
-            tx = OffloadRecord(
-                slot,
-                int(offloads.requester[k]),
-                int(offloads.provider[k]),
-                tid,
-                int(round(float(offloads.price[k]) * PRICE_SCALE)),
-                _RESULT_OK if hash_ok else _RESULT_FORGED,
-                ok,
-                bool(outcomes.deadline_met[k]),
-                hash_ok,
-                float(offloads.f_commit_hz[k]),
-                float(offloads.p_tx_w[k]),
-                _model_salt(tid),
-                float(offloads.cycles[k]),
-                float(outcomes.t_compute_s[k]),
-            )
+            result = _RESULT_OK if outcomes.hash_ok[k] else _RESULT_FORGED
+            tx = _offload_record(slot, offloads, outcomes, k, result, _model_salt(tid))
             heapq.heappush(self._heap, (float(outcomes.time_s[k]), self._seq, after, tx))
             self._seq += 1
-
-    def __len__(self) -> int:
-        return len(self._heap)
 
     def execute_due(self, t: float, batch: int) -> None:
         """Execute, as batch number `batch`, the commitments queued for it or earlier, then the
@@ -206,6 +180,40 @@ def _model_salt(task_id: int) -> bytes:
 
 def _params(offloads: Offloads, k: int) -> CommittedParams:
     return CommittedParams(float(offloads.f_commit_hz[k]), float(offloads.p_tx_w[k]))
+
+
+def _commitment_tx(slot: int, offloads: Offloads, k: int, salt: bytes) -> CommitmentTx:
+    """Offload `k`'s provider commitment (unsigned), as every engine records it."""
+    return CommitmentTx(
+        slot,
+        int(offloads.requester[k]),
+        int(offloads.provider[k]),
+        int(offloads.task_id[k]),
+        int(round(float(offloads.price[k]) * PRICE_SCALE)),
+        commitment(_params(offloads, k), salt),
+    )
+
+
+def _offload_record(
+    slot: int, offloads: Offloads, outcomes: Outcomes, k: int, result_hash: bytes, salt: bytes
+) -> OffloadRecord:
+    """Offload `k`'s requester record (unsigned) with its outcome and audit opening."""
+    return OffloadRecord(
+        slot,
+        int(offloads.requester[k]),
+        int(offloads.provider[k]),
+        int(offloads.task_id[k]),
+        int(round(float(offloads.price[k]) * PRICE_SCALE)),
+        result_hash,
+        bool(outcomes.ok[k]),
+        bool(outcomes.deadline_met[k]),
+        bool(outcomes.hash_ok[k]),
+        float(offloads.f_commit_hz[k]),
+        float(offloads.p_tx_w[k]),
+        salt,
+        float(offloads.cycles[k]),
+        float(outcomes.t_compute_s[k]),
+    )
 
 
 class NoChain:
@@ -368,15 +376,7 @@ class PbftChain:
             if prov >= self.n_uav:  # a forged identity cannot sign as a member
                 continue
             tid = int(offloads.task_id[k])
-            self.layer.commit_offload(
-                slot,
-                int(offloads.requester[k]),
-                prov,
-                tid,
-                float(offloads.price[k]),
-                _params(offloads, k),
-                self._salt(tid),
-            )
+            self.layer.sign_and_submit(_commitment_tx(slot, offloads, k, self._salt(tid)))
 
     def task_overhead(self, snr_mean_lin, p_tx_w, rate_bps):
         """Latency: the chain's last measured T_BC (closed form until a block has run); the
@@ -397,25 +397,9 @@ class PbftChain:
             if prov >= self.n_uav:
                 continue
             tid = int(offloads.task_id[k])
-            ok = bool(outcomes.ok[k])
-            hash_ok = bool(outcomes.hash_ok[k])
-            digest = hashlib.sha256(f"result:{self.seed}:{tid}:{int(hash_ok)}".encode()).digest()
-            record = OffloadRecord(
-                slot,
-                int(offloads.requester[k]),
-                prov,
-                tid,
-                int(round(float(offloads.price[k]) * PRICE_SCALE)),
-                digest,
-                ok,
-                bool(outcomes.deadline_met[k]),
-                hash_ok,
-                float(offloads.f_commit_hz[k]),
-                float(offloads.p_tx_w[k]),
-                self._salt(tid),
-                float(offloads.cycles[k]),
-                float(outcomes.t_compute_s[k]),
-            )
+            hash_ok = int(bool(outcomes.hash_ok[k]))
+            digest = hashlib.sha256(f"result:{self.seed}:{tid}:{hash_ok}".encode()).digest()
+            record = _offload_record(slot, offloads, outcomes, k, digest, self._salt(tid))
             self._pending.append(_Pending(after, float(outcomes.time_s[k]), record))
 
     def forge_identities(self, slot: int, attackers: np.ndarray) -> None:

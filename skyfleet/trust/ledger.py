@@ -204,28 +204,10 @@ class Ledger:
     # -- reading ---------------------------------------------------------------------------
 
     def block(self, height: int) -> Block:
-        row = self.conn.execute(
-            "SELECT header, qc, order_sigs FROM blocks WHERE height = ?", (height,)
-        ).fetchone()
-        if row is None:
-            raise LedgerError(f"no block at height {height}")
-        h = Block.parse_header(bytes(row[0]))
-        txs = tuple(
-            bytes(r[0])
-            for r in self.conn.execute(
-                "SELECT body FROM txs WHERE height = ? ORDER BY idx", (height,)
-            )
-        )
-        batch = Batch(h["round"], h["shard"], h["shard_n"], h["time_ms"], txs)
-        return Block(
-            h["height"],
-            h["prev_hash"],
-            batch,
-            h["view"],
-            h["proposer"],
-            decode_qc(bytes(row[1])),
-            decode_qc(bytes(row[2])),
-        )
+        try:
+            return self._read_block(height)[0]
+        except ValueError as err:
+            raise LedgerError(f"block {height}: {err}") from None
 
     def blocks_from(self, height: int) -> Iterator[Block]:
         for h in range(max(height, 0), self.head_height + 1):
@@ -328,10 +310,13 @@ class Ledger:
         return VerifyResult(True, None, "", len(heights), confirmed)
 
     def _read_block(self, height: int) -> tuple[Block, bytes]:
-        """The stored block at `height` and its stored hash; ValueError if malformed."""
+        """The stored block at `height` and its stored hash; ValueError if malformed,
+        LedgerError if absent."""
         row = self.conn.execute(
             "SELECT hash, header, qc, order_sigs FROM blocks WHERE height = ?", (height,)
         ).fetchone()
+        if row is None:
+            raise LedgerError(f"no block at height {height}")
         tx_rows = self.conn.execute(
             "SELECT idx, body FROM txs WHERE height = ? ORDER BY idx", (height,)
         ).fetchall()
