@@ -18,7 +18,7 @@ torch.set_num_threads(1)
 
 def test_stacked_linear_equals_one_matmul_per_network():
     torch.manual_seed(0)
-    layer = StackedLinear(3, 5, 4)
+    layer = StackedLinear(n_nets=3, d_in=5, d_out=4)
     x = torch.randn(3, 7, 5)
     y = layer(x)
     assert y.shape == (3, 7, 4)
@@ -29,7 +29,7 @@ def test_stacked_linear_equals_one_matmul_per_network():
 
 def test_stacked_mlp_networks_are_independent():
     torch.manual_seed(0)
-    mlp = StackedMLP(4, 6, (8, 8), 2)
+    mlp = StackedMLP(n_nets=4, d_in=6, hidden=(8, 8), d_out=2)
     x = torch.randn(4, 5, 6, requires_grad=True)
     mlp(x)[2].sum().backward()
     g = x.grad.abs().sum(dim=(1, 2))
@@ -150,7 +150,7 @@ def test_discrete_only_actor_hovers_at_full_power_and_cpu():
 
 
 def test_polyak_update_by_hand():
-    src, tgt = StackedLinear(1, 2, 1), StackedLinear(1, 2, 1)
+    src, tgt = (StackedLinear(n_nets=1, d_in=2, d_out=1) for _ in range(2))
     with torch.no_grad():
         src.weight.copy_(torch.tensor([[[1.0], [3.0]]]))
         src.bias.fill_(2.0)

@@ -143,17 +143,17 @@ class HybridMADDPG:
             n_a = 1 if s.share_actor else s.n_agents
             n_c = 1 if s.share_critic else s.n_agents
             self.actor = DualHeadActor(
-                n_a,
-                s.actor_in,
-                s.n_targets,
-                s.hidden,
-                s.n_controls,
-                s.discrete_only,
-                s.hover,
-                s.slot_index if s.slot_actor else None,
-                s.gumbel_estimator,
+                n_nets=n_a,
+                obs_dim=s.actor_in,
+                n_targets=s.n_targets,
+                hidden=s.hidden,
+                n_controls=s.n_controls,
+                discrete_only=s.discrete_only,
+                hover=s.hover,
+                slot_index=s.slot_index if s.slot_actor else None,
+                estimator=s.gumbel_estimator,
             )
-            self.critic = CentralCritic(n_c * s.n_q, s.critic_in, s.hidden)
+            self.critic = CentralCritic(n_nets=n_c * s.n_q, d_in=s.critic_in, hidden=s.hidden)
             if s.u_init is not None:
                 self.actor.init_controls(s.u_init)
         self.actor_targ = copy.deepcopy(self.actor).requires_grad_(False)

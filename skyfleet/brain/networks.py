@@ -22,7 +22,7 @@ NEG_INF = -1.0e9
 class StackedLinear(nn.Module):
     """`n_nets` independent affine layers: y[a] = x[a] @ W[a] + b[a]."""
 
-    def __init__(self, n_nets: int, d_in: int, d_out: int) -> None:
+    def __init__(self, *, n_nets: int, d_in: int, d_out: int) -> None:
         super().__init__()
         self.weight = nn.Parameter(torch.empty(n_nets, d_in, d_out))
         self.bias = nn.Parameter(torch.empty(n_nets, 1, d_out))
@@ -37,11 +37,12 @@ class StackedLinear(nn.Module):
 class StackedMLP(nn.Module):
     """ReLU MLP d_in → hidden… → d_out for `n_nets` networks at once (no activation at the end)."""
 
-    def __init__(self, n_nets: int, d_in: int, hidden: tuple[int, ...], d_out: int) -> None:
+    def __init__(self, *, n_nets: int, d_in: int, hidden: tuple[int, ...], d_out: int) -> None:
         super().__init__()
         dims = (d_in, *hidden, d_out)
         self.layers = nn.ModuleList(
-            StackedLinear(n_nets, a, b) for a, b in zip(dims[:-1], dims[1:], strict=True)
+            StackedLinear(n_nets=n_nets, d_in=a, d_out=b)
+            for a, b in zip(dims[:-1], dims[1:], strict=True)
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -74,6 +75,7 @@ class DualHeadActor(nn.Module):
 
     def __init__(
         self,
+        *,
         n_nets: int,
         obs_dim: int,
         n_targets: int,
@@ -88,18 +90,24 @@ class DualHeadActor(nn.Module):
         self.n_targets, self.n_controls, self.discrete_only = n_targets, n_controls, discrete_only
         self.sample = ESTIMATORS[estimator]  # how a temperature turns logits into a target
         self.hover = hover  # velocities held at 0 (u[0:2] = 0); P_tx and f_alloc still learned
-        self.encoder = StackedMLP(n_nets, obs_dim, hidden[:-1], hidden[-1])
+        self.encoder = StackedMLP(n_nets=n_nets, d_in=obs_dim, hidden=hidden[:-1], d_out=hidden[-1])
         if slot_index is None:  # one linear layer h → K+1 logits
             self.slot_index = None
-            self.disc_head: nn.Module = StackedLinear(n_nets, hidden[-1], n_targets)
+            self.disc_head: nn.Module = StackedLinear(
+                n_nets=n_nets, d_in=hidden[-1], d_out=n_targets
+            )
         else:  # one scorer shared by the K+1 slots: logit_k = g([h, feat_k])
             self.register_buffer("slot_index", torch.tensor(slot_index, dtype=torch.long))
             n_feat = len(slot_index[0])
-            self.disc_head = StackedMLP(n_nets, hidden[-1] + n_feat, (hidden[-1],), 1)
+            self.disc_head = StackedMLP(
+                n_nets=n_nets, d_in=hidden[-1] + n_feat, hidden=(hidden[-1],), d_out=1
+            )
         self.cont_head = (
             None
             if discrete_only
-            else StackedMLP(n_nets, hidden[-1] + n_targets, (hidden[-1],), n_controls)
+            else StackedMLP(
+                n_nets=n_nets, d_in=hidden[-1] + n_targets, hidden=(hidden[-1],), d_out=n_controls
+            )
         )
 
     def init_controls(self, u0: tuple[float, ...]) -> None:
@@ -236,9 +244,9 @@ class CentralCritic(nn.Module):
     one-hot and controls u). hidden: the paper's 3-layer MLP widths.
     """
 
-    def __init__(self, n_nets: int, d_in: int, hidden: tuple[int, ...]) -> None:
+    def __init__(self, *, n_nets: int, d_in: int, hidden: tuple[int, ...]) -> None:
         super().__init__()
-        self.net = StackedMLP(n_nets, d_in, hidden, 1)
+        self.net = StackedMLP(n_nets=n_nets, d_in=d_in, hidden=hidden, d_out=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x).squeeze(-1)
