@@ -17,6 +17,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import tomli_w
+
 
 class ScenarioError(ValueError):
     """A scenario value is unknown, mistyped, out of range or inconsistent.
@@ -764,29 +766,19 @@ def _resolve_extends(data: dict[str, Any], source: str, depth: int = 0) -> dict[
 
 
 def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf")
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, tuple | list):
+    """One value as a one-line TOML literal (the right-hand side of ``key = value``)."""
+    if isinstance(v, list | tuple):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r} as TOML")
+    return tomli_w.dumps({"v": v}).removeprefix("v = ").strip()
 
 
 def scenario_to_toml(sc: Scenario) -> str:
     """The resolved scenario as TOML that `load_scenario` reads back to an equal `Scenario`."""
-    lines = [f"{k} = {_toml_value(getattr(sc, k))}" for k in TOP_KEYS]
+    doc: dict[str, Any] = {k: getattr(sc, k) for k in TOP_KEYS}
     for section in SECTIONS:
-        lines.append("")
-        lines.append(f"[{section}]")
         cfg = getattr(sc, section)
-        for f in dataclasses.fields(cfg):
-            lines.append(f"{f.name} = {_toml_value(getattr(cfg, f.name))}")
-    return "\n".join(lines) + "\n"
+        doc[section] = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+    return tomli_w.dumps(doc)
 
 
 def field_docs(cls: type) -> dict[str, str]:

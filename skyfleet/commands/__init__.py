@@ -1,23 +1,93 @@
-"""Subcommands of `skyfleet` (see `skyfleet.cli.COMMANDS`), and the arguments they share."""
+"""Subcommands of `skyfleet` (see `skyfleet.cli.COMMANDS`), and the options they share.
+
+`OPTIONS` is the one table of the options more than one command takes: a command names the
+ones it wants (`add_options(p, "scenario", "set", "slots", …)`), so a flag, its default and
+its help are written once. `scenario_from_args` turns the scenario options into a `Scenario`
+and a seed, with one message per bad value, for every command that runs episodes.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from typing import Any
 
+from tqdm import tqdm
 
-def add_overrides_argument(p: argparse.ArgumentParser) -> None:
-    """``--set section.key=value``, repeatable, into ``args.overrides``."""
-    p.add_argument(
+from skyfleet.errors import UsageError
+
+OPTIONS: dict[str, tuple[str, dict[str, Any]]] = {
+    "scenario": (
+        "--scenario",
+        {"default": "baseline", "help": "shipped name or path to a TOML file"},
+    ),
+    "set": (
         "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="K=V",
-        help="override a scenario value, e.g. tasks.arrival_rate=0.9 (repeatable)",
-    )
+        {
+            "dest": "overrides",
+            "action": "append",
+            "default": [],
+            "metavar": "K=V",
+            "help": "override a scenario value, e.g. tasks.arrival_rate=0.9 (repeatable)",
+        },
+    ),
+    "slots": ("--slots", {"metavar": "N", "help": "slots per episode (default: the scenario's)"}),
+    "seed": ("--seed", {"metavar": "S", "help": "episode seed (default: the scenario's)"}),
+    "no-chain": ("--no-chain", {"action": "store_true", "help": "run without the chain"}),
+    "policy": (
+        "--policy",
+        {
+            "metavar": "PATH|bundled",
+            "help": "weights of a learned scheme: an exported actor .npz, a checkpoint, a "
+            "training output directory (its latest checkpoint), or 'bundled'",
+        },
+    ),
+    "json": ("--json", {"action": "store_true", "help": "print one JSON object on stdout"}),
+    "progress": (
+        "--progress",
+        {"action": "store_true", "help": "progress bar on stderr even if it is not a terminal"},
+    ),
+}
+"""name → (flag, argparse keywords) of every option shared between commands."""
 
 
-def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
-    """``--scenario NAME|PATH`` and ``--set K=V``: every command that takes a scenario."""
-    p.add_argument("--scenario", default="baseline", help="shipped name or path to a TOML file")
-    add_overrides_argument(p)
+def add_options(p: argparse.ArgumentParser, *names: str, **changes: dict[str, Any]) -> None:
+    """Add the named shared options to `p`; `changes` ({name with _ for -: {keyword: value}})
+    adjusts one option for one command (e.g. `policy={"required": True}`)."""
+    for name in names:
+        flag, kw = OPTIONS[name]
+        p.add_argument(flag, **{**kw, **changes.get(name.replace("-", "_"), {})})
+
+
+def count(flag: str, text: str | int | None, minimum: int) -> int | None:
+    """An integer option's value (None if not given), or one clear line if it is not one."""
+    if text is None:
+        return None
+    want = "a positive integer" if minimum >= 1 else "a non-negative integer"
+    try:
+        v = int(text)
+    except ValueError:
+        raise UsageError(f"{flag} = {text!r}: expected {want}") from None
+    if v < minimum:
+        raise UsageError(f"{flag} = {text!r}: expected {want}")
+    return v
+
+
+def scenario_from_args(args: argparse.Namespace):
+    """(Scenario, seed) from ``--scenario``, ``--set`` and, where the command has them,
+    ``--slots``, ``--no-chain`` and ``--seed`` (default: the scenario's seed)."""
+    from skyfleet.config import load_scenario, replace
+
+    slots = count("--slots", getattr(args, "slots", None), 1)
+    seed = count("--seed", getattr(args, "seed", None), 0)
+    sc = load_scenario(args.scenario, args.overrides)
+    if slots is not None:
+        sc = replace(sc, **{"sim.slots": slots})
+    if getattr(args, "no_chain", False):
+        sc = replace(sc, **{"trust.enabled": False})
+    return sc, sc.seed if seed is None else seed
+
+
+def progress_bar(total: int, unit: str, enabled: bool) -> tqdm:
+    """A progress bar on stderr (off when not `enabled`)."""
+    return tqdm(total=total, unit=unit, disable=not enabled, file=sys.stderr, dynamic_ncols=True)

@@ -10,27 +10,16 @@ import time
 
 import numpy as np
 
-from skyfleet.commands import add_scenario_arguments
-from skyfleet.config import load_scenario, replace
+from skyfleet.commands import add_options, scenario_from_args
 from skyfleet.errors import UsageError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--policy",
-        required=True,
-        help="bundled, an actor .npz, a checkpoint .pt or a training directory",
-    )
-    add_scenario_arguments(p)
+    add_options(p, "policy", policy={"required": True})
+    add_options(p, "scenario", "set")
     p.add_argument("--episodes", type=int, default=1, help="episodes to evaluate")
-    p.add_argument(
-        "--slots", type=int, default=None, help="slots per episode (default: scenario's)"
-    )
-    p.add_argument(
-        "--seed", type=int, default=None, help="first episode seed (default: scenario's)"
-    )
-    p.add_argument("--no-chain", action="store_true", help="evaluate without the chain")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    add_options(p, "slots", "no-chain", "json")
+    add_options(p, "seed", seed={"help": "first episode seed (default: the scenario's)"})
 
 
 def evaluate(scheme, sc, seed: int, episodes: int) -> dict:
@@ -71,14 +60,7 @@ def main(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise UsageError(f"--episodes = {args.episodes}: expected a positive integer")
-    if args.slots is not None and args.slots < 1:
-        raise UsageError(f"--slots = {args.slots}: expected a positive integer")
-    sc = load_scenario(args.scenario, args.overrides)
-    if args.slots is not None:
-        sc = replace(sc, **{"sim.slots": args.slots})
-    if args.no_chain:
-        sc = replace(sc, **{"trust.enabled": False})
-    seed = sc.seed if args.seed is None else args.seed
+    sc, seed = scenario_from_args(args)
     from skyfleet.lacnet.env import LacnetEnv
 
     scheme = load_scheme_policy(args.policy, LacnetEnv(sc, seed=seed))

@@ -8,25 +8,15 @@ import sys
 from pathlib import Path
 
 from skyfleet.brain.schemes import make_scheme, scheme_class, scheme_names
-from skyfleet.commands import add_scenario_arguments
-from skyfleet.config import load_scenario, replace
+from skyfleet.commands import add_options, progress_bar, scenario_from_args
 from skyfleet.errors import UsageError
 from skyfleet.lacnet.episode import run_episode
-from skyfleet.progress import Progress
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_scenario_arguments(p)
+    add_options(p, "scenario", "set")
     p.add_argument("--scheme", default="greedy", help=f"one of: {', '.join(scheme_names())}")
-    p.add_argument("--slots", type=str, default=None, help="slots to run (default: scenario's)")
-    p.add_argument("--seed", type=str, default=None, help="episode seed (default: scenario's)")
-    p.add_argument(
-        "--policy",
-        metavar="PATH|bundled",
-        help="weights of a learned scheme: an exported actor .npz, a checkpoint, a "
-        "training output directory (its latest checkpoint), or 'bundled'",
-    )
-    p.add_argument("--no-chain", action="store_true", help="run without the chain")
+    add_options(p, "slots", "seed", "policy", "no-chain")
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
     p.add_argument("--ledger", metavar="FILE", help="write the chain's ledger to a SQLite file")
     p.add_argument(
@@ -35,22 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="consortium key store: reuse the keys in DIR, or create it with fresh keys "
         "(default: fresh keys from the OS CSPRNG, not kept)",
     )
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--progress", action="store_true", help="progress bar even if not a TTY")
-
-
-def _positive_int(name: str, text: str | None):
-    if text is None:
-        return None
-    try:
-        v = int(text)
-    except ValueError:
-        raise UsageError(f"{name} = {text!r}: expected a positive integer") from None
-    if v <= 0 and name == "--slots":
-        raise UsageError(f"{name} = {text!r}: expected a positive integer")
-    if v < 0:
-        raise UsageError(f"{name} = {text!r}: expected a non-negative integer")
-    return v
+    add_options(p, "json", "progress")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -58,17 +33,11 @@ def main(args: argparse.Namespace) -> int:
 
     if args.scheme not in scheme_names():
         raise UsageError(f"--scheme = {args.scheme!r}: expected one of {', '.join(scheme_names())}")
-    slots = _positive_int("--slots", args.slots)
-    seed = _positive_int("--seed", args.seed)
     if args.record and not args.record.endswith(".rrd"):
         raise UsageError(f"--record = {args.record!r}: expected a file name ending in .rrd")
     if args.record and not Path(args.record).resolve().parent.is_dir():
         raise UsageError(f"--record = {args.record!r}: its directory does not exist")
-    sc = load_scenario(args.scenario, args.overrides)
-    if slots is not None:
-        sc = replace(sc, **{"sim.slots": slots})
-    if args.no_chain:
-        sc = replace(sc, **{"trust.enabled": False})
+    sc, seed = scenario_from_args(args)
     if args.ledger:
         if not sc.trust.enabled or sc.trust.engine != "pbft":
             raise UsageError('--ledger needs the chain on with trust.engine = "pbft"')
@@ -78,7 +47,6 @@ def main(args: argparse.Namespace) -> int:
             )
         if not Path(args.ledger).resolve().parent.is_dir():
             raise UsageError(f"--ledger = {args.ledger!r}: its directory does not exist")
-    seed = sc.seed if seed is None else seed
     if args.keys:
         if not sc.trust.enabled or sc.trust.engine != "pbft":
             raise UsageError('--keys needs the chain on with trust.engine = "pbft"')
@@ -107,7 +75,7 @@ def main(args: argparse.Namespace) -> int:
 
         recorder = RerunRecorder(args.record)
     show = args.progress or (sys.stderr.isatty() and sc.sim.slots >= 200)
-    bar = Progress(sc.sim.slots, "slots", enabled=show)
+    bar = progress_bar(sc.sim.slots, "slots", enabled=show)
 
     def after_slot(env) -> None:
         if recorder:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from skyfleet.commands import add_overrides_argument
+from skyfleet.commands import add_options
 from skyfleet.config import (
     load_scenario,
     load_sweep,
@@ -22,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "sweep NAME: the points of a sweep axis",
     )
     p.add_argument("name", nargs="?", default="baseline", help="shipped name or TOML path")
-    add_overrides_argument(p)
+    add_options(p, "set")
 
 
 def main(args: argparse.Namespace) -> int:

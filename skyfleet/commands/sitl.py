@@ -15,7 +15,7 @@ import subprocess
 import sys
 
 from skyfleet.cli import UsageError
-from skyfleet.commands import add_scenario_arguments
+from skyfleet.commands import add_options
 from skyfleet.config import load_scenario
 
 WGS84_A_M = 6378137.0
@@ -50,7 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="vehicles share one clock and run as fast as the CPUs allow",
     )
-    add_scenario_arguments(p)
+    add_options(p, "scenario", "set")
     p.add_argument("--seed", type=int, default=None, help="layout seed (default: the scenario's)")
     p.add_argument(
         "--out",

@@ -13,10 +13,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from skyfleet.commands import add_scenario_arguments
+from skyfleet.commands import add_options, progress_bar
 from skyfleet.config import load_scenario
 from skyfleet.errors import UsageError
-from skyfleet.progress import Progress
 
 VALUE_FLAGS: tuple[tuple[str, str, type, str], ...] = (
     ("--update-every", "update_every", int, "env steps between update rounds"),
@@ -66,7 +65,7 @@ def shorthand_overrides(args: argparse.Namespace) -> list[str]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_scenario_arguments(p)
+    add_options(p, "scenario", "set")
     p.add_argument("--episodes", type=int, default=None, help="episodes to train (default 300)")
     p.add_argument(
         "--episode-slots",
@@ -86,7 +85,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         g.add_argument(flag, action="store_true", help=text)
     p.add_argument("--checkpoint-every", type=int, default=50, help="episodes between checkpoints")
     p.add_argument("--threads", type=int, default=1, help="torch threads (this machine: 2 cores)")
-    p.add_argument("--progress", action="store_true", help="progress bar even if not a TTY")
+    add_options(p, "progress")
     p.add_argument("--quiet", action="store_true", help="no per-episode lines on stderr")
 
 
@@ -126,11 +125,11 @@ def main(args: argparse.Namespace) -> int:
         )
         trainer = Trainer(sc, cfg, out)
     todo = trainer.cfg.episodes - trainer.episode
-    bar = Progress(todo, "episodes", enabled=args.progress or sys.stderr.isatty())
+    bar = progress_bar(todo, "episodes", enabled=args.progress or sys.stderr.isatty())
 
     def report(row: dict) -> None:
         bar.update(1)
-        if not args.quiet and not bar.enabled:
+        if not args.quiet and bar.disable:
             print(
                 f"episode {row['episode']}  reward {row['reward']:.2f}  tcr {row['tcr']:.3f}  "
                 f"delay {row['delay_s']:.2f} s  energy {row['energy_task_j']:.2f} J  "
