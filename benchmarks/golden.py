@@ -6,7 +6,10 @@
 It runs `skyfleet run --json` (wall time, file paths removed) for the baseline, high_load and
 high_threat scenarios × the local, greedy and bundled skychain schemes × seeds 1 and 2 × both
 chain engines (closed form and the real SS-PBFT chain), at `--slots` slots (default 200),
-and `skyfleet eval --policy bundled` on the closed form. `check` exits 1 and lists every run
+and `skyfleet eval --policy bundled` on the closed form; `check` also trains the first
+`--train-episodes` episodes (default 30) of `skyfleet train --scenario train_baseline --seed 0`
+and compares its log row for row (wall time removed) with the committed convergence log
+`docs/figures/convergence_seed0.csv`. `check` exits 1 and lists every run
 whose output differs from the recorded one (key by key), 0 when all are identical. The file
 holds the numbers of the commit that recorded it; record again when a change is meant to move
 them, and say so in the commit.
@@ -15,9 +18,11 @@ them, and say so in the commit.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -26,6 +31,7 @@ SCHEMES = ("local", "greedy", "skychain")
 SEEDS = (1, 2)
 ENGINES = ("closed_form", "pbft")
 DROP = ("wall_s", "record", "ledger")
+CONVERGENCE_LOG = Path(__file__).resolve().parents[1] / "docs" / "figures" / "convergence_seed0.csv"
 
 
 def _skyfleet(*args: str) -> dict:
@@ -63,11 +69,44 @@ def runs(slots: int) -> dict[str, dict]:
     return out
 
 
+def _rows(path: Path, n: int) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))[:n]
+    for r in rows:
+        r.pop("wall_s", None)
+    return rows
+
+
+def train_differs(episodes: int) -> list[str]:
+    """Train `episodes` episodes of the convergence recipe (seed 0) and list the rows of its log
+    that differ from the committed convergence log's first rows."""
+    want = _rows(CONVERGENCE_LOG, episodes)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        args = ["train", "--scenario", "train_baseline", "--seed", "0", "--quiet"]
+        args += ["--episodes", str(episodes), "--out", str(out)]
+        r = subprocess.run(
+            [sys.executable, "-m", "skyfleet", *args],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if r.returncode != 0:
+            raise SystemExit(f"skyfleet train failed: {r.stderr.strip()}")
+        have = _rows(out / "train.csv", episodes)
+    pairs = zip(want, have, strict=False)
+    bad = [f"train episode {w['episode']}: differs" for w, h in pairs if w != h]
+    if len(have) != len(want):
+        bad.append(f"train: {len(have)} rows, the committed log has {len(want)}")
+    return bad
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("action", choices=["record", "check"])
     p.add_argument("--out", default=str(Path(__file__).with_name("golden.json")))
     p.add_argument("--slots", type=int, default=200)
+    p.add_argument("--train-episodes", type=int, default=30, help="0: skip the training check")
     a = p.parse_args()
     if a.action == "record":
         data = {"slots": a.slots, "runs": runs(a.slots)}
@@ -89,6 +128,17 @@ def main() -> int:
     for line in bad:
         print(line)
     print(f"{len(want['runs']) - len(bad)} of {len(want['runs'])} runs identical")
+    if a.train_episodes:
+        t0 = time.perf_counter()
+        train_bad = train_differs(a.train_episodes)
+        print(f"train: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        for line in train_bad:
+            print(line)
+        print(
+            f"train: {a.train_episodes - len(train_bad)} of {a.train_episodes} episodes "
+            f"identical to {CONVERGENCE_LOG.name}"
+        )
+        bad += train_bad
     return 1 if bad else 0
 
 
