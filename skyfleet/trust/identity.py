@@ -29,6 +29,9 @@ from cryptography.hazmat.primitives.serialization import (
     PublicFormat,
 )
 
+# trust takes the MAVLink link-key derivation from comms (the keys' table is issued here)
+from skyfleet.comms.signing import link_keys
+
 SIG_BYTES = 64
 PUB_BYTES = 32
 SIG_DOMAIN = b"SKYSIG1"
@@ -146,6 +149,13 @@ class ConsortiumCA:
         """A CA signature over `data` (genesis and membership-change records)."""
         return self._key.sign(data)
 
+    def link_master(self, chain_id: bytes, epoch: int) -> bytes:
+        """The secret the epoch's MAVLink link keys derive from (`skyfleet.comms.signing`):
+        a hash of the CA's signature on (chain id, epoch). Ed25519 signatures are
+        deterministic (RFC 8032), so only the CA's key reproduces it."""
+        body = b"SKYLINK1" + struct.pack(">H", len(chain_id)) + chain_id + struct.pack(">I", epoch)
+        return sha256(b"skyfleet-link-master" + self._key.sign(body))
+
     def issue(self, epoch: int, identities: list[Identity] | dict[int, bytes]) -> MembershipRecord:
         if isinstance(identities, dict):
             members = tuple(sorted(identities.items()))
@@ -245,6 +255,11 @@ class Consortium:
 
     def membership(self) -> Membership:
         return Membership(self.record, self.ca.public, self.chain_id)
+
+    def link_keys(self) -> dict[int, bytes]:
+        """node id → MAVLink link signing key of every current member (this epoch's table)."""
+        master = self.ca.link_master(self.chain_id, self.record.epoch)
+        return link_keys(master, [n for n, _ in self.record.members])
 
     def rejoin(self, old_id: int, new_id: int, seed: int) -> Identity:
         if new_id in self.identities:
