@@ -1,6 +1,8 @@
 """Simulation clocks: how far a vehicle may advance its sim time.
 
 - `WallClock(speedup)`: sim time follows the wall clock times `speedup` (1.0 = real time).
+- `wall_s()` and `unix_s()`: the wall clocks a vehicle reads (monotonic, and Unix time for
+  SYSTEM_TIME); a vehicle takes them as arguments so tests can drive them.
 - `LockstepClock(path, index)`: N vehicles share a small memory-mapped file; each may run one
   quantum ahead of the slowest, as fast as the CPUs allow. An outside driver (an evaluation
   harness) may also cap sim time by writing `limit_s`.
@@ -20,6 +22,16 @@ from pathlib import Path
 
 MAGIC = b"SKYCLK01"
 _HEAD = struct.Struct("<8sqd")
+
+
+def wall_s() -> float:
+    """Monotonic wall time, s (link timeouts, peers, the load figure)."""
+    return time.monotonic()
+
+
+def unix_s() -> float:
+    """Unix time, s (SYSTEM_TIME's epoch at boot)."""
+    return time.time()
 
 
 def create_lockstep_file(path: str | Path, count: int) -> None:

@@ -1,0 +1,132 @@
+"""The UDP link: the socket, the peer table, frame parsing and filtering, sending, and the
+bad-input counters. Besides the tick loop, the only part that touches the socket or a clock."""
+
+from __future__ import annotations
+
+import select
+import socket
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl.outbox import Outbox
+
+MAX_PEERS = 16
+
+
+@dataclass
+class Counters:
+    """Bad-input counters, reported in SYS_STATUS (errors_comm, errors_count1..3)."""
+
+    bad_frames: int = 0
+    """Malformed, truncated, bad-CRC or unknown-id frames and raw garbage (errors_comm)."""
+    refused: int = 0
+    """Well-formed but refused: NaN / out-of-range setpoints and parameters (errors_count1)."""
+    foreign: int = 0
+    """Messages addressed to another system or component, dropped (errors_count2)."""
+    frames: int = 0
+    """All good frames received."""
+    nacks: int = 0
+    """COMMAND_ACKs sent with a result other than ACCEPTED (errors_count3)."""
+
+
+class Link:
+    """Answers whoever sends to it (as ArduPilot SITL's `udpin`); telemetry goes to the peers."""
+
+    def __init__(
+        self,
+        sock: socket.socket,
+        sysid: int,
+        extra_out: tuple[tuple[str, int], ...],
+        wall_s: Callable[[], float],
+    ) -> None:
+        sock.setblocking(False)
+        self.sock = sock
+        self.sysid = sysid
+        self.extra_out = extra_out
+        self.wall_s = wall_s
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.peers: dict[tuple, float] = {}
+        """Address → wall time last heard."""
+        self.counters = Counters()
+
+    @property
+    def listened_to(self) -> bool:
+        """Whether anyone gets streamed telemetry (a peer or an --out destination)."""
+        return bool(self.peers or self.extra_out)
+
+    # --- receive -------------------------------------------------------------------------
+    def poll(self, on_datagram: Callable[[bytes, tuple], None]) -> None:
+        for _ in range(256):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ICMP port unreachable surfaced on a later recv
+                continue
+            on_datagram(data, addr)
+
+    def parse(self, data: bytes) -> list:
+        """The frames of one datagram (never joined across datagrams)."""
+        p = self.parser
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        try:
+            return p.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some corruptions even in robust mode
+            self.counters.bad_frames += 1
+            return []
+
+    def accept(self, m, addr: tuple) -> bool:
+        """Count `m` and say whether it is for this vehicle; its sender becomes a peer if so."""
+        mtype = m.get_type()
+        if mtype == "BAD_DATA" or isinstance(m, mavlink.MAVLink_unknown):
+            self.counters.bad_frames += 1
+            return False
+        self.counters.frames += 1
+        if m.get_srcSystem() == self.sysid and m.get_srcComponent() == 1:
+            return False  # our own echo
+        target = getattr(m, "target_system", 0)
+        if target not in (0, self.sysid):
+            self.counters.foreign += 1
+            return False
+        comp = getattr(m, "target_component", 0)
+        if target != 0 and comp not in (0, 1) and mtype != "HEARTBEAT":
+            self.counters.foreign += 1
+            return False
+        # only a sender that talks to this vehicle becomes a peer (telemetry goes to peers)
+        self._add_peer(addr)
+        return True
+
+    def _add_peer(self, addr: tuple) -> None:
+        if addr not in self.peers and len(self.peers) >= MAX_PEERS:
+            oldest = min(self.peers, key=self.peers.__getitem__)
+            del self.peers[oldest]
+        self.peers[addr] = self.wall_s()
+
+    # --- send ----------------------------------------------------------------------------
+    def send(self, msg, addr: tuple | None = None) -> None:
+        """Pack once; send to `addr`, or to every peer and --out destination."""
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        dests = [addr] if addr is not None else list(self.peers) + list(self.extra_out)
+        for d in dests:
+            try:
+                self.sock.sendto(buf, d)
+            except OSError:
+                pass
+
+    def flush(self, out: Outbox) -> None:
+        for msg, to in out.drain():
+            self.send(msg, to)
+
+    def wait(self, seconds: float) -> None:
+        """Sleep until a datagram arrives or `seconds` pass."""
+        select.select([self.sock], [], [], seconds)
+
+    def close(self) -> None:
+        self.sock.close()
