@@ -7,6 +7,7 @@ Everything it returns is SI, in named frames: geodetic (deg, m), NED (m, m/s), b
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,40 +57,10 @@ class Airframe:
     ) -> None:
         self.config = config
         self.dt_s = 1.0 / config.physics_hz
-        # JSBSim prints its banner through std::cout; keep the vehicle's stdout for its own
-        # one-line status by silencing fd 1 around construction and model load.
-        saved = os.dup(1)
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        try:
-            os.dup2(devnull, 1)
-            fdm = jsbsim.FGFDMExec(str(MODEL_ROOT), None)
-            fdm.set_debug_level(0)
-            if not fdm.load_model("F450"):
-                raise RuntimeError(f"JSBSim could not load F450 from {MODEL_ROOT}")
-        finally:
-            os.dup2(saved, 1)
-            os.close(saved)
-            os.close(devnull)
+        self.fdm = fdm = _load_f450()
         fdm.set_dt(self.dt_s)
-        self.fdm = fdm
-        fdm["ic/lat-geod-deg"] = lat_deg
-        fdm["ic/long-gc-deg"] = lon_deg
-        fdm["ic/terrain-elevation-ft"] = ground_alt_m / FT_M
-        fdm["ic/h-agl-ft"] = (max(agl_m, 0.0) + GEAR_HEIGHT_M) / FT_M
-        fdm["ic/psi-true-deg"] = float(__import__("math").degrees(yaw_rad))
-        for key in (
-            "ic/u-fps",
-            "ic/v-fps",
-            "ic/w-fps",
-            "ic/p-rad_sec",
-            "ic/q-rad_sec",
-            "ic/r-rad_sec",
-        ):
-            fdm[key] = 0.0
-        if not fdm.run_ic():
-            raise RuntimeError("JSBSim rejected the initial conditions")
-        pm = fdm.get_property_manager()
-        node = pm.get_node
+        _initial_conditions(fdm, lat_deg, lon_deg, ground_alt_m, agl_m, yaw_rad)
+        node = fdm.get_property_manager().get_node
         self._esc = [node(p) for p in ESC_PROPS]
         self._lat = node("position/lat-geod-deg")
         self._lon = node("position/long-gc-deg")
@@ -155,3 +126,35 @@ class Airframe:
     def current_a(self) -> float:
         """Total motor current, A."""
         return sum(a.get_double_value() for a in self._amps)
+
+
+def _load_f450():
+    """A JSBSim executive with the F450 loaded."""
+    # JSBSim prints its banner through std::cout; keep the vehicle's stdout for its own
+    # one-line status by silencing fd 1 around construction and model load.
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        fdm = jsbsim.FGFDMExec(str(MODEL_ROOT), None)
+        fdm.set_debug_level(0)
+        if not fdm.load_model("F450"):
+            raise RuntimeError(f"JSBSim could not load F450 from {MODEL_ROOT}")
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+    return fdm
+
+
+def _initial_conditions(fdm, lat_deg, lon_deg, ground_alt_m, agl_m, yaw_rad) -> None:
+    """Place the model at rest: `agl_m` above the terrain, heading `yaw_rad`."""
+    fdm["ic/lat-geod-deg"] = lat_deg
+    fdm["ic/long-gc-deg"] = lon_deg
+    fdm["ic/terrain-elevation-ft"] = ground_alt_m / FT_M
+    fdm["ic/h-agl-ft"] = (max(agl_m, 0.0) + GEAR_HEIGHT_M) / FT_M
+    fdm["ic/psi-true-deg"] = float(math.degrees(yaw_rad))
+    for key in ("ic/u-fps", "ic/v-fps", "ic/w-fps", "ic/p-rad_sec", "ic/q-rad_sec", "ic/r-rad_sec"):
+        fdm[key] = 0.0
+    if not fdm.run_ic():
+        raise RuntimeError("JSBSim rejected the initial conditions")

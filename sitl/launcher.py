@@ -91,54 +91,66 @@ def launch(
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     procs: list[subprocess.Popen] = []
-    rc = 0
     try:
         for i, s in enumerate(spawns):
             argv = vehicle_argv(
                 i, s, base_port, host, speedup, clock_file, fence, v_max_mps, physics_hz, outs
             )
-            # Children ignore SIGINT (a terminal's Ctrl-C reaches the whole group): the
-            # launcher decides when they stop, with SIGTERM.
-            procs.append(
-                subprocess.Popen(
-                    argv,
-                    stdout=subprocess.PIPE,
-                    stdin=subprocess.DEVNULL,
-                    preexec_fn=_ignore_sigint,
-                    text=True,
-                )
-            )
-        deadline = time.monotonic() + ready_timeout_s
-        for i, p in enumerate(procs):
-            line = _read_ready(p, deadline)
-            if line is None:
-                print(
-                    f"sitl: vehicle {i + 1} failed to start (exit status {p.poll()})",
-                    file=sys.stderr,
-                )
-                return 1
-            print(line, file=out, flush=True)
+            procs.append(_spawn(argv))
+        if not _announce(procs, out, time.monotonic() + ready_timeout_s):
+            return 1
         mode = "lockstep" if lockstep else f"speed-up {speedup:g}x"
         print(
             f"sitl: {len(procs)} vehicle(s) running ({mode}); Ctrl-C or SIGTERM stops them",
             file=out,
             flush=True,
         )
-        while stop["sig"] is None:
-            for i, p in enumerate(procs):
-                if p.poll() is not None:
-                    print(
-                        f"sitl: vehicle {i + 1} exited with status {p.returncode}; stopping all",
-                        file=sys.stderr,
-                    )
-                    return 1
-            time.sleep(0.2)
-        return rc
+        return _supervise(procs, stop)
     finally:
         _stop_all(procs)
         for s, h in old.items():
             signal.signal(s, h)
         tmp.cleanup()
+
+
+def _spawn(argv: list[str]) -> subprocess.Popen:
+    # Children ignore SIGINT (a terminal's Ctrl-C reaches the whole group): the
+    # launcher decides when they stop, with SIGTERM.
+    return subprocess.Popen(
+        argv,
+        stdout=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        preexec_fn=_ignore_sigint,
+        text=True,
+    )
+
+
+def _announce(procs: list[subprocess.Popen], out, deadline: float) -> bool:
+    """Print each vehicle's ready line; False (and a message) if one fails to start."""
+    for i, p in enumerate(procs):
+        line = _read_ready(p, deadline)
+        if line is None:
+            print(
+                f"sitl: vehicle {i + 1} failed to start (exit status {p.poll()})",
+                file=sys.stderr,
+            )
+            return False
+        print(line, file=out, flush=True)
+    return True
+
+
+def _supervise(procs: list[subprocess.Popen], stop: dict) -> int:
+    """Wait for a signal (0) or a vehicle's death (1)."""
+    while stop["sig"] is None:
+        for i, p in enumerate(procs):
+            if p.poll() is not None:
+                print(
+                    f"sitl: vehicle {i + 1} exited with status {p.returncode}; stopping all",
+                    file=sys.stderr,
+                )
+                return 1
+        time.sleep(0.2)
+    return 0
 
 
 def _ignore_sigint() -> None:
