@@ -117,7 +117,7 @@ def shipped_ids() -> dict[int, str]:
 
 def test_ids_in_the_private_range_and_unused_by_every_shipped_dialect() -> None:
     msgs = skyfleet_messages()
-    assert len(msgs) == 18
+    assert len(msgs) == 19
     assert len({i for i, _, _ in msgs}) == len(msgs)
     taken = shipped_ids()
     assert len(taken) > 300  # the scan saw the shipped dialects

@@ -9,6 +9,7 @@
   state snapshot, a long transaction) travel as SKY_CHUNK frames of one object id and are
   reassembled by the receiver in a bounded buffer; the header message names the object.
   Positions are local ENU metres from the scenario's origin; times are simulation time.
+  The ground gateway (the ground devices' uplink) is node 253, MAVLink system 254.
 -->
 <mavlink>
   <include>common.xml</include>
@@ -121,6 +122,16 @@
       <field type="uint16_t" name="sender">Node that relays it.</field>
       <field type="uint8_t" name="len">Bytes used in data.</field>
       <field type="uint8_t[240]" name="data">The encoded transaction.</field>
+    </message>
+    <message id="44008" name="SKY_TASK">
+      <description>A ground device's task, uploaded to the aircraft it is associated with (sent by the ground gateway when the upload completes).</description>
+      <field type="uint64_t" name="slot_start_usec" units="us">Start of the slot the task was released in.</field>
+      <field type="uint32_t" name="task">Task id (unique per aircraft).</field>
+      <field type="uint16_t" name="device">Ground device that generated it.</field>
+      <field type="uint16_t" name="aircraft">Node id of the aircraft it is uploaded to.</field>
+      <field type="uint32_t" name="data_bits" units="bit">Input size.</field>
+      <field type="uint64_t" name="cycles">CPU cycles the task needs.</field>
+      <field type="float" name="deadline" units="s">Maximum tolerable latency from the slot start, T^max.</field>
     </message>
     <message id="44010" name="SKY_PBFT_PREPREPARE">
       <description>The primary proposes a batch; the batch follows as a SKY_OBJECT_BATCH object.</description>
