@@ -70,21 +70,21 @@
       <field type="uint32_t" name="height">Height of its ledger head.</field>
     </message>
     <message id="44001" name="SKY_OFFLOAD_REQUEST">
-      <description>A requester asks a provider to compute a task.</description>
-      <field type="uint64_t" name="time_usec" units="us">When the request was sent.</field>
+      <description>A requester asks a provider to compute a task (sent when the task's input has been transmitted).</description>
+      <field type="uint64_t" name="slot_start_usec" units="us">Start of the slot the task was released in.</field>
       <field type="uint32_t" name="task">Task id (unique per requester).</field>
       <field type="uint16_t" name="requester">Requester's node id.</field>
       <field type="uint16_t" name="provider">Provider's node id.</field>
       <field type="uint32_t" name="data_bits" units="bit">Input size.</field>
       <field type="uint64_t" name="cycles">CPU cycles the task needs.</field>
-      <field type="float" name="deadline" units="s">Time left until the task's deadline.</field>
+      <field type="float" name="deadline" units="s">Maximum tolerable latency from the slot start, T^max.</field>
     </message>
     <message id="44002" name="SKY_OFFLOAD_ACCEPT">
       <description>The provider queues the task.</description>
       <field type="uint32_t" name="task">Task id.</field>
       <field type="uint16_t" name="requester">Requester's node id.</field>
       <field type="uint16_t" name="provider">Provider's node id.</field>
-      <field type="float" name="finish" units="s">Expected time until the result is ready.</field>
+      <field type="double" name="finish" units="s">Simulation time at which the result is expected.</field>
     </message>
     <message id="44003" name="SKY_OFFLOAD_DECLINE">
       <description>The provider does not take the task.</description>
