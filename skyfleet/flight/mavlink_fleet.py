@@ -1,0 +1,615 @@
+"""`MavlinkFleet`: the agent side of the vehicle link — N autopilots flown over MAVLink 2.
+
+It speaks common.xml MAVLink 2 over one UDP socket to ArduCopter-style autopilots (the `sitl`
+vehicles, or anything that flies like ArduCopter's GUIDED mode): mode, arm, takeoff, velocity
+setpoints (SET_POSITION_TARGET_LOCAL_NED, velocity only) streamed at ≥ 10 Hz of sim time, land and
+RTL; and it reads their telemetry into the (N, …) arrays the fast path uses.
+
+Parts, each testable on its own:
+
+- `TelemetryState` (pure): decoded messages in, arrays out — ENU position and velocity from the
+  `FlightConfig` origin, armed, mode, landed, last heard, COMMAND_ACKs, the smallest separation.
+- `SetpointShaper` (pure): desired velocities + positions → the setpoints to send: v_max norm
+  clamp, Ruckig (a_max, j_max) from the last sent setpoint, and the d_min rule
+  (`separation_limit`).
+- `VehicleLink`: the one socket, address ↔ vehicle index, packing and per-datagram parsing.
+- `MavlinkFleet`: wiring, the take-off/land procedures and the setpoint schedule.
+
+Time: ``now_s`` is the caller's sim clock (a lockstep driver's slowest vehicle, or wall time ×
+speed-up); the setpoint period is measured on it. ``advance`` (optional) is how blocking calls let
+sim time pass: a lockstep driver's ``step``; without it they wait on the socket in wall time.
+Blocking calls time out in wall seconds.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pymavlink.dialects.v20 import common as mavlink2
+
+from skyfleet.config import FlightConfig
+from skyfleet.flight.geo import geodetic_to_enu
+from skyfleet.flight.separation import pairwise_distance_m
+from skyfleet.flight.smoothing import RuckigSmoother
+
+FloatArray = NDArray[np.float64]
+Address = tuple[str, int]
+
+# ArduCopter's custom_mode numbers (the vehicles' mode encoding).
+GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
+TAKING_OFF = mavlink2.MAV_LANDED_STATE_TAKEOFF
+VELOCITY_ONLY_MASK = 0x0DC7
+"""SET_POSITION_TARGET type_mask: use vx, vy, vz; ignore position, acceleration, yaw, yaw rate."""
+VZ_MAX_MPS = 2.5
+"""Vertical setpoints are clamped to ± this (ArduCopter's default WPNAV_SPEED_UP)."""
+MIN_SETPOINT_HZ = 10.0
+V_MAX_SHRINK = 1e-5
+"""Setpoints stay this fraction under v_max: the autopilot refuses one over v_max, and float32
+rounding on the wire must not push a clamped vector over it."""
+COMMAND_RETRY_WALL_S = 1.0
+WALL_WAIT_S = 0.002
+"""Without ``advance``, how long a blocking call waits on the socket per turn, wall s."""
+LAG_S = 0.5
+"""How late the autopilot follows a velocity step (its velocity loop and position leash): the
+separation rule looks this far ahead along each aircraft's measured velocity."""
+
+
+# ===================================================================================== telemetry
+class TelemetryState:
+    """The fleet's state as last reported: feed it decoded messages with `update`."""
+
+    def __init__(self, cfg: FlightConfig, n: int) -> None:
+        self.cfg = cfg
+        self.n = n
+        nan3 = np.full((n, 3), np.nan)
+        self.pos_enu_m: FloatArray = nan3.copy()
+        """ENU position from the config origin (GLOBAL_POSITION_INT, AMSL − origin_alt_m), m."""
+        self.vel_enu_mps: FloatArray = nan3.copy()
+        """ENU velocity (GLOBAL_POSITION_INT), m/s."""
+        self.alt_rel_m: FloatArray = np.full(n, np.nan)
+        """Height above each vehicle's home (GLOBAL_POSITION_INT.relative_alt), m."""
+        self.vehicle_time_s: FloatArray = np.full(n, np.nan)
+        """The vehicle's own clock (time_boot_ms of its last position), s."""
+        self.armed = np.zeros(n, dtype=bool)
+        self.mode = np.full(n, -1, dtype=np.int64)
+        """custom_mode of the last HEARTBEAT (-1: none yet)."""
+        self.landed = np.zeros(n, dtype=bool)
+        """EXTENDED_SYS_STATE.landed_state == ON_GROUND."""
+        self.landed_state = np.zeros(n, dtype=np.int64)
+        """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE: 0 unknown, 1 on ground, 2 in air,
+        3 taking off, 4 landing)."""
+        self.last_heard_s: FloatArray = np.full(n, -np.inf)
+        self.heard = {k: np.zeros(n, dtype=bool) for k in ("HEARTBEAT", "POS", "EXT")}
+        self.acks: dict[tuple[int, int], int] = {}
+        """(vehicle, MAV_CMD) → MAV_RESULT of the last COMMAND_ACK."""
+        self.last_text = [""] * n
+        """Each vehicle's last STATUSTEXT."""
+        self.min_separation_m = math.inf
+        self._handlers: dict[str, Callable[[int, object], None]] = {
+            "HEARTBEAT": self._heartbeat,
+            "GLOBAL_POSITION_INT": self._position,
+            "EXTENDED_SYS_STATE": self._ext_state,
+            "COMMAND_ACK": self._ack,
+            "STATUSTEXT": self._text,
+        }
+
+    def update(self, i: int, msg: object, now_s: float) -> None:
+        """Take one message from vehicle ``i`` heard at sim time ``now_s``."""
+        self.last_heard_s[i] = now_s
+        handler = self._handlers.get(msg.get_type())  # type: ignore[attr-defined]
+        if handler is not None:
+            handler(i, msg)
+
+    def known(self) -> NDArray[np.bool_]:
+        """Vehicles whose heartbeat, position and landed state have all been heard."""
+        return self.heard["HEARTBEAT"] & self.heard["POS"] & self.heard["EXT"]
+
+    def update_separation(self) -> float:
+        """Fold the current positions into the running minimum separation (pairs with at least
+        one vehicle airborne and both positions known); returns the current smallest."""
+        if self.n < 2:
+            return math.inf
+        d = pairwise_distance_m(self.pos_enu_m)
+        both_parked = self.landed[:, None] & self.landed[None, :]
+        d = np.where(both_parked | np.isnan(d), np.inf, d)
+        now = float(d.min())
+        self.min_separation_m = min(self.min_separation_m, now)
+        return now
+
+    def _heartbeat(self, i: int, m) -> None:
+        self.armed[i] = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.mode[i] = m.custom_mode
+        self.heard["HEARTBEAT"][i] = True
+
+    def _position(self, i: int, m) -> None:
+        f = self.cfg
+        self.pos_enu_m[i] = geodetic_to_enu(
+            m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3, f.origin_lat_deg, f.origin_lon_deg,
+            f.origin_alt_m,
+        )  # fmt: skip
+        self.vel_enu_mps[i] = (m.vy * 0.01, m.vx * 0.01, -m.vz * 0.01)
+        self.alt_rel_m[i] = m.relative_alt * 1e-3
+        self.vehicle_time_s[i] = m.time_boot_ms * 1e-3
+        self.heard["POS"][i] = True
+
+    def _ext_state(self, i: int, m) -> None:
+        self.landed_state[i] = m.landed_state
+        self.landed[i] = m.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND
+        self.heard["EXT"][i] = True
+
+    def _ack(self, i: int, m) -> None:
+        if m.result != mavlink2.MAV_RESULT_IN_PROGRESS:
+            self.acks[(i, m.command)] = m.result
+
+    def _text(self, i: int, m) -> None:
+        text = m.text
+        self.last_text[i] = text.decode(errors="replace") if isinstance(text, bytes) else text
+
+
+# ====================================================================================== shaping
+def separation_limit(
+    vel_enu_mps: FloatArray,
+    pos_enu_m: FloatArray,
+    d_min_m: float,
+    margin_m: float,
+    a_brake_mps2: float,
+    active: NDArray[np.bool_] | None = None,
+    measured_enu_mps: FloatArray | None = None,
+    lag_s: float = 0.0,
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Limit each active aircraft's speed towards every neighbour so the pair can still stop
+    outside d_min + margin; returns (velocities, limited mask).
+
+    A pair with gap g = d − (d_min + margin) lets each aircraft close on the other at most at
+    √(a_brake·g) (each brakes within half the gap at a_brake), so inside d_min + margin no
+    velocity closes on a neighbour at all. The autopilot follows a setpoint late: the gap is
+    first shortened by ``lag_s`` × the aircraft's measured closing speed (``measured_enu_mps``).
+    An aircraft whose projections still leave it closing on someone (several neighbours) is held
+    at zero velocity, which closes on nobody. Only pairs inside the radius where the limit can
+    bind are looked at.
+    """
+    n = len(vel_enu_mps)
+    vel = vel_enu_mps.copy()
+    limited = np.zeros(n, dtype=bool)
+    act = np.ones(n, dtype=bool) if active is None else active
+    if n < 2:
+        return vel, limited
+    meas = np.zeros_like(vel) if measured_enu_mps is None else np.nan_to_num(measured_enu_mps)
+    v_reach = float(np.max(np.linalg.norm(vel, axis=1), initial=0.0))
+    v_meas = float(np.max(np.linalg.norm(meas, axis=1), initial=0.0))
+    radius = d_min_m + margin_m + v_reach * v_reach / a_brake_mps2 + lag_s * v_meas + 1e-9
+    d = pairwise_distance_m(pos_enu_m)  # NaN (position unknown) is never near
+    ii, jj = np.nonzero((d < radius) & (d > 0.0) & act[:, None])
+    if ii.size == 0:
+        return vel, limited
+    unit = (pos_enu_m[jj] - pos_enu_m[ii]) / d[ii, jj][:, None]
+    lead_m = lag_s * np.maximum(np.einsum("ij,ij->i", meas[ii], unit), 0.0)
+    gap_m = d[ii, jj] - d_min_m - margin_m - lead_m
+    c_max = np.sqrt(a_brake_mps2 * np.maximum(gap_m, 0.0))
+    for _ in range(3):
+        for k in range(ii.size):
+            i = ii[k]
+            excess = float(vel[i] @ unit[k]) - c_max[k]
+            if excess > 0.0:
+                vel[i] -= excess * unit[k]
+                limited[i] = True
+    closing = np.einsum("ij,ij->i", vel[ii], unit) > c_max + 1e-9
+    vel[ii[closing]] = 0.0
+    return vel, limited
+
+
+class SetpointShaper:
+    """Desired ENU velocities → setpoints: v_max clamp, Ruckig from the last sent setpoint
+    (a_max, j_max over one period), v_max clamp again, the d_min rule, vz clamp."""
+
+    def __init__(
+        self, cfg: FlightConfig, n: int, period_s: float, margin_m: float, lag_s: float = LAG_S
+    ) -> None:
+        self.cfg = cfg
+        self.n = n
+        self.period_s = period_s
+        self.margin_m = margin_m
+        self.lag_s = lag_s
+        self.v_lim_mps = cfg.v_max_mps * (1.0 - V_MAX_SHRINK)
+        self._ruckig = RuckigSmoother(2 * n, period_s, cfg.a_max_mps2, cfg.j_max_mps3)
+        self.vel_xy_mps: FloatArray = np.zeros((n, 2))
+        """Horizontal velocity of the last setpoint (Ruckig's state)."""
+        self.acc_xy_mps2: FloatArray = np.zeros((n, 2))
+        self.limited = np.zeros(n, dtype=bool)
+        """Aircraft whose last setpoint the d_min rule changed."""
+
+    def reset(self, i: int, vel_xy_mps: ArrayLike) -> None:
+        """Start aircraft ``i``'s smoothing from ``vel_xy_mps`` at zero acceleration."""
+        v = np.nan_to_num(np.asarray(vel_xy_mps, dtype=float)[:2])
+        self.vel_xy_mps[i] = self._clamp(v[None, :])[0]
+        self.acc_xy_mps2[i] = 0.0
+
+    def _clamp(self, xy: FloatArray) -> FloatArray:
+        norm = np.hypot(xy[:, 0], xy[:, 1])
+        return xy * np.minimum(1.0, self.v_lim_mps / np.maximum(norm, 1e-300))[:, None]
+
+    def shape(
+        self,
+        desired_enu_mps: ArrayLike,
+        pos_enu_m: FloatArray,
+        active: NDArray[np.bool_],
+        measured_enu_mps: FloatArray | None = None,
+    ) -> FloatArray:
+        """This period's setpoints (N, 3), ENU m/s, from the desired velocities and the reported
+        positions (and velocities); updates the smoothing state of ``active``."""
+        want = np.asarray(desired_enu_mps, dtype=float)
+        if want.shape != (self.n, 3) or not np.all(np.isfinite(want)):
+            raise ValueError(f"desired velocities must be finite, shape ({self.n}, 3)")
+        target = self._clamp(want[:, :2])
+        _, v, a = self._ruckig.step(
+            np.zeros(2 * self.n), self.vel_xy_mps.ravel(), self.acc_xy_mps2.ravel(), target.ravel()
+        )
+        xy = self._clamp(v.reshape(self.n, 2))
+        acc = a.reshape(self.n, 2)
+        out = np.column_stack([xy, np.clip(want[:, 2], -VZ_MAX_MPS, VZ_MAX_MPS)])
+        cfg = self.cfg
+        out, limited = separation_limit(
+            out, pos_enu_m, cfg.d_min_m, self.margin_m, cfg.a_max_mps2, active,
+            measured_enu_mps, self.lag_s,
+        )  # fmt: skip
+        acc[limited] = 0.0
+        self.vel_xy_mps[active] = out[active, :2]
+        self.acc_xy_mps2[active] = acc[active]
+        self.limited = limited & active
+        return out
+
+
+# ========================================================================================= link
+def parse_address(addr: Address | str) -> Address:
+    """``("host", port)``, ``"udpout:HOST:PORT"`` or ``"HOST:PORT"`` → (IPv4 address, port)."""
+    if isinstance(addr, str):
+        host, _, port_text = addr.removeprefix("udpout:").rpartition(":")
+        if not host or not port_text.isdigit():
+            raise ValueError(f"vehicle address {addr!r}: expected udpout:HOST:PORT")
+        port = int(port_text)
+    else:
+        host, port = addr[0], int(addr[1])
+    if not 1 <= port <= 65535:
+        raise ValueError(f"vehicle address {addr!r}: port outside 1..65535")
+    return socket.gethostbyname(host), port
+
+
+class VehicleLink:
+    """One UDP socket to N vehicles: send to vehicle i, receive (i, message) pairs."""
+
+    def __init__(self, addresses: Sequence[Address | str], source_system: int) -> None:
+        self.addresses = [parse_address(a) for a in addresses]
+        self.index = {a: i for i, a in enumerate(self.addresses)}
+        if len(self.index) != len(self.addresses):
+            raise ValueError("vehicle addresses must be distinct")
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        self.sock.bind(("0.0.0.0", 0))
+        self.sock.setblocking(False)
+        self.mav = mavlink2.MAVLink(
+            None, srcSystem=source_system, srcComponent=mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER
+        )
+        self._parser = mavlink2.MAVLink(None)
+        self._parser.robust_parsing = True
+        self.sysid = [0] * len(self.addresses)
+        """Each vehicle's system id, learnt from its first autopilot HEARTBEAT (0: not yet)."""
+
+    def send(self, i: int, msg: object) -> None:
+        buf = msg.pack(self.mav)  # type: ignore[attr-defined]
+        self.mav.seq = (self.mav.seq + 1) % 256
+        try:
+            self.sock.sendto(buf, self.addresses[i])
+        except OSError:  # e.g. a vehicle not up yet: ICMP unreachable; retried by the caller
+            pass
+
+    def receive(self, limit: int = 100_000) -> list[tuple[int, object]]:
+        """Every waiting message from a known vehicle (each datagram parsed on its own)."""
+        out: list[tuple[int, object]] = []
+        for _ in range(limit):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue
+            i = self.index.get(addr)
+            if i is not None:
+                out.extend((i, m) for m in self._parse(i, data))
+        return out
+
+    def _parse(self, i: int, data: bytes) -> list[object]:
+        p = self._parser
+        p.buf, p.buf_index = bytearray(), 0
+        try:
+            msgs = p.parse_buffer(data) or []
+        except mavlink2.MAVError:
+            return []
+        good = []
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                continue
+            if not self.sysid[i] and m.get_type() == "HEARTBEAT":
+                if m.autopilot != mavlink2.MAV_AUTOPILOT_INVALID:
+                    self.sysid[i] = m.get_srcSystem()
+            if self.sysid[i] and m.get_srcSystem() == self.sysid[i]:
+                good.append(m)
+        return good
+
+    def wait(self, seconds: float) -> None:
+        select.select([self.sock], [], [], seconds)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+# ======================================================================================== fleet
+class FleetError(RuntimeError):
+    """A vehicle did not answer, refused a command, or did not get where it was sent in time."""
+
+
+class MavlinkFleet:
+    """N vehicles over MAVLink 2: procedures (connect, take off, land) and the setpoint stream.
+
+    ``addresses``: one per vehicle, ``("127.0.0.1", port)`` or ``"udpout:HOST:PORT"``.
+    ``now_s``: sim time, s. ``advance(dt_s)``: let sim time pass by ``dt_s`` while a blocking
+    call waits (a `LockstepDriver.step`); None: wait on the socket in wall time.
+    ``margin_m``: added to d_min by the separation rule (default 2 m + one period at v_max).
+    """
+
+    def __init__(
+        self,
+        addresses: Sequence[Address | str],
+        cfg: FlightConfig,
+        now_s: Callable[[], float],
+        source_system: int = 250,
+        *,
+        advance: Callable[[float], object] | None = None,
+        margin_m: float | None = None,
+    ) -> None:
+        if not addresses:
+            raise ValueError("MavlinkFleet needs at least one vehicle address")
+        self.cfg = cfg
+        self.n = len(addresses)
+        self.now_s = now_s
+        self.advance = advance
+        self.period_s = 1.0 / max(cfg.setpoint_hz, MIN_SETPOINT_HZ)
+        self.margin_m = 2.0 + cfg.v_max_mps * self.period_s if margin_m is None else margin_m
+        self.link = VehicleLink(addresses, source_system)
+        self.state = TelemetryState(cfg, self.n)
+        self.shaper = SetpointShaper(cfg, self.n, self.period_s, self.margin_m)
+        self.engaged = np.zeros(self.n, dtype=bool)
+        """Vehicles that get the setpoint stream (in GUIDED and airborne after `take_off`)."""
+        self.desired_enu_mps: FloatArray = np.zeros((self.n, 3))
+        self.last_setpoint_enu_mps: FloatArray = np.zeros((self.n, 3))
+        self._next_due_s = -math.inf
+        self._sent = np.zeros(self.n, dtype=np.int64)
+        self._first_sent_s = np.full(self.n, np.nan)
+        self._last_sent_s = np.full(self.n, np.nan)
+        self._hb_wall_s = -math.inf
+        self._hb_sim_s = -math.inf
+
+    # --- telemetry, as arrays -------------------------------------------------------------
+    pos_enu_m = property(lambda self: self.state.pos_enu_m)
+    vel_enu_mps = property(lambda self: self.state.vel_enu_mps)
+    armed = property(lambda self: self.state.armed)
+    mode = property(lambda self: self.state.mode)
+    landed = property(lambda self: self.state.landed)
+    last_heard_s = property(lambda self: self.state.last_heard_s)
+
+    def poll(self) -> int:
+        """Keep the GCS heartbeat going (1 Hz of sim or wall time, whichever comes first) and
+        take every waiting message; returns how many were taken. Never blocks."""
+        now = self.now_s()
+        wall = time.monotonic()
+        if wall - self._hb_wall_s >= 1.0 or not now - self._hb_sim_s < 1.0:
+            hb = self.link.mav.heartbeat_encode(
+                mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0
+            )
+            for i in range(self.n):
+                self.link.send(i, hb)
+            self._hb_wall_s, self._hb_sim_s = wall, now
+        msgs = self.link.receive()
+        for i, m in msgs:
+            self.state.update(i, m, now)
+        if msgs:
+            self.state.update_separation()
+        return len(msgs)
+
+    def min_separation_m(self) -> float:
+        """Smallest distance between two vehicles (one at least airborne) seen so far, m."""
+        return self.state.min_separation_m
+
+    # --- setpoints ------------------------------------------------------------------------
+    def command(self, vel_enu_mps: ArrayLike) -> None:
+        """Set the desired ENU velocities (N, 3), m/s; `tick` shapes and streams them."""
+        v = np.array(vel_enu_mps, dtype=float)
+        if v.shape != (self.n, 3) or not np.all(np.isfinite(v)):
+            raise ValueError(f"vel_enu_mps must be finite with shape ({self.n}, 3)")
+        self.desired_enu_mps = v
+
+    def hold(self) -> None:
+        """Desire zero velocity everywhere (shaped down at a_max / j_max)."""
+        self.desired_enu_mps = np.zeros((self.n, 3))
+
+    def tick(self) -> int:
+        """If a setpoint period of sim time has passed, send every engaged vehicle its shaped
+        setpoint; returns the number sent."""
+        now = self.now_s()
+        if now < self._next_due_s - 1e-6 or not self.engaged.any():
+            return 0
+        # A steady schedule (a late setpoint is caught up on the next turn); more than two
+        # periods late (a stall, or the first setpoint): restart it from now.
+        late = now - self._next_due_s > 2.0 * self.period_s
+        self._next_due_s = now + self.period_s if late else self._next_due_s + self.period_s
+        stamp_ms = int(now * 1000) & 0xFFFFFFFF if math.isfinite(now) else 0
+        s = self.state
+        out = self.shaper.shape(self.desired_enu_mps, s.pos_enu_m, self.engaged, s.vel_enu_mps)
+        for i in map(int, np.flatnonzero(self.engaged)):
+            ve, vn, vu = out[i]
+            self.link.send(
+                i,
+                self.link.mav.set_position_target_local_ned_encode(
+                    stamp_ms, self.link.sysid[i], 1,
+                    mavlink2.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_MASK,
+                    0, 0, 0, vn, ve, -vu, 0, 0, 0, 0, 0,
+                ),
+            )  # fmt: skip
+            if self._sent[i] == 0:
+                self._first_sent_s[i] = now
+            self._sent[i] += 1
+            self._last_sent_s[i] = now
+        self.last_setpoint_enu_mps = out
+        return int(self.engaged.sum())
+
+    def setpoint_hz(self) -> FloatArray:
+        """Per-vehicle mean setpoint rate in sim time since its first setpoint (NaN: < 2)."""
+        span = self._last_sent_s - self._first_sent_s
+        with np.errstate(divide="ignore", invalid="ignore"):
+            hz = (self._sent - 1) / span
+        return np.where((self._sent >= 2) & (span > 0), hz, np.nan)
+
+    # --- waiting ----------------------------------------------------------------------------
+    def spin(self) -> None:
+        """One turn of the loop: poll, tick, let a period of sim time pass (or wait a little)."""
+        self.poll()
+        self.tick()
+        self._pause()
+
+    def _pause(self) -> None:
+        if self.advance is not None:
+            self.advance(self.period_s)
+        else:
+            self.link.wait(WALL_WAIT_S)
+
+    def run_for(self, duration_s: float) -> None:
+        """Spin for ``duration_s`` of sim time."""
+        end = self.now_s() + duration_s
+        while self.now_s() < end - 1e-6:
+            self.spin()
+
+    def wait_for(self, ready: Callable[[], NDArray[np.bool_]], timeout_s: float, what: str) -> None:
+        """Spin until ``ready()`` holds for every vehicle; FleetError naming those that did not
+        after ``timeout_s`` wall seconds."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.poll()
+            ok = ready()
+            if ok.all():
+                return
+            if time.monotonic() > deadline:
+                raise FleetError(f"{what}: {self._describe(np.flatnonzero(~ok))}")
+            self.tick()
+            self._pause()
+
+    def _describe(self, idx: NDArray[np.intp]) -> str:
+        s = self.state
+        parts = []
+        for i in idx[:4]:
+            host, port = self.link.addresses[i]
+            text = f"; last text {s.last_text[i]!r}" if s.last_text[i] else ""
+            parts.append(
+                f"vehicle {i + 1} ({host}:{port}) mode {s.mode[i]} armed {bool(s.armed[i])} "
+                f"landed {bool(s.landed[i])} alt {s.alt_rel_m[i]:.1f} m{text}"
+            )
+        more = f" and {len(idx) - 4} more" if len(idx) > 4 else ""
+        return ", ".join(parts) + more
+
+    # --- procedures ---------------------------------------------------------------------------
+    def connect(self, timeout_s: float = 10.0) -> None:
+        """Wait for every vehicle's HEARTBEAT (sending ours first); FleetError names the first
+        vehicle that did not answer."""
+        try:
+            self.wait_for(lambda: self.state.heard["HEARTBEAT"].copy(), timeout_s, "no HEARTBEAT")
+        except FleetError:
+            i = int(np.argmin(self.state.heard["HEARTBEAT"]))
+            host, port = self.link.addresses[i]
+            raise FleetError(
+                f"vehicle {i + 1} at udpout:{host}:{port} sent no HEARTBEAT in {timeout_s:g} s"
+            ) from None
+
+    def send_command(self, idx: Sequence[int] | NDArray[np.intp], cmd: int, *params: float,
+                     timeout_s: float = 10.0) -> None:  # fmt: skip
+        """COMMAND_LONG ``cmd`` to the vehicles ``idx`` at once; waits for every COMMAND_ACK
+        (resending once a wall second) and raises FleetError on a refusal or a timeout."""
+        idx = [int(i) for i in idx]
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        acks = self.state.acks
+        for i in idx:
+            acks.pop((i, cmd), None)
+        sent_at = dict.fromkeys(idx, -math.inf)
+
+        def acked() -> NDArray[np.bool_]:
+            ok = np.ones(self.n, dtype=bool)
+            for i in idx:
+                ok[i] = (i, cmd) in acks
+                if not ok[i] and time.monotonic() - sent_at[i] >= COMMAND_RETRY_WALL_S:
+                    sent_at[i] = time.monotonic()
+                    msg = self.link.mav.command_long_encode(self.link.sysid[i], 1, cmd, 0, *p)
+                    self.link.send(i, msg)
+            return ok
+
+        self.wait_for(acked, timeout_s, f"no COMMAND_ACK for MAV_CMD {cmd}")
+        refused = [i for i in idx if acks[(i, cmd)] != mavlink2.MAV_RESULT_ACCEPTED]
+        if refused:
+            i = refused[0]
+            raise FleetError(
+                f"vehicle {i + 1} refused MAV_CMD {cmd} (MAV_RESULT {acks[(i, cmd)]}"
+                + (f", {self.state.last_text[i]!r})" if self.state.last_text[i] else ")")
+            )
+
+    def take_off(self, alt_m: ArrayLike, tol_m: float = 1.0, timeout_s: float = 120.0) -> None:
+        """Bring every vehicle into GUIDED, armed and airborne, then stream setpoints to it.
+
+        A landed vehicle: GUIDED, arm, NAV_TAKEOFF to ``alt_m[i]`` above its home, done within
+        ``tol_m``. An airborne one (any mode): GUIDED, taken over where it is (``alt_m``
+        ignored). The fleet then holds (zero desired velocity)."""
+        alt = np.broadcast_to(np.asarray(alt_m, dtype=float), (self.n,))
+        s = self.state
+        self.wait_for(s.known, timeout_s, "no state (HEARTBEAT, position, landed)")
+        ground = np.flatnonzero(s.landed)
+        not_guided = np.flatnonzero(s.mode != GUIDED)
+        if not_guided.size:
+            mode_flag = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            self.send_command(not_guided, mavlink2.MAV_CMD_DO_SET_MODE, mode_flag, GUIDED)
+        if ground.size:
+            self.send_command(ground, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            for k in ground:
+                self.send_command([int(k)], mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt[k])
+        climbing = np.zeros(self.n, dtype=bool)
+        climbing[ground] = True
+
+        def ready() -> NDArray[np.bool_]:
+            # A setpoint would end a climb early: wait until the takeoff reports complete.
+            done = (np.abs(s.alt_rel_m - alt) <= tol_m) & (s.landed_state != TAKING_OFF)
+            up = ~climbing | done
+            return (s.mode == GUIDED) & s.armed & ~s.landed & up
+
+        self.wait_for(ready, timeout_s, "not airborne in GUIDED")
+        self.hold()
+        for i in range(self.n):
+            self.shaper.reset(i, s.vel_enu_mps[i, :2])
+        self.engaged[:] = True
+
+    def land(self, timeout_s: float = 10.0) -> None:
+        """MAV_CMD_NAV_LAND to every vehicle (each lands where it is); the stream stops."""
+        self.engaged[:] = False
+        self.send_command(range(self.n), mavlink2.MAV_CMD_NAV_LAND, timeout_s=timeout_s)
+
+    def rtl(self, timeout_s: float = 10.0) -> None:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH to every vehicle; the stream stops."""
+        self.engaged[:] = False
+        self.send_command(range(self.n), mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH, timeout_s=timeout_s)
+
+    def wait_landed(self, timeout_s: float = 180.0) -> None:
+        """Spin until every vehicle reports landed and disarmed."""
+        s = self.state
+        self.wait_for(lambda: s.landed & ~s.armed, timeout_s, "not landed and disarmed")
+
+    def close(self) -> None:
+        self.link.close()
