@@ -50,13 +50,10 @@ def test_geo_hand_values_at_the_equator():
     assert (e, n, u) == pytest.approx((111_319.4908, 110_574.2758, 5.0), abs=1e-3)
 
 
-def test_geo_round_trip_and_same_as_the_sitl_command():
-    from skyfleet.commands.sitl import enu_to_geodetic as command_enu_to_geodetic
-
+def test_geo_round_trip():
     rng = np.random.default_rng(0)
     for east, north, up in rng.uniform([-5000, -5000, -100], [5000, 5000, 500], (200, 3)):
         geo = enu_to_geodetic(east, north, up, *ORIGIN)
-        assert geo == command_enu_to_geodetic(east, north, up, *ORIGIN)
         back = geodetic_to_enu(*geo, *ORIGIN)
         assert np.abs(np.subtract(back, (east, north, up))).max() < 1e-3
 

@@ -9,7 +9,6 @@ Ctrl-C or SIGTERM stops every vehicle.
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 import subprocess
 import sys
@@ -17,9 +16,7 @@ import sys
 from skyfleet.cli import UsageError
 from skyfleet.commands import add_options
 from skyfleet.config import load_scenario
-
-WGS84_A_M = 6378137.0
-WGS84_E2 = (1.0 / 298.257223563) * (2.0 - 1.0 / 298.257223563)
+from skyfleet.flight.geo import enu_to_geodetic
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -64,21 +61,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--on-ground",
         action="store_true",
         help="spawn disarmed on the ground under the scenario positions, not at altitude",
-    )
-
-
-def enu_to_geodetic(
-    east_m: float, north_m: float, up_m: float, lat0_deg: float, lon0_deg: float, alt0_m: float
-) -> tuple[float, float, float]:
-    """ENU metres from a geodetic origin → (lat_deg, lon_deg, alt_m), WGS-84 tangent plane."""
-    lat0 = math.radians(lat0_deg)
-    s2 = math.sin(lat0) ** 2
-    r_north_m = WGS84_A_M * (1 - WGS84_E2) / (1 - WGS84_E2 * s2) ** 1.5
-    r_east_m = WGS84_A_M / math.sqrt(1 - WGS84_E2 * s2) * math.cos(lat0)
-    return (
-        lat0_deg + math.degrees(north_m / r_north_m),
-        lon0_deg + math.degrees(east_m / r_east_m),
-        alt0_m + up_m,
     )
 
 
