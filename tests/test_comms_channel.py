@@ -332,6 +332,8 @@ def test_a2a_symmetry_diagonal_and_mean() -> None:
         np.testing.assert_array_equal(np.diag(arr), 0.0)
     # Mean loss at 1 km: FSPL (98.4684 dB at 2 GHz) + η_LoS (1 dB).
     assert 10 * math.log10(1 / s.mean_gain_lin[0, 1]) == pytest.approx(99.4684, abs=1e-3)
+    assert 10 * math.log10(1 / chan.mean_gain_lin(1000.0)) == pytest.approx(99.4684, abs=1e-3)
+    assert chan.mean_gain_lin(500.0) == pytest.approx(4 * chan.mean_gain_lin(1000.0))  # 1/d²
     assert s.dist_m[0, 2] == pytest.approx(math.hypot(600.0, 80.0))
     # Fading averages to the mean gain; K = 20 dB keeps it tight.
     draws = np.array([chan.sample(pos, rng(100 + i)).gain_lin[0, 1] for i in range(4000)])

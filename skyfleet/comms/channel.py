@@ -445,6 +445,12 @@ class A2AChannel:
         dist[ju, iu] = dist_u
         return A2ASample(gain, mean, dist)
 
+    def mean_gain_lin(self, dist_m: ArrayLike) -> FloatArray:
+        """Mean A2A power gain 10^(−(FSPL + η_LoS)/10) at distance `dist_m` (no fading) — what
+        an aircraft can predict of a link from a neighbour's reported position."""
+        d = np.asarray(dist_m, float)
+        return self._mean_gain_1m / np.maximum(d * d, 1e-6)
+
     def rate_bps(self, sample: A2ASample, p_tx_w: ArrayLike) -> FloatArray:
         """Shannon rate from i to j with i's power, (N, N), bit/s; diagonal 0.
 
