@@ -115,7 +115,7 @@ def test_admission_control_declines_and_the_requester_computes() -> None:
 
 
 def test_tamper_fails_on_arrival_and_is_recomputed() -> None:
-    net = one({"tamper": True})
+    net = one({"p_tamper": 1.0})
     (o,) = net.outcomes
     seen = 0.3 + LINK_S + LINK_S  # the wrong result comes back at once
     assert not o.ok and o.delay_s == pytest.approx(seen + 5e8 / F)
@@ -125,7 +125,7 @@ def test_tamper_fails_on_arrival_and_is_recomputed() -> None:
 
 
 def test_drop_fails_at_the_deadline() -> None:
-    net = one({"drop": True})
+    net = one({"p_drop": 1.0})
     (o,) = net.outcomes
     assert not o.ok and o.delay_s == pytest.approx(2.0 + 5e8 / F)
     (r,) = net.records
@@ -147,3 +147,18 @@ def test_a_selfish_provider_without_admission_misses_and_burns_cycles() -> None:
 def test_result_hash_is_per_task_and_requester() -> None:
     assert result_hash(0, 1) != result_hash(0, 2) != result_hash(1, 1)
     assert len(result_hash(0, 1)) == 32
+
+
+def test_adversaries_act_only_while_attacking_and_per_task() -> None:
+    """An on-off dropper is honest while not attacking; p_drop = 0.5 drops about half."""
+    quiet = one({"p_drop": 1.0, "attacking": lambda t: False})
+    assert quiet.outcomes[0].ok
+    nodes = {0: node(0), 1: node(1, p_drop=0.5, admission=False)}
+    nodes[1].f_alloc_hz = 1e12  # serves instantly, so only the drops fail
+    net = Net(nodes)
+    for i in range(400):
+        t = Task(i, 0, 1e6, 5e8, 0.0, 1e6)
+        net.take(0, nodes[0].submit(t, 1, now_s=0.0, tx_s=0.0, p_tx_w=0.1))
+    net.run()
+    failed = sum(not o.ok for o in net.outcomes)
+    assert 400 * 0.5 - 4 * 10 < failed < 400 * 0.5 + 4 * 10  # ± 4 σ (σ = 10)

@@ -11,8 +11,9 @@ applied here one message at a time:
   what its FIFO queue finishes by the deadline at its allocated f — and otherwise declines;
   a declined task joins the requester's own queue `DECLINE_NOTICE_S` later. An accepted task
   runs in FIFO order at f_alloc (times the selfish CPU fraction) and its `Result` carries the
-  hash of the result. Adversaries (drop, tamper) act on accepted tasks as in the fast path:
-  a dropper never answers, a tamperer answers at once with a wrong hash.
+  hash of the result. Adversaries act on accepted tasks as in the fast path (`Behaviour`):
+  a drop never answers, a tamper answers at once with a wrong hash, a selfish node runs the
+  task on a fraction of its CPU.
 * **outcome**: a correct result by the deadline completes the task; a wrong hash (seen when it
   arrives) or no result by the deadline fails it, and the requester recomputes it itself at
   full CPU — charged, not queued (the fast path's failure rule). Every offload that was
@@ -26,7 +27,10 @@ from __future__ import annotations
 
 import hashlib
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
+
+import numpy as np
 
 DECLINE_NOTICE_S = 1.0e-3
 """Time for a provider's decline to reach the requester, s (as in the fast path)."""
@@ -130,12 +134,16 @@ class Spent:
 
 @dataclass(frozen=True)
 class Behaviour:
-    """How this aircraft serves others' tasks (the honest default changes nothing)."""
+    """How this aircraft serves others' tasks (the honest default changes nothing). While
+    `attacking(t)` holds, each accepted task is dropped with `p_drop`, else tampered with
+    `p_tamper` (one uniform draw per task, as the fast path's `provider_behaviour`), and runs
+    at `cpu_fraction` of the allocated CPU."""
 
-    drop: bool = False
-    tamper: bool = False
+    p_drop: float = 0.0
+    p_tamper: float = 0.0
     cpu_fraction: float = 1.0
     admission: bool = True
+    attacking: Callable[[float], bool] = field(default=lambda t: True, compare=False)
 
 
 @dataclass
@@ -165,6 +173,8 @@ class OffloadNode:
     kappa: float
     f_alloc_hz: float
     behaviour: Behaviour = field(default_factory=Behaviour)
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    """Draws the adversary's per-task choice (unused by an honest node)."""
     busy_until_s: float = 0.0
     pending: dict[int, _Pending] = field(default_factory=dict)
     jobs: dict[tuple[int, int], _Job] = field(default_factory=dict)
@@ -227,15 +237,17 @@ class OffloadNode:
         t, b = m.task, self.behaviour
         if m.provider != self.node:
             return []
-        if b.drop:
+        attacking = b.attacking(now_s)
+        u = self.rng.random() if attacking and (b.p_drop or b.p_tamper) else 1.0
+        if u < b.p_drop:
             return [Send(t.requester, Accept(t.task, t.requester, self.node, t.deadline_s), now_s)]
-        if b.tamper:
+        if u < b.p_drop + b.p_tamper:
             bad = bytes(x ^ 0xFF for x in result_hash(t.requester, t.task))
             return [
                 Send(t.requester, Accept(t.task, t.requester, self.node, now_s), now_s),
                 Send(t.requester, Result(t.task, t.requester, self.node, bad), now_s),
             ]
-        f = self.f_alloc_hz * b.cpu_fraction
+        f = self.f_alloc_hz * (b.cpu_fraction if attacking else 1.0)
         return self._enqueue(t, now_s, f, t.requester, admission=b.admission)
 
     def _enqueue(self, task: Task, now_s: float, f_hz: float, for_node: int, admission: bool):
