@@ -110,7 +110,8 @@ def test_admission_control_declines_and_the_requester_computes() -> None:
     (o,) = net.outcomes
     arrival = 0.3 + LINK_S
     back = arrival + DECLINE_NOTICE_S + LINK_S
-    assert o.ok and o.provider == 0 and o.delay_s == pytest.approx(back + 0.5)
+    assert o.ok and o.provider == 0 and o.target == 1
+    assert o.delay_s == pytest.approx(back + 0.5)
     assert net.records == []  # declined: nothing for the chain
 
 

@@ -107,10 +107,13 @@ class Outcome:
 
     task: Task
     provider: int
+    """Where it was computed (the requester itself after a decline)."""
     ok: bool
     delay_s: float
     energy_j: float
     """Transmission, computation and recomputation energy of this task, J."""
+    target: int = -1
+    """The provider the requester chose (its decision)."""
 
 
 @dataclass(frozen=True)
@@ -153,6 +156,7 @@ class _Pending:
     energy_j: float
     accepted: bool = False
     closed: bool = False
+    target: int = -1
 
 
 @dataclass
@@ -184,10 +188,10 @@ class OffloadNode:
     def submit(self, task: Task, provider: int, now_s: float, tx_s: float, p_tx_w: float) -> list:
         """Start task `task` towards `provider` (self: compute it here)."""
         if provider == self.node:
-            self.pending[task.task] = _Pending(task, provider, 0.0)
+            self.pending[task.task] = _Pending(task, provider, 0.0, target=provider)
             return self._enqueue(task, now_s, self.f_alloc_hz, self.node, admission=False)
         e_tx = p_tx_w * tx_s
-        self.pending[task.task] = _Pending(task, provider, e_tx)
+        self.pending[task.task] = _Pending(task, provider, e_tx, target=provider)
         return [
             Send(provider, Request(task, provider), now_s + tx_s),
             Timer(task.deadline_s, ("deadline", task.task)),
@@ -226,7 +230,7 @@ class OffloadNode:
         p.closed = True
         del self.pending[p.task.task]
         delay = done_s - p.task.slot_start_s
-        out: list = [Outcome(p.task, p.provider, ok, delay, p.energy_j)]
+        out: list = [Outcome(p.task, p.provider, ok, delay, p.energy_j, p.target)]
         if p.accepted and p.provider != self.node:
             out.append(Record(p.task, p.provider, ok, ok or not hash_ok, hash_ok, t_compute_s))
         return out

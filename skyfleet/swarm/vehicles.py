@@ -1,0 +1,148 @@
+"""The swarm's vehicles: N `python -m sitl` processes on one lockstep clock file.
+
+skyfleet never imports `sitl`: it starts vehicle processes by their command line, one per
+aircraft — instance i listens on UDP base_port + 10·i, spawns over the scenario's start
+position i (WGS-84 from the scenario's origin, `flight.geo`), armed and hovering at that
+position's altitude, inside the scenario's area as geofence and under v_max — and speaks only
+MAVLink to them. Their clock is the lockstep file (`flight.lockstep`): the swarm's driver caps
+their sim time, so they run exactly as fast as the swarm can follow.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from skyfleet.config import Scenario
+from skyfleet.flight.geo import enu_to_geodetic
+
+
+def free_base_port(n: int, rng: random.Random | None = None) -> int:
+    """A base port P with P, P + 10, …, P + 10(n − 1) free for UDP on 127.0.0.1."""
+    rng = rng or random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - 10 * n)
+        socks: list[socket.socket] = []
+        try:
+            for i in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + 10 * i))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError(f"no free range of {n} UDP ports on 127.0.0.1")
+
+
+def vehicle_argv(
+    sc: Scenario, i: int, pos_enu_m: np.ndarray, base_port: int, clock_file: Path, autopilot: str
+) -> list[str]:
+    f = sc.flight
+    east, north, up = (float(x) for x in pos_enu_m)
+    lat, lon, alt = enu_to_geodetic(
+        east, north, 0.0, f.origin_lat_deg, f.origin_lon_deg, f.origin_alt_m
+    )
+    argv = [sys.executable, "-m", "sitl", "--instance", str(i), "--base-port", str(base_port)]
+    argv += ["--home", f"{lat!r},{lon!r},{alt!r}", "--spawn-agl-m", repr(up)]
+    argv += ["--fence", f"{f.origin_lat_deg!r},{f.origin_lon_deg!r},{f.area_x_m!r},{f.area_y_m!r}"]
+    argv += ["--v-max", repr(float(f.v_max_mps))]
+    argv += ["--lockstep-file", str(clock_file), "--lockstep-index", str(i)]
+    if autopilot != "ardupilot":
+        argv += ["--autopilot", autopilot]
+    return argv
+
+
+class VehicleProcesses:
+    """Start, watch and stop the N vehicle processes (a context manager)."""
+
+    def __init__(
+        self,
+        sc: Scenario,
+        pos_enu_m: np.ndarray,
+        clock_file: Path,
+        *,
+        base_port: int | None = None,
+        autopilot: str = "ardupilot",
+        ready_timeout_s: float = 60.0,
+    ) -> None:
+        self.n = int(pos_enu_m.shape[0])
+        self.base_port = free_base_port(self.n) if base_port is None else base_port
+        self.argv = [
+            vehicle_argv(sc, i, pos_enu_m[i], self.base_port, clock_file, autopilot)
+            for i in range(self.n)
+        ]
+        self.ready_timeout_s = ready_timeout_s
+        self.log_dir = Path(clock_file).parent
+        """Each vehicle's stderr goes to vehicleN.log here."""
+        self.procs: list[subprocess.Popen] = []
+        self._logs: list = []
+
+    @property
+    def addresses(self) -> list[tuple[str, int]]:
+        return [("127.0.0.1", self.base_port + 10 * i) for i in range(self.n)]
+
+    def start(self) -> None:
+        logs = Path(self.log_dir)
+        logs.mkdir(parents=True, exist_ok=True)
+        for i, argv in enumerate(self.argv):
+            err = (logs / f"vehicle{i + 1}.log").open("w")
+            self._logs.append(err)
+            self.procs.append(
+                subprocess.Popen(
+                    argv,
+                    stdout=subprocess.PIPE,  # one ready line, then nothing
+                    stderr=err,
+                    stdin=subprocess.DEVNULL,
+                    text=True,
+                    start_new_session=True,  # a terminal's Ctrl-C reaches the swarm, not them
+                )
+            )
+        deadline = time.monotonic() + self.ready_timeout_s
+        for i, p in enumerate(self.procs):
+            line = p.stdout.readline() if p.stdout else ""
+            if not line.startswith("vehicle ") or time.monotonic() > deadline:
+                self.stop()
+                log = (Path(self.log_dir) / f"vehicle{i + 1}.log").read_text()[-500:]
+                raise RuntimeError(f"vehicle {i + 1} did not start: {(line + log).strip()}")
+
+    def dead(self) -> list[int]:
+        """Indices of vehicles whose process has exited."""
+        return [i for i, p in enumerate(self.procs) if p.poll() is not None]
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                os.kill(p.pid, signal.SIGTERM)
+        end = time.monotonic() + grace_s
+        for p in self.procs:
+            try:
+                p.wait(max(0.0, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+            if p.stdout:
+                p.stdout.close()
+        for f in self._logs:
+            f.close()
+        self.procs, self._logs = [], []
+
+    def __enter__(self) -> VehicleProcesses:
+        self.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()
+
+
+__all__ = ["VehicleProcesses", "free_base_port", "vehicle_argv"]
