@@ -11,6 +11,7 @@ import pytest
 from skyfleet.swarm.offload import (
     DECLINE_NOTICE_S,
     Behaviour,
+    Commit,
     OffloadNode,
     Outcome,
     Record,
@@ -34,6 +35,7 @@ class Net:
         self.outcomes: list[Outcome] = []
         self.records: list[Record] = []
         self.spent: dict[int, float] = {n: 0.0 for n in nodes}
+        self.commits: list[Commit] = []
 
     def push(self, at, kind, node, item):
         self.seq += 1
@@ -51,6 +53,8 @@ class Net:
                 self.records.append(o)
             elif isinstance(o, Spent):
                 self.spent[node] += o.energy_j
+            elif isinstance(o, Commit):
+                self.commits.append(o)
 
     def run(self) -> None:
         while self.q:
@@ -99,6 +103,9 @@ def test_honest_provider_by_hand() -> None:
     assert net.spent[1] == pytest.approx(KAPPA * F**2 * 5e8)  # the provider computed it
     (r,) = net.records
     assert r.ok and r.deadline_met and r.hash_ok and r.provider == 1
+    assert r.t_compute_s == pytest.approx(0.5)  # the service time the provider reported
+    (c,) = net.commits
+    assert c.provider == 1 and c.f_commit_hz == F and c.task.task == 1
 
 
 def test_admission_control_declines_and_the_requester_computes() -> None:

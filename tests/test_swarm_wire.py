@@ -14,7 +14,7 @@ MESSAGES = [
     Request(TASK, provider=4),
     Accept(7, 2, 4, finish_s=13.125),
     Decline(7, 2, 4, reason=1),
-    Result(7, 2, 4, result_hash(2, 7)),
+    Result(7, 2, 4, result_hash(2, 7), t_compute_s=0.625),
     Beacon(3, 12.5, (100.0, 200.0, 80.0), (1.0, -2.0, 0.0), 0.75, 1.5e9, 1.25e9, 2, 1, 40),
     TaskUpload(TASK, device=11),
 ]

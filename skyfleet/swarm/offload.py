@@ -83,6 +83,8 @@ class Result:
     requester: int
     provider: int
     result_hash: bytes
+    t_compute_s: float = 0.0
+    """Service time the provider reports (start of its run to the result), s."""
 
 
 Message = Request | Accept | Decline | Result
@@ -126,6 +128,15 @@ class Record:
     deadline_met: bool
     hash_ok: bool
     t_compute_s: float
+
+
+@dataclass(frozen=True)
+class Commit:
+    """The provider commits to serving `task` at `f_commit_hz` (its CommitmentTx)."""
+
+    task: Task
+    provider: int
+    f_commit_hz: float
 
 
 @dataclass(frozen=True)
@@ -217,7 +228,7 @@ class OffloadNode:
         hash_ok = m.result_hash == result_hash(self.node, m.task)
         on_time = now_s <= p.task.deadline_s + 1e-9
         if hash_ok and on_time:
-            return self._close(p, now_s, ok=True, t_compute_s=0.0, hash_ok=True)
+            return self._close(p, now_s, ok=True, t_compute_s=m.t_compute_s, hash_ok=True)
         return self._fail(p, now_s, hash_ok=hash_ok)
 
     def _fail(self, p: _Pending, now_s: float, hash_ok: bool) -> list:
@@ -243,11 +254,14 @@ class OffloadNode:
             return []
         attacking = b.attacking(now_s)
         u = self.rng.random() if attacking and (b.p_drop or b.p_tamper) else 1.0
+        commit = Commit(t, self.node, self.f_alloc_hz)
         if u < b.p_drop:
-            return [Send(t.requester, Accept(t.task, t.requester, self.node, t.deadline_s), now_s)]
+            accept = Accept(t.task, t.requester, self.node, t.deadline_s)
+            return [commit, Send(t.requester, accept, now_s)]
         if u < b.p_drop + b.p_tamper:
             bad = bytes(x ^ 0xFF for x in result_hash(t.requester, t.task))
             return [
+                commit,
                 Send(t.requester, Accept(t.task, t.requester, self.node, now_s), now_s),
                 Send(t.requester, Result(t.task, t.requester, self.node, bad), now_s),
             ]
@@ -266,6 +280,7 @@ class OffloadNode:
             return out if for_node != self.node else self._abandon(task, now_s)
         self.busy_until_s = min(full, task.deadline_s)  # a late job is cut at its deadline
         if for_node != self.node:
+            out.append(Commit(task, self.node, self.f_alloc_hz))
             out.append(Send(for_node, Accept(task.task, for_node, self.node, full), now_s))
         if full <= task.deadline_s:
             self.jobs[(for_node, task.task)] = _Job(task, start, full, f_hz, for_node)
@@ -289,7 +304,8 @@ class OffloadNode:
             return []
         e = self.kappa * job.f_hz**2 * job.task.cycles
         if for_node != self.node:  # the provider's energy, not the requester's
-            res = Result(task_id, for_node, self.node, result_hash(for_node, task_id))
+            h = result_hash(for_node, task_id)
+            res = Result(task_id, for_node, self.node, h, now_s - job.start_s)
             return [Send(for_node, res, now_s), Spent(e)]
         p = self.pending.get(task_id)
         if p is None:
@@ -325,6 +341,7 @@ __all__ = [
     "DECLINE_NOTICE_S",
     "Accept",
     "Behaviour",
+    "Commit",
     "Decline",
     "OffloadNode",
     "Outcome",

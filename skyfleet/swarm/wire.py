@@ -114,11 +114,11 @@ ENCODERS: dict[type, Callable[[Any, Any], Any]] = {
         task=m.task, requester=m.requester, provider=m.provider, reason=m.reason
     ),
     Result: lambda d, m: d.MAVLink_sky_offload_result_message(
-        time_usec=0,
         task=m.task,
         requester=m.requester,
         provider=m.provider,
         result_hash=m.result_hash,
+        t_compute=m.t_compute_s,
     ),
     Beacon: _beacon,
     TaskUpload: _task_upload,
@@ -129,7 +129,7 @@ DECODERS: dict[str, Callable[[Any], Any]] = {
     "SKY_OFFLOAD_ACCEPT": lambda m: Accept(m.task, m.requester, m.provider, float(m.finish)),
     "SKY_OFFLOAD_DECLINE": lambda m: Decline(m.task, m.requester, m.provider, m.reason),
     "SKY_OFFLOAD_RESULT": lambda m: Result(
-        m.task, m.requester, m.provider, bytes(m.result_hash).ljust(32, b"\x00")
+        m.task, m.requester, m.provider, bytes(m.result_hash).ljust(32, b"\x00"), m.t_compute
     ),
     "SKY_BEACON": lambda m: Beacon(
         node=m.node,

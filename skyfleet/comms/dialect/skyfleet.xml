@@ -95,11 +95,11 @@
     </message>
     <message id="44004" name="SKY_OFFLOAD_RESULT">
       <description>The provider's result of a task, by its hash.</description>
-      <field type="uint64_t" name="time_usec" units="us">When the result was sent.</field>
       <field type="uint32_t" name="task">Task id.</field>
       <field type="uint16_t" name="requester">Requester's node id.</field>
       <field type="uint16_t" name="provider">Provider's node id.</field>
       <field type="uint8_t[32]" name="result_hash">SHA-256 of the result.</field>
+      <field type="float" name="t_compute" units="s">Service time the provider reports (start of its run to the result).</field>
     </message>
     <message id="44005" name="SKY_OFFLOAD_FEEDBACK">
       <description>The requester's verdict on a task; the signed record follows as SKY_TX.</description>
