@@ -140,7 +140,7 @@ def heartbeat(s: Snapshot):
         type=C.MAV_TYPE_QUADROTOR,
         autopilot=s.modes.autopilot,
         base_mode=s.modes.base_mode(s.mode, s.armed),
-        custom_mode=s.modes.custom_mode(s.mode),
+        custom_mode=s.modes.custom_mode(s.mode, s.kind),
         system_status=status,
         mavlink_version=3,
     )

@@ -43,9 +43,14 @@ Handler = Callable[[Host, tuple, "int | None", list], Result]
 
 def set_mode_number(h: Host, custom_mode: int) -> Result:
     mode = h.modes.decode(custom_mode)
-    if mode is None:
-        return C.MAV_RESULT_UNSUPPORTED, f"mode {custom_mode} unknown"
-    return h.flight.set_mode(mode)
+    if mode is not None:
+        return h.flight.set_mode(mode)
+    number = h.modes.canonical(custom_mode)
+    if number == h.modes.takeoff_mode:  # PX4's AUTO.TAKEOFF: to its default height
+        return h.flight.takeoff(math.nan)
+    if number in h.modes.refused:
+        return C.MAV_RESULT_DENIED, f"{h.modes.refused[number]} not supported by this vehicle"
+    return C.MAV_RESULT_UNSUPPORTED, f"mode {custom_mode} unknown"
 
 
 def _arm_disarm(h: Host, p: tuple, frame, after: list) -> Result:
@@ -56,7 +61,10 @@ def _arm_disarm(h: Host, p: tuple, frame, after: list) -> Result:
 
 def _takeoff(h: Host, p: tuple, frame, after: list) -> Result:
     alt = p[6]
-    if frame is not None and frame in (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT):
+    if h.modes.takeoff_amsl:  # PX4: param7 is AMSL, unless COMMAND_INT says relative
+        if frame not in (C.MAV_FRAME_GLOBAL_RELATIVE_ALT, C.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            alt = p[6] - h.origin.alt_m
+    elif frame is not None and frame in (C.MAV_FRAME_GLOBAL, C.MAV_FRAME_GLOBAL_INT):
         alt = p[6] - h.origin.alt_m
     return h.flight.takeoff(alt)
 
@@ -74,7 +82,10 @@ def _do_set_mode(h: Host, p: tuple, frame, after: list) -> Result:
         return C.MAV_RESULT_DENIED, "DO_SET_MODE: not finite"
     if not (int(p[0]) & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
         return C.MAV_RESULT_UNSUPPORTED, "DO_SET_MODE needs a custom mode"
-    return set_mode_number(h, int(p[1]))
+    number = h.modes.command_mode(p[1], p[2])
+    if number is None:
+        return C.MAV_RESULT_DENIED, "DO_SET_MODE: mode numbers out of range"
+    return set_mode_number(h, number)
 
 
 def _set_interval(h: Host, p: tuple, frame, after: list) -> Result:
