@@ -8,6 +8,8 @@ TICK_HZ = 50.0
 """Rate of mode logic, failsafes and telemetry scheduling (= the velocity loop)."""
 LOCKSTEP_QUANTUM_S = 0.1
 """Under lockstep a vehicle may run this far (5 ticks) ahead of the slowest one."""
+AUTOPILOT_NAMES = ("ardupilot", "px4")
+"""`--autopilot` choices: whose mode encoding and mode rules the vehicle speaks."""
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,8 @@ class VehicleConfig:
     fence: Fence | None = None
     extra_out: tuple[tuple[str, int], ...] = ()
     """Extra destinations that always get telemetry (ArduPilot SITL's --out)."""
+    autopilot: str = "ardupilot"
+    """Whose mode encoding and mode rules: one of AUTOPILOT_NAMES."""
 
     def __post_init__(self) -> None:
         if not (0 <= self.instance <= 254):
@@ -72,6 +76,8 @@ class VehicleConfig:
             raise ValueError(f"spawn_agl_m = {self.spawn_agl_m}: must be in [0, 1000] m")
         if not (0.0 < self.v_max_mps <= 100.0):
             raise ValueError(f"v_max_mps = {self.v_max_mps}: must be in (0, 100] m/s")
+        if self.autopilot not in AUTOPILOT_NAMES:
+            raise ValueError(f"autopilot {self.autopilot!r}: one of {', '.join(AUTOPILOT_NAMES)}")
         if self.physics_hz % TICK_HZ:
             raise ValueError(f"physics_hz = {self.physics_hz} must be a multiple of {TICK_HZ:g} Hz")
 

@@ -62,11 +62,19 @@ class Flight:
     def motors_on(self) -> bool:
         return self.armed and self.guid.kind != Sub.IDLE
 
+    def mode_name(self, mode: Mode) -> str:
+        """The mode's name in STATUSTEXTs (an autopilot's rules may name it its own way)."""
+        return mode.name
+
+    def limits(self) -> Limits:
+        """This tick's speeds, accelerations and setpoint timeout."""
+        return Limits.from_params(self.params, self.cfg.v_max_mps)
+
     # --- commands ------------------------------------------------------------------------
     def set_mode(self, mode: Mode) -> tuple[int, str]:
         """Switch mode; returns (MAV_RESULT, reason)."""
         if mode not in FLYABLE_MODES:
-            return DENIED, f"{mode.name} needs a pilot; not supported"
+            return DENIED, f"{self.mode_name(mode)} needs a pilot; not supported"
         if mode == self.mode:
             return ACCEPTED, ""
         self.mode = mode
@@ -75,7 +83,7 @@ class Flight:
             self.guid = replace(self.guid, kind=Sub.IDLE)
         else:
             self.guid = MODE_ENTRY[mode](self.guid, self.state)
-        self.out.text(INFO, f"Mode {mode.name}")
+        self.out.text(INFO, f"Mode {self.mode_name(mode)}")
         return ACCEPTED, ""
 
     def arm(self, arm: bool, force: bool, sim_s: float) -> tuple[int, str]:
@@ -90,7 +98,7 @@ class Flight:
             return ACCEPTED, ""
         if not force and self.params["ARMING_CHECK"]:
             if self.mode not in ARMABLE_MODES:
-                return FAILED, f"PreArm: Mode {self.mode.name} not armable"
+                return FAILED, f"PreArm: Mode {self.mode_name(self.mode)} not armable"
             if not self.landed:
                 return FAILED, "PreArm: not landed"
         self.armed = True
@@ -116,6 +124,10 @@ class Flight:
         if not self.landed:
             # as ArduCopter (Mode::do_user_takeoff): no second takeoff while flying
             return FAILED, "Takeoff: already flying"
+        return self.climb_to(alt_rel_m)
+
+    def climb_to(self, alt_rel_m: float) -> tuple[int, str]:
+        """Start a checked takeoff: climb straight up to `alt_rel_m` above home."""
         n, e, _ = self.state.pos_ned
         self.guid = replace(
             self.guid, kind=Sub.TAKEOFF, target_ned_m=(n, e, -alt_rel_m), yaw_rad=self.state.att[2]
@@ -163,12 +175,12 @@ class Flight:
         if action is not None:
             self.set_mode(action)
             self.gcs.active = True
-            self.out.text(mavlink.MAV_SEVERITY_CRITICAL, f"GCS Failsafe: {action.name}")
+            self.out.text(mavlink.MAV_SEVERITY_CRITICAL, f"GCS Failsafe: {self.mode_name(action)}")
 
     def guidance(self, now: Now) -> tuple[Vec3, float | None, float]:
         """This tick's (velocity NED, yaw or None, yaw rate) setpoint."""
         p, s, v_max = self.params, self.state, self.cfg.v_max_mps
-        lim = Limits.from_params(p, v_max)
+        lim = self.limits()
         self.ctl.angle_max_rad = math.radians(p["ANGLE_MAX"] / 100.0)
         kind = self.guid.kind
         step = GUIDANCE[kind].step(self.guid, s, lim, now)

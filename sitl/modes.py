@@ -73,7 +73,9 @@ class Limits:
     guid_timeout_s: float
 
     @classmethod
-    def from_params(cls, p, v_max_mps: float) -> Limits:
+    def from_params(cls, p, v_max_mps: float, timeout_param: str | None = "GUID_TIMEOUT") -> Limits:
+        """`timeout_param` None: no velocity-setpoint timeout in guidance (PX4's offboard loss
+        is a failsafe instead)."""
         return cls(
             v_xy=min(p["WPNAV_SPEED"] / 100.0, v_max_mps),
             v_up=p["WPNAV_SPEED_UP"] / 100.0,
@@ -81,7 +83,7 @@ class Limits:
             accel=p["WPNAV_ACCEL"] / 100.0,
             land_speed=p["LAND_SPEED"] / 100.0,
             rtl_alt_m=p["RTL_ALT"] / 100.0,
-            guid_timeout_s=p["GUID_TIMEOUT"],
+            guid_timeout_s=p[timeout_param] if timeout_param else math.inf,
         )
 
 

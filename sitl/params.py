@@ -130,12 +130,31 @@ _TABLE: tuple[tuple, ...] = (
 )
 """The parameter table, in the order PARAM_REQUEST_LIST streams it."""
 
+_PX4_OFFBOARD: tuple[tuple, ...] = (
+    ("COM_OF_LOSS_T", 1.0, REAL32, 0.1, 60.0, "s without offboard setpoints: signal lost"),
+    ("COM_OBL_RC_ACT", 5, INT32, 3, 5, "offboard-loss action: 3 Return, 4 Land, 5 Hold"),
+    ("MIS_TAKEOFF_ALT", 2.5, REAL32, 1.0, 80.0, "takeoff height above home when none is given, m"),
+)
+"""PX4's offboard and takeoff parameters; in a PX4 vehicle they stand where GUID_TIMEOUT is."""
 
-def default_params(sysid: int, speedup: float, v_max_mps: float) -> list[Param]:
-    """The table, in the order PARAM_REQUEST_LIST streams it."""
+
+def _rows(autopilot: str) -> tuple[tuple, ...]:
+    if autopilot != "px4":
+        return _TABLE
+    rows: list[tuple] = []
+    for row in _TABLE:
+        rows.extend(_PX4_OFFBOARD if row[0] == "GUID_TIMEOUT" else (row,))
+    return tuple(rows)
+
+
+def default_params(
+    sysid: int, speedup: float, v_max_mps: float, autopilot: str = "ardupilot"
+) -> list[Param]:
+    """The table, in the order PARAM_REQUEST_LIST streams it (PX4: with its offboard rows)."""
     given = {"SYSID_THISMAV": sysid, "SIM_SPEEDUP": speedup, "SIM_VEL_MAX": v_max_mps}
     return [
-        Param(name, given[name] if value is None else value, *rest) for name, value, *rest in _TABLE
+        Param(name, given[name] if value is None else value, *rest)
+        for name, value, *rest in _rows(autopilot)
     ]
 
 

@@ -8,9 +8,13 @@ parameters, missions, the mode encoding) and `state` (one immutable state per ti
 The vehicle speaks ArduCopter's dialect of common.xml: HEARTBEAT with MAV_AUTOPILOT_ARDUPILOTMEGA
 and ArduCopter custom modes, COMMAND_LONG/INT with COMMAND_ACK, SET_MODE, telemetry streams with
 adjustable intervals, SET_POSITION_TARGET_LOCAL_NED / GLOBAL_INT, the parameter and mission
-protocols, and the GUIDED-timeout, GCS-lost and fence failsafes. It listens on one UDP port and
-answers whoever sends to it (as ArduPilot SITL's `udpin`), so a client connects with
-`udpout:127.0.0.1:<port>` and sends first (any message; a GCS heartbeat is usual).
+protocols, and the GUIDED-timeout, GCS-lost and fence failsafes. With `autopilot="px4"` it poses
+as PX4 instead: PX4's mode encoding (`mavlink.autopilots.PX4`) and mode rules (`px4.Px4Flight`:
+OFFBOARD, the offboard-loss failsafe, AUTO.TAKEOFF) on the same guidance and physics.
+
+It listens on one UDP port and answers whoever sends to it (as ArduPilot SITL's `udpin`), so a
+client connects with `udpout:127.0.0.1:<port>` and sends first (any message; a GCS heartbeat is
+usual).
 
 Frames: local NED is relative to the spawn point on the ground (the "EKF origin", which is also
 home); geodetic is WGS-84 lat/lon with altitude above mean sea level.
@@ -41,13 +45,14 @@ from sitl.geo import GeoOrigin
 from sitl.link import MAX_PEERS, Counters
 from sitl.link import Link as _Link
 from sitl.mavlink import Refused
-from sitl.mavlink.autopilots import ARDUCOPTER
+from sitl.mavlink.autopilots import AUTOPILOTS
 from sitl.mavlink.messages import handlers
 from sitl.mavlink.missions import Missions
 from sitl.mavlink.params import ParamProtocol
 from sitl.modes import Mode, Now
 from sitl.outbox import Outbox
 from sitl.params import ParamTable, default_params
+from sitl.px4 import Px4Flight
 from sitl.state import VehicleState
 from sitl.telemetry import LoadMeter, Snapshot, Telemetry
 
@@ -73,6 +78,9 @@ __all__ = [
 STABILIZE, ALT_HOLD, AUTO, GUIDED = Mode.STABILIZE, Mode.ALT_HOLD, Mode.AUTO, Mode.GUIDED
 LOITER, RTL, LAND, BRAKE = Mode.LOITER, Mode.RTL, Mode.LAND, Mode.BRAKE
 
+FLIGHT_RULES: dict[str, type[Flight]] = {"ardupilot": Flight, "px4": Px4Flight}
+"""Autopilot name → the flight state machine with its mode rules."""
+
 DEBUG = False
 """Tests set this to re-raise handler errors instead of counting them."""
 
@@ -94,7 +102,7 @@ class Vehicle:
         self.cfg = config
         self.wall_s = wall_s
         self.sysid = config.sysid
-        self.modes = ARDUCOPTER
+        self.modes = AUTOPILOTS[config.autopilot]
         """The mode encoding on the wire (`sitl.mavlink.autopilots.AUTOPILOTS`)."""
         self.origin = GeoOrigin(config.lat_deg, config.lon_deg, config.ground_alt_m)
         self.airframe = Airframe(
@@ -107,9 +115,9 @@ class Vehicle:
         )
         self.ctl = Controller(ControlConfig(physics_hz=config.physics_hz, vel_hz=TICK_HZ))
         lockstep = config.lockstep_file
-        self.params = ParamTable(
-            default_params(self.sysid, config.speedup if not lockstep else 0.0, config.v_max_mps)
-        )
+        sim_speedup = config.speedup if not lockstep else 0.0  # SIM_SPEEDUP 0: lockstep
+        params = default_params(self.sysid, sim_speedup, config.v_max_mps, config.autopilot)
+        self.params = ParamTable(params)
         if lockstep:
             self.clock: WallClock | LockstepClock = LockstepClock(
                 lockstep, config.lockstep_index, LOCKSTEP_QUANTUM_S
@@ -131,7 +139,8 @@ class Vehicle:
         self.param_protocol = ParamProtocol(self.params, self.out, MAX_PEERS)
         self.missions = Missions(self.out)
         state = VehicleState.read(self.airframe, self.origin)
-        self.flight = Flight(config, self.params, self.ctl, self.origin, self.out, state)
+        rules = FLIGHT_RULES[config.autopilot]
+        self.flight = rules(config, self.params, self.ctl, self.origin, self.out, state)
         self.handlers = handlers(self)
 
     # --- what tests and handlers read ------------------------------------------------------

@@ -1,21 +1,38 @@
-"""`--autopilot px4`: PX4's mode encoding, sans-IO (no UDP, no JSBSim): the custom_mode
-packing with hand-worked numbers, agreement with pymavlink's PX4 map, the HEARTBEAT."""
+"""`--autopilot px4`: PX4's mode encoding and mode rules, sans-IO (no UDP, no JSBSim): the
+custom_mode packing with hand-worked numbers, the HEARTBEAT, DO_SET_MODE / SET_MODE decoding,
+the offboard-signal rules, PX4's parameters and takeoff."""
 
 from __future__ import annotations
 
-from pymavlink import mavutil
+import math
+from types import SimpleNamespace
 
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as M
+
+from sitl.config import AUTOPILOT_NAMES, VehicleConfig
+from sitl.control import ControlConfig, Controller
+from sitl.geo import GeoOrigin
 from sitl.link import Counters
 from sitl.mavlink.autopilots import AUTOPILOTS, PX4, px4_custom_mode, px4_main_sub
-from sitl.modes import Mode, Sub
+from sitl.mavlink.commands import on_command_int, on_command_long, on_set_mode
+from sitl.modes import Mode, Now, Sub
+from sitl.outbox import Outbox
+from sitl.params import ParamTable, default_params
+from sitl.px4 import Px4Flight
 from sitl.state import VehicleState
-from sitl.telemetry import Snapshot, heartbeat
+from sitl.telemetry import LoadMeter, Snapshot, Telemetry, heartbeat
 
 OFFBOARD = 393_216  # 6 << 16
 AUTO_TAKEOFF = 33_816_576  # 4 << 16 | 2 << 24 = 262 144 + 33 554 432
 AUTO_LOITER = 50_593_792  # 4 << 16 | 3 << 24 = 262 144 + 50 331 648
 AUTO_RTL = 84_148_224  # 4 << 16 | 5 << 24 = 262 144 + 83 886 080
 AUTO_LAND = 100_925_440  # 4 << 16 | 6 << 24 = 262 144 + 100 663 296
+HOME_AMSL_M = 488.0
+TEMP_REJECTED = M.MAV_RESULT_TEMPORARILY_REJECTED
+GCS = M.MAVLink(None, 255, 190)
+ADDR = ("127.0.0.1", 9)
 
 
 # --- the encoding -----------------------------------------------------------------------------
@@ -32,7 +49,7 @@ def test_custom_mode_packs_main_mode_in_byte_2_and_sub_mode_in_byte_3():
     assert PX4.decode(AUTO_LOITER | 0x1234) == Mode.LOITER  # reserved bytes 0-1 ignored
     assert PX4.decode(OFFBOARD | 7 << 24) == Mode.GUIDED  # a sub mode counts only in AUTO
     assert PX4.decode(4 << 16 | 4 << 24) is None and PX4.decode(1 << 32) is None  # not flown
-    assert set(AUTOPILOTS) == {"ardupilot", "px4"}
+    assert set(AUTOPILOTS) == set(AUTOPILOT_NAMES) == {"ardupilot", "px4"}
 
 
 def test_numbers_agree_with_pymavlink_px4_map():
@@ -65,3 +82,125 @@ def test_heartbeat_says_px4():
     assert (hb.base_mode, hb.custom_mode) == (157, AUTO_TAKEOFF)
     hb = heartbeat(_snapshot(mode=Mode.LOITER, kind=Sub.IDLE, armed=False))
     assert (hb.base_mode, hb.custom_mode, hb.system_status) == (29, AUTO_LOITER, 3)
+
+
+def test_px4_parameters_replace_guid_timeout():
+    px4 = {p.name: p.value for p in default_params(1, 1.0, 25.0, "px4")}
+    ardu = {p.name for p in default_params(1, 1.0, 25.0)}
+    assert px4["COM_OF_LOSS_T"] == 1.0 and px4["COM_OBL_RC_ACT"] == 5  # Hold
+    assert px4["MIS_TAKEOFF_ALT"] == 2.5 and "GUID_TIMEOUT" not in px4
+    px4_only = {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MIS_TAKEOFF_ALT"}
+    assert set(px4) - px4_only == ardu - {"GUID_TIMEOUT"} and len(px4) == len(ardu) + 2
+
+
+# --- the rules, without UDP -------------------------------------------------------------------
+def _host(agl_m: float = 0.0, vel=(0.0, 0.0, 0.0)):
+    """A PX4 vehicle's parts on a fixed state: on the ground, or flying at `agl_m`."""
+    cfg = VehicleConfig(autopilot="px4", spawn_agl_m=agl_m)  # flying: armed, holding in LOITER
+    params = ParamTable(default_params(1, 1.0, 25.0, "px4"))
+    origin = GeoOrigin(cfg.lat_deg, cfg.lon_deg, HOME_AMSL_M)
+    state = VehicleState(cfg.lat_deg, cfg.lon_deg, HOME_AMSL_M + agl_m, (0.0, 0.0, -agl_m), vel,
+                         (0.0,) * 3, (0.0,) * 3, agl_m)  # fmt: skip
+    ctl = Controller(ControlConfig(physics_hz=250.0, vel_hz=50.0))
+    h = SimpleNamespace(cfg=cfg, params=params, out=Outbox(), origin=origin, modes=PX4,
+                        counters=Counters(), sim_s=2.0, wall_s=lambda: 100.0,
+                        telemetry=Telemetry(LoadMeter(0.0)), snapshot=lambda: None)  # fmt: skip
+    h.flight = Px4Flight(cfg, params, ctl, origin, h.out, state)
+    h.flight.failsafes(Now(2.0, 100.0))
+    return h
+
+
+def _acks(h) -> list:
+    """(result, text) of what the host sent: COMMAND_ACK results and STATUSTEXT texts."""
+    return [m.result if m.get_type() == "COMMAND_ACK" else m.text for m, _ in h.out.drain()]
+
+
+def _wire(msg):
+    """The message as the vehicle decodes it (sender ids from the packed header)."""
+    return M.MAVLink(None).decode(bytearray(msg.pack(GCS)))
+
+
+def _cmd(h, cmd, *p):
+    p = list(p) + [0.0] * (7 - len(p))
+    on_command_long(h, _wire(GCS.command_long_encode(1, 1, cmd, 0, *p)), ADDR)
+    return _acks(h)
+
+
+def test_do_set_mode_decodes_main_and_sub_mode_and_refuses_what_is_not_flown():
+    h = _host()
+    assert h.flight.mode == Mode.LOITER  # PX4 without a pilot starts in Hold
+    set_mode = M.MAV_CMD_DO_SET_MODE
+    # as pymavlink's set_mode("OFFBOARD") sends it: base 29, main 6, sub 0; no stream yet
+    assert _cmd(h, set_mode, 29, 6, 0) == [
+        TEMP_REJECTED,
+        "Switching to Offboard is currently not available",
+    ]
+    posctl = [M.MAV_RESULT_DENIED, "POSCTL not supported by this vehicle"]
+    assert _cmd(h, set_mode, 81, 3, 0) == posctl
+    assert _cmd(h, set_mode, 1, 4, 4)[0] == M.MAV_RESULT_DENIED  # AUTO.MISSION
+    assert _cmd(h, set_mode, 1, 9, 0)[0] == M.MAV_RESULT_UNSUPPORTED  # no main mode 9
+    assert _cmd(h, set_mode, 1, 262, 0)[0] == M.MAV_RESULT_DENIED  # 262 is no byte (not OFFBOARD)
+    assert _cmd(h, set_mode, 1, 6, math.nan)[0] == M.MAV_RESULT_DENIED
+    assert _cmd(h, set_mode, 29, 4, 5) == ["Mode AUTO.RTL", M.MAV_RESULT_ACCEPTED]
+    # SET_MODE carries the packed number; answered with DO_SET_MODE's ACK
+    on_set_mode(h, _wire(GCS.set_mode_encode(1, 1, AUTO_LAND | 0x00FF)), ADDR)
+    assert _acks(h) == ["Mode AUTO.LAND", M.MAV_RESULT_ACCEPTED] and h.flight.mode == Mode.LAND
+
+
+def test_offboard_needs_a_stream_and_flies_the_latest_setpoint():
+    h = _host(agl_m=10.0)
+    f = h.flight
+    assert f.set_mode(Mode.GUIDED)[0] == TEMP_REJECTED
+    f.follow(None, (2.0, 0.0, 0.0), None, None, Now(2.0, 100.0))
+    assert f.guid.kind == Sub.HOLD  # kept, not followed, outside OFFBOARD
+    assert f.set_mode(Mode.GUIDED)[0] == M.MAV_RESULT_ACCEPTED
+    assert (f.guid.kind, f.guid.vel_ned_mps) == (Sub.VELOCITY, (2.0, 0.0, 0.0))
+    f.failsafes(Now(3.0, 101.0))  # 1.0 s = COM_OF_LOSS_T: not lost yet
+    f.failsafes(Now(6.0, 100.5))  # 4 s of sim time but only 0.5 s of wall time: not lost
+    assert f.mode == Mode.GUIDED
+
+
+@pytest.mark.parametrize(("action", "mode"), [(5, Mode.LOITER), (4, Mode.LAND), (3, Mode.RTL)])
+def test_losing_the_stream_takes_the_com_obl_rc_act_action(action, mode):
+    h = _host(agl_m=10.0, vel=(2.0, 0.0, 0.0))
+    f = h.flight
+    h.params.set("COM_OBL_RC_ACT", action)
+    f.follow(None, (2.0, 0.0, 0.0), None, None, Now(2.0, 100.0))
+    f.set_mode(Mode.GUIDED)
+    h.out.drain()
+    f.failsafes(Now(3.1, 101.1))  # silent 1.1 s on both clocks
+    name = PX4.name(mode)
+    assert f.mode == mode and _acks(h) == [f"Failsafe: no offboard signal, {name}", f"Mode {name}"]
+    if mode == Mode.LOITER:
+        # hold where a 2 m/s vehicle stops at WPNAV_ACCEL 2.5 m/s²: 2² / (2 · 2.5) = 0.8 m on
+        assert f.guid.kind == Sub.HOLD and f.guid.target_ned_m == pytest.approx((0.8, 0, -10))
+
+
+def test_takeoff_altitude_is_amsl_and_at_least_mis_takeoff_alt():
+    h = _host()
+    takeoff = M.MAV_CMD_NAV_TAKEOFF
+    above_30 = HOME_AMSL_M + 30
+    assert _cmd(h, takeoff, 0, 0, 0, 0, 0, 0, above_30)[0] == M.MAV_RESULT_FAILED  # disarmed
+    h.flight.arm(True, False, 2.0)
+    h.out.drain()
+    assert _cmd(h, takeoff, 0, 0, 0, 0, 0, 0, above_30) == [
+        "Takeoff to 30.0 m",
+        M.MAV_RESULT_ACCEPTED,
+    ]
+    assert h.flight.guid.target_ned_m == (0.0, 0.0, -30.0) and h.flight.mode == Mode.LOITER
+    assert PX4.custom_mode(h.flight.mode, h.flight.guid.kind) == AUTO_TAKEOFF
+    # 30 m read as AMSL is below home: PX4 raises it to MIS_TAKEOFF_ALT (2.5 m) and says so
+    assert _cmd(h, takeoff, 0, 0, 0, 0, 0, 0, 30.0) == [
+        "Using minimum takeoff altitude: 2.50 m",
+        "Takeoff to 2.5 m",
+        M.MAV_RESULT_ACCEPTED,
+    ]
+    assert _cmd(h, takeoff, 0, 0, 0, 0, 0, 0, HOME_AMSL_M + 500)[0] == M.MAV_RESULT_DENIED
+    # COMMAND_INT in a relative-altitude frame: above home
+    msg = GCS.command_int_encode(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, takeoff, 0, 0, 0, 0,
+                                 0, 0, 0, 0, 12.0)  # fmt: skip
+    on_command_int(h, _wire(msg), ADDR)
+    assert _acks(h)[-1] == M.MAV_RESULT_ACCEPTED and h.flight.guid.target_ned_m[2] == -12.0
+    # DO_SET_MODE AUTO.TAKEOFF: to MIS_TAKEOFF_ALT
+    assert _cmd(h, M.MAV_CMD_DO_SET_MODE, 29, 4, 2)[-1] == M.MAV_RESULT_ACCEPTED
+    assert h.flight.guid.target_ned_m[2] == -2.5
