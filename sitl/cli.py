@@ -14,6 +14,8 @@ import argparse
 import math
 import sys
 
+from sitl.config import AUTOPILOT_NAMES
+
 PX4_HOME = (47.397742, 8.545594, 488.0)
 """Default home: the PX4/ArduPilot SITL default field near Zurich (also the scenarios' origin)."""
 
@@ -59,6 +61,32 @@ def build_parser() -> argparse.ArgumentParser:
         help="0: spawn on the ground, disarmed; > 0: armed and hovering this high in LOITER",
     )
     p.add_argument("--yaw-deg", type=float, default=0.0, help="initial heading, deg from north")
+    _add_clock_options(p)
+    p.add_argument(
+        "--fence",
+        metavar="LAT,LON,EAST_M,NORTH_M",
+        help="geofence: rectangle EAST_M x NORTH_M from its south-west corner LAT,LON",
+    )
+    p.add_argument("--v-max", type=float, default=25.0, help="v_max, m/s (default 25)")
+    p.add_argument(
+        "--autopilot",
+        choices=AUTOPILOT_NAMES,
+        default="ardupilot",
+        help="whose mode encoding and mode rules to speak: ArduCopter's (default) or PX4's",
+    )
+    p.add_argument("--physics-hz", type=float, default=250.0, help="JSBSim rate, Hz (default 250)")
+    p.add_argument(
+        "--out",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="also stream telemetry to HOST:PORT, e.g. a ground station listening on 14550 "
+        "(ArduPilot SITL's --out; repeatable)",
+    )
+    return p
+
+
+def _add_clock_options(p: argparse.ArgumentParser) -> None:
     clock = p.add_mutually_exclusive_group()
     clock.add_argument(
         "--speedup", type=float, default=1.0, help="sim time per wall time (default 1)"
@@ -70,22 +98,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--lockstep-file", help=argparse.SUPPRESS)
     p.add_argument("--lockstep-index", type=int, default=0, help=argparse.SUPPRESS)
-    p.add_argument(
-        "--fence",
-        metavar="LAT,LON,EAST_M,NORTH_M",
-        help="geofence: rectangle EAST_M x NORTH_M from its south-west corner LAT,LON",
-    )
-    p.add_argument("--v-max", type=float, default=25.0, help="v_max, m/s (default 25)")
-    p.add_argument("--physics-hz", type=float, default=250.0, help="JSBSim rate, Hz (default 250)")
-    p.add_argument(
-        "--out",
-        action="append",
-        default=[],
-        metavar="HOST:PORT",
-        help="also stream telemetry to HOST:PORT, e.g. a ground station listening on 14550 "
-        "(ArduPilot SITL's --out; repeatable)",
-    )
-    return p
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -153,6 +165,7 @@ def _run_vehicle(args) -> int:
         v_max_mps=args.v_max,
         fence=_fence(args),
         extra_out=tuple(outs),
+        autopilot=args.autopilot,
     )
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -221,4 +234,5 @@ def _run_launcher(args) -> int:
         v_max_mps=args.v_max,
         physics_hz=args.physics_hz,
         outs=tuple(args.out),
+        autopilot=args.autopilot,
     )

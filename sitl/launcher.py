@@ -34,6 +34,7 @@ def vehicle_argv(
     v_max_mps: float,
     physics_hz: float,
     outs: tuple[str, ...] = (),
+    autopilot: str = "ardupilot",
 ) -> list[str]:
     argv = [
         sys.executable,
@@ -53,6 +54,8 @@ def vehicle_argv(
         repr(v_max_mps),
         "--physics-hz",
         repr(physics_hz),
+        "--autopilot",
+        autopilot,
     ]
     if lockstep_file:
         argv += ["--lockstep-file", lockstep_file, "--lockstep-index", str(i)]
@@ -75,6 +78,7 @@ def launch(
     v_max_mps: float = 25.0,
     physics_hz: float = 250.0,
     outs: tuple[str, ...] = (),
+    autopilot: str = "ardupilot",
     out=sys.stdout,
     ready_timeout_s: float = 60.0,
 ) -> int:
@@ -94,7 +98,17 @@ def launch(
     try:
         for i, s in enumerate(spawns):
             argv = vehicle_argv(
-                i, s, base_port, host, speedup, clock_file, fence, v_max_mps, physics_hz, outs
+                i,
+                s,
+                base_port,
+                host,
+                speedup,
+                clock_file,
+                fence,
+                v_max_mps,
+                physics_hz,
+                outs,
+                autopilot,
             )
             procs.append(_spawn(argv))
         if not _announce(procs, out, time.monotonic() + ready_timeout_s):

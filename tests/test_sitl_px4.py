@@ -1,19 +1,42 @@
-"""`--autopilot px4`: PX4's mode encoding and mode rules, sans-IO (no UDP, no JSBSim): the
-custom_mode packing with hand-worked numbers, the HEARTBEAT, DO_SET_MODE / SET_MODE decoding,
-the offboard-signal rules, PX4's parameters and takeoff."""
+"""`--autopilot px4`: PX4's mode encoding and mode rules.
+
+Sans-IO checks (no UDP, no JSBSim) of the custom_mode packing with hand-worked numbers, the
+HEARTBEAT, DO_SET_MODE / SET_MODE decoding, the offboard-signal rules and PX4's takeoff; then one
+pymavlink flight over UDP against `python -m sitl --autopilot px4` at 8x: HEARTBEAT says PX4,
+`mode_mapping()` is pymavlink's PX4 map, OFFBOARD is refused without a setpoint stream and
+accepted with one, a velocity stream moves the vehicle, stopping it falls back to AUTO.LOITER
+after COM_OF_LOSS_T, takeoff from the ground and land. Last, `--autopilot` through `skyfleet
+sitl` and the launcher to each vehicle.
+"""
 
 from __future__ import annotations
 
+import argparse
 import math
+import signal
+import subprocess
+import sys
+import time
 from types import SimpleNamespace
 
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
+from sitl_helpers import (
+    REPO,
+    VehicleProcess,
+    command,
+    connect,
+    free_base_port,
+    latest,
+    recv,
+    velocity_setpoint,
+)
 
 from sitl.config import AUTOPILOT_NAMES, VehicleConfig
 from sitl.control import ControlConfig, Controller
 from sitl.geo import GeoOrigin
+from sitl.launcher import Spawn, vehicle_argv
 from sitl.link import Counters
 from sitl.mavlink.autopilots import AUTOPILOTS, PX4, px4_custom_mode, px4_main_sub
 from sitl.mavlink.commands import on_command_int, on_command_long, on_set_mode
@@ -23,6 +46,7 @@ from sitl.params import ParamTable, default_params
 from sitl.px4 import Px4Flight
 from sitl.state import VehicleState
 from sitl.telemetry import LoadMeter, Snapshot, Telemetry, heartbeat
+from skyfleet.commands.sitl import add_arguments, sitl_argv
 
 OFFBOARD = 393_216  # 6 << 16
 AUTO_TAKEOFF = 33_816_576  # 4 << 16 | 2 << 24 = 262 144 + 33 554 432
@@ -204,3 +228,122 @@ def test_takeoff_altitude_is_amsl_and_at_least_mis_takeoff_alt():
     # DO_SET_MODE AUTO.TAKEOFF: to MIS_TAKEOFF_ALT
     assert _cmd(h, M.MAV_CMD_DO_SET_MODE, 29, 4, 2)[-1] == M.MAV_RESULT_ACCEPTED
     assert h.flight.guid.target_ned_m[2] == -2.5
+
+
+# --- a pymavlink flight over UDP --------------------------------------------------------------
+@pytest.fixture
+def px4_vehicle():
+    v = VehicleProcess("--autopilot", "px4", speedup=8.0)
+    yield v
+    v.stop()
+
+
+def _mode_ack(conn, name: str, timeout_s: float = 5.0, vn: float | None = None):
+    """pymavlink's set_mode(name) and its ACK, streaming a velocity setpoint meanwhile if `vn`."""
+    conn.set_mode(name)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if vn is not None:
+            velocity_setpoint(conn, vn, 0.0, 0.0)
+        ack = recv(conn, "COMMAND_ACK", 0.1, cond=lambda m: m.command == M.MAV_CMD_DO_SET_MODE)
+        if ack is not None:
+            return ack.result
+    return None
+
+
+def _stream(conn, vn: float, wall_s: float):
+    """Velocity setpoints north at 10 Hz (wall) for `wall_s`; returns the last position."""
+    end, last = time.monotonic() + wall_s, None
+    while time.monotonic() < end:
+        velocity_setpoint(conn, vn, 0.0, 0.0)
+        last = recv(conn, "LOCAL_POSITION_NED", 0.1) or last
+    return last
+
+
+def _wait_mode(conn, custom_mode: int, timeout_s: float, texts: list | None = None):
+    """The first HEARTBEAT in `custom_mode`, collecting STATUSTEXTs on the way."""
+
+    def match(m):
+        if m.get_type() == "STATUSTEXT":
+            (texts if texts is not None else []).append(m.text)
+            return False
+        return m.custom_mode == custom_mode
+
+    return recv(conn, ["HEARTBEAT", "STATUSTEXT"], timeout_s, cond=match)
+
+
+def test_px4_flight_offboard_stream_loss_and_land(px4_vehicle):
+    conn = connect(px4_vehicle.port)
+    hb = conn.messages["HEARTBEAT"]
+    assert (hb.type, hb.autopilot) == (M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4)
+    assert hb.custom_mode == AUTO_LOITER and conn.flightmode == "LOITER"
+    assert conn.mode_mapping() is mavutil.px4_map
+
+    # on the ground, disarmed: no stream, no OFFBOARD
+    assert _mode_ack(conn, "OFFBOARD") == TEMP_REJECTED
+    assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+    nan = math.nan
+    ack = command(conn, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, HOME_AMSL_M + 10.0)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    assert _wait_mode(conn, AUTO_TAKEOFF, 3.0) is not None
+    assert recv(conn, "GLOBAL_POSITION_INT", 10.0, cond=lambda m: m.relative_alt > 9_000)
+    assert _wait_mode(conn, AUTO_LOITER, 5.0) is not None  # the climb ends in Hold
+    assert conn.flightmode == "LOITER"
+
+    # in the air: still refused without a stream, accepted with one
+    assert _mode_ack(conn, "OFFBOARD") == TEMP_REJECTED
+    _stream(conn, 4.0, 0.3)
+    assert _mode_ack(conn, "OFFBOARD", vn=4.0) == M.MAV_RESULT_ACCEPTED
+    start = _stream(conn, 4.0, 0.5)
+    end = _stream(conn, 4.0, 1.5)  # ~12 s of vehicle time at 4 m/s north
+    assert conn.flightmode == "OFFBOARD"
+    assert end.x - start.x > 30.0 and abs(end.vx - 4.0) < 0.5 and abs(end.z + 10.0) < 1.0
+
+    # stop streaming: AUTO.LOITER once silent for COM_OF_LOSS_T (1 s) on both clocks
+    t0, texts = time.monotonic(), []
+    assert _wait_mode(conn, AUTO_LOITER, 5.0, texts) is not None
+    assert 0.9 <= time.monotonic() - t0 < 3.0
+    assert "Failsafe: no offboard signal, AUTO.LOITER" in texts
+    at_loss = latest(conn, "LOCAL_POSITION_NED")
+    time.sleep(1.5)  # ~12 s of vehicle time: braked (4² / (2 · 2.5) = 3.2 m) and holding
+    held = latest(conn, "LOCAL_POSITION_NED")
+    assert abs(held.vx) < 0.3 and held.x - at_loss.x < 5.0
+
+    ack = command(conn, M.MAV_CMD_NAV_LAND)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    disarmed = recv(conn, "HEARTBEAT", 15.0,
+                    cond=lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)  # fmt: skip
+    assert disarmed is not None and disarmed.custom_mode == AUTO_LAND
+    assert abs(latest(conn, "GLOBAL_POSITION_INT").relative_alt) < 300
+    conn.close()
+
+
+# --- --autopilot through the launchers ----------------------------------------------------------
+def test_autopilot_option_reaches_every_vehicle_command_line():
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    argv = sitl_argv(p.parse_args(["--vehicles", "2", "--autopilot", "px4"]))
+    assert argv[argv.index("--autopilot") + 1] == "px4"
+    default = sitl_argv(p.parse_args(["--vehicles", "2"]))
+    assert default[default.index("--autopilot") + 1] == "ardupilot"
+    spawn = Spawn(47.4, 8.5, 488.0, 0.0)
+    child = vehicle_argv(0, spawn, 14550, "127.0.0.1", 1.0, None, None, 25.0, 250.0, (), "px4")
+    assert child[child.index("--autopilot") + 1] == "px4"
+    with pytest.raises(SystemExit):
+        p.parse_args(["--autopilot", "inav"])
+
+
+def test_skyfleet_sitl_autopilot_px4_end_to_end():
+    base = free_base_port(1)
+    argv = [sys.executable, "-m", "skyfleet", "sitl", "--vehicles", "1", "--on-ground",
+            "--speedup", "2", "--base-port", str(base), "--autopilot", "px4"]  # fmt: skip
+    proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        conn = connect(base, timeout_s=30.0)
+        hb = conn.messages["HEARTBEAT"]
+        assert (hb.autopilot, hb.custom_mode, conn.flightmode) == (12, AUTO_LOITER, "LOITER")
+        conn.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(15) == 0, proc.stderr.read()
+        proc.stderr.close()

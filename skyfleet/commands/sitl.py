@@ -1,4 +1,5 @@
-"""`skyfleet sitl --vehicles N [--base-port P] [--speedup X | --lockstep] [--scenario NAME]`.
+"""`skyfleet sitl --vehicles N [--base-port P] [--speedup X | --lockstep] [--scenario NAME]
+[--autopilot ardupilot|px4]`.
 
 Resolves the scenario, places the N aircraft where the fast path would (`initial_uav_positions`),
 converts those ENU positions to geodetic with the scenario's origin, and runs the `sitl` launcher
@@ -18,6 +19,8 @@ from skyfleet.cli import UsageError
 from skyfleet.commands import add_options
 from skyfleet.config import load_scenario
 
+AUTOPILOTS = ("ardupilot", "px4")
+"""What `python -m sitl --autopilot` accepts: whose mode encoding the vehicles speak."""
 WGS84_A_M = 6378137.0
 WGS84_E2 = (1.0 / 298.257223563) * (2.0 - 1.0 / 298.257223563)
 
@@ -59,6 +62,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="HOST:PORT",
         help="also stream every vehicle's telemetry to HOST:PORT (e.g. a ground station "
         "listening on 14550 while the vehicles use --base-port 14560)",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=AUTOPILOTS,
+        default="ardupilot",
+        help="vehicles speak ArduCopter's modes (default) or PX4's (OFFBOARD, AUTO.*)",
     )
     p.add_argument(
         "--on-ground",
@@ -122,6 +131,8 @@ def sitl_argv(args: argparse.Namespace) -> list[str]:
         f"{f.origin_lat_deg!r},{f.origin_lon_deg!r},{f.area_x_m!r},{f.area_y_m!r}",
         "--v-max",
         repr(float(f.v_max_mps)),
+        "--autopilot",
+        args.autopilot,
     ]
     argv += ["--lockstep"] if args.lockstep else ["--speedup", repr(float(args.speedup))]
     for o in args.out:
