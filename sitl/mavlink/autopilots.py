@@ -42,7 +42,10 @@ class ModeEncoding:
     """NAV_TAKEOFF param7 is AMSL (PX4) rather than above home (ArduCopter)."""
 
     def custom_mode(self, mode: Mode, kind: Sub | None = None) -> int:
-        return self.sub_modes.get((mode, kind), self.custom_modes[mode])
+        """The number HEARTBEAT reports for `mode` (and, where the autopilot has one, `kind`)."""
+        if kind is not None and (mode, kind) in self.sub_modes:
+            return self.sub_modes[mode, kind]
+        return self.custom_modes[mode]
 
     def canonical(self, custom_mode: int) -> int:
         """The number as this autopilot reads it (PX4: reserved bytes and stray sub modes off)."""
