@@ -19,8 +19,6 @@ from skyfleet.cli import UsageError
 from skyfleet.commands import add_options
 from skyfleet.config import load_scenario
 
-AUTOPILOTS = ("ardupilot", "px4")
-"""What `python -m sitl --autopilot` accepts: whose mode encoding the vehicles speak."""
 WGS84_A_M = 6378137.0
 WGS84_E2 = (1.0 / 298.257223563) * (2.0 - 1.0 / 298.257223563)
 
@@ -65,7 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--autopilot",
-        choices=AUTOPILOTS,
+        choices=("ardupilot", "px4"),  # python -m sitl's names (skyfleet does not import sitl)
         default="ardupilot",
         help="vehicles speak ArduCopter's modes (default) or PX4's (OFFBOARD, AUTO.*)",
     )
