@@ -1,4 +1,5 @@
-"""`skyfleet sitl --vehicles N [--base-port P] [--speedup X | --lockstep] [--scenario NAME]`.
+"""`skyfleet sitl --vehicles N [--base-port P] [--speedup X | --lockstep] [--scenario NAME]
+[--autopilot ardupilot|px4]`.
 
 Resolves the scenario, places the N aircraft where the fast path would (`initial_uav_positions`),
 converts those ENU positions to geodetic with the scenario's origin, and runs the `sitl` launcher
@@ -58,6 +59,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "listening on 14550 while the vehicles use --base-port 14560)",
     )
     p.add_argument(
+        "--autopilot",
+        choices=("ardupilot", "px4"),  # python -m sitl's names (skyfleet does not import sitl)
+        default="ardupilot",
+        help="vehicles speak ArduCopter's modes (default) or PX4's (OFFBOARD, AUTO.*)",
+    )
+    p.add_argument(
         "--on-ground",
         action="store_true",
         help="spawn disarmed on the ground under the scenario positions, not at altitude",
@@ -104,6 +111,8 @@ def sitl_argv(args: argparse.Namespace) -> list[str]:
         f"{f.origin_lat_deg!r},{f.origin_lon_deg!r},{f.area_x_m!r},{f.area_y_m!r}",
         "--v-max",
         repr(float(f.v_max_mps)),
+        "--autopilot",
+        args.autopilot,
     ]
     argv += ["--lockstep"] if args.lockstep else ["--speedup", repr(float(args.speedup))]
     for o in args.out:
