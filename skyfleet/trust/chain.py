@@ -21,9 +21,7 @@ checkpoint, and once the swarm is one component the merged blocks are written to
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
-import os
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,16 +29,26 @@ from typing import TypeVar
 
 import numpy as np
 
+# trust takes from comms the A2A channel (rate, outage, LoS, distance) that times every message
+from skyfleet.comms.channel import SPEED_OF_LIGHT_MPS, A2AChannel
 from skyfleet.config import CommsConfig, TrustConfig
 from skyfleet.trust.audit import CommittedParams, commitment
-from skyfleet.trust.blocks import GENESIS_PREV, Batch, Block, Checkpoint, fault_bound, quorum
+from skyfleet.trust.blocks import GENESIS_PREV, Batch, Block, fault_bound
+from skyfleet.trust.certify import Certifier, checkpoint_due, quorum_signers, vote_messages
 from skyfleet.trust.contract import ReputationContract
 from skyfleet.trust.driver import Colluder, DoubleVoter, Handler, ShardRun, Silent
-from skyfleet.trust.genesis import NONCE_BYTES, make_change, make_genesis
-from skyfleet.trust.identity import Consortium, Membership, sha256
+from skyfleet.trust.genesis import make_genesis
+from skyfleet.trust.identity import Membership
+from skyfleet.trust.keys import (
+    DETERMINISTIC_KEYS,
+    admit_everywhere,
+    genesis_nonce,
+    make_consortium,
+    rejoin,
+)
 from skyfleet.trust.ledger import Ledger
 from skyfleet.trust.network import Link, LinkModel, SimNetwork
-from skyfleet.trust.pbft import VOTE_WIRE_BYTES, Decided, PbftInstance
+from skyfleet.trust.pbft import Decided, PbftInstance
 from skyfleet.trust.sharding import Sharding, components, greedy_shards
 from skyfleet.trust.sync import ChainView, merge_partitions
 from skyfleet.trust.tx import (
@@ -53,8 +61,18 @@ from skyfleet.trust.tx import (
     verify_tx,
 )
 
+__all__ = [
+    "DETERMINISTIC_KEYS",
+    "SPEED_OF_LIGHT_MPS",
+    "VIEW_TIMEOUT_S",
+    "BlockReport",
+    "LinkFn",
+    "TrustLayer",
+    "channel_link_fn",
+    "make_consortium",
+]
+
 _TxT = TypeVar("_TxT", CommitmentTx, OffloadRecord)
-SPEED_OF_LIGHT_MPS = 299_792_458.0
 VIEW_TIMEOUT_S = 0.25
 """First-view PBFT timeout, s (doubles per view). Not a TrustConfig field yet."""
 
@@ -67,8 +85,6 @@ def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None
     against R_min, propagation delay d/c, and the ITU-R P.1410 LoS probability. The returned
     function carries `range_m` = `comms.a2a_range_m` (pass it to `TrustLayer(range_m=…)` to
     turn on automatic partition handling)."""
-    from skyfleet.comms.channel import A2AChannel
-
     chan = A2AChannel(comms)
     p = comms.p_tx_max_w if p_tx_w is None else p_tx_w
 
@@ -88,33 +104,6 @@ def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None
 
     make.range_m = comms.a2a_range_m  # type: ignore[attr-defined]
     return make
-
-
-DETERMINISTIC_KEYS = "deterministic-test-keys"
-
-
-def make_consortium(n: int, seed: int, keys: str | None) -> Consortium:
-    """The consortium of `TrustLayer(keys=...)`: fresh CSPRNG keys (None), a key store
-    directory (loaded, or created with fresh keys), or seed-derived test keys."""
-    if keys == DETERMINISTIC_KEYS:
-        return Consortium.deterministic_for_tests(n, seed)
-    if keys is None:
-        return Consortium.generate(n)
-    if os.path.exists(os.path.join(keys, "ca.key")):
-        return Consortium.load(keys, n)
-    cons = Consortium.generate(n)
-    cons.save(keys)
-    return cons
-
-
-class _CheckpointVote:
-    """Accounting stand-in for a CHECKPOINT or ORDER message (round, height, digest, sig)."""
-
-    inst = None
-
-    @staticmethod
-    def wire_bytes() -> int:
-        return VOTE_WIRE_BYTES + 8
 
 
 @dataclass
@@ -204,11 +193,8 @@ class TrustLayer:
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x7255]))
         self.consortium = make_consortium(self.n, self.seed, self.keys)
-        nonce = (
-            sha256(b"genesis-nonce" + self.seed.to_bytes(8, "big"))[:NONCE_BYTES]
-            if self.consortium.deterministic
-            else os.urandom(NONCE_BYTES)
-        )
+        self.certifier = Certifier(self.consortium)
+        nonce = genesis_nonce(self.consortium, self.seed)
         self.genesis = make_genesis(
             self.consortium, self.cfg, self.n, nonce, weighted_feedback=self.weighted_feedback
         )
@@ -330,21 +316,13 @@ class TrustLayer:
     def whitewash(self, old_id: int) -> int:
         """An insider rejoins under a new identity: old id revoked, the new id starts at
         min(R_init, old reputation) (`ReputationContract.admit_new`)."""
-        new_id = max(self.consortium.identities) + 1
-        self.consortium.rejoin(old_id, new_id, self.seed)
-        self.membership.admit(self.consortium.record)
-        change = make_change(
-            self.consortium, self.ledger.head_height + 1, old_id, new_id, self.genesis.chain_id
+        new_id = rejoin(
+            self.consortium, self.membership, self.ledger, self.genesis.chain_id, self.seed, old_id
         )
-        self.ledger.add_membership_change(change)
         held = [self.contract, self._stable[2]]
         for view in ([self._fork] if self._fork else []) + [v for _, v in self._sides or []]:
             held += view.contracts()
-        done: set[int] = set()
-        for c in held:  # during a partition every side (and its snapshots) admits it
-            if id(c) not in done:
-                done.add(id(c))
-                c.admit_new(new_id, rejoin_of=old_id)
+        admit_everywhere(held, new_id, old_id)  # during a partition every side admits it
         return new_id
 
     # -- one block interval ----------------------------------------------------------------
@@ -563,47 +541,19 @@ class TrustLayer:
             members[dec.view % len(members)],
             dec.qc,
         )
-        honest = [m for m in members if not handlers[m][0].byzantine]
-        signers = honest[: quorum(len(members))]
-        block = self._order_signed(block, signers, members, net, t)
+        signers = quorum_signers(members, lambda m: not handlers[m][0].byzantine)
+        vote_messages(members, net, t)  # ORDER
+        block = self.certifier.order(block, signers)
         self.contract.execute([decode_tx(raw) for raw in dec.batch.txs], height)
         cp = None
-        if self._checkpoint_due(height):
-            cp = self._checkpoint(height, block.hash, self.contract.state_digest(), signers)
-            self._vote_messages(members, net, t)
+        if checkpoint_due(self.cfg, height):
+            digest = self.contract.state_digest()
+            cp = self.certifier.checkpoint(height, block.hash, digest, signers)
+            vote_messages(members, net, t)  # CHECKPOINT
         self.ledger.append(block, cp)
         if cp is not None and self.range_m is not None:
             self._stable = (height, block.hash, copy.deepcopy(self.contract))
         return block
-
-    # -- the one quorum-signing path: order certificates and checkpoints -------------------
-
-    def _quorum_sign(self, signers, msg: bytes) -> tuple[tuple[int, bytes], ...]:
-        return tuple((m, self.consortium.identities[m].sign(msg)) for m in signers)
-
-    def _order_signed(self, block: Block, signers, members, net, t: float | None) -> Block:
-        """`block` with its order certificate; with `net`, the ORDER votes are sent too."""
-        if net is not None and t is not None:
-            self._vote_messages(members, net, t)
-        return dataclasses.replace(
-            block, order_sigs=self._quorum_sign(signers, block.order_bytes())
-        )
-
-    def _checkpoint(self, height: int, block_hash: bytes, digest: bytes, signers) -> Checkpoint:
-        cp0 = Checkpoint(height, block_hash, digest, ())
-        return Checkpoint(height, block_hash, digest, self._quorum_sign(signers, cp0.sign_bytes()))
-
-    def _checkpoint_due(self, height: int) -> bool:
-        k = self.cfg.checkpoint_blocks
-        return height % k == k - 1
-
-    @staticmethod
-    def _vote_messages(members, net: SimNetwork, t: float) -> None:
-        """One vote-sized message from every member to every other (CHECKPOINT or ORDER)."""
-        for a in members:
-            for b in members:
-                if a != b:
-                    net.send(a, b, _CheckpointVote(), t, _CheckpointVote.wire_bytes())
 
     # -- partitions ------------------------------------------------------------------------
 
@@ -618,8 +568,8 @@ class TrustLayer:
             dec.qc,
         )
         view.append(block)
-        if self._checkpoint_due(block.height):
-            self._vote_messages(members, net, t)
+        if checkpoint_due(self.cfg, block.height):
+            vote_messages(members, net, t)  # CHECKPOINT (the side chain made it on append)
         return block
 
     def _fork_view(self) -> ChainView:
@@ -689,14 +639,13 @@ class TrustLayer:
         head = self.ledger.head_height
         if view.hash_at(head) != self.ledger.head_hash:
             raise RuntimeError("merged chain does not extend the ledger's common prefix")
-        honest = [m for m in comp if m not in self.adversary]
-        signers = honest[: quorum(len(comp))]
+        signers = quorum_signers(comp, lambda m: m not in self.adversary)
         for h in range(head + 1, view.height):
-            b = self._order_signed(view.block_at(h), signers, comp, None, None)
+            b = self.certifier.order(view.block_at(h), signers)
             cp = None
             if h in view.checkpoints:
                 bh, sd, snap = view.checkpoints[h]
-                cp = self._checkpoint(h, bh, sd, signers)
+                cp = self.certifier.checkpoint(h, bh, sd, signers)
                 self._stable = (h, bh, snap)
             self.ledger.append(b, cp)
         self.contract = copy.deepcopy(view.contract)
@@ -707,8 +656,6 @@ class TrustLayer:
 
     def chain_view(self, upto: int | None = None):
         """This ledger as a `sync.ChainView` (for fast sync / partition merge)."""
-        from skyfleet.trust.sync import ChainView
-
         g = self.genesis
         view = ChainView(
             Membership(g.record, g.ca_public, g.chain_id),

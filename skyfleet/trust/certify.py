@@ -1,0 +1,66 @@
+"""The one quorum-signing path of the chain: which honest members sign, the order certificate
+of a placed block, the checkpoint every K blocks, and the vote messages (ORDER, CHECKPOINT)
+that stand for those signatures on the simulated network. The ledger append, the partition
+heal and the side chains all certify through here."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+
+from skyfleet.config import TrustConfig
+from skyfleet.trust.blocks import Block, Checkpoint, checkpoint_bytes, quorum
+from skyfleet.trust.identity import Consortium
+from skyfleet.trust.network import SimNetwork
+from skyfleet.trust.pbft import VOTE_WIRE_BYTES
+
+Sigs = tuple[tuple[int, bytes], ...]
+
+
+def checkpoint_due(cfg: TrustConfig, height: int) -> bool:
+    """Every K-th block (heights K-1, 2K-1, …) carries a checkpoint."""
+    k = cfg.checkpoint_blocks
+    return height % k == k - 1
+
+
+def quorum_signers(members: Sequence[int], honest: Callable[[int], bool]) -> list[int]:
+    """The first quorum of `members` (in primary order) that are honest."""
+    return [m for m in members if honest(m)][: quorum(len(members))]
+
+
+class CertVote:
+    """Accounting stand-in for a CHECKPOINT or ORDER message (round, height, digest, sig)."""
+
+    inst = None
+
+    @staticmethod
+    def wire_bytes() -> int:
+        return VOTE_WIRE_BYTES + 8
+
+
+def vote_messages(members: Sequence[int], net: SimNetwork, t: float) -> None:
+    """One vote-sized message from every member to every other (CHECKPOINT or ORDER)."""
+    for a in members:
+        for b in members:
+            if a != b:
+                net.send(a, b, CertVote(), t, CertVote.wire_bytes())
+
+
+@dataclasses.dataclass(frozen=True)
+class Certifier:
+    """Signs with the node keys the layer holds for the consortium."""
+
+    consortium: Consortium
+
+    def sign(self, signers: Sequence[int], msg: bytes) -> Sigs:
+        return tuple((m, self.consortium.identities[m].sign(msg)) for m in signers)
+
+    def order(self, block: Block, signers: Sequence[int]) -> Block:
+        """`block` with its order certificate."""
+        return dataclasses.replace(block, order_sigs=self.sign(signers, block.order_bytes()))
+
+    def checkpoint(
+        self, height: int, block_hash: bytes, digest: bytes, signers: Sequence[int]
+    ) -> Checkpoint:
+        msg = checkpoint_bytes(height, block_hash, digest)
+        return Checkpoint(height, block_hash, digest, self.sign(signers, msg))
