@@ -55,12 +55,14 @@ class Certifier:
     def sign(self, signers: Sequence[int], msg: bytes) -> Sigs:
         return tuple((m, self.consortium.identities[m].sign(msg)) for m in signers)
 
-    def order(self, block: Block, signers: Sequence[int]) -> Block:
-        """`block` with its order certificate."""
-        return dataclasses.replace(block, order_sigs=self.sign(signers, block.order_bytes()))
-
-    def checkpoint(
-        self, height: int, block_hash: bytes, digest: bytes, signers: Sequence[int]
-    ) -> Checkpoint:
-        msg = checkpoint_bytes(height, block_hash, digest)
-        return Checkpoint(height, block_hash, digest, self.sign(signers, msg))
+    def certify(
+        self, block: Block, signers: Sequence[int], state_digest: bytes | None
+    ) -> tuple[Block, Checkpoint | None]:
+        """`block` with its order certificate and, given the state digest after it (a
+        checkpoint is due there), its checkpoint: both signed by `signers`."""
+        signed = dataclasses.replace(block, order_sigs=self.sign(signers, block.order_bytes()))
+        if state_digest is None:
+            return signed, None
+        h, bh = block.height, block.hash
+        msg = checkpoint_bytes(h, bh, state_digest)
+        return signed, Checkpoint(h, bh, state_digest, self.sign(signers, msg))
