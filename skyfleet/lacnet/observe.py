@@ -1,0 +1,421 @@
+"""What an aircraft observes: the observation layout, its scales and the neighbour table.
+
+This module owns the agents' view of the world. `observe` is a pure function of a
+`NeighbourTable` — per observing aircraft (one row each), its own state in physical units, the
+summary of the task batch homed on it, and K neighbour slots — so the fast-path env (R = N
+rows, built by `fleet_table` from its arrays) and a software-in-the-loop agent (R = 1, built by
+`table_for_one` from its own beacon table) produce the same vector from the same data.
+`global_state` is the centralised critic's state from the same named parts.
+
+It imports numpy and the scenario config only (no gymnasium, no PettingZoo).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from skyfleet.config import Scenario
+
+OBS_BOUND = 1.0e3
+"""Every observation and state feature is clipped to ±OBS_BOUND."""
+
+
+@dataclass(frozen=True)
+class ObsLayout:
+    """Where each feature sits in an agent's observation vector, and its scale.
+
+    Every feature is divided by its scale, so `value_phys = obs[slice] * scale`.
+    """
+
+    k: int
+    own_names: tuple[str, ...] = (
+        "x",
+        "y",
+        "altitude",
+        "vx",
+        "vy",
+        "cpu_max",
+        "backlog",
+        "f_alloc",
+        "reputation",
+    )
+    batch_names: tuple[str, ...] = ("count", "bits", "cycles", "min_deadline", "upload")
+    nbr_names: tuple[str, ...] = (
+        "mask",
+        "dx",
+        "dy",
+        "rate",
+        "backlog",
+        "cpu_max",
+        "reputation",
+        "f_alloc",
+    )
+
+    @property
+    def own(self) -> slice:
+        return slice(0, len(self.own_names))
+
+    @property
+    def batch(self) -> slice:
+        a = len(self.own_names)
+        return slice(a, a + len(self.batch_names))
+
+    @property
+    def nbr_start(self) -> int:
+        return len(self.own_names) + len(self.batch_names)
+
+    @property
+    def dim(self) -> int:
+        return self.nbr_start + self.k * len(self.nbr_names)
+
+    def own_index(self, name: str) -> int:
+        return self.own_names.index(name)
+
+    def batch_index(self, name: str) -> int:
+        return self.nbr_start - len(self.batch_names) + self.batch_names.index(name)
+
+    def nbr_index(self, name: str) -> np.ndarray:
+        """Indices (K,) of one neighbour feature across the K slots."""
+        return self.nbr_start + np.arange(self.k) * len(self.nbr_names) + self.nbr_names.index(name)
+
+
+STATE_BATCH_FEATURES = ("count", "cycles")
+"""The batch features `state()` carries beside every own feature of `ObsLayout`."""
+
+
+@dataclass(frozen=True)
+class Scales:
+    """Physical units per observation unit (see `ObsLayout`)."""
+
+    length_m: float
+    altitude_m: float
+    speed_mps: float
+    cpu_hz: float
+    time_s: float
+    bits: float
+    cycles: float
+    rate_bps: float
+    range_m: float
+    count: float = 4.0
+
+    @classmethod
+    def for_scenario(cls, sc: Scenario) -> Scales:
+        """The scales of a scenario (the env and a SIL agent of it observe alike)."""
+        return cls(
+            length_m=max(sc.flight.area_x_m, sc.flight.area_y_m),
+            altitude_m=sc.flight.altitude_max_m,
+            speed_mps=sc.flight.v_max_mps,
+            cpu_hz=sc.tasks.cpu_max_hz,
+            time_s=sc.reward.delay_ref_s,
+            bits=2.0 * sc.tasks.data_max_bits,
+            cycles=sc.tasks.cpu_max_hz * sc.sim.slot_s,
+            rate_bps=sc.comms.bandwidth_hz * 10.0,
+            range_m=sc.comms.a2a_range_m,
+        )
+
+
+class NeighbourTable(NamedTuple):
+    """What R observing aircraft know, one row each, in physical units.
+
+    Own state (R,) or (R, 3); the batch summary of the tasks homed on the aircraft (R,); and K
+    neighbour slots (R, K) or (R, K, 3). Slots where `nbr_valid` is False may hold anything
+    (they observe as zeros). Reputations are as observed: zeros where the agents do not see
+    the chain's reputation.
+    """
+
+    pos_enu_m: np.ndarray
+    """(R, 3) own position, ENU m."""
+    vel_enu_mps: np.ndarray
+    """(R, ≥2) own velocity, ENU m/s (x and y are observed)."""
+    cpu_max_hz: np.ndarray
+    """(R,) own f^max."""
+    backlog_s: np.ndarray
+    """(R,) own CPU queue still to run at the start of the slot, s."""
+    f_alloc_hz: np.ndarray
+    """(R,) CPU frequency allocated in the last slot."""
+    reputation: np.ndarray
+    """(R,) own reputation as observed."""
+    task_count: np.ndarray
+    """(R,) tasks homed on the aircraft this slot."""
+    task_bits: np.ndarray
+    """(R,) their total data, bits."""
+    task_cycles: np.ndarray
+    """(R,) their total work, cycles."""
+    task_min_deadline_s: np.ndarray
+    """(R,) their tightest T^max, s (ignored where `task_count` is 0)."""
+    task_max_upload_s: np.ndarray
+    """(R,) their longest upload from the ground device, s (0 without tasks)."""
+    nbr_valid: np.ndarray
+    """(R, K) bool: the slot holds a neighbour."""
+    nbr_pos_enu_m: np.ndarray
+    """(R, K, 3) the neighbour's position, ENU m."""
+    nbr_rate_bps: np.ndarray
+    """(R, K) A2A rate to the neighbour at P_max."""
+    nbr_backlog_s: np.ndarray
+    """(R, K) the neighbour's backlog, s."""
+    nbr_cpu_max_hz: np.ndarray
+    """(R, K) the neighbour's f^max."""
+    nbr_reputation: np.ndarray
+    """(R, K) the neighbour identity's reputation as observed."""
+    nbr_f_alloc_hz: np.ndarray
+    """(R, K) the neighbour's allocated CPU frequency."""
+
+
+class Neighbour(NamedTuple):
+    """One neighbour as a beacon reports it (the per-slot data of `NeighbourTable`)."""
+
+    pos_enu_m: Sequence[float]
+    rate_bps: float
+    backlog_s: float
+    cpu_max_hz: float
+    reputation: float
+    f_alloc_hz: float
+
+
+# ---------------------------------------------------------------------- the observation
+
+
+def own_features(s: Scales, t: NeighbourTable) -> dict[str, np.ndarray]:
+    """The own features of `ObsLayout`, normalised, by name (R,) each."""
+    pos, vel = t.pos_enu_m, t.vel_enu_mps
+    return {
+        "x": pos[:, 0] / s.length_m,
+        "y": pos[:, 1] / s.length_m,
+        "altitude": pos[:, 2] / s.altitude_m,
+        "vx": vel[:, 0] / s.speed_mps,
+        "vy": vel[:, 1] / s.speed_mps,
+        "cpu_max": t.cpu_max_hz / s.cpu_hz,
+        "backlog": t.backlog_s / s.time_s,
+        "f_alloc": t.f_alloc_hz / s.cpu_hz,
+        "reputation": t.reputation,
+    }
+
+
+def batch_features(s: Scales, t: NeighbourTable) -> dict[str, np.ndarray]:
+    """The batch features of `ObsLayout`, normalised, by name (R,) each."""
+    cnt = t.task_count
+    return {
+        "count": cnt / s.count,
+        "bits": t.task_bits / s.bits,
+        "cycles": t.task_cycles / s.cycles,
+        "min_deadline": np.where(cnt > 0, t.task_min_deadline_s, 0.0) / s.time_s,
+        "upload": t.task_max_upload_s / s.time_s,
+    }
+
+
+def neighbour_features(s: Scales, t: NeighbourTable) -> dict[str, np.ndarray]:
+    """The neighbour features of `ObsLayout`, normalised, by name (R, K) each (empty slots not
+    yet zeroed). Offsets are each position over the A2A range, then their difference."""
+    nbr_pos, pos = t.nbr_pos_enu_m, t.pos_enu_m
+    return {
+        "mask": t.nbr_valid,
+        "dx": nbr_pos[..., 0] / s.range_m - (pos[:, 0] / s.range_m)[:, None],
+        "dy": nbr_pos[..., 1] / s.range_m - (pos[:, 1] / s.range_m)[:, None],
+        "rate": t.nbr_rate_bps / s.rate_bps,
+        "backlog": t.nbr_backlog_s / s.time_s,
+        "cpu_max": t.nbr_cpu_max_hz / s.cpu_hz,
+        "reputation": t.nbr_reputation,
+        "f_alloc": t.nbr_f_alloc_hz / s.cpu_hz,
+    }
+
+
+def observe(
+    layout: ObsLayout, scales: Scales, table: NeighbourTable
+) -> tuple[np.ndarray, np.ndarray]:
+    """Observations (R, dim) float32 and action masks (R, K+1) int8 of the table's rows.
+
+    Every feature is its physical value over its scale, clipped to ±OBS_BOUND; empty neighbour
+    slots are zero; mask column 0 (compute locally) is always 1, column 1 + j is slot j's
+    `nbr_valid`.
+    """
+    lay, valid = layout, table.nbr_valid
+    r, k = valid.shape
+    obs = np.zeros((r, lay.dim), dtype=np.float64)
+    own = own_features(scales, table)
+    for name in lay.own_names:
+        obs[:, lay.own_index(name)] = own[name]
+    per_batch = batch_features(scales, table)
+    for name in lay.batch_names:
+        obs[:, lay.batch_index(name)] = per_batch[name]
+    per_nbr = neighbour_features(scales, table)
+    f = np.empty((r, k, len(lay.nbr_names)))
+    for j, name in enumerate(lay.nbr_names):
+        f[..., j] = per_nbr[name]
+    f[~valid] = 0.0
+    obs[:, lay.nbr_start :] = f.reshape(r, -1)
+    np.minimum(obs, OBS_BOUND, out=obs)
+    np.maximum(obs, -OBS_BOUND, out=obs)
+    mask = np.concatenate([np.ones((r, 1), dtype=np.int8), valid.astype(np.int8)], axis=1)
+    return obs.astype(np.float32), mask
+
+
+def global_state(
+    layout: ObsLayout, scales: Scales, table: NeighbourTable, reputation: np.ndarray
+) -> np.ndarray:
+    """The centralised critic's state (R·(own + |STATE_BATCH_FEATURES|),) float32: per row the
+    own features of `layout` (with `reputation` (R,) in place of the observed one, so the
+    critic sees it even where the actors do not) and the batch's `STATE_BATCH_FEATURES`,
+    normalised like the observations and clipped to ±OBS_BOUND."""
+    own = own_features(scales, table)
+    per_batch = batch_features(scales, table)
+    cols = [reputation if name == "reputation" else own[name] for name in layout.own_names]
+    cols += [per_batch[name] for name in STATE_BATCH_FEATURES]
+    st = np.column_stack(cols)
+    return np.clip(st, -OBS_BOUND, OBS_BOUND).astype(np.float32).ravel()
+
+
+# ---------------------------------------------------------------------- building the table
+
+
+def select_neighbours(
+    dist_m: np.ndarray,
+    identity_owner: np.ndarray,
+    own_identity: np.ndarray,
+    admitted: np.ndarray,
+    range_m: float,
+    k: int,
+) -> np.ndarray:
+    """(N, K) identities in each aircraft's neighbour slots, nearest first (−1: empty).
+
+    dist_m: (N, N) distances between aircraft; identity_owner: (I,) the aircraft behind each
+    identity; own_identity: (N, I) True where the identity is the observer's own; admitted:
+    (I,) identities that may be offered. An identity is a neighbour when admitted, not the
+    observer's and its aircraft within `range_m`; ties keep identity order.
+    """
+    d = dist_m[:, identity_owner]  # (N, I) 3-D distance to each identity's aircraft
+    d[own_identity] = np.inf
+    d[:, ~admitted] = np.inf
+    d[d > range_m] = np.inf
+    kk = min(k, d.shape[1])
+    idx = np.argsort(d, axis=1, kind="stable")[:, :kk]
+    dsel = d[np.arange(d.shape[0])[:, None], idx]
+    nbr = np.where(np.isfinite(dsel), idx, -1)
+    if kk < k:
+        nbr = np.pad(nbr, ((0, 0), (0, k - kk)), constant_values=-1)
+    return nbr
+
+
+class BatchSummary(NamedTuple):
+    """Per aircraft, the tasks homed on it this slot (R,) each (see `NeighbourTable`)."""
+
+    n_tasks: np.ndarray
+    bits: np.ndarray
+    cycles: np.ndarray
+    min_deadline_s: np.ndarray
+    max_upload_s: np.ndarray
+
+
+def batch_summary(
+    home: np.ndarray,
+    data_bits: np.ndarray,
+    cycles: np.ndarray,
+    deadline_s: np.ndarray,
+    upload_s: np.ndarray,
+    rows: int,
+    deadline_max_s: float,
+) -> BatchSummary:
+    """Sum up a slot's tasks (T,) by the row `home` (T,) they sit on; a row without tasks has
+    min deadline `deadline_max_s` and max upload 0."""
+    min_dl = np.full(rows, deadline_max_s)
+    np.minimum.at(min_dl, home, deadline_s)
+    max_up = np.zeros(rows)
+    np.maximum.at(max_up, home, upload_s)
+    return BatchSummary(
+        np.bincount(home, minlength=rows),
+        np.bincount(home, data_bits, rows),
+        np.bincount(home, cycles, rows),
+        min_dl,
+        max_up,
+    )
+
+
+def fleet_table(
+    nbr: np.ndarray,
+    identity_owner: np.ndarray,
+    pos_enu_m: np.ndarray,
+    vel_enu_mps: np.ndarray,
+    cpu_max_hz: np.ndarray,
+    backlog_s: np.ndarray,
+    f_alloc_hz: np.ndarray,
+    reputation: np.ndarray | None,
+    rate_pmax_bps: np.ndarray,
+    batch: BatchSummary,
+) -> NeighbourTable:
+    """The table of a whole fleet (R = N) from its (N, …) arrays: `nbr` (N, K) from
+    `select_neighbours`, `reputation` (I,) per identity (None: not observed, zeros),
+    `rate_pmax_bps` (N, N) A2A rates at P_max. Arrays are gathered, not copied where avoidable:
+    the table describes the slot it was built in."""
+    n = pos_enu_m.shape[0]
+    valid = nbr >= 0
+    nb_id = np.where(valid, nbr, 0)
+    nb_phys = identity_owner[nb_id]
+    if reputation is None:
+        rep, nb_rep = np.zeros(n), np.zeros(nbr.shape)
+    else:
+        rep, nb_rep = reputation[:n], reputation[nb_id]
+    return NeighbourTable(
+        pos_enu_m=pos_enu_m,
+        vel_enu_mps=vel_enu_mps,
+        cpu_max_hz=cpu_max_hz,
+        backlog_s=backlog_s,
+        f_alloc_hz=f_alloc_hz,
+        reputation=rep,
+        task_count=batch.n_tasks,
+        task_bits=batch.bits,
+        task_cycles=batch.cycles,
+        task_min_deadline_s=batch.min_deadline_s,
+        task_max_upload_s=batch.max_upload_s,
+        nbr_valid=valid,
+        nbr_pos_enu_m=pos_enu_m[nb_phys],
+        nbr_rate_bps=rate_pmax_bps[np.arange(n)[:, None], nb_phys],
+        nbr_backlog_s=backlog_s[nb_phys],
+        nbr_cpu_max_hz=cpu_max_hz[nb_phys],
+        nbr_reputation=nb_rep,
+        nbr_f_alloc_hz=f_alloc_hz[nb_phys],
+    )
+
+
+def table_for_one(
+    k: int,
+    pos_enu_m: Sequence[float],
+    vel_enu_mps: Sequence[float],
+    cpu_max_hz: float,
+    backlog_s: float,
+    f_alloc_hz: float,
+    reputation: float,
+    batch: BatchSummary,
+    neighbours: Sequence[Neighbour],
+) -> NeighbourTable:
+    """The one-row table (R = 1) of a single aircraft from its own state, its batch summary
+    (`batch_summary` with `rows=1`) and up to K neighbours in slot order (the rest empty)."""
+    if len(neighbours) > k:
+        raise ValueError(f"{len(neighbours)} neighbours for {k} slots")
+    nb = np.zeros((1, k, 6))
+    pos = np.zeros((1, k, 3))
+    for j, b in enumerate(neighbours):
+        pos[0, j] = b.pos_enu_m
+        nb[0, j] = (1.0, b.rate_bps, b.backlog_s, b.cpu_max_hz, b.reputation, b.f_alloc_hz)
+    return NeighbourTable(
+        pos_enu_m=np.asarray(pos_enu_m, dtype=np.float64).reshape(1, 3),
+        vel_enu_mps=np.asarray(vel_enu_mps, dtype=np.float64).reshape(1, -1),
+        cpu_max_hz=np.array([cpu_max_hz], dtype=np.float64),
+        backlog_s=np.array([backlog_s], dtype=np.float64),
+        f_alloc_hz=np.array([f_alloc_hz], dtype=np.float64),
+        reputation=np.array([reputation], dtype=np.float64),
+        task_count=batch.n_tasks,
+        task_bits=batch.bits,
+        task_cycles=batch.cycles,
+        task_min_deadline_s=batch.min_deadline_s,
+        task_max_upload_s=batch.max_upload_s,
+        nbr_valid=nb[..., 0] == 1.0,
+        nbr_pos_enu_m=pos,
+        nbr_rate_bps=nb[..., 1],
+        nbr_backlog_s=nb[..., 2],
+        nbr_cpu_max_hz=nb[..., 3],
+        nbr_reputation=nb[..., 4],
+        nbr_f_alloc_hz=nb[..., 5],
+    )
