@@ -34,9 +34,8 @@ from skyfleet.comms import channel
 from skyfleet.config import Scenario, load_scenario, replace
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.lacnet import slot as ph
-from skyfleet.lacnet.adversaries import BYZANTINE, HONEST, Adversaries
+from skyfleet.lacnet.adversaries import BYZANTINE, HONEST
 from skyfleet.lacnet.chain import ChainModel, make_chain
-from skyfleet.lacnet.layout import device_positions, initial_uav_positions
 from skyfleet.lacnet.metrics import EpisodeMetrics
 from skyfleet.lacnet.observe import (
     OBS_BOUND,
@@ -51,7 +50,8 @@ from skyfleet.lacnet.observe import (
     select_neighbours,
 )
 from skyfleet.lacnet.slot import DECLINE_NOTICE_S, SlotRecord
-from skyfleet.lacnet.tasks import TaskGenerators, device_rates
+from skyfleet.lacnet.tasks import TaskGenerators
+from skyfleet.lacnet.world import Hardware, World
 
 
 def control_bounds(
@@ -93,12 +93,12 @@ class LacnetEnv(ParallelEnv):
         self.layout = ObsLayout(self.k)
         self._base_seed = sc.seed if seed is None else int(seed)
         # Hardware is fixed for the env's life (it bounds the action spaces): f_n^max per aircraft.
-        hw_rng = np.random.default_rng(np.random.SeedSequence([self._base_seed, 0xC0DE]))
-        self.cpu_max_hz = hw_rng.uniform(sc.tasks.cpu_min_hz, sc.tasks.cpu_max_hz, n)
+        self.hardware = hw = Hardware.draw(sc, self._base_seed)
+        self.cpu_max_hz = hw.cpu_max_hz
         self.cpu_min_hz = sc.tasks.f_alloc_min_fraction * self.cpu_max_hz
         self._capacity_cycles = float(self.cpu_max_hz.sum() * self.dt)
-        self.dev_pos = device_positions(sc, self._base_seed)
-        self.dev_rate = device_rates(sc.tasks, hw_rng)
+        self.dev_pos = hw.dev_pos_enu_m
+        self.dev_rate = hw.dev_rate
         self.a2g = channel.A2GChannel(sc.comms)
         self.a2a = channel.A2AChannel(sc.comms)
         self.noise_w = channel.noise_power_w(sc.comms.noise_dbm_per_hz, sc.comms.bandwidth_hz)
@@ -149,10 +149,15 @@ class LacnetEnv(ParallelEnv):
         if seed is None:
             seed = int(self._rng.integers(2**62))
         self.episode_seed = int(seed)
-        ss = np.random.SeedSequence([int(seed), 0x51A7])
-        r_adv, r_task, r_chan, r_beh, r_dos = (np.random.default_rng(s) for s in ss.spawn(5))
-        self._rng_task, self._rng_chan, self._rng_beh, self._rng_dos = r_task, r_chan, r_beh, r_dos
-        self.adv = Adversaries(sc.adversary, self.n, sc.n_byzantine, sc.n_selfish, r_adv)
+        world = World.episode(sc, int(seed), self.hardware)
+        st = world.streams
+        self._rng_task, self._rng_chan, self._rng_beh, self._rng_dos = (
+            st.tasks,
+            st.channel,
+            st.behaviour,
+            st.dos,
+        )
+        self.adv = world.adversaries
         n_id = self.adv.n_identities
         self.chain: ChainModel = make_chain(
             sc, n_id, int(seed), self.adv.role == BYZANTINE, self.ledger_path, self.keys
@@ -165,8 +170,8 @@ class LacnetEnv(ParallelEnv):
         self._admission = np.append(self.adv.role == HONEST, False)
         self._p_max = np.full(self.n, sc.comms.p_tx_max_w)
         self.fleet = KinematicFleet(sc.flight, self.n, self.dt)
-        self.fleet.reset(initial_uav_positions(sc, seed))
-        self.gen = TaskGenerators(sc.tasks, self.dev_rate, r_task)
+        self.fleet.reset(world.pos_enu_m)
+        self.gen = TaskGenerators(sc.tasks, self.dev_rate, st.tasks)
         self.slot = 0
         self.busy_until = np.zeros(self.n)
         self.f_alloc = self.cpu_max_hz.copy()

@@ -64,13 +64,17 @@ class World:
     streams: Streams
 
     @classmethod
+    def episode(cls, sc: Scenario, seed: int, hardware: Hardware) -> World:
+        """Episode `seed` on the given hardware (what an env's reset draws)."""
+        st = Streams.spawn(seed)
+        adv = Adversaries(sc.adversary, sc.n_uav, sc.n_byzantine, sc.n_selfish, st.adversary)
+        return cls(hardware, initial_uav_positions(sc, seed), adv, st)
+
+    @classmethod
     def draw(cls, sc: Scenario, seed: int, base_seed: int | None = None) -> World:
         """The world of episode `seed` (hardware from `base_seed`, default the same seed — as
         `skyfleet run --seed S` builds its env with seed S and runs episode S)."""
-        hw = Hardware.draw(sc, seed if base_seed is None else base_seed)
-        st = Streams.spawn(seed)
-        adv = Adversaries(sc.adversary, sc.n_uav, sc.n_byzantine, sc.n_selfish, st.adversary)
-        return cls(hw, initial_uav_positions(sc, seed), adv, st)
+        return cls.episode(sc, seed, Hardware.draw(sc, seed if base_seed is None else base_seed))
 
 
 __all__ = ["Hardware", "Streams", "World"]
