@@ -88,6 +88,20 @@ def scenario_from_args(args: argparse.Namespace):
     return sc, sc.seed if seed is None else seed
 
 
+def scheme_from_args(args: argparse.Namespace):
+    """The scheme of ``--scheme`` (and ``--policy`` for a learned one), or one clear line."""
+    from skyfleet.brain.schemes import make_scheme, scheme_class, scheme_names
+
+    if args.scheme not in scheme_names():
+        raise UsageError(f"--scheme = {args.scheme!r}: expected one of {', '.join(scheme_names())}")
+    learned = getattr(scheme_class(args.scheme), "needs_policy", False)
+    if args.policy and not learned:
+        raise UsageError(f"--policy: scheme {args.scheme!r} does not take trained weights")
+    if learned and args.policy:
+        return make_scheme(args.scheme, policy=args.policy)
+    return make_scheme(args.scheme)
+
+
 def progress_bar(total: int, unit: str, enabled: bool) -> tqdm:
     """A progress bar on stderr (off when not `enabled`)."""
     return tqdm(total=total, unit=unit, disable=not enabled, file=sys.stderr, dynamic_ncols=True)

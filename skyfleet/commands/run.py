@@ -7,8 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from skyfleet.brain.schemes import make_scheme, scheme_class, scheme_names
-from skyfleet.commands import add_options, progress_bar, scenario_from_args
+from skyfleet.brain.schemes import scheme_names
+from skyfleet.commands import add_options, progress_bar, scenario_from_args, scheme_from_args
 from skyfleet.errors import UsageError
 from skyfleet.lacnet.episode import run_episode
 
@@ -31,8 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from skyfleet.lacnet.env import LacnetEnv
 
-    if args.scheme not in scheme_names():
-        raise UsageError(f"--scheme = {args.scheme!r}: expected one of {', '.join(scheme_names())}")
+    scheme = scheme_from_args(args)
     if args.record and not args.record.endswith(".rrd"):
         raise UsageError(f"--record = {args.record!r}: expected a file name ending in .rrd")
     if args.record and not Path(args.record).resolve().parent.is_dir():
@@ -61,14 +60,6 @@ def main(args: argparse.Namespace) -> int:
         if not args.keys or "key store" not in str(err):
             raise
         raise UsageError(f"--keys = {args.keys!r}: {err}") from None
-    learned = getattr(scheme_class(args.scheme), "needs_policy", False)
-    if args.policy and not learned:
-        raise UsageError(f"--policy: scheme {args.scheme!r} does not take trained weights")
-    scheme = (
-        make_scheme(args.scheme, policy=args.policy)
-        if learned and args.policy
-        else (make_scheme(args.scheme))
-    )
     recorder = None
     if args.record:
         from skyfleet.record.rerun_recorder import RerunRecorder

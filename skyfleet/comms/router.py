@@ -115,6 +115,11 @@ class Router:
         with self.lock:
             self._push(at, dst, data)
 
+    def next_due(self) -> float | None:
+        """When the next queued frame is due (None: nothing queued)."""
+        with self.lock:
+            return self._queue[0][0] if self._queue else None
+
     def flush(self) -> float | None:
         """Send every frame that is due; returns the time the next one is due (None: none)."""
         now = self._now_s()

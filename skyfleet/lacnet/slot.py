@@ -542,10 +542,9 @@ def chain_tick(
 
 
 @dataclass
-class SlotRecord:
-    """What happened in the last slot — for recorders, tests and the CLI."""
+class SlotView:
+    """What a recorder reads of a finished slot (the fast path's and the SIL swarm's)."""
 
-    slot: int
     time_s: float
     pos_enu_m: np.ndarray
     backlog_s: np.ndarray
@@ -553,6 +552,13 @@ class SlotRecord:
     offload_from: np.ndarray
     offload_to: np.ndarray
     offload_ok: np.ndarray
+
+
+@dataclass
+class SlotRecord(SlotView):
+    """What happened in the last slot — for recorders, tests and the CLI."""
+
+    slot: int
     offload_identity: np.ndarray
     """Identity chosen for each offloaded task (a Sybil identity when admitted)."""
     n_tasks: int

@@ -3,7 +3,9 @@
 Entity paths: ``world/area`` and ``world/devices`` (static), ``world/uav/{id}`` (position),
 ``world/uav/{id}/trail``, ``world/offloads`` (arrows requester → provider),
 ``timeline/reputation/uav_{id}`` and ``timeline/backlog_s/uav_{id}`` (scalar series, sent in
-bulk with `send_columns`). One timeline, ``sim_time``, in simulated seconds.
+bulk with `send_columns`). One timeline, ``sim_time``, in simulated seconds. The SIL swarm
+(`skyfleet swarm --record`) logs the same entities from the vehicles' telemetry, plus
+``timeline/dropped_frames/{reason}`` and ``timeline/medium/{range,outage}`` (running counts).
 """
 
 from __future__ import annotations

@@ -81,6 +81,13 @@ class RerunRecorder:
         self._rep.append(last.reputation)
         self._backlog.append(last.backlog_s)
 
+    def log_counts(self, t: float, prefix: str, counts: dict[str, int]) -> None:
+        """Running counts (e.g. the SIL swarm's dropped frames per reason) as scalar series
+        ``timeline/{prefix}/{name}`` at sim time `t`."""
+        self.rec.set_time(TIMELINE, duration=t)
+        for name, v in counts.items():
+            self.rec.log(f"timeline/{prefix}/{name}", rr.Scalars([float(v)]))
+
     def close(self) -> None:
         if self._times:
             times = np.asarray(self._times)

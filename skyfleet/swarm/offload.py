@@ -141,9 +141,11 @@ class Commit:
 
 @dataclass(frozen=True)
 class Spent:
-    """Computation energy this aircraft spent on another's task, J."""
+    """Computation on this aircraft's CPU: the energy it spent on another's task (J; its own
+    tasks' energy is in their `Outcome`) and the cycles it ran."""
 
     energy_j: float
+    cycles: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -286,12 +288,13 @@ class OffloadNode:
             self.jobs[(for_node, task.task)] = _Job(task, start, full, f_hz, for_node)
             out.append(Timer(full, ("done", for_node, task.task)))
         else:  # runs until its deadline and misses it; the cycles done are still spent
-            partial = self.kappa * f_hz**2 * (task.deadline_s - start) * f_hz
+            ran = (task.deadline_s - start) * f_hz
+            partial = self.kappa * f_hz**2 * ran
             if for_node == self.node:  # its own task: it fails at the deadline
                 self.pending[task.task].energy_j += partial
-                out.append(Timer(task.deadline_s, ("late", task.task)))
+                out += [Spent(0.0, ran), Timer(task.deadline_s, ("late", task.task))]
             else:
-                out.append(Spent(partial))
+                out.append(Spent(partial, ran))
         return out
 
     def _abandon(self, task: Task, now_s: float) -> list:
@@ -306,12 +309,13 @@ class OffloadNode:
         if for_node != self.node:  # the provider's energy, not the requester's
             h = result_hash(for_node, task_id)
             res = Result(task_id, for_node, self.node, h, now_s - job.start_s)
-            return [Send(for_node, res, now_s), Spent(e)]
+            return [Send(for_node, res, now_s), Spent(e, job.task.cycles)]
         p = self.pending.get(task_id)
         if p is None:
             return []
         p.energy_j += e
-        return self._close(p, now_s, ok=True, t_compute_s=now_s - job.start_s, hash_ok=True)
+        done = self._close(p, now_s, ok=True, t_compute_s=now_s - job.start_s, hash_ok=True)
+        return [Spent(0.0, job.task.cycles), *done]
 
     # ------------------------------------------------------------- entry points
 

@@ -1,0 +1,108 @@
+"""`skyfleet swarm`: the SIL swarm — N sitl vehicles flown over MAVLink by N agents that talk
+offloading to each other over the signed skyfleet dialect through the A2A medium.
+
+Prints the same summary and JSON keys as `skyfleet run`, plus `dropped_frames` (per reason),
+`min_separation_m`, `setpoint_hz_min` and `wall_s`. Progress goes to stderr. See docs/swarm.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from pathlib import Path
+
+from skyfleet.brain.schemes import scheme_names
+from skyfleet.commands import (
+    add_options,
+    count,
+    progress_bar,
+    scenario_from_args,
+    scheme_from_args,
+)
+from skyfleet.errors import UsageError
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_options(p, "scenario", "set")
+    p.add_argument(
+        "--vehicles",
+        metavar="N",
+        help="aircraft (default: the scenario's n_uav; stands for --set n_uav=N)",
+    )
+    p.add_argument("--scheme", default="greedy", help=f"one of: {', '.join(scheme_names())}")
+    add_options(p, "policy", "seed")
+    p.add_argument("--duration", metavar="S", default="60", help="simulated seconds (default 60)")
+    p.add_argument(
+        "--speedup",
+        metavar="K",
+        help="sim time at most K x wall time (1: real time; default: as fast as the CPUs allow)",
+    )
+    p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
+    add_options(p, "json", "progress")
+
+
+def _positive_float(flag: str, text: str | None) -> float | None:
+    if text is None:
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise UsageError(f"{flag} = {text!r}: expected a positive number") from None
+    if not v > 0 or v != v or v == float("inf"):
+        raise UsageError(f"{flag} = {text!r}: expected a positive number")
+    return v
+
+
+def _stop_on_sigterm() -> None:
+    """SIGTERM stops the swarm as Ctrl-C does: the loop unwinds and every vehicle is stopped."""
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+
+
+def main(args: argparse.Namespace) -> int:
+    from skyfleet.swarm.driver import Swarm, SwarmSpec
+
+    scheme = scheme_from_args(args)
+    n = count("--vehicles", args.vehicles, 1)
+    if n is not None:
+        args.overrides = [*args.overrides, f"n_uav={n}"]
+    duration = _positive_float("--duration", args.duration)
+    speedup = _positive_float("--speedup", args.speedup)
+    if args.record and not args.record.endswith(".rrd"):
+        raise UsageError(f"--record = {args.record!r}: expected a file name ending in .rrd")
+    if args.record and not Path(args.record).resolve().parent.is_dir():
+        raise UsageError(f"--record = {args.record!r}: its directory does not exist")
+    sc, seed = scenario_from_args(args)
+    if sc.n_uav > 64:
+        raise UsageError(f"n_uav = {sc.n_uav}: the swarm runs at most 64 vehicles on one machine")
+    assert duration is not None
+    slots = max(1, round(duration / sc.sim.slot_s))
+    show = args.progress or (sys.stderr.isatty() and not args.json)
+    bar = progress_bar(int(slots * sc.sim.slot_s), "sim s", enabled=show)
+
+    def progress(now_s: float) -> None:
+        bar.update(int(now_s) - bar.n)
+
+    spec = SwarmSpec(
+        sc, seed, duration, scheme, speedup=speedup, record=args.record, on_progress=progress
+    )
+    _stop_on_sigterm()
+    out = Swarm(spec).run()
+    bar.close()
+    out.update({"scenario": sc.name, "scheme": args.scheme, "seed": seed, "record": args.record})
+    if args.json:
+        print(json.dumps(out))
+    else:
+        from skyfleet.commands.run import format_summary
+
+        print(format_summary(out))
+        d = out["dropped_frames"]
+        print(f"  separation       min {out['min_separation_m']:.1f} m")
+        print(f"  setpoints        min {out['setpoint_hz_min']:.1f} Hz per vehicle")
+        print(f"  dropped frames   {', '.join(f'{k} {v}' for k, v in d.items() if v) or 'none'}")
+    return 0

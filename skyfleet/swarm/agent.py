@@ -1,0 +1,264 @@
+"""One aircraft's agent in the SIL swarm: beacons in, a neighbour table, the observation, the
+decision applied to its offload protocol and its vehicle.
+
+Each slot k (start t0 = k·Δt) the agent
+
+1. **beacons** its state (`wire.Beacon`: telemetry position and velocity, backlog, f^max,
+   f_alloc) to every other aircraft — the medium delivers it where the geometry allows;
+2. **observes**, `DECISION_LAG_S` after t0: the K nearest aircraft whose beacons of this slot
+   arrived and lie within A2A range fill the neighbour slots, the tasks the ground uploaded to
+   it so far make the batch summary, and `lacnet.observe.observe` — the function the fast
+   path's env calls — turns that table into the observation vector and mask;
+3. **acts** on the scheme's decision (the driver calls the scheme on every agent's row at once,
+   as the fast path does): the target slot names the provider of all of its tasks of the slot
+   (tasks that arrive later follow the same decision), P_tx and f_alloc are clipped to their
+   bounds, and the velocity goes to the vehicle.
+
+The link rate of a neighbour slot is the Shannon rate at P_max over the mean A2A gain at the
+beacon's distance (the agent cannot know the fading draw the fast path's env sees); a task's
+transmission time is its bits over that rate at the chosen P_tx. Reputations are observed only
+where the scheme runs with the chain (`reputation()` returns the node's view of them).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from skyfleet.comms import channel
+from skyfleet.config import Scenario
+from skyfleet.lacnet.adversaries import BYZANTINE, HONEST, SELFISH
+from skyfleet.lacnet.observe import (
+    Neighbour,
+    ObsLayout,
+    Scales,
+    batch_summary,
+    observe,
+    table_for_one,
+)
+from skyfleet.lacnet.world import World
+from skyfleet.swarm.offload import Behaviour, OffloadNode, Send
+from skyfleet.swarm.wire import Beacon, TaskUpload
+
+DECISION_LAG_S = 0.1
+"""An agent decides this long after the slot starts: the slot's beacons and most of its task
+uploads have arrived by then (a deviation from the fast path, which decides at the start)."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    node: int
+    cpu_max_hz: float
+    behaviour: Behaviour = field(default_factory=Behaviour)
+    malicious: bool = False
+
+
+@dataclass(frozen=True)
+class View:
+    """What the agent decided on: its observation row, mask and the nodes behind its slots."""
+
+    obs: np.ndarray
+    mask: np.ndarray
+    neighbours: tuple[int, ...]
+    distances_m: tuple[float, ...]
+
+
+class Agent:
+    """One aircraft's agent (see the module docstring); time is simulation time, in seconds."""
+
+    def __init__(
+        self,
+        spec: NodeSpec,
+        scenario: Scenario,
+        nodes: tuple[int, ...],
+        reputation: Callable[[], np.ndarray] | None = None,
+    ) -> None:
+        self.spec, self.sc = spec, scenario
+        self.node = spec.node
+        self.others = tuple(n for n in nodes if n != spec.node)
+        self.layout = ObsLayout(scenario.comms.neighbor_slots)
+        self.scales = Scales.for_scenario(scenario)
+        self.reputation = reputation
+        self.chan = channel.A2AChannel(scenario.comms)
+        self.offload = OffloadNode(
+            spec.node,
+            cpu_max_hz=spec.cpu_max_hz,
+            kappa=scenario.tasks.kappa,
+            f_alloc_hz=spec.cpu_max_hz,
+            behaviour=spec.behaviour,
+        )
+        c = scenario.comms
+        self.ctrl_low = np.array(
+            [
+                -scenario.flight.v_max_mps,
+                -scenario.flight.v_max_mps,
+                c.p_tx_min_w,
+                scenario.tasks.f_alloc_min_fraction * spec.cpu_max_hz,
+            ]
+        )
+        self.ctrl_high = np.array(
+            [scenario.flight.v_max_mps, scenario.flight.v_max_mps, c.p_tx_max_w, spec.cpu_max_hz]
+        )
+        self.beacons: dict[int, Beacon] = {}
+        self.slot = -1
+        self.slot_start_s = 0.0
+        self.uploads: list[TaskUpload] = []
+        self.upload_s: list[float] = []
+        self.provider: int | None = None
+        self.p_tx_w = c.p_tx_max_w
+        self.velocity = np.zeros(2)
+        self.view: View | None = None
+        self.invalid_actions = 0
+
+    # ------------------------------------------------------------- per slot
+
+    def start_slot(self, k: int, now_s: float, pos, vel) -> list[Send]:
+        """Slot k begins: forget the last decision and beacon the own state to everyone."""
+        self.slot, self.slot_start_s = k, now_s
+        self.provider, self.uploads, self.upload_s = None, [], []
+        b = Beacon(
+            node=self.node,
+            time_s=now_s,
+            pos_enu_m=tuple(float(x) for x in pos),
+            vel_enu_mps=tuple(float(x) for x in vel),
+            backlog_s=max(self.offload.busy_until_s - now_s, 0.0),
+            cpu_max_hz=self.spec.cpu_max_hz,
+            f_alloc_hz=self.offload.f_alloc_hz,
+        )
+        return [Send(n, b, now_s) for n in self.others]
+
+    def observe(self, now_s: float, pos, vel) -> View:
+        """The observation row of this slot from the beacons and uploads received so far."""
+        k, own = self.layout.k, np.asarray(pos, float)
+        rep = self.reputation() if self.reputation is not None else None
+        fresh = [b for b in self.beacons.values() if b.time_s >= self.slot_start_s - 1e-9]
+        dist = [float(np.linalg.norm(np.subtract(b.pos_enu_m, own))) for b in fresh]
+        near = sorted(
+            (d, b.node, b)
+            for d, b in zip(dist, fresh, strict=True)
+            if d <= self.chan.cfg.a2a_range_m
+        )[:k]
+        nbrs = [
+            Neighbour(
+                pos_enu_m=b.pos_enu_m,
+                rate_bps=self.rate_bps(d, self.sc.comms.p_tx_max_w),
+                backlog_s=max(b.backlog_s - (now_s - b.time_s), 0.0),
+                cpu_max_hz=b.cpu_max_hz,
+                reputation=0.0 if rep is None else float(rep[b.node]),
+                f_alloc_hz=b.f_alloc_hz,
+            )
+            for d, _, b in near
+        ]
+        table = table_for_one(
+            k,
+            own,
+            np.asarray(vel, float),
+            self.spec.cpu_max_hz,
+            max(self.offload.busy_until_s - self.slot_start_s, 0.0),
+            self.offload.f_alloc_hz,
+            0.0 if rep is None else float(rep[self.node]),
+            self._batch(),
+            nbrs,
+        )
+        obs, mask = observe(self.layout, self.scales, table)
+        self.view = View(
+            obs[0], mask[0], tuple(n for _, n, _ in near), tuple(d for d, _, _ in near)
+        )
+        return self.view
+
+    def _batch(self):
+        ups = self.uploads
+        t = [u.task for u in ups]
+        return batch_summary(
+            np.zeros(len(t), dtype=np.int64),
+            np.array([x.data_bits for x in t]),
+            np.array([x.cycles for x in t]),
+            np.array([x.deadline_s - x.slot_start_s for x in t]),
+            np.array(self.upload_s),
+            1,
+            self.sc.tasks.deadline_max_s,
+        )
+
+    def act(self, target: int, control: np.ndarray, now_s: float) -> list:
+        """Apply the scheme's decision for this slot; submits the tasks received so far."""
+        view = self.view
+        assert view is not None, "act() before observe()"
+        t = int(target)
+        if not (0 <= t < view.mask.size and view.mask[t] == 1):
+            self.invalid_actions += 1
+            t = 0
+        ctrl = np.asarray(control, float)
+        ctrl = np.where(np.isfinite(ctrl), ctrl, 0.0)
+        ctrl = np.minimum(np.maximum(ctrl, self.ctrl_low), self.ctrl_high)
+        self.velocity = ctrl[:2].copy()
+        self.p_tx_w = float(ctrl[2])
+        self.offload.f_alloc_hz = float(ctrl[3])
+        self.provider = self.node if t == 0 else view.neighbours[t - 1]
+        self._distance = 0.0 if t == 0 else view.distances_m[t - 1]
+        out: list = []
+        for u in self.uploads:
+            out += self._submit(u, now_s)
+        return out
+
+    def _submit(self, u: TaskUpload, now_s: float) -> list:
+        assert self.provider is not None
+        tx_s = 0.0
+        if self.provider != self.node:
+            tx_s = u.task.data_bits / max(self.rate_bps(self._distance, self.p_tx_w), 1.0)
+        return self.offload.submit(u.task, self.provider, now_s, tx_s, self.p_tx_w)
+
+    def rate_bps(self, dist_m: float, p_tx_w: float) -> float:
+        """Shannon rate over the mean A2A gain at `dist_m` with power `p_tx_w`."""
+        g = self.chan.mean_gain_lin(np.array([max(dist_m, 1.0)]))[0]
+        c = self.sc.comms
+        return float(channel.shannon_rate_bps(c.bandwidth_hz, p_tx_w, g, self.chan.noise_w))
+
+    # ------------------------------------------------------------- messages and timers
+
+    def on_message(self, msg, now_s: float) -> list:
+        if isinstance(msg, Beacon):
+            if msg.node != self.node:
+                self.beacons[msg.node] = msg
+            return []
+        if isinstance(msg, TaskUpload):
+            if msg.task.requester != self.node:
+                return []
+            self.uploads.append(msg)
+            self.upload_s.append(now_s - msg.task.slot_start_s)
+            return self._submit(msg, now_s) if self.provider is not None else []
+        return self.offload.on_message(msg, now_s)
+
+    def on_timer(self, key: tuple, now_s: float) -> list:
+        return self.offload.on_timer(key, now_s)
+
+
+def make_agents(
+    world: World, sc: Scenario, seed: int, reputation: Callable[[], np.ndarray] | None
+) -> list[Agent]:
+    """The scenario's N agents on `world`'s hardware, adversaries acting as in the fast path
+    (Byzantine: p_drop / p_tamper per task; selfish: a CPU share; both without admission
+    control, on the scenario's on-off schedule); each draws its adversary's choices from its
+    own stream of `seed`."""
+    adv, acfg, dt = world.adversaries, sc.adversary, sc.sim.slot_s
+
+    def attacking(t_s: float) -> bool:
+        return adv.attacking(int(t_s // dt + 1e-9))
+
+    agents = []
+    for i in range(sc.n_uav):
+        role = int(adv.role[i])
+        beh = Behaviour()
+        if role == BYZANTINE:
+            beh = Behaviour(acfg.p_drop, acfg.p_tamper, 1.0, False, attacking)
+        elif role == SELFISH:
+            beh = Behaviour(0.0, 0.0, acfg.selfish_cpu_fraction, False, attacking)
+        spec = NodeSpec(i, float(world.hardware.cpu_max_hz[i]), beh, role != HONEST)
+        a = Agent(spec, sc, tuple(range(sc.n_uav)), reputation)
+        a.offload.rng = np.random.default_rng(np.random.SeedSequence([seed, 0xBE4, i]))
+        agents.append(a)
+    return agents
+
+
+__all__ = ["DECISION_LAG_S", "Agent", "NodeSpec", "View", "make_agents"]

@@ -1,0 +1,412 @@
+"""The SIL swarm: N vehicles, the medium, the ground devices and N agents, on one sim clock.
+
+`Swarm(spec).run()` starts (or connects to) the vehicles, takes them over in GUIDED at their
+altitude, and then runs an event loop in simulation time:
+
+* **vehicles** — on the lockstep clock the loop advances them one setpoint period (1/10 s) at
+  a time; after each step it reads their telemetry and streams the agents' velocities
+  (`flight.MavlinkFleet`, Ruckig-shaped, v_max- and d_min-limited);
+* **medium** — every agent frame goes over UDP to the router (`comms.router`), which delivers
+  it at the A2A model's time for the vehicles' telemetry positions, or drops it;
+* **slots** — at each slot start the agents beacon, the ground devices' uploads are injected
+  at their upload times; `DECISION_LAG_S` later every agent observes, the scheme acts on all
+  rows at once (as in the fast path) and the agents apply their decisions;
+* **agents** — messages and timers drive their offload protocol (`swarm.offload`) in sim time.
+
+With `speedup` set the loop also waits for wall time, so that sim time runs at most `speedup`
+× wall time (1 = real time); without it the swarm runs as fast as the CPUs allow. The same
+seed gives the same draws either way (the vehicles wait for the loop).
+
+The chain: `trust.enabled = false` runs without one (reputations measured by the contract
+from the requesters' records, never observed, as the fast path's no-chain model). With the
+chain on, the scenario's engine (`lacnet.chain.make_chain`) runs as one chain service in the
+driver, fed by the providers' commitments and the requesters' records as the agents produce
+them — a stand-in until every agent runs its own SS-PBFT replica over the medium.
+"""
+
+from __future__ import annotations
+
+import heapq
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from skyfleet.comms import dialect
+from skyfleet.config import Scenario
+from skyfleet.flight.lockstep import LockstepDriver, create_lockstep_file
+from skyfleet.flight.mavlink_fleet import MavlinkFleet
+from skyfleet.lacnet.adversaries import BYZANTINE
+from skyfleet.lacnet.slot import SlotView
+from skyfleet.lacnet.world import World
+from skyfleet.swarm.agent import DECISION_LAG_S, Agent, make_agents
+from skyfleet.swarm.ground import GroundDevices
+from skyfleet.swarm.links import build_links
+from skyfleet.swarm.offload import Commit, Outcome, Record, Send, Spent, Timer
+from skyfleet.swarm.service import ChainService
+from skyfleet.swarm.tally import Tally
+from skyfleet.swarm.vehicles import VehicleProcesses
+from skyfleet.swarm.wire import TaskUpload, decode, encode
+
+
+@dataclass(frozen=True)
+class SwarmSpec:
+    scenario: Scenario
+    seed: int
+    duration_s: float
+    scheme: Any
+    """A `brain.schemes` scheme object (reset here with the swarm's view)."""
+    speedup: float | None = None
+    """Sim time per wall time at most (1: real time); None: as fast as it goes."""
+    connect: tuple[tuple[str, int], ...] = ()
+    """Running vehicles (on the lockstep clock file `clock_file`) instead of starting them."""
+    clock_file: str | None = None
+    record: str | None = None
+    """Write a Rerun recording (.rrd) here."""
+    ledger_path: str | None = None
+    keys: str | None = None
+    autopilot: str = "ardupilot"
+    on_progress: Callable[[float], None] | None = None
+
+
+@dataclass
+class SchemeView:
+    """What a scheme's `reset` reads of an env, for the swarm's N agents."""
+
+    n: int
+    k: int
+    layout: Any
+    scales: Any
+    control_low: np.ndarray
+    control_high: np.ndarray
+    scenario: Scenario
+
+    @classmethod
+    def of(cls, agents: list[Agent], sc: Scenario) -> SchemeView:
+        a = agents[0]
+        return cls(
+            n=len(agents),
+            k=a.layout.k,
+            layout=a.layout,
+            scales=a.scales,
+            control_low=np.stack([x.ctrl_low for x in agents]),
+            control_high=np.stack([x.ctrl_high for x in agents]),
+            scenario=sc,
+        )
+
+
+@dataclass(order=True)
+class _Event:
+    at_s: float
+    seq: int
+    kind: str = field(compare=False)
+    node: int = field(compare=False)
+    item: Any = field(compare=False)
+
+
+class Swarm:
+    """One SIL run (see the module docstring)."""
+
+    def __init__(self, spec: SwarmSpec) -> None:
+        self.sc = sc = spec.scenario
+        self.run_spec = spec
+        self.n = sc.n_uav
+        self.dt = sc.sim.slot_s
+        self.world = World.draw(sc, spec.seed)
+        self.now = 0.0
+        self._events: list[_Event] = []
+        self._seq = 0
+        self.mod = dialect.load()
+        adv = self.world.adversaries
+        self.tally = Tally(sc, adv.malicious, self.world.hardware.cpu_max_hz)
+        self.chain = ChainService(
+            sc, spec.seed, adv.role == BYZANTINE, self.tally.slot_of, spec.ledger_path, spec.keys
+        )
+        rep = (lambda: self.chain.score) if self.chain.enabled else None
+        self.agents = make_agents(self.world, sc, spec.seed, rep)
+        self._finished: list[Outcome] = []
+        self._uploading = 0
+        self.recorder: Any = None
+        self.last: SlotView | None = None
+
+    # ------------------------------------------------------------- set-up
+
+    def _links(self) -> None:
+        self.links = build_links(
+            self.mod,
+            self.sc,
+            self.run_spec.seed,
+            self.run_spec.keys,
+            self._unix_now,
+            lambda: self.now,
+            lambda: self.fleet.pos_enu_m,
+            self.fleet.period_s,
+        )
+        self.endpoints, self.router = self.links.endpoints, self.links.router
+        self.ports, self.ground_signer = self.links.ports, self.links.ground_signer
+        hw, st = self.world.hardware, self.world.streams
+        self.ground = GroundDevices(self.sc, hw.dev_pos_enu_m, hw.dev_rate, st.tasks, st.channel)
+
+    def _unix_now(self) -> float:
+        return self._t_unix0 + self.now
+
+    # ------------------------------------------------------------- the event queue
+
+    def _push(self, at_s: float, kind: str, node: int, item: Any) -> None:
+        self._seq += 1
+        heapq.heappush(self._events, _Event(at_s, self._seq, kind, node, item))
+
+    def _take(self, node: int, outs: list) -> None:
+        """Route an agent's outputs: frames, timers, and what the driver measures."""
+        for o in outs:
+            if isinstance(o, Send):
+                if o.at_s <= self.now:
+                    self.endpoints[node].send(encode(self.mod, o.msg), self.ports[o.to])
+                else:
+                    self._push(o.at_s, "send", node, o)
+            elif isinstance(o, Timer):
+                self._push(o.at_s, "timer", node, o.key)
+            elif isinstance(o, Outcome):
+                self.tally.outcome(o)
+                self._finished.append(o)
+            elif isinstance(o, Record):
+                self.chain.record(o, self.now)
+            elif isinstance(o, Commit):
+                self.chain.commit(o, self.agents[o.provider].p_tx_w)
+            elif isinstance(o, Spent):
+                self.tally.spent(node, o.energy_j, o.cycles)
+
+    # ------------------------------------------------------------- one slot's phases
+
+    def _slot_start(self, k: int) -> None:
+        pos, vel = self.fleet.pos_enu_m.copy(), self.fleet.vel_enu_mps.copy()
+        self.tally.reputation[k] = np.array(self.chain.score[: self.n], copy=True)
+        for i, a in enumerate(self.agents):
+            self._take(i, a.start_slot(k, self.now, pos[i], vel[i]))
+        for up in self.ground.slot(k, pos):  # signed when sent, so stamps rise in send order
+            self._push(up.arrive_s, "upload", up.task.requester, TaskUpload(up.task, up.device))
+            self._uploading += 1
+        self._push((k + 1) * self.dt, "slot_end", -1, k)
+        self._push(k * self.dt + DECISION_LAG_S, "decide", -1, k)
+
+    def _decide(self, k: int) -> None:
+        pos, vel = self.fleet.pos_enu_m, self.fleet.vel_enu_mps
+        views = [a.observe(self.now, pos[i], vel[i]) for i, a in enumerate(self.agents)]
+        obs = np.stack([v.obs for v in views])
+        mask = np.stack([v.mask for v in views])
+        target, control = self.scheme.act(obs, mask)
+        for i, a in enumerate(self.agents):
+            self._take(i, a.act(int(target[i]), np.asarray(control[i]), self.now))
+        vel_cmd = np.zeros((self.n, 3))
+        vel_cmd[:, :2] = np.stack([a.velocity for a in self.agents])
+        self.fleet.command(vel_cmd)
+
+    def _slot_end(self, k: int) -> None:
+        speed = np.linalg.norm(self.fleet.vel_enu_mps[:, :2], axis=1)
+        self.tally.flight(k, speed, self.dt)
+        tick = self.chain.advance((k + 1) * self.dt, self.fleet.pos_enu_m.copy(), speed)
+        if tick.blocks:
+            self.tally.chain_ticks.append(tick)
+        if self.recorder is not None:
+            self._record_slot(k)
+        if k + 1 < self.slots:
+            self._push((k + 1) * self.dt, "slot", -1, k + 1)
+
+    # ------------------------------------------------------------- the recording
+
+    @property
+    def scenario(self) -> Scenario:  # what a `Recorder` reads of an env
+        return self.sc
+
+    @property
+    def dev_pos(self) -> np.ndarray:
+        return self.world.hardware.dev_pos_enu_m
+
+    @property
+    def adv(self):
+        return self.world.adversaries
+
+    def _record_slot(self, k: int) -> None:
+        done, self._finished = self._finished, []
+        off = [o for o in done if o.target != o.task.requester]
+        self.last = SlotView(
+            time_s=(k + 1) * self.dt,
+            pos_enu_m=self.fleet.pos_enu_m.copy(),
+            backlog_s=np.array([max(a.offload.busy_until_s - self.now, 0.0) for a in self.agents]),
+            reputation=np.array(self.chain.score[: self.n], copy=True),
+            offload_from=np.array([o.task.requester for o in off], dtype=np.int64),
+            offload_to=np.array([o.target for o in off], dtype=np.int64),
+            offload_ok=np.array([o.ok for o in off], dtype=bool),
+        )
+        rec = self.recorder
+        rec.log_slot(self)
+        rec.log_counts(self.now, "dropped_frames", self._dropped())
+        rec.log_counts(self.now, "medium", self.router.medium.stats.lost)
+
+    # ------------------------------------------------------------- the loop
+
+    def _deliver(self) -> None:
+        """Frames due at the router go out; every agent takes what reached it."""
+        self.router.flush()
+        for i, ep in enumerate(self.endpoints):
+            for m, _addr in ep.receive(0.0):
+                msg = decode(m)
+                if msg is not None:
+                    self._take(i, self.agents[i].on_message(msg, self.now))
+        self.router.poll(0.0)
+
+    def _handle(self, ev: _Event) -> None:
+        if ev.kind == "send":
+            o: Send = ev.item
+            self.endpoints[ev.node].send(encode(self.mod, o.msg), self.ports[o.to])
+        elif ev.kind == "upload":
+            self._uploading -= 1
+            frame = self.ground_signer.pack(encode(self.mod, ev.item))
+            self.router.inject(ev.node, frame, self.now)
+        elif ev.kind == "timer":
+            self._take(ev.node, self.agents[ev.node].on_timer(ev.item, self.now))
+        elif ev.kind == "slot":
+            self._slot_start(ev.item)
+        elif ev.kind == "decide":
+            self._decide(ev.item)
+        elif ev.kind == "slot_end":
+            self._slot_end(ev.item)
+
+    def _next_time(self, tick_s: float) -> float:
+        t = tick_s
+        if self._events:
+            t = min(t, self._events[0].at_s)
+        due = self.router.next_due()
+        if due is not None:
+            t = min(t, due)
+        return max(t, self.now)
+
+    def _pace(self, t_s: float) -> None:
+        if self.run_spec.speedup:
+            wait = self._wall0 + t_s / self.run_spec.speedup - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+
+    def _pending(self) -> int:
+        """Tasks not settled yet: at an agent, or still on their way up from the ground."""
+        return self._uploading + sum(len(a.offload.pending) for a in self.agents)
+
+    def _loop(self) -> None:
+        """Run the slots, then drain: tasks released in the last slots run to their outcome
+        (no new tasks, at most T^max + a retry past the end), as the fast path settles every
+        task of a slot in that slot."""
+        end = self.slots * self.dt
+        drain_end = end + 60.0  # a task in a deep fade may take many seconds to upload
+        tick = self.fleet.period_s
+        next_tick = tick
+        self._push(0.0, "slot", -1, 0)
+        while self.now < end - 1e-9 or (self._pending() and self.now < drain_end):
+            t = self._next_time(next_tick)
+            self._pace(t)
+            if t >= next_tick - 1e-9:  # the vehicles' clock runs _t0_sim ahead of the swarm's
+                self.drv.step(self._t0_sim + next_tick - self.drv.slowest())
+                self.now = next_tick
+                self.fleet.poll()
+                self.fleet.tick()
+                next_tick += tick
+                if self.run_spec.on_progress:
+                    self.run_spec.on_progress(self.now)
+            else:
+                self.now = t
+            self._deliver()
+            while self._events and self._events[0].at_s <= self.now + 1e-12:
+                self._handle(heapq.heappop(self._events))
+                self._deliver()
+
+    # ------------------------------------------------------------- run
+
+    def run(self) -> dict:
+        spec, sc = self.run_spec, self.sc
+        self.slots = max(1, int(round(spec.duration_s / self.dt)))
+        self.scheme = spec.scheme
+        self.scheme.reset(SchemeView.of(self.agents, sc), spec.seed)
+        self._t_unix0 = time.time()
+        with tempfile.TemporaryDirectory(prefix="skyfleet-swarm-") as tmp:
+            clock = Path(spec.clock_file) if spec.clock_file else Path(tmp) / "lockstep.clock"
+            if not spec.connect:
+                create_lockstep_file(clock, self.n, limit_s=0.0)
+            with LockstepDriver(clock) as self.drv:
+                vehicles = (
+                    None
+                    if spec.connect
+                    else VehicleProcesses(sc, self.world.pos_enu_m, clock, autopilot=spec.autopilot)
+                )
+                try:
+                    if vehicles is not None:
+                        vehicles.start()
+                    addrs = list(spec.connect) or vehicles.addresses  # type: ignore[union-attr]
+                    self.fleet = MavlinkFleet(
+                        addrs, sc.flight, self.drv.slowest, advance=self.drv.step
+                    )
+                    self.fleet.connect(timeout_s=30.0)
+                    self.fleet.take_off(self.world.pos_enu_m[:, 2])
+                    self._links()
+                    if spec.record is not None:
+                        from skyfleet.record.rerun_recorder import RerunRecorder
+
+                        self.recorder = RerunRecorder(spec.record)
+                        self.recorder.start(self)
+                    self._wall0 = time.monotonic()
+                    self._t0_sim = self.drv.slowest()
+                    """Vehicle sim time when the swarm's clock starts (after the take-over)."""
+                    wall0 = time.monotonic()
+                    self._loop()
+                    self.wall_s = time.monotonic() - wall0
+                    if self.recorder is not None:
+                        self.recorder.close()  # only a finished run writes its file
+                finally:
+                    self._close(vehicles)
+        return self.summary()
+
+    def _close(self, vehicles) -> None:
+        if hasattr(self, "links"):
+            self.links.close()
+        if hasattr(self, "fleet"):
+            self.fleet.close()
+        if vehicles is not None:
+            vehicles.stop()
+
+    def _dropped(self) -> dict[str, int]:
+        """Frames dropped so far: by the agents' gates per reason, and by the medium."""
+        dropped: dict[str, int] = {}
+        for e in self.endpoints:
+            for k, v in e.gate.dropped.items():
+                dropped[k] = dropped.get(k, 0) + v
+        for k, v in self.router.dropped.items():
+            dropped[f"medium_{k}"] = v
+        return dropped
+
+    def summary(self) -> dict:
+        m = self.tally.metrics(self.slots)
+        m.invalid_actions = int(sum(a.invalid_actions for a in self.agents))
+        out = m.summary(self.dt)
+        adv, rep = self.world.adversaries, self.chain.score
+        out["nodes"] = [
+            {
+                "id": i,
+                "malicious": bool(adv.malicious[i]),
+                "role": ["honest", "byzantine", "selfish"][int(adv.role[i])],
+                "reputation": round(float(rep[i]), 6),
+            }
+            for i in range(self.n)
+        ]
+        out["chain"] = self.chain.enabled
+        out.update(self.chain.stats())
+        out["dropped_frames"] = self._dropped()
+        out["min_separation_m"] = float(self.fleet.min_separation_m())
+        hz = self.fleet.setpoint_hz()
+        out["setpoint_hz_min"] = float(np.nanmin(hz)) if np.isfinite(hz).any() else 0.0
+        out["wall_s"] = self.wall_s
+        return out
+
+
+__all__ = ["SchemeView", "Swarm", "SwarmSpec"]

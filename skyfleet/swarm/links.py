@@ -1,0 +1,69 @@
+"""The SIL swarm's radio side: link keys, one signed UDP endpoint per agent, the ground
+gateway's signer and the router over the medium.
+
+Keys come from a consortium CA (`trust.keys.make_consortium`: a key store, fresh keys, or
+seed-derived test keys): the epoch's link master (`ConsortiumCA.link_master`) and one link key
+per node and for the ground gateway (`comms.signing.link_keys`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from skyfleet.comms.endpoint import UdpEndpoint
+from skyfleet.comms.medium import Medium
+from skyfleet.comms.router import Router
+from skyfleet.comms.signing import FrameGate, FrameSigner, link_keys
+from skyfleet.swarm.ground import GROUND_NODE
+from skyfleet.trust.keys import DETERMINISTIC_KEYS, make_consortium
+
+
+@dataclass
+class Links:
+    keys: dict[int, bytes]
+    endpoints: list[UdpEndpoint]
+    ground_signer: FrameSigner
+    router: Router
+    ports: dict[int, tuple[str, int]]
+
+    def close(self) -> None:
+        for e in self.endpoints:
+            e.close()
+        self.router.close()
+
+
+def build_links(
+    mod: Any,
+    sc,
+    seed: int,
+    keys: str | None,
+    unix_now: Callable[[], float],
+    sim_now: Callable[[], float],
+    positions: Callable[[], np.ndarray],
+    refresh_s: float,
+) -> Links:
+    n = sc.n_uav
+    cons = make_consortium(n, seed, keys or DETERMINISTIC_KEYS)
+    master = cons.ca.link_master(cons.chain_id, cons.record.epoch)
+    table = link_keys(master, [*range(n), GROUND_NODE])
+    endpoints = [
+        UdpEndpoint(FrameSigner(mod, i, table[i], unix_now), FrameGate(mod, table, unix_now))
+        for i in range(n)
+    ]
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x3ED1]))
+    router = Router(
+        Medium(sc.comms, sc.trust.r_min_bps, rng),
+        {i: e.address for i, e in enumerate(endpoints)},
+        sim_now,
+        positions=positions,
+        refresh_s=refresh_s,
+    )
+    ground = FrameSigner(mod, GROUND_NODE, table[GROUND_NODE], unix_now)
+    return Links(table, endpoints, ground, router, router.ports())
+
+
+__all__ = ["Links", "build_links"]

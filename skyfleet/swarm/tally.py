@@ -1,0 +1,82 @@
+"""What the swarm measured, as the fast path reports it: per-slot arrays into `EpisodeMetrics`.
+
+Tasks finish in later slots than they are released in, so outcomes are kept by release slot
+and handed to `EpisodeMetrics.add_slot` at the end (the driver drains the last slots' tasks
+to their outcomes first). The result has the keys of `skyfleet run
+--json`, plus the swarm's own.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+from skyfleet.flight.propulsion import propulsion_power_w
+from skyfleet.lacnet.metrics import EpisodeMetrics
+from skyfleet.swarm.offload import Outcome
+
+
+class Tally:
+    def __init__(self, sc, malicious: np.ndarray, cpu_max_hz: np.ndarray) -> None:
+        self.sc = sc
+        self.n = sc.n_uav
+        self.malicious = malicious
+        self.capacity_cycles = float(np.sum(cpu_max_hz) * sc.sim.slot_s)
+        self.outcomes: dict[int, list[Outcome]] = defaultdict(list)
+        self.reputation: dict[int, np.ndarray] = {}
+        """Per slot: the reputations the agents saw when they decided."""
+        self.spent_j = np.zeros(self.n)
+        self.cycles_done = 0.0
+        self.prop_j: dict[int, np.ndarray] = {}
+        self.chain_ticks: list = []
+
+    def slot_of(self, t_s: float) -> int:
+        return int(t_s // self.sc.sim.slot_s + 1e-9)
+
+    def outcome(self, o: Outcome) -> None:
+        self.outcomes[self.slot_of(o.task.slot_start_s)].append(o)
+
+    def spent(self, node: int, energy_j: float, cycles: float) -> None:
+        """Computation on the fleet's CPUs: energy for another's task (J) and cycles run."""
+        self.spent_j[node] += energy_j
+        self.cycles_done += cycles
+
+    def flight(self, k: int, speed_mps: np.ndarray, dt_s: float) -> None:
+        """Propulsion over one slot from the telemetry speeds (Eqs. 13–14)."""
+        self.prop_j[k] = propulsion_power_w(speed_mps, self.sc.flight) * dt_s
+
+    def metrics(self, slots: int) -> EpisodeMetrics:
+        m = EpisodeMetrics(self.n, slots, self.sc.tasks.reliability)
+        spent_per_slot = self.spent_j / max(slots, 1)
+        for k in range(slots):
+            outs = self.outcomes.get(k, [])
+            ok = np.array([o.ok for o in outs], dtype=bool)
+            req = np.array([o.task.requester for o in outs], dtype=np.int64)
+            target = np.array([o.target for o in outs], dtype=np.int64)
+            off = target != req
+            e_task = np.array([o.energy_j for o in outs], dtype=np.float64)
+            prop = self.prop_j.get(k, np.zeros(self.n))
+            uav_e = prop + np.bincount(req, e_task, self.n) + spent_per_slot
+            m.add_slot(
+                ok=ok,
+                delay_s=np.array([o.delay_s for o in outs], dtype=np.float64),
+                task_energy_j=e_task,
+                offloaded=off,
+                to_malicious=off & self.malicious[np.maximum(target, 0)],
+                trust=self.reputation.get(k, np.zeros(self.n))[target[off]],
+                uav_energy_j=uav_e,
+                propulsion_j=prop,
+                held=0,
+                fake_jobs=0,
+                offered_cycles=float(sum(o.task.cycles for o in outs)),
+                cycles_done=self.cycles_done / max(slots, 1),
+                capacity_cycles=self.capacity_cycles,
+                requester=req,
+            )
+        for tick in self.chain_ticks:
+            m.add_chain(tick)
+        return m
+
+
+__all__ = ["Tally"]

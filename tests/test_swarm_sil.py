@@ -1,0 +1,134 @@
+"""The SIL swarm end to end: sitl vehicles over MAVLink, agents over the signed dialect through
+the medium — against the fast path on the same scenario and seed, and from the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from skyfleet.brain.schemes import make_scheme
+from skyfleet.config import load_scenario
+from skyfleet.lacnet.env import LacnetEnv
+from skyfleet.lacnet.episode import run_episode
+from skyfleet.swarm.driver import Swarm, SwarmSpec
+
+SETS = ["n_uav=4", "trust.enabled=false"]
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    sc = load_scenario("baseline", SETS)
+    swarm = Swarm(SwarmSpec(sc, 3, 30.0, make_scheme("greedy")))
+    out = swarm.run()
+    fast = run_episode(LacnetEnv(sc, seed=3), make_scheme("greedy"), 3, slots=12)
+    return sc, swarm, out, fast
+
+
+def test_same_tasks_and_close_to_the_fast_path(short_run) -> None:
+    sc, swarm, out, fast = short_run
+    assert out["slots"] == 12
+    # the ground devices release the fast path's task stream: the same tasks, every one settled
+    assert out["tasks"] == fast["tasks"] > 0
+    # same policy on the same situation: TCR within 10 points on a 30 s run (docs/swarm.md)
+    assert abs(out["tcr"] - fast["tcr"]) < 0.10, (out["tcr"], fast["tcr"])
+    assert abs(out["offload_share"] - fast["offload_share"]) < 0.15
+
+
+def test_flight_and_link_requirements(short_run) -> None:
+    sc, swarm, out, _ = short_run
+    assert out["setpoint_hz_min"] >= 10.0 - 1e-9
+    assert out["min_separation_m"] >= sc.flight.d_min_m - 1.0
+    gate = {k: v for k, v in out["dropped_frames"].items() if not k.startswith("medium_")}
+    assert sum(gate.values()) == 0, gate  # every agent frame was genuine and in order
+    assert out["invalid_actions"] == 0
+
+
+def test_cli_json_and_recording(tmp_path) -> None:
+    rrd = tmp_path / "swarm.rrd"
+    r = subprocess.run(
+        [sys.executable, "-m", "skyfleet", "swarm", "--vehicles", "4", "--duration", "10",
+         "--set", "trust.enabled=false", "--seed", "2", "--record", str(rrd), "--json"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    for key in ("tcr", "delay_s", "malicious_share", "dropped_frames", "min_separation_m",
+                "setpoint_hz_min", "nodes"):  # fmt: skip
+        assert key in out
+    assert len(out["nodes"]) == 4
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    v = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True)
+    assert v.returncode == 0, v.stderr
+    text = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True)
+    for entity in ("/world/uav/3", "/timeline/reputation/uav_3", "/timeline/dropped_frames/replay"):
+        assert entity in text.stdout, entity
+
+
+@pytest.mark.parametrize(
+    "args,fragment",
+    [
+        (["--duration", "-3"], "--duration = '-3': expected a positive number"),
+        (["--vehicles", "x"], "--vehicles = 'x': expected a positive integer"),
+        (["--record", "out.txt"], "--record = 'out.txt': expected a file name ending in .rrd"),
+        (["--scheme", "nope"], "--scheme = 'nope'"),
+    ],
+)
+def test_bad_input_is_one_line(cli, args, fragment) -> None:
+    r = cli("swarm", *args)
+    assert r.returncode == 2
+    assert fragment in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_sigterm_stops_every_vehicle() -> None:
+    p = subprocess.Popen(
+        [sys.executable, "-m", "skyfleet", "swarm", "--vehicles", "4", "--duration", "600",
+         "--set", "trust.enabled=false", "--speedup", "1", "--progress"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        time.sleep(8.0)  # vehicles up, swarm flying
+        kids = _children(p.pid)
+        assert len(kids) >= 4, kids
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=30)
+        assert p.returncode == 130
+        time.sleep(0.5)
+        assert not [k for k in kids if os.path.exists(f"/proc/{k}")], "vehicles left running"
+    finally:
+        if p.poll() is None:
+            p.kill()
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True)
+    return [int(x) for x in out.stdout.split()]
+
+
+@pytest.mark.slow
+def test_twenty_vehicles_for_300_s_match_the_fast_path(tmp_path) -> None:
+    """The issue's run: 20 vehicles, the bundled policy, 300 s; TCR and malicious share within
+    5 points of the fast path over the same simulated time, every vehicle recorded."""
+    sc = load_scenario("baseline", ['trust.engine="closed_form"'])
+    rrd = tmp_path / "swarm.rrd"
+    out = Swarm(
+        SwarmSpec(sc, 1, 300.0, make_scheme("skychain", policy="bundled"), record=str(rrd))
+    ).run()
+    fast = run_episode(
+        LacnetEnv(sc, seed=1), make_scheme("skychain", policy="bundled"), 1, slots=120
+    )
+    assert abs(out["tcr"] - fast["tcr"]) < 0.05, (out["tcr"], fast["tcr"])
+    assert abs(out["malicious_share"] - fast["malicious_share"]) < 0.05
+    assert out["setpoint_hz_min"] >= 10.0 - 1e-9
+    assert out["min_separation_m"] >= sc.flight.d_min_m - 1.0
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    v = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True)
+    assert v.returncode == 0, v.stderr
+    text = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True)
+    for i in range(20):  # every trajectory and reputation timeline is in the file
+        assert f"/world/uav/{i}" in text.stdout and f"/timeline/reputation/uav_{i}" in text.stdout
