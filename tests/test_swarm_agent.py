@@ -1,0 +1,72 @@
+"""A SIL agent fed the fast path's situation — the same beacons, uploads, queue and reputations
+— observes the same vector with the same function, and picks the same neighbours."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from skyfleet.brain.schemes import make_scheme
+from skyfleet.config import load_scenario
+from skyfleet.lacnet.env import LacnetEnv
+from skyfleet.swarm.agent import Agent, NodeSpec
+from skyfleet.swarm.offload import Task
+from skyfleet.swarm.wire import Beacon, TaskUpload
+
+# K_A2A = 60 dB: the env's fading draw is its mean gain to ~0.1 %, the agent's prediction
+SETS = ['trust.engine="closed_form"', "comms.k_a2a_db=60.0"]
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = LacnetEnv(load_scenario("baseline", SETS), seed=4)
+    e.reset_arrays(4)
+    scheme = make_scheme("greedy")
+    scheme.reset(e, 4)
+    for _ in range(6):  # queues, allocations and reputations away from their start values
+        e.step_arrays(*scheme.act(e.observations, e.action_mask))
+    return e
+
+
+def agent_in(env: LacnetEnv, i: int) -> Agent:
+    sc, n, t0 = env.scenario, env.n, env.slot * env.dt
+    pos, vel = env.fleet.pos_enu_m, env.fleet.vel_enu_mps
+    a = Agent(NodeSpec(i, float(env.cpu_max_hz[i])), sc, tuple(range(n)), lambda: env.chain.score)
+    a.start_slot(env.slot, t0, pos[i], vel[i])
+    a.offload.busy_until_s = float(env.busy_until[i])
+    a.offload.f_alloc_hz = float(env.f_alloc[i])
+    for j in range(n):
+        b = Beacon(j, t0, tuple(pos[j]), tuple(vel[j]), max(env.busy_until[j] - t0, 0.0),
+                   float(env.cpu_max_hz[j]), float(env.f_alloc[j]))  # fmt: skip
+        a.on_message(b, t0)
+    batch = env._batch
+    for k in np.flatnonzero(env._home == i):
+        t = Task(int(k), i, float(batch.data_bits[k]), float(batch.cycles[k]), t0,
+                 t0 + float(batch.deadline_s[k]))  # fmt: skip
+        a.on_message(TaskUpload(t, int(batch.device[k])), t0 + float(env._upload_s[k]))
+    return a
+
+
+def test_the_agent_observes_what_the_env_observes(env) -> None:
+    t0 = env.slot * env.dt
+    lay = env.layout
+    rate = lay.nbr_index("rate")
+    for i in range(env.n):
+        view = agent_in(env, i).observe(t0, env.fleet.pos_enu_m[i], env.fleet.vel_enu_mps[i])
+        want = env.observations[i]
+        assert view.neighbours == tuple(int(x) for x in env.neighbor_ids[i] if x >= 0)
+        np.testing.assert_array_equal(view.mask, env.action_mask[i])
+        other = np.setdiff1d(np.arange(lay.dim), rate)
+        np.testing.assert_allclose(view.obs[other], want[other], rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(view.obs[rate], want[rate], rtol=2e-3)
+
+
+def test_stale_and_out_of_range_beacons_are_not_neighbours(env) -> None:
+    a = agent_in(env, 0)
+    t0 = env.slot * env.dt
+    far = (1e5, 1e5, 80.0)
+    a.on_message(Beacon(1, t0, far, (0.0, 0.0, 0.0), 0.0, 1e9, 1e9), t0)
+    a.beacons[2] = Beacon(2, t0 - env.dt, tuple(env.fleet.pos_enu_m[2]), (0.0, 0.0, 0.0),
+                          0.0, 1e9, 1e9)  # fmt: skip
+    view = a.observe(t0, env.fleet.pos_enu_m[0], env.fleet.vel_enu_mps[0])
+    assert 1 not in view.neighbours and 2 not in view.neighbours
