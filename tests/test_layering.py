@@ -55,3 +55,40 @@ def test_importing_core_layers_loads_no_heavy_framework():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == ""
+
+
+def _skyfleet_imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    out = set()
+    for node in ast.walk(tree):
+        names = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names = [node.module]
+        out |= {n.split(".")[1] for n in names if n.startswith("skyfleet.") and "." in n}
+    return out
+
+
+@pytest.mark.parametrize(
+    "layer,below",
+    [
+        ("comms", {"config", "comms"}),
+        ("flight", {"config", "flight"}),
+        ("trust", {"config", "comms", "trust"}),
+    ],
+)
+def test_core_layers_import_only_what_lies_below(layer, below):
+    for f in sorted((ROOT / "skyfleet" / layer).rglob("*.py")):
+        bad = _skyfleet_imports(f) - below
+        assert not bad, f"{f.relative_to(ROOT)} imports skyfleet.{bad}"
+
+
+def test_the_swarm_loads_no_learner():
+    code = (
+        "import sys, skyfleet.swarm.driver, skyfleet.commands.swarm\n"
+        "print(','.join(sorted(m for m in sys.modules if m.split('.')[0] == 'torch')))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == ""
