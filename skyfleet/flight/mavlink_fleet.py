@@ -1,14 +1,17 @@
 """`MavlinkFleet`: the agent side of the vehicle link — N autopilots flown over MAVLink 2.
 
-It speaks common.xml MAVLink 2 over one UDP socket to ArduCopter-style autopilots (the `sitl`
-vehicles, or anything that flies like ArduCopter's GUIDED mode): mode, arm, takeoff, velocity
-setpoints (SET_POSITION_TARGET_LOCAL_NED, velocity only) streamed at ≥ 10 Hz of sim time, land and
-RTL; and it reads their telemetry into the (N, …) arrays the fast path uses.
+It speaks common.xml MAVLink 2 over one UDP socket to ArduCopter- and PX4-style autopilots (the
+`sitl` vehicles in either `--autopilot` encoding, or anything that flies like ArduCopter's GUIDED
+or PX4's OFFBOARD mode): mode, arm, takeoff, velocity setpoints (SET_POSITION_TARGET_LOCAL_NED,
+velocity only) streamed at ≥ 10 Hz of sim time, land and RTL; and it reads their telemetry into
+the (N, …) arrays the fast path uses. Each vehicle's encoding is detected from its HEARTBEAT
+(`flight.autopilots`: MAV_AUTOPILOT_PX4 → PX4's, anything else ArduCopter's).
 
 Parts, each testable on its own:
 
 - `TelemetryState` (pure): decoded messages in, arrays out — ENU position and velocity from the
-  `FlightConfig` origin, armed, mode, landed, last heard, COMMAND_ACKs, the smallest separation.
+  `FlightConfig` origin, armed, mode, landed, autopilot, home altitude, last heard,
+  COMMAND_ACKs, the smallest separation.
 - `SetpointShaper` (pure): desired velocities + positions → the setpoints to send: v_max norm
   clamp, Ruckig (a_max, j_max) from the last sent setpoint, and the d_min rule
   (`separation_limit`).
@@ -34,6 +37,13 @@ from numpy.typing import ArrayLike, NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
 from skyfleet.config import FlightConfig
+from skyfleet.flight.autopilots import (
+    ARDUPILOT,
+    Autopilot,
+    detect,
+    home_amsl_from_position,
+    takeoff_param7,
+)
 from skyfleet.flight.geo import geodetic_to_enu
 from skyfleet.flight.separation import pairwise_distance_m
 from skyfleet.flight.smoothing import RuckigSmoother
@@ -41,7 +51,8 @@ from skyfleet.flight.smoothing import RuckigSmoother
 FloatArray = NDArray[np.float64]
 Address = tuple[str, int]
 
-# ArduCopter's custom_mode numbers (the vehicles' mode encoding).
+# ArduCopter's custom_mode numbers; each vehicle's own encoding (ArduCopter's or PX4's) is
+# its `flight.autopilots.Autopilot`.
 GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
 TAKING_OFF = mavlink2.MAV_LANDED_STATE_TAKEOFF
 VELOCITY_ONLY_MASK = 0x0DC7
@@ -49,6 +60,8 @@ VELOCITY_ONLY_MASK = 0x0DC7
 VZ_MAX_MPS = 2.5
 """Vertical setpoints are clamped to ± this (ArduCopter's default WPNAV_SPEED_UP)."""
 MIN_SETPOINT_HZ = 10.0
+STREAM_BEFORE_GUIDED = 3
+"""Setpoints streamed before asking for a guided mode that needs them (PX4's OFFBOARD)."""
 V_MAX_SHRINK = 1e-5
 """Setpoints stay this fraction under v_max: the autopilot refuses one over v_max, and float32
 rounding on the wire must not push a clamped vector over it."""
@@ -84,6 +97,11 @@ class TelemetryState:
         self.landed_state = np.zeros(n, dtype=np.int64)
         """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE: 0 unknown, 1 on ground, 2 in air,
         3 taking off, 4 landing)."""
+        self.autopilot: list[Autopilot | None] = [None] * n
+        """Each vehicle's encoding, from its HEARTBEAT.autopilot (None: no heartbeat yet)."""
+        self.home_amsl_m: FloatArray = np.full(n, np.nan)
+        """Home's altitude AMSL (HOME_POSITION, else GLOBAL_POSITION_INT alt − relative_alt), m."""
+        self._home_reported = np.zeros(n, dtype=bool)
         self.last_heard_s: FloatArray = np.full(n, -np.inf)
         self.heard = {k: np.zeros(n, dtype=bool) for k in ("HEARTBEAT", "POS", "EXT")}
         self.acks: dict[tuple[int, int], int] = {}
@@ -97,6 +115,7 @@ class TelemetryState:
             "EXTENDED_SYS_STATE": self._ext_state,
             "COMMAND_ACK": self._ack,
             "STATUSTEXT": self._text,
+            "HOME_POSITION": self._home,
         }
 
     def update(self, i: int, msg: object, now_s: float) -> None:
@@ -123,6 +142,10 @@ class TelemetryState:
         return now
 
     def _heartbeat(self, i: int, m) -> None:
+        ap = detect(m.autopilot)
+        if ap is None:  # another component's heartbeat (a camera, a GCS): not the autopilot
+            return
+        self.autopilot[i] = ap
         self.armed[i] = bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         self.mode[i] = m.custom_mode
         self.heard["HEARTBEAT"][i] = True
@@ -136,6 +159,8 @@ class TelemetryState:
         self.vel_enu_mps[i] = (m.vy * 0.01, m.vx * 0.01, -m.vz * 0.01)
         self.alt_rel_m[i] = m.relative_alt * 1e-3
         self.vehicle_time_s[i] = m.time_boot_ms * 1e-3
+        if not self._home_reported[i]:
+            self.home_amsl_m[i] = home_amsl_from_position(m.alt, m.relative_alt)
         self.heard["POS"][i] = True
 
     def _ext_state(self, i: int, m) -> None:
@@ -146,6 +171,10 @@ class TelemetryState:
     def _ack(self, i: int, m) -> None:
         if m.result != mavlink2.MAV_RESULT_IN_PROGRESS:
             self.acks[(i, m.command)] = m.result
+
+    def _home(self, i: int, m) -> None:
+        self.home_amsl_m[i] = m.altitude * 1e-3
+        self._home_reported[i] = True
 
     def _text(self, i: int, m) -> None:
         text = m.text
@@ -353,8 +382,9 @@ class FleetError(RuntimeError):
     """A vehicle did not answer, refused a command, or did not get where it was sent in time."""
 
 
-class MavlinkFleet:
-    """N vehicles over MAVLink 2: procedures (connect, take off, land) and the setpoint stream.
+class FleetStream:
+    """N vehicles over MAVLink 2: telemetry, the setpoint stream, commands and waiting (the
+    procedures that use them are `MavlinkFleet`'s).
 
     ``addresses``: one per vehicle, ``("127.0.0.1", port)`` or ``"udpout:HOST:PORT"``.
     ``now_s``: sim time, s. ``advance(dt_s)``: let sim time pass by ``dt_s`` while a blocking
@@ -373,7 +403,7 @@ class MavlinkFleet:
         margin_m: float | None = None,
     ) -> None:
         if not addresses:
-            raise ValueError("MavlinkFleet needs at least one vehicle address")
+            raise ValueError(f"{type(self).__name__} needs at least one vehicle address")
         self.cfg = cfg
         self.n = len(addresses)
         self.now_s = now_s
@@ -436,6 +466,13 @@ class MavlinkFleet:
     def hold(self) -> None:
         """Desire zero velocity everywhere (shaped down at a_max / j_max)."""
         self.desired_enu_mps = np.zeros((self.n, 3))
+
+    def brake(self) -> None:
+        """Zero velocity everywhere from the next setpoint on, not shaped down: every setpoint
+        sent from now until the next `command` is exactly zero (the autopilot brakes)."""
+        self.hold()
+        for i in range(self.n):
+            self.shaper.reset(i, (0.0, 0.0))
 
     def tick(self) -> int:
         """If a setpoint period of sim time has passed, send every engaged vehicle its shaped
@@ -520,19 +557,6 @@ class MavlinkFleet:
         more = f" and {len(idx) - 4} more" if len(idx) > 4 else ""
         return ", ".join(parts) + more
 
-    # --- procedures ---------------------------------------------------------------------------
-    def connect(self, timeout_s: float = 10.0) -> None:
-        """Wait for every vehicle's HEARTBEAT (sending ours first); FleetError names the first
-        vehicle that did not answer."""
-        try:
-            self.wait_for(lambda: self.state.heard["HEARTBEAT"].copy(), timeout_s, "no HEARTBEAT")
-        except FleetError:
-            i = int(np.argmin(self.state.heard["HEARTBEAT"]))
-            host, port = self.link.addresses[i]
-            raise FleetError(
-                f"vehicle {i + 1} at udpout:{host}:{port} sent no HEARTBEAT in {timeout_s:g} s"
-            ) from None
-
     def send_command(self, idx: Sequence[int] | NDArray[np.intp], cmd: int, *params: float,
                      timeout_s: float = 10.0) -> None:  # fmt: skip
         """COMMAND_LONG ``cmd`` to the vehicles ``idx`` at once; waits for every COMMAND_ACK
@@ -563,38 +587,110 @@ class MavlinkFleet:
                 + (f", {self.state.last_text[i]!r})" if self.state.last_text[i] else ")")
             )
 
-    def take_off(self, alt_m: ArrayLike, tol_m: float = 1.0, timeout_s: float = 120.0) -> None:
-        """Bring every vehicle into GUIDED, armed and airborne, then stream setpoints to it.
+    def close(self) -> None:
+        self.link.close()
 
-        A landed vehicle: GUIDED, arm, NAV_TAKEOFF to ``alt_m[i]`` above its home, done within
-        ``tol_m``. An airborne one (any mode): GUIDED, taken over where it is (``alt_m``
-        ignored). The fleet then holds (zero desired velocity)."""
+
+class MavlinkFleet(FleetStream):
+    """N vehicles over MAVLink 2: procedures (connect, take off, land) and the setpoint stream.
+
+    ``addresses``: one per vehicle, ``("127.0.0.1", port)`` or ``"udpout:HOST:PORT"``.
+    ``now_s``: sim time, s. ``advance(dt_s)``: let sim time pass by ``dt_s`` while a blocking
+    call waits (a `LockstepDriver.step`); None: wait on the socket in wall time.
+    ``margin_m``: added to d_min by the separation rule (default 2 m + one period at v_max).
+    Each vehicle is flown in its own autopilot's encoding (`autopilot`), detected from its
+    HEARTBEAT: ArduCopter's GUIDED or PX4's OFFBOARD.
+    """
+
+    @property
+    def autopilot(self) -> list[str | None]:
+        """Each vehicle's autopilot encoding, "ardupilot" or "px4" (None: no HEARTBEAT yet)."""
+        return [None if ap is None else ap.name for ap in self.state.autopilot]
+
+    def encoding(self, i: int) -> Autopilot:
+        """Vehicle ``i``'s encoding (ArduCopter's until its HEARTBEAT says otherwise)."""
+        return self.state.autopilot[i] or ARDUPILOT
+
+    def in_mode(self, which: str) -> NDArray[np.bool_]:
+        """Vehicles whose reported mode is their encoding's ``which`` ("guided", "hold",
+        "land", "rtl", "takeoff")."""
+        out = np.zeros(self.n, dtype=bool)
+        for i in range(self.n):
+            ap = self.encoding(i)
+            mode = getattr(ap, which)
+            out[i] = mode is not None and ap.is_mode(int(self.state.mode[i]), mode)
+        return out
+
+    def set_mode(self, idx: Sequence[int] | NDArray[np.intp], which: str) -> None:
+        """DO_SET_MODE each vehicle of ``idx`` into its encoding's ``which`` mode ("guided",
+        "hold", "land", "rtl"), vehicles of one encoding at once; waits for the ACKs and
+        raises FleetError on a refusal."""
+        groups: dict[tuple[float, ...], list[int]] = {}
+        for i in map(int, idx):
+            ap = self.encoding(i)
+            groups.setdefault(ap.mode_command(getattr(ap, which)), []).append(i)
+        for params, members in groups.items():
+            self.send_command(members, mavlink2.MAV_CMD_DO_SET_MODE, *params)
+
+    # --- procedures ---------------------------------------------------------------------------
+    def connect(self, timeout_s: float = 10.0) -> None:
+        """Wait for every vehicle's HEARTBEAT (sending ours first); FleetError names the first
+        vehicle that did not answer."""
+        try:
+            self.wait_for(lambda: self.state.heard["HEARTBEAT"].copy(), timeout_s, "no HEARTBEAT")
+        except FleetError:
+            i = int(np.argmin(self.state.heard["HEARTBEAT"]))
+            host, port = self.link.addresses[i]
+            raise FleetError(
+                f"vehicle {i + 1} at udpout:{host}:{port} sent no HEARTBEAT in {timeout_s:g} s"
+            ) from None
+
+    def take_off(self, alt_m: ArrayLike, tol_m: float = 1.0, timeout_s: float = 120.0) -> None:
+        """Bring every vehicle into its guided mode (ArduCopter's GUIDED, PX4's OFFBOARD), armed
+        and airborne, then stream setpoints to it.
+
+        A landed vehicle: arm, NAV_TAKEOFF to ``alt_m[i]`` above its home (PX4: sent AMSL, as
+        home's altitude + ``alt_m[i]``), done within ``tol_m``. An airborne one (any mode):
+        taken over where it is (``alt_m`` ignored). ArduCopter enters GUIDED first; PX4 climbs
+        in AUTO.TAKEOFF and enters OFFBOARD last, once zero-velocity setpoints are streaming
+        (it refuses OFFBOARD without them). The fleet then holds (zero desired velocity)."""
         alt = np.broadcast_to(np.asarray(alt_m, dtype=float), (self.n,))
         s = self.state
         self.wait_for(s.known, timeout_s, "no state (HEARTBEAT, position, landed)")
         ground = np.flatnonzero(s.landed)
-        not_guided = np.flatnonzero(s.mode != GUIDED)
-        if not_guided.size:
-            mode_flag = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-            self.send_command(not_guided, mavlink2.MAV_CMD_DO_SET_MODE, mode_flag, GUIDED)
+        late = np.array([self.encoding(i).stream_before_guided for i in range(self.n)])
+        self.set_mode(np.flatnonzero(~self.in_mode("guided") & ~late), "guided")
         if ground.size:
             self.send_command(ground, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            for k in ground:
-                self.send_command([int(k)], mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt[k])
+            for k in map(int, ground):
+                p7 = self._takeoff_param7(k, float(alt[k]))
+                self.send_command([k], mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, p7)
         climbing = np.zeros(self.n, dtype=bool)
         climbing[ground] = True
 
         def ready() -> NDArray[np.bool_]:
             # A setpoint would end a climb early: wait until the takeoff reports complete.
             done = (np.abs(s.alt_rel_m - alt) <= tol_m) & (s.landed_state != TAKING_OFF)
-            up = ~climbing | done
-            return (s.mode == GUIDED) & s.armed & ~s.landed & up
+            up = ~climbing | (done & ~self.in_mode("takeoff"))
+            return (self.in_mode("guided") | late) & s.armed & ~s.landed & up
 
-        self.wait_for(ready, timeout_s, "not airborne in GUIDED")
+        self.wait_for(ready, timeout_s, "not airborne in the guided mode")
         self.hold()
         for i in range(self.n):
             self.shaper.reset(i, s.vel_enu_mps[i, :2])
         self.engaged[:] = True
+        rest = np.flatnonzero(~self.in_mode("guided"))
+        if rest.size:  # PX4: the stream first, then OFFBOARD
+            due = self._sent + STREAM_BEFORE_GUIDED
+            self.wait_for(lambda: self._sent >= due, timeout_s, "setpoint stream not started")
+            self.set_mode(rest, "guided")
+            self.wait_for(lambda: self.in_mode("guided"), timeout_s, "not in the guided mode")
+
+    def _takeoff_param7(self, i: int, alt_m: float) -> float:
+        try:
+            return takeoff_param7(self.encoding(i), alt_m, float(self.state.home_amsl_m[i]))
+        except ValueError as err:
+            raise FleetError(f"vehicle {i + 1}: {err}") from None
 
     def land(self, timeout_s: float = 10.0) -> None:
         """MAV_CMD_NAV_LAND to every vehicle (each lands where it is); the stream stops."""
@@ -610,6 +706,3 @@ class MavlinkFleet:
         """Spin until every vehicle reports landed and disarmed."""
         s = self.state
         self.wait_for(lambda: s.landed & ~s.armed, timeout_s, "not landed and disarmed")
-
-    def close(self) -> None:
-        self.link.close()
