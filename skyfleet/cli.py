@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("skyfleet.commands.export", "export a trained actor as plain numpy arrays"),
     "ledger": ("skyfleet.commands.ledger", "verify a ledger file"),
     "sitl": ("skyfleet.commands.sitl", "start N simulated MAVLink vehicles (JSBSim)"),
+    "fly": ("skyfleet.commands.fly", "fly one agent on one MAVLink autopilot (numpy actor)"),
 }
 
 
