@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "ledger": ("skyfleet.commands.ledger", "verify a ledger file"),
     "sitl": ("skyfleet.commands.sitl", "start N simulated MAVLink vehicles (JSBSim)"),
     "swarm": ("skyfleet.commands.swarm", "run the SIL swarm: N agents flying N sitl vehicles"),
+    "fly": ("skyfleet.commands.fly", "fly one agent on one MAVLink autopilot (numpy actor)"),
 }
 
 
