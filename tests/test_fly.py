@@ -53,6 +53,7 @@ from skyfleet.flight.autopilots import (
 )
 from skyfleet.flight.geo import enu_to_geodetic
 from skyfleet.flight.mavlink_fleet import TelemetryState
+from skyfleet.lacnet.world import Hardware
 
 CFG = FlightConfig()
 SPEEDUP = 6.0
@@ -201,6 +202,9 @@ def test_own_observation_by_layout_names():
     assert own["altitude"] == pytest.approx(30.0 / sc.flight.altitude_max_m)
     assert own["vx"] == pytest.approx(0.2) and own["vy"] == pytest.approx(-0.1)
     assert own["backlog"] == 0.0 and own["reputation"] == sc.trust.r_init
+    cpu = Hardware.draw(sc, sc.seed).cpu_max_hz[0]  # the scenario's aircraft 0
+    assert own["cpu_max"] == pytest.approx(cpu / sc.tasks.cpu_max_hz)
+    assert own["f_alloc"] == own["cpu_max"]
     assert not x[lay.own.stop :].any()  # no tasks, no neighbours
     assert ob.mask.tolist() == [1] + [0] * sc.comms.neighbor_slots
     assert x.shape == (load_actor(bundled_path()).obs_dim,)

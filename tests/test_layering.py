@@ -84,10 +84,13 @@ def test_core_layers_import_only_what_lies_below(layer, below):
         assert not bad, f"{f.relative_to(ROOT)} imports skyfleet.{bad}"
 
 
-def test_the_swarm_loads_no_learner():
+def test_the_swarm_loads_no_learner_and_fly_no_framework():
     code = (
         "import sys, skyfleet.swarm.driver, skyfleet.commands.swarm\n"
-        "print(','.join(sorted(m for m in sys.modules if m.split('.')[0] == 'torch')))"
+        "print(','.join(sorted(m for m in sys.modules if m.split('.')[0] == 'torch')))\n"
+        "import numpy as np, skyfleet.commands.fly as fly, skyfleet.config as c\n"
+        "fly.OwnObservation(c.load_scenario('baseline'), 6).build(np.zeros(3), 30.0, np.zeros(3))\n"
+        f"print(','.join(sorted(m for m in sys.modules if m.split('.')[0] in {sorted(HEAVY)!r})))"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr

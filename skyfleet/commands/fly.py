@@ -175,43 +175,46 @@ def check_controls(u: np.ndarray) -> str | None:
 
 
 class OwnObservation:
-    """One agent's observation from its vehicle's telemetry, by the `ObsLayout` names: own
-    position, height and velocity; its CPU as the scenario's mid-range (nothing is computed
-    here); no backlog, no tasks, no neighbours (their slots masked out)."""
+    """One agent's observation from its vehicle's telemetry, through the fast path's own
+    `lacnet.observe.observe`: own position, height and velocity; the CPU of the scenario's
+    aircraft `agent` (its hardware draw, `lacnet.world.Hardware`); no backlog, no tasks and no
+    neighbours (their slots masked out) — nothing is computed or offloaded here."""
 
-    def __init__(self, sc: Any, k: int) -> None:
-        from skyfleet.lacnet.env import ObsLayout
+    def __init__(self, sc: Any, k: int, agent: int = 0) -> None:
+        from skyfleet.lacnet.observe import ObsLayout, Scales, batch_summary
+        from skyfleet.lacnet.world import Hardware
 
-        f, t = sc.flight, sc.tasks
-        self.layout = lay = ObsLayout(k)
-        self.length_m = max(f.area_x_m, f.area_y_m)
-        self.altitude_m = f.altitude_max_m
-        self.speed_mps = f.v_max_mps
-        cpu = 0.5 * (t.cpu_min_hz + t.cpu_max_hz) / t.cpu_max_hz
-        self.fixed = {
-            "cpu_max": cpu,
-            "backlog": 0.0,
-            "f_alloc": cpu,
-            "reputation": sc.trust.r_init if sc.trust.enabled else 0.0,
-        }
+        self.sc, self.k = sc, k
+        self.layout = ObsLayout(k)
+        self.scales = Scales.for_scenario(sc)
+        cpu = Hardware.draw(sc, sc.seed).cpu_max_hz
+        self.cpu_hz = float(cpu[min(agent, cpu.size - 1)])
+        self.reputation = sc.trust.r_init if sc.trust.enabled else 0.0
+        none = np.zeros(0)
+        self.batch = batch_summary(
+            np.zeros(0, dtype=np.int64), none, none, none, none, 1, sc.tasks.deadline_max_s
+        )
         self.mask = np.zeros(k + 1, dtype=np.int8)
         self.mask[0] = 1  # compute locally: the only target without a mesh
-        self.dim = lay.dim
+        self.dim = self.layout.dim
 
     def build(self, pos_enu_m: np.ndarray, alt_rel_m: float, vel_enu_mps: np.ndarray):
-        lay = self.layout
-        own = {
-            "x": pos_enu_m[0] / self.length_m,
-            "y": pos_enu_m[1] / self.length_m,
-            "altitude": alt_rel_m / self.altitude_m,
-            "vx": vel_enu_mps[0] / self.speed_mps,
-            "vy": vel_enu_mps[1] / self.speed_mps,
-            **self.fixed,
-        }
-        obs = np.zeros(lay.dim, dtype=np.float64)
-        for name in lay.own_names:
-            obs[lay.own_index(name)] = own[name]
-        return np.clip(np.nan_to_num(obs), -1e3, 1e3).astype(np.float32)
+        from skyfleet.lacnet.observe import observe, table_for_one
+
+        pos = np.array([pos_enu_m[0], pos_enu_m[1], alt_rel_m], dtype=np.float64)
+        table = table_for_one(
+            self.k,
+            np.nan_to_num(pos),
+            np.nan_to_num(np.asarray(vel_enu_mps, dtype=np.float64)),
+            self.cpu_hz,
+            0.0,
+            self.cpu_hz,
+            self.reputation,
+            self.batch,
+            [],
+        )
+        obs, _ = observe(self.layout, self.scales, table)
+        return obs[0]
 
 
 # ========================================================================================== mesh
@@ -437,7 +440,7 @@ def _policy(path: str, agent_text: str, k: int) -> tuple[Any, int]:
     if path != "bundled" and not path.endswith(".npz"):
         raise UsageError(f"--policy = {path!r}: expected an exported actor .npz or 'bundled'")
     actor = load_policy(path)
-    from skyfleet.lacnet.env import ObsLayout
+    from skyfleet.lacnet.observe import ObsLayout
 
     want = ObsLayout(actor.n_targets - 1).dim
     if actor.obs_dim != want or actor.n_targets - 1 != k:
@@ -476,7 +479,7 @@ def main(args: argparse.Namespace) -> int:
     altitude = _number("--altitude", args.altitude, sc.flight.altitude_min_m, 0.0, 1e4)
     landing_timeout = _number("--landing-timeout", args.landing_timeout, 180.0, 0.0, 1e5)
     actor, agent = _policy(args.policy, args.agent, sc.comms.neighbor_slots)
-    obs = OwnObservation(sc, sc.comms.neighbor_slots)
+    obs = OwnObservation(sc, sc.comms.neighbor_slots, agent)
     mesh = MeshWatch(args.mesh) if args.mesh else None
     fleet, clock = _connect(args.connect, sc)
     try:
