@@ -47,3 +47,21 @@ def test_new_identity_starts_at_r_init():
     assert t.score[0] > 0.6
     t.reset_node(0)
     assert t.score[0] == pytest.approx(0.3)
+
+
+def test_the_cached_maximum_is_the_score_maximum():
+    """`max_score` stays equal to score.max() through weighted updates that raise, lower and
+    topple the leader, a batch update, a reset and growth."""
+    t = ReputationTable(6, TrustConfig())
+    rng = np.random.default_rng(0)
+    for step in range(400):
+        j = int(rng.integers(6))
+        t.update_weighted(j, float(rng.random() < 0.7), bool(rng.random() < 0.05), rng.random())
+        if step % 97 == 0:
+            t.update(np.array([j]), np.array([1.0]), np.array([False]))
+        if step == 150:
+            t.reset_node(int(np.argmax(t.score)))
+        if step == 300:
+            t.grow(8)
+        assert t.max_score() == t.score.max()
+        assert t.fused(j) == t.score[j]

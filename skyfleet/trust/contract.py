@@ -86,6 +86,7 @@ class ReputationContract:
             t = self.table
             t.short[node_id] = min(t.short[node_id], t.short[rejoin_of])
             t.long[node_id] = min(t.long[node_id], t.long[rejoin_of])
+            t.invalidate()
 
     def execute(self, txs: Iterable[Tx], height: int | None = None) -> ExecReport:
         """Execute one block's transactions in order. A record whose commitment has not been
@@ -145,8 +146,8 @@ class ReputationContract:
             rep.ignore("bad-opening")
             return
         self.rated.add(key)
-        score = self.table.score
-        w = float(score[tx.requester] / max(score.max(), 1e-12)) if self.weighted else 1.0
+        t = self.table
+        w = float(t.fused(tx.requester) / max(t.max_score(), 1e-12)) if self.weighted else 1.0
         malicious = verdict == "lie" and w >= MIN_ACCUSER_WEIGHT
         rep.lies += int(malicious)
         fb = 0.0 if malicious else float(tx.feedback and tx.hash_ok)

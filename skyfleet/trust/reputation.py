@@ -23,6 +23,8 @@ class ReputationTable:
         self.cfg = cfg
         self.short = np.full(n, cfg.r_init, dtype=np.float64)
         self.long = np.full(n, cfg.r_init, dtype=np.float64)
+        self._max: float | None = None
+        """max(score), kept while only `update_weighted` changes the tables (None: unknown)."""
 
     @property
     def score(self) -> np.ndarray:
@@ -30,10 +32,26 @@ class ReputationTable:
         lam = self.cfg.fusion_lambda
         return lam * self.short + (1.0 - lam) * self.long
 
+    def fused(self, j: int) -> float:
+        """R_j alone: the same arithmetic as `score`, for one node."""
+        lam = self.cfg.fusion_lambda
+        return lam * self.short[j] + (1.0 - lam) * self.long[j]
+
+    def max_score(self) -> float:
+        """max_j R_j (cached between changes; equal to `score.max()`)."""
+        if self._max is None:
+            self._max = float(self.score.max())
+        return self._max
+
+    def invalidate(self) -> None:
+        """The tables were changed from outside: forget the cached maximum."""
+        self._max = None
+
     def reset_node(self, j: int) -> None:
         """A new (or re-admitted) identity starts at R_init on both tracks."""
         self.short[j] = self.cfg.r_init
         self.long[j] = self.cfg.r_init
+        self._max = None
 
     @property
     def n(self) -> int:
@@ -45,17 +63,25 @@ class ReputationTable:
             pad = np.full(n - self.short.size, self.cfg.r_init)
             self.short = np.r_[self.short, pad]
             self.long = np.r_[self.long, pad]
+            self._max = None
 
     def update_weighted(self, j: int, feedback: float, malicious: bool, weight: float) -> None:
         """One event on node `j` whose step is scaled by `weight` ∈ [0, 1] (the submitter's
         credibility): β → weight·β on both tracks and on the penalty. weight = 1 is `update`."""
         w = min(max(float(weight), 0.0), 1.0)
         bs, bl, pen = w * self.cfg.beta_s, w * self.cfg.beta_l, self.cfg.r_penalty
+        was = self.fused(j) if self._max is not None else None
         s, l = self.short[j], self.long[j]
         s = s - bs * pen if malicious else (1.0 - bs) * s + bs * feedback
         l = (1.0 - bl) * l + bl * (0.0 if malicious else feedback)
         self.short[j] = min(max(s, 0.0), 1.0)
         self.long[j] = min(max(l, 0.0), 1.0)
+        if self._max is not None:  # keep the maximum exact without a pass over all nodes
+            now = float(self.fused(j))
+            if now >= self._max:
+                self._max = now
+            elif was == self._max:
+                self._max = None  # the top node fell: the next call looks again
 
     def update(self, provider: np.ndarray, feedback: np.ndarray, malicious: np.ndarray) -> None:
         """Apply feedback events in order.
@@ -68,6 +94,7 @@ class ReputationTable:
         provider = np.asarray(provider, dtype=np.int64)
         if provider.size == 0:
             return
+        self._max = None
         bs, bl, pen = self.cfg.beta_s, self.cfg.beta_l, self.cfg.r_penalty
         # The update of one node is a sequential recursion (the clip after a penalty makes it
         # non-linear), so events are walked once, in order, as Python scalars — exact, and for
