@@ -10,7 +10,7 @@ from skyfleet.brain.schemes import make_scheme
 from skyfleet.config import load_scenario
 from skyfleet.lacnet.env import LacnetEnv
 from skyfleet.swarm.agent import Agent, NodeSpec
-from skyfleet.swarm.offload import Task
+from skyfleet.swarm.offload import Behaviour, Request, Send, Task
 from skyfleet.swarm.wire import Beacon, TaskUpload
 
 # K_A2A = 60 dB: the env's fading draw is its mean gain to ~0.1 %, the agent's prediction
@@ -28,10 +28,11 @@ def env():
     return e
 
 
-def agent_in(env: LacnetEnv, i: int) -> Agent:
+def agent_in(env: LacnetEnv, i: int, behaviour: Behaviour | None = None) -> Agent:
     sc, n, t0 = env.scenario, env.n, env.slot * env.dt
     pos, vel = env.fleet.pos_enu_m, env.fleet.vel_enu_mps
-    a = Agent(NodeSpec(i, float(env.cpu_max_hz[i])), sc, tuple(range(n)), lambda: env.chain.score)
+    spec = NodeSpec(i, float(env.cpu_max_hz[i]), behaviour or Behaviour())
+    a = Agent(spec, sc, tuple(range(n)), lambda: env.chain.score)
     a.start_slot(env.slot, t0, pos[i], vel[i])
     a.offload.busy_until_s = float(env.busy_until[i])
     a.offload.f_alloc_hz = float(env.f_alloc[i])
@@ -70,3 +71,25 @@ def test_stale_and_out_of_range_beacons_are_not_neighbours(env) -> None:
                           0.0, 1e9, 1e9)  # fmt: skip
     view = a.observe(t0, env.fleet.pos_enu_m[0], env.fleet.vel_enu_mps[0])
     assert 1 not in view.neighbours and 2 not in view.neighbours
+
+
+def test_a_dos_attacker_floods_its_most_reputable_neighbour(env) -> None:
+    """Poisson(λ) fake requests a slot, drawn like real tasks, all at the neighbour with the
+    highest reputation; never while the on-off schedule is off."""
+    t0 = env.slot * env.dt
+    counts = []
+    for trial in range(40):
+        a = agent_in(env, 0, Behaviour(dos_per_slot=6.0))
+        a.offload.rng = np.random.default_rng(trial)
+        a.observe(t0, env.fleet.pos_enu_m[0], env.fleet.vel_enu_mps[0])
+        outs = a.act(0, np.zeros(4), t0)
+        fakes = [o for o in outs if isinstance(o, Send) and isinstance(o.msg, Request)]
+        rep = env.chain.score
+        best = max(a.view.neighbours, key=lambda j: (rep[j], -j))
+        assert {o.to for o in fakes} <= {best}
+        assert all(o.msg.task.requester == 0 and o.msg.provider == best for o in fakes)
+        counts.append(len(fakes))
+    assert abs(np.mean(counts) - 6.0) < 4 * np.sqrt(6.0 / 40)  # ± 4 σ of the mean
+    quiet = agent_in(env, 0, Behaviour(dos_per_slot=6.0, attacking=lambda t: False))
+    quiet.observe(t0, env.fleet.pos_enu_m[0], env.fleet.vel_enu_mps[0])
+    assert not [o for o in quiet.act(0, np.zeros(4), t0) if isinstance(o, Send)]

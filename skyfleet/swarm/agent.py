@@ -38,9 +38,13 @@ from skyfleet.lacnet.observe import (
     observe,
     table_for_one,
 )
+from skyfleet.lacnet.tasks import draw_tasks
 from skyfleet.lacnet.world import World
-from skyfleet.swarm.offload import Behaviour, OffloadNode, Send
+from skyfleet.swarm.offload import Behaviour, OffloadNode, Request, Send, Task
 from skyfleet.swarm.wire import Beacon, TaskUpload
+
+FAKE_TASK_BASE = 1 << 30
+"""Task ids of a DoS attacker's fake requests start here (its real ones count from 0)."""
 
 DECISION_LAG_S = 0.1
 """An agent decides this long after the slot starts: the slot's beacons and most of its task
@@ -111,6 +115,8 @@ class Agent:
         self.velocity = np.zeros(2)
         self.view: View | None = None
         self.invalid_actions = 0
+        self.fake_jobs = 0
+        self._fake_id = 0
 
     # ------------------------------------------------------------- per slot
 
@@ -200,6 +206,35 @@ class Agent:
         out: list = []
         for u in self.uploads:
             out += self._submit(u, now_s)
+        return out + self._flood(now_s)
+
+    def _flood(self, now_s: float) -> list[Send]:
+        """A DoS attacker's fake requests of this slot, at its most reputable neighbour (as
+        the fast path's `dos_counts`: Poisson(dos_per_slot) tasks drawn like real ones; the
+        attacker ignores whatever comes back)."""
+        b, view = self.spec.behaviour, self.view
+        if not b.dos_per_slot or view is None or not view.neighbours or not b.attacking(now_s):
+            return []
+        rng = self.offload.rng
+        count = int(rng.poisson(b.dos_per_slot))
+        if count == 0:
+            return []
+        rep = self.reputation() if self.reputation is not None else None
+        victim = max(view.neighbours, key=lambda j: (0.0 if rep is None else rep[j], -j))
+        fake = draw_tasks(self.sc.tasks, count, rng)
+        out = []
+        for j in range(count):
+            self._fake_id += 1
+            task = Task(
+                task=FAKE_TASK_BASE + self._fake_id,
+                requester=self.node,
+                data_bits=float(fake.data_bits[j]),
+                cycles=float(fake.cycles[j]),
+                slot_start_s=self.slot_start_s,
+                deadline_s=self.slot_start_s + float(fake.deadline_s[j]),
+            )
+            out.append(Send(victim, Request(task, victim), now_s))
+        self.fake_jobs += count
         return out
 
     def _submit(self, u: TaskUpload, now_s: float) -> list:
@@ -251,7 +286,9 @@ def make_agents(
         role = int(adv.role[i])
         beh = Behaviour()
         if role == BYZANTINE:
-            beh = Behaviour(acfg.p_drop, acfg.p_tamper, 1.0, False, attacking)
+            beh = Behaviour(
+                acfg.p_drop, acfg.p_tamper, 1.0, False, attacking, acfg.dos_tasks_per_slot
+            )
         elif role == SELFISH:
             beh = Behaviour(0.0, 0.0, acfg.selfish_cpu_fraction, False, attacking)
         spec = NodeSpec(i, float(world.hardware.cpu_max_hz[i]), beh, role != HONEST)

@@ -388,6 +388,7 @@ class Swarm:
     def summary(self) -> dict:
         m = self.tally.metrics(self.slots)
         m.invalid_actions = int(sum(a.invalid_actions for a in self.agents))
+        m.fake_jobs = int(sum(a.fake_jobs for a in self.agents))
         out = m.summary(self.dt)
         adv, rep = self.world.adversaries, self.chain.score
         out["nodes"] = [

@@ -160,6 +160,8 @@ class Behaviour:
     cpu_fraction: float = 1.0
     admission: bool = True
     attacking: Callable[[float], bool] = field(default=lambda t: True, compare=False)
+    dos_per_slot: float = 0.0
+    """Mean fake requests flooded per slot at the most reputable neighbour (DoS)."""
 
 
 @dataclass
