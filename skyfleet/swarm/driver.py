@@ -1,6 +1,6 @@
 """The SIL swarm: N vehicles, the medium, the ground devices and N agents, on one sim clock.
 
-`Swarm(spec).run()` starts (or connects to) the vehicles, takes them over in GUIDED at their
+`Swarm(spec).run()` starts the vehicles, takes them over in GUIDED at their
 altitude, and then runs an event loop in simulation time:
 
 * **vehicles** — on the lockstep clock the loop advances them one setpoint period (1/10 s) at
@@ -62,9 +62,6 @@ class SwarmSpec:
     """A `brain.schemes` scheme object (reset here with the swarm's view)."""
     speedup: float | None = None
     """Sim time per wall time at most (1: real time); None: as fast as it goes."""
-    connect: tuple[tuple[str, int], ...] = ()
-    """Running vehicles (on the lockstep clock file `clock_file`) instead of starting them."""
-    clock_file: str | None = None
     record: str | None = None
     """Write a Rerun recording (.rrd) here."""
     ledger_path: str | None = None
@@ -331,49 +328,43 @@ class Swarm:
         self.scheme.reset(SchemeView.of(self.agents, sc), spec.seed)
         self._t_unix0 = time.time()
         with tempfile.TemporaryDirectory(prefix="skyfleet-swarm-") as tmp:
-            clock = Path(spec.clock_file) if spec.clock_file else Path(tmp) / "lockstep.clock"
-            if not spec.connect:
-                create_lockstep_file(clock, self.n, limit_s=0.0)
+            clock = Path(tmp) / "lockstep.clock"
+            create_lockstep_file(clock, self.n, limit_s=0.0)
+            vehicles = VehicleProcesses(sc, self.world.pos_enu_m, clock, autopilot=spec.autopilot)
             with LockstepDriver(clock) as self.drv:
-                vehicles = (
-                    None
-                    if spec.connect
-                    else VehicleProcesses(sc, self.world.pos_enu_m, clock, autopilot=spec.autopilot)
-                )
                 try:
-                    if vehicles is not None:
-                        vehicles.start()
-                    addrs = list(spec.connect) or vehicles.addresses  # type: ignore[union-attr]
-                    self.fleet = MavlinkFleet(
-                        addrs, sc.flight, self.drv.slowest, advance=self.drv.step
-                    )
-                    self.fleet.connect(timeout_s=30.0)
-                    self.fleet.take_off(self.world.pos_enu_m[:, 2])
-                    self._links()
-                    if spec.record is not None:
-                        from skyfleet.record.rerun_recorder import RerunRecorder
-
-                        self.recorder = RerunRecorder(spec.record)
-                        self.recorder.start(self)
-                    self._wall0 = time.monotonic()
-                    self._t0_sim = self.drv.slowest()
-                    """Vehicle sim time when the swarm's clock starts (after the take-over)."""
-                    wall0 = time.monotonic()
-                    self._loop()
-                    self.wall_s = time.monotonic() - wall0
-                    if self.recorder is not None:
-                        self.recorder.close()  # only a finished run writes its file
+                    vehicles.start()
+                    self._fly(vehicles.addresses)
                 finally:
                     self._close(vehicles)
         return self.summary()
+
+    def _fly(self, addresses: list[tuple[str, int]]) -> None:
+        """Take the vehicles over, then run the loop (and write the recording if asked)."""
+        spec, sc = self.run_spec, self.sc
+        self.fleet = MavlinkFleet(addresses, sc.flight, self.drv.slowest, advance=self.drv.step)
+        self.fleet.connect(timeout_s=30.0)
+        self.fleet.take_off(self.world.pos_enu_m[:, 2])
+        self._links()
+        if spec.record is not None:
+            from skyfleet.record.rerun_recorder import RerunRecorder
+
+            self.recorder = RerunRecorder(spec.record)
+            self.recorder.start(self)
+        self._wall0 = time.monotonic()
+        self._t0_sim = self.drv.slowest()
+        """Vehicle sim time when the swarm's clock starts (after the take-over)."""
+        self._loop()
+        self.wall_s = time.monotonic() - self._wall0
+        if self.recorder is not None:
+            self.recorder.close()  # only a finished run writes its file
 
     def _close(self, vehicles) -> None:
         if hasattr(self, "links"):
             self.links.close()
         if hasattr(self, "fleet"):
             self.fleet.close()
-        if vehicles is not None:
-            vehicles.stop()
+        vehicles.stop()
 
     def _dropped(self) -> dict[str, int]:
         """Frames dropped so far: by the agents' gates per reason, and by the medium."""
