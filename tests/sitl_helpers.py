@@ -6,7 +6,6 @@ Everything is real: `python -m sitl` subprocesses, UDP on 127.0.0.1, pymavlink f
 from __future__ import annotations
 
 import os
-import random
 import select
 import signal
 import socket
@@ -18,6 +17,8 @@ from pathlib import Path
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from skyfleet.swarm.vehicles import free_base_port as swarm_free_base_port
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -28,22 +29,7 @@ def sitl_argv(n: int, base: int, *extra: str) -> list[str]:
 
 def free_base_port(n: int = 1) -> int:
     """A base port P such that P, P+10, ... P+10(n-1) are free for UDP on 127.0.0.1."""
-    rng = random.Random()
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - 10 * n)
-        socks = []
-        try:
-            for i in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + 10 * i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port range")
+    return swarm_free_base_port(n)
 
 
 class VehicleProcess:
