@@ -237,6 +237,14 @@ def test_train_no_chain_then_drl_nobc_runs_it(cli, tmp_path):
     assert r.returncode == 0, r.stderr
     ran = json.loads(r.stdout)
     assert ran["scheme"] == "drl-nobc" and ran["chain"] is False and ran["slots"] == 6
+    # the scheme runs without the chain even when --no-chain is not given (run and eval)
+    r = cli("run", "--scheme", "drl-nobc", "--policy", str(out), *CLI_SETS, "--slots", "3",
+            "--json")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["chain"] is False
+    r = cli("eval", "--policy", str(out), *CLI_SETS, "--slots", "3", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["scheme"] == "drl-nobc" and json.loads(r.stdout)["chain"] is False
     r = cli("run", "--scheme", "drl-nobc", "--slots", "2")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "needs --policy" in r.stderr

@@ -73,9 +73,11 @@ def count(flag: str, text: str | int | None, minimum: int) -> int | None:
     return v
 
 
-def scenario_from_args(args: argparse.Namespace):
+def scenario_from_args(args: argparse.Namespace, scheme: Any = None):
     """(Scenario, seed) from ``--scenario``, ``--set`` and, where the command has them,
-    ``--slots``, ``--no-chain`` and ``--seed`` (default: the scenario's seed)."""
+    ``--slots``, ``--no-chain`` and ``--seed`` (default: the scenario's seed). A learned
+    `scheme` that runs without the chain (drl-nobc, or a policy trained with ``--no-chain``)
+    turns the chain off as ``--no-chain`` does."""
     from skyfleet.config import load_scenario, replace
 
     slots = count("--slots", getattr(args, "slots", None), 1)
@@ -83,7 +85,8 @@ def scenario_from_args(args: argparse.Namespace):
     sc = load_scenario(args.scenario, args.overrides)
     if slots is not None:
         sc = replace(sc, **{"sim.slots": slots})
-    if getattr(args, "no_chain", False):
+    off = getattr(scheme, "needs_policy", False) and not getattr(scheme, "uses_chain", True)
+    if getattr(args, "no_chain", False) or off:
         sc = replace(sc, **{"trust.enabled": False})
     return sc, sc.seed if seed is None else seed
 

@@ -56,14 +56,15 @@ def evaluate(scheme, sc, seed: int, episodes: int) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from skyfleet.brain.policy import load_scheme_policy
+    from skyfleet.brain.policy import check_shape, load_scheme_policy
+    from skyfleet.lacnet.env import LacnetEnv
 
     if args.episodes < 1:
         raise UsageError(f"--episodes = {args.episodes}: expected a positive integer")
-    sc, seed = scenario_from_args(args)
-    from skyfleet.lacnet.env import LacnetEnv
-
-    scheme = load_scheme_policy(args.policy, LacnetEnv(sc, seed=seed))
+    scheme = load_scheme_policy(args.policy)
+    sc, seed = scenario_from_args(args, scheme)
+    a = scheme.actor
+    check_shape(a.n_agents, a.n_targets - 1, a.obs_dim, LacnetEnv(sc, seed=seed), scheme.source)
     out = evaluate(scheme, sc, seed, args.episodes)
     out.update(
         {

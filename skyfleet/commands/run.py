@@ -36,7 +36,7 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--record = {args.record!r}: expected a file name ending in .rrd")
     if args.record and not Path(args.record).resolve().parent.is_dir():
         raise UsageError(f"--record = {args.record!r}: its directory does not exist")
-    sc, seed = scenario_from_args(args)
+    sc, seed = scenario_from_args(args, scheme)
     if args.ledger:
         if not sc.trust.enabled or sc.trust.engine != "pbft":
             raise UsageError('--ledger needs the chain on with trust.engine = "pbft"')

@@ -77,7 +77,7 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--record = {args.record!r}: expected a file name ending in .rrd")
     if args.record and not Path(args.record).resolve().parent.is_dir():
         raise UsageError(f"--record = {args.record!r}: its directory does not exist")
-    sc, seed = scenario_from_args(args)
+    sc, seed = scenario_from_args(args, scheme)
     if sc.n_uav > 64:
         raise UsageError(f"n_uav = {sc.n_uav}: the swarm runs at most 64 vehicles on one machine")
     assert duration is not None
