@@ -132,3 +132,16 @@ def test_twenty_vehicles_for_300_s_match_the_fast_path(tmp_path) -> None:
     text = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True)
     for i in range(20):  # every trajectory and reputation timeline is in the file
         assert f"/world/uav/{i}" in text.stdout and f"/timeline/reputation/uav_{i}" in text.stdout
+
+
+def test_a_px4_swarm_flies_in_offboard() -> None:
+    """The same swarm on vehicles with PX4's mode encoding: the fleet detects PX4 from each
+    HEARTBEAT, takes the hovering vehicles over in OFFBOARD and streams at 10 Hz; the tasks
+    are the fast path's, as with ArduCopter vehicles."""
+    sc = load_scenario("baseline", SETS)
+    swarm = Swarm(SwarmSpec(sc, 3, 10.0, make_scheme("greedy"), autopilot="px4"))
+    out = swarm.run()
+    assert swarm.fleet.autopilot == ["px4"] * 4
+    assert out["setpoint_hz_min"] >= 10.0 - 1e-9
+    fast = run_episode(LacnetEnv(sc, seed=3), make_scheme("greedy"), 3, slots=4)
+    assert out["tasks"] == fast["tasks"]

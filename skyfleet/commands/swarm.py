@@ -39,6 +39,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="K",
         help="sim time at most K x wall time (1: real time; default: as fast as the CPUs allow)",
     )
+    p.add_argument(
+        "--autopilot",
+        choices=["ardupilot", "px4"],
+        default="ardupilot",
+        help="the vehicles' mode encoding: ArduCopter GUIDED (default) or PX4 OFFBOARD",
+    )
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
     add_options(p, "json", "progress")
 
@@ -89,7 +95,14 @@ def main(args: argparse.Namespace) -> int:
         bar.update(int(now_s) - bar.n)
 
     spec = SwarmSpec(
-        sc, seed, duration, scheme, speedup=speedup, record=args.record, on_progress=progress
+        sc,
+        seed,
+        duration,
+        scheme,
+        speedup=speedup,
+        record=args.record,
+        autopilot=args.autopilot,
+        on_progress=progress,
     )
     _stop_on_sigterm()
     out = Swarm(spec).run()

@@ -504,6 +504,12 @@ class FleetStream:
         self.last_setpoint_enu_mps = out
         return int(self.engaged.sum())
 
+    def restart_setpoint_count(self) -> None:
+        """Measure `setpoint_hz` from now on (e.g. after a take-off's own setpoints)."""
+        self._sent[:] = 0
+        self._first_sent_s[:] = np.nan
+        self._last_sent_s[:] = np.nan
+
     def setpoint_hz(self) -> FloatArray:
         """Per-vehicle mean setpoint rate in sim time since its first setpoint (NaN: < 2)."""
         span = self._last_sent_s - self._first_sent_s

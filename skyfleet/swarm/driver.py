@@ -345,6 +345,7 @@ class Swarm:
         self.fleet = MavlinkFleet(addresses, sc.flight, self.drv.slowest, advance=self.drv.step)
         self.fleet.connect(timeout_s=30.0)
         self.fleet.take_off(self.world.pos_enu_m[:, 2])
+        self.fleet.restart_setpoint_count()  # the swarm's stream, not the take-over's
         self._links()
         if spec.record is not None:
             from skyfleet.record.rerun_recorder import RerunRecorder
