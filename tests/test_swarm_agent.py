@@ -63,14 +63,20 @@ def test_the_agent_observes_what_the_env_observes(env) -> None:
 
 
 def test_stale_and_out_of_range_beacons_are_not_neighbours(env) -> None:
-    a = agent_in(env, 0)
+    """The two nearest neighbours leave their slots — one beacons from far away, the other's
+    last beacon is a slot old — and the next nearest move up in their place."""
     t0 = env.slot * env.dt
-    far = (1e5, 1e5, 80.0)
-    a.on_message(Beacon(1, t0, far, (0.0, 0.0, 0.0), 0.0, 1e9, 1e9), t0)
-    a.beacons[2] = Beacon(2, t0 - env.dt, tuple(env.fleet.pos_enu_m[2]), (0.0, 0.0, 0.0),
-                          0.0, 1e9, 1e9)  # fmt: skip
-    view = a.observe(t0, env.fleet.pos_enu_m[0], env.fleet.vel_enu_mps[0])
-    assert 1 not in view.neighbours and 2 not in view.neighbours
+    pos0, vel0 = env.fleet.pos_enu_m[0], env.fleet.vel_enu_mps[0]
+    before = agent_in(env, 0).observe(t0, pos0, vel0).neighbours
+    assert len(before) >= 3
+    near, stale = before[0], before[1]
+    a = agent_in(env, 0)
+    a.on_message(Beacon(near, t0, (1e5, 1e5, 80.0), (0.0, 0.0, 0.0), 0.0, 1e9, 1e9), t0)
+    a.beacons[stale] = Beacon(stale, t0 - env.dt, tuple(env.fleet.pos_enu_m[stale]),
+                              (0.0, 0.0, 0.0), 0.0, 1e9, 1e9)  # fmt: skip
+    after = a.observe(t0, pos0, vel0).neighbours
+    assert near not in after and stale not in after
+    assert after[: len(before) - 2] == before[2:]
 
 
 def test_a_dos_attacker_floods_its_most_reputable_neighbour(env) -> None:
