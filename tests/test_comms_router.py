@@ -17,6 +17,7 @@ from skyfleet.comms.medium import SPEED_OF_LIGHT_MPS, Medium
 from skyfleet.comms.router import Router
 from skyfleet.comms.signing import FrameGate, FrameSigner, link_keys
 from skyfleet.config import CommsConfig
+from skyfleet.trust.sharding import components
 
 # K = 60 dB: the Rician power gain varies by ~0.1 % (√(2/K)), so the rate follows the mean
 # loss to ~3e-4 — tolerances below are 2e-3
@@ -55,7 +56,10 @@ def test_delivery_time_by_hand() -> None:
 def test_out_of_range_is_lost_and_partitions_follow_geometry() -> None:
     m = medium()
     assert m.transmit(0, 2, 100, 0.0) is None and m.stats.lost["range"] == 1
-    assert sorted(map(sorted, m.partitions())) == [[0, 1], [2]]
+    # who can reach whom is the trust layer's connectivity: components [0, 1] and [2]
+    links = {(a, b) for a in range(3) for b in range(3) if m.reachable(a, b)}
+    assert links == {(0, 1), (1, 0)}
+    assert components(POS, [0, 1, 2], m.range_m) == ((0, 1), (2,))
 
 
 def test_outage_against_r_min() -> None:

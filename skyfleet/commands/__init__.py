@@ -9,6 +9,7 @@ and a seed, with one message per bad value, for every command that runs episodes
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Any
 
@@ -69,6 +70,24 @@ def count(flag: str, text: str | int | None, minimum: int) -> int | None:
     except ValueError:
         raise UsageError(f"{flag} = {text!r}: expected {want}") from None
     if v < minimum:
+        raise UsageError(f"{flag} = {text!r}: expected {want}")
+    return v
+
+
+def number(flag: str, text: str | None, low: float = 0.0, high: float = math.inf) -> float | None:
+    """A finite number option in (low, high] (None if not given), or one clear line."""
+    if text is None:
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (low < v <= high and math.isfinite(v)):
+        want = (
+            "a positive number"
+            if (low, high) == (0.0, math.inf)
+            else f"a number in ({low:g}, {high:g}]"
+        )
         raise UsageError(f"{flag} = {text!r}: expected {want}")
     return v
 

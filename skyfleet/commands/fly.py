@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from skyfleet.commands import add_options, scenario_from_args
+from skyfleet.commands import add_options, number, scenario_from_args
 from skyfleet.errors import UsageError
 
 FLY, HOLD, LAND = "fly", "hold", "land"
@@ -422,15 +422,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _number(flag: str, text: str | None, default: float, low: float, high: float) -> float:
-    if text is None:
-        return default
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
-    if not low < v <= high:
-        raise UsageError(f"{flag} = {text!r}: expected a number in ({low:g}, {high:g}]")
-    return v
+    v = number(flag, text, low, high)
+    return default if v is None else v
 
 
 def _policy(path: str, agent_text: str, k: int) -> tuple[Any, int]:

@@ -17,6 +17,7 @@ from skyfleet.brain.schemes import scheme_names
 from skyfleet.commands import (
     add_options,
     count,
+    number,
     progress_bar,
     scenario_from_args,
     scheme_from_args,
@@ -49,18 +50,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_options(p, "json", "progress")
 
 
-def _positive_float(flag: str, text: str | None) -> float | None:
-    if text is None:
-        return None
-    try:
-        v = float(text)
-    except ValueError:
-        raise UsageError(f"{flag} = {text!r}: expected a positive number") from None
-    if not v > 0 or v != v or v == float("inf"):
-        raise UsageError(f"{flag} = {text!r}: expected a positive number")
-    return v
-
-
 def _stop_on_sigterm() -> None:
     """SIGTERM stops the swarm as Ctrl-C does: the loop unwinds and every vehicle is stopped."""
 
@@ -77,8 +66,8 @@ def main(args: argparse.Namespace) -> int:
     n = count("--vehicles", args.vehicles, 1)
     if n is not None:
         args.overrides = [*args.overrides, f"n_uav={n}"]
-    duration = _positive_float("--duration", args.duration)
-    speedup = _positive_float("--speedup", args.speedup)
+    duration = number("--duration", args.duration)
+    speedup = number("--speedup", args.speedup)
     if args.record and not args.record.endswith(".rrd"):
         raise UsageError(f"--record = {args.record!r}: expected a file name ending in .rrd")
     if args.record and not Path(args.record).resolve().parent.is_dir():

@@ -113,24 +113,5 @@ class Medium:
         st.delivered += 1
         return t + float(self._delay[src, dst])
 
-    def partitions(self) -> list[set[int]]:
-        """Groups of aircraft connected through links within range (connected components)."""
-        n = self.n
-        seen: set[int] = set()
-        groups = []
-        for a in range(n):
-            if a in seen:
-                continue
-            group, todo = {a}, [a]
-            while todo:
-                i = todo.pop()
-                for j in np.flatnonzero(self._dist[i] <= self.range_m):
-                    if int(j) not in group:
-                        group.add(int(j))
-                        todo.append(int(j))
-            seen |= group
-            groups.append(group)
-        return groups
-
 
 __all__ = ["Medium", "MediumStats", "SPEED_OF_LIGHT_MPS"]

@@ -11,7 +11,8 @@ aircraft's current positions, or dropped when the link is out of range or in out
 Positions come from `positions()` (the vehicles' own telemetry, in the swarm), refreshed every
 `refresh_s` of simulation time; `now_s()` is the simulation clock. `inject(dst, frame, at_s)`
 delivers a frame from outside the A2A medium at a given time (the ground devices' uplink).
-The socket work is in `poll` and `flush`; `serve` loops them until told to stop.
+The socket work is in `poll` (take datagrams in) and `flush` (send what is due); the caller's
+loop calls them in simulation time.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ from __future__ import annotations
 import heapq
 import select
 import socket
-import threading
 from collections.abc import Callable
 
 import numpy as np
@@ -59,7 +59,6 @@ class Router:
         self._seq = 0
         self.forwarded = 0
         self.dropped = {"unknown_endpoint": 0, "range": 0, "outage": 0}
-        self.lock = threading.Lock()
 
     def port_for(self, node: int) -> tuple[str, int]:
         """The address an agent sends a frame meant for `node` to."""
@@ -78,8 +77,7 @@ class Router:
             self._refreshed_at = now_s
 
     def inject(self, dst: int, frame: bytes, at_s: float) -> None:
-        with self.lock:
-            self._push(at_s, dst, frame)
+        self._push(at_s, dst, frame)
 
     def _push(self, at_s: float, dst: int, frame: bytes) -> None:
         self._seq += 1
@@ -112,31 +110,20 @@ class Router:
             for k, v in self.medium.stats.lost.items():
                 self.dropped[k] += v - lost[k]
             return
-        with self.lock:
-            self._push(at, dst, data)
+        self._push(at, dst, data)
 
     def next_due(self) -> float | None:
         """When the next queued frame is due (None: nothing queued)."""
-        with self.lock:
-            return self._queue[0][0] if self._queue else None
+        return self._queue[0][0] if self._queue else None
 
     def flush(self) -> float | None:
         """Send every frame that is due; returns the time the next one is due (None: none)."""
         now = self._now_s()
-        with self.lock:
-            while self._queue and self._queue[0][0] <= now:
-                _, _, dst, frame = heapq.heappop(self._queue)
-                self._out.sendto(frame, self._endpoint[dst])
-                self.forwarded += 1
-            return self._queue[0][0] if self._queue else None
-
-    def serve(self, stop: threading.Event, wall_per_sim: Callable[[], float] = lambda: 1.0) -> None:
-        """poll + flush until `stop` is set. `wall_per_sim()` converts the wait for the next
-        due frame from simulation seconds to wall seconds (1 / speed-up)."""
-        while not stop.is_set():
-            nxt = self.flush()
-            wait = 0.002 if nxt is None else max(0.0, (nxt - self._now_s()) * wall_per_sim())
-            self.poll(min(wait, 0.002))
+        while self._queue and self._queue[0][0] <= now:
+            _, _, dst, frame = heapq.heappop(self._queue)
+            self._out.sendto(frame, self._endpoint[dst])
+            self.forwarded += 1
+        return self.next_due()
 
     def close(self) -> None:
         for s in self._inbox.values():

@@ -49,23 +49,9 @@ from skyfleet.lacnet.observe import (
     observe,
     select_neighbours,
 )
-from skyfleet.lacnet.slot import DECLINE_NOTICE_S, SlotRecord
+from skyfleet.lacnet.slot import DECLINE_NOTICE_S, SlotRecord, control_bounds
 from skyfleet.lacnet.tasks import TaskGenerators
 from skyfleet.lacnet.world import Hardware, World
-
-
-def control_bounds(
-    sc: Scenario, cpu_min_hz: np.ndarray, cpu_max_hz: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The one definition of the continuous action's bounds, (N, 4) each (read-only):
-    [v_x, v_y] within ±v_max, P_tx in [P_min, P_max], f_alloc in [f_min, f^max] per aircraft."""
-    c = sc.comms
-    v = sc.flight.v_max_mps
-    n = cpu_max_hz.shape[0]
-    low = np.column_stack([np.full(n, -v), np.full(n, -v), np.full(n, c.p_tx_min_w), cpu_min_hz])
-    high = np.column_stack([np.full(n, v), np.full(n, v), np.full(n, c.p_tx_max_w), cpu_max_hz])
-    low.flags.writeable = high.flags.writeable = False
-    return low, high
 
 
 class LacnetEnv(ParallelEnv):

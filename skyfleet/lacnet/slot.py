@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from skyfleet.comms import channel
-from skyfleet.config import CommsConfig, FlightConfig, RewardConfig, TaskConfig
+from skyfleet.config import CommsConfig, FlightConfig, RewardConfig, Scenario, TaskConfig
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.flight.propulsion import propulsion_power_w
 from skyfleet.lacnet.adversaries import BYZANTINE, Adversaries
@@ -94,6 +94,20 @@ def arrive(
 # ---------------------------------------------------------------------- the step
 
 
+def control_bounds(
+    sc: Scenario, cpu_min_hz: np.ndarray, cpu_max_hz: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The one definition of the continuous action's bounds, (N, 4) each (read-only):
+    [v_x, v_y] within ±v_max, P_tx in [P_min, P_max], f_alloc in [f_min, f^max] per aircraft."""
+    c = sc.comms
+    v = sc.flight.v_max_mps
+    n = cpu_max_hz.shape[0]
+    low = np.column_stack([np.full(n, -v), np.full(n, -v), np.full(n, c.p_tx_min_w), cpu_min_hz])
+    high = np.column_stack([np.full(n, v), np.full(n, v), np.full(n, c.p_tx_max_w), cpu_max_hz])
+    low.flags.writeable = high.flags.writeable = False
+    return low, high
+
+
 class Decision(NamedTuple):
     """The agents' hybrid actions, clipped to their bounds and decoded (N,)."""
 
@@ -117,9 +131,11 @@ def decide(
     mask: np.ndarray,
     nbr: np.ndarray,
     identity_owner: np.ndarray,
+    own_id: np.ndarray | None = None,
 ) -> Decision:
     """target: (N,) slot 0..K (0 = local); control: (N, 4) [v_x, v_y, P_tx, f_alloc]. A
-    non-finite control is 0 before clipping; a masked or out-of-range slot computes locally."""
+    non-finite control is 0 before clipping; a masked or out-of-range slot computes locally.
+    `own_id`: each row's own identity (default: row i is identity i, as in the env)."""
     n, k = nbr.shape
     target = np.asarray(target, dtype=np.int64)
     control = np.asarray(control, dtype=np.float64)
@@ -132,7 +148,7 @@ def decide(
     n_invalid = int(np.count_nonzero(~valid))
     slot_idx = np.where(valid, slot_idx, 0)
     nb = np.where(slot_idx > 0, nbr[np.arange(n), np.maximum(slot_idx - 1, 0)], -1)
-    chosen_id = np.where(slot_idx > 0, nb, np.arange(n))
+    chosen_id = np.where(slot_idx > 0, nb, np.arange(n) if own_id is None else own_id)
     return Decision(
         ctrl[:, :2], ctrl[:, 2], ctrl[:, 3], chosen_id, identity_owner[chosen_id], n_invalid
     )

@@ -38,6 +38,7 @@ from skyfleet.lacnet.observe import (
     observe,
     table_for_one,
 )
+from skyfleet.lacnet.slot import control_bounds, decide
 from skyfleet.lacnet.tasks import draw_tasks
 from skyfleet.lacnet.world import World
 from skyfleet.swarm.offload import Behaviour, OffloadNode, Request, Send, Task
@@ -93,25 +94,17 @@ class Agent:
             f_alloc_hz=spec.cpu_max_hz,
             behaviour=spec.behaviour,
         )
-        c = scenario.comms
-        self.ctrl_low = np.array(
-            [
-                -scenario.flight.v_max_mps,
-                -scenario.flight.v_max_mps,
-                c.p_tx_min_w,
-                scenario.tasks.f_alloc_min_fraction * spec.cpu_max_hz,
-            ]
-        )
-        self.ctrl_high = np.array(
-            [scenario.flight.v_max_mps, scenario.flight.v_max_mps, c.p_tx_max_w, spec.cpu_max_hz]
-        )
+        cpu = np.array([spec.cpu_max_hz])
+        low, high = control_bounds(scenario, scenario.tasks.f_alloc_min_fraction * cpu, cpu)
+        self.ctrl_low, self.ctrl_high = low[0], high[0]
+        self._identities = np.arange(scenario.n_uav)
         self.beacons: dict[int, Beacon] = {}
         self.slot = -1
         self.slot_start_s = 0.0
         self.uploads: list[TaskUpload] = []
         self.upload_s: list[float] = []
         self.provider: int | None = None
-        self.p_tx_w = c.p_tx_max_w
+        self.p_tx_w = scenario.comms.p_tx_max_w
         self.velocity = np.zeros(2)
         self.view: View | None = None
         self.invalid_actions = 0
@@ -191,18 +184,27 @@ class Agent:
         """Apply the scheme's decision for this slot; submits the tasks received so far."""
         view = self.view
         assert view is not None, "act() before observe()"
-        t = int(target)
-        if not (0 <= t < view.mask.size and view.mask[t] == 1):
-            self.invalid_actions += 1
-            t = 0
-        ctrl = np.asarray(control, float)
-        ctrl = np.where(np.isfinite(ctrl), ctrl, 0.0)
-        ctrl = np.minimum(np.maximum(ctrl, self.ctrl_low), self.ctrl_high)
-        self.velocity = ctrl[:2].copy()
-        self.p_tx_w = float(ctrl[2])
-        self.offload.f_alloc_hz = float(ctrl[3])
-        self.provider = self.node if t == 0 else view.neighbours[t - 1]
-        self._distance = 0.0 if t == 0 else view.distances_m[t - 1]
+        k = self.layout.k
+        nbr = np.full((1, k), -1, dtype=np.int64)
+        nbr[0, : len(view.neighbours)] = view.neighbours
+        d = decide(
+            np.array([target]),
+            np.asarray(control, float)[None, :],
+            self.ctrl_low,
+            self.ctrl_high,
+            view.mask[None, :],
+            nbr,
+            self._identities,
+            own_id=np.array([self.node]),
+        )  # the fast path's own decoding of the hybrid action, on one row
+        self.invalid_actions += d.n_invalid
+        self.velocity = d.v_xy_mps[0].copy()
+        self.p_tx_w = float(d.p_tx_w[0])
+        self.offload.f_alloc_hz = float(d.f_alloc_hz[0])
+        self.provider = int(d.provider[0])
+        self._distance = dict(zip(view.neighbours, view.distances_m, strict=True)).get(
+            self.provider, 0.0
+        )
         out: list = []
         for u in self.uploads:
             out += self._submit(u, now_s)

@@ -47,16 +47,20 @@ def _s(t_us: int) -> float:
     return t_us / 1e6
 
 
+def _task_fields(t: Task) -> dict[str, Any]:
+    """The fields SKY_OFFLOAD_REQUEST and SKY_TASK share: a task's id, size and deadline."""
+    return {
+        "slot_start_usec": _us(t.slot_start_s),
+        "task": t.task,
+        "data_bits": round(t.data_bits),
+        "cycles": round(t.cycles),
+        "deadline": t.deadline_s - t.slot_start_s,
+    }
+
+
 def _request(d: Any, m: Request) -> Any:
-    t = m.task
     return d.MAVLink_sky_offload_request_message(
-        slot_start_usec=_us(t.slot_start_s),
-        task=t.task,
-        requester=t.requester,
-        provider=m.provider,
-        data_bits=round(t.data_bits),
-        cycles=round(t.cycles),
-        deadline=t.deadline_s - t.slot_start_s,
+        requester=m.task.requester, provider=m.provider, **_task_fields(m.task)
     )
 
 
@@ -93,15 +97,8 @@ def _beacon(d: Any, b: Beacon) -> Any:
 
 
 def _task_upload(d: Any, u: TaskUpload) -> Any:
-    t = u.task
     return d.MAVLink_sky_task_message(
-        slot_start_usec=_us(t.slot_start_s),
-        task=t.task,
-        device=u.device,
-        aircraft=t.requester,
-        data_bits=round(t.data_bits),
-        cycles=round(t.cycles),
-        deadline=t.deadline_s - t.slot_start_s,
+        device=u.device, aircraft=u.task.requester, **_task_fields(u.task)
     )
 
 
