@@ -12,7 +12,8 @@ Each slot k (start t0 = k·Δt) the agent
 3. **acts** on the scheme's decision (the driver calls the scheme on every agent's row at once,
    as the fast path does): the target slot names the provider of all of its tasks of the slot
    (tasks that arrive later follow the same decision), P_tx and f_alloc are clipped to their
-   bounds, and the velocity goes to the vehicle.
+   bounds — all by the fast path's own `lacnet.slot.decide` on one row — and the velocity goes
+   to the vehicle.
 
 The link rate of a neighbour slot is the Shannon rate at P_max over the mean A2A gain at the
 beacon's distance (the agent cannot know the fading draw the fast path's env sees); a task's
