@@ -2,7 +2,9 @@
 offloading to each other over the signed skyfleet dialect through the A2A medium.
 
 Prints the same summary and JSON keys as `skyfleet run`, plus `dropped_frames` (per reason),
-`min_separation_m`, `setpoint_hz_min` and `wall_s`. Progress goes to stderr. See docs/swarm.md.
+`min_separation_m`, `setpoint_hz_min`, `ledger_heads` (node id → head block hash, hex; with the
+real chain engine every node keeps its own ledger, in `--ledger DIR` if given) and `wall_s`.
+Progress goes to stderr. See docs/swarm.md.
 """
 
 from __future__ import annotations
@@ -47,6 +49,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="the vehicles' mode encoding: ArduCopter GUIDED (default) or PX4 OFFBOARD",
     )
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
+    p.add_argument(
+        "--ledger",
+        metavar="DIR",
+        help="keep each node's ledger as DIR/node-NN.db (real chain engine; default: temporary)",
+    )
     add_options(p, "json", "progress")
 
 
@@ -57,6 +64,21 @@ def _stop_on_sigterm() -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, handler)
+
+
+def _check_ledger_dir(where: str, sc) -> None:
+    if not sc.trust.enabled or sc.trust.engine != "pbft":
+        raise UsageError('--ledger needs the chain on with trust.engine = "pbft"')
+    d = Path(where)
+    if d.exists() and not d.is_dir():
+        raise UsageError(f"--ledger = {where!r}: not a directory")
+    if not d.resolve().parent.is_dir():
+        raise UsageError(f"--ledger = {where!r}: its parent directory does not exist")
+    old = sorted(p.name for p in d.glob("node-*.db")) if d.is_dir() else []
+    if old:
+        raise UsageError(
+            f"--ledger = {where!r}: holds {old[0]} already (a ledger is never overwritten)"
+        )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -75,6 +97,8 @@ def main(args: argparse.Namespace) -> int:
     sc, seed = scenario_from_args(args, scheme)
     if sc.n_uav > 64:
         raise UsageError(f"n_uav = {sc.n_uav}: the swarm runs at most 64 vehicles on one machine")
+    if args.ledger:
+        _check_ledger_dir(args.ledger, sc)
     assert duration is not None
     slots = max(1, round(duration / sc.sim.slot_s))
     show = args.progress or (sys.stderr.isatty() and not args.json)
@@ -90,6 +114,7 @@ def main(args: argparse.Namespace) -> int:
         scheme,
         speedup=speedup,
         record=args.record,
+        ledger_dir=args.ledger,
         autopilot=args.autopilot,
         on_progress=progress,
     )
@@ -107,4 +132,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"  separation       min {out['min_separation_m']:.1f} m")
         print(f"  setpoints        min {out['setpoint_hz_min']:.1f} Hz per vehicle")
         print(f"  dropped frames   {', '.join(f'{k} {v}' for k, v in d.items() if v) or 'none'}")
+        if out["ledger_heads"]:
+            heads = set(out["ledger_heads"].values())
+            agree = "all honest agree" if out["ledgers_agree"] else "honest ledgers DIFFER"
+            n, h = len(out["ledger_heads"]), out["ledger_height"]
+            print(f"  node ledgers     {n} at height {h}, {len(heads)} distinct heads, {agree}")
     return 0

@@ -18,7 +18,9 @@ Each slot k (start t0 = k·Δt) the agent
 The link rate of a neighbour slot is the Shannon rate at P_max over the mean A2A gain at the
 beacon's distance (the agent cannot know the fading draw the fast path's env sees); a task's
 transmission time is its bits over that rate at the chosen P_tx. Reputations are observed only
-where the scheme runs with the chain (`reputation()` returns the node's view of them).
+where the scheme runs with the chain (`reputation()` returns the node's view of them: with the
+real chain engine, those of its own ledger, `replica`, which it keeps in sync with its
+neighbours' through the heights in their beacons).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from skyfleet.lacnet.slot import control_bounds, decide
 from skyfleet.lacnet.tasks import draw_tasks
 from skyfleet.lacnet.world import World
 from skyfleet.swarm.offload import Behaviour, OffloadNode, Request, Send, Task
+from skyfleet.swarm.replica import BlockOffer, LedgerReplica, SyncRequest
 from skyfleet.swarm.wire import Beacon, TaskUpload
 
 FAKE_TASK_BASE = 1 << 30
@@ -111,6 +114,8 @@ class Agent:
         self.invalid_actions = 0
         self.fake_jobs = 0
         self._fake_id = 0
+        self.replica: LedgerReplica | None = None
+        """The node's own ledger (with the real chain engine; see `swarm.replica`)."""
 
     # ------------------------------------------------------------- per slot
 
@@ -118,6 +123,10 @@ class Agent:
         """Slot k begins: forget the last decision and beacon the own state to everyone."""
         self.slot, self.slot_start_s = k, now_s
         self.provider, self.uploads, self.upload_s = None, [], []
+        return self.beacon(now_s, pos, vel)
+
+    def beacon(self, now_s: float, pos, vel) -> list[Send]:
+        """The own state (and ledger height) to every other aircraft."""
         b = Beacon(
             node=self.node,
             time_s=now_s,
@@ -126,6 +135,7 @@ class Agent:
             backlog_s=max(self.offload.busy_until_s - now_s, 0.0),
             cpu_max_hz=self.spec.cpu_max_hz,
             f_alloc_hz=self.offload.f_alloc_hz,
+            height=0 if self.replica is None else self.replica.height,
         )
         return [Send(n, b, now_s) for n in self.others]
 
@@ -257,9 +267,16 @@ class Agent:
 
     def on_message(self, msg, now_s: float) -> list:
         if isinstance(msg, Beacon):
-            if msg.node != self.node:
-                self.beacons[msg.node] = msg
-            return []
+            if msg.node == self.node:
+                return []
+            self.beacons[msg.node] = msg
+            return [] if self.replica is None else self.replica.heard(msg.node, msg.height, now_s)
+        if isinstance(msg, SyncRequest | BlockOffer):
+            if self.replica is None:
+                return []
+            if isinstance(msg, SyncRequest):
+                return self.replica.on_request(msg, now_s)
+            return self.replica.on_block(msg, now_s)
         if isinstance(msg, TaskUpload):
             if msg.task.requester != self.node:
                 return []

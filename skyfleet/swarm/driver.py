@@ -47,10 +47,11 @@ from skyfleet.swarm.agent import DECISION_LAG_S, Agent, make_agents
 from skyfleet.swarm.ground import GroundDevices
 from skyfleet.swarm.links import build_links
 from skyfleet.swarm.offload import Commit, Outcome, Record, Send, Spent, Timer
+from skyfleet.swarm.replica import LedgerReplica
 from skyfleet.swarm.service import ChainService
 from skyfleet.swarm.tally import Tally
 from skyfleet.swarm.vehicles import VehicleProcesses
-from skyfleet.swarm.wire import TaskUpload, decode, encode
+from skyfleet.swarm.wire import Inbox, TaskUpload, encode, frames
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,8 @@ class SwarmSpec:
     """Sim time per wall time at most (1: real time); None: as fast as it goes."""
     record: str | None = None
     """Write a Rerun recording (.rrd) here."""
-    ledger_path: str | None = None
+    ledger_dir: str | None = None
+    """Each node's ledger as its own SQLite file here (node-NN.db); None: a temporary one."""
     keys: str | None = None
     autopilot: str = "ardupilot"
     on_progress: Callable[[float], None] | None = None
@@ -121,10 +123,13 @@ class Swarm:
         adv = self.world.adversaries
         self.tally = Tally(sc, adv.malicious, self.world.hardware.cpu_max_hz)
         self.chain = ChainService(
-            sc, spec.seed, adv.role == BYZANTINE, self.tally.slot_of, spec.ledger_path, spec.keys
+            sc, spec.seed, adv.role == BYZANTINE, self.tally.slot_of, None, spec.keys
         )
         rep = (lambda: self.chain.score) if self.chain.enabled else None
         self.agents = make_agents(self.world, sc, spec.seed, rep)
+        self.inboxes = [Inbox(i) for i in range(self.n)]
+        self._handed = 0
+        """Ledger entries of the chain service handed to the nodes so far."""
         self._finished: list[Outcome] = []
         self._uploading = 0
         self.recorder: Any = None
@@ -148,6 +153,38 @@ class Swarm:
         hw, st = self.world.hardware, self.world.streams
         self.ground = GroundDevices(self.sc, hw.dev_pos_enu_m, hw.dev_rate, st.tasks, st.channel)
 
+    def _replicas(self, tmp: str) -> None:
+        """With the real chain engine, every node keeps its own ledger file; its agent
+        observes that ledger's reputations."""
+        led = self.chain.ledger
+        if led is None:
+            return
+        where = Path(self.run_spec.ledger_dir or tmp)
+        where.mkdir(parents=True, exist_ok=True)
+        for a in self.agents:
+            path = where / f"node-{a.node:02d}.db"
+            if path.exists():
+                raise FileExistsError(f"{path}: a ledger is never overwritten")
+            forge = bool(self.world.adversaries.role[a.node] == BYZANTINE)
+            a.replica = LedgerReplica(a.node, led.genesis, str(path), forge=forge)
+            a.reputation = lambda r=a.replica: r.score
+
+    def _hand_over(self) -> None:
+        """Newly committed entries go to the nodes whose votes are in their QCs."""
+        for e in self.chain.entries_from(self._handed):
+            for nid, _ in e.block.qc:
+                rep = self.agents[nid].replica if nid < self.n else None
+                if rep is not None:
+                    rep.seed(e)
+            self._handed = e.height + 1
+
+    def _behind(self) -> bool:
+        """A node that is not Byzantine holds a shorter ledger than the chain's."""
+        return any(
+            a.replica is not None and not a.replica.forge and a.replica.height < self._handed
+            for a in self.agents
+        )
+
     def _unix_now(self) -> float:
         return self._t_unix0 + self.now
 
@@ -162,7 +199,7 @@ class Swarm:
         for o in outs:
             if isinstance(o, Send):
                 if o.at_s <= self.now:
-                    self.endpoints[node].send(encode(self.mod, o.msg), self.ports[o.to])
+                    self._send(node, o)
                 else:
                     self._push(o.at_s, "send", node, o)
             elif isinstance(o, Timer):
@@ -176,6 +213,10 @@ class Swarm:
                 self.chain.commit(o, self.agents[o.provider].p_tx_w)
             elif isinstance(o, Spent):
                 self.tally.spent(node, o.energy_j, o.cycles)
+
+    def _send(self, node: int, o: Send) -> None:
+        for m in frames(self.mod, o.msg):
+            self.endpoints[node].send(m, self.ports[o.to])
 
     # ------------------------------------------------------------- one slot's phases
 
@@ -208,10 +249,20 @@ class Swarm:
         tick = self.chain.advance((k + 1) * self.dt, self.fleet.pos_enu_m.copy(), speed)
         if tick.blocks:
             self.tally.chain_ticks.append(tick)
+        self._hand_over()
         if self.recorder is not None:
             self._record_slot(k)
         if k + 1 < self.slots:
             self._push((k + 1) * self.dt, "slot", -1, k + 1)
+        else:
+            self._push((k + 1) * self.dt, "keepalive", -1, k + 1)
+
+    def _keepalive(self, k: int) -> None:
+        """After the last slot, while tasks settle or ledgers catch up: beacons only."""
+        pos, vel = self.fleet.pos_enu_m.copy(), self.fleet.vel_enu_mps.copy()
+        for i, a in enumerate(self.agents):
+            self._take(i, a.beacon(self.now, pos[i], vel[i]))
+        self._push((k + 1) * self.dt, "keepalive", -1, k + 1)
 
     # ------------------------------------------------------------- the recording
 
@@ -251,15 +302,14 @@ class Swarm:
         self.router.flush()
         for i, ep in enumerate(self.endpoints):
             for m, _addr in ep.receive(0.0):
-                msg = decode(m)
+                msg = self.inboxes[i].take(m, self.now)
                 if msg is not None:
                     self._take(i, self.agents[i].on_message(msg, self.now))
         self.router.poll(0.0)
 
     def _handle(self, ev: _Event) -> None:
         if ev.kind == "send":
-            o: Send = ev.item
-            self.endpoints[ev.node].send(encode(self.mod, o.msg), self.ports[o.to])
+            self._send(ev.node, ev.item)
         elif ev.kind == "upload":
             self._uploading -= 1
             frame = self.ground_signer.pack(encode(self.mod, ev.item))
@@ -272,6 +322,8 @@ class Swarm:
             self._decide(ev.item)
         elif ev.kind == "slot_end":
             self._slot_end(ev.item)
+        elif ev.kind == "keepalive":
+            self._keepalive(ev.item)
 
     def _next_time(self, tick_s: float) -> float:
         t = tick_s
@@ -295,13 +347,16 @@ class Swarm:
     def _loop(self) -> None:
         """Run the slots, then drain: tasks released in the last slots run to their outcome
         (no new tasks, at most T^max + a retry past the end), as the fast path settles every
-        task of a slot in that slot."""
+        task of a slot in that slot, and every honest node's ledger catches up with the
+        chain (beacons go on each slot)."""
         end = self.slots * self.dt
         drain_end = end + 60.0  # a task in a deep fade may take many seconds to upload
         tick = self.fleet.period_s
         next_tick = tick
         self._push(0.0, "slot", -1, 0)
-        while self.now < end - 1e-9 or (self._pending() and self.now < drain_end):
+        while self.now < end - 1e-9 or (
+            (self._pending() or self._behind()) and self.now < drain_end
+        ):
             t = self._next_time(next_tick)
             self._pace(t)
             if t >= next_tick - 1e-9:  # the vehicles' clock runs _t0_sim ahead of the swarm's
@@ -331,6 +386,7 @@ class Swarm:
             clock = Path(tmp) / "lockstep.clock"
             create_lockstep_file(clock, self.n, limit_s=0.0)
             vehicles = VehicleProcesses(sc, self.world.pos_enu_m, clock, autopilot=spec.autopilot)
+            self._replicas(tmp)
             with LockstepDriver(clock) as self.drv:
                 try:
                     vehicles.start()
@@ -361,6 +417,9 @@ class Swarm:
             self.recorder.close()  # only a finished run writes its file
 
     def _close(self, vehicles) -> None:
+        for a in self.agents:  # every append is one transaction: the files stay consistent
+            if a.replica is not None:
+                a.replica.close()
         if hasattr(self, "links"):
             self.links.close()
         if hasattr(self, "fleet"):
@@ -398,8 +457,25 @@ class Swarm:
         out["min_separation_m"] = float(self.fleet.min_separation_m())
         hz = self.fleet.setpoint_hz()
         out["setpoint_hz_min"] = float(np.nanmin(hz)) if np.isfinite(hz).any() else 0.0
+        out.update(self._ledgers())
         out["wall_s"] = self.wall_s
         return out
+
+    def _ledgers(self) -> dict:
+        """Each node's ledger head (node id → hex hash) and what its sync did."""
+        reps = [(a, a.replica) for a in self.agents if a.replica is not None]
+        honest = {r.head_hash for _, r in reps if not r.forge}  # Byzantine nodes aside
+        sync: dict[str, int] = {}
+        for _, r in reps:
+            for key, v in (r.stats + r.refused).items():
+                sync[key] = sync.get(key, 0) + v
+        return {
+            "ledger_heads": {str(a.node): r.head_hash.hex() for a, r in reps},
+            "ledger_height": self._handed,
+            "ledgers_agree": len(honest) <= 1
+            and all(r.height == self._handed for _, r in reps if not r.forge),
+            "ledger_sync": sync,
+        }
 
 
 __all__ = ["SchemeView", "Swarm", "SwarmSpec"]

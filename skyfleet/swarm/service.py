@@ -4,7 +4,9 @@
 form or the real SS-PBFT layer) and feeds it what the agents produce: a provider's `Commit`
 when it accepts a task becomes its commitment, the requester's `Record` when it learns the
 outcome becomes the record with that outcome, and `advance` runs the engine to each slot's end.
-The agents read its reputations.
+Each node's own ledger is filled from it (`entries_from`: the blocks it commits go to the
+nodes that signed their QCs, and from them over the medium to the rest — `swarm.replica`);
+the agents observe their own ledger's reputations.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import numpy as np
 
 from skyfleet.lacnet.chain import ChainTick, Offloads, Outcomes, make_chain
 from skyfleet.swarm.offload import Commit, Record
+from skyfleet.trust.entry import LedgerEntry
+from skyfleet.trust.ledger import Ledger
 
 
 class ChainService:
@@ -79,6 +83,20 @@ class ChainService:
 
     def advance(self, t_end_s: float, pos_enu_m: np.ndarray, speed_mps: np.ndarray) -> ChainTick:
         return self.chain.advance(t_end_s, pos_enu_m, speed_mps)
+
+    @property
+    def ledger(self) -> Ledger | None:
+        """The engine's ledger (the real SS-PBFT engine only; the others cut no blocks)."""
+        layer = getattr(self.chain, "layer", None)
+        return None if layer is None else layer.ledger
+
+    def entries_from(self, height: int) -> list[LedgerEntry]:
+        """The ledger's entries from `height` to its head (what the nodes have not been
+        handed yet)."""
+        led = self.ledger
+        if led is None:
+            return []
+        return [led.entry(h) for h in range(height, led.head_height + 1)]
 
 
 __all__ = ["ChainService"]

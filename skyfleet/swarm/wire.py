@@ -1,9 +1,11 @@
 """The agents' typed messages ↔ skyfleet dialect messages: one encoder and one decoder per type.
 
 `encode(dialect, msg)` gives the dialect message for a typed one (`offload.Request`, …,
-`Beacon`, `TaskUpload`); `decode(mavmsg)` the typed message back (None for a dialect message
-that has no typed form here). Times on the wire are microseconds (uint64) where they are
-absolute, seconds (float) where they are durations.
+`Beacon`, `TaskUpload`, `replica.SyncRequest`); `decode(mavmsg)` the typed message back (None
+for a dialect message that has no typed form here). A `replica.BlockOffer` is several frames
+(`frames`: SKY_SYNC_BLOCK, then the entry as SKY_CHUNK fragments), put back together by a
+receiving node's `Inbox`, which holds the bounded reassembly buffer. Times on the wire are
+microseconds (uint64) where they are absolute, seconds (float) where they are durations.
 """
 
 from __future__ import annotations
@@ -12,7 +14,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from skyfleet.comms.chunks import Reassembler, fragment
 from skyfleet.swarm.offload import Accept, Decline, Request, Result, Task
+from skyfleet.swarm.replica import BlockOffer, SyncRequest
+
+OBJECT_BLOCK = 5
+"""SKY_OBJECT_BLOCK: a ledger entry (block sync)."""
 
 
 @dataclass(frozen=True)
@@ -119,6 +126,13 @@ ENCODERS: dict[type, Callable[[Any, Any], Any]] = {
     ),
     Beacon: _beacon,
     TaskUpload: _task_upload,
+    SyncRequest: lambda d, m: d.MAVLink_sky_sync_request_message(
+        sender=m.sender,
+        target=m.target,
+        from_height=m.from_height,
+        to_height=m.to_height,
+        kind=OBJECT_BLOCK,
+    ),
 }
 
 DECODERS: dict[str, Callable[[Any], Any]] = {
@@ -141,6 +155,11 @@ DECODERS: dict[str, Callable[[Any], Any]] = {
         height=m.height,
     ),
     "SKY_TASK": lambda m: TaskUpload(_task_of(m), m.device),
+    "SKY_SYNC_REQUEST": lambda m: (
+        SyncRequest(m.sender, m.target, m.from_height, m.to_height)
+        if m.kind == OBJECT_BLOCK
+        else None
+    ),
 }
 
 
@@ -153,4 +172,59 @@ def decode(mavmsg: Any) -> Any | None:
     return None if dec is None else dec(mavmsg)
 
 
-__all__ = ["Beacon", "DECODERS", "ENCODERS", "TaskUpload", "decode", "encode"]
+def frames(dialect: Any, msg: Any) -> list[Any]:
+    """The dialect messages that carry `msg` (one, or a block offer's header and chunks)."""
+    if isinstance(msg, BlockOffer):
+        head = dialect.MAVLink_sky_sync_block_message(
+            sender=msg.sender,
+            target=msg.target,
+            height=msg.height,
+            block_hash=msg.block_hash,
+            object=msg.object,
+            object_len=len(msg.body),
+        )
+        return [head, *fragment(dialect, msg.sender, msg.object, OBJECT_BLOCK, msg.body)]
+    return [encode(dialect, msg)]
+
+
+class Inbox:
+    """A node's decoder: typed messages from dialect messages, block offers reassembled from
+    their chunks in a bounded buffer (`comms.chunks.Reassembler`)."""
+
+    def __init__(self, node: int, max_headers: int = 256) -> None:
+        self.node = node
+        self.reassembler = Reassembler(max_objects=32, max_bytes=1 << 20)
+        self._heads: dict[tuple[int, int], Any] = {}
+        self._max_headers = max_headers
+
+    def take(self, mavmsg: Any, now_s: float) -> Any | None:
+        kind = mavmsg.get_type()
+        if kind == "SKY_SYNC_BLOCK":
+            if mavmsg.target == self.node:
+                if len(self._heads) >= self._max_headers:
+                    self._heads.pop(next(iter(self._heads)))
+                self._heads[(mavmsg.sender, mavmsg.object)] = mavmsg
+            return None
+        if kind == "SKY_CHUNK":
+            whole = self.reassembler.add(mavmsg, now_s)
+            if whole is None or whole[2] != OBJECT_BLOCK:
+                return None
+            sender, obj, _, body = whole
+            head = self._heads.pop((sender, obj), None)
+            height = -1 if head is None else head.height
+            digest = b"" if head is None else bytes(head.block_hash)
+            return BlockOffer(sender, self.node, height, digest, obj, body)
+        return decode(mavmsg)
+
+
+__all__ = [
+    "Beacon",
+    "DECODERS",
+    "ENCODERS",
+    "Inbox",
+    "OBJECT_BLOCK",
+    "TaskUpload",
+    "decode",
+    "encode",
+    "frames",
+]

@@ -19,6 +19,7 @@ from skyfleet.trust.tx import TxError, decode_tx, verify_tx
 
 GENESIS_PREV = b"\x00" * 32
 _HEADER_FMT = ">Q32s32sQIHHIHI"  # height prev merkle time_ms round shard shard_n view proposer n_tx
+HEADER_BYTES = struct.calcsize(_HEADER_FMT)
 
 
 def fault_bound(n: int) -> int:
@@ -209,3 +210,26 @@ class Checkpoint:
 
     def sign_bytes(self) -> bytes:
         return checkpoint_bytes(self.height, self.block_hash, self.state_digest)
+
+
+def assemble_block(
+    header: bytes,
+    txs: tuple[bytes, ...],
+    qc: tuple[tuple[int, bytes], ...],
+    order_sigs: tuple[tuple[int, bytes], ...],
+) -> Block:
+    """A block from its stored or received parts; ValueError unless the header parses, names
+    as many transactions as there are, matches their Merkle root and is in canonical form."""
+    try:
+        h = Block.parse_header(header)
+    except struct.error as err:
+        raise ValueError(f"header: {err}") from None
+    if len(txs) != h["n_tx"]:
+        raise ValueError(f"{len(txs)} transactions stored, header says {h['n_tx']}")
+    batch = Batch(h["round"], h["shard"], h["shard_n"], h["time_ms"], txs)
+    if batch.merkle_root != h["merkle_root"]:
+        raise ValueError("Merkle root does not match the transactions")
+    block = Block(h["height"], h["prev_hash"], batch, h["view"], h["proposer"], qc, order_sigs)
+    if block.header() != header:
+        raise ValueError("header is not in canonical form")
+    return block

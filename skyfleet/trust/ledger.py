@@ -21,18 +21,16 @@ from dataclasses import dataclass
 
 from skyfleet.trust.blocks import (
     GENESIS_PREV,
-    Batch,
     Block,
     Checkpoint,
-    check_block,
-    check_quorum,
+    assemble_block,
     decode_qc,
     encode_qc,
 )
-from skyfleet.trust.contract import ReputationContract
+from skyfleet.trust.entry import LedgerEntry
 from skyfleet.trust.genesis import Genesis, MembershipChange
 from skyfleet.trust.identity import Membership
-from skyfleet.trust.tx import decode_tx
+from skyfleet.trust.replay import ChainReplay
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value BLOB NOT NULL);
@@ -213,14 +211,26 @@ class Ledger:
         for h in range(max(height, 0), self.head_height + 1):
             yield self.block(h)
 
-    def latest_checkpoint(self) -> Checkpoint | None:
+    def _checkpoint_where(self, clause: str, args: tuple = ()) -> Checkpoint | None:
         row = self.conn.execute(
-            "SELECT height, block_hash, state_digest, sigs FROM checkpoints "
-            "ORDER BY height DESC LIMIT 1"
+            "SELECT height, block_hash, state_digest, sigs FROM checkpoints " + clause, args
         ).fetchone()
         if row is None:
             return None
         return Checkpoint(row[0], bytes(row[1]), bytes(row[2]), decode_qc(bytes(row[3])))
+
+    def checkpoint(self, height: int) -> Checkpoint | None:
+        """The checkpoint stored at `height`, if any."""
+        return self._checkpoint_where("WHERE height = ?", (height,))
+
+    def latest_checkpoint(self) -> Checkpoint | None:
+        return self._checkpoint_where("ORDER BY height DESC LIMIT 1")
+
+    def entry(self, height: int) -> LedgerEntry:
+        """Height `height` as a peer needs it: the block, its checkpoint, the membership
+        changes that take effect at it."""
+        changes = tuple(c for c in self.changes if c.height == height)
+        return LedgerEntry(self.block(height), self.checkpoint(height), changes)
 
     # -- verification ----------------------------------------------------------------------
 
@@ -233,9 +243,7 @@ class Ledger:
 
     def _verify(self) -> VerifyResult:
         k = self.cfg.checkpoint_blocks
-        g = self.genesis
-        mem = Membership(g.record, g.ca_public, g.chain_id)
-        contract = ReputationContract(self.n_nodes, self.cfg, weighted=self.weighted_feedback)
+        replay = ChainReplay(self.genesis)
         try:
             heights = [r[0] for r in self.conn.execute("SELECT height FROM blocks ORDER BY height")]
             ckpts = {
@@ -245,64 +253,29 @@ class Ledger:
         except sqlite3.DatabaseError as err:
             return VerifyResult(False, None, f"unreadable ({err})")
         changes = list(self.changes)
-        for ch in changes:
-            if not ch.check(g.ca_public, g.chain_id):
-                return VerifyResult(False, ch.height, "membership change not signed by the CA")
-        if [c.height for c in changes] != sorted(c.height for c in changes):
-            return VerifyResult(False, None, "membership changes out of order")
-        prev = GENESIS_PREV
-        slots: set[tuple[int, int]] = set()
-        digests: set[bytes] = set()
-        confirmed = -1
+        at, why = replay.add_changes(changes)
+        if why:
+            return VerifyResult(False, at, why)
         for expect, height in enumerate(heights):
             if height != expect:
                 return VerifyResult(False, expect, "block missing")
             bad = lambda why, h=height: VerifyResult(False, h, why)  # noqa: E731
-            while changes and changes[0].height <= height:
-                ch = changes.pop(0)
-                mem.admit(ch.record)  # a revoked key verifies only before its revocation
-                contract.admit_new(ch.new_id, rejoin_of=ch.old_id)
             try:
                 block, stored_hash = self._read_block(height)
             except (sqlite3.DatabaseError, ValueError, KeyError) as err:
                 return bad(f"unreadable or malformed ({err})")
-            if block.height != height:
-                return bad(f"header says height {block.height}")
-            if block.prev_hash != prev:
-                return bad("prev_hash does not match the previous block's hash")
-            if block.hash != stored_hash:
-                return bad("block hash does not match its header")
-            why = check_block(block, mem, self.cfg)
-            if why:
-                return bad(why)
-            b = block.batch
-            if (b.round, b.shard) in slots:
-                return bad(f"a second block for (round, shard) = ({b.round}, {b.shard})")
-            if b.digest in digests:
-                return bad("batch already in the chain")
-            slots.add((b.round, b.shard))
-            digests.add(b.digest)
-            contract.execute([decode_tx(t) for t in b.txs], height)
-            prev = stored_hash
-            if height % k == k - 1:
-                if height not in ckpts:
-                    return bad("checkpoint missing")
+            cp = None
+            if height % k == k - 1 and height in ckpts:
                 bh, sd, sigs_raw = ckpts.pop(height)
-                if bh != stored_hash:
-                    return bad("checkpoint block hash does not match the block")
-                if sd != contract.state_digest():
-                    return bad("checkpoint state digest does not match the replayed contract")
                 try:
                     cp = Checkpoint(height, bh, sd, decode_qc(sigs_raw))
                 except ValueError as err:
                     return bad(f"malformed checkpoint signatures ({err})")
-                if not cp.sigs:
-                    return bad("checkpoint is unsigned")
-                # a quorum of the checkpointed block's shard vouches for the state, as its QC
-                why = check_quorum(cp.sigs, cp.sign_bytes(), b.shard_n, mem, "checkpoint")
-                if why:
-                    return bad(why)
-                confirmed = height
+            refused = replay.check(block, stored_hash, cp)
+            if refused:
+                return bad(refused)
+        confirmed = replay.confirmed
+        changes = [c for c in changes if c.height > replay.height - 1]
         if ckpts:
             return VerifyResult(False, min(ckpts), "checkpoint without a matching block")
         if changes:
@@ -321,25 +294,8 @@ class Ledger:
             "SELECT idx, body FROM txs WHERE height = ? ORDER BY idx", (height,)
         ).fetchall()
         stored_hash, header = bytes(row[0]), bytes(row[1])
-        try:
-            h = Block.parse_header(header)
-        except Exception as err:  # struct.error
-            raise ValueError(f"header: {err}") from None
         txs = tuple(bytes(r[1]) for r in tx_rows)
-        if [r[0] for r in tx_rows] != list(range(len(txs))) or len(txs) != h["n_tx"]:
-            raise ValueError(f"{len(txs)} transactions stored, header says {h['n_tx']}")
-        batch = Batch(h["round"], h["shard"], h["shard_n"], h["time_ms"], txs)
-        if batch.merkle_root != h["merkle_root"]:
-            raise ValueError("Merkle root does not match the transactions")
-        block = Block(
-            h["height"],
-            h["prev_hash"],
-            batch,
-            h["view"],
-            h["proposer"],
-            decode_qc(bytes(row[2])),
-            decode_qc(bytes(row[3])),
-        )
-        if block.header() != header:
-            raise ValueError("header is not in canonical form")
+        if [r[0] for r in tx_rows] != list(range(len(txs))):
+            raise ValueError("transactions stored out of sequence")
+        block = assemble_block(header, txs, decode_qc(bytes(row[2])), decode_qc(bytes(row[3])))
         return block, stored_hash

@@ -1,0 +1,230 @@
+"""One node's copy of the chain in the SIL swarm: its own SQLite ledger, filled with blocks
+that reach it over the medium and checked by the rules `ledger verify` applies.
+
+A node gets a block in one of two ways:
+
+* **from consensus** (`seed`): the nodes whose commit votes are in a block's quorum
+  certificate decided it, so the chain service hands it to them when it commits;
+* **from a peer** (`on_block`): every beacon carries the sender's ledger height; a node that
+  hears of a longer ledger asks that peer for the missing heights (`SyncRequest`, at most
+  `batch` at a time; a new request when the last one is older than `retry_s`), and the peer
+  answers with one `BlockOffer` per height (the entry as a `SKY_CHUNK` object).
+
+Either way the entry goes through `trust.replay.ChainReplay` (signatures, commit QC, order
+certificate, hash links, checkpoints against the replayed contract) before it is appended;
+entries above the head wait in a bounded buffer until the gap is filled. A refused entry is
+counted by reason and its sender is not asked again for `shun_s`. The node's reputations —
+what its agent observes — are those of its own replayed contract, so a node that missed
+blocks sees older reputations until it catches up.
+
+A Byzantine node (`forge=True`) serves forged entries: one transaction byte flipped, which
+every honest node refuses (the Merkle root no longer matches, and a re-rooted header would
+break the QC).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from skyfleet.swarm.offload import Send
+from skyfleet.trust.blocks import HEADER_BYTES
+from skyfleet.trust.entry import LedgerEntry, decode_entry, encode_entry
+from skyfleet.trust.genesis import Genesis
+from skyfleet.trust.ledger import Ledger
+from skyfleet.trust.replay import ChainReplay
+
+
+@dataclass(frozen=True)
+class SyncRequest:
+    """`sender` asks `target` for ledger heights `from_height` … `to_height` (SKY_SYNC_REQUEST)."""
+
+    sender: int
+    target: int
+    from_height: int
+    to_height: int
+
+
+@dataclass(frozen=True)
+class BlockOffer:
+    """One ledger entry from `sender` (SKY_SYNC_BLOCK, then the entry as SKY_CHUNK frames)."""
+
+    sender: int
+    target: int
+    height: int
+    block_hash: bytes
+    object: int
+    body: bytes
+
+
+class LedgerReplica:
+    """A node's ledger and the sync protocol that fills it (see the module docstring)."""
+
+    def __init__(
+        self,
+        node: int,
+        genesis: Genesis,
+        path: str,
+        *,
+        forge: bool = False,
+        batch: int = 8,
+        max_ahead: int = 64,
+        retry_s: float = 1.0,
+        shun_s: float = 30.0,
+    ) -> None:
+        self.node = node
+        self.ledger = Ledger.create(path, genesis)
+        self.replay = ChainReplay(genesis)
+        self.forge = forge
+        self.batch, self.max_ahead = batch, max_ahead
+        self.retry_s, self.shun_s = retry_s, shun_s
+        self.peers: dict[int, int] = {}
+        """Ledger height each peer last announced."""
+        self.ahead: dict[int, tuple[LedgerEntry, str]] = {}
+        self.asked: tuple[int, float, int] | None = None
+        """(peer, time, last height) of the outstanding request."""
+        self.shunned: dict[int, float] = {}
+        self.refused: Counter[str] = Counter()
+        self.stats: Counter[str] = Counter()
+        self._objects = 0
+
+    # ------------------------------------------------------------- state
+
+    @property
+    def height(self) -> int:
+        """Blocks held (the next height)."""
+        return self.replay.height
+
+    @property
+    def head_hash(self) -> bytes:
+        return self.replay.head_hash
+
+    @property
+    def score(self) -> np.ndarray:
+        """Reputations of this node's own replayed contract."""
+        return self.replay.contract.score
+
+    def close(self) -> None:
+        self.ledger.close()
+
+    # ------------------------------------------------------------- taking entries
+
+    def seed(self, entry: LedgerEntry) -> None:
+        """An entry this node's consensus replica decided (from the chain service)."""
+        self._offer(entry, source="consensus")
+
+    def _offer(self, entry: LedgerEntry, source: str) -> bool:
+        """Append `entry` if it is the next height and passes the replay, or buffer it."""
+        h = entry.height
+        if h < self.height:
+            self.stats["duplicate"] += 1
+            return True
+        if h > self.height:
+            if len(self.ahead) < self.max_ahead or h < max(self.ahead):
+                self.ahead[h] = (entry, source)
+                if len(self.ahead) > self.max_ahead:
+                    del self.ahead[max(self.ahead)]
+            return True
+        if not self._append(entry, source):
+            return False
+        while self.height in self.ahead:
+            if not self._append(*self.ahead.pop(self.height)):
+                break
+        return True
+
+    def _append(self, entry: LedgerEntry, source: str) -> bool:
+        new = [c for c in entry.changes if c.height == entry.height]
+        at, why = self.replay.add_changes(new)
+        why = why or self.replay.check(entry.block, entry.block.hash, entry.checkpoint)
+        if why:
+            self.refused[why.split(" (")[0]] += 1
+            return False
+        for ch in new:
+            self.ledger.add_membership_change(ch)
+        self.ledger.append(entry.block, entry.checkpoint)
+        self.stats[f"from_{source}"] += 1
+        return True
+
+    # ------------------------------------------------------------- the sync protocol
+
+    def heard(self, peer: int, height: int, now_s: float) -> list[Send]:
+        """A beacon said `peer` holds `height` blocks."""
+        self.peers[peer] = height
+        return self.want(now_s)
+
+    def want(self, now_s: float) -> list[Send]:
+        """Ask the peer with the longest ledger for what is missing (one request at a time)."""
+        if self.asked is not None and now_s - self.asked[1] < self.retry_s:
+            return []
+        ok = [
+            (h, -p)
+            for p, h in self.peers.items()
+            if h > self.height and self.shunned.get(p, -1e18) <= now_s
+        ]
+        if not ok:
+            self.asked = None
+            return []
+        _, neg = max(ok)
+        peer = -neg
+        last = min(self.peers[peer], self.height + self.batch) - 1
+        self.asked = (peer, now_s, last)
+        self.stats["requests"] += 1
+        return [Send(peer, SyncRequest(self.node, peer, self.height, last), now_s)]
+
+    def on_request(self, req: SyncRequest, now_s: float) -> list[Send]:
+        """Serve up to `batch` of the heights asked for that this node holds."""
+        if req.target != self.node or req.sender == self.node:
+            return []
+        last = min(req.to_height, self.height - 1, req.from_height + self.batch - 1)
+        out: list[Send] = []
+        for h in range(max(req.from_height, 0), last + 1):
+            body = encode_entry(self.ledger.entry(h))
+            if self.forge:
+                body = _forged(body)
+            self._objects += 1
+            out.append(
+                Send(
+                    req.sender,
+                    BlockOffer(
+                        self.node, req.sender, h, self.ledger.block(h).hash, self._objects, body
+                    ),
+                    now_s,
+                )
+            )
+        self.stats["served"] += len(out)
+        return out
+
+    def on_block(self, offer: BlockOffer, now_s: float) -> list[Send]:
+        """An entry from a peer: decode, check, append (or buffer); then ask for more."""
+        try:
+            entry = decode_entry(offer.body)
+        except ValueError as err:
+            self.refused[f"malformed: {str(err).split(' (')[0]}"] += 1
+            self.shunned[offer.sender] = now_s + self.shun_s
+            return self._retry(now_s)
+        if not self._offer(entry, source="peer"):
+            self.shunned[offer.sender] = now_s + self.shun_s
+            return self._retry(now_s)
+        if self.asked is not None and self.height > self.asked[2]:
+            self.asked = None  # the request is answered
+        return self.want(now_s)
+
+    def _retry(self, now_s: float) -> list[Send]:
+        self.asked = None
+        return self.want(now_s)
+
+
+def _forged(body: bytes) -> bytes:
+    """The entry with the first transaction's first byte flipped (what a forger serves)."""
+    i = HEADER_BYTES
+    for _ in range(2):  # skip the commit QC and the order certificate
+        i += 2 + 66 * int.from_bytes(body[i : i + 2], "big")
+    if int.from_bytes(body[i : i + 2], "big") == 0:
+        return body[:HEADER_BYTES] + bytes(32) + body[HEADER_BYTES + 32 :]  # prev hash forged
+    j = i + 4  # past the count and the first transaction's length
+    return body[:j] + bytes([body[j] ^ 0xFF]) + body[j + 1 :]
+
+
+__all__ = ["BlockOffer", "LedgerReplica", "SyncRequest"]
