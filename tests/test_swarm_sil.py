@@ -70,6 +70,29 @@ def test_cli_json_and_recording(tmp_path) -> None:
         assert entity in text.stdout, entity
 
 
+def test_every_node_keeps_its_own_ledger_and_the_honest_ones_agree(tmp_path) -> None:
+    """The real chain engine, 5 aircraft with one Byzantine (it serves forged entries): each
+    node's ledger file verifies with `skyfleet ledger verify`, and every node that is not
+    Byzantine ends on the chain's head."""
+    sc = load_scenario("baseline", ["n_uav=5", "adversary.byzantine_fraction=0.2"])
+    swarm = Swarm(SwarmSpec(sc, 2, 30.0, make_scheme("greedy"), ledger_dir=str(tmp_path)))
+    out = swarm.run()
+    byz = [n["id"] for n in out["nodes"] if n["role"] == "byzantine"]
+    assert len(byz) == 1
+    heads = out["ledger_heads"]
+    assert sorted(heads) == [str(i) for i in range(5)]
+    assert out["ledger_height"] == out["blocks"] > 0
+    assert out["ledgers_agree"]
+    assert len({h for i, h in heads.items() if int(i) not in byz}) == 1
+    for i in range(5):
+        r = subprocess.run(
+            [sys.executable, "-m", "skyfleet", "ledger", "verify", str(tmp_path / f"node-0{i}.db")],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert r.returncode == 0 and ": ok:" in r.stdout, (i, r.stdout, r.stderr)
+        assert f"{out['blocks']} blocks verified" in r.stdout
+
+
 @pytest.mark.parametrize(
     "args,fragment",
     [
@@ -77,6 +100,7 @@ def test_cli_json_and_recording(tmp_path) -> None:
         (["--vehicles", "x"], "--vehicles = 'x': expected a positive integer"),
         (["--record", "out.txt"], "--record = 'out.txt': expected a file name ending in .rrd"),
         (["--scheme", "nope"], "--scheme = 'nope'"),
+        (["--ledger", "l", "--set", "trust.enabled=false"], "--ledger needs the chain on"),
     ],
 )
 def test_bad_input_is_one_line(cli, args, fragment) -> None:
@@ -145,3 +169,12 @@ def test_a_px4_swarm_flies_in_offboard() -> None:
     assert out["setpoint_hz_min"] >= 10.0 - 1e-9
     fast = run_episode(LacnetEnv(sc, seed=3), make_scheme("greedy"), 3, slots=4)
     assert out["tasks"] == fast["tasks"]
+
+
+def test_a_ledger_directory_is_never_overwritten(cli, tmp_path) -> None:
+    old = tmp_path / "node-00.db"
+    old.write_bytes(b"an earlier run")
+    r = cli("swarm", "--vehicles", "4", "--ledger", str(tmp_path))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "holds node-00.db already (a ledger is never overwritten)" in r.stderr
+    assert old.read_bytes() == b"an earlier run"
