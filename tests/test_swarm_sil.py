@@ -75,8 +75,9 @@ def test_every_node_keeps_its_own_ledger_and_the_honest_ones_agree(tmp_path) -> 
     node's ledger file verifies with `skyfleet ledger verify`, and every node that is not
     Byzantine ends on the chain's head."""
     sc = load_scenario("baseline", ["n_uav=5", "adversary.byzantine_fraction=0.2"])
-    swarm = Swarm(SwarmSpec(sc, 2, 30.0, make_scheme("greedy"), ledger_dir=str(tmp_path)))
-    out = swarm.run()
+    rrd = tmp_path / "chain.rrd"
+    spec = SwarmSpec(sc, 2, 30.0, make_scheme("greedy"), record=str(rrd), ledger_dir=str(tmp_path))
+    out = Swarm(spec).run()
     byz = [n["id"] for n in out["nodes"] if n["role"] == "byzantine"]
     assert len(byz) == 1
     heads = out["ledger_heads"]
@@ -91,6 +92,11 @@ def test_every_node_keeps_its_own_ledger_and_the_honest_ones_agree(tmp_path) -> 
         )  # fmt: skip
         assert r.returncode == 0 and ": ok:" in r.stdout, (i, r.stdout, r.stderr)
         assert f"{out['blocks']} blocks verified" in r.stdout
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    text = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True)
+    for entity in ("/world/shards/0", "/world/primaries", "/timeline/chain/blocks",
+                   "/timeline/ledger_height/uav_4"):  # fmt: skip
+        assert entity in text.stdout, entity
 
 
 @pytest.mark.parametrize(

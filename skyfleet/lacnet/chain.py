@@ -84,6 +84,8 @@ class ChainTick:
     msgs: int = 0
     bytes: int = 0
     view_changes: int = 0
+    shards: tuple[tuple[int, ...], ...] = ()
+    """The last block interval's shards, members in primary order (real engine only)."""
 
 
 class ChainModel(Protocol):
@@ -447,6 +449,7 @@ class PbftChain:
             tick.msgs += rep.msgs
             tick.bytes += rep.bytes
             tick.view_changes += rep.view_changes
+            tick.shards = tuple(tuple(int(m) for m in sh) for sh in rep.shards)
             self._partitioned_blocks += int(len(rep.partitions) > 1)
             if rep.blocks and math.isfinite(rep.t_bc_s):
                 self._t_bc_measured = float(rep.t_bc_s)

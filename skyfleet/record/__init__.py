@@ -5,7 +5,10 @@ Entity paths: ``world/area`` and ``world/devices`` (static), ``world/uav/{id}`` 
 ``timeline/reputation/uav_{id}`` and ``timeline/backlog_s/uav_{id}`` (scalar series, sent in
 bulk with `send_columns`). One timeline, ``sim_time``, in simulated seconds. The SIL swarm
 (`skyfleet swarm --record`) logs the same entities from the vehicles' telemetry, plus
-``timeline/dropped_frames/{reason}`` and ``timeline/medium/{range,outage}`` (running counts).
+``timeline/dropped_frames/{reason}`` and ``timeline/medium/{range,outage}`` (running counts)
+and, with the real chain engine, ``world/shards/{s}`` (a star from each shard's primary to its
+members), ``world/primaries``, ``timeline/chain/blocks`` (blocks committed) and
+``timeline/ledger_height/uav_{id}`` (each node's own ledger).
 """
 
 from __future__ import annotations

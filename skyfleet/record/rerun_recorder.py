@@ -23,6 +23,7 @@ class RerunRecorder:
         self._rep: list[np.ndarray] = []
         self._backlog: list[np.ndarray] = []
         self._trail: list[np.ndarray] = []
+        self._n_shards = 0
 
     def start(self, env: Any) -> None:
         sc = env.scenario
@@ -87,6 +88,28 @@ class RerunRecorder:
         self.rec.set_time(TIMELINE, duration=t)
         for name, v in counts.items():
             self.rec.log(f"timeline/{prefix}/{name}", rr.Scalars([float(v)]))
+
+    def log_shards(self, t: float, pos: np.ndarray, shards: tuple[tuple[int, ...], ...]) -> None:
+        """This block interval's SS-PBFT shards as ``world/shards/{s}`` (a star from the
+        shard's primary, its first member, to every member) and the primaries as
+        ``world/primaries``."""
+        self.rec.set_time(TIMELINE, duration=t)
+        n = pos.shape[0]
+        shards = tuple(tuple(m for m in sh if m < n) for sh in shards)
+        shards = tuple(sh for sh in shards if sh)
+        for s, members in enumerate(shards):
+            star = [[pos[members[0]], pos[m]] for m in members[1:]]
+            self.rec.log(f"world/shards/{s}", rr.LineStrips3D(star, colors=[[200, 200, 60]]))
+        for s in range(len(shards), self._n_shards):
+            self.rec.log(f"world/shards/{s}", rr.Clear(recursive=False))
+        self._n_shards = max(self._n_shards, len(shards))
+        prim = [sh[0] for sh in shards]
+        self.rec.log(
+            "world/primaries",
+            rr.Points3D(
+                pos[prim], radii=20.0, labels=[f"primary, shard {s}" for s in range(len(prim))]
+            ),
+        )
 
     def close(self) -> None:
         if self._times:

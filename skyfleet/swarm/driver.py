@@ -130,6 +130,7 @@ class Swarm:
         self.inboxes = [Inbox(i) for i in range(self.n)]
         self._handed = 0
         """Ledger entries of the chain service handed to the nodes so far."""
+        self._shards: tuple[tuple[int, ...], ...] = ()
         self._finished: list[Outcome] = []
         self._uploading = 0
         self.recorder: Any = None
@@ -249,6 +250,7 @@ class Swarm:
         tick = self.chain.advance((k + 1) * self.dt, self.fleet.pos_enu_m.copy(), speed)
         if tick.blocks:
             self.tally.chain_ticks.append(tick)
+            self._shards = tick.shards
         self._hand_over()
         if self.recorder is not None:
             self._record_slot(k)
@@ -294,6 +296,12 @@ class Swarm:
         rec.log_slot(self)
         rec.log_counts(self.now, "dropped_frames", self._dropped())
         rec.log_counts(self.now, "medium", self.router.medium.stats.lost)
+        heights = {f"uav_{a.node}": a.replica.height for a in self.agents if a.replica is not None}
+        if heights:
+            rec.log_counts(self.now, "ledger_height", heights)
+            rec.log_counts(self.now, "chain", {"blocks": self._handed})
+        if self._shards:
+            rec.log_shards(self.now, self.fleet.pos_enu_m, self._shards)
 
     # ------------------------------------------------------------- the loop
 
