@@ -10,7 +10,9 @@ offloads to malicious nodes, delay and energy per task side by side, then mean �
 (t-interval over the seeds) of each and of the difference. Cost per run: wall time, the
 speed-up reached (sim s / wall s), CPU seconds of the vehicle processes per vehicle and of the
 driver (medium, agents, fleet link) per agent, the lowest setpoint rate and the smallest
-separation. It prints figures; it asserts nothing.
+separation; with the real chain engine (the scenario's default) consensus messages per block,
+whether every honest node's own ledger ended on the chain's head, and what their sync moved.
+It prints figures; it asserts nothing.
 """
 
 from __future__ import annotations
@@ -31,6 +33,13 @@ from skyfleet.lacnet.episode import run_episode
 from skyfleet.swarm.driver import Swarm, SwarmSpec
 
 METRICS = ("tcr", "malicious_share", "delay_s", "energy_task_j")
+PER_RUN = (
+    "speedup",
+    "cpu_per_vehicle_s",
+    "cpu_per_agent_s",
+    "setpoint_hz_min",
+    "consensus_msgs_per_block",
+)
 
 
 def _scheme(name: str, policy: str | None):
@@ -64,6 +73,10 @@ def one(sc, seed: int, duration: float, scheme: str, policy, speedup) -> dict:
         "setpoint_hz_min": sw["setpoint_hz_min"],
         "min_separation_m": sw["min_separation_m"],
         "dropped_frames": sw["dropped_frames"],
+        "blocks": sw.get("blocks", 0),
+        "consensus_msgs_per_block": sw.get("consensus_msgs", 0) / max(sw.get("blocks", 0), 1),
+        "ledgers_agree": sw["ledgers_agree"],
+        "ledger_sync": sw["ledger_sync"],
     }
 
 
@@ -105,7 +118,7 @@ def main() -> int:
             "fast": ci([r["fast"][k] for r in runs]),
             "diff": ci([r["swarm"][k] - r["fast"][k] for r in runs]),
         }
-    for k in ("speedup", "cpu_per_vehicle_s", "cpu_per_agent_s", "setpoint_hz_min"):
+    for k in PER_RUN:
         summary[k] = ci([r[k] for r in runs])
     summary["min_separation_m"] = min(r["min_separation_m"] for r in runs)
     if a.json:
@@ -116,10 +129,12 @@ def main() -> int:
         (ms, hs), (mf, hf), (md, hd) = (summary[k][x] for x in ("swarm", "fast", "diff"))
         print(f"  {k:16s} swarm {ms:.4f} ± {hs:.4f}   fast {mf:.4f} ± {hf:.4f}   "
               f"diff {md:+.4f} ± {hd:.4f}")  # fmt: skip
-    for k in ("speedup", "cpu_per_vehicle_s", "cpu_per_agent_s", "setpoint_hz_min"):
+    for k in PER_RUN:
         m, h = summary[k]
         print(f"  {k:16s} {m:.3f} ± {h:.3f}")
     print(f"  min separation   {summary['min_separation_m']:.1f} m")
+    agree = sum(r["ledgers_agree"] for r in runs)
+    print(f"  node ledgers     honest heads agree in {agree} of {len(runs)} runs")
     return 0
 
 
