@@ -170,3 +170,33 @@ def test_adversaries_act_only_while_attacking_and_per_task() -> None:
     net.run()
     failed = sum(not o.ok for o in net.outcomes)
     assert 400 * 0.5 - 4 * 10 < failed < 400 * 0.5 + 4 * 10  # ± 4 σ (σ = 10)
+
+
+def _with_chain(t_bc: float, e_bc: float, **kw) -> tuple[Net, list]:
+    """One honest offload whose recording costs (t_bc, e_bc); returns the net and the
+    (P_tx, rate) the chain was asked about."""
+    asked: list = []
+
+    def overhead(p_tx_w: float, rate_bps: float) -> tuple[float, float]:
+        asked.append((p_tx_w, rate_bps))
+        return t_bc, e_bc
+
+    nodes = {0: node(0), 1: node(1)}
+    nodes[0].chain_overhead = overhead
+    net = Net(nodes)
+    net.take(0, nodes[0].submit(task(**kw), 1, now_s=0.1, tx_s=0.2, p_tx_w=0.1))
+    net.run()
+    return net, asked
+
+
+def test_the_chain_charges_each_offload_t_bc_and_e_bc_as_the_fast_path() -> None:
+    net, asked = _with_chain(0.5, 2.0)
+    (o,) = net.outcomes
+    assert asked == [(0.1, pytest.approx(1e6 / 0.2))]  # the link's rate: bits over tx time
+    # the honest provider's result at 0.802 (see above), plus T_BC; energy P_tx·tx_s + E_BC
+    assert o.ok and o.delay_s == pytest.approx(0.802 + 0.5)
+    assert o.energy_j == pytest.approx(0.1 * 0.2 + 2.0)
+    # the same result with T_BC past the deadline (0.802 + 1.5 > 2.0): failed, recomputed
+    late, _ = _with_chain(1.5, 0.0)
+    (o,) = late.outcomes
+    assert not o.ok and o.delay_s == pytest.approx(0.802 + 5e8 / F + 1.5)

@@ -127,6 +127,9 @@ class Swarm:
         )
         rep = (lambda: self.chain.score) if self.chain.enabled else None
         self.agents = make_agents(self.world, sc, spec.seed, rep)
+        if self.chain.enabled:
+            for a in self.agents:
+                a.offload.chain_overhead = self.chain.task_overhead
         self.inboxes = [Inbox(i) for i in range(self.n)]
         self._handed = 0
         """Ledger entries of the chain service handed to the nodes so far."""

@@ -172,6 +172,12 @@ class _Pending:
     accepted: bool = False
     closed: bool = False
     target: int = -1
+    t_bc_s: float = 0.0
+    """The chain's recording latency charged to this offload (none once declined)."""
+
+
+ChainOverhead = Callable[[float, float], tuple[float, float]]
+"""(P_tx W, link rate bit/s) -> (T_BC s, E_BC J) of one offloaded task at its decision."""
 
 
 @dataclass
@@ -197,6 +203,10 @@ class OffloadNode:
     busy_until_s: float = 0.0
     pending: dict[int, _Pending] = field(default_factory=dict)
     jobs: dict[tuple[int, int], _Job] = field(default_factory=dict)
+    chain_overhead: ChainOverhead | None = None
+    """With the chain on: what recording an offload costs, charged as the fast path does —
+    T_BC added to the delay of every offload not declined (so to the deadline check), E_BC
+    to the task's energy."""
 
     # ------------------------------------------------------------- requester side
 
@@ -206,7 +216,12 @@ class OffloadNode:
             self.pending[task.task] = _Pending(task, provider, 0.0, target=provider)
             return self._enqueue(task, now_s, self.f_alloc_hz, self.node, admission=False)
         e_tx = p_tx_w * tx_s
-        self.pending[task.task] = _Pending(task, provider, e_tx, target=provider)
+        t_bc = e_bc = 0.0
+        if self.chain_overhead is not None:
+            t_bc, e_bc = self.chain_overhead(p_tx_w, task.data_bits / max(tx_s, 1e-12))
+        self.pending[task.task] = _Pending(
+            task, provider, e_tx + e_bc, target=provider, t_bc_s=t_bc
+        )
         return [
             Send(provider, Request(task, provider), now_s + tx_s),
             Timer(task.deadline_s, ("deadline", task.task)),
@@ -223,6 +238,7 @@ class OffloadNode:
         if p is None or p.closed or p.provider != m.provider:
             return []
         p.provider = self.node  # computed here after all, as the fast path's fallback
+        p.t_bc_s = 0.0  # nothing to record
         return self._enqueue(p.task, now_s, self.f_alloc_hz, self.node, admission=False)
 
     def _on_result(self, m: Result, now_s: float) -> list:
@@ -230,7 +246,7 @@ class OffloadNode:
         if p is None or p.closed or p.provider != m.provider:
             return []
         hash_ok = m.result_hash == result_hash(self.node, m.task)
-        on_time = now_s <= p.task.deadline_s + 1e-9
+        on_time = now_s + p.t_bc_s <= p.task.deadline_s + 1e-9
         if hash_ok and on_time:
             return self._close(p, now_s, ok=True, t_compute_s=m.t_compute_s, hash_ok=True)
         return self._fail(p, now_s, hash_ok=hash_ok)
@@ -244,7 +260,7 @@ class OffloadNode:
     def _close(self, p: _Pending, done_s: float, ok: bool, t_compute_s: float, hash_ok: bool):
         p.closed = True
         del self.pending[p.task.task]
-        delay = done_s - p.task.slot_start_s
+        delay = done_s - p.task.slot_start_s + p.t_bc_s
         out: list = [Outcome(p.task, p.provider, ok, delay, p.energy_j, p.target)]
         if p.accepted and p.provider != self.node:
             out.append(Record(p.task, p.provider, ok, ok or not hash_ok, hash_ok, t_compute_s))

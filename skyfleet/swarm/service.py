@@ -33,6 +33,7 @@ class ChainService:
     ) -> None:
         self.chain = make_chain(sc, sc.n_uav, seed, byzantine, ledger_path, keys)
         self._slot_of = slot_of
+        self._bandwidth_hz = sc.comms.bandwidth_hz
         self._ids: dict[tuple[int, int], int] = {}
         self._open: dict[int, tuple[Offloads, int]] = {}
 
@@ -80,6 +81,13 @@ class ChainService:
             t_compute_s=np.array([r.t_compute_s]),
         )
         self.chain.submit(slot, offl, outcome)
+
+    def task_overhead(self, p_tx_w: float, rate_bps: float) -> tuple[float, float]:
+        """(T_BC, E_BC) the engine charges one offloaded task, as in the fast path; the rate
+        is Shannon's at the link's mean gain, so the mean SNR is 2^(rate/B) − 1."""
+        snr = 2.0 ** (rate_bps / self._bandwidth_hz) - 1.0
+        t, e = self.chain.task_overhead(np.array([snr]), np.array([p_tx_w]), np.array([rate_bps]))
+        return float(t[0]), float(e[0])
 
     def advance(self, t_end_s: float, pos_enu_m: np.ndarray, speed_mps: np.ndarray) -> ChainTick:
         return self.chain.advance(t_end_s, pos_enu_m, speed_mps)
