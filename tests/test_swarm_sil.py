@@ -17,6 +17,7 @@ from skyfleet.config import load_scenario
 from skyfleet.lacnet.env import LacnetEnv
 from skyfleet.lacnet.episode import run_episode
 from skyfleet.swarm.driver import Swarm, SwarmSpec
+from skyfleet.trust.ledger import Ledger
 
 SETS = ["n_uav=4", "trust.enabled=false"]
 
@@ -115,24 +116,39 @@ def test_bad_input_is_one_line(cli, args, fragment) -> None:
     assert fragment in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
-def test_sigterm_stops_every_vehicle() -> None:
+@pytest.mark.parametrize("sig,rc", [(signal.SIGTERM, 130), (signal.SIGKILL, -9)])
+def test_a_stopped_swarm_leaves_no_vehicle_and_consistent_ledgers(tmp_path, sig, rc) -> None:
+    """SIGTERM unwinds the swarm (exit 130); even a kill -9 leaves no vehicle running (they
+    die with it). Either way every node's ledger verifies: each block is one transaction."""
     p = subprocess.Popen(
         [sys.executable, "-m", "skyfleet", "swarm", "--vehicles", "4", "--duration", "600",
-         "--set", "trust.enabled=false", "--speedup", "1", "--progress"],
+         "--speedup", "2", "--ledger", str(tmp_path), "--progress"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-        time.sleep(8.0)  # vehicles up, swarm flying
-        kids = _children(p.pid)
+        kids: list[int] = []
+        deadline = time.monotonic() + 90.0  # vehicles up (slow under load), swarm flying
+        while len(kids) < 4 and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.5)
+            kids = _children(p.pid)
+        time.sleep(8.0)  # a few blocks reach the ledgers
         assert len(kids) >= 4, kids
-        p.send_signal(signal.SIGTERM)
+        p.send_signal(sig)
         p.wait(timeout=30)
-        assert p.returncode == 130
-        time.sleep(0.5)
+        assert p.returncode == rc
+        gone = time.monotonic() + 10.0
+        while [k for k in kids if os.path.exists(f"/proc/{k}")] and time.monotonic() < gone:
+            time.sleep(0.2)
         assert not [k for k in kids if os.path.exists(f"/proc/{k}")], "vehicles left running"
     finally:
         if p.poll() is None:
             p.kill()
+    files = sorted(tmp_path.glob("node-*.db"))
+    assert len(files) == 4
+    for f in files:
+        led = Ledger.open(str(f))
+        assert led.verify().ok, f
+        assert led.head_height >= 0  # it held blocks when it was stopped
 
 
 def _children(pid: int) -> list[int]:

@@ -63,6 +63,16 @@ def vehicle_argv(
     return argv
 
 
+def _die_with_parent() -> None:
+    """In the child, before exec: on Linux, SIGTERM when the swarm's process dies, however it
+    dies (a kill -9 leaves no vehicle behind); elsewhere nothing."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 class VehicleProcesses:
     """Start, watch and stop the N vehicle processes (a context manager)."""
 
@@ -106,6 +116,7 @@ class VehicleProcesses:
                     stdin=subprocess.DEVNULL,
                     text=True,
                     start_new_session=True,  # a terminal's Ctrl-C reaches the swarm, not them
+                    preexec_fn=_die_with_parent,
                 )
             )
         deadline = time.monotonic() + self.ready_timeout_s
