@@ -108,6 +108,14 @@ def test_every_node_keeps_its_own_ledger_and_the_honest_ones_agree(tmp_path) -> 
         (["--record", "out.txt"], "--record = 'out.txt': expected a file name ending in .rrd"),
         (["--scheme", "nope"], "--scheme = 'nope'"),
         (["--ledger", "l", "--set", "trust.enabled=false"], "--ledger needs the chain on"),
+        (
+            ["--connect", "nowhere"],
+            "--connect: vehicle address 'nowhere': expected udpout:HOST:PORT",
+        ),
+        (
+            ["--connect", "127.0.0.1:1,127.0.0.1:2", "--vehicles", "4"],
+            "2 vehicles given, --vehicles = 4",
+        ),
     ],
 )
 def test_bad_input_is_one_line(cli, args, fragment) -> None:
@@ -200,3 +208,30 @@ def test_a_ledger_directory_is_never_overwritten(cli, tmp_path) -> None:
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "holds node-00.db already (a ledger is never overwritten)" in r.stderr
     assert old.read_bytes() == b"an earlier run"
+
+
+def test_connect_flies_vehicles_that_are_already_running(tmp_path) -> None:
+    """`--connect`: the swarm takes over four running sitl vehicles (real time, their own
+    clocks) instead of starting its own, and runs its slots on wall time."""
+    base = 23650
+    sitl = subprocess.Popen(
+        [sys.executable, "-m", "skyfleet", "sitl", "--vehicles", "4", "--seed", "1",
+         "--base-port", str(base)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert sitl.stdout is not None
+        lines = [sitl.stdout.readline() for _ in range(4)]
+        assert all(x.startswith("vehicle ") for x in lines), lines
+        urls = tuple(f"udpout:127.0.0.1:{base + 10 * i}" for i in range(4))
+        sc = load_scenario("baseline", ["n_uav=4", "trust.enabled=false"])
+        out = Swarm(SwarmSpec(sc, 1, 15.0, make_scheme("greedy"), connect=urls)).run()
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        sitl.wait(timeout=30)
+    assert out["slots"] == 6 and out["tasks"] > 0
+    assert out["min_separation_m"] >= sc.flight.d_min_m - 1.0
+    # on wall time the stream is what the loop sustains (10 Hz on a machine that keeps up;
+    # docs/swarm.md), so only that it reached every vehicle is checked here
+    assert out["setpoint_hz_min"] > 0
+    assert out["wall_s"] >= 15.0 - 0.5  # sim time ran at the vehicles' rate, 1 x wall

@@ -48,6 +48,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="ardupilot",
         help="the vehicles' mode encoding: ArduCopter GUIDED (default) or PX4 OFFBOARD",
     )
+    p.add_argument(
+        "--connect",
+        metavar="URL,...",
+        help="fly these running vehicles (udpout:HOST:PORT, one per aircraft, in node order) "
+        "instead of starting sitl ones; their clock is wall time x --speedup (default 1)",
+    )
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
     p.add_argument(
         "--ledger",
@@ -64,6 +70,20 @@ def _stop_on_sigterm() -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, handler)
+
+
+def _urls(text: str) -> tuple[str, ...]:
+    """``udpout:HOST:PORT`` (or ``HOST:PORT``) per vehicle, comma-separated."""
+    from skyfleet.flight.mavlink_fleet import parse_address
+
+    out = []
+    for part in text.split(","):
+        try:
+            host, port = parse_address(part.strip())
+        except (ValueError, OSError) as err:
+            raise UsageError(f"--connect: {err}") from None
+        out.append(f"udpout:{host}:{port}")
+    return tuple(out)
 
 
 def _check_ledger_dir(where: str, sc) -> None:
@@ -86,6 +106,10 @@ def main(args: argparse.Namespace) -> int:
 
     scheme = scheme_from_args(args)
     n = count("--vehicles", args.vehicles, 1)
+    urls = _urls(args.connect) if args.connect else ()
+    if urls and n is not None and n != len(urls):
+        raise UsageError(f"--connect: {len(urls)} vehicles given, --vehicles = {n}")
+    n = n or (len(urls) or None)
     if n is not None:
         args.overrides = [*args.overrides, f"n_uav={n}"]
     duration = number("--duration", args.duration)
@@ -116,6 +140,7 @@ def main(args: argparse.Namespace) -> int:
         record=args.record,
         ledger_dir=args.ledger,
         autopilot=args.autopilot,
+        connect=urls,
         on_progress=progress,
     )
     _stop_on_sigterm()

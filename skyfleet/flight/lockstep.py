@@ -123,4 +123,35 @@ class LockstepDriver:
         self.close()
 
 
-__all__ = ["HEADER", "MAGIC", "TICK_S", "LockstepDriver", "create_lockstep_file"]
+class WallClock:
+    """`LockstepDriver`'s interface for vehicles that keep their own time (already running,
+    or a real autopilot): sim time is wall time since creation × ``speedup`` — the rate the
+    vehicles run at — and ``step`` waits for it instead of setting a cap."""
+
+    def __init__(self, speedup: float = 1.0) -> None:
+        if not speedup > 0:
+            raise ValueError(f"speedup = {speedup}: must be > 0")
+        self.speedup = speedup
+        self._t0 = time.monotonic()
+
+    def slowest(self) -> float:
+        return (time.monotonic() - self._t0) * self.speedup
+
+    def step(self, dt_s: float, timeout_s: float = 10.0) -> bool:
+        """Wait until ``dt_s`` of sim time has passed (at once if already behind)."""
+        wait = dt_s / self.speedup
+        if wait > 0:
+            time.sleep(min(wait, timeout_s))
+        return True
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> WallClock:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+__all__ = ["HEADER", "MAGIC", "TICK_S", "LockstepDriver", "WallClock", "create_lockstep_file"]

@@ -1,7 +1,8 @@
 """The SIL swarm: N vehicles, the medium, the ground devices and N agents, on one sim clock.
 
-`Swarm(spec).run()` starts the vehicles, takes them over in GUIDED at their
-altitude, and then runs an event loop in simulation time:
+`Swarm(spec).run()` starts the vehicles (or, with `connect`, uses running ones, whose own
+clocks run at wall time × `speedup`), takes them over in GUIDED at their altitude, and then
+runs an event loop in simulation time:
 
 * **vehicles** — on the lockstep clock the loop advances them one setpoint period (1/10 s) at
   a time; after each step it reads their telemetry and streams the agents' velocities
@@ -38,7 +39,7 @@ import numpy as np
 
 from skyfleet.comms import dialect
 from skyfleet.config import Scenario
-from skyfleet.flight.lockstep import LockstepDriver, create_lockstep_file
+from skyfleet.flight.lockstep import LockstepDriver, WallClock, create_lockstep_file
 from skyfleet.flight.mavlink_fleet import MavlinkFleet
 from skyfleet.lacnet.adversaries import BYZANTINE
 from skyfleet.lacnet.slot import SlotView
@@ -69,6 +70,9 @@ class SwarmSpec:
     """Each node's ledger as its own SQLite file here (node-NN.db); None: a temporary one."""
     keys: str | None = None
     autopilot: str = "ardupilot"
+    connect: tuple[str, ...] = ()
+    """Fly these running vehicles (``udpout:HOST:PORT`` each, one per aircraft) instead of
+    starting our own; their clock is wall time × `speedup`."""
     on_progress: Callable[[float], None] | None = None
 
 
@@ -346,7 +350,7 @@ class Swarm:
         return max(t, self.now)
 
     def _pace(self, t_s: float) -> None:
-        if self.run_spec.speedup:
+        if self.run_spec.speedup and not self.run_spec.connect:  # a WallClock paces itself
             wait = self._wall0 + t_s / self.run_spec.speedup - time.monotonic()
             if wait > 0:
                 time.sleep(wait)
@@ -394,19 +398,36 @@ class Swarm:
         self.scheme.reset(SchemeView.of(self.agents, sc), spec.seed)
         self._t_unix0 = time.time()
         with tempfile.TemporaryDirectory(prefix="skyfleet-swarm-") as tmp:
-            clock = Path(tmp) / "lockstep.clock"
-            create_lockstep_file(clock, self.n, limit_s=0.0)
-            vehicles = VehicleProcesses(sc, self.world.pos_enu_m, clock, autopilot=spec.autopilot)
             self._replicas(tmp)
-            with LockstepDriver(clock) as self.drv:
-                try:
-                    vehicles.start()
-                    self._fly(vehicles.addresses)
-                finally:
-                    self._close(vehicles)
+            if spec.connect:
+                self._connect_and_fly(list(spec.connect))
+            else:
+                self._spawn_and_fly(tmp)
         return self.summary()
 
-    def _fly(self, addresses: list[tuple[str, int]]) -> None:
+    def _spawn_and_fly(self, tmp: str) -> None:
+        """N sitl vehicles of our own, on one lockstep clock the loop advances."""
+        spec, sc = self.run_spec, self.sc
+        clock = Path(tmp) / "lockstep.clock"
+        create_lockstep_file(clock, self.n, limit_s=0.0)
+        vehicles = VehicleProcesses(sc, self.world.pos_enu_m, clock, autopilot=spec.autopilot)
+        with LockstepDriver(clock) as self.drv:
+            try:
+                vehicles.start()
+                self._fly(vehicles.addresses)
+            finally:
+                self._close(vehicles)
+
+    def _connect_and_fly(self, addresses: list[str]) -> None:
+        """Vehicles already running, on their own clocks: sim time is wall time × speedup
+        (the rate they run at; 1 for real ones)."""
+        with WallClock(self.run_spec.speedup or 1.0) as self.drv:
+            try:
+                self._fly(addresses)
+            finally:
+                self._close(None)
+
+    def _fly(self, addresses: list) -> None:
         """Take the vehicles over, then run the loop (and write the recording if asked)."""
         spec, sc = self.run_spec, self.sc
         self.fleet = MavlinkFleet(addresses, sc.flight, self.drv.slowest, advance=self.drv.step)
@@ -435,7 +456,8 @@ class Swarm:
             self.links.close()
         if hasattr(self, "fleet"):
             self.fleet.close()
-        vehicles.stop()
+        if vehicles is not None:
+            vehicles.stop()
 
     def _dropped(self) -> dict[str, int]:
         """Frames dropped so far: by the agents' gates per reason, and by the medium."""
