@@ -38,6 +38,8 @@ class ChainReplay:
         self.confirmed = -1
         """Highest height a quorum-signed checkpoint covers."""
         self._changes: list[MembershipChange] = []
+        self._known: set[bytes] = set()
+        """Encodings of the changes queued or applied (a change offered twice counts once)."""
         self._slots: set[tuple[int, int]] = set()
         self._digests: set[bytes] = set()
 
@@ -47,11 +49,14 @@ class ChainReplay:
         g = self.genesis
         last = self._changes[-1].height if self._changes else self.height
         for ch in changes:
+            if ch.encode() in self._known:
+                continue
             if not ch.check(g.ca_public, g.chain_id):
                 return ch.height, "membership change not signed by the CA"
             if ch.height < last:
                 return None, "membership changes out of order"
             self._changes.append(ch)
+            self._known.add(ch.encode())
             last = ch.height
         return None, ""
 
