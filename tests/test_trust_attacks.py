@@ -383,3 +383,22 @@ def test_a_ledger_re_signed_under_another_ca_is_refused_when_the_ca_is_pinned(tm
     assert cli_main(["ledger", "verify", str(tmp_path / "fake.db"), "--ca", ca]) == 1
     assert "is not the pinned --ca" in capsys.readouterr().out
     assert cli_main(["ledger", "verify", str(tmp_path / "fake.db"), "--ca", "zz"]) == 2
+
+
+@pytest.mark.parametrize("byzantine,placed", [((3,), True), ((2, 3), False)])
+def test_a_shard_with_more_than_f_byzantine_places_no_block_that_fails_verify(
+    byzantine, placed
+) -> None:
+    """Four nodes in one shard (f = 1, quorum 3). With one double-voter the honest three
+    certify every block. With two, PBFT still decides (their votes complete the QC), but only
+    two honest members could sign the order certificate: the block is not placed, the ledger
+    stays valid, and the round's 8 transactions (4 commitments + 4 records) stay queued."""
+    layer = TrustLayer(4, CFG, seed=3, adversary={j: "double" for j in byzantine}, flat=True)
+    pos = np.c_[np.arange(4) * 50.0, np.zeros(4), np.full(4, 80.0)]
+    for req in range(4):
+        offload(layer, 0, req, (req + 1) % 4, req + 1)
+    rep = layer.step(0.0, pos)
+    assert layer.verify().ok
+    assert (len(rep.blocks) == 1) is placed
+    assert rep.failed_shards == (0 if placed else 1)
+    assert len(layer.mempool) == (0 if placed else 8)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from skyfleet.config import TrustConfig
-from skyfleet.trust.blocks import Block, fault_bound
+from skyfleet.trust.blocks import Block, fault_bound, quorum
 from skyfleet.trust.certify import Certifier, checkpoint_due, quorum_signers, vote_messages
 from skyfleet.trust.contract import ReputationContract
 from skyfleet.trust.ledger import Ledger
@@ -34,6 +34,9 @@ class Collected:
     latencies: list[float] = field(default_factory=list)
     block_comp: list[int] = field(default_factory=list)
     failed: int = 0
+    """Shards whose decision was not placed (none reached, or `uncertified`)."""
+    uncertified: int = 0
+    """Decided, but with fewer honest members than a quorum to sign the order certificate."""
     t_done: float = 0.0
 
 
@@ -86,6 +89,15 @@ class Committer:
             done = rnd.decided(s, members, log)
             if not done:
                 out.failed += 1
+                continue
+            if not self.sides.active and len(quorum_signers(members, rnd.honest)) < quorum(
+                len(members)
+            ):
+                # more than f Byzantine members: PBFT decided with their votes, but no honest
+                # quorum can certify the block's place, and a block without a valid order
+                # certificate would fail `ledger verify`; its transactions stay queued
+                out.failed += 1
+                out.uncertified += 1
                 continue
             dec = done[0][1]
             t_commit = max(h_at for _, _, h_at in done)
