@@ -170,3 +170,46 @@ def test_block_offers_cross_the_dialect_in_chunks_and_reassemble(chain) -> None:
     assert len(got) == 1
     assert got[0].body == body and got[0].sender == 4
     assert decode_entry(got[0].body) == led.entry(9)
+
+
+def test_pushed_entries_wait_above_the_head_and_a_forged_copy_displaces_no_honest_one(
+    chain, tmp_path
+) -> None:
+    led, _ = chain
+    entries = _entries(led)
+    honest = _replica(tmp_path, 4, led)
+    forger = _replica(tmp_path, 5, led, forge=True)
+    for e in entries[:6]:
+        honest.seed(e)
+        forger.seed(e)
+    r = _replica(tmp_path, 6, led)
+    reps = {4: honest, 5: forger, 6: r}
+    # the built-in forger's copies do not even decode (Merkle root): refused, sender shunned
+    _exchange(reps, [s for e in entries[1:6] for s in forger.push(e, [6], 0.0)], 0.0)
+    assert not r.ahead and 5 in r.shunned
+    assert r.refused["malformed: Merkle root does not match the transactions"] == 5
+
+    # a subtler forgery decodes (a QC signature altered) and waits beside the honest copy
+    def bad_qc(e):
+        (nid, sig), *rest = e.block.qc
+        block = dataclasses.replace(e.block, qc=((nid, bytes(64)), *rest))
+        return BlockOffer(
+            9,
+            6,
+            e.height,
+            block.hash,
+            1000 + e.height,
+            encode_entry(dataclasses.replace(e, block=block)),
+        )
+
+    for e in entries[1:6]:
+        r.on_block(bad_qc(e), 0.0)
+    _exchange(reps, [s for e in entries[1:6] for s in honest.push(e, [6], 0.0)], 0.0)
+    assert sorted(r.ahead) == [1, 2, 3, 4, 5]
+    assert all(len(c) == 2 for c in r.ahead.values())  # the forged copy came first
+    _exchange(reps, honest.push(entries[0], [6], 0.0), 0.0)
+    assert r.height == 6 and r.head_hash == entries[5].block.hash and not r.ahead
+    assert sum(v for k, v in r.refused.items() if "signature" in k) == 5
+    # a node pushes nothing it could not append or hold itself
+    empty = _replica(tmp_path, 7, led)
+    assert empty.push(entries[3], [6], 0.0) == []

@@ -53,6 +53,7 @@ from skyfleet.swarm.service import ChainService
 from skyfleet.swarm.tally import Tally
 from skyfleet.swarm.vehicles import VehicleProcesses
 from skyfleet.swarm.wire import Inbox, TaskUpload, encode, frames
+from skyfleet.trust.blocks import fault_bound
 
 
 @dataclass(frozen=True)
@@ -178,12 +179,17 @@ class Swarm:
             a.reputation = lambda r=a.replica: r.score
 
     def _hand_over(self) -> None:
-        """Newly committed entries go to the nodes whose votes are in their QCs."""
+        """Newly committed entries go to the nodes whose votes are in their QCs; the first
+        f+1 of those send them on to every other node (the fast path's dissemination)."""
         for e in self.chain.entries_from(self._handed):
-            for nid, _ in e.block.qc:
-                rep = self.agents[nid].replica if nid < self.n else None
-                if rep is not None:
-                    rep.seed(e)
+            signers = [nid for nid, _ in e.block.qc if nid < self.n]
+            for nid in signers:
+                self.agents[nid].replica.seed(e)  # type: ignore[union-attr]
+            others = [a.node for a in self.agents if a.node not in signers]
+            for nid in signers[: fault_bound(e.block.batch.shard_n) + 1]:
+                rep = self.agents[nid].replica
+                assert rep is not None
+                self._take(nid, rep.push(e, others, self.now))
             self._handed = e.height + 1
 
     def _behind(self) -> bool:

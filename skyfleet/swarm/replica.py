@@ -4,7 +4,9 @@ that reach it over the medium and checked by the rules `ledger verify` applies.
 A node gets a block in one of two ways:
 
 * **from consensus** (`seed`): the nodes whose commit votes are in a block's quorum
-  certificate decided it, so the chain service hands it to them when it commits;
+  certificate decided it, so the chain service hands it to them when it commits, and the
+  first f+1 of them send it on to every other node (`push`), as the fast path's
+  dissemination does;
 * **from a peer** (`on_block`): every beacon carries the sender's ledger height; a node that
   hears of a longer ledger asks that peer for the missing heights (`SyncRequest`, at most
   `batch` at a time; a new request when the last one is older than `retry_s`), and the peer
@@ -59,6 +61,13 @@ class BlockOffer:
     body: bytes
 
 
+CANDIDATES = 3
+"""Different copies of one height kept while it waits above the head."""
+
+PREV_HASH_AT = 8
+"""Offset of the previous block's hash in a block header (after the u64 height)."""
+
+
 class LedgerReplica:
     """A node's ledger and the sync protocol that fills it (see the module docstring)."""
 
@@ -82,7 +91,8 @@ class LedgerReplica:
         self.retry_s, self.shun_s = retry_s, shun_s
         self.peers: dict[int, int] = {}
         """Ledger height each peer last announced."""
-        self.ahead: dict[int, tuple[LedgerEntry, str]] = {}
+        self.ahead: dict[int, list[tuple[LedgerEntry, str]]] = {}
+        """Entries above the head, by height: the copies received (with where from)."""
         self.asked: tuple[int, float, int] | None = None
         """(peer, time, last height) of the outstanding request."""
         self.shunned: dict[int, float] = {}
@@ -116,21 +126,26 @@ class LedgerReplica:
         self._offer(entry, source="consensus")
 
     def _offer(self, entry: LedgerEntry, source: str) -> bool:
-        """Append `entry` if it is the next height and passes the replay, or buffer it."""
+        """Append `entry` if it is the next height and passes the replay, or buffer it (up to
+        `CANDIDATES` different copies a height: a forger's copy cannot displace an honest
+        one)."""
         h = entry.height
         if h < self.height:
             self.stats["duplicate"] += 1
             return True
         if h > self.height:
             if len(self.ahead) < self.max_ahead or h < max(self.ahead):
-                self.ahead[h] = (entry, source)
+                copies = self.ahead.setdefault(h, [])
+                if len(copies) < CANDIDATES and all(c[0] != entry for c in copies):
+                    copies.append((entry, source))
                 if len(self.ahead) > self.max_ahead:
                     del self.ahead[max(self.ahead)]
             return True
         if not self._append(entry, source):
             return False
         while self.height in self.ahead:
-            if not self._append(*self.ahead.pop(self.height)):
+            copies = self.ahead.pop(self.height)
+            if not any(self._append(*c) for c in copies):
                 break
         return True
 
@@ -173,28 +188,32 @@ class LedgerReplica:
         self.stats["requests"] += 1
         return [Send(peer, SyncRequest(self.node, peer, self.height, last), now_s)]
 
+    def push(self, entry: LedgerEntry, to: list[int], now_s: float) -> list[Send]:
+        """Disseminate an entry this node decided to `to` (unasked, as the fast path's f+1
+        members send a committed batch to every non-member)."""
+        if entry.height >= self.height and entry.height not in self.ahead:
+            return []  # refused or dropped here: nothing to vouch for
+        return [self._offer_to(n, entry.height, entry, now_s) for n in to if n != self.node]
+
+    def _offer_to(self, peer: int, h: int, entry: LedgerEntry, now_s: float) -> Send:
+        body = encode_entry(entry)
+        if self.forge:
+            body = _forged(body)
+        self._objects += 1
+        self.stats["served"] += 1
+        return Send(
+            peer, BlockOffer(self.node, peer, h, entry.block.hash, self._objects, body), now_s
+        )
+
     def on_request(self, req: SyncRequest, now_s: float) -> list[Send]:
         """Serve up to `batch` of the heights asked for that this node holds."""
         if req.target != self.node or req.sender == self.node:
             return []
         last = min(req.to_height, self.height - 1, req.from_height + self.batch - 1)
-        out: list[Send] = []
-        for h in range(max(req.from_height, 0), last + 1):
-            body = encode_entry(self.ledger.entry(h))
-            if self.forge:
-                body = _forged(body)
-            self._objects += 1
-            out.append(
-                Send(
-                    req.sender,
-                    BlockOffer(
-                        self.node, req.sender, h, self.ledger.block(h).hash, self._objects, body
-                    ),
-                    now_s,
-                )
-            )
-        self.stats["served"] += len(out)
-        return out
+        return [
+            self._offer_to(req.sender, h, self.ledger.entry(h), now_s)
+            for h in range(max(req.from_height, 0), last + 1)
+        ]
 
     def on_block(self, offer: BlockOffer, now_s: float) -> list[Send]:
         """An entry from a peer: decode, check, append (or buffer); then ask for more."""
@@ -221,8 +240,8 @@ def _forged(body: bytes) -> bytes:
     i = HEADER_BYTES
     for _ in range(2):  # skip the commit QC and the order certificate
         i += 2 + 66 * int.from_bytes(body[i : i + 2], "big")
-    if int.from_bytes(body[i : i + 2], "big") == 0:
-        return body[:HEADER_BYTES] + bytes(32) + body[HEADER_BYTES + 32 :]  # prev hash forged
+    if int.from_bytes(body[i : i + 2], "big") == 0:  # no transaction: forge the prev hash
+        return body[:PREV_HASH_AT] + bytes(32) + body[PREV_HASH_AT + 32 :]
     j = i + 4  # past the count and the first transaction's length
     return body[:j] + bytes([body[j] ^ 0xFF]) + body[j + 1 :]
 
