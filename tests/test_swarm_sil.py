@@ -166,12 +166,22 @@ def _children(pid: int) -> list[int]:
 
 @pytest.mark.slow
 def test_twenty_vehicles_for_300_s_match_the_fast_path(tmp_path) -> None:
-    """The issue's run: 20 vehicles, the bundled policy, 300 s; TCR and malicious share within
-    5 points of the fast path over the same simulated time, every vehicle recorded."""
-    sc = load_scenario("baseline", ['trust.engine="closed_form"'])
+    """The issue's run: 20 vehicles, the bundled policy, 300 s, the real SS-PBFT engine with
+    every node's ledger kept; TCR and malicious share within 5 points of the fast path over
+    the same simulated time, every honest ledger verified and on one head, every vehicle
+    recorded."""
+    sc = load_scenario("baseline")
     rrd = tmp_path / "swarm.rrd"
+    ledgers = tmp_path / "ledgers"
     out = Swarm(
-        SwarmSpec(sc, 1, 300.0, make_scheme("skychain", policy="bundled"), record=str(rrd))
+        SwarmSpec(
+            sc,
+            1,
+            300.0,
+            make_scheme("skychain", policy="bundled"),
+            record=str(rrd),
+            ledger_dir=str(ledgers),
+        )
     ).run()
     fast = run_episode(
         LacnetEnv(sc, seed=1), make_scheme("skychain", policy="bundled"), 1, slots=120
@@ -180,6 +190,13 @@ def test_twenty_vehicles_for_300_s_match_the_fast_path(tmp_path) -> None:
     assert abs(out["malicious_share"] - fast["malicious_share"]) < 0.05
     assert out["setpoint_hz_min"] >= 10.0 - 1e-9
     assert out["min_separation_m"] >= sc.flight.d_min_m - 1.0
+    assert out["ledgers_agree"] and out["ledger_height"] == out["blocks"] > 0
+    byz = {n["id"] for n in out["nodes"] if n["role"] == "byzantine"}
+    for i in range(20):
+        if i not in byz:
+            led = Ledger.open(str(ledgers / f"node-{i:02d}.db"))
+            assert led.verify().ok and led.head_hash.hex() == out["ledger_heads"][str(i)]
+    assert len({out["ledger_heads"][str(i)] for i in range(20) if i not in byz}) == 1
     rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
     v = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True)
     assert v.returncode == 0, v.stderr
