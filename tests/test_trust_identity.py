@@ -181,3 +181,25 @@ def test_bad_mouthing_colluders_cannot_sink_an_honest_node():
     s = results[True]
     assert s[0] > CFG.r_init and s[0] > s[[6, 7, 8]].max()
     assert results[False][0] < s[0]  # the weighting is what protects it
+
+
+def test_memoised_verification_answers_only_the_exact_triple():
+    from skyfleet.trust.identity import clear_verified_cache, verify_sig
+
+    cons = Consortium.deterministic_for_tests(3, 5)
+    cons.bind(b"chain-a")
+    mem = cons.membership()
+    sig = cons.identities[1].sign(b"vote")  # made here: remembered as verified
+    assert mem.verify(1, sig, b"vote")
+    assert not mem.verify(2, sig, b"vote")  # another signer's key
+    assert not mem.verify(1, sig, b"vote!")  # other bytes
+    assert not mem.verify(1, bytes([sig[0] ^ 1]) + sig[1:], b"vote")
+    other = Consortium.deterministic_for_tests(3, 5)
+    other.bind(b"chain-b")
+    om = other.membership()
+    assert not om.verify(1, sig, b"vote")  # another chain
+    assert mem.rejected == 3 and om.rejected == 1
+    clear_verified_cache()  # a fresh process verifies for real, and agrees
+    assert mem.verify(1, sig, b"vote")
+    pub = cons.identities[1].public_bytes
+    assert verify_sig(pub, sig, b"SKYSIG1" + bytes([7]) + b"chain-a" + b"vote")

@@ -10,6 +10,15 @@ Every signature a node makes is bound to its chain: `Identity.sign` signs
 of the chain's CA-signed genesis record (`skyfleet.trust.genesis`). A signature from another
 run or chain therefore never verifies here. A message or transaction signed by a key that is
 not in the current membership record is rejected and counted (`Membership.rejected`).
+
+Verification is memoised per process (`verify_sig`): the simulator holds every replica in one
+process, so the same signature reaches many verifiers. A bounded cache of (public key,
+signature, signed bytes) triples that verified answers the repeats; a signature this process
+made with `Identity.sign` is entered when it is made (Ed25519 is deterministic and a correct
+signature always verifies, so that entry is what verifying it would give). Only exact triples
+hit: a changed byte, another key or another chain misses and is verified for real, and
+failures are never cached. A third party (`skyfleet ledger verify`, a fresh process) verifies
+everything itself.
 """
 
 from __future__ import annotations
@@ -35,6 +44,11 @@ from skyfleet.comms.signing import link_keys
 SIG_BYTES = 64
 PUB_BYTES = 32
 SIG_DOMAIN = b"SKYSIG1"
+VERIFIED_CACHE_SIZE = 1 << 15
+"""Triples kept by the verified-signature cache (oldest out first): far more than one block
+interval makes (a few hundred signatures at N = 20), far less than an episode's."""
+_verified: dict[tuple[bytes, bytes, bytes], None] = {}
+_pub_keys: dict[bytes, Ed25519PublicKey] = {}
 
 
 def signed_bytes(chain_id: bytes, data: bytes) -> bytes:
@@ -62,6 +76,9 @@ class Identity:
     node_id: int
     private_key: Ed25519PrivateKey = field(repr=False)
     chain_id: bytes = b""
+    _pub: tuple[Ed25519PrivateKey, bytes] | None = field(
+        default=None, repr=False, compare=False, init=False
+    )
 
     @classmethod
     def from_seed(cls, node_id: int, seed32: bytes) -> Identity:
@@ -75,18 +92,46 @@ class Identity:
 
     @property
     def public_bytes(self) -> bytes:
-        return _pub_bytes(self.private_key.public_key())
+        key = self.private_key
+        if self._pub is None or self._pub[0] is not key:
+            self._pub = (key, _pub_bytes(key.public_key()))
+        return self._pub[1]
 
     def sign(self, data: bytes) -> bytes:
-        return self.private_key.sign(signed_bytes(self.chain_id, data))
+        msg = signed_bytes(self.chain_id, data)
+        sig = self.private_key.sign(msg)
+        _remember(self.public_bytes, sig, msg)
+        return sig
+
+
+def _remember(pub: bytes, sig: bytes, data: bytes) -> None:
+    if len(_verified) >= VERIFIED_CACHE_SIZE:
+        del _verified[next(iter(_verified))]
+    _verified[(pub, sig, data)] = None
 
 
 def verify_sig(pub: bytes, sig: bytes, data: bytes) -> bool:
-    try:
-        Ed25519PublicKey.from_public_bytes(pub).verify(sig, data)
+    """Ed25519 verification of `sig` on `data` under `pub`, memoised (module docstring)."""
+    pub, sig, data = bytes(pub), bytes(sig), bytes(data)  # no-ops on bytes; keys must hash
+    if (pub, sig, data) in _verified:
         return True
+    try:
+        key = _pub_keys.get(pub)
+        if key is None:
+            key = Ed25519PublicKey.from_public_bytes(pub)
+            if len(_pub_keys) >= VERIFIED_CACHE_SIZE:
+                _pub_keys.clear()
+            _pub_keys[pub] = key
+        key.verify(sig, data)
     except (InvalidSignature, ValueError):
         return False
+    _remember(pub, sig, data)
+    return True
+
+
+def clear_verified_cache() -> None:
+    """Forget every memoised verification (tests that count real verifications)."""
+    _verified.clear()
 
 
 @dataclass(frozen=True)
