@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from functools import cached_property
 
 from skyfleet.config import TrustConfig
 from skyfleet.trust.identity import Membership, sha256
@@ -40,17 +41,20 @@ def vote_bytes(phase: bytes, round_: int, shard: int, view: int, digest: bytes) 
 
 @dataclass(frozen=True)
 class Batch:
+    """Immutable, so its Merkle root and digest are computed once per object (every replica
+    of a shard shares the primary's `Batch`)."""
+
     round: int
     shard: int
     shard_n: int
     time_ms: int
     txs: tuple[bytes, ...]
 
-    @property
+    @cached_property
     def merkle_root(self) -> bytes:
         return merkle_root(list(self.txs))
 
-    @property
+    @cached_property
     def digest(self) -> bytes:
         return sha256(
             b"SKYBATCH"
@@ -58,8 +62,12 @@ class Batch:
             + self.merkle_root
         )
 
-    def wire_bytes(self) -> int:
+    @cached_property
+    def _wire_bytes(self) -> int:
         return 16 + sum(len(t) for t in self.txs)
+
+    def wire_bytes(self) -> int:
+        return self._wire_bytes
 
 
 @dataclass(frozen=True)
@@ -94,7 +102,7 @@ class Block:
             len(b.txs),
         )
 
-    @property
+    @cached_property
     def hash(self) -> bytes:
         return sha256(b"SKYBLOCK" + self.header())
 

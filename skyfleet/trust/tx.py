@@ -141,18 +141,33 @@ Tx = CommitmentTx | OffloadRecord
 
 
 def _replace_sig(tx, sig):
-    import dataclasses
+    """`dataclasses.replace(tx, signature=sig)` without its per-field introspection."""
+    out = object.__new__(type(tx))
+    out.__dict__.update(tx.__dict__, signature=sig)
+    return out
 
-    return dataclasses.replace(tx, signature=sig)
+
+DECODED_CACHE_SIZE = 1 << 14
+"""Decoded transactions kept per process (oldest out first): every replica of a shard decodes
+the same batch, and the contract decodes it again."""
+_decoded: dict[bytes, Tx] = {}
 
 
 def decode_tx(raw: bytes) -> Tx:
     """Parse `to_bytes()` output strictly: raises TxError on a wrong kind or length, a flag
     byte other than 0 or 1, or any encoding that does not re-encode to the same bytes, so the
-    stored bytes are the only ones a valid signature covers."""
+    stored bytes are the only ones a valid signature covers. Transactions are immutable, so a
+    byte string that decoded once is answered from a bounded cache (failures are not kept)."""
+    raw = bytes(raw)
+    tx = _decoded.get(raw)
+    if tx is not None:
+        return tx
     tx = _decode(raw)
-    if tx.to_bytes() != bytes(raw):
+    if tx.to_bytes() != raw:
         raise TxError("transaction is not in canonical form")
+    if len(_decoded) >= DECODED_CACHE_SIZE:
+        del _decoded[next(iter(_decoded))]
+    _decoded[raw] = tx
     return tx
 
 
