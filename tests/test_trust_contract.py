@@ -80,3 +80,18 @@ def test_verified_lie_takes_the_severe_branch():
     assert rep.lies == 1 and rep.applied == 1
     assert c.table.short[1] == pytest.approx(0.05, abs=1e-12)
     assert c.table.long[1] == pytest.approx(0.95**3 * 0.5, abs=1e-12)
+
+
+def test_copy_is_a_deepcopy_of_every_attribute_and_independent():
+    import copy
+
+    c = ReputationContract(4, CFG)
+    c.execute([_commit(0, 1, 7), _record(0, 1, 7, True), _record(2, 3, 8, False)], 0)
+    d = copy.deepcopy(c)  # goes through ReputationContract.copy
+    assert set(vars(d)) == set(vars(c)) and set(vars(d.table)) == set(vars(c.table))
+    assert d.state_digest() == c.state_digest() and d.totals == c.totals
+    d.execute([_commit(2, 3, 8)], 1)
+    d.admit_new(4)
+    assert d.state_digest() != c.state_digest()
+    assert c.table.n == 4 and (2, 3, 8) in c.waiting and 4 not in c.known
+    assert c.totals.applied == 1 and d.totals.applied == 2

@@ -42,6 +42,7 @@ RATING_WAIT_BLOCKS = 10
 """Executed blocks a record may wait for its provider's commitment before it expires."""
 MIN_ACCUSER_WEIGHT = 0.5
 """Below this credibility a requester's audit accusation counts only as a failure feedback."""
+_KEY = struct.Struct(">HHQ")
 
 
 @dataclass
@@ -70,6 +71,26 @@ class ReputationContract:
         self.blocks_executed = 0
         self.known: set[int] = set(range(n))
         """Ids admitted so far (a record naming any other id is ignored: no table growth)."""
+
+    def copy(self) -> ReputationContract:
+        """An independent copy, as `copy.deepcopy` gives but without walking every key: the
+        containers are copied, their contents (tuples of ints, bytes, frozen transactions)
+        are immutable and shared, and so is the frozen config."""
+        c = ReputationContract.__new__(ReputationContract)
+        c.cfg = self.cfg
+        c.table = self.table.copy()
+        c.weighted = self.weighted
+        c.commitments = dict(self.commitments)
+        c.rated = set(self.rated)
+        c.height = self.height
+        c.totals = ExecReport(self.totals.applied, self.totals.lies, dict(self.totals.ignored))
+        c.waiting = dict(self.waiting)
+        c.blocks_executed = self.blocks_executed
+        c.known = set(self.known)
+        return c
+
+    def __deepcopy__(self, memo: dict) -> ReputationContract:
+        return self.copy()
 
     @property
     def score(self) -> np.ndarray:
@@ -168,10 +189,10 @@ class ReputationContract:
             self.table.short.astype(">f8").tobytes(),
             self.table.long.astype(">f8").tobytes(),
         ]
-        for key in sorted(self.commitments):
-            parts.append(struct.pack(">HHQ", *key) + self.commitments[key])
-        for key in sorted(self.rated):
-            parts.append(struct.pack(">HHQ", *key))
+        key_bytes = _KEY.pack
+        cmts = self.commitments
+        parts += [key_bytes(*key) + cmts[key] for key in sorted(cmts)]
+        parts += [key_bytes(*key) for key in sorted(self.rated)]
         parts.append(struct.pack(">Q", self.blocks_executed))
         for key in sorted(self.waiting):
             b, tx = self.waiting[key]

@@ -26,6 +26,12 @@ class ReputationTable:
         self._max: float | None = None
         """max(score), kept while only `update_weighted` changes the tables (None: unknown)."""
 
+    def copy(self) -> ReputationTable:
+        """An independent copy (the tracks copied, the frozen config shared)."""
+        t = ReputationTable.__new__(ReputationTable)
+        t.cfg, t.short, t.long, t._max = self.cfg, self.short.copy(), self.long.copy(), self._max
+        return t
+
     @property
     def score(self) -> np.ndarray:
         """Fused reputation R_j, shape (n,)."""
