@@ -140,4 +140,22 @@ class ShardRun:
         return all(h.decided is not None for h in self.honest() if h.node_id not in crashed)
 
     def run(self, t_end: float) -> None:
-        self.net.run_until(t_end, stop=self.all_honest_decided)
+        # the stop test runs after every delivery: it keeps the honest handlers not yet
+        # decided (a decision is never undone) and looks only at those
+        undecided = [h for h in self.honest() if h.decided is None]
+
+        def stop() -> bool:
+            crashed = self.net.faults.crashed
+            i = 0
+            while i < len(undecided):
+                h = undecided[i]
+                if h.decided is not None:
+                    undecided[i] = undecided[-1]
+                    undecided.pop()
+                elif h.node_id in crashed:
+                    i += 1
+                else:
+                    return False
+            return True
+
+        self.net.run_until(t_end, stop=stop)

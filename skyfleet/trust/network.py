@@ -114,36 +114,39 @@ class SimNetwork:
         acct = self.acct
         acct.msgs += 1
         acct.by_kind[type(msg).__name__] += 1
-        if src in self.faults.crashed:
+        faults = self.faults
+        if src in faults.crashed:
             return
         ln = self.link(src, dst, now)
-        t = max(now + self.faults.slow.get(src, 0.0), self.busy_until[src])
+        busy = self.busy_until
+        t = max(now + faults.slow.get(src, 0.0), busy[src])
         bits = 8 * size_bytes
         airtime = bits / ln.rate_bps if ln.rate_bps > 0 else float("inf")
+        p_out, e_attempt, energy = ln.p_out, ln.p_tx_w * airtime, acct.energy_j
+        rng = self.rng
         for _attempt in range(self.max_attempts):
             acct.attempts += 1
             acct.bytes += size_bytes
-            acct.energy_j[src] += ln.p_tx_w * airtime
+            energy[src] += e_attempt
             t += airtime
-            if ln.p_out <= 0.0 or self.rng.random() >= ln.p_out:
+            if p_out <= 0.0 or rng.random() >= p_out:
                 break
             t += self.rto_s
         else:
-            self.busy_until[src] = t
+            busy[src] = t
             acct.lost += 1
             return
-        self.busy_until[src] = t
-        if not self.can_talk(src, dst) or (
-            self.faults.drop and self.rng.random() < self.faults.drop
-        ):
+        busy[src] = t
+        talk = (not faults.crashed and faults.partition is None) or self.can_talk(src, dst)
+        if not talk or (faults.drop and rng.random() < faults.drop):
             acct.lost += 1
             return
         t += ln.delay_s
-        if self.faults.jitter_s:
-            t += self.rng.random() * self.faults.jitter_s
+        if faults.jitter_s:
+            t += rng.random() * faults.jitter_s
         self._push(t, 0, dst, msg)
-        if self.faults.dup and self.rng.random() < self.faults.dup:
-            self._push(t + self.rng.random() * max(self.faults.jitter_s, 1e-4), 0, dst, msg)
+        if faults.dup and rng.random() < faults.dup:
+            self._push(t + rng.random() * max(faults.jitter_s, 1e-4), 0, dst, msg)
 
     def timer(self, node: int, at: float, key: object) -> None:
         self._push(at, 1, node, key)

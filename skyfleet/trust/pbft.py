@@ -197,7 +197,10 @@ class PbftInstance:
         return self.members[view % self.n]
 
     def _others(self) -> tuple[int, ...]:
-        return tuple(m for m in self.members if m != self.me.node_id)
+        others = self.__dict__.get("_others_t")
+        if others is None:
+            others = self._others_t = tuple(m for m in self.members if m != self.me.node_id)
+        return others
 
     def _sign_vote(self, phase: bytes, view: int, digest: bytes) -> bytes:
         return self.me.sign(vote_bytes(phase, self.inst[0], self.inst[1], view, digest))
