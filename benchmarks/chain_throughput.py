@@ -1,0 +1,162 @@
+"""Real-chain throughput: slots/s of the LACNet env with the SS-PBFT engine, new code vs old.
+
+    python benchmarks/chain_throughput.py [--n 20] [--slots 200] [--repeats 3]
+                                          [--old REV] [--no-old] [--profile K] [--json]
+
+Runs the env's array API (greedy scheme, its own time included) with `trust.engine = "pbft"`
+on one thread, best of `--repeats`. With `--old REV` (default: the commit before the chain's
+speed-up work) the same measurement also runs on that revision's `skyfleet` package — taken
+from git into a temporary directory, in a child process on the same CPU — and the figures are
+printed as ratios against it. `--profile K` prints the K functions with the most own time
+(cProfile, one run) with their call counts and shares, for wall-clock-independent comparison.
+Pin it: `taskset -c 1 python benchmarks/chain_throughput.py`.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tarfile  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+OLD_REV = "990c51e"
+"""The last commit before the chain's speed-up (issue 13 item 3)."""
+
+
+def measure(n: int, slots: int, repeats: int, profile: int = 0) -> dict:
+    from skyfleet.brain.schemes import make_scheme
+    from skyfleet.config import load_scenario, replace
+    from skyfleet.lacnet.env import LacnetEnv
+
+    sc = load_scenario("baseline", [f"n_uav={n}", f"sim.slots={slots}"])
+    sc = replace(sc, **{"trust.enabled": True, "trust.engine": "pbft"})
+    env = LacnetEnv(sc, seed=0)
+    best = float("inf")
+    for r in range(repeats):
+        env.reset_arrays(r)
+        scheme = make_scheme("greedy")
+        scheme.reset(env, r)
+        t0 = time.perf_counter()
+        for _ in range(slots):
+            env.step_arrays(*scheme.act(env.observations, env.action_mask))
+        best = min(best, time.perf_counter() - t0)
+    out: dict = {
+        "n": n,
+        "slots": slots,
+        "slots_per_s": slots / best,
+        "ms_per_slot": best / slots * 1e3,
+    }
+    if profile:
+        out["profile"] = _profile(env, slots, profile)
+    return out
+
+
+def _profile(env, slots: int, k: int) -> list[dict]:
+    import cProfile
+    import pstats
+
+    from skyfleet.brain.schemes import make_scheme
+
+    env.reset_arrays(0)
+    scheme = make_scheme("greedy")
+    scheme.reset(env, 0)
+    pr = cProfile.Profile()
+    pr.enable()
+    for _ in range(slots):
+        env.step_arrays(*scheme.act(env.observations, env.action_mask))
+    pr.disable()
+    st = pstats.Stats(pr)
+    total = sum(v[2] for v in st.stats.values())  # type: ignore[attr-defined]
+    rows = sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:k]  # type: ignore[attr-defined]
+    out = []
+    for (file, line, fn), (_cc, nc, tt, ct, _callers) in rows:
+        where = f"{Path(file).name}:{line}({fn})" if line else fn
+        out.append(
+            {"function": where, "calls": nc, "own_s": tt, "own_pct": 100 * tt / total, "cum_s": ct}
+        )
+    return out
+
+
+def _old_tree(rev: str, tmp: str) -> Path:
+    """`rev`'s skyfleet package, extracted from git into `tmp`."""
+    arch = Path(tmp) / "old.tar"
+    subprocess.run(
+        ["git", "-C", str(ROOT), "archive", "-o", str(arch), rev, "skyfleet"], check=True
+    )
+    with tarfile.open(arch) as t:
+        t.extractall(Path(tmp) / "src", filter="data")
+    return Path(tmp) / "src"
+
+
+def _child(path: Path, a: argparse.Namespace) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(path))
+    cmd = [
+        sys.executable,
+        __file__,
+        "--child",
+        "--n",
+        str(a.n),
+        "--slots",
+        str(a.slots),
+        "--repeats",
+        str(a.repeats),
+        "--profile",
+        str(a.profile),
+    ]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+    return json.loads(r.stdout)
+
+
+def _print_profile(name: str, rows: list[dict]) -> None:
+    print(f"\nprofile, {name} (one run; own time, share of the profiled total)")
+    print(f"{'calls':>9} {'own s':>7} {'own %':>6}  function")
+    for r in rows:
+        print(f"{r['calls']:>9} {r['own_s']:>7.3f} {r['own_pct']:>6.1f}  {r['function']}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--n", type=int, default=20)
+    p.add_argument("--slots", type=int, default=200)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--old", default=OLD_REV, help="git revision of the old path")
+    p.add_argument("--no-old", action="store_true", help="measure the new path only")
+    p.add_argument("--profile", type=int, default=0, metavar="K")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    a = p.parse_args()
+    if a.child:
+        print(json.dumps(measure(a.n, a.slots, a.repeats, a.profile)))
+        return
+    rows = {"new": _child(ROOT, a)}
+    if not a.no_old:
+        with tempfile.TemporaryDirectory() as tmp:
+            rows["old"] = _child(_old_tree(a.old, tmp), a)
+    if "old" in rows:
+        rows["new"]["ratio_vs_old"] = rows["new"]["slots_per_s"] / rows["old"]["slots_per_s"]
+    if a.json:
+        print(json.dumps(rows))
+        return
+    print(f"SS-PBFT engine, N = {a.n}, {a.slots} slots, greedy, best of {a.repeats}, one thread")
+    print(f"{'path':>5} {'slots/s':>9} {'ms/slot':>8} {'ratio':>7}")
+    for name, r in rows.items():
+        ratio = r.get("ratio_vs_old", 1.0)
+        label = f"{name}" if name == "new" else f"old ({a.old})"
+        print(f"{label:>5} {r['slots_per_s']:>9.1f} {r['ms_per_slot']:>8.2f} {ratio:>6.2f}x")
+    for name, r in rows.items():
+        if "profile" in r:
+            _print_profile(name, r["profile"])
+
+
+if __name__ == "__main__":
+    main()
