@@ -39,11 +39,13 @@ class CertVote:
 
 
 def vote_messages(members: Sequence[int], net: SimNetwork, t: float) -> None:
-    """One vote-sized message from every member to every other (CHECKPOINT or ORDER)."""
+    """One vote-sized message from every member to every other (CHECKPOINT or ORDER), sent
+    after the round's replicas stopped: accounted and timed, not delivered."""
+    vote, size = CertVote(), CertVote.wire_bytes()
     for a in members:
         for b in members:
             if a != b:
-                net.send(a, b, CertVote(), t, CertVote.wire_bytes())
+                net.send(a, b, vote, t, size, deliver=False)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -99,12 +99,15 @@ def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None
         p_out = chan.outage_probability(s, p, trust.r_min_bps)
         delay = s.dist_m / SPEED_OF_LIGHT_MPS
         los = chan.los_probability(pos)
-        links: dict[tuple[int, int], Link] = {}  # the pair's link for this interval, made once
+        links: dict[int, dict[int, Link]] = {}  # each pair's link of this interval, made once
 
         def link(src: int, dst: int, now: float) -> Link:
-            ln = links.get((src, dst))
+            row = links.get(src)
+            if row is None:
+                row = links[src] = {}
+            ln = row.get(dst)
             if ln is None:
-                ln = links[src, dst] = Link(
+                ln = row[dst] = Link(
                     float(rate[src, dst]),
                     float(delay[src, dst]),
                     float(min(p_out[src, dst], 0.999)),

@@ -47,13 +47,15 @@ def disseminate(
     senders: list[Done], to: list[int], link: LinkModel, net: SimNetwork, t_commit: float
 ) -> float:
     """Each sender sends the first decision (batch + QC) to every node of `to` from its own
-    decision time; returns when the last copy has arrived."""
+    decision time; returns when the last copy has arrived. (The replicas have stopped: the
+    copies are accounted and timed, not delivered.)"""
     dec = senders[0][1]
+    size = dec.wire_bytes()
     t_dis = t_commit
     for h, _, h_at in senders:
         for j in to:
             ln = link(h.node_id, j, t_commit)
-            net.send(h.node_id, j, dec, h_at, dec.wire_bytes())
+            net.send(h.node_id, j, dec, h_at, size, deliver=False)
             t_dis = max(t_dis, net.busy_until[h.node_id] + ln.delay_s)
     return t_dis
 

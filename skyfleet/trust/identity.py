@@ -224,6 +224,7 @@ class Membership:
         self.rejected_by_reason: dict[str, int] = {}
         self.record = record
         self._keys: dict[int, bytes] = {}
+        self._verified_sets: set[bytes] = set()
         self.admit(record)
 
     def admit(self, record: MembershipRecord) -> None:
@@ -233,6 +234,7 @@ class Membership:
             raise ValueError(f"membership epoch {record.epoch} < current {self.record.epoch}")
         self.record = record
         self._keys = dict(record.members)
+        self._verified_sets = set()  # keys may have been revoked
 
     def extend(self, record: MembershipRecord) -> None:
         """Also accept the keys of `record` (CA-checked) without revoking current ones — used
@@ -257,6 +259,17 @@ class Membership:
             self._reject("bad-signature")
             return False
         return True
+
+    def verified_set(self, digest: bytes) -> bool:
+        """True if `remember_verified_set(digest)` was called under the current keys: a set of
+        signed items (a batch's transactions, named by its digest) that all verified here.
+        Only successes are kept, so answering from it changes no rejection count."""
+        return digest in self._verified_sets
+
+    def remember_verified_set(self, digest: bytes) -> None:
+        if len(self._verified_sets) >= VERIFIED_CACHE_SIZE:
+            self._verified_sets.clear()
+        self._verified_sets.add(digest)
 
     def _reject(self, reason: str) -> None:
         self.rejected += 1

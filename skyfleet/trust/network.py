@@ -110,7 +110,12 @@ class SimNetwork:
             return True
         return any(a in g and b in g for g in f.partition)
 
-    def send(self, src: int, dst: int, msg, now: float, size_bytes: int) -> None:
+    def send(
+        self, src: int, dst: int, msg, now: float, size_bytes: int, *, deliver: bool = True
+    ) -> None:
+        """Transmit `msg` (accounted, radio serialised, retransmitted on outage) and queue its
+        delivery; `deliver=False` accounts for it alike, with the same random draws, but
+        queues nothing (messages sent once the round's replicas stopped running)."""
         acct = self.acct
         acct.msgs += 1
         acct.by_kind[type(msg).__name__] += 1
@@ -119,7 +124,9 @@ class SimNetwork:
             return
         ln = self.link(src, dst, now)
         busy = self.busy_until
-        t = max(now + faults.slow.get(src, 0.0), busy[src])
+        t, free = now + faults.slow.get(src, 0.0), busy[src]
+        if free > t:  # max(t, free)
+            t = free
         bits = 8 * size_bytes
         airtime = bits / ln.rate_bps if ln.rate_bps > 0 else float("inf")
         p_out, e_attempt, energy = ln.p_out, ln.p_tx_w * airtime, acct.energy_j
@@ -144,9 +151,12 @@ class SimNetwork:
         t += ln.delay_s
         if faults.jitter_s:
             t += rng.random() * faults.jitter_s
-        self._push(t, 0, dst, msg)
+        if deliver:
+            self._push(t, 0, dst, msg)
         if faults.dup and rng.random() < faults.dup:
-            self._push(t + rng.random() * max(faults.jitter_s, 1e-4), 0, dst, msg)
+            t_dup = t + rng.random() * max(faults.jitter_s, 1e-4)
+            if deliver:
+                self._push(t_dup, 0, dst, msg)
 
     def timer(self, node: int, at: float, key: object) -> None:
         self._push(at, 1, node, key)

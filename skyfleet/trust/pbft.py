@@ -218,13 +218,17 @@ class PbftInstance:
     def _valid_batch(self, batch: Batch) -> bool:
         if (batch.round, batch.shard, batch.shard_n) != (*self.inst, self.n):
             return False
+        mem = self.membership
+        if mem.verified_set(batch.digest):  # another replica sharing this verifier checked it
+            return True
         for raw in batch.txs:
             try:
                 tx = decode_tx(raw)
             except TxError:
                 return False
-            if not verify_tx(tx, self.membership):
+            if not verify_tx(tx, mem):
                 return False
+        mem.remember_verified_set(batch.digest)
         return True
 
     def _arm(self, now: float) -> list:
