@@ -95,3 +95,25 @@ def test_copy_is_a_deepcopy_of_every_attribute_and_independent():
     assert d.state_digest() != c.state_digest()
     assert c.table.n == 4 and (2, 3, 8) in c.waiting and 4 not in c.known
     assert c.totals.applied == 1 and d.totals.applied == 2
+
+
+def test_state_digest_encodes_the_sorted_tables():
+    """The incrementally kept encoding equals the defining one: every (key ‖ commitment) and
+    rated key in sorted key order."""
+    import hashlib
+    import struct
+
+    c = ReputationContract(4, CFG)
+    c.execute([_commit(2, 1, 9), _commit(0, 3, 300), _commit(0, 1, 7), _record(0, 1, 7, True)], 0)
+    c.execute([_record(2, 1, 9, False), _commit(1, 2, 5)], 1)
+    parts = [
+        struct.pack(">q", c.height),
+        c.table.short.astype(">f8").tobytes(),
+        c.table.long.astype(">f8").tobytes(),
+    ]
+    parts += [struct.pack(">HHQ", *k) + c.commitments[k] for k in sorted(c.commitments)]
+    parts += [struct.pack(">HHQ", *k) for k in sorted(c.rated)]
+    parts.append(struct.pack(">Q", c.blocks_executed))
+    parts += [struct.pack(">I", j) for j in sorted(c.known)]  # nothing is waiting
+    assert not c.waiting and len(c.rated) == 2
+    assert c.state_digest() == hashlib.sha256(b"".join(parts)).digest()

@@ -71,6 +71,10 @@ class ReputationContract:
         self.blocks_executed = 0
         self.known: set[int] = set(range(n))
         """Ids admitted so far (a record naming any other id is ignored: no table growth)."""
+        self._digest_parts: tuple[list[bytes], list[bytes]] = ([], [])
+        """`commitments` and `rated` as `state_digest` encodes them (packed key ‖ commitment,
+        packed key), appended as they grow and kept sorted there: packed big-endian keys sort
+        as the key tuples do."""
 
     def copy(self) -> ReputationContract:
         """An independent copy, as `copy.deepcopy` gives but without walking every key: the
@@ -87,6 +91,7 @@ class ReputationContract:
         c.waiting = dict(self.waiting)
         c.blocks_executed = self.blocks_executed
         c.known = set(self.known)
+        c._digest_parts = (list(self._digest_parts[0]), list(self._digest_parts[1]))
         return c
 
     def __deepcopy__(self, memo: dict) -> ReputationContract:
@@ -126,6 +131,7 @@ class ReputationContract:
                     rep.ignore("duplicate-commitment")
                     continue
                 self.commitments[key] = tx.commitment
+                self._digest_parts[0].append(_KEY.pack(*key) + tx.commitment)
                 waiting = self.waiting.pop(key, None)
                 if waiting is not None:
                     self._rate(waiting[1], rep)
@@ -167,6 +173,7 @@ class ReputationContract:
             rep.ignore("bad-opening")
             return
         self.rated.add(key)
+        self._digest_parts[1].append(_KEY.pack(*key))
         t = self.table
         w = float(t.fused(tx.requester) / max(t.max_score(), 1e-12)) if self.weighted else 1.0
         malicious = verdict == "lie" and w >= MIN_ACCUSER_WEIGHT
@@ -189,10 +196,9 @@ class ReputationContract:
             self.table.short.astype(">f8").tobytes(),
             self.table.long.astype(">f8").tobytes(),
         ]
-        key_bytes = _KEY.pack
-        cmts = self.commitments
-        parts += [key_bytes(*key) + cmts[key] for key in sorted(cmts)]
-        parts += [key_bytes(*key) for key in sorted(self.rated)]
+        for enc in self._digest_parts:  # sorted(commitments), sorted(rated), encoded
+            enc.sort()
+            parts += enc
         parts.append(struct.pack(">Q", self.blocks_executed))
         for key in sorted(self.waiting):
             b, tx = self.waiting[key]
