@@ -41,20 +41,22 @@ def measure(n: int, slots: int, repeats: int, profile: int = 0) -> dict:
     sc = load_scenario("baseline", [f"n_uav={n}", f"sim.slots={slots}"])
     sc = replace(sc, **{"trust.enabled": True, "trust.engine": "pbft"})
     env = LacnetEnv(sc, seed=0)
-    best = float("inf")
+    best = best_cpu = float("inf")
     for r in range(repeats):
         env.reset_arrays(r)
         scheme = make_scheme("greedy")
         scheme.reset(env, r)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(slots):
             env.step_arrays(*scheme.act(env.observations, env.action_mask))
         best = min(best, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
     out: dict = {
         "n": n,
         "slots": slots,
         "slots_per_s": slots / best,
         "ms_per_slot": best / slots * 1e3,
+        "cpu_slots_per_s": slots / best_cpu,
     }
     if profile:
         out["profile"] = _profile(env, slots, profile)
@@ -143,16 +145,24 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             rows["old"] = _child(_old_tree(a.old, tmp), a)
     if "old" in rows:
-        rows["new"]["ratio_vs_old"] = rows["new"]["slots_per_s"] / rows["old"]["slots_per_s"]
+        new, old = rows["new"], rows["old"]
+        new["ratio_vs_old"] = new["slots_per_s"] / old["slots_per_s"]
+        new["cpu_ratio_vs_old"] = new["cpu_slots_per_s"] / old["cpu_slots_per_s"]
     if a.json:
         print(json.dumps(rows))
         return
     print(f"SS-PBFT engine, N = {a.n}, {a.slots} slots, greedy, best of {a.repeats}, one thread")
-    print(f"{'path':>5} {'slots/s':>9} {'ms/slot':>8} {'ratio':>7}")
+    print("(cpu: slots per second of the process's own CPU time, which other load moves less)")
+    print(
+        f"{'path':>13} {'slots/s':>8} {'ms/slot':>8} {'ratio':>6} {'cpu slots/s':>12} {'ratio':>6}"
+    )
     for name, r in rows.items():
-        ratio = r.get("ratio_vs_old", 1.0)
-        label = f"{name}" if name == "new" else f"old ({a.old})"
-        print(f"{label:>5} {r['slots_per_s']:>9.1f} {r['ms_per_slot']:>8.2f} {ratio:>6.2f}x")
+        label = "new" if name == "new" else f"old ({a.old})"
+        ratio, cpu_ratio = r.get("ratio_vs_old", 1.0), r.get("cpu_ratio_vs_old", 1.0)
+        print(
+            f"{label:>13} {r['slots_per_s']:>8.1f} {r['ms_per_slot']:>8.2f} {ratio:>5.2f}x "
+            f"{r['cpu_slots_per_s']:>12.1f} {cpu_ratio:>5.2f}x"
+        )
     for name, r in rows.items():
         if "profile" in r:
             _print_profile(name, r["profile"])
