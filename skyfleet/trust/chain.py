@@ -99,13 +99,12 @@ def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None
         p_out = chan.outage_probability(s, p, trust.r_min_bps)
         delay = s.dist_m / SPEED_OF_LIGHT_MPS
         los = chan.los_probability(pos)
-        links: dict[int, dict[int, Link]] = {}  # each pair's link of this interval, made once
+        n = rate.shape[0]
+        links: list[list[Link | None]] = [[None] * n for _ in range(n)]  # made once per pair
 
         def link(src: int, dst: int, now: float) -> Link:
-            row = links.get(src)
-            if row is None:
-                row = links[src] = {}
-            ln = row.get(dst)
+            row = links[src]
+            ln = row[dst]
             if ln is None:
                 ln = row[dst] = Link(
                     float(rate[src, dst]),

@@ -112,7 +112,8 @@ def _remember(pub: bytes, sig: bytes, data: bytes) -> None:
 
 def verify_sig(pub: bytes, sig: bytes, data: bytes) -> bool:
     """Ed25519 verification of `sig` on `data` under `pub`, memoised (module docstring)."""
-    pub, sig, data = bytes(pub), bytes(sig), bytes(data)  # no-ops on bytes; keys must hash
+    if not (type(pub) is bytes and type(sig) is bytes and type(data) is bytes):
+        pub, sig, data = bytes(pub), bytes(sig), bytes(data)  # the cache's keys must hash
     if (pub, sig, data) in _verified:
         return True
     try:
