@@ -1,13 +1,14 @@
 """Real-chain throughput: slots/s of the LACNet env with the SS-PBFT engine, new code vs old.
 
-    python benchmarks/chain_throughput.py [--n 20] [--slots 200] [--repeats 3]
-                                          [--old REV] [--no-old] [--profile K] [--json]
+    python benchmarks/chain_throughput.py [--n 20] [--slots 200] [--repeats 3] [--old REV]
+                                          [--no-old] [--closed-form] [--profile K] [--json]
 
 Runs the env's array API (greedy scheme, its own time included) with `trust.engine = "pbft"`
 on one thread, best of `--repeats`. With `--old REV` (default: the commit before the chain's
 speed-up work) the same measurement also runs on that revision's `skyfleet` package — taken
 from git into a temporary directory, in a child process on the same CPU — and the figures are
-printed as ratios against it. `--profile K` prints the K functions with the most own time
+printed as ratios against it; `--closed-form` adds the closed-form engine on the new path
+(what the real chain costs over it). `--profile K` prints the K functions with the most own time
 (cProfile, one run) with their call counts and shares, for wall-clock-independent comparison.
 Pin it: `taskset -c 1 python benchmarks/chain_throughput.py`.
 """
@@ -33,13 +34,13 @@ OLD_REV = "990c51e"
 """The last commit before the chain's speed-up (issue 13 item 3)."""
 
 
-def measure(n: int, slots: int, repeats: int, profile: int = 0) -> dict:
+def measure(n: int, slots: int, repeats: int, profile: int = 0, engine: str = "pbft") -> dict:
     from skyfleet.brain.schemes import make_scheme
     from skyfleet.config import load_scenario, replace
     from skyfleet.lacnet.env import LacnetEnv
 
     sc = load_scenario("baseline", [f"n_uav={n}", f"sim.slots={slots}"])
-    sc = replace(sc, **{"trust.enabled": True, "trust.engine": "pbft"})
+    sc = replace(sc, **{"trust.enabled": True, "trust.engine": engine})
     env = LacnetEnv(sc, seed=0)
     best = best_cpu = float("inf")
     for r in range(repeats):
@@ -100,7 +101,7 @@ def _old_tree(rev: str, tmp: str) -> Path:
     return Path(tmp) / "src"
 
 
-def _child(path: Path, a: argparse.Namespace) -> dict:
+def _child(path: Path, a: argparse.Namespace, engine: str = "pbft") -> dict:
     env = dict(os.environ, PYTHONPATH=str(path))
     cmd = [
         sys.executable,
@@ -113,7 +114,9 @@ def _child(path: Path, a: argparse.Namespace) -> dict:
         "--repeats",
         str(a.repeats),
         "--profile",
-        str(a.profile),
+        str(a.profile if engine == "pbft" else 0),
+        "--engine",
+        engine,
     ]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
     return json.loads(r.stdout)
@@ -133,34 +136,39 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--old", default=OLD_REV, help="git revision of the old path")
     p.add_argument("--no-old", action="store_true", help="measure the new path only")
+    p.add_argument("--closed-form", action="store_true", help="also the closed form (new path)")
     p.add_argument("--profile", type=int, default=0, metavar="K")
+    p.add_argument("--engine", default="pbft", help=argparse.SUPPRESS)
     p.add_argument("--json", action="store_true")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.child:
-        print(json.dumps(measure(a.n, a.slots, a.repeats, a.profile)))
+        print(json.dumps(measure(a.n, a.slots, a.repeats, a.profile, a.engine)))
         return
     rows = {"new": _child(ROOT, a)}
     if not a.no_old:
         with tempfile.TemporaryDirectory() as tmp:
             rows["old"] = _child(_old_tree(a.old, tmp), a)
+    if a.closed_form:
+        rows["closed_form"] = _child(ROOT, a, "closed_form")
     if "old" in rows:
-        new, old = rows["new"], rows["old"]
-        new["ratio_vs_old"] = new["slots_per_s"] / old["slots_per_s"]
-        new["cpu_ratio_vs_old"] = new["cpu_slots_per_s"] / old["cpu_slots_per_s"]
+        old = rows["old"]
+        for r in (v for k, v in rows.items() if k != "old"):
+            r["ratio_vs_old"] = r["slots_per_s"] / old["slots_per_s"]
+            r["cpu_ratio_vs_old"] = r["cpu_slots_per_s"] / old["cpu_slots_per_s"]
     if a.json:
         print(json.dumps(rows))
         return
-    print(f"SS-PBFT engine, N = {a.n}, {a.slots} slots, greedy, best of {a.repeats}, one thread")
+    print(f"N = {a.n}, {a.slots} slots, greedy, best of {a.repeats}, one thread; ratios vs old")
     print("(cpu: slots per second of the process's own CPU time, which other load moves less)")
     print(
-        f"{'path':>13} {'slots/s':>8} {'ms/slot':>8} {'ratio':>6} {'cpu slots/s':>12} {'ratio':>6}"
+        f"{'path':>16} {'slots/s':>8} {'ms/slot':>8} {'ratio':>6} {'cpu slots/s':>12} {'ratio':>6}"
     )
     for name, r in rows.items():
-        label = "new" if name == "new" else f"old ({a.old})"
+        label = {"new": "pbft, new", "old": f"pbft, {a.old}", "closed_form": "closed form"}[name]
         ratio, cpu_ratio = r.get("ratio_vs_old", 1.0), r.get("cpu_ratio_vs_old", 1.0)
         print(
-            f"{label:>13} {r['slots_per_s']:>8.1f} {r['ms_per_slot']:>8.2f} {ratio:>5.2f}x "
+            f"{label:>16} {r['slots_per_s']:>8.1f} {r['ms_per_slot']:>8.2f} {ratio:>5.2f}x "
             f"{r['cpu_slots_per_s']:>12.1f} {cpu_ratio:>5.2f}x"
         )
     for name, r in rows.items():
