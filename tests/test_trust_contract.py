@@ -80,3 +80,40 @@ def test_verified_lie_takes_the_severe_branch():
     assert rep.lies == 1 and rep.applied == 1
     assert c.table.short[1] == pytest.approx(0.05, abs=1e-12)
     assert c.table.long[1] == pytest.approx(0.95**3 * 0.5, abs=1e-12)
+
+
+def test_copy_is_a_deepcopy_of_every_attribute_and_independent():
+    import copy
+
+    c = ReputationContract(4, CFG)
+    c.execute([_commit(0, 1, 7), _record(0, 1, 7, True), _record(2, 3, 8, False)], 0)
+    d = copy.deepcopy(c)  # goes through ReputationContract.copy
+    assert set(vars(d)) == set(vars(c)) and set(vars(d.table)) == set(vars(c.table))
+    assert d.state_digest() == c.state_digest() and d.totals == c.totals
+    d.execute([_commit(2, 3, 8)], 1)
+    d.admit_new(4)
+    assert d.state_digest() != c.state_digest()
+    assert c.table.n == 4 and (2, 3, 8) in c.waiting and 4 not in c.known
+    assert c.totals.applied == 1 and d.totals.applied == 2
+
+
+def test_state_digest_encodes_the_sorted_tables():
+    """The incrementally kept encoding equals the defining one: every (key ‖ commitment) and
+    rated key in sorted key order."""
+    import hashlib
+    import struct
+
+    c = ReputationContract(4, CFG)
+    c.execute([_commit(2, 1, 9), _commit(0, 3, 300), _commit(0, 1, 7), _record(0, 1, 7, True)], 0)
+    c.execute([_record(2, 1, 9, False), _commit(1, 2, 5)], 1)
+    parts = [
+        struct.pack(">q", c.height),
+        c.table.short.astype(">f8").tobytes(),
+        c.table.long.astype(">f8").tobytes(),
+    ]
+    parts += [struct.pack(">HHQ", *k) + c.commitments[k] for k in sorted(c.commitments)]
+    parts += [struct.pack(">HHQ", *k) for k in sorted(c.rated)]
+    parts.append(struct.pack(">Q", c.blocks_executed))
+    parts += [struct.pack(">I", j) for j in sorted(c.known)]  # nothing is waiting
+    assert not c.waiting and len(c.rated) == 2
+    assert c.state_digest() == hashlib.sha256(b"".join(parts)).digest()

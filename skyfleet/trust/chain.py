@@ -99,11 +99,20 @@ def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None
         p_out = chan.outage_probability(s, p, trust.r_min_bps)
         delay = s.dist_m / SPEED_OF_LIGHT_MPS
         los = chan.los_probability(pos)
+        n = rate.shape[0]
+        links: list[list[Link | None]] = [[None] * n for _ in range(n)]  # made once per pair
 
         def link(src: int, dst: int, now: float) -> Link:
-            return Link(
-                float(rate[src, dst]), float(delay[src, dst]), float(min(p_out[src, dst], 0.999)), p
-            )
+            row = links[src]
+            ln = row[dst]
+            if ln is None:
+                ln = row[dst] = Link(
+                    float(rate[src, dst]),
+                    float(delay[src, dst]),
+                    float(min(p_out[src, dst], 0.999)),
+                    p,
+                )
+            return ln
 
         return link, los
 

@@ -42,6 +42,7 @@ RATING_WAIT_BLOCKS = 10
 """Executed blocks a record may wait for its provider's commitment before it expires."""
 MIN_ACCUSER_WEIGHT = 0.5
 """Below this credibility a requester's audit accusation counts only as a failure feedback."""
+_KEY = struct.Struct(">HHQ")
 
 
 @dataclass
@@ -70,6 +71,31 @@ class ReputationContract:
         self.blocks_executed = 0
         self.known: set[int] = set(range(n))
         """Ids admitted so far (a record naming any other id is ignored: no table growth)."""
+        self._digest_parts: tuple[list[bytes], list[bytes]] = ([], [])
+        """`commitments` and `rated` as `state_digest` encodes them (packed key ‖ commitment,
+        packed key), appended as they grow and kept sorted there: packed big-endian keys sort
+        as the key tuples do."""
+
+    def copy(self) -> ReputationContract:
+        """An independent copy, as `copy.deepcopy` gives but without walking every key: the
+        containers are copied, their contents (tuples of ints, bytes, frozen transactions)
+        are immutable and shared, and so is the frozen config."""
+        c = ReputationContract.__new__(ReputationContract)
+        c.cfg = self.cfg
+        c.table = self.table.copy()
+        c.weighted = self.weighted
+        c.commitments = dict(self.commitments)
+        c.rated = set(self.rated)
+        c.height = self.height
+        c.totals = ExecReport(self.totals.applied, self.totals.lies, dict(self.totals.ignored))
+        c.waiting = dict(self.waiting)
+        c.blocks_executed = self.blocks_executed
+        c.known = set(self.known)
+        c._digest_parts = (list(self._digest_parts[0]), list(self._digest_parts[1]))
+        return c
+
+    def __deepcopy__(self, memo: dict) -> ReputationContract:
+        return self.copy()
 
     @property
     def score(self) -> np.ndarray:
@@ -105,6 +131,7 @@ class ReputationContract:
                     rep.ignore("duplicate-commitment")
                     continue
                 self.commitments[key] = tx.commitment
+                self._digest_parts[0].append(_KEY.pack(*key) + tx.commitment)
                 waiting = self.waiting.pop(key, None)
                 if waiting is not None:
                     self._rate(waiting[1], rep)
@@ -146,6 +173,7 @@ class ReputationContract:
             rep.ignore("bad-opening")
             return
         self.rated.add(key)
+        self._digest_parts[1].append(_KEY.pack(*key))
         t = self.table
         w = float(t.fused(tx.requester) / max(t.max_score(), 1e-12)) if self.weighted else 1.0
         malicious = verdict == "lie" and w >= MIN_ACCUSER_WEIGHT
@@ -168,10 +196,9 @@ class ReputationContract:
             self.table.short.astype(">f8").tobytes(),
             self.table.long.astype(">f8").tobytes(),
         ]
-        for key in sorted(self.commitments):
-            parts.append(struct.pack(">HHQ", *key) + self.commitments[key])
-        for key in sorted(self.rated):
-            parts.append(struct.pack(">HHQ", *key))
+        for enc in self._digest_parts:  # sorted(commitments), sorted(rated), encoded
+            enc.sort()
+            parts += enc
         parts.append(struct.pack(">Q", self.blocks_executed))
         for key in sorted(self.waiting):
             b, tx = self.waiting[key]

@@ -197,7 +197,10 @@ class PbftInstance:
         return self.members[view % self.n]
 
     def _others(self) -> tuple[int, ...]:
-        return tuple(m for m in self.members if m != self.me.node_id)
+        others = self.__dict__.get("_others_t")
+        if others is None:
+            others = self._others_t = tuple(m for m in self.members if m != self.me.node_id)
+        return others
 
     def _sign_vote(self, phase: bytes, view: int, digest: bytes) -> bytes:
         return self.me.sign(vote_bytes(phase, self.inst[0], self.inst[1], view, digest))
@@ -215,13 +218,17 @@ class PbftInstance:
     def _valid_batch(self, batch: Batch) -> bool:
         if (batch.round, batch.shard, batch.shard_n) != (*self.inst, self.n):
             return False
+        mem = self.membership
+        if mem.verified_set(batch.digest):  # another replica sharing this verifier checked it
+            return True
         for raw in batch.txs:
             try:
                 tx = decode_tx(raw)
             except TxError:
                 return False
-            if not verify_tx(tx, self.membership):
+            if not verify_tx(tx, mem):
                 return False
+        mem.remember_verified_set(batch.digest)
         return True
 
     def _arm(self, now: float) -> list:
