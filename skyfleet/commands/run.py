@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from skyfleet.brain.schemes import scheme_names
+from skyfleet.brain.schemes import scheme_names, scheme_stats
 from skyfleet.commands import add_options, progress_bar, scenario_from_args, scheme_from_args
 from skyfleet.errors import UsageError
 from skyfleet.lacnet.episode import run_episode
@@ -80,6 +80,9 @@ def main(args: argparse.Namespace) -> int:
     wall = out["wall_s"]
     if recorder:
         recorder.close()
+    stats = scheme_stats(scheme)
+    if stats is not None:
+        out["scheme_stats"] = stats
     out.update(
         {
             "scenario": sc.name,
@@ -118,6 +121,12 @@ def format_summary(out: dict) -> str:
             f"  chain            {out['blocks']} blocks, {out['txs']} txs, "
             f"{out['consensus_msgs']} consensus messages, {out['view_changes']} view changes, "
             f"{out['rejected']} rejected (Sybil)"
+        )
+    if out.get("scheme_stats", {}).get("games"):
+        st = out["scheme_stats"]
+        lines.append(
+            f"  slot games       {st['games']}, {st['cap_hits']} hit the {st['max_rounds']}-round "
+            f"cap without an equilibrium ({st['rounds_mean']:.1f} rounds on average)"
         )
     if out.get("record"):
         lines.append(f"  recording        {out['record']}")

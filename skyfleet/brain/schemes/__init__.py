@@ -25,10 +25,19 @@ class Scheme(Protocol):
     def act(self, obs: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
+def scheme_stats(scheme: Any) -> dict[str, Any] | None:
+    """What a scheme reports about its own decisions over the episode (e.g. `gto`'s games that
+    hit the round cap), or None for a scheme that reports nothing."""
+    stats = getattr(scheme, "stats", None)
+    return stats() if callable(stats) else None
+
+
 SCHEMES: dict[str, str] = {
     "random": "skyfleet.brain.schemes.fixed:RandomScheme",
     "local": "skyfleet.brain.schemes.fixed:LocalScheme",
     "greedy": "skyfleet.brain.schemes.fixed:GreedyScheme",
+    "gto": "skyfleet.brain.schemes.gto:GtoScheme",
+    "no-agentic": "skyfleet.brain.schemes.no_agentic:NoAgenticScheme",
     # trained hybrid-MADDPG actors (numpy runtime); `--policy` picks the weights
     "skychain": "skyfleet.brain.policy:SkyChainScheme",
     "drl-nobc": "skyfleet.brain.policy:DrlNoBcScheme",
