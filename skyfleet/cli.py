@@ -17,6 +17,10 @@ from skyfleet.errors import USER_ERRORS, UsageError
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("skyfleet.commands.run", "run one episode of a scheme in the fast path"),
     "scenario": ("skyfleet.commands.scenario", "list shipped scenarios or show one resolved"),
+    "experiment": (
+        "skyfleet.commands.experiment",
+        "run the paper's evaluation over seeds: compare schemes, sweep N, λ or C",
+    ),
     "train": ("skyfleet.commands.train", "train the hybrid-action MADDPG on a scenario"),
     "eval": ("skyfleet.commands.eval", "evaluate a trained policy over episodes"),
     "export": ("skyfleet.commands.export", "export a trained actor as plain numpy arrays"),

@@ -113,11 +113,11 @@ def test_no_agentic_picks_the_nearest_trusted_neighbour():
     assert target[r] == (ok[np.argmin(d[ok])] + 1 if ok.size else 0)
 
 
-def test_run_json_reports_scheme_stats(cli):
-    r = cli(
-        "run", "--scheme", "gto", "--slots", "10", "--set", 'trust.engine="closed_form"', "--json"
-    )
-    assert r.returncode == 0, r.stderr
-    out = json.loads(r.stdout)
+def test_run_json_reports_scheme_stats(capsys):
+    from skyfleet.cli import main
+
+    argv = ["run", "--scheme", "gto", "--slots", "10", "--set", 'trust.engine="closed_form"']
+    assert main([*argv, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
     assert out["scheme_stats"]["slots"] == 10 and "cap_hits" in out["scheme_stats"]
     assert scheme_stats(make_scheme("greedy")) is None  # run --json then has no scheme_stats

@@ -1,0 +1,157 @@
+"""`skyfleet experiment NAME`: the paper's evaluation over seeds — compare, sweep-agents,
+sweep-arrival, sweep-density — as CSV, a markdown table (mean ± 95 % CI), PNG plots and JSON.
+
+Each job is one `run_episode` of one (scheme, scenario point, seed): what `skyfleet run` with
+that seed measures. The results go to ``--out DIR``; a file already there is never overwritten
+unless ``--force`` is given (the check runs before any job, so no work is lost to it)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from skyfleet.commands import add_options, count, progress_bar
+from skyfleet.errors import UsageError
+from skyfleet.experiments.executor import EXECUTORS, run_jobs
+from skyfleet.experiments.jobs import DEFAULT_SCHEMES, EXPERIMENTS, QUICK, plan_experiment
+
+DEFAULT_SEEDS = 5
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "name",
+        choices=list(EXPERIMENTS),
+        help="; ".join(f"{k}: {v.help}" for k, v in EXPERIMENTS.items()),
+    )
+    p.add_argument(
+        "--seeds", default=str(DEFAULT_SEEDS), metavar="K", help="seeds 1..K per point and scheme"
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"{QUICK['sim.slots']} slots and the closed-form chain (bundled policies)",
+    )
+    p.add_argument(
+        "--schemes",
+        metavar="A,B,…",
+        help=f"comma-separated schemes (default: {','.join(DEFAULT_SCHEMES)})",
+    )
+    add_options(
+        p,
+        "scenario",
+        "set",
+        scenario={"default": None, "help": "shipped name or TOML path (default: baseline)"},
+    )
+    p.add_argument(
+        "--policy",
+        dest="policies",
+        action="append",
+        default=[],
+        metavar="SCHEME=PATH",
+        help="weights of a learned scheme (default: skychain=bundled; repeatable)",
+    )
+    p.add_argument("--executor", default="local", help=f"one of: {', '.join(EXECUTORS)}")
+    p.add_argument("--workers", metavar="N", help="worker processes (default: one per core)")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: results/NAME-SCENARIO)")
+    p.add_argument("--force", action="store_true", help="overwrite result files in --out")
+    add_options(p, "json", "progress")
+
+
+def _policies(items: list[str]) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise UsageError(f"--policy = {item!r}: expected SCHEME=PATH")
+        out[name] = path
+    return out
+
+
+def command_line(args: argparse.Namespace, seeds: int) -> str:
+    """The command that regenerates these results (written beside them)."""
+    parts = ["skyfleet experiment", args.name, "--scenario", args.scenario or "baseline"]
+    parts += ["--seeds", str(seeds)]
+    if args.quick:
+        parts.append("--quick")
+    if args.schemes:
+        parts += ["--schemes", args.schemes]
+    parts += [f"--set '{s}'" for s in args.overrides]
+    parts += [f"--policy {p}" for p in args.policies]
+    return " ".join(parts)
+
+
+def output_dir(args: argparse.Namespace, names: list[str], scenario: str) -> Path:
+    """The checked output directory (created): not a file, and none of `names` in it unless
+    --force."""
+    out = Path(args.out) if args.out else Path("results") / f"{args.name}-{scenario}"
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out = {str(out)!r}: exists and is not a directory")
+    if not args.force:
+        there = [n for n in names if (out / n).exists()]
+        if there:
+            raise UsageError(
+                f"--out = {str(out)!r}: {there[0]} exists (give --force to overwrite, or "
+                "another --out)"
+            )
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"--out = {str(out)!r}: cannot create it ({err.strerror})") from None
+    return out
+
+
+def main(args: argparse.Namespace) -> int:
+    from skyfleet.experiments import outputs
+    from skyfleet.experiments.jobs import metric_keys
+
+    seeds = count("--seeds", args.seeds, 1)
+    workers = count("--workers", args.workers, 1)
+    if args.executor not in EXECUTORS:
+        raise UsageError(f"--executor = {args.executor!r}: expected one of {', '.join(EXECUTORS)}")
+    if args.executor == "ray":
+        raise UsageError("--executor ray: not available yet (use --executor local)")
+    schemes = None
+    if args.schemes is not None:
+        schemes = [s.strip() for s in args.schemes.split(",") if s.strip()]
+    plan = plan_experiment(
+        args.name,
+        args.scenario or "baseline",
+        schemes,
+        seeds or DEFAULT_SEEDS,
+        args.quick,
+        args.overrides,
+        _policies(args.policies),
+    )
+    out = output_dir(args, outputs.file_names(plan), plan.scenario)
+    bar = progress_bar(len(plan.jobs), "jobs", enabled=args.progress or sys.stderr.isatty())
+    done = [0]
+
+    def on_done(job, row) -> None:
+        done[0] += 1
+        at = "" if job.value is None else f" {plan.axis}={job.value}"
+        what = (
+            f"tcr {row['tcr']:.3f} delay {row['delay_s']:.2f} s"
+            if row["status"] == "ok"
+            else row["status"]
+        )
+        line = f"[{done[0]}/{len(plan.jobs)}] {job.scheme}{at} seed {job.seed}: {what}"
+        if bar.disable:
+            print(line, file=sys.stderr, flush=True)
+        else:
+            bar.set_postfix_str(line, refresh=False)
+            bar.update(1)
+
+    rows = run_jobs(plan.jobs, args.executor, workers, on_done)
+    bar.close()
+    summ = outputs.write_all(
+        plan, rows, metric_keys(rows), out, command_line(args, seeds or DEFAULT_SEEDS)
+    )
+    if args.json:
+        print(json.dumps(summ))
+    else:
+        print((out / f"{plan.experiment}.md").read_text("utf-8"), end="")
+        print(f"wrote {', '.join(str(out / n) for n in outputs.file_names(plan))}")
+    return 0

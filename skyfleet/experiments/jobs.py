@@ -1,0 +1,223 @@
+"""What each experiment runs: its scenario points, schemes and seeds, as a list of `Job`s.
+
+A job is one `run_episode` of one (scheme, scenario point, seed) — exactly what
+``skyfleet run --scheme S --scenario … --seed N --json`` measures, with the chain on only for
+schemes that use it (`Scheme.uses_chain`) — and its result is one CSV row. `run_job` is a
+plain function of a picklable `Job`, so a process pool (or, later, a cluster) can run it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from skyfleet.config import Scenario, load_scenario, load_sweep, replace
+from skyfleet.errors import UsageError
+
+
+@dataclass(frozen=True)
+class Experiment:
+    help: str
+    sweep: str | None = None
+    """The shipped sweep file (`skyfleet scenario sweep NAME`) whose axis and values it runs."""
+
+
+EXPERIMENTS: dict[str, Experiment] = {
+    "compare": Experiment("every given scheme in one scenario"),
+    "sweep-agents": Experiment("Figs. 3a-6a: number of aircraft N", "n_uav"),
+    "sweep-arrival": Experiment("Figs. 3b-6b: task arrival rate λ", "arrival_rate"),
+    "sweep-density": Experiment("Figs. 3c-6c: computation density C, cycles/bit", "density"),
+}
+
+DEFAULT_SCHEMES = ("random", "local", "greedy", "gto", "no-agentic", "skychain")
+"""Every scheme that runs without a policy argument (skychain: the bundled policy)."""
+
+QUICK: dict[str, Any] = {"sim.slots": 1000, "trust.engine": "closed_form"}
+"""The `--quick` profile: 1000 slots (of the scenario's 2000) and the closed-form chain."""
+
+NOT_METRICS = frozenset({"wall_s", "seed", "slots", "slot_s", "c5_reliability"})
+"""Numeric keys of `run --json` that are not measurements (or not reproducible: wall time)."""
+
+FIRST_SEED = 1
+"""Seeds run are FIRST_SEED … FIRST_SEED + K − 1."""
+
+
+@dataclass(frozen=True)
+class Job:
+    index: int
+    scheme: str
+    scenario: Scenario
+    seed: int
+    value: Any = None
+    """The sweep axis's value at this point (None for compare)."""
+    policy: str | None = None
+    """The policy argument of a learned scheme (None for a fixed one)."""
+
+
+@dataclass
+class Plan:
+    experiment: str
+    scenario: str
+    axis: str | None
+    values: list[Any]
+    schemes: list[str]
+    seeds: list[int]
+    quick: bool
+    jobs: list[Job] = field(default_factory=list)
+
+
+def _scheme(name: str, policy: str | None):
+    from skyfleet.brain.schemes import make_scheme
+
+    return make_scheme(name, policy=policy) if policy is not None else make_scheme(name)
+
+
+def scheme_policies(schemes: list[str], policies: dict[str, str]) -> dict[str, str | None]:
+    """The policy argument per scheme (learned: the given one, else "bundled" for skychain),
+    checked by loading each once here, so a bad one fails before any job runs."""
+    from skyfleet.brain.schemes import scheme_class, scheme_names
+
+    known = scheme_names()
+    for name in [*schemes, *policies]:
+        if name not in known:
+            raise UsageError(f"scheme {name!r}: expected one of {', '.join(known)}")
+    out: dict[str, str | None] = {}
+    for name in schemes:
+        learned = getattr(scheme_class(name), "needs_policy", False)
+        if not learned:
+            if name in policies:
+                raise UsageError(f"--policy {name}=…: scheme {name!r} takes no trained weights")
+            out[name] = None
+            continue
+        pol = policies.get(name, "bundled" if name == "skychain" else None)
+        if pol is None:
+            raise UsageError(
+                f"scheme {name!r} has no bundled policy: give --policy {name}=PATH "
+                "(or leave it out of --schemes)"
+            )
+        _scheme(name, pol)  # loads it: a bad path or file is one line here
+        out[name] = pol
+    return out
+
+
+def points(experiment: str, scenario: str, overrides: list[str]) -> tuple[str | None, list]:
+    """(axis label, [(value, Scenario)]) of an experiment: compare has one point (value None);
+    a sweep applies its shipped axis and values to `scenario`."""
+    exp = EXPERIMENTS[experiment]
+    if exp.sweep is None:
+        return None, [(None, load_scenario(scenario, overrides))]
+    label, pts = load_sweep(exp.sweep)
+    keys = label.split("+")
+    out = []
+    for value, _ in pts:
+        sets = [f"{k}={value!r}" for k in keys]
+        out.append((value, load_scenario(scenario, [*overrides, *sets])))
+    return label, out
+
+
+def plan_experiment(
+    experiment: str,
+    scenario: str = "baseline",
+    schemes: list[str] | None = None,
+    seeds: int = 5,
+    quick: bool = False,
+    overrides: list[str] | None = None,
+    policies: dict[str, str] | None = None,
+) -> Plan:
+    """Every job of an experiment, in a fixed order (point, scheme, seed)."""
+    if experiment not in EXPERIMENTS:
+        raise UsageError(f"experiment {experiment!r}: expected one of {', '.join(EXPERIMENTS)}")
+    if seeds < 1:
+        raise UsageError(f"--seeds = {seeds}: expected a positive integer")
+    schemes = list(DEFAULT_SCHEMES if schemes is None else schemes)
+    if not schemes:
+        raise UsageError("--schemes: expected at least one scheme")
+    if len(set(schemes)) != len(schemes):
+        raise UsageError(f"--schemes = {','.join(schemes)}: a scheme is named twice")
+    pol = scheme_policies(schemes, policies or {})
+    chain_of = {name: bool(_scheme(name, pol[name]).uses_chain) for name in schemes}
+    axis, pts = points(experiment, scenario, list(overrides or []))
+    seed_list = list(range(FIRST_SEED, FIRST_SEED + seeds))
+    plan = Plan(experiment, pts[0][1].name, axis, [v for v, _ in pts], schemes, seed_list, quick)
+    for value, sc in pts:
+        if quick:
+            sc = replace(sc, **QUICK)
+        for name in schemes:
+            on = sc.trust.enabled and chain_of[name]
+            s = sc if on == sc.trust.enabled else replace(sc, **{"trust.enabled": on})
+            for seed in seed_list:
+                plan.jobs.append(Job(len(plan.jobs), name, s, seed, value, pol[name]))
+    return plan
+
+
+def flat_stats(stats: dict[str, Any] | None) -> dict[str, Any]:
+    """A scheme's `stats()` as CSV columns `stats_<key>`."""
+    return {f"stats_{k}": v for k, v in (stats or {}).items()}
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Run one job and return its row: the job's columns, "status" ("ok", or "skipped: why"
+    when a learned scheme's policy does not fit the point, e.g. another N) and the scalar
+    keys of `run --json` (no wall time: rows of equal jobs are equal)."""
+    from skyfleet.brain.schemes import scheme_stats
+    from skyfleet.lacnet.env import LacnetEnv
+    from skyfleet.lacnet.episode import run_episode
+
+    sc = job.scenario
+    row: dict[str, Any] = {
+        "scheme": job.scheme,
+        "scenario": sc.name,
+        "value": job.value,
+        "seed": job.seed,
+        "n_uav": sc.n_uav,
+        "arrival_rate": sc.tasks.arrival_rate,
+        "density_cycles_per_bit": (
+            sc.tasks.density_min_cycles_per_bit + sc.tasks.density_max_cycles_per_bit
+        )
+        / 2.0,
+        "engine": sc.trust.engine if sc.trust.enabled else "none",
+        "policy": job.policy or "",
+    }
+    scheme = _scheme(job.scheme, job.policy)
+    env = LacnetEnv(sc, seed=job.seed)
+    try:
+        out = run_episode(env, scheme, job.seed)
+    except UsageError as err:  # a policy whose shape does not fit this point
+        return {**row, "status": f"skipped: {err}"}
+    row["status"] = "ok"
+    for k, v in out.items():
+        if k in ("wall_s", "nodes", "engine") or isinstance(v, dict | list):
+            continue
+        row[k] = v
+    row.update(flat_stats(scheme_stats(scheme)))
+    return row
+
+
+def metric_keys(rows: list[dict[str, Any]]) -> list[str]:
+    """The measured numeric keys of `run --json` present in the rows, in their order."""
+    seen: dict[str, None] = {}
+    skip = {"value", "seed", "n_uav", "arrival_rate", "density_cycles_per_bit"}
+    for r in rows:
+        if r.get("status") != "ok":
+            continue
+        for k, v in r.items():
+            if k in NOT_METRICS or k in skip or k.startswith("stats_"):
+                continue
+            if isinstance(v, bool) or not (isinstance(v, int | float) or v is None):
+                continue
+            seen.setdefault(k, None)
+    return list(seen)
+
+
+__all__ = [
+    "DEFAULT_SCHEMES",
+    "EXPERIMENTS",
+    "FIRST_SEED",
+    "QUICK",
+    "Experiment",
+    "Job",
+    "Plan",
+    "metric_keys",
+    "plan_experiment",
+    "run_job",
+]

@@ -1,0 +1,207 @@
+"""What an experiment writes: one CSV row per job, a markdown table of mean ± 95 % CI, PNG
+plots (matplotlib, imported here only) and the JSON summary that `--json` prints."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+from skyfleet.experiments.jobs import Plan
+from skyfleet.experiments.stats import summarise
+
+TABLE_METRICS = (
+    "delay_s",
+    "energy_task_j",
+    "energy_system_per_uav_j",
+    "tcr",
+    "trust",
+    "malicious_share",
+)
+"""The columns of the markdown table (every metric is in the CSV and the JSON)."""
+
+PLOT_METRICS = {
+    "delay_s": "mean task delay, s",
+    "energy_task_j": "energy per task, J",
+    "tcr": "task completion rate",
+    "trust": "system trust score",
+}
+"""The paper's four figures' metrics (Figs. 3-6) and their axis labels."""
+
+FORMATS = {
+    "delay_s": "{:.3f}",
+    "energy_task_j": "{:.3f}",
+    "energy_system_per_uav_j": "{:.1f}",
+    "tcr": "{:.3f}",
+    "trust": "{:.3f}",
+    "malicious_share": "{:.4f}",
+}
+
+
+def file_names(plan: Plan) -> list[str]:
+    """The files an experiment writes into its output directory."""
+    name = plan.experiment
+    base = [f"{name}.csv", f"{name}.md", f"{name}.json"]
+    if plan.axis is None:
+        return [*base, f"{name}.png"]
+    return [*base, *(f"{name}_{m}.png" for m in PLOT_METRICS)]
+
+
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    cols: dict[str, None] = {}
+    for r in rows:
+        for k in r:
+            cols.setdefault(k, None)
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=list(cols), restval="")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+
+
+def summary(plan: Plan, rows: list[dict[str, Any]], metrics: list[str]) -> dict[str, Any]:
+    """The JSON summary: measured numbers only (no wall times), so equal runs compare equal.
+    compare: {"schemes": {name: {metric: {"mean", "ci95"}}}, …}; a sweep: {"points": [{"value",
+    "schemes": …}], …}. ci95 is the half-width of the t-interval (None from one seed)."""
+    stats = summarise(rows, metrics, ("value", "scheme"))
+
+    def schemes_at(value: Any) -> dict[str, Any]:
+        out = {}
+        for name in plan.schemes:
+            got = stats.get((value, name))
+            if got is not None:
+                out[name] = {m: {"mean": s["mean"], "ci95": s["ci95"]} for m, s in got.items()}
+        return out
+
+    head: dict[str, Any] = {
+        "experiment": plan.experiment,
+        "scenario": plan.scenario,
+        "seeds": plan.seeds,
+        "quick": plan.quick,
+        "slots": plan.jobs[0].scenario.sim.slots if plan.jobs else None,
+    }
+    skipped = sorted({(r["scheme"], str(r["value"])) for r in rows if r["status"] != "ok"})
+    head["skipped"] = [{"scheme": s, "value": v} for s, v in skipped]
+    if plan.axis is None:
+        return {**head, "schemes": schemes_at(None)}
+    return {
+        **head,
+        "axis": plan.axis,
+        "points": [{"value": v, "schemes": schemes_at(v)} for v in plan.values],
+    }
+
+
+def _cell(metric: str, s: dict[str, Any] | None) -> str:
+    if s is None or s["mean"] is None:
+        return "n/a"
+    fmt = FORMATS.get(metric, "{:.4g}")
+    ci = "n/a" if s["ci95"] is None else fmt.format(s["ci95"])
+    return f"{fmt.format(s['mean'])} ± {ci}"
+
+
+def markdown(plan: Plan, summ: dict[str, Any], command: str, rows: list[dict[str, Any]]) -> str:
+    """The table: one row per (point, scheme), mean ± 95 % CI half-width over the seeds."""
+    sc = plan.jobs[0].scenario if plan.jobs else None
+    lines = [
+        f"# skyfleet experiment {plan.experiment}: {plan.scenario}",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Seeds {plan.seeds[0]}-{plan.seeds[-1]} ({len(plan.seeds)}); "
+        f"{summ['slots']} slots of {sc.sim.slot_s if sc else '?'} s; "
+        f"{'quick profile (closed-form chain, bundled policies)' if plan.quick else 'full'}. "
+        "Each cell: mean ± half-width of the 95 % Student-t interval over the seeds.",
+        "",
+    ]
+    chain = {r["scheme"]: r["engine"] for r in rows}
+    head = ["scheme", "chain", *TABLE_METRICS]
+    if plan.axis is not None:
+        head = [plan.axis, *head]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    pts = (
+        [(None, summ["schemes"])]
+        if plan.axis is None
+        else [(p["value"], p["schemes"]) for p in summ["points"]]
+    )
+    for value, schemes in pts:
+        for name, stats in schemes.items():
+            cells = [name, chain.get(name, "?"), *(_cell(m, stats.get(m)) for m in TABLE_METRICS)]
+            if plan.axis is not None:
+                cells = [str(value), *cells]
+            lines.append("| " + " | ".join(cells) + " |")
+    for s in summ["skipped"]:
+        why = next(
+            r["status"]
+            for r in rows
+            if r["scheme"] == s["scheme"] and str(r["value"]) == s["value"]
+        )
+        lines.append("")
+        lines.append(f"- {s['scheme']} at {s['value']}: {why}")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def plot(plan: Plan, summ: dict[str, Any], out: Path) -> list[Path]:
+    """compare: one figure of bars with 95 % CI error bars per metric; a sweep: per metric one
+    figure against the axis, one line per scheme with its CI band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def val(s: dict[str, Any] | None, key: str) -> float:
+        v = None if s is None else s.get(key)
+        return float("nan") if v is None else float(v)
+
+    written: list[Path] = []
+    if plan.axis is None:
+        schemes = summ["schemes"]
+        names = list(schemes)
+        fig, axes = plt.subplots(1, len(PLOT_METRICS), figsize=(4.0 * len(PLOT_METRICS), 3.6))
+        for ax, (m, label) in zip(axes, PLOT_METRICS.items(), strict=True):
+            means = [val(schemes[n].get(m), "mean") for n in names]
+            cis = [val(schemes[n].get(m), "ci95") for n in names]
+            ax.bar(names, means, yerr=[0 if c != c else c for c in cis], capsize=3)
+            ax.set_title(label)
+            ax.tick_params(axis="x", rotation=45)
+        fig.suptitle(f"{plan.scenario}, seeds {plan.seeds[0]}-{plan.seeds[-1]}")
+        fig.tight_layout()
+        p = out / f"{plan.experiment}.png"
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        return [p]
+    xs = [float(v) for v in plan.values]
+    for m, label in PLOT_METRICS.items():
+        fig, ax = plt.subplots(figsize=(5.2, 3.8))
+        for name in plan.schemes:
+            per = [pt["schemes"].get(name, {}).get(m) for pt in summ["points"]]
+            mean = [val(s, "mean") for s in per]
+            ci = [val(s, "ci95") for s in per]
+            ci = [0.0 if c != c else c for c in ci]
+            (line,) = ax.plot(xs, mean, marker="o", label=name)
+            lo = [a - c for a, c in zip(mean, ci, strict=True)]
+            hi = [a + c for a, c in zip(mean, ci, strict=True)]
+            ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2)
+        ax.set_xlabel(plan.axis)
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7)
+        ax.set_title(f"{plan.experiment}, seeds {plan.seeds[0]}-{plan.seeds[-1]}")
+        fig.tight_layout()
+        p = out / f"{plan.experiment}_{m}.png"
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        written.append(p)
+    return written
+
+
+def write_all(
+    plan: Plan, rows: list[dict[str, Any]], metrics: list[str], out: Path, command: str
+) -> dict[str, Any]:
+    """Write every file of `file_names(plan)` into `out` and return the JSON summary."""
+    summ = summary(plan, rows, metrics)
+    write_csv(out / f"{plan.experiment}.csv", rows)
+    (out / f"{plan.experiment}.md").write_text(markdown(plan, summ, command, rows), "utf-8")
+    (out / f"{plan.experiment}.json").write_text(json.dumps(summ, indent=1) + "\n", "utf-8")
+    plot(plan, summ, out)
+    return summ

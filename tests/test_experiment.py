@@ -1,0 +1,167 @@
+"""`skyfleet experiment`: the t-interval, the jobs of each experiment, the files and JSON it
+writes, equal numbers under 1 and 2 worker processes, and one-line errors."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from skyfleet.cli import main as cli_main
+from skyfleet.config import replace
+from skyfleet.experiments import outputs
+from skyfleet.experiments.jobs import FIRST_SEED, Job, plan_experiment, run_job
+from skyfleet.experiments.stats import mean_ci95, summarise
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--set", "sim.slots=6", "--set", 'trust.engine="closed_form"', "--seeds", "2"]
+
+
+def test_t_interval_matches_a_hand_computed_one():
+    # x = 1, 2, 3, 4: mean 2.5, s = sqrt(5/3); t_{0.975, 3} = 3.182446305 (tables)
+    mean, half, n = mean_ci95([1.0, 2.0, 3.0, 4.0])
+    assert (mean, n) == (2.5, 4)
+    assert half == pytest.approx(3.182446305 * math.sqrt(5.0 / 3.0) / 2.0, rel=1e-9)
+    # two values: t_{0.975, 1} = 12.70620474
+    assert mean_ci95([0.8, 0.9])[1] == pytest.approx(12.70620474 * math.sqrt(0.005) / math.sqrt(2))
+    assert mean_ci95([None, 0.5, None]) == (0.5, None, 1)  # one seed: no interval
+    assert mean_ci95([None]) == (None, None, 0)
+    rows = [
+        {"status": "ok", "value": None, "scheme": "a", "tcr": 0.5},
+        {"status": "ok", "value": None, "scheme": "a", "tcr": 0.7},
+        {"status": "skipped: x", "value": None, "scheme": "a", "tcr": 0.0},
+    ]
+    s = summarise(rows, ["tcr"], ("value", "scheme"))[(None, "a")]["tcr"]
+    assert s["mean"] == pytest.approx(0.6) and s["n"] == 2
+
+
+def test_plans_of_each_experiment():
+    p = plan_experiment("compare", schemes=["greedy", "no-agentic"], seeds=3, quick=True)
+    assert len(p.jobs) == 6 and p.seeds == [FIRST_SEED, FIRST_SEED + 1, FIRST_SEED + 2]
+    by = {j.scheme: j.scenario for j in p.jobs}
+    assert by["greedy"].trust.enabled is False  # trust-agnostic: run without the chain
+    assert by["no-agentic"].trust.enabled is True
+    assert by["no-agentic"].trust.engine == "closed_form" and by["greedy"].sim.slots == 1000
+    a = plan_experiment("sweep-agents", schemes=["local"], seeds=1)
+    assert a.values == [5, 10, 15, 20, 25] and [j.scenario.n_uav for j in a.jobs] == a.values
+    d = plan_experiment("sweep-density", scenario="high_threat", schemes=["local"], seeds=1)
+    t = [j.scenario.tasks for j in d.jobs]
+    assert [x.density_min_cycles_per_bit for x in t] == [500, 1000, 1500, 2000, 2500]
+    assert all(x.density_min_cycles_per_bit == x.density_max_cycles_per_bit for x in t)
+    assert d.scenario == "high_threat"  # the axis applies to the given scenario
+    r = plan_experiment("sweep-arrival", schemes=["local"], seeds=1)
+    assert [j.scenario.tasks.arrival_rate for j in r.jobs] == [0.1, 0.3, 0.5, 0.7, 0.9]
+
+
+def test_a_policy_that_does_not_fit_a_point_is_skipped_not_fatal():
+    sc = plan_experiment("sweep-agents", schemes=["skychain"], seeds=1).jobs[0].scenario
+    row = run_job(Job(0, "skychain", replace(sc, **{"sim.slots": 2}), 1, 5, "bundled"))
+    assert row["status"].startswith("skipped:") and "aircraft 20" in row["status"]
+
+
+def test_sweep_files_table_and_plots(tmp_path):
+    plan = plan_experiment("sweep-arrival", schemes=["local", "greedy"], seeds=2)
+    rows = []
+    for j in plan.jobs:  # made-up numbers: the outputs, not the episodes, are under test
+        x = float(j.value) + (0.1 if j.scheme == "greedy" else 0.0) + 0.01 * j.seed
+        rows.append(
+            {
+                "scheme": j.scheme,
+                "value": j.value,
+                "seed": j.seed,
+                "engine": "none",
+                "status": "ok",
+                "delay_s": x,
+                "energy_task_j": 2 * x,
+                "tcr": 1 - x / 2,
+                "trust": None if j.scheme == "local" else 0.9,
+            }
+        )
+    metrics = ["delay_s", "energy_task_j", "tcr", "trust"]
+    summ = outputs.write_all(plan, rows, metrics, tmp_path, "skyfleet experiment sweep-arrival")
+    for name in outputs.file_names(plan):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert (tmp_path / "sweep-arrival_tcr.png").read_bytes()[:4] == b"\x89PNG"
+    pt = summ["points"][0]
+    assert pt["value"] == 0.1
+    assert pt["schemes"]["greedy"]["delay_s"]["mean"] == pytest.approx(0.2 + 0.015)
+    assert pt["schemes"]["local"]["trust"] == {"mean": None, "ci95": None}
+    md = (tmp_path / "sweep-arrival.md").read_text()
+    assert "| 0.1 | greedy | none | 0.215 ± " in md
+    lines = (tmp_path / "sweep-arrival.csv").read_text().splitlines()
+    assert len(lines) == 1 + len(plan.jobs)
+
+
+def _json_run(tmp_path, capsys, *extra):
+    rc = cli_main(["experiment", "compare", "--schemes", "local,gto", *TINY, *extra, "--json"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    return json.loads(cap.out), cap.err
+
+
+def test_compare_json_is_equal_across_reruns_and_worker_counts(tmp_path, capsys):
+    one, err = _json_run(tmp_path, capsys, "--workers", "1", "--out", str(tmp_path / "a"))
+    two, _ = _json_run(tmp_path, capsys, "--workers", "2", "--out", str(tmp_path / "b"))
+    assert one == two
+    assert set(one["schemes"]) == {"local", "gto"}
+    tcr = one["schemes"]["gto"]["tcr"]
+    assert set(tcr) == {"mean", "ci95"} and 0 <= tcr["mean"] <= 1 and tcr["ci95"] >= 0
+    assert "wall_s" not in one["schemes"]["gto"]
+    assert {"delay_s", "energy_task_j", "malicious_share", "trust"} <= set(one["schemes"]["gto"])
+    assert err.count("\n") == 4 and "[4/4]" in err  # one progress line per job
+    csv_lines = (tmp_path / "a" / "compare.csv").read_text().splitlines()
+    assert len(csv_lines) == 5 and "stats_cap_hits" in csv_lines[0]
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["--schemes", "greedy,nope"], "scheme 'nope'"),
+        (["--seeds", "0"], "--seeds = '0'"),
+        (["--executor", "ray"], "--executor ray: not available yet"),
+        (["--executor", "dask"], "--executor = 'dask'"),
+        (["--schemes", "drl-nobc"], "no bundled policy"),
+        (["--policy", "greedy=x.npz"], "takes no trained weights"),
+        (["--policy", "skychain"], "expected SCHEME=PATH"),
+        (["--scenario", "nowhere"], "nowhere"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(argv, needle, tmp_path, capsys):
+    rc = cli_main(["experiment", "compare", *argv, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and err.count("\n") == 1, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_out_must_be_a_directory_and_results_are_not_overwritten(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("keep")
+    assert cli_main(["experiment", "compare", "--out", str(f)]) == 2
+    assert "not a directory" in capsys.readouterr().err and f.read_text() == "keep"
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "compare.md").write_text("keep")
+    assert cli_main(["experiment", "compare", "--out", str(d)]) == 2
+    assert "compare.md exists (give --force" in capsys.readouterr().err
+    assert (d / "compare.md").read_text() == "keep" and not (d / "compare.csv").exists()
+    with pytest.raises(SystemExit) as e:
+        cli_main(["experiment", "nope"])
+    assert e.value.code == 2
+
+
+def test_a_learned_job_runs_on_the_numpy_runtime_without_torch():
+    code = (
+        "import sys\n"
+        "from skyfleet.config import replace\n"
+        "from skyfleet.experiments import plan_experiment, run_job\n"
+        "p = plan_experiment('compare', schemes=['skychain'], seeds=1, quick=True)\n"
+        "j = p.jobs[0]\n"
+        "j = type(j)(0, j.scheme, replace(j.scenario, **{'sim.slots': 2}), 1, None, j.policy)\n"
+        "assert run_job(j)['status'] == 'ok'\n"
+        "print('torch' in sys.modules)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
