@@ -79,6 +79,7 @@ def test_sweep_files_table_and_plots(tmp_path):
                 "trust": None if j.scheme == "local" else 0.9,
             }
         )
+    rows[-1] = {**rows[-1], "status": "skipped: made up"}  # greedy at 0.9, seed 2
     metrics = ["delay_s", "energy_task_j", "tcr", "trust"]
     summ = outputs.write_all(plan, rows, metrics, tmp_path, "skyfleet experiment sweep-arrival")
     for name in outputs.file_names(plan):
@@ -90,6 +91,10 @@ def test_sweep_files_table_and_plots(tmp_path):
     assert pt["schemes"]["local"]["trust"] == {"mean": None, "ci95": None}
     md = (tmp_path / "sweep-arrival.md").read_text()
     assert "| 0.1 | greedy | none | 0.215 ± " in md
+    assert summ["skipped"] == [{"scheme": "greedy", "value": 0.9}]
+    assert "- greedy at 0.9: skipped: made up" in md
+    last = summ["points"][-1]["schemes"]["greedy"]["tcr"]
+    assert last["mean"] == pytest.approx(1 - (0.9 + 0.1 + 0.01) / 2) and last["ci95"] is None
     lines = (tmp_path / "sweep-arrival.csv").read_text().splitlines()
     assert len(lines) == 1 + len(plan.jobs)
 

@@ -29,6 +29,14 @@ PLOT_METRICS = {
 }
 """The paper's four figures' metrics (Figs. 3-6) and their axis labels."""
 
+AXIS_LABELS = {
+    "n_uav": "number of aircraft N",
+    "tasks.arrival_rate": "task arrival rate λ, tasks/slot/device",
+    "tasks.density_min_cycles_per_bit+tasks.density_max_cycles_per_bit": (
+        "computation density C, cycles/bit"
+    ),
+}
+
 FORMATS = {
     "delay_s": "{:.3f}",
     "energy_task_j": "{:.3f}",
@@ -81,7 +89,7 @@ def summary(plan: Plan, rows: list[dict[str, Any]], metrics: list[str]) -> dict[
         "quick": plan.quick,
         "slots": plan.jobs[0].scenario.sim.slots if plan.jobs else None,
     }
-    skipped = sorted({(r["scheme"], str(r["value"])) for r in rows if r["status"] != "ok"})
+    skipped = dict.fromkeys((r["scheme"], r["value"]) for r in rows if r["status"] != "ok")
     head["skipped"] = [{"scheme": s, "value": v} for s, v in skipped]
     if plan.axis is None:
         return {**head, "schemes": schemes_at(None)}
@@ -130,13 +138,14 @@ def markdown(plan: Plan, summ: dict[str, Any], command: str, rows: list[dict[str
             if plan.axis is not None:
                 cells = [str(value), *cells]
             lines.append("| " + " | ".join(cells) + " |")
+    if summ["skipped"]:
+        lines.append("")
     for s in summ["skipped"]:
         why = next(
             r["status"]
             for r in rows
-            if r["scheme"] == s["scheme"] and str(r["value"]) == s["value"]
+            if r["status"] != "ok" and (r["scheme"], r["value"]) == (s["scheme"], s["value"])
         )
-        lines.append("")
         lines.append(f"- {s['scheme']} at {s['value']}: {why}")
     lines.append("")
     return "\n".join(lines)
@@ -183,7 +192,7 @@ def plot(plan: Plan, summ: dict[str, Any], out: Path) -> list[Path]:
             lo = [a - c for a, c in zip(mean, ci, strict=True)]
             hi = [a + c for a, c in zip(mean, ci, strict=True)]
             ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2)
-        ax.set_xlabel(plan.axis)
+        ax.set_xlabel(AXIS_LABELS.get(plan.axis, plan.axis))
         ax.set_ylabel(label)
         ax.legend(fontsize=7)
         ax.set_title(f"{plan.experiment}, seeds {plan.seeds[0]}-{plan.seeds[-1]}")
