@@ -19,7 +19,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "action",
         choices=["list", "show", "sweep"],
         help="list: shipped scenarios and sweeps; show NAME: resolved TOML; "
-        "sweep NAME: the points of a sweep axis",
+        "sweep NAME: the points of a sweep axis (to run them: skyfleet experiment sweep-agents, "
+        "sweep-arrival or sweep-density)",
     )
     p.add_argument("name", nargs="?", default="baseline", help="shipped name or TOML path")
     add_options(p, "set")
