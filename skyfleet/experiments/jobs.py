@@ -72,31 +72,31 @@ def _scheme(name: str, policy: str | None):
     return make_scheme(name, policy=policy) if policy is not None else make_scheme(name)
 
 
-def scheme_policies(schemes: list[str], policies: dict[str, str]) -> dict[str, str | None]:
-    """The policy argument per scheme (learned: the given one, else "bundled" for skychain),
-    checked by loading each once here, so a bad one fails before any job runs."""
+def scheme_policies(
+    schemes: list[str], policies: dict[str, str]
+) -> dict[str, tuple[str | None, bool]]:
+    """Per scheme, (its policy argument, whether it uses the chain): learned schemes take the
+    given policy, else "bundled" for skychain. Each scheme is built once here, so a bad name,
+    path or file fails before any job runs."""
     from skyfleet.brain.schemes import scheme_class, scheme_names
 
     known = scheme_names()
     for name in [*schemes, *policies]:
         if name not in known:
             raise UsageError(f"scheme {name!r}: expected one of {', '.join(known)}")
-    out: dict[str, str | None] = {}
+    out: dict[str, tuple[str | None, bool]] = {}
     for name in schemes:
-        learned = getattr(scheme_class(name), "needs_policy", False)
-        if not learned:
-            if name in policies:
-                raise UsageError(f"--policy {name}=…: scheme {name!r} takes no trained weights")
-            out[name] = None
-            continue
-        pol = policies.get(name, "bundled" if name == "skychain" else None)
-        if pol is None:
-            raise UsageError(
-                f"scheme {name!r} has no bundled policy: give --policy {name}=PATH "
-                "(or leave it out of --schemes)"
-            )
-        _scheme(name, pol)  # loads it: a bad path or file is one line here
-        out[name] = pol
+        pol = None
+        if getattr(scheme_class(name), "needs_policy", False):
+            pol = policies.get(name, "bundled" if name == "skychain" else None)
+            if pol is None:
+                raise UsageError(
+                    f"scheme {name!r} has no bundled policy: give --policy {name}=PATH "
+                    "(or leave it out of --schemes)"
+                )
+        elif name in policies:
+            raise UsageError(f"--policy {name}=…: scheme {name!r} takes no trained weights")
+        out[name] = (pol, bool(_scheme(name, pol).uses_chain))
     return out
 
 
@@ -134,8 +134,7 @@ def plan_experiment(
         raise UsageError("--schemes: expected at least one scheme")
     if len(set(schemes)) != len(schemes):
         raise UsageError(f"--schemes = {','.join(schemes)}: a scheme is named twice")
-    pol = scheme_policies(schemes, policies or {})
-    chain_of = {name: bool(_scheme(name, pol[name]).uses_chain) for name in schemes}
+    of = scheme_policies(schemes, policies or {})
     axis, pts = points(experiment, scenario, list(overrides or []))
     seed_list = list(range(FIRST_SEED, FIRST_SEED + seeds))
     plan = Plan(experiment, pts[0][1].name, axis, [v for v, _ in pts], schemes, seed_list, quick)
@@ -143,10 +142,11 @@ def plan_experiment(
         if quick:
             sc = replace(sc, **QUICK)
         for name in schemes:
-            on = sc.trust.enabled and chain_of[name]
+            pol, uses_chain = of[name]
+            on = sc.trust.enabled and uses_chain
             s = sc if on == sc.trust.enabled else replace(sc, **{"trust.enabled": on})
             for seed in seed_list:
-                plan.jobs.append(Job(len(plan.jobs), name, s, seed, value, pol[name]))
+                plan.jobs.append(Job(len(plan.jobs), name, s, seed, value, pol))
     return plan
 
 
