@@ -37,6 +37,11 @@ AXIS_LABELS = {
     ),
 }
 
+AXIS_COLUMNS = {
+    "tasks.density_min_cycles_per_bit+tasks.density_max_cycles_per_bit": "C (cycles/bit)",
+}
+"""The markdown table's column for an axis whose key is long."""
+
 FORMATS = {
     "delay_s": "{:.3f}",
     "energy_task_j": "{:.3f}",
@@ -125,7 +130,7 @@ def markdown(plan: Plan, summ: dict[str, Any], command: str, rows: list[dict[str
     chain = {r["scheme"]: r["engine"] for r in rows}
     head = ["scheme", "chain", *TABLE_METRICS]
     if plan.axis is not None:
-        head = [plan.axis, *head]
+        head = [AXIS_COLUMNS.get(plan.axis, plan.axis), *head]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     pts = (
         [(None, summ["schemes"])]
