@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import heapq
 
+import numpy as np
 import pytest
 
 from skyfleet.swarm.offload import (
@@ -200,3 +201,32 @@ def test_the_chain_charges_each_offload_t_bc_and_e_bc_as_the_fast_path() -> None
     late, _ = _with_chain(1.5, 0.0)
     (o,) = late.outcomes
     assert not o.ok and o.delay_s == pytest.approx(0.802 + 5e8 / F + 1.5)
+
+
+def test_a_task_s_energy_counts_its_computation_wherever_it_ran() -> None:
+    """As the fast path's energy per task: P_tx·tx_s at the requester plus κ f² C at the
+    provider (0.02 J + 0.5 J), while each aircraft's own energy keeps only what it spent."""
+    from skyfleet.config import load_scenario
+    from skyfleet.swarm.tally import Tally
+
+    sc = load_scenario("baseline", ["n_uav=4", "trust.enabled=false"])
+    net = Net({0: node(0), 1: node(1)})
+    tally = Tally(sc, np.zeros(4, dtype=bool), np.full(4, F))
+    net.take = _also_into(net.take, tally)  # type: ignore[method-assign]
+    net.take(0, net.nodes[0].submit(task(), 1, now_s=0.1, tx_s=0.2, p_tx_w=0.1))
+    net.run()
+    (o,) = net.outcomes
+    tally.outcome(o)
+    out = tally.metrics(1).summary(sc.sim.slot_s)
+    assert out["energy_task_j"] == pytest.approx(0.1 * 0.2 + KAPPA * F**2 * 5e8)
+    assert tally.spent_j[1] == pytest.approx(KAPPA * F**2 * 5e8)
+
+
+def _also_into(take, tally):
+    def both(node_id: int, outs: list) -> None:
+        for o in outs:
+            if isinstance(o, Spent):
+                tally.spent(node_id, o.energy_j, o.cycles, o.task)
+        take(node_id, outs)
+
+    return both

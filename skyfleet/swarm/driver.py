@@ -226,7 +226,7 @@ class Swarm:
             elif isinstance(o, Commit):
                 self.chain.commit(o, self.agents[o.provider].p_tx_w)
             elif isinstance(o, Spent):
-                self.tally.spent(node, o.energy_j, o.cycles)
+                self.tally.spent(node, o.energy_j, o.cycles, o.task)
 
     def _send(self, node: int, o: Send) -> None:
         for m in frames(self.mod, o.msg):

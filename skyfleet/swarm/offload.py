@@ -146,6 +146,9 @@ class Spent:
 
     energy_j: float
     cycles: float = 0.0
+    task: tuple[int, int] | None = None
+    """(requester, task id) when it was another's task: its computation energy is part of
+    that task's energy per task, as in the fast path."""
 
 
 @dataclass(frozen=True)
@@ -312,7 +315,7 @@ class OffloadNode:
                 self.pending[task.task].energy_j += partial
                 out += [Spent(0.0, ran), Timer(task.deadline_s, ("late", task.task))]
             else:
-                out.append(Spent(partial, ran))
+                out.append(Spent(partial, ran, (for_node, task.task)))
         return out
 
     def _abandon(self, task: Task, now_s: float) -> list:
@@ -327,7 +330,7 @@ class OffloadNode:
         if for_node != self.node:  # the provider's energy, not the requester's
             h = result_hash(for_node, task_id)
             res = Result(task_id, for_node, self.node, h, now_s - job.start_s)
-            return [Send(for_node, res, now_s), Spent(e, job.task.cycles)]
+            return [Send(for_node, res, now_s), Spent(e, job.task.cycles, (for_node, task_id))]
         p = self.pending.get(task_id)
         if p is None:
             return []

@@ -30,6 +30,8 @@ class Tally:
         self.cycles_done = 0.0
         self.prop_j: dict[int, np.ndarray] = {}
         self.chain_ticks: list = []
+        self.provider_j: dict[tuple[int, int], float] = {}
+        """Computation energy a provider spent on each offloaded task, J."""
 
     def slot_of(self, t_s: float) -> int:
         return int(t_s // self.sc.sim.slot_s + 1e-9)
@@ -37,10 +39,15 @@ class Tally:
     def outcome(self, o: Outcome) -> None:
         self.outcomes[self.slot_of(o.task.slot_start_s)].append(o)
 
-    def spent(self, node: int, energy_j: float, cycles: float) -> None:
-        """Computation on the fleet's CPUs: energy for another's task (J) and cycles run."""
+    def spent(
+        self, node: int, energy_j: float, cycles: float, task: tuple[int, int] | None = None
+    ) -> None:
+        """Computation on the fleet's CPUs: energy for another's task (J; `task` = (requester,
+        task id)) and cycles run."""
         self.spent_j[node] += energy_j
         self.cycles_done += cycles
+        if task is not None:
+            self.provider_j[task] = self.provider_j.get(task, 0.0) + energy_j
 
     def flight(self, k: int, speed_mps: np.ndarray, dt_s: float) -> None:
         """Propulsion over one slot from the telemetry speeds (Eqs. 13–14)."""
@@ -56,12 +63,15 @@ class Tally:
             target = np.array([o.target for o in outs], dtype=np.int64)
             off = target != req
             e_task = np.array([o.energy_j for o in outs], dtype=np.float64)
+            e_prov = np.array(
+                [self.provider_j.get((o.task.requester, o.task.task), 0.0) for o in outs]
+            )
             prop = self.prop_j.get(k, np.zeros(self.n))
             uav_e = prop + np.bincount(req, e_task, self.n) + spent_per_slot
             m.add_slot(
                 ok=ok,
                 delay_s=np.array([o.delay_s for o in outs], dtype=np.float64),
-                task_energy_j=e_task,
+                task_energy_j=e_task + e_prov,  # wherever it was computed, as the fast path
                 offloaded=off,
                 to_malicious=off & self.malicious[np.maximum(target, 0)],
                 trust=self.reputation.get(k, np.zeros(self.n))[target[off]],
