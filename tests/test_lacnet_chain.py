@@ -201,3 +201,55 @@ def test_closed_form_t_bc_and_e_bc_are_eqs_15_and_16_by_hand():
     np.testing.assert_allclose(e_bc, e_hand, rtol=1e-9)
     np.testing.assert_allclose(t_bc, t_hand, rtol=1e-9)
     assert p_out[0] > 0.8 and 0.1 < p_out[1] < 0.3 and p_out[2] < 1e-20  # across the curve
+
+
+def test_model_feed_rates_as_the_contract_does_on_the_same_records():
+    """The model engines apply the contract's rating rule to each record's fields without
+    building transactions: fed the same commitments and records (successes, failures, tampers
+    and free-riders whose observed speed is far below their commitment), the contract and the
+    no-chain feed end with the same reputations, bit for bit, and the same lie count."""
+    from skyfleet.lacnet.chain import NoChain, _commitment_tx, _offload_record
+    from skyfleet.trust.contract import ReputationContract
+
+    cfg = TrustConfig()
+    n = 6
+    rng = np.random.default_rng(5)
+    feed = NoChain(n, n, cfg)
+    contract = ReputationContract(n, cfg)
+    seq = 0
+    for slot in range(40):
+        k = 8
+        req = rng.integers(0, n, k)
+        prov = (req + rng.integers(1, n, k)) % n  # never the requester itself
+        off = Offloads(
+            task_id=seq + np.arange(k),
+            requester=req,
+            provider=prov,
+            cycles=np.full(k, 1.5e9),
+            price=np.full(k, 1.5),
+            f_commit_hz=np.full(k, 1.5e9),
+            p_tx_w=np.full(k, 0.1),
+        )
+        seq += k
+        tampered = rng.random(k) < 0.2
+        ok = ~tampered & (rng.random(k) < 0.7)
+        slow = rng.random(k) < 0.3  # a free-rider: the result came 5× slower than committed
+        out = Outcomes(
+            time_s=slot * 2.5 + rng.random(k),
+            ok=ok,
+            deadline_met=ok | tampered,
+            hash_ok=~tampered,
+            t_compute_s=np.where(ok, np.where(slow, 5.0, 1.0), 0.0),
+        )
+        feed.commit(slot, off)
+        feed.submit(slot, off, out)
+        feed.advance((slot + 1) * 2.5, None, None)
+        txs = [_commitment_tx(slot, off, j, bytes(16)) for j in range(k)]
+        order = np.argsort(out.time_s, kind="stable")
+        for j in order.tolist():
+            result = bytes(32) if out.hash_ok[j] else b"\xff" * 32
+            txs.append(_offload_record(slot, off, out, j, result, bytes(16)))
+        contract.execute(txs)
+    assert contract.totals.lies > 0
+    np.testing.assert_array_equal(feed.score, contract.score)
+    assert feed.stats()["audit_lies"] == contract.totals.lies

@@ -34,11 +34,18 @@ import numpy as np
 
 from skyfleet.comms import channel
 from skyfleet.config import CommsConfig, Scenario, TrustConfig
-from skyfleet.trust.audit import SALT_BYTES, CommittedParams, commitment
+from skyfleet.trust.audit import (
+    AUDIT_TOLERANCE,
+    SALT_BYTES,
+    CommittedParams,
+    commitment,
+    infer_cpu_hz,
+)
 from skyfleet.trust.chain import TrustLayer, channel_link_fn
-from skyfleet.trust.contract import ReputationContract
+from skyfleet.trust.contract import AUDIT_SEVERITY, MIN_ACCUSER_WEIGHT
 from skyfleet.trust.identity import Identity
-from skyfleet.trust.tx import PRICE_SCALE, CommitmentTx, OffloadRecord, Tx
+from skyfleet.trust.reputation import ReputationTable
+from skyfleet.trust.tx import PRICE_SCALE, CommitmentTx, OffloadRecord
 
 
 @dataclass(frozen=True)
@@ -117,65 +124,80 @@ class ChainModel(Protocol):
 
 
 class _ContractFeed:
-    """The on-chain `ReputationContract` fed without consensus, for the model engines.
+    """The reputation contract's rating rule fed without consensus, for the model engines.
 
-    The providers' commitments and the requesters' records are the same `CommitmentTx` and
-    `OffloadRecord` the pbft engine signs and orders (unsigned here: no replica checks them), and
-    the same contract — proof of interaction, one rating per task, credibility weighting, the
-    commitment audit — executes them, so every engine applies one set of reputation rules. What
-    the model engines decide is only *when* a batch executes (`execute_due`).
+    The pbft engine signs and orders `CommitmentTx` and `OffloadRecord` and executes
+    `trust.contract.ReputationContract` on them. The model engines decide only *when* a record
+    executes (`execute_due`), and their records are the contract's happy path by construction:
+    every commitment is queued with the decision and executes no later than its record (never
+    a record waiting for it), task ids are unique (no duplicate rating), every identity is
+    known, a requester never rates itself (its own identities are never its neighbours), and
+    each record opens its commitment (the same f_commit, P_tx and salt). So the feed applies
+    `ReputationContract._rate` on each record's fields directly — the audit's speed check,
+    the credibility weight w = R_requester / max R, and Eqs. 17-19 through
+    `ReputationTable.update_weighted` — without building, hashing and re-checking the
+    transactions (`tests/test_lacnet_chain.py` checks it against the contract on the same
+    records).
 
     Records wait in a heap by release time (ties: arrival order); a slot pushes and pops a few
     tens of them, for which a heap of tuples is cheaper than sorting numpy arrays every slot.
     """
 
     def __init__(self, n_identities: int, trust: TrustConfig) -> None:
-        self.contract = ReputationContract(n_identities, trust)
-        self._commitments: list[tuple[int, CommitmentTx]] = []
-        self._heap: list[tuple[float, int, int, OffloadRecord]] = []
+        self.table = ReputationTable(n_identities, trust)
+        self.lies = 0
+        """Verified commitment lies applied (the contract's `totals.lies`)."""
+        self._heap: list[tuple[float, int, int, int, int, float, float, float, float]] = []
         self._seq = 0
 
     def commit(self, slot: int, offloads: Offloads, batch: int) -> None:
-        """Queue the commitments of `offloads` for the batch numbered `batch`."""
-        for k, tid in enumerate(offloads.task_id.tolist()):
-            self._commitments.append((batch, _commitment_tx(slot, offloads, k, _model_salt(tid))))
+        """The commitments of `offloads` for the batch numbered `batch`: each executes before
+        its record (see the class docstring), and a commitment alone changes no reputation."""
 
     def submit(self, slot: int, offloads: Offloads, outcomes: Outcomes, after: int) -> None:
         """Queue the records of `offloads`, each executable at its release time in a batch
         numbered above `after` (the batch that carries its commitment)."""
-        for k, tid in enumerate(offloads.task_id.tolist()):
-            result = _RESULT_OK if outcomes.hash_ok[k] else _RESULT_FORGED
-            tx = _offload_record(slot, offloads, outcomes, k, result, _model_salt(tid))
-            heapq.heappush(self._heap, (float(outcomes.time_s[k]), self._seq, after, tx))
-            self._seq += 1
+        fb = outcomes.ok & outcomes.deadline_met & outcomes.hash_ok
+        rows = zip(
+            outcomes.time_s.tolist(),
+            offloads.requester.tolist(),
+            offloads.provider.tolist(),
+            fb.tolist(),
+            offloads.cycles.tolist(),
+            outcomes.t_compute_s.tolist(),
+            offloads.f_commit_hz.tolist(),
+            strict=True,
+        )
+        heap, seq = self._heap, self._seq
+        for t, req, prov, ok, cyc, t_comp, f_commit in rows:
+            heapq.heappush(
+                heap, (t, seq, after, req, prov, 1.0 if ok else 0.0, cyc, t_comp, f_commit)
+            )
+            seq += 1
+        self._seq = seq
 
     def execute_due(self, t: float, batch: int) -> None:
-        """Execute, as batch number `batch`, the commitments queued for it or earlier, then the
-        records released by `t` whose commitment's batch came before this one."""
-        txs: list[Tx] = []
-        if self._commitments:
-            txs += [tx for b, tx in self._commitments if b <= batch]
-            self._commitments = [(b, tx) for b, tx in self._commitments if b > batch]
+        """Execute, as batch number `batch`, the records released by `t` whose commitment's
+        batch came before this one, in release order."""
         heap, later = self._heap, []
+        table = self.table
+        lie_share = 1.0 - AUDIT_TOLERANCE
         while heap and heap[0][0] <= t:
             item = heapq.heappop(heap)
-            if item[2] < batch:
-                txs.append(item[3])
-            else:
+            if item[2] >= batch:  # released, but its commitment is in this batch: the next one
                 later.append(item)
-        for item in later:  # released, but its commitment is in this batch: the next one
+                continue
+            _, _, _, req, prov, fb, cyc, t_comp, f_commit = item
+            if req == prov:
+                continue
+            lie = infer_cpu_hz(cyc, t_comp) < lie_share * f_commit
+            w = float(table.fused(req) / max(table.max_score(), 1e-12))
+            malicious = lie and w >= MIN_ACCUSER_WEIGHT
+            self.lies += int(malicious)
+            for _ in range(AUDIT_SEVERITY if malicious else 1):
+                table.update_weighted(prov, 0.0 if malicious else fb, malicious, w)
+        for item in later:
             heapq.heappush(heap, item)
-        if txs:
-            self.contract.execute(txs)
-
-
-_RESULT_OK = bytes(32)
-_RESULT_FORGED = b"\xff" * 32
-
-
-def _model_salt(task_id: int) -> bytes:
-    """The opening salt of a model-engine commitment (nothing is secret without consensus)."""
-    return task_id.to_bytes(SALT_BYTES, "big")
 
 
 def _params(offloads: Offloads, k: int) -> CommittedParams:
@@ -227,7 +249,7 @@ class NoChain:
 
     @property
     def score(self) -> np.ndarray:
-        return self._feed.contract.score
+        return self._feed.table.score
 
     def commit(self, slot: int, offloads: Offloads) -> None:
         self._feed.commit(slot, offloads, self._batch)
@@ -248,7 +270,7 @@ class NoChain:
         return ChainTick(np.zeros(self.n_uav))
 
     def stats(self) -> dict:
-        return {"audit_lies": self._feed.contract.totals.lies}
+        return {"audit_lies": self._feed.lies}
 
 
 class ClosedFormChain(NoChain):
