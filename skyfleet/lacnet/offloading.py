@@ -61,9 +61,12 @@ def schedule_fifo(
     requester's own CPU) `fallback_delay_s` later at `fallback_f_hz`, with the same deadline.
 
     A FIFO queue is a sequential recursion (each start depends on the previous end on the same
-    CPU; abandon, abort and fallback make it non-linear), so the jobs are walked once in arrival
-    order as Python scalars through a heap: O(J log J), and for the tens of jobs of a slot
-    several times faster than numpy rounds over tiny arrays.
+    CPU; abandon, abort and fallback make it non-linear), so the jobs are walked once in
+    (arrival, CPU, index) order as Python scalars: the jobs in one sorted list, merged with a
+    small heap of the declined jobs' fallbacks as they arise — O(J log J), and for the tens of
+    jobs of a slot several times faster than numpy rounds over tiny arrays. CPU indices need
+    not be small: a batch of independent fleets is one call with each fleet's CPUs numbered
+    apart (no CPU is shared, so each fleet's jobs keep their own order).
     """
     j = int(provider.size)
     if j == 0:
@@ -86,9 +89,16 @@ def schedule_fifo(
     declined = [False] * j
     inf = float("inf")
     # (arrival, cpu, index): ties in arrival are served in CPU then index order
-    heap = sorted(zip(arr, cpu, range(j), strict=True))
-    while heap:
-        a, p, k = heapq.heappop(heap)
+    queue = np.lexsort((np.arange(j), provider, arrival_s)).tolist()
+    side: list[tuple[float, int, int]] = []  # declined jobs on their way to the fallback CPU
+    nxt = 0
+    while nxt < j or side:
+        if side and (nxt == j or side[0] < (arr[queue[nxt]], cpu[queue[nxt]], queue[nxt])):
+            a, p, k = heapq.heappop(side)
+        else:
+            k = queue[nxt]
+            nxt += 1
+            a, p = arr[k], cpu[k]
         s = a if a > busy[p] else busy[p]
         full = s + cyc[k] / f[k]
         if adm[k] and not declined[k] and full > dl[k]:
@@ -96,7 +106,7 @@ def schedule_fifo(
             p2 = fb_cpu[k]
             cpu[k] = p2
             f[k] = fb_f[k]
-            heapq.heappush(heap, (a + fallback_delay_s, p2, k))
+            heapq.heappush(side, (a + fallback_delay_s, p2, k))
             continue
         start[k] = s
         if s < dl[k]:
