@@ -7,12 +7,14 @@ two runs under callgrind differ by exactly the slots' work:
     valgrind --tool=callgrind python benchmarks/env_instructions.py 300
     # (instructions of the second − of the first) / 300 = instructions per slot
 
-Run both on two trees (e.g. `git worktree add`) to compare code paths.
+`--num-envs E` runs the batched env (`skyfleet.lacnet.vec`) instead, E envs per step
+(`--rng exact|batched`); divide by SLOTS·E for instructions per env-slot. Run both on two trees
+(e.g. `git worktree add`) to compare code paths.
 """
 
 from __future__ import annotations
 
-import sys
+import argparse
 
 from skyfleet.brain.schemes import make_scheme
 from skyfleet.config import load_scenario, replace
@@ -20,13 +22,23 @@ from skyfleet.lacnet.env import LacnetEnv
 
 
 def main() -> int:
-    slots = int(sys.argv[1]) if len(sys.argv) > 1 else 300
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("slots", type=int, nargs="?", default=300)
+    p.add_argument("--num-envs", type=int, default=0, help="0: the single env")
+    p.add_argument("--rng", default="exact", choices=["exact", "batched"])
+    p.add_argument("--scheme", default="greedy")
+    a = p.parse_args()
     sc = replace(load_scenario("baseline"), **{"trust.enabled": False})
-    env = LacnetEnv(sc, seed=1)
+    if a.num_envs:
+        from skyfleet.lacnet.vec import VecLacnetEnv
+
+        env = VecLacnetEnv(sc, a.num_envs, seed=1, rng=a.rng)
+    else:
+        env = LacnetEnv(sc, seed=1)
     env.reset_arrays(1)
-    scheme = make_scheme("greedy")
+    scheme = make_scheme(a.scheme)
     scheme.reset(env, 1)
-    for _ in range(slots):
+    for _ in range(a.slots):
         env.step_arrays(*scheme.act(env.observations, env.action_mask))
     return 0
 

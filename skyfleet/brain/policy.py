@@ -133,6 +133,15 @@ class PolicyScheme:
         self._agents = np.arange(env.n)
 
     def act(self, obs: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, obs_dim) of one env, or (E, N, obs_dim) of a batched env in one forward pass
+        (the rows are independent: each row gets what it would get alone)."""
+        if np.ndim(obs) == 3:
+            e, n, d = np.shape(obs)
+            agents = np.tile(self._agents, e)
+            t, c = self.actor.act_batch(
+                np.reshape(obs, (e * n, d)), np.reshape(mask, (e * n, -1)), agents
+            )
+            return t.reshape(e, n), c.reshape(e, n, -1)
         return self.actor.act_batch(obs, mask, self._agents)
 
 

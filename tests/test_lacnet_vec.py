@@ -1,0 +1,187 @@
+"""The batched env: in exact mode env e is the single env of seed `seed + e`, bit for bit; in
+batched mode its episodes are distributed like the single env's."""
+
+import numpy as np
+import pytest
+
+from skyfleet.brain.schemes import make_scheme
+from skyfleet.config import load_scenario, replace
+from skyfleet.lacnet.env import LacnetEnv
+from skyfleet.lacnet.vec import VecLacnetEnv, make_vec_env
+
+FLOAT_SUMS = (
+    "delay_s",
+    "energy_task_j",
+    "energy_system_j",
+    "energy_system_per_uav_j",
+    "trust",
+    "propulsion_j_per_slot",
+    "offered_load",
+    "cpu_utilization",
+)
+
+
+def _scenario(name, slots, *extra):
+    sc = load_scenario(name, [f"sim.slots={slots}", *extra])
+    return replace(sc, **{"trust.enabled": False})
+
+
+def _compare_summaries(single, vec):
+    assert single.keys() == vec.keys()
+    for key, want in single.items():
+        if key in FLOAT_SUMS and want is not None:
+            # the same numbers added per env in one pass instead of np.sum's pairwise order
+            assert vec[key] == pytest.approx(want, rel=1e-12, abs=1e-300), key
+        else:
+            assert vec[key] == want, key
+
+
+@pytest.mark.parametrize(
+    ("name", "scheme", "extra"),
+    [
+        ("baseline", "greedy", ()),
+        ("high_threat", "random", ()),  # moving fleets, DoS, Sybils, drops and tampers
+        ("baseline", "random", ("n_uav=6", "flight.d_min_m=400.0")),  # the separation guard
+    ],
+)
+def test_exact_mode_is_e_single_envs_bit_for_bit(name, scheme, extra):
+    sc = _scenario(name, 30, *extra)
+    e, seed = 3, 11
+    singles = [LacnetEnv(sc, seed=seed + i) for i in range(e)]
+    schemes = [make_scheme(scheme) for _ in range(e)]
+    for i, (env, s) in enumerate(zip(singles, schemes, strict=True)):
+        env.reset_arrays(seed + i)
+        s.reset(env, seed + i)
+    vec = VecLacnetEnv(sc, e, seed=seed)
+    vec.reset_arrays(seed)
+    held = 0
+    for _ in range(sc.sim.slots):
+        for i, env in enumerate(singles):
+            np.testing.assert_array_equal(vec.observations[i], env.observations)
+            np.testing.assert_array_equal(vec.action_mask[i], env.action_mask)
+        pairs = zip(schemes, singles, strict=True)
+        acts = [s.act(env.observations, env.action_mask) for s, env in pairs]
+        target = np.stack([a[0] for a in acts])
+        control = np.stack([np.broadcast_to(a[1], (sc.n_uav, 4)) for a in acts])
+        rewards = vec.step_arrays(target, control)
+        for i, env in enumerate(singles):
+            np.testing.assert_array_equal(rewards[i], env.step_arrays(*acts[i]))
+            np.testing.assert_array_equal(vec.pos_enu_m[i], env.fleet.pos_enu_m)
+            np.testing.assert_array_equal(vec.busy_until[i], env.busy_until)
+            np.testing.assert_array_equal(vec.score[i], env.chain.score)
+            held += int(env.fleet.held.sum())
+        np.testing.assert_array_equal(vec.state()[1], singles[1].state())
+    for i, env in enumerate(singles):
+        _compare_summaries(env.summary(), vec.summary(i))
+    if "flight.d_min_m=400.0" in extra:
+        assert held > 0  # the guard held someone: the per-env fallback ran
+
+
+def test_schemes_act_on_the_whole_batch_as_on_each_env():
+    sc = _scenario("high_threat", 5)
+    e = 4
+    vec = VecLacnetEnv(sc, e, seed=3)
+    vec.reset_arrays(3)
+    singles = [LacnetEnv(sc, seed=3 + i) for i in range(e)]
+    for name in ("greedy", "local", "random"):
+        batch = make_scheme(name)
+        batch.reset(vec, 7)
+        ones = [make_scheme(name) for _ in range(e)]
+        for i, (s, env) in enumerate(zip(ones, singles, strict=True)):
+            env.reset_arrays(3 + i)
+            s.reset(env, 7 + i)
+        for _ in range(3):
+            t, c = batch.act(vec.observations, vec.action_mask)
+            assert t.shape == (e, sc.n_uav) and np.shape(c) == (e, sc.n_uav, 4)
+            for i, (s, env) in enumerate(zip(ones, singles, strict=True)):
+                ti, ci = s.act(env.observations, env.action_mask)
+                np.testing.assert_array_equal(t[i], ti)
+                np.testing.assert_array_equal(c[i], ci)
+            vec.step_arrays(t, c)
+            for i, env in enumerate(singles):
+                env.step_arrays(t[i], c[i])
+
+
+def test_bundled_actor_acts_on_the_whole_batch_as_on_each_env():
+    sc = _scenario("baseline", 3)
+    vec = VecLacnetEnv(sc, 3, seed=0)
+    vec.reset_arrays(0)
+    batch = make_scheme("skychain")
+    batch.reset(vec, 0)
+    one = make_scheme("skychain")
+    env = LacnetEnv(sc, seed=2)
+    env.reset_arrays(2)
+    one.reset(env, 2)
+    t, c = batch.act(vec.observations, vec.action_mask)
+    ti, ci = one.act(env.observations, env.action_mask)
+    np.testing.assert_array_equal(t[2], ti)
+    np.testing.assert_array_equal(c[2], ci)
+
+
+def test_pettingzoo_style_step_equals_array_step():
+    sc = _scenario("baseline", 4)
+    a = make_vec_env(sc, num_envs=2, seed=5)
+    b = make_vec_env(sc, num_envs=2, seed=5)
+    obs, infos = a.reset(seed=5)
+    b.reset_arrays(5)
+    assert set(obs) == set(a.possible_agents) and obs["uav_0"].shape == (2, a.layout.dim)
+    assert infos["uav_3"]["action_mask"]["target"].shape == (2, a.k + 1)
+    s = make_scheme("greedy")
+    s.reset(b, 5)
+    for _ in range(4):
+        t, c = s.act(b.observations, b.action_mask)
+        acts = {ag: {"target": t[:, i], "control": c[:, i]} for i, ag in enumerate(a.agents)}
+        _, rew, _, truncs, _ = a.step(acts)
+        r = b.step_arrays(t, c)
+        np.testing.assert_array_equal(np.stack([rew[ag] for ag in a.possible_agents], 1), r)
+    assert all(v.all() for v in truncs.values()) and a.agents == []
+
+
+def test_the_chain_is_refused():
+    with pytest.raises(ValueError, match="without the chain"):
+        VecLacnetEnv(load_scenario("baseline"), 2)
+    with pytest.raises(ValueError, match="rng"):
+        make_vec_env("baseline", num_envs=2, rng="fast")
+
+
+def test_batched_mode_is_distributed_like_single_envs():
+    """Per-episode TCR and mean delay of 48 episodes in each mode (same worlds, other draws):
+    the means agree within four standard errors of their difference, and the batched mode's
+    episodes are not the exact mode's (the draws really differ)."""
+    sc = _scenario("high_threat", 40)
+    out = {}
+    for mode in ("exact", "batched"):
+        vec = VecLacnetEnv(sc, 48, seed=100, rng=mode)
+        vec.reset_arrays(100)
+        s = make_scheme("greedy")
+        s.reset(vec, 0)
+        for _ in range(sc.sim.slots):
+            vec.step_arrays(*s.act(vec.observations, vec.action_mask))
+        out[mode] = {k: np.array([m[k] for m in vec.summary()]) for k in ("tcr", "delay_s")}
+    for k in ("tcr", "delay_s"):
+        a, b = out["exact"][k], out["batched"][k]
+        se = np.sqrt(a.var(ddof=1) / a.size + b.var(ddof=1) / b.size)
+        assert abs(a.mean() - b.mean()) < 4 * se, (k, a.mean(), b.mean(), se)
+        assert not np.array_equal(a, b)
+
+
+def test_top_level_factory_takes_overrides_like_make_env():
+    import skyfleet
+
+    v = skyfleet.make_vec_env("baseline", num_envs=2, seed=4, n_uav=7, sim__slots=3)
+    obs = v.reset_arrays(4)
+    assert obs.shape == (2, 7, v.layout.dim) and not v.scenario.trust.enabled
+    single = skyfleet.make_env("baseline", seed=5, n_uav=7, sim__slots=3, trust__enabled=False)
+    single.reset_arrays(5)
+    np.testing.assert_array_equal(obs[1], single.observations)
+
+
+def test_the_batched_env_imports_no_torch_pettingzoo_or_gymnasium():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, skyfleet.lacnet.vec as v; "
+        "bad = {'torch', 'pettingzoo', 'gymnasium'} & set(sys.modules); assert not bad, bad"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
