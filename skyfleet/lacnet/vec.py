@@ -189,7 +189,7 @@ class VecLacnetEnv:
             self._st_beh = [s.behaviour for s in st]
             self._st_dos = [s.dos for s in st]
         else:
-            ss = np.random.SeedSequence([*seeds[:1], e, 0xBA7C4]).spawn(4)
+            ss = np.random.SeedSequence([*seeds, 0xBA7C4]).spawn(4)
             g = [np.random.default_rng(s) for s in ss]
             self._st_task, self._st_chan, self._st_beh, self._st_dos = ([x] for x in g)
         # fleet
@@ -221,8 +221,7 @@ class VecLacnetEnv:
         """One flat array: in exact mode each env's draw of its size from its own stream, in
         order; in batched mode one draw of the total size from the batch's stream."""
         if len(streams) == 1 and len(sizes) != 1:
-            total = int(sum(int(np.prod(s)) for s in sizes))
-            return getattr(streams[0], method)(*args, total)
+            return getattr(streams[0], method)(*args, int(sum(sizes)))
         return np.concatenate(
             [getattr(g, method)(*args, s).ravel() for g, s in zip(streams, sizes, strict=True)]
         )
