@@ -199,6 +199,10 @@ class VecLacnetEnv:
         self.acc_enu_mps2 = np.zeros((e, n, 2))
         self.speed_mps = np.zeros((e, n))
         self.held = np.zeros((e, n), dtype=bool)
+        m = sc.tasks.n_devices
+        self._assoc = np.zeros((e, m), dtype=np.int64)
+        self._assoc_ok = np.zeros((e, m), dtype=bool)
+        self._assoc_pos = np.full_like(pos, np.nan)  # never equal: the first slot computes
         # reputation (off chain) and its pending records
         tr = sc.trust
         self._short = np.full((e, n_id), tr.r_init)
@@ -298,23 +302,22 @@ class VecLacnetEnv:
         active = np.flatnonzero(seen)  # env·M + device of each active device, env-major
         lut = np.cumsum(seen) - 1
         col = lut[dev_g]
-        # mean A2G gain of every aircraft to each active device (A2GChannel.mean_gain_lin)
+        # the aircraft each active device attaches to: the argmax of the mean A2G gain
+        # (A2GChannel.mean_gain_lin), kept per (env, device) until the env's fleet moves
         dev = self.dev_pos
         act_env = active // m
         dev_a = dev.reshape(e * m, 3)[active]
-        pos_a = pos[act_env]  # (A, N, 3)
-        dx = pos_a[:, :, 0] - dev_a[:, None, 0]
-        dy = pos_a[:, :, 1] - dev_a[:, None, 1]
-        dz = pos_a[:, :, 2] - dev_a[:, None, 2]
-        r2 = dx * dx + dy * dy
-        horiz = np.sqrt(r2)
-        dist3 = np.sqrt(r2 + dz * dz)
-        elev = np.degrees(np.arctan2(dz, horiz))
-        a2g = self.a2g
-        p_los = channel.a2g_los_probability(elev, comms.los_a, comms.los_b)
-        fs_gain = a2g._fs_gain / np.maximum(dist3 * dist3, 1e-6)
-        mean_g = fs_gain * np.exp(channel._NEG_DB_TO_LN * (comms.eta_nlos_db + a2g._d_eta * p_los))
-        assoc = np.argmax(mean_g, axis=1)  # (A,) the aircraft each active device attaches to
+        moved = (pos != self._assoc_pos).any(axis=(1, 2))
+        if moved.any():
+            self._assoc_ok[moved] = False
+            self._assoc_pos[moved] = pos[moved]
+        ok_flat = self._assoc_ok.ravel()
+        miss = active[~ok_flat[active]]
+        if miss.size:
+            mean_g = self._mean_gain(pos[miss // m], dev.reshape(e * m, 3)[miss])
+            self._assoc.ravel()[miss] = np.argmax(mean_g, axis=1)
+            ok_flat[miss] = True
+        assoc = self._assoc.ravel()[active]  # (A,)
         uav_l = pos.reshape(e * n, 3)[act_env * n + assoc]
         dd = uav_l - dev_a
         r2l = dd[:, 0] * dd[:, 0] + dd[:, 1] * dd[:, 1]
@@ -339,7 +342,7 @@ class VecLacnetEnv:
             uni = np.stack([np.concatenate(uni0), np.concatenate(uni1)])
             ex_l = np.concatenate(ex_p)
             z_l = np.concatenate(z_p)
-        link = a2g._draw(dist_l, elev_l, _Replay(uni, ex_l, z_l))
+        link = self.a2g._draw(dist_l, elev_l, _Replay(uni, ex_l, z_l))
         up_rate = channel.shannon_rate_bps(
             comms.bandwidth_hz, comms.p_device_w, link.gain_lin[col], self.noise_w
         )
@@ -407,6 +410,21 @@ class VecLacnetEnv:
         obs, mask = observe(self.layout, self.scales, self._table)
         self._obs = obs.reshape(e, n, -1)
         self._mask = mask.reshape(e, n, k + 1)
+
+    def _mean_gain(self, uav: np.ndarray, dev: np.ndarray) -> np.ndarray:
+        """(L, N) mean A2G gain of L fleets (L, N, 3) to one device each (L, 3): the
+        arithmetic of `A2GChannel.mean_gain_lin`, element for element."""
+        comms, a2g = self.scenario.comms, self.a2g
+        dx = uav[:, :, 0] - dev[:, None, 0]
+        dy = uav[:, :, 1] - dev[:, None, 1]
+        dz = uav[:, :, 2] - dev[:, None, 2]
+        r2 = dx * dx + dy * dy
+        horiz = np.sqrt(r2)
+        dist3 = np.sqrt(r2 + dz * dz)
+        elev = np.degrees(np.arctan2(dz, horiz))
+        p_los = channel.a2g_los_probability(elev, comms.los_a, comms.los_b)
+        fs_gain = a2g._fs_gain / np.maximum(dist3 * dist3, 1e-6)
+        return fs_gain * np.exp(channel._NEG_DB_TO_LN * (comms.eta_nlos_db + a2g._d_eta * p_los))
 
     @property
     def observations(self) -> np.ndarray:
