@@ -179,75 +179,48 @@ class Neighbour(NamedTuple):
 # ---------------------------------------------------------------------- the observation
 
 
-def _own_parts(s: Scales, t: NeighbourTable) -> dict[str, tuple[np.ndarray, float]]:
-    """The own features of `ObsLayout` by name, each (physical value (R,), its scale)."""
-    pos, vel = t.pos_enu_m, t.vel_enu_mps
-    return {
-        "x": (pos[:, 0], s.length_m),
-        "y": (pos[:, 1], s.length_m),
-        "altitude": (pos[:, 2], s.altitude_m),
-        "vx": (vel[:, 0], s.speed_mps),
-        "vy": (vel[:, 1], s.speed_mps),
-        "cpu_max": (t.cpu_max_hz, s.cpu_hz),
-        "backlog": (t.backlog_s, s.time_s),
-        "f_alloc": (t.f_alloc_hz, s.cpu_hz),
-        "reputation": (t.reputation, 1.0),
-    }
-
-
-def _batch_parts(s: Scales, t: NeighbourTable) -> dict[str, tuple[np.ndarray, float]]:
-    """The batch features of `ObsLayout` by name, each (physical value (R,), its scale)."""
-    cnt = t.task_count
-    return {
-        "count": (cnt, s.count),
-        "bits": (t.task_bits, s.bits),
-        "cycles": (t.task_cycles, s.cycles),
-        "min_deadline": (np.where(cnt > 0, t.task_min_deadline_s, 0.0), s.time_s),
-        "upload": (t.task_max_upload_s, s.time_s),
-    }
-
-
-def _nbr_parts(s: Scales, t: NeighbourTable) -> dict[str, tuple[np.ndarray, float]]:
-    """The neighbour features of `ObsLayout` by name, each (value (R, K), its scale); the
-    offsets come already normalised (each position over the A2A range, then their
-    difference) with scale 1."""
-    nbr_pos, pos = t.nbr_pos_enu_m, t.pos_enu_m
-    return {
-        "mask": (t.nbr_valid, 1.0),
-        "dx": (nbr_pos[..., 0] / s.range_m - (pos[:, 0] / s.range_m)[:, None], 1.0),
-        "dy": (nbr_pos[..., 1] / s.range_m - (pos[:, 1] / s.range_m)[:, None], 1.0),
-        "rate": (t.nbr_rate_bps, s.rate_bps),
-        "backlog": (t.nbr_backlog_s, s.time_s),
-        "cpu_max": (t.nbr_cpu_max_hz, s.cpu_hz),
-        "reputation": (t.nbr_reputation, 1.0),
-        "f_alloc": (t.nbr_f_alloc_hz, s.cpu_hz),
-    }
-
-
-def _normalised(parts: dict[str, tuple[np.ndarray, float]]) -> dict[str, np.ndarray]:
-    return {name: value / scale for name, (value, scale) in parts.items()}
-
-
 def own_features(s: Scales, t: NeighbourTable) -> dict[str, np.ndarray]:
     """The own features of `ObsLayout`, normalised, by name (R,) each."""
-    return _normalised(_own_parts(s, t))
+    pos, vel = t.pos_enu_m, t.vel_enu_mps
+    return {
+        "x": pos[:, 0] / s.length_m,
+        "y": pos[:, 1] / s.length_m,
+        "altitude": pos[:, 2] / s.altitude_m,
+        "vx": vel[:, 0] / s.speed_mps,
+        "vy": vel[:, 1] / s.speed_mps,
+        "cpu_max": t.cpu_max_hz / s.cpu_hz,
+        "backlog": t.backlog_s / s.time_s,
+        "f_alloc": t.f_alloc_hz / s.cpu_hz,
+        "reputation": t.reputation,
+    }
 
 
 def batch_features(s: Scales, t: NeighbourTable) -> dict[str, np.ndarray]:
     """The batch features of `ObsLayout`, normalised, by name (R,) each."""
-    return _normalised(_batch_parts(s, t))
+    cnt = t.task_count
+    return {
+        "count": cnt / s.count,
+        "bits": t.task_bits / s.bits,
+        "cycles": t.task_cycles / s.cycles,
+        "min_deadline": np.where(cnt > 0, t.task_min_deadline_s, 0.0) / s.time_s,
+        "upload": t.task_max_upload_s / s.time_s,
+    }
 
 
 def neighbour_features(s: Scales, t: NeighbourTable) -> dict[str, np.ndarray]:
     """The neighbour features of `ObsLayout`, normalised, by name (R, K) each (empty slots not
     yet zeroed). Offsets are each position over the A2A range, then their difference."""
-    return _normalised(_nbr_parts(s, t))
-
-
-def _block(parts: dict[str, tuple[np.ndarray, float]], names: tuple[str, ...]) -> np.ndarray:
-    """The features `names` stacked on a last axis, each over its scale (one division)."""
-    cols = [parts[name] for name in names]
-    return np.stack([c[0] for c in cols], axis=-1) / np.array([c[1] for c in cols])
+    nbr_pos, pos = t.nbr_pos_enu_m, t.pos_enu_m
+    return {
+        "mask": t.nbr_valid,
+        "dx": nbr_pos[..., 0] / s.range_m - (pos[:, 0] / s.range_m)[:, None],
+        "dy": nbr_pos[..., 1] / s.range_m - (pos[:, 1] / s.range_m)[:, None],
+        "rate": t.nbr_rate_bps / s.rate_bps,
+        "backlog": t.nbr_backlog_s / s.time_s,
+        "cpu_max": t.nbr_cpu_max_hz / s.cpu_hz,
+        "reputation": t.nbr_reputation,
+        "f_alloc": t.nbr_f_alloc_hz / s.cpu_hz,
+    }
 
 
 def observe(
@@ -257,20 +230,26 @@ def observe(
 
     Every feature is its physical value over its scale, clipped to ±OBS_BOUND; empty neighbour
     slots are zero; mask column 0 (compute locally) is always 1, column 1 + j is slot j's
-    `nbr_valid`. (Each feature's division is the one of `own_features`, `batch_features` and
-    `neighbour_features`; the blocks are built with one division each.)
+    `nbr_valid`.
     """
     lay, valid = layout, table.nbr_valid
     r, k = valid.shape
-    own = _block(_own_parts(scales, table), lay.own_names)
-    per_batch = _block(_batch_parts(scales, table), lay.batch_names)
-    f = _block(_nbr_parts(scales, table), lay.nbr_names)
+    obs = np.zeros((r, lay.dim), dtype=np.float64)
+    own = own_features(scales, table)
+    for name in lay.own_names:
+        obs[:, lay.own_index(name)] = own[name]
+    per_batch = batch_features(scales, table)
+    for name in lay.batch_names:
+        obs[:, lay.batch_index(name)] = per_batch[name]
+    per_nbr = neighbour_features(scales, table)
+    f = np.empty((r, k, len(lay.nbr_names)))
+    for j, name in enumerate(lay.nbr_names):
+        f[..., j] = per_nbr[name]
     f[~valid] = 0.0
-    obs = np.concatenate([own, per_batch, f.reshape(r, -1)], axis=1)
-    np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
-    mask = np.empty((r, k + 1), dtype=np.int8)
-    mask[:, 0] = 1
-    mask[:, 1:] = valid
+    obs[:, lay.nbr_start :] = f.reshape(r, -1)
+    np.minimum(obs, OBS_BOUND, out=obs)
+    np.maximum(obs, -OBS_BOUND, out=obs)
+    mask = np.concatenate([np.ones((r, 1), dtype=np.int8), valid.astype(np.int8)], axis=1)
     return obs.astype(np.float32), mask
 
 
