@@ -14,8 +14,9 @@ decides whether forged (Sybil) identities are let in.
   at block boundaries (a record in the first block after its release that follows its
   commitment's block). Fast: for training and sweeps.
 
-All three run `skyfleet.trust.contract.ReputationContract` on the same transaction types, so
-the reputation rules are one set everywhere (see docs/architecture.md).
+All three apply the rules of `skyfleet.trust.contract.ReputationContract` to the same records
+(the model engines its rating rule on the records' fields, `_ContractFeed`), so the reputation
+rules are one set everywhere (see docs/architecture.md).
 - `PbftChain` — the real thing: `skyfleet.trust.TrustLayer` with Ed25519 identities, signed
   transactions, SS-PBFT per shard over the simulated A2A network, a SQLite ledger and the
   reputation contract (credibility-weighted feedback, commitment audit). T_BC and E_BC are what
