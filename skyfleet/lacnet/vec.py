@@ -156,7 +156,7 @@ class VecLacnetEnv:
         sc, e, n = self.scenario, self.num_envs, self.n
         if seed is None:
             seeds = [int(r.integers(2**62)) for r in self._env_rngs]
-        elif np.ndim(seed) == 0:
+        elif isinstance(seed, int | np.integer):
             seeds = [int(seed) + i for i in range(e)]
         else:
             seeds = [int(s) for s in seed]
@@ -342,7 +342,8 @@ class VecLacnetEnv:
             uni = np.stack([np.concatenate(uni0), np.concatenate(uni1)])
             ex_l = np.concatenate(ex_p)
             z_l = np.concatenate(z_p)
-        link = self.a2g._draw(dist_l, elev_l, _Replay(uni, ex_l, z_l))
+        # _Replay answers the Generator methods _draw calls, from the draws made above
+        link = self.a2g._draw(dist_l, elev_l, _Replay(uni, ex_l, z_l))  # type: ignore[arg-type]
         up_rate = channel.shannon_rate_bps(
             comms.bandwidth_hz, comms.p_device_w, link.gain_lin[col], self.noise_w
         )
@@ -774,7 +775,7 @@ class VecLacnetEnv:
         hi = np.array([cfg.area_x_m, cfg.area_y_m])
         low = xy < 0.0
         high = xy > hi
-        edge = (low | high).any(axis=(1, 2))
+        edge: np.ndarray = np.asarray((low | high).any(axis=(1, 2)))
         if edge.any():
             xy = np.clip(xy, 0.0, hi)
             vel[low & (vel < 0.0)] = 0.0
@@ -817,7 +818,10 @@ class VecLacnetEnv:
     def summary(self, i: int | None = None) -> dict[str, Any] | list[dict[str, Any]]:
         """Env i's episode metrics so far (keys as `LacnetEnv.summary`); None: every env's."""
         if i is None:
-            return [self.summary(j) for j in range(self.num_envs)]
+            return [self._summary(j) for j in range(self.num_envs)]
+        return self._summary(i)
+
+    def _summary(self, i: int) -> dict[str, Any]:
         sc = self.scenario
         met = self._m.episode_metrics(i, sc)
         out = met.summary(self.dt)
@@ -879,6 +883,21 @@ class _VecMetrics:
     """`EpisodeMetrics` of E envs as (E,) accumulators."""
 
     INT = ("slots", "tasks", "ok", "offloaded", "to_malicious", "held", "fake_jobs")
+    slots: np.ndarray
+    tasks: np.ndarray
+    ok: np.ndarray
+    offloaded: np.ndarray
+    to_malicious: np.ndarray
+    held: np.ndarray
+    fake_jobs: np.ndarray
+    delay_sum: np.ndarray
+    task_energy_sum: np.ndarray
+    trust_sum: np.ndarray
+    system_energy_sum: np.ndarray
+    propulsion_sum: np.ndarray
+    cycles_done: np.ndarray
+    capacity_cycles: np.ndarray
+    offered_cycles: np.ndarray
     FLOAT = (
         "delay_sum",
         "task_energy_sum",
