@@ -29,6 +29,31 @@ from skyfleet.flight.smoothing import RuckigSmoother
 FloatArray = NDArray[np.float64]
 
 
+def stop_at_area(
+    xy: FloatArray, vel: FloatArray, acc: FloatArray, hi_xy: FloatArray
+) -> NDArray[np.bool_]:
+    """Clip positions (…, 2) to [0, hi_xy] in place, stop the outward velocity and reset the
+    acceleration of every axis that left the area; returns the axes that did (…, 2)."""
+    low = xy < 0.0
+    high = xy > hi_xy
+    hit = low | high
+    if hit.any():
+        np.clip(xy, 0.0, hi_xy, out=xy)
+        vel[low & (vel < 0.0)] = 0.0
+        vel[high & (vel > 0.0)] = 0.0
+        acc[hit] = 0.0
+    return hit
+
+
+def halt(held: NDArray[np.bool_], vel: FloatArray, acc: FloatArray, speed: FloatArray) -> None:
+    """Aircraft the separation rule held (any leading shape) stop: velocity, acceleration and
+    speed zeroed in place."""
+    if held.any():
+        vel[held] = 0.0
+        acc[held] = 0.0
+        speed[held] = 0.0
+
+
 class KinematicFleet:
     """N point-mass aircraft in the ENU frame (x east, y north, z up), metres and seconds."""
 
@@ -149,23 +174,14 @@ class KinematicFleet:
             xy = prev_xy + disp * s[:, None]
 
         # 4. Area boundary: clip, stop outward motion, reset that axis's acceleration.
-        low = xy < 0.0
-        high = xy > self._hi_xy
-        if low.any() or high.any():
-            np.clip(xy, 0.0, self._hi_xy, out=xy)
-            vel[low & (vel < 0.0)] = 0.0
-            vel[high & (vel > 0.0)] = 0.0
-            acc[low | high] = 0.0
+        if stop_at_area(xy, vel, acc, self._hi_xy).any():
             speed = np.hypot(vel[:, 0], vel[:, 1])
 
         # 5. Separation (C2).
         cand = prev.copy()
         cand[:, :2] = xy
         pos, held, pushed = enforce_separation(prev, cand, cfg.d_min_m, self.budget_m, self._area)
-        if held.any():
-            vel[held] = 0.0
-            acc[held] = 0.0
-            speed[held] = 0.0
+        halt(held, vel, acc, speed)
         self.pos_enu_m = pos
         self.vel_enu_mps = vel
         self.acc_enu_mps2 = acc

@@ -39,6 +39,7 @@ import numpy as np
 
 from skyfleet.comms import channel
 from skyfleet.config import Scenario, load_scenario, replace
+from skyfleet.flight.kinematics import halt, stop_at_area
 from skyfleet.flight.propulsion import propulsion_power_w
 from skyfleet.flight.separation import enforce_separation
 from skyfleet.flight.smoothing import RuckigSmoother
@@ -773,14 +774,9 @@ class VecLacnetEnv:
             sc_ = np.minimum(1.0, budget / np.maximum(step_m, 1e-300))
             xy = np.where(over[:, None, None], prev_xy + disp * sc_[..., None], xy)
         hi = np.array([cfg.area_x_m, cfg.area_y_m])
-        low = xy < 0.0
-        high = xy > hi
-        edge: np.ndarray = np.asarray((low | high).any(axis=(1, 2)))
+        xy = np.array(xy)  # owned: clipped in place
+        edge: np.ndarray = np.asarray(stop_at_area(xy, vel, acc, hi).any(axis=(1, 2)))
         if edge.any():
-            xy = np.clip(xy, 0.0, hi)
-            vel[low & (vel < 0.0)] = 0.0
-            vel[high & (vel > 0.0)] = 0.0
-            acc[low | high] = 0.0
             speed = np.where(edge[:, None], np.hypot(vel[..., 0], vel[..., 1]), speed)
         cand = prev.copy()
         cand[..., :2] = xy
@@ -801,10 +797,7 @@ class VecLacnetEnv:
                 pos_i, held_i, _ = enforce_separation(prev[i], cand[i], d_min, budget, area)
                 pos[i] = pos_i
                 held[i] = held_i
-            if held.any():
-                vel[held] = 0.0
-                acc[held] = 0.0
-                speed[held] = 0.0
+            halt(held, vel, acc, speed)
         self.pos_enu_m = pos
         self.vel_enu_mps = vel
         self.acc_enu_mps2 = acc
