@@ -36,31 +36,26 @@ class LedgerEntry:
         return self.block.height
 
 
-def _u16_list(items: list[bytes]) -> bytes:
-    return struct.pack(">H", len(items)) + b"".join(struct.pack(">H", len(x)) + x for x in items)
+def _items(count_fmt: str, items: list[bytes]) -> bytes:
+    """A count, then each item as u16 length + bytes."""
+    return struct.pack(count_fmt, len(items)) + b"".join(
+        struct.pack(">H", len(x)) + x for x in items
+    )
+
+
+def _sigs(sigs: tuple[tuple[int, bytes], ...]) -> bytes:
+    return struct.pack(">H", len(sigs)) + encode_qc(sigs)
 
 
 def encode_entry(e: LedgerEntry) -> bytes:
-    b = e.block
-    out = [b.header()]
-    for qc in (b.qc, b.order_sigs):
-        out.append(struct.pack(">H", len(qc)) + encode_qc(qc))
-    out.append(_u16_list(list(b.batch.txs)))
-    cp = e.checkpoint
+    b, cp = e.block, e.checkpoint
+    out = [b.header(), _sigs(b.qc), _sigs(b.order_sigs), _items(">H", list(b.batch.txs))]
     if cp is None:
         out.append(b"\x00")
     else:
-        out.append(
-            b"\x01"
-            + struct.pack(">Q", cp.height)
-            + cp.block_hash
-            + cp.state_digest
-            + struct.pack(">H", len(cp.sigs))
-            + encode_qc(cp.sigs)
-        )
-    changes = [c.encode() for c in e.changes]
-    out.append(struct.pack(">B", len(changes)))
-    out.append(b"".join(struct.pack(">H", len(c)) + c for c in changes))
+        out += [b"\x01", struct.pack(">Q", cp.height), cp.block_hash, cp.state_digest]
+        out.append(_sigs(cp.sigs))
+    out.append(_items(">B", [c.encode() for c in e.changes]))
     return b"".join(out)
 
 
