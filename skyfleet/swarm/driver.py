@@ -181,15 +181,14 @@ class Swarm:
     def _hand_over(self) -> None:
         """Newly committed entries go to the nodes whose votes are in their QCs; the first
         f+1 of those send them on to every other node (the fast path's dissemination)."""
+        replicas = {a.node: a.replica for a in self.agents if a.replica is not None}
         for e in self.chain.entries_from(self._handed):
-            signers = [nid for nid, _ in e.block.qc if nid < self.n]
+            signers = [nid for nid, _ in e.block.qc if nid in replicas]
             for nid in signers:
-                self.agents[nid].replica.seed(e)  # type: ignore[union-attr]
-            others = [a.node for a in self.agents if a.node not in signers]
+                replicas[nid].seed(e)
+            others = [nid for nid in replicas if nid not in signers]
             for nid in signers[: fault_bound(e.block.batch.shard_n) + 1]:
-                rep = self.agents[nid].replica
-                assert rep is not None
-                self._take(nid, rep.push(e, others, self.now))
+                self._take(nid, replicas[nid].push(e, others, self.now))
             self._handed = e.height + 1
 
     def _behind(self) -> bool:
