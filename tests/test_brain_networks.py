@@ -163,7 +163,7 @@ def test_polyak_update_by_hand():
 
 
 def test_convergence_point_on_a_synthetic_curve(tmp_path):
-    from skyfleet.brain.convergence import convergence_point, summarize, write_svg
+    from skyfleet.brain.convergence import convergence_point, summarize, write_png
 
     ep = np.arange(300)
     reward = -100 + 50 * (1 - np.exp(-ep / 40.0))  # plateau ≈ −50, start ≈ −100
@@ -178,5 +178,9 @@ def test_convergence_point_on_a_synthetic_curve(tmp_path):
     (d / "train.csv").write_text("\n".join(lines) + "\n")
     s = summarize([str(d)], window=1, tail=20)["runs"][0]
     assert s["env_steps_95"] == 10 * s["episode_95"]
-    write_svg([str(d)], tmp_path / "c.svg", window=5, baselines={"greedy": -60.0})
-    assert (tmp_path / "c.svg").read_text().startswith("<svg")
+    assert summarize([str(d / "train.csv")], window=1, tail=20)["runs"][0] == {
+        **s,
+        "run": str(d / "train.csv"),
+    }  # a log file reads as its directory does
+    write_png([str(d)], tmp_path / "c.png", window=5, baselines={"greedy": -60.0})
+    assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"

@@ -1,4 +1,4 @@
-"""Convergence of training runs: episodes (and env steps) to 95% of the plateau, and an SVG plot.
+"""Convergence of training runs: episodes (and env steps) to 95% of the plateau, and a PNG plot.
 
 Rewards here are negative costs, so "95% of the plateau" is measured as progress from the start:
 with R̄ the moving average (window `window`) of the episode reward, R_0 the mean of the first
@@ -6,9 +6,10 @@ with R̄ the moving average (window `window`) of the episode reward, R_0 the mea
 episode where (R̄ − R_0) / (R_∞ − R_0) ≥ 0.95. A run whose plateau is not above its start has
 no convergence point (None).
 
-    python -m skyfleet.brain.convergence RUN_DIR... [--svg docs/figures/convergence.svg] [--json]
+    python -m skyfleet.brain.convergence RUN... [--png docs/figures/convergence.png] [--json]
 
-numpy only (no plotting dependency): the SVG is written by hand.
+RUN is a training output directory (its `train.csv`) or a training log `.csv` itself. numpy
+only; matplotlib is imported when a plot is written.
 """
 
 from __future__ import annotations
@@ -21,8 +22,14 @@ from pathlib import Path
 import numpy as np
 
 
-def read_log(run_dir: str | Path) -> dict[str, np.ndarray]:
-    with open(Path(run_dir) / "train.csv", newline="") as f:
+def log_path(run: str | Path) -> Path:
+    """A run's training log: `run` itself if it is a file, else `run/train.csv`."""
+    p = Path(run)
+    return p if p.is_file() else p / "train.csv"
+
+
+def read_log(run: str | Path) -> dict[str, np.ndarray]:
+    with open(log_path(run), newline="") as f:
         rows = list(csv.DictReader(f))
     return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
@@ -70,68 +77,41 @@ def summarize(run_dirs: list[str], window: int = 20, tail: int = 50) -> dict:
     return {"window": window, "tail": tail, "runs": runs}
 
 
-def write_svg(run_dirs: list[str], path: str | Path, window: int = 20, baselines=None) -> None:
+def write_png(run_dirs: list[str], path: str | Path, window: int = 20, baselines=None) -> None:
     """Moving-average episode reward of each run; optional horizontal baselines {name: value}."""
-    logs = [read_log(d) for d in run_dirs]
-    curves = [moving_average(g["reward"], window) for g in logs]
-    w, h, pad = 640, 360, 50
-    n_max = max(len(c) for c in curves)
-    lo = (
-        min(min(c.min() for c in curves), *(baselines or {}).values())
-        if baselines
-        else min(c.min() for c in curves)
-    )
-    hi = (
-        max(max(c.max() for c in curves), *(baselines or {}).values())
-        if baselines
-        else max(c.max() for c in curves)
-    )
-    span = (hi - lo) or 1.0
+    import matplotlib
 
-    def xy(i: float, v: float) -> tuple[float, float]:
-        return pad + (w - 2 * pad) * i / max(n_max - 1, 1), h - pad - (h - 2 * pad) * (
-            v - lo
-        ) / span
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
-    colors = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e"]
-    out = [
-        f'<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" '
-        'font-family="sans-serif" font-size="12">',
-        f'<rect width="{w}" height="{h}" fill="white"/>',
-        f'<line x1="{pad}" y1="{h - pad}" x2="{w - pad}" y2="{h - pad}" stroke="black"/>',
-        f'<line x1="{pad}" y1="{pad}" x2="{pad}" y2="{h - pad}" stroke="black"/>',
-        f'<text x="{w / 2}" y="{h - 12}" text-anchor="middle">episode</text>',
-        f'<text x="14" y="{h / 2}" transform="rotate(-90 14 {h / 2})" text-anchor="middle">'
-        f"episode reward ({window}-episode moving average)</text>",
-        f'<text x="{pad - 4}" y="{pad + 4}" text-anchor="end">{hi:.0f}</text>',
-        f'<text x="{pad - 4}" y="{h - pad + 4}" text-anchor="end">{lo:.0f}</text>',
-        f'<text x="{w - pad}" y="{h - pad + 16}" text-anchor="end">{n_max}</text>',
-    ]
-    for k, (c, d) in enumerate(zip(curves, run_dirs, strict=True)):
-        pts = " ".join(f"{x:.1f},{y:.1f}" for x, y in (xy(i, v) for i, v in enumerate(c)))
-        col = colors[k % len(colors)]
-        out.append(f'<polyline fill="none" stroke="{col}" stroke-width="1.5" points="{pts}"/>')
-        out.append(
-            f'<text x="{w - pad - 4}" y="{pad + 14 * (k + 1)}" fill="{col}" '
-            f'text-anchor="end">{Path(d).name}</text>'
-        )
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for d in run_dirs:
+        reward = read_log(d)["reward"]
+        ax.plot(np.arange(1, len(reward) + 1), moving_average(reward, window), label=_label(d))
     for name, v in (baselines or {}).items():
-        _, y = xy(0, v)
-        out.append(
-            f'<line x1="{pad}" y1="{y:.1f}" x2="{w - pad}" y2="{y:.1f}" stroke="gray" '
-            'stroke-dasharray="4 3"/>'
-        )
-        out.append(f'<text x="{pad + 4}" y="{y - 4:.1f}" fill="gray">{name}</text>')
-    out.append("</svg>")
-    Path(path).write_text("\n".join(out) + "\n")
+        ax.axhline(v, color="gray", linestyle="--", linewidth=1)
+        ax.annotate(name, (1, v), xytext=(2, 3), textcoords="offset points", color="gray")
+    ax.set_xlabel("episode")
+    ax.set_ylabel(f"episode reward ({window}-episode moving average)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _label(run: str | Path) -> str:
+    p = Path(run)
+    return p.stem if p.is_file() else p.name
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", help="training output directories (with train.csv)")
+    ap.add_argument(
+        "runs", nargs="+", help="training output directories (with train.csv) or training logs"
+    )
     ap.add_argument("--window", type=int, default=20)
     ap.add_argument("--tail", type=int, default=50)
-    ap.add_argument("--svg", help="write a plot here")
+    ap.add_argument("--png", help="write a plot here (PNG)")
     ap.add_argument(
         "--baseline",
         action="append",
@@ -142,9 +122,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     s = summarize(args.runs, args.window, args.tail)
-    if args.svg:
+    if args.png:
         base = {b.split("=")[0]: float(b.split("=")[1]) for b in args.baseline}
-        write_svg(args.runs, args.svg, args.window, base)
+        write_png(args.runs, args.png, args.window, base)
     if args.json:
         print(json.dumps(s))
     else:
