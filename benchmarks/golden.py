@@ -56,6 +56,7 @@ def runs(slots: int) -> dict[str, dict]:
             for scheme in SCHEMES:
                 for seed in SEEDS:
                     args = ["run", "--scenario", sc, "--scheme", scheme, "--seed", str(seed)]
+                    args += ["--chain"]  # every scheme on the chain engine under test
                     if scheme == "skychain":
                         args += ["--policy", "bundled"]
                     args += ["--set", f'trust.engine="{engine}"', "--slots", str(slots), "--json"]

@@ -35,6 +35,7 @@ def test_run_json_and_record(cli, tmp_path):
         "baseline",
         "--scheme",
         "greedy",
+        "--chain",  # greedy does not use the chain: run it on the chain, as make_env does
         "--slots",
         "40",
         "--json",

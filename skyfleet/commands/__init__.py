@@ -35,6 +35,13 @@ OPTIONS: dict[str, tuple[str, dict[str, Any]]] = {
     "slots": ("--slots", {"metavar": "N", "help": "slots per episode (default: the scenario's)"}),
     "seed": ("--seed", {"metavar": "S", "help": "episode seed (default: the scenario's)"}),
     "no-chain": ("--no-chain", {"action": "store_true", "help": "run without the chain"}),
+    "chain": (
+        "--chain",
+        {
+            "action": "store_true",
+            "help": "run with the scenario's chain even if the scheme does not use it",
+        },
+    ),
     "policy": (
         "--policy",
         {
@@ -92,19 +99,26 @@ def number(flag: str, text: str | None, low: float = 0.0, high: float = math.inf
     return v
 
 
-def scenario_from_args(args: argparse.Namespace, scheme: Any = None):
+def scenario_from_args(args: argparse.Namespace, scheme: Any = None, every_scheme: bool = False):
     """(Scenario, seed) from ``--scenario``, ``--set`` and, where the command has them,
-    ``--slots``, ``--no-chain`` and ``--seed`` (default: the scenario's seed). A learned
-    `scheme` that runs without the chain (drl-nobc, or a policy trained with ``--no-chain``)
-    turns the chain off as ``--no-chain`` does."""
+    ``--slots``, ``--chain``, ``--no-chain`` and ``--seed`` (default: the scenario's seed).
+
+    A `scheme` that does not use the chain (`uses_chain` False) runs without it, as
+    ``--no-chain`` would: a learned one always (drl-nobc, maddpg, a policy trained with
+    ``--no-chain``), any scheme when `every_scheme` (`skyfleet run`, as the experiments do).
+    ``--chain`` keeps the scenario's chain whatever the scheme."""
     from skyfleet.config import load_scenario, replace
 
     slots = count("--slots", getattr(args, "slots", None), 1)
     seed = count("--seed", getattr(args, "seed", None), 0)
+    forced_on = getattr(args, "chain", False)
+    if forced_on and getattr(args, "no_chain", False):
+        raise UsageError("--chain and --no-chain: give one")
     sc = load_scenario(args.scenario, args.overrides)
     if slots is not None:
         sc = replace(sc, **{"sim.slots": slots})
-    off = getattr(scheme, "needs_policy", False) and not getattr(scheme, "uses_chain", True)
+    applies = every_scheme or getattr(scheme, "needs_policy", False)
+    off = applies and not getattr(scheme, "uses_chain", True) and not forced_on
     if getattr(args, "no_chain", False) or off:
         sc = replace(sc, **{"trust.enabled": False})
     return sc, sc.seed if seed is None else seed

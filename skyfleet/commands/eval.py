@@ -18,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_options(p, "policy", policy={"required": True})
     add_options(p, "scenario", "set")
     p.add_argument("--episodes", type=int, default=1, help="episodes to evaluate")
-    add_options(p, "slots", "no-chain", "json")
+    add_options(p, "slots", "chain", "no-chain", "json")
     add_options(p, "seed", seed={"help": "first episode seed (default: the scenario's)"})
 
 

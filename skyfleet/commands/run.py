@@ -16,14 +16,18 @@ from skyfleet.lacnet.episode import run_episode
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_options(p, "scenario", "set")
     p.add_argument("--scheme", default="greedy", help=f"one of: {', '.join(scheme_names())}")
-    add_options(p, "slots", "seed", "policy", "no-chain")
+    add_options(p, "slots", "seed", "policy", "chain", "no-chain")
     p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
-    p.add_argument("--ledger", metavar="FILE", help="write the chain's ledger to a SQLite file")
+    p.add_argument(
+        "--ledger",
+        metavar="FILE",
+        help="write the chain's ledger to a SQLite file (implies --chain)",
+    )
     p.add_argument(
         "--keys",
         metavar="DIR",
         help="consortium key store: reuse the keys in DIR, or create it with fresh keys "
-        "(default: fresh keys from the OS CSPRNG, not kept)",
+        "(default: fresh keys from the OS CSPRNG, not kept; implies --chain)",
     )
     add_options(p, "json", "progress")
 
@@ -36,7 +40,10 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--record = {args.record!r}: expected a file name ending in .rrd")
     if args.record and not Path(args.record).resolve().parent.is_dir():
         raise UsageError(f"--record = {args.record!r}: its directory does not exist")
-    sc, seed = scenario_from_args(args, scheme)
+    # a scheme runs with the chain only if it uses it (`Scheme.uses_chain`), as in the
+    # experiments; asking for the chain's ledger or keys asks for the chain
+    args.chain = args.chain or (bool(args.ledger or args.keys) and not args.no_chain)
+    sc, seed = scenario_from_args(args, scheme, every_scheme=True)
     if args.ledger:
         if not sc.trust.enabled or sc.trust.engine != "pbft":
             raise UsageError('--ledger needs the chain on with trust.engine = "pbft"')
