@@ -747,6 +747,22 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
     return scenario_from_dict(data, source)
 
 
+def scenario_overrides(name_or_path: str | Path) -> list[str]:
+    """The values a scenario file sets itself (not those of the scenario it extends, nor its
+    name) as ``--set`` strings, so they can be applied over another scenario: e.g. the
+    `train_baseline` recipe over `high_load`."""
+    data, _, _ = _read_toml(name_or_path)
+    out = []
+    for key, value in data.items():
+        if key in ("extends", "name"):
+            continue
+        if isinstance(value, dict):
+            out += [f"{key}.{k}={_toml_value(v)}" for k, v in value.items()]
+        else:
+            out.append(f"{key}={_toml_value(value)}")
+    return out
+
+
 def _resolve_extends(data: dict[str, Any], source: str, depth: int = 0) -> dict[str, Any]:
     base_name = data.pop("extends", None)
     if base_name is None:
@@ -879,6 +895,7 @@ __all__ = [
     "apply_overrides",
     "field_docs",
     "load_scenario",
+    "scenario_overrides",
     "load_sweep",
     "sweep_names",
     "replace",

@@ -245,6 +245,10 @@ def test_train_no_chain_then_drl_nobc_runs_it(cli, tmp_path):
     r = cli("eval", "--policy", str(out), *CLI_SETS, "--slots", "3", "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["scheme"] == "drl-nobc" and json.loads(r.stdout)["chain"] is False
-    r = cli("run", "--scheme", "drl-nobc", "--slots", "2")
+    r = cli("eval", "--policy", str(out), *CLI_SETS, "--slots", "3", "--chain", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["chain"] is True  # told otherwise
+    # a scheme that runs with the chain refuses a policy trained without it
+    r = cli("run", "--scheme", "skychain", "--policy", str(out), *CLI_SETS, "--slots", "2")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
-    assert "needs --policy" in r.stderr
+    assert "trained without the chain" in r.stderr

@@ -1,17 +1,23 @@
-"""Where a trained policy comes from, and the scheme that flies it.
+"""Where a trained policy comes from, the learned schemes, and the scheme class that flies them.
 
 A policy argument is one of:
-- ``bundled``: the actor shipped in the package (`skyfleet/brain/bundled/skychain_baseline.npz`);
+- ``bundled``: the actor a learned scheme ships in the package
+  (`skyfleet/brain/bundled/<bundled file>`; `skyfleet eval` and `export` take skychain's);
 - an exported actor ``.npz`` (numpy only, no torch);
 - a training checkpoint ``.pt`` or a training output directory (its latest checkpoint); these
   are read with torch (imported here lazily) and converted to the numpy runtime in memory.
 
 Whatever the source, acting runs through `export.NumpyActor`, so `skyfleet run --scheme
 skychain` needs no torch once the policy is an `.npz`.
+
+`LEARNED` is the table of the learned schemes: each one is the `train_baseline` recipe plus the
+`--set` changes that make it that scheme (`skyfleet train --scheme NAME` applies them), whether
+it runs with the chain, and the file of its bundled policy (seed 0 of its recipe).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -23,10 +29,54 @@ from skyfleet.errors import UsageError
 
 BUNDLED = "skychain_baseline.npz"
 CHECKPOINT_GLOB = "ep_*.pt"
+TRAIN_RECIPE = "train_baseline"
+"""The shipped scenario whose values every learned scheme trains with (docs/brain.md)."""
 
 
-def bundled_path() -> Path:
-    return Path(str(resources.files("skyfleet") / "brain" / "bundled" / BUNDLED))
+@dataclass(frozen=True)
+class Learned:
+    """A learned scheme: the recipe's changes that make it, its chain, its bundled policy."""
+
+    uses_chain: bool
+    """Runs (and trains) with the chain: reputations observed, the trust term in the reward
+    unless `train_sets` drops it."""
+    train_sets: tuple[str, ...]
+    """`--set` strings applied over the `train_baseline` recipe to train it."""
+    bundled: str
+    """File name of its bundled policy under `skyfleet/brain/bundled/`."""
+
+
+_NO_CHAIN = ("trust.enabled=false",)
+_NO_TRUST_REWARD = ("reward.w_r=0.0",)
+_NO_HYBRID = ("brain.discrete_only=true",)
+
+LEARNED: dict[str, Learned] = {
+    "skychain": Learned(True, (), BUNDLED),
+    "drl-nobc": Learned(False, _NO_CHAIN, "drl-nobc_baseline.npz"),
+    # w/o blockchain: the same learner without the chain is DRL-noBC (docs/schemes.md)
+    "no-chain": Learned(False, _NO_CHAIN, "drl-nobc_baseline.npz"),
+    "no-trust-reward": Learned(True, _NO_TRUST_REWARD, "no-trust-reward_baseline.npz"),
+    "no-hybrid": Learned(True, _NO_HYBRID, "no-hybrid_baseline.npz"),
+    "bc-madrl": Learned(True, (*_NO_TRUST_REWARD, *_NO_HYBRID), "bc-madrl_baseline.npz"),
+    # Lowe et al.'s MADDPG: relaxed Gumbel-Softmax, N critics on N rewards, no TD3 stabilisers
+    "maddpg": Learned(
+        False,
+        (
+            *_NO_CHAIN,
+            'brain.gumbel_estimator="soft"',
+            "brain.share_critic=false",
+            "brain.team_reward=0.0",
+            "brain.twin_critics=false",
+            "brain.target_noise=0.0",
+            "brain.policy_delay=1",
+        ),
+        "maddpg_baseline.npz",
+    ),
+}
+
+
+def bundled_path(name: str = BUNDLED) -> Path:
+    return Path(str(resources.files("skyfleet") / "brain" / "bundled" / name))
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
@@ -82,10 +132,11 @@ def read_checkpoint(path: Path) -> dict:
         raise UsageError(f"{path}: not a skyfleet checkpoint ({type(err).__name__})") from None
 
 
-def load_policy(path_or_bundled: str | Path) -> NumpyActor:
-    """The numpy actor behind a policy argument (see the module docstring)."""
+def load_policy(path_or_bundled: str | Path, bundled: str = BUNDLED) -> NumpyActor:
+    """The numpy actor behind a policy argument (see the module docstring); "bundled" is the
+    file `bundled` under `skyfleet/brain/bundled/`."""
     if str(path_or_bundled) == "bundled":
-        p = bundled_path()
+        p = bundled_path(bundled)
         if not p.is_file():
             raise UsageError(f"no bundled policy in this install ({p})")
         return load_actor(p)
@@ -121,10 +172,15 @@ class PolicyScheme:
 
     needs_policy = True
 
-    def __init__(self, policy: str | Path | NumpyActor = "bundled", name: str = "skychain") -> None:
+    def __init__(
+        self,
+        policy: str | Path | NumpyActor = "bundled",
+        name: str = "skychain",
+        bundled: str = BUNDLED,
+    ) -> None:
         self.name = name
         self.source = "actor" if isinstance(policy, NumpyActor) else str(policy)
-        self.actor = policy if isinstance(policy, NumpyActor) else load_policy(policy)
+        self.actor = policy if isinstance(policy, NumpyActor) else load_policy(policy, bundled)
         self.uses_chain = bool(self.actor.meta.get("uses_chain", True))
 
     def reset(self, env: Any, seed: int) -> None:
@@ -145,24 +201,67 @@ class PolicyScheme:
         return self.actor.act_batch(obs, mask, self._agents)
 
 
-class SkyChainScheme(PolicyScheme):
-    """SkyChain Intelligence: the hybrid MADDPG actor trained with the chain (default: bundled)."""
+class LearnedScheme(PolicyScheme):
+    """A scheme of `LEARNED`, flying its bundled policy or the one given. Its chain is the
+    scheme's: a policy trained the other way round (with the chain for a scheme without it,
+    or the reverse) is refused in one line."""
+
+    scheme = "skychain"
 
     def __init__(self, policy: str | Path | NumpyActor = "bundled") -> None:
-        super().__init__(policy, "skychain")
-
-
-class DrlNoBcScheme(PolicyScheme):
-    """DRL-noBC: the same learner trained and run without the chain (needs --policy)."""
-
-    uses_chain = False
-
-    def __init__(self, policy: str | Path | NumpyActor | None = None) -> None:
-        if policy is None:
+        spec = LEARNED[self.scheme]
+        super().__init__(policy, self.scheme, spec.bundled)
+        if self.uses_chain != spec.uses_chain:
+            was = "with" if self.uses_chain else "without"
+            runs = "with" if spec.uses_chain else "without"
             raise UsageError(
-                "--scheme drl-nobc needs --policy PATH (a policy trained with --no-chain)"
+                f"{self.source}: policy was trained {was} the chain; scheme {self.scheme!r} "
+                f"runs {runs} it"
             )
-        super().__init__(policy, "drl-nobc")
+
+
+def _learned(cls_name: str, name: str, doc: str) -> type[LearnedScheme]:
+    """The class of learned scheme `name` (one per entry of `schemes.SCHEMES`)."""
+    return type(
+        cls_name, (LearnedScheme,), {"scheme": name, "__doc__": doc, "__module__": __name__}
+    )
+
+
+SkyChainScheme = _learned(
+    "SkyChainScheme",
+    "skychain",
+    "SkyChain Intelligence: the hybrid actor trained with the chain observed and rewarded.",
+)
+DrlNoBcScheme = _learned(
+    "DrlNoBcScheme",
+    "drl-nobc",
+    "DRL-noBC: the same learner and recipe trained and run without the chain.",
+)
+NoChainScheme = _learned(
+    "NoChainScheme",
+    "no-chain",
+    "Ablation w/o blockchain: skychain's learner without the chain (drl-nobc's policy).",
+)
+NoTrustRewardScheme = _learned(
+    "NoTrustRewardScheme",
+    "no-trust-reward",
+    "Ablation w/o trust reward: reputations observed, w_R = 0.",
+)
+NoHybridScheme = _learned(
+    "NoHybridScheme",
+    "no-hybrid",
+    "Ablation w/o hybrid action: the offload head only (hover, P^max, full CPU).",
+)
+BcMadrlScheme = _learned(
+    "BcMadrlScheme",
+    "bc-madrl",
+    "BC-MADRL: reputations observed, no trust reward, discrete offloading only.",
+)
+MaddpgScheme = _learned(
+    "MaddpgScheme",
+    "maddpg",
+    "Vanilla MADDPG: relaxed discrete choice, per-agent critics and rewards, no chain.",
+)
 
 
 def load_scheme_policy(path_or_bundled: str | Path, env: Any = None, name: str | None = None):
@@ -180,7 +279,16 @@ def load_scheme_policy(path_or_bundled: str | Path, env: Any = None, name: str |
 
 __all__ = [
     "BUNDLED",
+    "LEARNED",
+    "TRAIN_RECIPE",
+    "BcMadrlScheme",
     "DrlNoBcScheme",
+    "Learned",
+    "LearnedScheme",
+    "MaddpgScheme",
+    "NoChainScheme",
+    "NoHybridScheme",
+    "NoTrustRewardScheme",
     "PolicyScheme",
     "SkyChainScheme",
     "actor_arrays",

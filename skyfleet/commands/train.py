@@ -64,8 +64,27 @@ def shorthand_overrides(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def scheme_overrides(name: str | None) -> list[str]:
+    """The `--set` strings that make the recipe train learned scheme `name` (none for None)."""
+    from skyfleet.brain.policy import LEARNED
+
+    if name is None:
+        return []
+    if name not in LEARNED:
+        raise UsageError(f"--scheme = {name!r}: expected one of {', '.join(LEARNED)}")
+    return list(LEARNED[name].train_sets)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from skyfleet.brain.policy import LEARNED
+
     add_options(p, "scenario", "set")
+    p.add_argument(
+        "--scheme",
+        metavar="NAME",
+        help="train a learned scheme: its changes apply to the scenario's values before --set "
+        f"({', '.join(LEARNED)}; docs/schemes.md)",
+    )
     p.add_argument("--episodes", type=int, default=None, help="episodes to train (default 300)")
     p.add_argument(
         "--episode-slots",
@@ -97,9 +116,9 @@ def main(args: argparse.Namespace) -> int:
             raise UsageError("--resume continues in its own directory: drop --out")
         if args.episodes is not None and args.episodes < 1:
             raise UsageError(f"--episodes = {args.episodes}: expected a positive integer")
-        if args.overrides or shorthand_overrides(args):
+        if args.overrides or shorthand_overrides(args) or args.scheme:
             raise UsageError(
-                "--resume keeps the run's own scenario: drop --set and the learning flags"
+                "--resume keeps the run's own scenario: drop --set, --scheme and the learning flags"
             )
         trainer = Trainer.resume(args.resume, episodes=args.episodes)
         if trainer.episode >= trainer.cfg.episodes:
@@ -115,7 +134,8 @@ def main(args: argparse.Namespace) -> int:
             raise UsageError(
                 f"--out = {args.out!r}: directory is not empty (use --resume to continue)"
             )
-        sc = load_scenario(args.scenario, [*args.overrides, *shorthand_overrides(args)])
+        sets = [*scheme_overrides(args.scheme), *args.overrides, *shorthand_overrides(args)]
+        sc = load_scenario(args.scenario, sets)
         cfg = TrainConfig(
             episodes=300 if args.episodes is None else args.episodes,
             episode_slots=args.episode_slots,

@@ -38,9 +38,15 @@ SCHEMES: dict[str, str] = {
     "greedy": "skyfleet.brain.schemes.fixed:GreedyScheme",
     "gto": "skyfleet.brain.schemes.gto:GtoScheme",
     "no-agentic": "skyfleet.brain.schemes.no_agentic:NoAgenticScheme",
-    # trained hybrid-MADDPG actors (numpy runtime); `--policy` picks the weights
+    # trained actors (numpy runtime), each with a bundled policy; `--policy` picks others.
+    # What each one trains with is `skyfleet.brain.policy.LEARNED`.
     "skychain": "skyfleet.brain.policy:SkyChainScheme",
     "drl-nobc": "skyfleet.brain.policy:DrlNoBcScheme",
+    "bc-madrl": "skyfleet.brain.policy:BcMadrlScheme",
+    "maddpg": "skyfleet.brain.policy:MaddpgScheme",
+    "no-chain": "skyfleet.brain.policy:NoChainScheme",
+    "no-trust-reward": "skyfleet.brain.policy:NoTrustRewardScheme",
+    "no-hybrid": "skyfleet.brain.policy:NoHybridScheme",
 }
 
 
