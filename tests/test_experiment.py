@@ -127,7 +127,7 @@ def test_compare_json_is_equal_across_reruns_and_worker_counts(tmp_path, capsys)
         (["--seeds", "0"], "--seeds = '0'"),
         (["--executor", "ray"], "--executor ray: not available yet"),
         (["--executor", "dask"], "--executor = 'dask'"),
-        (["--schemes", "drl-nobc"], "no bundled policy"),
+        (["--schemes", "drl-nobc", "--policy", "drl-nobc=nowhere.npz"], "nowhere.npz"),
         (["--policy", "greedy=x.npz"], "takes no trained weights"),
         (["--policy", "skychain"], "expected SCHEME=PATH"),
         (["--scenario", "nowhere"], "nowhere"),

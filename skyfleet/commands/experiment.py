@@ -1,9 +1,11 @@
-"""`skyfleet experiment NAME`: the paper's evaluation over seeds — compare, sweep-agents,
-sweep-arrival, sweep-density — as CSV, a markdown table (mean ± 95 % CI), PNG plots and JSON.
+"""`skyfleet experiment NAME`: the paper's evaluation over seeds — compare, ablation,
+convergence, sweep-agents, sweep-arrival, sweep-density — as CSV, a markdown table (mean ±
+95 % CI), PNG plots and JSON.
 
 Each job is one `run_episode` of one (scheme, scenario point, seed): what `skyfleet run` with
-that seed measures. The results go to ``--out DIR``; a file already there is never overwritten
-unless ``--force`` is given (the check runs before any job, so no work is lost to it)."""
+that seed measures; a `convergence` job is one training run of one (learned scheme, seed).
+The results go to ``--out DIR``; a file already there is never overwritten unless ``--force``
+is given (the check runs before any job, so no work is lost to it)."""
 
 from __future__ import annotations
 
@@ -15,9 +17,17 @@ from pathlib import Path
 from skyfleet.commands import add_options, count, progress_bar
 from skyfleet.errors import UsageError
 from skyfleet.experiments.executor import EXECUTORS, run_jobs
-from skyfleet.experiments.jobs import DEFAULT_SCHEMES, EXPERIMENTS, QUICK, plan_experiment
+from skyfleet.experiments.jobs import (
+    EXPERIMENTS,
+    QUICK,
+    QUICK_TRAIN_EPISODES,
+    TRAIN_EPISODES,
+    plan_experiment,
+)
 
 DEFAULT_SEEDS = 5
+SHOWN = ("compare", "ablation", "convergence")
+"""The experiments whose default schemes `--help` lists (the sweeps take compare's)."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -32,12 +42,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help=f"{QUICK['sim.slots']} slots and the closed-form chain (bundled policies)",
+        help=f"{QUICK['sim.slots']} slots and the closed-form chain (bundled policies); "
+        f"convergence: {QUICK_TRAIN_EPISODES} training episodes with shortened warm-ups "
+        f"(instead of {TRAIN_EPISODES})",
+    )
+    p.add_argument(
+        "--episodes",
+        metavar="E",
+        help=f"convergence: training episodes per run (default {TRAIN_EPISODES}, "
+        f"{QUICK_TRAIN_EPISODES} with --quick)",
     )
     p.add_argument(
         "--schemes",
         metavar="A,B,…",
-        help=f"comma-separated schemes (default: {','.join(DEFAULT_SCHEMES)})",
+        help="comma-separated schemes (default: "
+        + "; ".join(f"{k}: {','.join(v.schemes)}" for k, v in EXPERIMENTS.items() if k in SHOWN)
+        + "; the sweeps: as compare)",
     )
     add_options(
         p,
@@ -51,7 +71,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="SCHEME=PATH",
-        help="weights of a learned scheme (default: skychain=bundled; repeatable)",
+        help="weights of a learned scheme (default: its bundled policy; repeatable)",
     )
     p.add_argument("--executor", default="local", help=f"one of: {', '.join(EXECUTORS)}")
     p.add_argument("--workers", metavar="N", help="worker processes (default: one per core)")
@@ -76,6 +96,8 @@ def command_line(args: argparse.Namespace, seeds: int) -> str:
     parts += ["--seeds", str(seeds)]
     if args.quick:
         parts.append("--quick")
+    if args.episodes:
+        parts += ["--episodes", str(args.episodes)]
     if args.schemes:
         parts += ["--schemes", args.schemes]
     parts += [f"--set '{s}'" for s in args.overrides]
@@ -108,6 +130,7 @@ def main(args: argparse.Namespace) -> int:
     from skyfleet.experiments.jobs import metric_keys
 
     seeds = count("--seeds", args.seeds, 1)
+    episodes = count("--episodes", args.episodes, 1)
     workers = count("--workers", args.workers, 1)
     if args.executor not in EXECUTORS:
         raise UsageError(f"--executor = {args.executor!r}: expected one of {', '.join(EXECUTORS)}")
@@ -124,6 +147,7 @@ def main(args: argparse.Namespace) -> int:
         args.quick,
         args.overrides,
         _policies(args.policies),
+        episodes,
     )
     out = output_dir(args, outputs.file_names(plan), plan.scenario)
     bar = progress_bar(len(plan.jobs), "jobs", enabled=args.progress or sys.stderr.isatty())

@@ -2,13 +2,15 @@
 Student-t intervals and written as CSV, markdown and PNG plots.
 
 - `jobs`: what an experiment is (the table `EXPERIMENTS`), its jobs — one `run_episode` of one
-  (scheme, scenario point, seed) each — and `run_job`, which a worker process runs;
+  (scheme, scenario point, seed) each, or one training run of one (learned scheme, seed) for
+  `convergence` — and `run_job`, which a worker process runs;
 - `executor`: runs the jobs in this process or over a local process pool, results in job order;
 - `stats`: mean ± 95 % CI (t-interval over seeds) per scheme, point and metric;
-- `outputs`: the CSV (one row per job), the markdown table, the plots and the JSON summary.
+- `outputs`: the CSV (one row per job), the markdown table, the plots and the JSON summary;
+  `curves`: the same for `convergence` (training logs, curves with bands over seeds).
 
-It imports numpy, scipy and the fast path; matplotlib only when plots are written; torch never
-(learned schemes act through the numpy runtime).
+It imports numpy, scipy and the fast path; matplotlib only when plots are written; torch only
+in a convergence job, which trains (learned schemes act through the numpy runtime).
 """
 
 from skyfleet.experiments.jobs import EXPERIMENTS, Job, Plan, plan_experiment, run_job

@@ -1,9 +1,13 @@
 """What each experiment runs: its scenario points, schemes and seeds, as a list of `Job`s.
 
-A job is one `run_episode` of one (scheme, scenario point, seed) — exactly what
-``skyfleet run --scheme S --scenario … --seed N --json`` measures, with the chain on only for
-schemes that use it (`Scheme.uses_chain`) — and its result is one CSV row. `run_job` is a
-plain function of a picklable `Job`, so a process pool (or, later, a cluster) can run it.
+A job of `compare`, `ablation` or a sweep is one `run_episode` of one (scheme, scenario point,
+seed) — exactly what ``skyfleet run --scheme S --scenario … --seed N --json`` measures, with
+the chain on only for schemes that use it (`Scheme.uses_chain`) — and its result is one CSV
+row. A job of `convergence` is one training run of one (learned scheme, scenario, seed): the
+`train_baseline` recipe applied to the scenario plus the scheme's own changes
+(`skyfleet.brain.policy.LEARNED`), i.e. ``skyfleet train --scenario … --scheme S --seed N``
+with the recipe's values; its result is the run's per-episode log. `run_job` is a plain
+function of a picklable `Job`, so a process pool (or, later, a cluster) can run it.
 """
 
 from __future__ import annotations
@@ -14,26 +18,67 @@ from typing import Any
 from skyfleet.config import Scenario, load_scenario, load_sweep, replace
 from skyfleet.errors import UsageError
 
+DEFAULT_SCHEMES = (
+    "random",
+    "local",
+    "greedy",
+    "gto",
+    "drl-nobc",
+    "bc-madrl",
+    "no-agentic",
+    "skychain",
+)
+"""The comparison: the home-made references, the paper's comparison schemes that are built
+(learned ones fly their bundled policies) and SkyChain."""
+
+ABLATION_SCHEMES = ("skychain", "no-chain", "no-trust-reward", "no-hybrid", "no-agentic")
+"""SkyChain and its four ablations, in the paper's order of severity (mildest last)."""
+
+CONVERGENCE_SCHEMES = ("skychain", "drl-nobc", "maddpg")
+"""The paper's convergence figure's three learners."""
+
 
 @dataclass(frozen=True)
 class Experiment:
     help: str
     sweep: str | None = None
     """The shipped sweep file (`skyfleet scenario sweep NAME`) whose axis and values it runs."""
+    schemes: tuple[str, ...] = DEFAULT_SCHEMES
+    """Its schemes when `--schemes` is not given."""
+    trains: bool = False
+    """Its jobs are training runs (learned schemes only), not episodes of a scheme."""
 
 
 EXPERIMENTS: dict[str, Experiment] = {
     "compare": Experiment("every given scheme in one scenario"),
+    "ablation": Experiment(
+        "the ablation tables: skychain against its ablations in one scenario",
+        schemes=ABLATION_SCHEMES,
+    ),
+    "convergence": Experiment(
+        "the convergence figure: episode reward while training, per learned scheme, over seeds",
+        schemes=CONVERGENCE_SCHEMES,
+        trains=True,
+    ),
     "sweep-agents": Experiment("Figs. 3a-6a: number of aircraft N", "n_uav"),
     "sweep-arrival": Experiment("Figs. 3b-6b: task arrival rate λ", "arrival_rate"),
     "sweep-density": Experiment("Figs. 3c-6c: computation density C, cycles/bit", "density"),
 }
 
-DEFAULT_SCHEMES = ("random", "local", "greedy", "gto", "no-agentic", "skychain")
-"""Every scheme that runs without a policy argument (skychain: the bundled policy)."""
-
 QUICK: dict[str, Any] = {"sim.slots": 1000, "trust.engine": "closed_form"}
 """The `--quick` profile: 1000 slots (of the scenario's 2000) and the closed-form chain."""
+
+TRAIN_EPISODES = 300
+"""Training episodes of a convergence run: the recipe's (the bundled policies' budget)."""
+
+QUICK_TRAIN_EPISODES = 50
+"""Training episodes of a convergence run under `--quick`."""
+
+QUICK_TRAIN_SETS = ("brain.warmup_steps=500", "brain.critic_warmup=100", "brain.anneal_episodes=25")
+"""`--quick` shortens the recipe's warm-ups and annealing to fit 50 episodes: exploration
+500 env steps (1000), critic-only updates 100 (500), temperature and noise annealed over 25
+episodes (150), so the actor learns from episode 6 (the recipe: 31) and explores at its final
+level for the last half."""
 
 NOT_METRICS = frozenset({"wall_s", "seed", "slots", "slot_s", "c5_reliability"})
 """Numeric keys of `run --json` that are not measurements (or not reproducible: wall time)."""
@@ -52,6 +97,8 @@ class Job:
     """The sweep axis's value at this point (None for compare)."""
     policy: str | None = None
     """The policy argument of a learned scheme (None for a fixed one)."""
+    episodes: int | None = None
+    """Training episodes of a convergence job (None: an episode job)."""
 
 
 @dataclass
@@ -76,7 +123,7 @@ def scheme_policies(
     schemes: list[str], policies: dict[str, str]
 ) -> dict[str, tuple[str | None, bool]]:
     """Per scheme, (its policy argument, whether it uses the chain): learned schemes take the
-    given policy, else "bundled" for skychain. Each scheme is built once here, so a bad name,
+    given policy, else their bundled one. Each scheme is built once here, so a bad name,
     path or file fails before any job runs."""
     from skyfleet.brain.schemes import scheme_class, scheme_names
 
@@ -88,12 +135,7 @@ def scheme_policies(
     for name in schemes:
         pol = None
         if getattr(scheme_class(name), "needs_policy", False):
-            pol = policies.get(name, "bundled" if name == "skychain" else None)
-            if pol is None:
-                raise UsageError(
-                    f"scheme {name!r} has no bundled policy: give --policy {name}=PATH "
-                    "(or leave it out of --schemes)"
-                )
+            pol = policies.get(name, "bundled")
         elif name in policies:
             raise UsageError(f"--policy {name}=…: scheme {name!r} takes no trained weights")
         out[name] = (pol, bool(_scheme(name, pol).uses_chain))
@@ -115,6 +157,39 @@ def points(experiment: str, scenario: str, overrides: list[str]) -> tuple[str | 
     return label, out
 
 
+def train_scenario(scenario: str, scheme: str, overrides: list[str], quick: bool) -> Scenario:
+    """What a convergence job trains on: `scenario` with the `train_baseline` recipe's values,
+    the scheme's own changes, the quick profile's when `quick`, then the user's `--set`."""
+    from skyfleet.brain.policy import LEARNED, TRAIN_RECIPE
+    from skyfleet.config import scenario_overrides
+
+    sets = [*scenario_overrides(TRAIN_RECIPE), *LEARNED[scheme].train_sets]
+    return load_scenario(scenario, [*sets, *(QUICK_TRAIN_SETS if quick else ()), *overrides])
+
+
+def plan_convergence(
+    plan: Plan, scenario: str, overrides: list[str], policies: dict, episodes: int | None
+) -> Plan:
+    """The training jobs of `convergence`, in a fixed order (scheme, seed); `episodes` None:
+    the recipe's (`TRAIN_EPISODES`, `QUICK_TRAIN_EPISODES` under --quick)."""
+    from skyfleet.brain.policy import LEARNED
+
+    for name in plan.schemes:
+        if name not in LEARNED:
+            raise UsageError(
+                f"scheme {name!r}: convergence trains learned schemes ({', '.join(LEARNED)})"
+            )
+    if policies:
+        raise UsageError("--policy: convergence trains its own policies")
+    if episodes is None:
+        episodes = QUICK_TRAIN_EPISODES if plan.quick else TRAIN_EPISODES
+    for name in plan.schemes:
+        sc = train_scenario(scenario, name, overrides, plan.quick)
+        for seed in plan.seeds:
+            plan.jobs.append(Job(len(plan.jobs), name, sc, seed, None, None, episodes))
+    return plan
+
+
 def plan_experiment(
     experiment: str,
     scenario: str = "baseline",
@@ -123,20 +198,29 @@ def plan_experiment(
     quick: bool = False,
     overrides: list[str] | None = None,
     policies: dict[str, str] | None = None,
+    episodes: int | None = None,
 ) -> Plan:
-    """Every job of an experiment, in a fixed order (point, scheme, seed)."""
+    """Every job of an experiment, in a fixed order (point, scheme, seed). `episodes`: the
+    training episodes of a convergence run (None: the recipe's); other experiments refuse it."""
     if experiment not in EXPERIMENTS:
         raise UsageError(f"experiment {experiment!r}: expected one of {', '.join(EXPERIMENTS)}")
     if seeds < 1:
         raise UsageError(f"--seeds = {seeds}: expected a positive integer")
-    schemes = list(DEFAULT_SCHEMES if schemes is None else schemes)
+    exp = EXPERIMENTS[experiment]
+    schemes = list(exp.schemes if schemes is None else schemes)
     if not schemes:
         raise UsageError("--schemes: expected at least one scheme")
     if len(set(schemes)) != len(schemes):
         raise UsageError(f"--schemes = {','.join(schemes)}: a scheme is named twice")
+    seed_list = list(range(FIRST_SEED, FIRST_SEED + seeds))
+    if episodes is not None and not exp.trains:
+        raise UsageError(f"--episodes: {experiment} does not train (convergence does)")
+    if exp.trains:
+        name = load_scenario(scenario, list(overrides or [])).name
+        plan = Plan(experiment, name, None, [None], schemes, seed_list, quick)
+        return plan_convergence(plan, scenario, list(overrides or []), policies or {}, episodes)
     of = scheme_policies(schemes, policies or {})
     axis, pts = points(experiment, scenario, list(overrides or []))
-    seed_list = list(range(FIRST_SEED, FIRST_SEED + seeds))
     plan = Plan(experiment, pts[0][1].name, axis, [v for v, _ in pts], schemes, seed_list, quick)
     for value, sc in pts:
         if quick:
@@ -156,8 +240,43 @@ def flat_stats(stats: dict[str, Any] | None) -> dict[str, Any]:
 
 
 def run_job(job: Job) -> dict[str, Any]:
-    """Run one job and return its row: the job's columns, "status" ("ok", or "skipped: why"
-    when a learned scheme's policy does not fit the point, e.g. another N) and the scalar
+    """Run one job: a training run for a convergence job (`run_training`), else one episode
+    (`run_one_episode`)."""
+    return run_one_episode(job) if job.episodes is None else run_training(job)
+
+
+CURVE_SKIP = ("wall_s",)
+"""Columns of a training log left out of a convergence row (wall time: not reproducible)."""
+
+
+def run_training(job: Job) -> dict[str, Any]:
+    """Train `job.episodes` episodes of the job's scheme on its scenario with its seed (no
+    files written) and return the row: the job's columns, "status" "ok", the last episode's
+    metrics (what the progress line shows), "train_wall_s" and "curve" — the training log, one
+    dict per episode (the `train.csv` columns, wall time left out)."""
+    from skyfleet.brain.training import TrainConfig, Trainer
+
+    tr = Trainer(job.scenario, TrainConfig(episodes=job.episodes, seed=job.seed), None)
+    log = tr.run()
+    last = log[-1]
+    return {
+        "scheme": job.scheme,
+        "scenario": job.scenario.name,
+        "seed": job.seed,
+        "value": None,
+        "engine": job.scenario.trust.engine if job.scenario.trust.enabled else "none",
+        "status": "ok",
+        "episodes": job.episodes,
+        "tcr": last["tcr"],
+        "delay_s": last["delay_s"],
+        "train_wall_s": sum(r["wall_s"] for r in log),
+        "curve": [{k: v for k, v in r.items() if k not in CURVE_SKIP} for r in log],
+    }
+
+
+def run_one_episode(job: Job) -> dict[str, Any]:
+    """Run one episode job and return its row: the job's columns, "status" ("ok", or "skipped:
+    why" when a learned scheme's policy does not fit the point, e.g. another N) and the scalar
     keys of `run --json` (no wall time: rows of equal jobs are equal)."""
     from skyfleet.brain.schemes import scheme_stats
     from skyfleet.lacnet.env import LacnetEnv
@@ -210,6 +329,8 @@ def metric_keys(rows: list[dict[str, Any]]) -> list[str]:
 
 
 __all__ = [
+    "ABLATION_SCHEMES",
+    "CONVERGENCE_SCHEMES",
     "DEFAULT_SCHEMES",
     "EXPERIMENTS",
     "FIRST_SEED",
@@ -220,4 +341,5 @@ __all__ = [
     "metric_keys",
     "plan_experiment",
     "run_job",
+    "train_scenario",
 ]

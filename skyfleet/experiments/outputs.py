@@ -1,5 +1,6 @@
-"""What an experiment writes: one CSV row per job, a markdown table of mean ± 95 % CI, PNG
-plots (matplotlib, imported here only) and the JSON summary that `--json` prints."""
+"""What an experiment writes: one CSV row per job, a markdown table of mean ± 95 % CI (for
+`ablation` also the measured order of severity), PNG plots (matplotlib, imported here only)
+and the JSON summary that `--json` prints. `convergence` writes its own (`curves`)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from skyfleet.experiments.jobs import Plan
+from skyfleet.experiments.jobs import ABLATION_SCHEMES, EXPERIMENTS, Plan
 from skyfleet.experiments.stats import summarise
 
 TABLE_METRICS = (
@@ -97,12 +98,49 @@ def summary(plan: Plan, rows: list[dict[str, Any]], metrics: list[str]) -> dict[
     skipped = dict.fromkeys((r["scheme"], r["value"]) for r in rows if r["status"] != "ok")
     head["skipped"] = [{"scheme": s, "value": v} for s, v in skipped]
     if plan.axis is None:
-        return {**head, "schemes": schemes_at(None)}
+        at = schemes_at(None)
+        if plan.experiment == "ablation":
+            head["severity"] = severity(at)
+        return {**head, "schemes": at}
     return {
         **head,
         "axis": plan.axis,
         "points": [{"value": v, "schemes": schemes_at(v)} for v in plan.values],
     }
+
+
+def severity(schemes: dict[str, Any], full: str = "skychain") -> list[dict[str, Any]]:
+    """The ablations ranked by what they cost against `full`: TCR lost (mean against mean),
+    largest first, with the delay each adds; [] without `full` or without TCR."""
+    base = schemes.get(full, {}).get("tcr", {}).get("mean")
+    if base is None:
+        return []
+    out = []
+    for name, s in schemes.items():
+        tcr = s.get("tcr", {}).get("mean")
+        if name == full or tcr is None:
+            continue
+        d0, d = schemes[full].get("delay_s", {}).get("mean"), s.get("delay_s", {}).get("mean")
+        rise = None if d0 is None or d is None else d - d0
+        out.append({"scheme": name, "tcr_drop": base - tcr, "delay_rise_s": rise})
+    return sorted(out, key=lambda x: -x["tcr_drop"])
+
+
+def severity_lines(summ: dict[str, Any]) -> list[str]:
+    """The markdown lines of an ablation's measured ordering beside the paper's."""
+    if not summ.get("severity"):
+        return []
+    got = " > ".join(
+        f"{s['scheme']} (TCR −{s['tcr_drop']:.3f}"
+        + ("" if s["delay_rise_s"] is None else f", delay {s['delay_rise_s']:+.2f} s")
+        + ")"
+        for s in summ["severity"]
+    )
+    return [
+        "",
+        f"Severity, measured (TCR lost against skychain, mean against mean): {got}.",
+        f"The paper's order: {' > '.join(ABLATION_SCHEMES[1:])}.",
+    ]
 
 
 def _cell(metric: str, s: dict[str, Any] | None) -> str:
@@ -143,6 +181,7 @@ def markdown(plan: Plan, summ: dict[str, Any], command: str, rows: list[dict[str
             if plan.axis is not None:
                 cells = [str(value), *cells]
             lines.append("| " + " | ".join(cells) + " |")
+    lines += severity_lines(summ)
     if summ["skipped"]:
         lines.append("")
     for s in summ["skipped"]:
@@ -213,6 +252,10 @@ def write_all(
     plan: Plan, rows: list[dict[str, Any]], metrics: list[str], out: Path, command: str
 ) -> dict[str, Any]:
     """Write every file of `file_names(plan)` into `out` and return the JSON summary."""
+    if EXPERIMENTS[plan.experiment].trains:
+        from skyfleet.experiments import curves
+
+        return curves.write_all(plan, rows, out, command)
     summ = summary(plan, rows, metrics)
     write_csv(out / f"{plan.experiment}.csv", rows)
     (out / f"{plan.experiment}.md").write_text(markdown(plan, summ, command, rows), "utf-8")
