@@ -111,18 +111,29 @@ def summary(plan: Plan, rows: list[dict[str, Any]], metrics: list[str]) -> dict[
 
 def severity(schemes: dict[str, Any], full: str = "skychain") -> list[dict[str, Any]]:
     """The ablations ranked by what they cost against `full`: TCR lost (mean against mean),
-    largest first, with the delay each adds; [] without `full` or without TCR."""
-    base = schemes.get(full, {}).get("tcr", {}).get("mean")
-    if base is None:
+    largest first, with the delay each adds and whether the two TCR intervals overlap (then
+    the difference is not resolved by these seeds); [] without `full` or without TCR."""
+    ref = schemes.get(full, {}).get("tcr", {})
+    if ref.get("mean") is None:
         return []
     out = []
     for name, s in schemes.items():
-        tcr = s.get("tcr", {}).get("mean")
-        if name == full or tcr is None:
+        tcr = s.get("tcr", {})
+        if name == full or tcr.get("mean") is None:
             continue
         d0, d = schemes[full].get("delay_s", {}).get("mean"), s.get("delay_s", {}).get("mean")
-        rise = None if d0 is None or d is None else d - d0
-        out.append({"scheme": name, "tcr_drop": base - tcr, "delay_rise_s": rise})
+        gap = abs(ref["mean"] - tcr["mean"])
+        overlap = None
+        if ref.get("ci95") is not None and tcr.get("ci95") is not None:
+            overlap = gap <= ref["ci95"] + tcr["ci95"]
+        out.append(
+            {
+                "scheme": name,
+                "tcr_drop": ref["mean"] - tcr["mean"],
+                "delay_rise_s": None if d0 is None or d is None else d - d0,
+                "tcr_ci_overlap": overlap,
+            }
+        )
     return sorted(out, key=lambda x: -x["tcr_drop"])
 
 
@@ -131,8 +142,9 @@ def severity_lines(summ: dict[str, Any]) -> list[str]:
     if not summ.get("severity"):
         return []
     got = " > ".join(
-        f"{s['scheme']} (TCR −{s['tcr_drop']:.3f}"
+        f"{s['scheme']} (TCR {-s['tcr_drop']:+.3f}"
         + ("" if s["delay_rise_s"] is None else f", delay {s['delay_rise_s']:+.2f} s")
+        + ("; intervals overlap" if s["tcr_ci_overlap"] else "")
         + ")"
         for s in summ["severity"]
     )
