@@ -42,8 +42,9 @@ class Learned:
     unless `train_sets` drops it."""
     train_sets: tuple[str, ...]
     """`--set` strings applied over the `train_baseline` recipe to train it."""
-    bundled: str
-    """File name of its bundled policy under `skyfleet/brain/bundled/`."""
+    bundled: str | None
+    """File name of its bundled policy under `skyfleet/brain/bundled/` (None: none shipped;
+    the scheme then needs `--policy`)."""
 
 
 _NO_CHAIN = ("trust.enabled=false",)
@@ -210,7 +211,12 @@ class LearnedScheme(PolicyScheme):
 
     def __init__(self, policy: str | Path | NumpyActor = "bundled") -> None:
         spec = LEARNED[self.scheme]
-        super().__init__(policy, self.scheme, spec.bundled)
+        if spec.bundled is None and str(policy) == "bundled":
+            raise UsageError(
+                f"scheme {self.scheme!r} has no bundled policy: give one with --policy (train "
+                f"it with `skyfleet train --scheme {self.scheme}`)"
+            )
+        super().__init__(policy, self.scheme, spec.bundled or BUNDLED)
         if self.uses_chain != spec.uses_chain:
             was = "with" if self.uses_chain else "without"
             runs = "with" if spec.uses_chain else "without"
