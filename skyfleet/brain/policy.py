@@ -58,7 +58,8 @@ LEARNED: dict[str, Learned] = {
     "no-chain": Learned(False, _NO_CHAIN, "drl-nobc_baseline.npz"),
     "no-trust-reward": Learned(True, _NO_TRUST_REWARD, "no-trust-reward_baseline.npz"),
     "no-hybrid": Learned(True, _NO_HYBRID, "no-hybrid_baseline.npz"),
-    "bc-madrl": Learned(True, (*_NO_TRUST_REWARD, *_NO_HYBRID), "bc-madrl_baseline.npz"),
+    # no bundled policy yet for bc-madrl and maddpg (docs/brain.md, "Bundled policies")
+    "bc-madrl": Learned(True, (*_NO_TRUST_REWARD, *_NO_HYBRID), None),
     # Lowe et al.'s MADDPG: relaxed Gumbel-Softmax, N critics on N rewards, no TD3 stabilisers
     "maddpg": Learned(
         False,
@@ -71,7 +72,7 @@ LEARNED: dict[str, Learned] = {
             "brain.target_noise=0.0",
             "brain.policy_delay=1",
         ),
-        "maddpg_baseline.npz",
+        None,
     ),
 }
 

@@ -18,18 +18,10 @@ from typing import Any
 from skyfleet.config import Scenario, load_scenario, load_sweep, replace
 from skyfleet.errors import UsageError
 
-DEFAULT_SCHEMES = (
-    "random",
-    "local",
-    "greedy",
-    "gto",
-    "drl-nobc",
-    "bc-madrl",
-    "no-agentic",
-    "skychain",
-)
-"""The comparison: the home-made references, the paper's comparison schemes that are built
-(learned ones fly their bundled policies) and SkyChain."""
+DEFAULT_SCHEMES = ("random", "local", "greedy", "gto", "drl-nobc", "no-agentic", "skychain")
+"""The comparison: the home-made references, the paper's comparison schemes that run without
+a policy argument (learned ones fly their bundled policies; bc-madrl has none yet) and
+SkyChain."""
 
 ABLATION_SCHEMES = ("skychain", "no-chain", "no-trust-reward", "no-hybrid", "no-agentic")
 """SkyChain and its four ablations, in the paper's order of severity (mildest last)."""
