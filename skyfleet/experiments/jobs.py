@@ -18,13 +18,17 @@ from typing import Any
 from skyfleet.config import Scenario, load_scenario, load_sweep, replace
 from skyfleet.errors import UsageError
 
-DEFAULT_SCHEMES = ("random", "local", "greedy", "gto", "drl-nobc", "no-agentic", "skychain")
+DEFAULT_SCHEMES = ("random", "local", "greedy", "gto", "no-agentic", "skychain")
 """The comparison: the home-made references, the paper's comparison schemes that run without
-a policy argument (learned ones fly their bundled policies; bc-madrl has none yet) and
-SkyChain."""
+a policy argument (learned ones fly their bundled policies: drl-nobc and bc-madrl have none
+yet, give them with --policy) and SkyChain."""
 
-ABLATION_SCHEMES = ("skychain", "no-chain", "no-trust-reward", "no-hybrid", "no-agentic")
-"""SkyChain and its four ablations, in the paper's order of severity (mildest last)."""
+PAPER_SEVERITY = ("no-chain", "no-trust-reward", "no-hybrid", "no-agentic")
+"""SkyChain's four ablations in the paper's order of severity (most severe first)."""
+
+ABLATION_SCHEMES = ("skychain", "no-trust-reward", "no-hybrid", "no-agentic")
+"""SkyChain and the ablations that run without a policy argument (no-chain needs drl-nobc's
+policy, not shipped yet: `--schemes …,no-chain --policy no-chain=PATH`)."""
 
 CONVERGENCE_SCHEMES = ("skychain", "drl-nobc", "maddpg")
 """The paper's convergence figure's three learners."""
@@ -322,6 +326,7 @@ def metric_keys(rows: list[dict[str, Any]]) -> list[str]:
 
 __all__ = [
     "ABLATION_SCHEMES",
+    "PAPER_SEVERITY",
     "CONVERGENCE_SCHEMES",
     "DEFAULT_SCHEMES",
     "EXPERIMENTS",

@@ -9,7 +9,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from skyfleet.experiments.jobs import ABLATION_SCHEMES, EXPERIMENTS, Plan
+from skyfleet.experiments.jobs import EXPERIMENTS, PAPER_SEVERITY, Plan
 from skyfleet.experiments.stats import summarise
 
 TABLE_METRICS = (
@@ -151,7 +151,7 @@ def severity_lines(summ: dict[str, Any]) -> list[str]:
     return [
         "",
         f"Severity, measured (TCR lost against skychain, mean against mean): {got}.",
-        f"The paper's order: {' > '.join(ABLATION_SCHEMES[1:])}.",
+        f"The paper's order: {' > '.join(PAPER_SEVERITY)}.",
     ]
 
 
