@@ -128,7 +128,7 @@ def test_compare_json_is_equal_across_reruns_and_worker_counts(tmp_path, capsys)
         (["--address", "127.0.0.1:6379"], "--address: only with --executor ray"),
         (["--executor", "ray", "--address", "nowhere"], "expected HOST:PORT"),
         (["--executor", "dask"], "--executor = 'dask'"),
-        (["--schemes", "drl-nobc"], "no bundled policy"),
+        (["--schemes", "drl-nobc", "--policy", "drl-nobc=nowhere.npz"], "nowhere.npz"),
         (["--policy", "greedy=x.npz"], "takes no trained weights"),
         (["--policy", "skychain"], "expected SCHEME=PATH"),
         (["--scenario", "nowhere"], "nowhere"),
