@@ -447,6 +447,9 @@ class BrainConfig:
     """Episodes of linear annealing of temperature and noise."""
     share_actor: bool = True
     """One actor with a one-hot agent-id input (false: N actors, the paper's layout)."""
+    agent_id: bool = True
+    """The shared actor reads a one-hot agent id (false: it is one function of the
+    observation for every aircraft, so it runs on any fleet size N with the same K)."""
     share_critic: bool = True
     """One centralised critic with an agent-id input (false: N critics)."""
     discrete_only: bool = False

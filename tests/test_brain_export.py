@@ -54,6 +54,7 @@ def _actor_file(tmp_path, env, **flags):
         "n_targets": spec.n_targets,
         "n_controls": 4,
         "share_actor": spec.share_actor,
+        "agent_id": spec.agent_id,
         "discrete_only": spec.discrete_only,
         "hover": spec.hover,
         "slot_index": spec.slot_index if spec.slot_actor else None,
@@ -71,7 +72,9 @@ def _actor_file(tmp_path, env, **flags):
         {"discrete_only": True},
         {"hover": True},
         {"share_actor": True, "zero_features": (8, 20)},
+        {"share_actor": True, "agent_id": False},
         {"slot": True},
+        {"slot": True, "share_actor": True, "agent_id": False},
         {"slot": True, "share_actor": True, "zero_features": (8, 20)},
     ],
 )
@@ -103,6 +106,35 @@ def test_numpy_actor_matches_torch(tmp_path, env, flags):
     target, control = actor(obs[0, 2], mask[0, 2], agent=2)
     assert target == int(oh_t[2, 0].argmax()) and mask[0, 2, target] == 1
     assert control.shape == (4,)
+
+
+def test_an_actor_without_agent_ids_flies_any_fleet_size(tmp_path, env):
+    """A shared actor without the one-hot id is one function of the observation: every agent
+    index gives the same decision, its input is the observation alone, and it runs on a fleet
+    of another size with the same neighbour slots; an actor with ids is refused there."""
+    from skyfleet.brain.policy import PolicyScheme
+    from skyfleet.errors import UsageError
+
+    learner, path = _actor_file(tmp_path, env, share_actor=True, agent_id=False)
+    assert learner.spec.actor_in == env.layout.dim  # no id columns
+    actor = load_actor(path)
+    assert actor.fleet_size is None
+    obs = np.random.default_rng(1).normal(size=(5, env.layout.dim)).astype(np.float32)
+    mask = np.ones((5, env.k + 1), np.int8)
+    same = [actor.forward(obs, mask, np.full(5, i)) for i in (0, 3, 40)]
+    for logits, u in same[1:]:
+        np.testing.assert_array_equal(logits, same[0][0])
+        np.testing.assert_array_equal(u, same[0][1])
+    big = LacnetEnv(load_scenario("baseline", ["n_uav=10", "sim.slots=3"]), seed=0)
+    big.reset_arrays(0)
+    scheme = PolicyScheme(actor)
+    scheme.reset(big, 0)
+    target, control = scheme.act(big.observations, big.action_mask)
+    assert target.shape == (10,) and control.shape == (10, 4)
+    with_ids = load_actor(_actor_file(tmp_path, env, share_actor=True)[1])
+    assert with_ids.fleet_size == env.n
+    with pytest.raises(UsageError, match=r"aircraft 6 \(scenario has 10\)"):
+        PolicyScheme(with_ids).reset(big, 0)
 
 
 def test_controls_decode_to_the_env_bounds(env):

@@ -85,6 +85,8 @@ class NumpyActor:
         self.n_targets = int(meta["n_targets"])
         self.n_controls = int(meta["n_controls"])
         self.shared = bool(meta["share_actor"])
+        self.agent_id = not self.shared or bool(meta.get("agent_id", True))
+        """Its output depends on which agent acts (N actors, or a one-hot id input)."""
         self.discrete_only = bool(meta["discrete_only"])
         self.hover = bool(meta.get("hover", False))
         self.zero_features = np.asarray(meta["zero_features"], dtype=np.int64)
@@ -106,7 +108,8 @@ class NumpyActor:
         if self.zero_features.size:
             x[:, self.zero_features] = 0.0
         if self.shared:
-            x = np.concatenate([x, np.eye(self.n_agents, dtype=np.float32)[agents]], axis=1)
+            if self.agent_id:
+                x = np.concatenate([x, np.eye(self.n_agents, dtype=np.float32)[agents]], axis=1)
             pick = np.zeros_like(agents)
         else:
             pick = agents
@@ -143,6 +146,11 @@ class NumpyActor:
             u[:, :2] = 0.0
         return logits, u
 
+    @property
+    def fleet_size(self) -> int | None:
+        """The N it must run with (None: any N — a shared actor without agent ids)."""
+        return self.n_agents if self.agent_id else None
+
     def act_batch(self, obs: np.ndarray, mask: np.ndarray | None = None, agents=None):
         """obs (B, obs_dim) → target (B,), control (B, 4) physical."""
         obs = np.asarray(obs, np.float32)
@@ -153,7 +161,7 @@ class NumpyActor:
             mask = np.ones((b, self.n_targets), np.int8)
         agents = np.arange(b) if agents is None else np.asarray(agents, np.int64)
         agents = np.broadcast_to(agents, (b,)).astype(np.int64)
-        if agents.min() < 0 or agents.max() >= self.n_agents:
+        if self.agent_id and (agents.min() < 0 or agents.max() >= self.n_agents):
             raise ValueError(f"agent ids must be in 0..{self.n_agents - 1}")
         logits, u = self.forward(obs, mask, agents)
         return np.argmax(logits, axis=1), decode_controls(u, obs, self.decoding)

@@ -46,6 +46,8 @@ class LearnerSpec:
     lr_critic: float = _BRAIN.lr_critic
     share_actor: bool = _BRAIN.share_actor
     """One actor for all agents, with a one-hot agent id appended to the observation."""
+    agent_id: bool = _BRAIN.agent_id
+    """The shared actor reads the one-hot agent id (false: none, so it runs on any N)."""
     share_critic: bool = _BRAIN.share_critic
     """One critic for all agents, with a one-hot agent id appended to its input."""
     discrete_only: bool = _BRAIN.discrete_only
@@ -99,7 +101,7 @@ class LearnerSpec:
 
     @property
     def actor_in(self) -> int:
-        return self.obs_dim + (self.n_agents if self.share_actor else 0)
+        return self.obs_dim + (self.n_agents if self.share_actor and self.agent_id else 0)
 
     @property
     def critic_in(self) -> int:
@@ -181,13 +183,15 @@ class HybridMADDPG:
 
     def actor_input(self, obs: torch.Tensor) -> torch.Tensor:
         """obs (B, N, D) → actor input (n_nets, B', D'): agents first; shared: agents folded
-        into the batch and a one-hot id appended."""
+        into the batch and (with `agent_id`) a one-hot id appended."""
         x = obs.transpose(0, 1)  # (N, B, D)
         if self._zero.numel():
             x = x.index_fill(-1, self._zero, 0.0)
         if not self.spec.share_actor:
             return x
         n, b, _ = x.shape
+        if not self.spec.agent_id:
+            return x.reshape(1, n * b, -1)
         ids = self._eye[:, None, :].expand(n, b, n)
         return torch.cat([x, ids], dim=-1).reshape(1, n * b, -1)
 

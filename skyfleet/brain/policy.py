@@ -113,6 +113,7 @@ def actor_arrays(ckpt: dict) -> tuple[dict[str, np.ndarray], dict]:
         "n_targets": spec["n_targets"],
         "n_controls": spec["n_controls"],
         "share_actor": spec["share_actor"],
+        "agent_id": spec.get("agent_id", True),
         "discrete_only": spec["discrete_only"],
         "hover": spec.get("hover", False),
         "slot_index": spec.get("slot_index") if spec.get("slot_actor") else None,
@@ -158,14 +159,15 @@ def load_policy(path_or_bundled: str | Path, bundled: str = BUNDLED) -> NumpyAct
     return NumpyActor(arrays, meta)
 
 
-def check_shape(n_agents: int, k: int, obs_dim: int, env: Any, source: str) -> None:
-    """One-line UsageError naming every dimension where the policy and the scenario differ."""
+def check_shape(n_agents: int | None, k: int, obs_dim: int, env: Any, source: str) -> None:
+    """One-line UsageError naming every dimension where the policy and the scenario differ;
+    `n_agents` None: the policy runs on any fleet size (`NumpyActor.fleet_size`)."""
     have = {"aircraft": env.n, "neighbour slots": env.k, "observation size": env.layout.dim}
     want = {"aircraft": n_agents, "neighbour slots": k, "observation size": obs_dim}
     bad = [
         f"{name} {want[name]} (scenario has {have[name]})"
         for name in want
-        if want[name] != have[name]
+        if want[name] is not None and want[name] != have[name]
     ]
     if bad:
         raise UsageError(f"{source}: policy shape does not match the scenario: {', '.join(bad)}")
@@ -189,7 +191,7 @@ class PolicyScheme:
 
     def reset(self, env: Any, seed: int) -> None:
         a = self.actor
-        check_shape(a.n_agents, a.n_targets - 1, a.obs_dim, env, self.source)
+        check_shape(a.fleet_size, a.n_targets - 1, a.obs_dim, env, self.source)
         self._agents = np.arange(env.n)
 
     def act(self, obs: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -282,7 +284,7 @@ def load_scheme_policy(path_or_bundled: str | Path, env: Any = None, name: str |
         scheme.name = "drl-nobc"
     if env is not None:
         a = scheme.actor
-        check_shape(a.n_agents, a.n_targets - 1, a.obs_dim, env, scheme.source)
+        check_shape(a.fleet_size, a.n_targets - 1, a.obs_dim, env, scheme.source)
     return scheme
 
 

@@ -32,7 +32,8 @@ def main(args: argparse.Namespace) -> int:
     n_params = sum(int(a.size) for a in actor.arrays.values())
     print(
         f"wrote {out}: obs_dim {actor.obs_dim}, {actor.n_targets} targets, "
-        f"{'shared' if actor.shared else 'per-agent'} actor for {actor.n_agents} aircraft, "
+        f"{'shared' if actor.shared else 'per-agent'} actor for "
+        f"{actor.n_agents if actor.fleet_size else 'any number of'} aircraft, "
         f"{n_params} parameters"
     )
     return 0

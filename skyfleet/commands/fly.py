@@ -441,7 +441,9 @@ def _policy(path: str, agent_text: str, k: int) -> tuple[Any, int]:
             f"--policy: observation {actor.obs_dim} for {actor.n_targets - 1} neighbour slots "
             f"does not match the scenario's ({ObsLayout(k).dim} for {k} slots)"
         )
-    agent = int(_number("--agent", agent_text, 0, -1, actor.n_agents - 1))
+    # an actor without agent ids is the same for every agent index
+    high = actor.n_agents - 1 if actor.fleet_size else 2**31 - 1
+    agent = int(_number("--agent", agent_text, 0, -1, high))
     if agent != float(agent_text):
         raise UsageError(f"--agent = {agent_text!r}: expected an integer")
     return actor, agent
