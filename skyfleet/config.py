@@ -118,6 +118,11 @@ class FlightConfig:
     """Rotor solidity s, dimensionless."""
     rotor_area_m2: float = 0.503
     """Rotor disc area A, m²."""
+    trajectory: str = "velocity"
+    """What the horizontal action is (`skyfleet.flight.guidance`): "velocity" — the command
+    (v_x, v_y) itself; "orbit" — (speed, radius) of a circle about the aircraft's station."""
+    orbit_radius_max_m: float = 100.0
+    """Largest orbit radius an "orbit" action may ask for, metres."""
     setpoint_hz: float = 10.0
     """Velocity-setpoint stream rate of the SIL fleet (MavlinkFleet), Hz; must divide the slot."""
     origin_lat_deg: float = 47.397742
@@ -136,6 +141,14 @@ class FlightConfig:
         for name in ("v_max_mps", "a_max_mps2", "j_max_mps3", "u_tip_mps", "v0_mps"):
             _in(self, name, 0.0, 1e4, lo_open=True)
         _in(self, "d_min_m", 0.0, 1e5)
+        trajectories = ("velocity", "orbit")  # skyfleet.flight.guidance.TRAJECTORIES
+        _check(
+            self.trajectory in trajectories,
+            "trajectory",
+            self.trajectory,
+            "one of " + ", ".join(f'"{t}"' for t in trajectories),
+        )
+        _in(self, "orbit_radius_max_m", 0.0, 1e5)
         for name in ("p0_w", "pi_w", "d0", "rho_kgpm3", "rotor_solidity", "rotor_area_m2"):
             _in(self, name, 0.0, 1e6)
         _in(self, "setpoint_hz", 0.0, 1000.0, lo_open=True)

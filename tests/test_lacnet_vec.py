@@ -42,6 +42,7 @@ def _compare_summaries(single, vec):
         ("baseline", "greedy", ()),
         ("high_threat", "random", ()),  # moving fleets, DoS, Sybils, drops and tampers
         ("baseline", "random", ("n_uav=6", "flight.d_min_m=400.0")),  # the separation guard
+        ("baseline", "random", ('flight.trajectory="orbit"',)),  # random orbits
     ],
 )
 def test_exact_mode_is_e_single_envs_bit_for_bit(name, scheme, extra):

@@ -159,11 +159,29 @@ def load_policy(path_or_bundled: str | Path, bundled: str = BUNDLED) -> NumpyAct
     return NumpyActor(arrays, meta)
 
 
-def check_shape(n_agents: int | None, k: int, obs_dim: int, env: Any, source: str) -> None:
+def check_shape(
+    n_agents: int | None,
+    k: int,
+    obs_dim: int,
+    env: Any,
+    source: str,
+    trajectory: str | None = None,
+) -> None:
     """One-line UsageError naming every dimension where the policy and the scenario differ;
-    `n_agents` None: the policy runs on any fleet size (`NumpyActor.fleet_size`)."""
-    have = {"aircraft": env.n, "neighbour slots": env.k, "observation size": env.layout.dim}
-    want = {"aircraft": n_agents, "neighbour slots": k, "observation size": obs_dim}
+    `n_agents` None: the policy runs on any fleet size (`NumpyActor.fleet_size`);
+    `trajectory`: what the policy's horizontal action means (`flight.trajectory`)."""
+    have = {
+        "aircraft": env.n,
+        "neighbour slots": env.k,
+        "observation size": env.layout.dim,
+        "flight.trajectory": env.scenario.flight.trajectory,
+    }
+    want = {
+        "aircraft": n_agents,
+        "neighbour slots": k,
+        "observation size": obs_dim,
+        "flight.trajectory": trajectory,
+    }
     bad = [
         f"{name} {want[name]} (scenario has {have[name]})"
         for name in want
@@ -191,7 +209,9 @@ class PolicyScheme:
 
     def reset(self, env: Any, seed: int) -> None:
         a = self.actor
-        check_shape(a.fleet_size, a.n_targets - 1, a.obs_dim, env, self.source)
+        check_shape(
+            a.fleet_size, a.n_targets - 1, a.obs_dim, env, self.source, a.decoding.trajectory
+        )
         self._agents = np.arange(env.n)
 
     def act(self, obs: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -284,7 +304,9 @@ def load_scheme_policy(path_or_bundled: str | Path, env: Any = None, name: str |
         scheme.name = "drl-nobc"
     if env is not None:
         a = scheme.actor
-        check_shape(a.fleet_size, a.n_targets - 1, a.obs_dim, env, scheme.source)
+        check_shape(
+            a.fleet_size, a.n_targets - 1, a.obs_dim, env, scheme.source, a.decoding.trajectory
+        )
     return scheme
 
 

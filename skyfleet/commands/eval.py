@@ -79,7 +79,9 @@ def main(args: argparse.Namespace) -> int:
     a = getattr(scheme, "actor", None)
     if a is not None:
         env = LacnetEnv(sc, seed=seed)
-        check_shape(a.fleet_size, a.n_targets - 1, a.obs_dim, env, scheme.source)
+        check_shape(
+            a.fleet_size, a.n_targets - 1, a.obs_dim, env, scheme.source, a.decoding.trajectory
+        )
     out = evaluate(scheme, sc, seed, args.episodes)
     out.update(
         {

@@ -305,6 +305,8 @@ class Flight:
         self.fleet, self.clock, self.actor, self.obs = fleet, clock, actor, obs
         self.sc, self.agent, self.mesh = sc, agent, mesh
         self.decoding = replace(actor.decoding, v_max_mps=float(sc.flight.v_max_mps))
+        self.station_xy: np.ndarray | None = None
+        """Where the first decision found the vehicle: the centre of an orbit policy's circles."""
         mesh_timeout = MESH_SLOTS * sc.sim.slot_s if mesh is not None else None
         self.monitor = FaultMonitor(mesh_timeout_s=mesh_timeout)
         self.decisions = 0
@@ -361,7 +363,14 @@ class Flight:
         self.monitor.output(problem, at_s)
         if problem is not None:
             return
-        v = decode_controls(u[0], obs, self.decoding)[:2]
+        from skyfleet.flight.guidance import velocity_command
+
+        pos_xy = np.asarray(s.pos_enu_m[0][:2], float)
+        if self.station_xy is None:
+            self.station_xy = pos_xy.copy()
+        dec = self.decoding
+        action = decode_controls(u[0], obs, dec)[:2]
+        v = velocity_command(dec.trajectory, action, pos_xy, self.station_xy, dec.v_max_mps)
         self.fleet.command([[float(v[0]), float(v[1]), 0.0]])
         self.decisions += 1
         progress(f"t={at_s:.1f} s: decision {self.decisions}: v = ({v[0]:.2f}, {v[1]:.2f}) m/s")

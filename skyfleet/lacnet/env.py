@@ -161,6 +161,8 @@ class LacnetEnv(ParallelEnv):
         self._p_max = np.full(self.n, sc.comms.p_tx_max_w)
         self.fleet = KinematicFleet(sc.flight, self.n, self.dt)
         self.fleet.reset(world.pos_enu_m)
+        self.station_xy = world.pos_enu_m[:, :2].copy()
+        """(N, 2) each aircraft's station: where it was launched (the centre of its orbits)."""
         self.gen = TaskGenerators(sc.tasks, self.dev_rate, st.tasks)
         self.slot = 0
         self.busy_until = np.zeros(self.n)
@@ -312,7 +314,7 @@ class LacnetEnv(ParallelEnv):
         self._mailbox.post(slot_outcomes(slot, t0, dec, arr, off, sv, st))
         self._task_seq = ph.record(chain, slot, self._task_seq, arr, off, sv, st, dec, t0)
         ph.forge(chain, adv, slot, sc.adversary.sybil_identities)
-        e_prop = ph.fly(self.fleet, dec.v_xy_mps, sc.flight, self.dt)
+        e_prop = ph.fly(self.fleet, dec.v_xy_mps, self.station_xy, sc.flight, self.dt)
         en = ph.energy(e_prop, arr.home, off, sv, st)
         rw = ph.reward(sc.reward, arr, off, sv, en.uav_j, rep, chain.enabled)
         held = int(np.count_nonzero(self.fleet.held))

@@ -20,6 +20,7 @@ import numpy as np
 
 from skyfleet.comms import channel
 from skyfleet.config import CommsConfig, FlightConfig, RewardConfig, Scenario, TaskConfig
+from skyfleet.flight.guidance import velocity_command
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.flight.propulsion import propulsion_power_w
 from skyfleet.lacnet.adversaries import BYZANTINE, Adversaries
@@ -98,12 +99,15 @@ def control_bounds(
     sc: Scenario, cpu_min_hz: np.ndarray, cpu_max_hz: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """The one definition of the continuous action's bounds, (N, 4) each (read-only):
-    [v_x, v_y] within ±v_max, P_tx in [P_min, P_max], f_alloc in [f_min, f^max] per aircraft."""
-    c = sc.comms
-    v = sc.flight.v_max_mps
+    [v_x, v_y] within ±v_max (`flight.trajectory = "orbit"`: orbit speed within ±v_max,
+    radius in [0, orbit_radius_max_m]), P_tx in [P_min, P_max], f_alloc in [f_min, f^max]
+    per aircraft."""
+    c, f = sc.comms, sc.flight
+    v = f.v_max_mps
+    y_lo, y_hi = (0.0, f.orbit_radius_max_m) if f.trajectory == "orbit" else (-v, v)
     n = cpu_max_hz.shape[0]
-    low = np.column_stack([np.full(n, -v), np.full(n, -v), np.full(n, c.p_tx_min_w), cpu_min_hz])
-    high = np.column_stack([np.full(n, v), np.full(n, v), np.full(n, c.p_tx_max_w), cpu_max_hz])
+    low = np.column_stack([np.full(n, -v), np.full(n, y_lo), np.full(n, c.p_tx_min_w), cpu_min_hz])
+    high = np.column_stack([np.full(n, v), np.full(n, y_hi), np.full(n, c.p_tx_max_w), cpu_max_hz])
     low.flags.writeable = high.flags.writeable = False
     return low, high
 
@@ -112,7 +116,8 @@ class Decision(NamedTuple):
     """The agents' hybrid actions, clipped to their bounds and decoded (N,)."""
 
     v_xy_mps: np.ndarray
-    """(N, 2) velocity command."""
+    """(N, 2) horizontal action: the velocity command, or an orbit's speed and radius
+    (`flight.trajectory`; `fly` turns it into the command)."""
     p_tx_w: np.ndarray
     f_alloc_hz: np.ndarray
     provider_id: np.ndarray
@@ -449,10 +454,19 @@ def forge(chain: ChainModel, adv: Adversaries, slot: int, sybil_identities: int)
             chain.forge_identities(slot, np.flatnonzero(byz_on))
 
 
-def fly(fleet: KinematicFleet, v_xy_mps: np.ndarray, cfg: FlightConfig, dt_s: float) -> np.ndarray:
-    """Move the fleet one slot; (N,) propulsion energy at the slot's mean speed, J."""
+def fly(
+    fleet: KinematicFleet,
+    action_xy: np.ndarray,
+    station_xy: np.ndarray,
+    cfg: FlightConfig,
+    dt_s: float,
+) -> np.ndarray:
+    """Move the fleet one slot under the horizontal actions (N, 2), read as `cfg.trajectory`
+    says (`flight.guidance`; stations (N, 2) for orbits); (N,) propulsion energy at the
+    slot's mean speed, J."""
     speed_before = fleet.speed_mps.copy()
-    fleet.step(v_xy_mps)
+    pos_xy = fleet.pos_enu_m[:, :2]
+    fleet.step(velocity_command(cfg.trajectory, action_xy, pos_xy, station_xy, cfg.v_max_mps))
     speed = 0.5 * (speed_before + fleet.speed_mps)
     return propulsion_power_w(speed, cfg) * dt_s
 

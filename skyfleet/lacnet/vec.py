@@ -39,6 +39,7 @@ import numpy as np
 
 from skyfleet.comms import channel
 from skyfleet.config import Scenario, load_scenario, replace
+from skyfleet.flight.guidance import velocity_command
 from skyfleet.flight.kinematics import halt, stop_at_area
 from skyfleet.flight.propulsion import propulsion_power_w
 from skyfleet.flight.separation import enforce_separation
@@ -196,6 +197,8 @@ class VecLacnetEnv:
         # fleet
         pos = np.stack([w.pos_enu_m for w in worlds]).astype(float)
         self.pos_enu_m = pos
+        self.station_xy = pos[..., :2].copy()
+        """(E, N, 2) each aircraft's station (where it was launched; the centre of its orbits)."""
         self.vel_enu_mps = np.zeros((e, n, 2))
         self.acc_enu_mps2 = np.zeros((e, n, 2))
         self.speed_mps = np.zeros((e, n))
@@ -592,7 +595,12 @@ class VecLacnetEnv:
                 f_commit=f_flat[prow[a]],
             )
         # fly
-        e_prop = self._fly(ctrl[..., :2])
+        fc = self.scenario.flight
+        e_prop = self._fly(
+            velocity_command(
+                fc.trajectory, ctrl[..., :2], self.pos_enu_m[..., :2], self.station_xy, fc.v_max_mps
+            )
+        )
         # energy and reward
         task_e = e_tx + e_comp + e_bc + e_retry
         e_uav = (

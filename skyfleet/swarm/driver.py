@@ -42,6 +42,7 @@ import numpy as np
 
 from skyfleet.comms import dialect
 from skyfleet.config import Scenario
+from skyfleet.flight.guidance import velocity_command
 from skyfleet.flight.lockstep import LockstepDriver, WallClock, create_lockstep_file
 from skyfleet.flight.mavlink_fleet import MavlinkFleet
 from skyfleet.lacnet.adversaries import BYZANTINE
@@ -336,7 +337,14 @@ class Swarm:
         for i, o in enumerate(acts):
             self._take(i, o)
         vel_cmd = np.zeros((self.n, 3))
-        vel_cmd[:, :2] = np.stack([a.velocity for a in self.agents])
+        fc = self.sc.flight
+        vel_cmd[:, :2] = velocity_command(
+            fc.trajectory,
+            np.stack([a.velocity for a in self.agents]),
+            pos[:, :2],
+            self.world.pos_enu_m[:, :2],  # the stations: where the aircraft were launched
+            fc.v_max_mps,
+        )
         self.fleet.command(vel_cmd)
 
     def _slot_end(self, k: int) -> None:

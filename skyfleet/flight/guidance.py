@@ -1,0 +1,75 @@
+"""Trajectory guidance: what the horizontal part of an aircraft's continuous action means.
+
+`flight.trajectory` selects it (`TRAJECTORIES`):
+
+- ``"velocity"``: the action is the velocity command (v_x, v_y) itself, east and north, m/s;
+- ``"orbit"``: the action is an orbit about the aircraft's station (where it was launched):
+  (speed, radius) — a signed speed along the circle (+: counter-clockwise seen from above)
+  and the circle's radius. `orbit_velocity` turns it into the velocity command at the
+  aircraft's current position, the way an autopilot flies MAV_CMD_DO_ORBIT: a tangential part
+  that circles the station, and a radial part that closes the distance to the circle.
+
+Speed and radius are the action; the circle stays about the station, so the fleet keeps the
+stations' coverage and separation while it flies at the speed that costs least propulsion
+power (docs/paper-deviations.md, "Trajectories as orbits about the station").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+TRAJECTORIES = ("velocity", "orbit")
+
+ORBIT_GAIN_PER_S = 0.5
+"""Radial closing rate: the radial speed is this times the distance to the circle (1/s),
+clamped to v_max. At 0.5/s a 2.5 s slot closes 125 % of the gap, so the error shrinks by a
+factor of 4 a slot, alternating in sign; the SIL stream at 10 Hz closes it smoothly."""
+
+
+def orbit_velocity(
+    pos_xy: np.ndarray,
+    station_xy: np.ndarray,
+    speed_mps: np.ndarray,
+    radius_m: np.ndarray,
+    v_max_mps: float,
+    gain_per_s: float = ORBIT_GAIN_PER_S,
+) -> np.ndarray:
+    """Velocity command (…, 2) that flies the circle of `radius_m` about `station_xy` at
+    `speed_mps` (signed) from `pos_xy` (…, 2); every argument broadcasts over the leading
+    axes. The tangential part grows with the distance from the station up to the radius
+    (an aircraft at its station first moves out, along +x); the radial part is
+    `gain_per_s` × (radius − distance). The result is clamped to ‖v‖ ≤ v_max. Speed 0 holds
+    the aircraft on its circle (radius 0: at its station)."""
+    d = np.asarray(pos_xy, np.float64) - np.asarray(station_xy, np.float64)
+    r = np.hypot(d[..., 0], d[..., 1])
+    radius = np.maximum(np.asarray(radius_m, np.float64), 0.0)
+    away = np.where(r > 1e-9, 1.0, 0.0)
+    out_x = np.where(away > 0, d[..., 0] / np.maximum(r, 1e-9), 1.0)
+    out_y = np.where(away > 0, d[..., 1] / np.maximum(r, 1e-9), 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        reach = np.where(radius > 0, np.minimum(r / radius, 1.0), 0.0)
+    tangential = np.asarray(speed_mps, np.float64) * reach
+    radial = np.clip(gain_per_s * (radius - r), -v_max_mps, v_max_mps)
+    v = np.stack(
+        [radial * out_x - tangential * out_y, radial * out_y + tangential * out_x], axis=-1
+    )
+    norm = np.hypot(v[..., 0], v[..., 1])
+    scale = np.minimum(1.0, v_max_mps / np.maximum(norm, 1e-300))
+    return v * scale[..., None]
+
+
+def velocity_command(
+    trajectory: str,
+    action_xy: np.ndarray,
+    pos_xy: np.ndarray,
+    station_xy: np.ndarray,
+    v_max_mps: float,
+) -> np.ndarray:
+    """The velocity command (…, 2) of the horizontal action under `trajectory`."""
+    if trajectory == "velocity":
+        return np.asarray(action_xy, np.float64)
+    a = np.asarray(action_xy, np.float64)
+    return orbit_velocity(pos_xy, station_xy, a[..., 0], a[..., 1], v_max_mps)
+
+
+__all__ = ["ORBIT_GAIN_PER_S", "TRAJECTORIES", "orbit_velocity", "velocity_command"]
