@@ -138,7 +138,7 @@ def test_plans_of_the_ablation_and_the_convergence():
     assert {j.scheme: j.scenario.trust.enabled for j in a.jobs} == dict.fromkeys(a.schemes, True)
     assert set(a.schemes) | {"no-chain"} == {"skychain", *PAPER_SEVERITY}
     with pytest.raises(UsageError, match="scheme 'no-chain' has no bundled policy"):
-        plan_experiment("ablation", schemes=["skychain", "no-chain"], seeds=1)
+        plan_experiment("ablation", schemes=["skychain", "no-chain"], seeds=1, quick=True)
     assert {j.policy for j in a.jobs if j.scheme != "no-agentic"} == {"bundled"}
     assert all(j.scenario.adversary == a.jobs[0].scenario.adversary for j in a.jobs)
     c = plan_experiment("convergence", scenario="high_load", seeds=3, quick=True)
@@ -159,7 +159,7 @@ def test_plans_of_the_ablation_and_the_convergence():
     [
         (["convergence", "--schemes", "skychain,gto"], "convergence trains learned schemes"),
         (["convergence", "--policy", "skychain=bundled"], "trains its own policies"),
-        (["compare", "--episodes", "3"], "compare does not train"),
+        (["compare", "--quick", "--episodes", "3"], "compare --quick trains nothing"),
         (["convergence", "--episodes", "0"], "--episodes = '0'"),
     ],
 )
@@ -223,7 +223,9 @@ def test_tiny_convergence_and_ablation_runs_write_their_files(cli, tmp_path):
     lines = (tmp_path / "a" / "convergence.csv").read_text().splitlines()
     assert len(lines) == 1 + 2 * 2 * 2  # (scheme, seed, episode)
     assert (tmp_path / "a" / "convergence.png").read_bytes()[:4] == b"\x89PNG"
-    r = cli("experiment", "ablation", *TINY, "--seeds", "2", "--json", "--out", str(tmp_path / "c"))
+    bundled = [f"--policy={n}=bundled" for n in ABLATION_SCHEMES if n != "no-agentic"]
+    argv = ["ablation", *TINY, *bundled, "--seeds", "2", "--json", "--out", str(tmp_path / "c")]
+    r = cli("experiment", *argv)
     assert r.returncode == 0, r.stderr
     summ = json.loads(r.stdout)
     assert set(summ["schemes"]) == set(ABLATION_SCHEMES)
@@ -231,3 +233,42 @@ def test_tiny_convergence_and_ablation_runs_write_their_files(cli, tmp_path):
     md = (tmp_path / "c" / "ablation.md").read_text()
     assert "Severity, measured" in md and "| no-hybrid | closed_form |" in md
     assert "The paper's order: no-chain > no-trust-reward > no-hybrid > no-agentic." in md
+
+
+def test_without_quick_each_seed_trains_once_and_the_cache_serves_the_rerun(cli, tmp_path):
+    """Without --quick a learned scheme flies the policy trained for its seed: trained once
+    (the recipe, the user's --set), kept under --cache by recipe hash, reused by a rerun
+    (equal results), trained again when the recipe changes; the cached actor is what
+    `skyfleet train` gives for that seed."""
+    from skyfleet.brain.export import load_actor
+
+    cache = tmp_path / "cache"
+    base = ["compare", "--schemes", "local,skychain", "--seeds", "2", *TRAIN_TINY]
+    base += ["--set", 'trust.engine="closed_form"', "--episodes", "2", "--cache", str(cache)]
+    one = cli("experiment", *base, "--json", "--out", str(tmp_path / "a"))
+    assert one.returncode == 0, one.stderr
+    assert "policies: 2 to train, 0 from" in one.stderr
+    assert one.stderr.count("trained skychain seed") == 2
+    files = sorted(cache.glob("*.npz"))
+    assert [f.name.split("_")[:4] for f in files] == [
+        ["skychain", "baseline", "n5", "seed1"],
+        ["skychain", "baseline", "n5", "seed2"],
+    ]
+    rows = (tmp_path / "a" / "compare.csv").read_text()
+    assert str(files[0]) in rows and str(files[1]) in rows
+    two = cli("experiment", *base, "--json", "--out", str(tmp_path / "b"))
+    assert two.returncode == 0, two.stderr
+    assert "policies: 0 to train, 2 from" in two.stderr and "trained" not in two.stderr
+    assert json.loads(one.stdout) == json.loads(two.stdout)
+    three = cli("experiment", *base, "--set", "brain.lr_actor=0.002", "--out", str(tmp_path / "c"))
+    assert three.returncode == 0 and "policies: 2 to train, 0 from" in three.stderr
+    assert len(list(cache.glob("*.npz"))) == 4 and not list(cache.glob("*.tmp"))
+    # the cached seed-1 actor is `skyfleet train`'s for seed 1 on the same recipe
+    train = ["--scenario", "train_baseline", "--scheme", "skychain", *TRAIN_TINY]
+    train += ["--set", 'trust.engine="closed_form"', "--episodes", "2", "--seed", "1"]
+    t = cli("train", *train, "--out", str(tmp_path / "t"))
+    assert t.returncode == 0, t.stderr
+    mine, theirs = load_actor(files[0]), load_actor(tmp_path / "t" / "actor.npz")
+    assert mine.arrays.keys() == theirs.arrays.keys()
+    for k, v in mine.arrays.items():
+        np.testing.assert_array_equal(v, theirs.arrays[k], err_msg=k)

@@ -18,6 +18,7 @@ and control-decoding constants.
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -191,15 +192,21 @@ def _layers(arrays: dict[str, np.ndarray], prefix: str) -> list[tuple[np.ndarray
     return out
 
 
-def save_actor(path: str | Path, arrays: dict[str, np.ndarray], meta: dict) -> Path:
-    """Write arrays + meta (JSON) to `path` (.npz, uncompressed, no pickles)."""
+def actor_bytes(arrays: dict[str, np.ndarray], meta: dict) -> bytes:
+    """Arrays + meta (JSON) as the bytes of an actor file (.npz, uncompressed, no pickles)."""
     meta = dict(meta, format=FORMAT)
     if isinstance(meta.get("decoding"), ControlDecoding):
         meta["decoding"] = asdict(meta["decoding"])
-    path = Path(path)
     payload = {k: np.asarray(v, np.float32) for k, v in arrays.items()}
-    with open(path, "wb") as f:
-        np.savez(f, meta=np.array(json.dumps(meta)), **payload)
+    buf = io.BytesIO()
+    np.savez(buf, meta=np.array(json.dumps(meta)), **payload)
+    return buf.getvalue()
+
+
+def save_actor(path: str | Path, arrays: dict[str, np.ndarray], meta: dict) -> Path:
+    """Write arrays + meta (JSON) to `path` (`actor_bytes`)."""
+    path = Path(path)
+    path.write_bytes(actor_bytes(arrays, meta))
     return path
 
 
@@ -211,4 +218,12 @@ def load_actor(path: str | Path) -> NumpyActor:
     return NumpyActor(arrays, meta)
 
 
-__all__ = ["FORMAT", "ControlDecoding", "NumpyActor", "decode_controls", "load_actor", "save_actor"]
+__all__ = [
+    "FORMAT",
+    "ControlDecoding",
+    "NumpyActor",
+    "actor_bytes",
+    "decode_controls",
+    "load_actor",
+    "save_actor",
+]

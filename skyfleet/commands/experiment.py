@@ -18,6 +18,7 @@ from skyfleet.commands import add_options, count, progress_bar
 from skyfleet.errors import UsageError
 from skyfleet.experiments.executor import EXECUTORS, check_executor, run_jobs
 from skyfleet.experiments.jobs import (
+    DEFAULT_CACHE,
     EXPERIMENTS,
     QUICK,
     QUICK_TRAIN_EPISODES,
@@ -49,8 +50,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--episodes",
         metavar="E",
-        help=f"convergence: training episodes per run (default {TRAIN_EPISODES}, "
-        f"{QUICK_TRAIN_EPISODES} with --quick)",
+        help=f"training episodes per run (default {TRAIN_EPISODES}; convergence --quick: "
+        f"{QUICK_TRAIN_EPISODES}): of convergence's runs, and without --quick of the policies "
+        "the other experiments train",
+    )
+    p.add_argument(
+        "--cache",
+        metavar="DIR",
+        default=str(DEFAULT_CACHE),
+        help="without --quick: where trained policies are kept, one file per (scheme, "
+        "training scenario, seed, recipe hash), and reused (default: %(default)s)",
     )
     p.add_argument(
         "--schemes",
@@ -94,6 +103,29 @@ def _policies(items: list[str]) -> dict[str, str]:
             raise UsageError(f"--policy = {item!r}: expected SCHEME=PATH")
         out[name] = path
     return out
+
+
+def cache_dir(path: str) -> Path:
+    """The policy cache, created and checked writable before any job runs (so no training is
+    lost to it)."""
+    d = Path(path)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise UsageError(f"--cache = {path!r}: cannot write there ({err.strerror})") from None
+    return d
+
+
+def keep_policy(path: str | None, data: bytes) -> None:
+    """Write a trained policy into the cache, whole or not at all (a temporary file renamed)."""
+    assert path is not None
+    target = Path(path)
+    tmp = target.with_suffix(".tmp")
+    tmp.write_bytes(data)
+    tmp.replace(target)
 
 
 def command_line(args: argparse.Namespace, seeds: int) -> str:
@@ -151,10 +183,27 @@ def main(args: argparse.Namespace) -> int:
         args.overrides,
         _policies(args.policies),
         episodes,
+        args.cache,
     )
     out = output_dir(args, outputs.file_names(plan), plan.scenario)
-    bar = progress_bar(len(plan.jobs), "jobs", enabled=args.progress or sys.stderr.isatty())
+    total = len(plan.trainings) + len(plan.jobs)
+    bar = progress_bar(total, "jobs", enabled=args.progress or sys.stderr.isatty())
     done = [0]
+
+    def say(line: str) -> None:
+        if bar.disable:
+            print(line, file=sys.stderr, flush=True)
+        else:
+            bar.set_postfix_str(line, refresh=False)
+            bar.update(1)
+
+    def on_trained(job, row) -> None:
+        done[0] += 1
+        keep_policy(job.train_to, row.pop("actor_npz"))
+        say(
+            f"[{done[0]}/{total}] trained {job.scheme} seed {job.seed} ({job.episodes} "
+            f"episodes, last tcr {row['tcr']:.3f}): {job.train_to}"
+        )
 
     def on_done(job, row) -> None:
         done[0] += 1
@@ -164,13 +213,17 @@ def main(args: argparse.Namespace) -> int:
             if row["status"] == "ok"
             else row["status"]
         )
-        line = f"[{done[0]}/{len(plan.jobs)}] {job.scheme}{at} seed {job.seed}: {what}"
-        if bar.disable:
-            print(line, file=sys.stderr, flush=True)
-        else:
-            bar.set_postfix_str(line, refresh=False)
-            bar.update(1)
+        say(f"[{done[0]}/{total}] {job.scheme}{at} seed {job.seed}: {what}")
 
+    if plan.trainings or plan.cached:
+        print(
+            f"policies: {len(plan.trainings)} to train, {plan.cached} from {args.cache}",
+            file=sys.stderr,
+            flush=True,
+        )
+    if plan.trainings:
+        cache_dir(args.cache)
+        run_jobs(plan.trainings, args.executor, workers, on_trained, args.address)
     rows = run_jobs(plan.jobs, args.executor, workers, on_done, args.address)
     bar.close()
     summ = outputs.write_all(

@@ -12,7 +12,9 @@ function of a picklable `Job`, so a process pool (or, later, a cluster) can run 
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from skyfleet.config import Scenario, load_scenario, load_sweep, replace
@@ -61,6 +63,9 @@ EXPERIMENTS: dict[str, Experiment] = {
     "sweep-density": Experiment("Figs. 3c-6c: computation density C, cycles/bit", "density"),
 }
 
+DEFAULT_CACHE = Path("results") / "policies"
+"""Where trained policies are kept between runs (`--cache`)."""
+
 QUICK: dict[str, Any] = {"sim.slots": 1000, "trust.engine": "closed_form"}
 """The `--quick` profile: 1000 slots (of the scenario's 2000) and the closed-form chain."""
 
@@ -94,7 +99,11 @@ class Job:
     policy: str | None = None
     """The policy argument of a learned scheme (None for a fixed one)."""
     episodes: int | None = None
-    """Training episodes of a convergence job (None: an episode job)."""
+    """Training episodes of a training job (None: an episode job)."""
+    train_to: str | None = None
+    """A policy-training job: the cache file its actor goes to (its row carries the exported
+    actor as `actor_npz` bytes; the driver writes the file, so workers on other machines
+    need no shared disk for it). None: a convergence job (curve only)."""
 
 
 @dataclass
@@ -107,6 +116,10 @@ class Plan:
     seeds: list[int]
     quick: bool
     jobs: list[Job] = field(default_factory=list)
+    trainings: list[Job] = field(default_factory=list)
+    """Policies to train before `jobs` run (not under --quick; none already cached)."""
+    cached: int = 0
+    """Trained policies the jobs use that were found in the cache."""
 
 
 def _scheme(name: str, policy: str | None):
@@ -195,9 +208,13 @@ def plan_experiment(
     overrides: list[str] | None = None,
     policies: dict[str, str] | None = None,
     episodes: int | None = None,
+    cache: str | Path = DEFAULT_CACHE,
 ) -> Plan:
-    """Every job of an experiment, in a fixed order (point, scheme, seed). `episodes`: the
-    training episodes of a convergence run (None: the recipe's); other experiments refuse it."""
+    """Every job of an experiment, in a fixed order (point, scheme, seed). Without `quick`,
+    each learned scheme given no policy flies the policy trained for its (training scenario,
+    seed) — from `cache`, or trained first (`Plan.trainings`, `plan_training`). `episodes`:
+    the training episodes of those runs and of convergence's (None: the recipe's); the quick
+    profile of any other experiment flies bundled policies and refuses it."""
     if experiment not in EXPERIMENTS:
         raise UsageError(f"experiment {experiment!r}: expected one of {', '.join(EXPERIMENTS)}")
     if seeds < 1:
@@ -209,15 +226,23 @@ def plan_experiment(
     if len(set(schemes)) != len(schemes):
         raise UsageError(f"--schemes = {','.join(schemes)}: a scheme is named twice")
     seed_list = list(range(FIRST_SEED, FIRST_SEED + seeds))
-    if episodes is not None and not exp.trains:
-        raise UsageError(f"--episodes: {experiment} does not train (convergence does)")
+    if episodes is not None and quick and not exp.trains:
+        raise UsageError(
+            f"--episodes: {experiment} --quick trains nothing (it flies the bundled policies)"
+        )
     if exp.trains:
         name = load_scenario(scenario, list(overrides or [])).name
         plan = Plan(experiment, name, None, [None], schemes, seed_list, quick)
         return plan_convergence(plan, scenario, list(overrides or []), policies or {}, episodes)
-    of = scheme_policies(schemes, policies or {})
+    from skyfleet.brain.policy import LEARNED
+
+    policies = policies or {}
+    trained = [] if quick else [n for n in schemes if n in LEARNED and n not in policies]
+    of = scheme_policies([n for n in schemes if n not in trained], policies)
+    of.update({n: (None, LEARNED[n].uses_chain) for n in trained})
     axis, pts = points(experiment, scenario, list(overrides or []))
     plan = Plan(experiment, pts[0][1].name, axis, [v for v, _ in pts], schemes, seed_list, quick)
+    found: set[str] = set()
     for value, sc in pts:
         if quick:
             sc = replace(sc, **QUICK)
@@ -226,8 +251,50 @@ def plan_experiment(
             on = sc.trust.enabled and uses_chain
             s = sc if on == sc.trust.enabled else replace(sc, **{"trust.enabled": on})
             for seed in seed_list:
+                if name in trained:
+                    train_sc = train_scenario(
+                        scenario, name, [*(overrides or []), f"n_uav={sc.n_uav}"], False
+                    )
+                    pol = plan_training(plan, name, train_sc, seed, episodes, Path(cache), found)
                 plan.jobs.append(Job(len(plan.jobs), name, s, seed, value, pol))
+    plan.cached = len(found)
     return plan
+
+
+def policy_file(cache: Path, scheme: str, train_sc: Scenario, seed: int, episodes: int) -> Path:
+    """Where the policy of one (scheme, training scenario, seed, recipe) is cached. The recipe
+    hash covers everything that makes the policy: the training scenario's TOML (the recipe,
+    the scheme's changes, the user's `--set`, N), the episode count and the actor format."""
+    from skyfleet.brain.export import FORMAT
+    from skyfleet.config import scenario_to_toml
+
+    recipe = f"{scenario_to_toml(train_sc)}\nepisodes = {episodes}\nformat = {FORMAT}\n"
+    digest = hashlib.sha256(recipe.encode()).hexdigest()[:12]
+    return cache / f"{scheme}_{train_sc.name}_n{train_sc.n_uav}_seed{seed}_{digest}.npz"
+
+
+def plan_training(
+    plan: Plan,
+    scheme: str,
+    train_sc: Scenario,
+    seed: int,
+    episodes: int | None,
+    cache: Path,
+    found: set[str],
+) -> str:
+    """The cached policy file of (scheme, train_sc, seed): a training job is added to
+    `plan.trainings` unless the file exists or another job already trains it. The training
+    seed is the evaluation seed; N is the point's (a sweep over N trains at each N), every
+    other sweep axis keeps the scenario's value (one policy serves every point)."""
+    n_ep = TRAIN_EPISODES if episodes is None else episodes
+    path = str(policy_file(cache, scheme, train_sc, seed, n_ep))
+    if Path(path).is_file():
+        found.add(path)
+    elif all(j.train_to != path for j in plan.trainings):
+        plan.trainings.append(
+            Job(len(plan.trainings), scheme, train_sc, seed, None, None, n_ep, path)
+        )
+    return path
 
 
 def flat_stats(stats: dict[str, Any] | None) -> dict[str, Any]:
@@ -255,6 +322,12 @@ def run_training(job: Job) -> dict[str, Any]:
     tr = Trainer(job.scenario, TrainConfig(episodes=job.episodes, seed=job.seed), None)
     log = tr.run()
     last = log[-1]
+    extra: dict[str, Any] = {}
+    if job.train_to is not None:
+        from skyfleet.brain.export import actor_bytes
+        from skyfleet.brain.policy import actor_arrays
+
+        extra["actor_npz"] = actor_bytes(*actor_arrays(tr.checkpoint()))
     return {
         "scheme": job.scheme,
         "scenario": job.scenario.name,
@@ -267,6 +340,7 @@ def run_training(job: Job) -> dict[str, Any]:
         "delay_s": last["delay_s"],
         "train_wall_s": sum(r["wall_s"] for r in log),
         "curve": [{k: v for k, v in r.items() if k not in CURVE_SKIP} for r in log],
+        **extra,
     }
 
 
