@@ -272,3 +272,23 @@ def test_without_quick_each_seed_trains_once_and_the_cache_serves_the_rerun(cli,
     assert mine.arrays.keys() == theirs.arrays.keys()
     for k, v in mine.arrays.items():
         np.testing.assert_array_equal(v, theirs.arrays[k], err_msg=k)
+
+
+def test_schemes_of_one_recipe_share_one_trained_policy(tmp_path):
+    plan = plan_experiment(
+        "ablation", schemes=["no-chain", "skychain"], seeds=2, cache=tmp_path / "c"
+    )
+    plan2 = plan_experiment("compare", schemes=["drl-nobc"], seeds=2, cache=tmp_path / "c")
+    # no-chain is drl-nobc (the same recipe): its policies are drl-nobc's files
+    nochain = [j.policy for j in plan.jobs if j.scheme == "no-chain"]
+    assert nochain == [j.policy for j in plan2.jobs]
+    assert [j.scheme for j in plan.trainings] == ["drl-nobc", "drl-nobc", "skychain", "skychain"]
+    assert [j.seed for j in plan.trainings] == [1, 2, 1, 2]
+    assert all(j.episodes == 300 and not j.scenario.trust.enabled for j in plan.trainings[:2])
+    assert all(j.scenario.trust.enabled for j in plan.trainings[2:])
+    # a sweep over N trains at each N; one over λ trains once for every point
+    a = plan_experiment("sweep-agents", schemes=["skychain"], seeds=1, cache=tmp_path / "c")
+    assert [j.scenario.n_uav for j in a.trainings] == [5, 10, 15, 20, 25]
+    r = plan_experiment("sweep-arrival", schemes=["skychain"], seeds=1, cache=tmp_path / "c")
+    assert len(r.trainings) == 1 and len({j.policy for j in r.jobs}) == 1
+    assert r.trainings[0].scenario.tasks.arrival_rate == 0.5  # the scenario's, not a point's

@@ -283,10 +283,16 @@ def plan_training(
     found: set[str],
 ) -> str:
     """The cached policy file of (scheme, train_sc, seed): a training job is added to
-    `plan.trainings` unless the file exists or another job already trains it. The training
+    `plan.trainings` unless the file exists or another job already trains it (schemes of one
+    recipe, such as no-chain and drl-nobc, share it). The training
     seed is the evaluation seed; N is the point's (a sweep over N trains at each N), every
     other sweep axis keeps the scenario's value (one policy serves every point)."""
+    from skyfleet.brain.policy import LEARNED
+
     n_ep = TRAIN_EPISODES if episodes is None else episodes
+    # schemes of one recipe (no-chain is drl-nobc) share one policy: the first one's name
+    sets = LEARNED[scheme].train_sets
+    scheme = next(n for n, spec in LEARNED.items() if spec.train_sets == sets)
     path = str(policy_file(cache, scheme, train_sc, seed, n_ep))
     if Path(path).is_file():
         found.add(path)
