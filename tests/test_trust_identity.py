@@ -203,3 +203,46 @@ def test_memoised_verification_answers_only_the_exact_triple():
     assert mem.verify(1, sig, b"vote")
     pub = cons.identities[1].public_bytes
     assert verify_sig(pub, sig, b"SKYSIG1" + bytes([7]) + b"chain-a" + b"vote")
+
+
+def test_both_signing_backends_give_the_rfc8032_signature():
+    """RFC 8032 section 7.1, TEST 1 (empty message) and TEST 2 (one byte 0x72): libsodium (where
+    the system has it) and the `cryptography` package sign each to the published bytes, and
+    `Identity.sign` gives the same signature whichever backend it uses."""
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    from skyfleet.trust import identity
+
+    vectors = [
+        (
+            "9d61b19deffd5a60ba844af492ec2cc44449c5697b326919703bac031cae7f60",
+            "d75a980182b10ab7d54bfed3c964073a0ee172f3daa62325af021a68f707511a",
+            b"",
+            "e5564300c360ac729086e2cc806e828a84877f1eb8e5d974d873e06522490155"
+            "5fb8821590a33bacc61e39701cf9b46bd25bf5f0595bbe24655141438e7a100b",
+        ),
+        (
+            "4ccd089b28ff96da9db6c346ec114e0f5b8a319f35aba624da8cf6ed4fb8a6fb",
+            "3d4017c3e843895a92b70aa74d1b7ebc9c982ccf2ec4968cc0cd55f12af4660c",
+            b"\x72",
+            "92a009a9f0d4cab8720e820b5f642540a2b27b5416503f8fb3762223ebdb69da"
+            "085ac1e43e15996e458f3613d0f11d8c387b2eaeb4302aeeb00d291612bb0c00",
+        ),
+    ]
+    for seed, pub, msg, sig in vectors:
+        key = Ed25519PrivateKey.from_private_bytes(bytes.fromhex(seed))
+        assert key.sign(msg).hex() == sig
+        if identity._sodium_sign is not None:
+            assert identity._sodium_sign(bytes.fromhex(seed + pub), msg).hex() == sig
+    ident = Identity.from_seed(4, bytes(32))
+    ident.chain_id = b"chain-a"
+    with_default = ident.sign(b"vote")
+    saved, identity._sodium_sign = identity._sodium_sign, None
+    try:
+        assert ident.sign(b"vote") == with_default  # through `cryptography`
+    finally:
+        identity._sodium_sign = saved
+    identity.clear_verified_cache()  # verified for real under the key's public half
+    assert identity.verify_sig(
+        ident.public_bytes, with_default, identity.signed_bytes(b"chain-a", b"vote")
+    )

@@ -21,6 +21,7 @@ from skyfleet.trust.contract import ReputationContract
 from skyfleet.trust.identity import Consortium
 from skyfleet.trust.ledger import Ledger, LedgerError
 from skyfleet.trust.merkle import merkle_root
+from skyfleet.trust.tx import decode_tx
 
 SEED = 11
 WRITER = Path(__file__).with_name("ledger_writer.py")
@@ -59,6 +60,32 @@ def test_append_rejects_a_block_that_does_not_extend_the_head(tmp_path):
     cons = Consortium.deterministic_for_tests(N, SEED)
     with pytest.raises(LedgerError):
         led.append(make_block(cons, 5, led.head_hash))
+
+
+def test_a_batch_of_appends_is_one_transaction(tmp_path):
+    """Blocks appended inside `batch()` are on disk together when it ends (another connection
+    sees none before), and none of them — the head back where it was — if it raised."""
+    path = tmp_path / "l.db"
+    led = _ledger(path, 2)
+    cons = Consortium.deterministic_for_tests(N, SEED)
+    cons.bind(led.chain_id)
+    contract = ReputationContract(N, TrustConfig())
+    for b in led.blocks_from(0):
+        contract.execute([decode_tx(t) for t in b.batch.txs], b.height)
+    reader = sqlite3.connect(path)
+    with led.batch():
+        extend(led, cons, contract, 3)
+        assert led.head_height == 4
+        assert reader.execute("SELECT COUNT(*) FROM blocks").fetchone()[0] == 2
+    assert reader.execute("SELECT COUNT(*) FROM blocks").fetchone()[0] == 5
+    head = led.head_height, led.head_hash
+    with pytest.raises(LedgerError), led.batch():
+        extend(led, cons, contract, 2)
+        led.append(make_block(cons, 9, led.head_hash))  # does not extend: the batch fails
+    assert (led.head_height, led.head_hash) == head
+    assert reader.execute("SELECT MAX(height) FROM blocks").fetchone()[0] == 4
+    res = Ledger.open(str(path)).verify()
+    assert res.ok and res.blocks == 5
 
 
 def _tamper(path, sql, params=()):

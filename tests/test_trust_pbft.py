@@ -189,3 +189,42 @@ def test_randomised_f_byzantine_mixes_with_faults_n7(seed):
     dec, runs = run_shard(7, byz=BYZ_MIXES[seed % 4], faults=faults, seed=seed, t_end=60.0)
     assert not check_agreement(dec)
     _all_decided(runs, 5)
+
+
+def test_a_broadcast_is_serialised_on_the_sender_radio_as_worked_by_hand():
+    # 1000 bytes at 8 Mb/s: 1 ms of airtime per copy, 2 ms of propagation, 0.2 W
+    net = SimNetwork(constant_link(8e6, 2e-3, 0.0, 0.2), np.random.default_rng(0))
+    latest = net.send_many(0, (1, 2, 3), "m", 0.5, 1000)
+    # one radio: the copies leave at 0.501, 0.502 and 0.503 s and arrive 2 ms later
+    arrivals = sorted((at, node) for at, _, _, node, _ in net._q)
+    assert [n for _, n in arrivals] == [1, 2, 3]
+    assert [at for at, _ in arrivals] == pytest.approx([0.503, 0.504, 0.505])
+    assert latest == pytest.approx(0.505)
+    assert net.busy_until[0] == pytest.approx(0.503)
+    a = net.acct
+    assert (a.msgs, a.attempts, a.bytes, a.by_kind["str"]) == (3, 3, 3000, 3)
+    assert a.energy_j[0] == pytest.approx(3 * 0.2 * 1e-3)
+
+
+@pytest.mark.parametrize("crashed", [set(), {0}])
+def test_a_broadcast_is_that_many_unicasts_under_faults(crashed):
+    """Outage retransmissions, loss, duplication, jitter, a partition and a crashed sender:
+    one `send_many` makes the same draws, times, queue and accounting as one `send` per
+    destination."""
+
+    def net():
+        faults = Faults(
+            drop=0.2, dup=0.3, jitter_s=1e-3, partition=[{0, 1, 2}, {3, 4}], crashed=crashed
+        )
+        return SimNetwork(constant_link(2e6, 1e-3, 0.4), np.random.default_rng(3), faults=faults)
+
+    many, one = net(), net()
+    for k, now in enumerate((0.0, 0.001, 0.05)):
+        dsts = (1, 2, 3, 4, 2)[k:]
+        many.send_many(0, dsts, "v", now, 300 + k)
+        for d in dsts:
+            one.send(0, d, "v", now, 300 + k)
+    assert many._q == one._q and many.busy_until == one.busy_until
+    assert many.acct == one.acct
+    assert many.rng.random() == one.rng.random()
+    assert one.acct.msgs == 12 and (one.acct.attempts > 12 or crashed)

@@ -43,9 +43,7 @@ def vote_messages(members: Sequence[int], net: SimNetwork, t: float) -> None:
     after the round's replicas stopped: accounted and timed, not delivered."""
     vote, size = CertVote(), CertVote.wire_bytes()
     for a in members:
-        for b in members:
-            if a != b:
-                net.send(a, b, vote, t, size, deliver=False)
+        net.send_many(a, [b for b in members if b != a], vote, t, size, deliver=False)
 
 
 @dataclasses.dataclass(frozen=True)

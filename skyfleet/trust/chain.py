@@ -27,7 +27,9 @@ quorum-signing path: order certificates, checkpoints and their vote messages) an
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+import gc
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TypeVar
 
@@ -83,6 +85,22 @@ VIEW_TIMEOUT_S = 0.25
 
 LinkFn = Callable[[np.ndarray, np.random.Generator], tuple[LinkModel, np.ndarray]]
 """(pos_enu_m (N, 3), rng) -> (per-pair link model, (N, N) A2A LoS probability)."""
+
+
+@contextmanager
+def cyclic_gc_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector held off (then restored as it was) for one block
+    interval. An interval allocates some 10^4 short-lived objects (messages, events, votes)
+    that reference counting frees; with the collector on they trigger collections that also
+    walk the simulator's long-lived objects, which cost about a fifth of the chain's time.
+    Reference cycles made meanwhile are collected by the next collection after it."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None = None) -> LinkFn:
@@ -306,6 +324,12 @@ class TrustLayer:
         keeps the common prefix), smaller ones wait; when components reconnect their side
         chains are merged (`sync.merge_partitions`), and once the swarm is whole again the
         merged blocks are written to the ledger. `nodes` then restricts the nodes present."""
+        with cyclic_gc_paused():
+            return self._step(now_s, pos_enu_m, speed_mps, nodes)
+
+    def _step(
+        self, now_s: float, pos_enu_m: np.ndarray, speed_mps: np.ndarray | None, nodes
+    ) -> BlockReport:
         pos = np.asarray(pos_enu_m, float)
         speed = np.zeros(pos.shape[0]) if speed_mps is None else np.asarray(speed_mps, float)
         link, los = self._links(pos)
@@ -313,7 +337,7 @@ class TrustLayer:
         regrouped = self._regroup(comps)
         plan = self._plan(comps, los, speed)
         rnd = self._consensus(plan.sharding, link, now_s)
-        out = self.committer.collect(rnd, plan, link, self.contract, pos.shape[0], self.decisions)
+        out = self.committer.collect(rnd, plan, self.contract, pos.shape[0], self.decisions)
         rnd.net.clear()
         drop_committed(self.mempool, out.blocks)
         rep = block_report(

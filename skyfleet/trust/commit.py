@@ -15,7 +15,7 @@ from skyfleet.trust.blocks import Block, fault_bound, quorum
 from skyfleet.trust.certify import Certifier, checkpoint_due, quorum_signers, vote_messages
 from skyfleet.trust.contract import ReputationContract
 from skyfleet.trust.ledger import Ledger
-from skyfleet.trust.network import LinkModel, SimNetwork
+from skyfleet.trust.network import SimNetwork
 from skyfleet.trust.partition import SideChains
 from skyfleet.trust.pbft import Decided
 from skyfleet.trust.plan import ShardPlan
@@ -46,9 +46,7 @@ def block_of(dec: Decided, members: Sequence[int], height: int, prev_hash: bytes
     return Block(height, prev_hash, dec.batch, dec.view, proposer, dec.qc)
 
 
-def disseminate(
-    senders: list[Done], to: list[int], link: LinkModel, net: SimNetwork, t_commit: float
-) -> float:
+def disseminate(senders: list[Done], to: list[int], net: SimNetwork, t_commit: float) -> float:
     """Each sender sends the first decision (batch + QC) to every node of `to` from its own
     decision time; returns when the last copy has arrived. (The replicas have stopped: the
     copies are accounted and timed, not delivered.)"""
@@ -56,10 +54,7 @@ def disseminate(
     size = dec.wire_bytes()
     t_dis = t_commit
     for h, _, h_at in senders:
-        for j in to:
-            ln = link(h.node_id, j, t_commit)
-            net.send(h.node_id, j, dec, h_at, size, deliver=False)
-            t_dis = max(t_dis, net.busy_until[h.node_id] + ln.delay_s)
+        t_dis = max(t_dis, net.send_many(h.node_id, to, dec, h_at, size, deliver=False))
     return t_dis
 
 
@@ -78,7 +73,6 @@ class Committer:
         self,
         rnd: BlockRound,
         plan: ShardPlan,
-        link: LinkModel,
         contract: ReputationContract,
         n_nodes: int,
         log: DecisionLog,
@@ -86,6 +80,18 @@ class Committer:
         """Per shard: the honest decision (all honest agree — see the safety tests), its
         dissemination by f+1 members to the other nodes of the component, and its block."""
         out = Collected(validated=np.zeros(n_nodes))
+        with self.ledger.batch():  # the interval's blocks: one ledger transaction
+            self._each_shard(rnd, plan, contract, log, out)
+        return out
+
+    def _each_shard(
+        self,
+        rnd: BlockRound,
+        plan: ShardPlan,
+        contract: ReputationContract,
+        log: DecisionLog,
+        out: Collected,
+    ) -> None:
         sharded = plan.sharding.shard_of()
         for s, members in enumerate(plan.sharding.shards):
             done = rnd.decided(s, members, log)
@@ -108,11 +114,10 @@ class Committer:
             mine, comp = set(members), plan.comp_of[members[0]]
             to = [j for j in sharded if j not in mine and plan.comp_of[j] == comp]
             senders = done[: fault_bound(len(members)) + 1]
-            out.t_done = max(out.t_done, disseminate(senders, to, link, rnd.net, t_commit))
+            out.t_done = max(out.t_done, disseminate(senders, to, rnd.net, t_commit))
             ci = plan.shard_comp[s]
             out.blocks.append(self._place(rnd, ci, dec, members, contract, t_commit))
             out.block_comp.append(ci)
-        return out
 
     def _place(
         self,

@@ -103,14 +103,13 @@ class ShardRun:
         net.fire = self._fire
 
     def _emit(self, h: Handler, idx: int, outs: list, now: float) -> None:
+        net, allowed = self.net, h.allowed
         for o in outs:
-            if isinstance(o, Timer):
-                self.net.timer(h.node_id, o.at, idx)
+            if type(o) is Timer:
+                net.timer(h.node_id, o.at, idx)
                 continue
-            size = o.msg.wire_bytes()
-            for d in o.to:
-                if h.allowed is None or d in h.allowed:
-                    self.net.send(h.node_id, d, o.msg, now, size)
+            to = o.to if allowed is None else tuple(d for d in o.to if d in allowed)
+            net.send_many(h.node_id, to, o.msg, now, o.msg.wire_bytes())
 
     def start(self, now: float) -> None:
         for hs in self.handlers.values():
@@ -119,7 +118,9 @@ class ShardRun:
 
     def _deliver(self, node: int, msg, now: float) -> list:
         for i, h in enumerate(self.handlers.get(node, ())):
-            self._emit(h, i, h.on_message(msg, now), now)
+            outs = h.on_message(msg, now)
+            if outs:
+                self._emit(h, i, outs, now)
         return []
 
     def _fire(self, node: int, idx: object, now: float) -> list:

@@ -19,6 +19,13 @@ signature always verifies, so that entry is what verifying it would give). Only 
 hit: a changed byte, another key or another chain misses and is verified for real, and
 failures are never cached. A third party (`skyfleet ledger verify`, a fresh process) verifies
 everything itself.
+
+Signing goes through libsodium's `crypto_sign_detached` where the system has libsodium (about
+half the cost of the `cryptography` package's call here), else through `cryptography`. Ed25519
+signing is deterministic (RFC 8032), so both give the same 64 bytes for the same key and
+message — checked on a fixed key when the library is loaded (it is not used otherwise) and in
+`tests/test_trust_identity.py` — and no figure depends on which one signed. Verification always
+goes through `cryptography`.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from __future__ import annotations
 import hashlib
 import os
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,6 +76,56 @@ def _private_bytes(key: Ed25519PrivateKey) -> bytes:
     return key.private_bytes(Encoding.Raw, PrivateFormat.Raw, NoEncryption())
 
 
+SodiumSign = Callable[[bytes, bytes], bytes]
+"""(libsodium's 64-byte secret key = seed ‖ public key, message) -> signature."""
+
+
+def _load_sodium() -> SodiumSign | None:
+    """libsodium's detached Ed25519 signing, if the library loads and signs a fixed key's
+    message exactly as `cryptography` does; else None."""
+    import ctypes.util
+
+    for name in ("libsodium.so.23", "libsodium.so.26", ctypes.util.find_library("sodium")):
+        if not name:
+            continue
+        try:
+            lib = ctypes.CDLL(name)
+        except OSError:
+            continue
+        if lib.sodium_init() < 0:
+            continue
+        fn = lib.crypto_sign_detached
+        fn.argtypes = [
+            ctypes.c_char_p,
+            ctypes.c_void_p,
+            ctypes.c_char_p,
+            ctypes.c_ulonglong,
+            ctypes.c_char_p,
+        ]
+        fn.restype = ctypes.c_int
+
+        def sign(sk: bytes, msg: bytes, fn=fn) -> bytes:
+            out = ctypes.create_string_buffer(SIG_BYTES)
+            if fn(out, None, msg, len(msg), sk) != 0:
+                raise RuntimeError("crypto_sign_detached failed")
+            return out.raw
+
+        key = Ed25519PrivateKey.from_private_bytes(bytes(range(32)))
+        probe = b"skyfleet libsodium probe"
+        try:
+            same = sign(_private_bytes(key) + _pub_bytes(key.public_key()), probe) == key.sign(
+                probe
+            )
+        except RuntimeError:
+            same = False
+        if same:
+            return sign
+    return None
+
+
+_sodium_sign: SodiumSign | None = _load_sodium()
+
+
 @dataclass
 class Identity:
     """A node's signing identity: `node_id` (u16 on the wire), its Ed25519 key, and the chain
@@ -76,9 +134,10 @@ class Identity:
     node_id: int
     private_key: Ed25519PrivateKey = field(repr=False)
     chain_id: bytes = b""
-    _pub: tuple[Ed25519PrivateKey, bytes] | None = field(
+    _pub: tuple[Ed25519PrivateKey, bytes, bytes] | None = field(
         default=None, repr=False, compare=False, init=False
     )
+    """(the key it was derived from, public key, libsodium secret key), made on first use."""
 
     @classmethod
     def from_seed(cls, node_id: int, seed32: bytes) -> Identity:
@@ -98,17 +157,22 @@ class Identity:
     def from_private_bytes(cls, node_id: int, raw: bytes, chain_id: bytes = b"") -> Identity:
         return cls(node_id, Ed25519PrivateKey.from_private_bytes(raw), chain_id)
 
+    def _derived(self) -> tuple[Ed25519PrivateKey, bytes, bytes]:
+        key, got = self.private_key, self._pub
+        if got is None or got[0] is not key:
+            pub = _pub_bytes(key.public_key())
+            got = self._pub = (key, pub, _private_bytes(key) + pub)
+        return got
+
     @property
     def public_bytes(self) -> bytes:
-        key = self.private_key
-        if self._pub is None or self._pub[0] is not key:
-            self._pub = (key, _pub_bytes(key.public_key()))
-        return self._pub[1]
+        return self._derived()[1]
 
     def sign(self, data: bytes) -> bytes:
         msg = signed_bytes(self.chain_id, data)
-        sig = self.private_key.sign(msg)
-        _remember(self.public_bytes, sig, msg)
+        key, pub, secret = self._derived()
+        sig = key.sign(msg) if _sodium_sign is None else _sodium_sign(secret, msg)
+        _remember(pub, sig, msg)
         return sig
 
 
@@ -264,7 +328,10 @@ class Membership:
         if pub is None:
             self._reject("unknown-identity")
             return False
-        if not verify_sig(pub, sig, signed_bytes(self.chain_id, data)):
+        msg = signed_bytes(self.chain_id, data)
+        if type(sig) is bytes and type(msg) is bytes and (pub, sig, msg) in _verified:
+            return True  # verify_sig's memo, without the call (the simulator's common case)
+        if not verify_sig(pub, sig, msg):
             self._reject("bad-signature")
             return False
         return True

@@ -3,6 +3,8 @@
 File ledgers run in WAL mode with `synchronous=FULL`; every append is one explicit
 `BEGIN IMMEDIATE` … `COMMIT`, so a block (its transactions, its order certificate and, every K
 blocks, its checkpoint) is either wholly on disk when `append` returns or absent after a crash.
+Inside `with ledger.batch():` the appends (one block interval's blocks) share one such
+transaction instead: all of them are on disk when the `with` block ends, none if it raised.
 `path=":memory:"` gives the in-memory ledger used in training.
 
 The file is self-describing: `meta` holds the CA-signed genesis record (initial membership,
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import sqlite3
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 from skyfleet.trust.blocks import (
@@ -115,6 +118,8 @@ class Ledger:
         self.head_height: int
         self.head_hash: bytes
         self.head_height, self.head_hash = (row[0], bytes(row[1])) if row else (-1, GENESIS_PREV)
+        self._batched = False
+        """In a `batch()`: appends go into its transaction."""
 
     @staticmethod
     def _connect(path: str) -> sqlite3.Connection:
@@ -155,20 +160,43 @@ class Ledger:
             raise LedgerError(
                 f"membership change at {change.height}, next block is {self.head_height + 1}"
             )
-        c = self.conn
-        c.execute("BEGIN IMMEDIATE")
-        c.execute("INSERT INTO members (body) VALUES (?)", (change.encode(),))
-        c.execute("COMMIT")
+        with self._transaction() as c:
+            c.execute("INSERT INTO members (body) VALUES (?)", (change.encode(),))
         self.changes.append(change)
         self.membership.admit(change.record)
 
+    @contextmanager
+    def batch(self) -> Iterator[None]:
+        """The appends inside are one transaction (see the module docstring); the head goes
+        back to where it was if the block raises."""
+        if self._batched:
+            yield
+            return
+        head = self.head_height, self.head_hash
+        self.conn.execute("BEGIN IMMEDIATE")
+        self._batched = True
+        try:
+            yield
+            self.conn.execute("COMMIT")
+        except BaseException:
+            self.conn.execute("ROLLBACK")
+            self.head_height, self.head_hash = head
+            raise
+        finally:
+            self._batched = False
+
+    @contextmanager
+    def _transaction(self) -> Iterator[sqlite3.Connection]:
+        """One write: its own transaction, or the enclosing `batch()`'s."""
+        with self.batch():
+            yield self.conn
+
     def append(self, block: Block, checkpoint: Checkpoint | None = None) -> None:
-        """Append `block` (and its checkpoint) atomically; durable when this returns."""
+        """Append `block` (and its checkpoint) atomically; durable when this returns (at the
+        end of the enclosing `batch()`, if any)."""
         if block.height != self.head_height + 1 or block.prev_hash != self.head_hash:
             raise LedgerError(f"block {block.height} does not extend head {self.head_height}")
-        c = self.conn
-        c.execute("BEGIN IMMEDIATE")
-        try:
+        with self._transaction() as c:
             c.execute(
                 "INSERT INTO blocks VALUES (?, ?, ?, ?, ?)",
                 (
@@ -193,10 +221,6 @@ class Ledger:
                         encode_qc(checkpoint.sigs),
                     ),
                 )
-            c.execute("COMMIT")
-        except BaseException:
-            c.execute("ROLLBACK")
-            raise
         self.head_height, self.head_hash = block.height, block.hash
 
     # -- reading ---------------------------------------------------------------------------

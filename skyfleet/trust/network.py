@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import heapq
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -116,59 +116,102 @@ class SimNetwork:
         """Transmit `msg` (accounted, radio serialised, retransmitted on outage) and queue its
         delivery; `deliver=False` accounts for it alike, with the same random draws, but
         queues nothing (messages sent once the round's replicas stopped running)."""
+        self.send_many(src, (dst,), msg, now, size_bytes, deliver=deliver)
+
+    def send_many(
+        self,
+        src: int,
+        dsts: Sequence[int],
+        msg,
+        now: float,
+        size_bytes: int,
+        *,
+        deliver: bool = True,
+    ) -> float:
+        """`send` to each of `dsts` in turn (one unicast each, so the same accounting, timing
+        and random draws as that many `send` calls): the per-message work is done once.
+        Returns the latest time a copy would arrive without jitter (end of its last attempt +
+        propagation delay, delivered or not; `now` if none was sent)."""
         acct = self.acct
-        acct.msgs += 1
-        acct.by_kind[type(msg).__name__] += 1
         faults = self.faults
+        kind = type(msg).__name__
         if src in faults.crashed:
-            return
-        ln = self.link(src, dst, now)
-        busy = self.busy_until
-        t, free = now + faults.slow.get(src, 0.0), busy[src]
-        if free > t:  # max(t, free)
-            t = free
+            acct.msgs += len(dsts)
+            acct.by_kind[kind] += len(dsts)
+            return now
+        link, rng, rto, max_attempts = self.link, self.rng, self.rto_s, self.max_attempts
+        busy, energy = self.busy_until, acct.energy_j
+        plain = not faults.crashed and faults.partition is None
+        drop, jitter, dup = faults.drop, faults.jitter_s, faults.dup
+        q = self._q
+        start = now + faults.slow.get(src, 0.0)
+        free = busy[src]
         bits = 8 * size_bytes
-        airtime = bits / ln.rate_bps if ln.rate_bps > 0 else float("inf")
-        p_out, e_attempt, energy = ln.p_out, ln.p_tx_w * airtime, acct.energy_j
-        rng = self.rng
-        for _attempt in range(self.max_attempts):
-            acct.attempts += 1
-            acct.bytes += size_bytes
-            energy[src] += e_attempt
-            t += airtime
-            if p_out <= 0.0 or rng.random() >= p_out:
-                break
-            t += self.rto_s
-        else:
-            busy[src] = t
-            acct.lost += 1
-            return
-        busy[src] = t
-        talk = (not faults.crashed and faults.partition is None) or self.can_talk(src, dst)
-        if not talk or (faults.drop and rng.random() < faults.drop):
-            acct.lost += 1
-            return
-        t += ln.delay_s
-        if faults.jitter_s:
-            t += rng.random() * faults.jitter_s
-        if deliver:
-            self._push(t, 0, dst, msg)
-        if faults.dup and rng.random() < faults.dup:
-            t_dup = t + rng.random() * max(faults.jitter_s, 1e-4)
+        sent = attempts = lost = 0
+        e_src = energy.get(src, 0.0)  # added to attempt by attempt, in the same order as before
+        seq = self._seq
+        latest = now
+        for dst in dsts:
+            sent += 1
+            ln = link(src, dst, now)
+            t = free if free > start else start  # max(start, free)
+            airtime = bits / ln.rate_bps if ln.rate_bps > 0 else float("inf")
+            p_out, e_attempt = ln.p_out, ln.p_tx_w * airtime
+            for _attempt in range(max_attempts):
+                attempts += 1
+                e_src += e_attempt
+                t += airtime
+                if p_out <= 0.0 or rng.random() >= p_out:
+                    break
+                t += rto
+            else:
+                free = t
+                lost += 1
+                if t + ln.delay_s > latest:
+                    latest = t + ln.delay_s
+                continue
+            free = t
+            if t + ln.delay_s > latest:
+                latest = t + ln.delay_s
+            if not (plain or self.can_talk(src, dst)) or (drop and rng.random() < drop):
+                lost += 1
+                continue
+            t += ln.delay_s
+            if jitter:
+                t += rng.random() * jitter
             if deliver:
-                self._push(t_dup, 0, dst, msg)
+                seq += 1
+                heapq.heappush(q, (t, seq, 0, dst, msg))
+            if dup and rng.random() < dup:
+                t_dup = t + rng.random() * max(jitter, 1e-4)
+                if deliver:
+                    seq += 1
+                    heapq.heappush(q, (t_dup, seq, 0, dst, msg))
+        self._seq = seq
+        busy[src] = free
+        acct.msgs += sent
+        acct.by_kind[kind] += sent
+        acct.attempts += attempts
+        acct.bytes += attempts * size_bytes
+        acct.lost += lost
+        if attempts:
+            energy[src] = e_src
+        return latest
 
     def timer(self, node: int, at: float, key: object) -> None:
         self._push(at, 1, node, key)
 
     def run_until(self, t_end: float, stop: Callable[[], bool] | None = None) -> None:
-        while self._q and self._q[0][0] <= t_end:
-            at, _, kind, node, item = heapq.heappop(self._q)
-            self.now = max(self.now, at)
-            if node in self.faults.crashed:
+        q, pop, acct = self._q, heapq.heappop, self.acct
+        crashed = self.faults.crashed  # the set itself: a test may crash a node mid-run
+        while q and q[0][0] <= t_end:
+            at, _, kind, node, item = pop(q)
+            if at > self.now:
+                self.now = at
+            if node in crashed:
                 continue
             if kind == 0:
-                self.acct.delivered += 1
+                acct.delivered += 1
                 self.deliver(node, item, self.now)
             else:
                 self.fire(node, item, self.now)

@@ -304,11 +304,9 @@ class PbftInstance:
         return out
 
     def on_message(self, msg: Message, now: float) -> list:
-        if self.decided is not None and not isinstance(msg, ViewChange):
-            return []
-        if isinstance(msg, PrePrepare):
-            return self._on_preprepare(msg, now)
-        if isinstance(msg, Vote):
+        if isinstance(msg, Vote):  # the most frequent message first
+            if self.decided is not None:
+                return []
             if (
                 msg.inst != self.inst
                 or msg.phase not in (b"P", b"C")
@@ -321,6 +319,10 @@ class PbftInstance:
                 return []
             self._record(msg.phase, msg.view, msg.digest, msg.sender, msg.sig)
             return self._progress(msg.view, msg.digest, now)
+        if self.decided is not None and not isinstance(msg, ViewChange):
+            return []
+        if isinstance(msg, PrePrepare):
+            return self._on_preprepare(msg, now)
         if isinstance(msg, ViewChange):
             return self._on_view_change(msg, now)
         if isinstance(msg, NewView):
