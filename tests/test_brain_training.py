@@ -213,7 +213,7 @@ def test_shrunk_training_run_beats_its_start_and_the_fixed_baselines():
 
 def test_train_no_chain_then_drl_nobc_runs_it(cli, tmp_path):
     """`train --no-chain` writes a policy that knows it was trained without the chain; `run
-    --scheme drl-nobc` flies it with the chain off, and without --policy it fails in one line."""
+    --scheme drl-nobc` flies it with the chain off."""
     out = tmp_path / "nobc"
     r = cli(
         "train",

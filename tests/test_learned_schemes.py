@@ -134,11 +134,12 @@ def test_train_scheme_applies_its_recipe_changes(cli, tmp_path):
 
 def test_plans_of_the_ablation_and_the_convergence():
     a = plan_experiment("ablation", scenario="high_threat", seeds=2, quick=True)
-    assert a.schemes == list(ABLATION_SCHEMES) and len(a.jobs) == 8
-    assert {j.scheme: j.scenario.trust.enabled for j in a.jobs} == dict.fromkeys(a.schemes, True)
-    assert set(a.schemes) | {"no-chain"} == {"skychain", *PAPER_SEVERITY}
-    with pytest.raises(UsageError, match="scheme 'no-chain' has no bundled policy"):
-        plan_experiment("ablation", schemes=["skychain", "no-chain"], seeds=1, quick=True)
+    assert a.schemes == list(ABLATION_SCHEMES) and len(a.jobs) == 10
+    chain = {j.scheme: j.scenario.trust.enabled for j in a.jobs}
+    assert chain == {**dict.fromkeys(a.schemes, True), "no-chain": False}
+    assert set(a.schemes) == {"skychain", *PAPER_SEVERITY}
+    with pytest.raises(UsageError, match="scheme 'bc-madrl' has no bundled policy"):
+        plan_experiment("compare", schemes=["skychain", "bc-madrl"], seeds=1, quick=True)
     assert {j.policy for j in a.jobs if j.scheme != "no-agentic"} == {"bundled"}
     assert all(j.scenario.adversary == a.jobs[0].scenario.adversary for j in a.jobs)
     c = plan_experiment("convergence", scenario="high_load", seeds=3, quick=True)

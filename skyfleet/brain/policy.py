@@ -53,14 +53,14 @@ _NO_HYBRID = ("brain.discrete_only=true",)
 
 LEARNED: dict[str, Learned] = {
     "skychain": Learned(True, (), BUNDLED),
-    # no bundled policy yet for drl-nobc (and so no-chain), bc-madrl and maddpg: their
-    # training runs did not fit this machine's CPU (docs/brain.md, "Bundled policies")
-    "drl-nobc": Learned(False, _NO_CHAIN, None),
-    # w/o blockchain: the same learner without the chain is DRL-noBC (docs/schemes.md); once
-    # drl-nobc ships one, both fly it
-    "no-chain": Learned(False, _NO_CHAIN, None),
+    "drl-nobc": Learned(False, _NO_CHAIN, "drl-nobc_baseline.npz"),
+    # w/o blockchain: the same learner without the chain is DRL-noBC (docs/schemes.md): both
+    # fly one policy
+    "no-chain": Learned(False, _NO_CHAIN, "drl-nobc_baseline.npz"),
     "no-trust-reward": Learned(True, _NO_TRUST_REWARD, "no-trust-reward_baseline.npz"),
     "no-hybrid": Learned(True, _NO_HYBRID, "no-hybrid_baseline.npz"),
+    # no bundled policy yet for bc-madrl and maddpg: their training runs did not fit this
+    # machine's CPU (docs/brain.md, "Bundled policies")
     "bc-madrl": Learned(True, (*_NO_TRUST_REWARD, *_NO_HYBRID), None),
     # Lowe et al.'s MADDPG: relaxed Gumbel-Softmax, N critics on N rewards, no TD3 stabilisers
     "maddpg": Learned(

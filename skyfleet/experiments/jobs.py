@@ -20,17 +20,25 @@ from typing import Any
 from skyfleet.config import Scenario, load_scenario, load_sweep, replace
 from skyfleet.errors import UsageError
 
-DEFAULT_SCHEMES = ("random", "local", "greedy", "gto", "flao", "no-agentic", "skychain")
-"""The comparison: the home-made references, the paper's comparison schemes that run without
-a policy argument (learned ones fly their bundled policies: drl-nobc and bc-madrl have none
-yet, give them with --policy) and SkyChain."""
+DEFAULT_SCHEMES = (
+    "random",
+    "local",
+    "greedy",
+    "gto",
+    "flao",
+    "drl-nobc",
+    "no-agentic",
+    "skychain",
+)
+"""The comparison: the home-made references, the paper's comparison schemes that have a
+bundled policy or need none (bc-madrl has none yet: add it with --schemes and --policy, or
+run without --quick to train it) and SkyChain."""
 
 PAPER_SEVERITY = ("no-chain", "no-trust-reward", "no-hybrid", "no-agentic")
 """SkyChain's four ablations in the paper's order of severity (most severe first)."""
 
-ABLATION_SCHEMES = ("skychain", "no-trust-reward", "no-hybrid", "no-agentic")
-"""SkyChain and the ablations that run without a policy argument (no-chain needs drl-nobc's
-policy, not shipped yet: `--schemes …,no-chain --policy no-chain=PATH`)."""
+ABLATION_SCHEMES = ("skychain", *PAPER_SEVERITY)
+"""SkyChain and its four ablations."""
 
 CONVERGENCE_SCHEMES = ("skychain", "drl-nobc", "maddpg")
 """The paper's convergence figure's three learners."""
