@@ -135,18 +135,58 @@ def rate(fn, seconds: float) -> float:
     return k / (time.perf_counter() - t0)
 
 
-def end_to_end(slots: int) -> dict:
+def end_to_end(slots: int, factored: bool = True) -> dict:
     """Env steps/s of the training recipe (`train_baseline`), updates included."""
     from skyfleet.brain.training import TrainConfig, Trainer
     from skyfleet.config import load_scenario
 
     sc = load_scenario("train_baseline", [f"brain.warmup_steps={slots}"])
-    tr = Trainer(sc, TrainConfig(episodes=2, episode_slots=slots), None)
+    tr = Trainer(sc, TrainConfig(episodes=2, episode_slots=slots, factored=factored), None)
     tr.run_episode()  # warm-up episode fills the replay
     t0 = time.perf_counter()
     tr.run_episode()
     dt = time.perf_counter() - t0
     return {"env_steps_per_s": slots / dt, "slots": slots, "updates": tr.learner.updates}
+
+
+def recipe_learners(slots: int, seconds: float, rounds: int = 3) -> dict:
+    """Updates/s of the `train_baseline` learner (its own shapes and batch, on a replay filled
+    by one episode of the recipe), the reference layout against the first layers by parts,
+    measured in alternating rounds so that both see the same load."""
+    from skyfleet.brain.training import TrainConfig, Trainer
+    from skyfleet.config import load_scenario
+
+    sc = load_scenario("train_baseline", [f"brain.warmup_steps={slots}"])
+    tr = Trainer(sc, TrainConfig(episodes=1, episode_slots=slots), None)
+    tr.run_episode()
+    batch, rng = sc.brain.batch_size, np.random.default_rng(0)
+    learners = {
+        f: HybridMADDPG(dataclasses.replace(tr.learner.spec, factored=f)) for f in (False, True)
+    }
+    runs: dict[bool, list[float]] = {False: [], True: []}
+    for _ in range(rounds):
+        for f, lr in learners.items():
+            runs[f].append(
+                rate(lambda lr=lr: lr.update(tr.replay.sample(batch, rng), 1.0), seconds / rounds)
+            )
+    out = {"batch": batch, "hidden": list(sc.brain.hidden)}
+    out["reference_updates_per_s"] = float(np.median(runs[False]))
+    out["factored_updates_per_s"] = float(np.median(runs[True]))
+    out["ratio"] = out["factored_updates_per_s"] / out["reference_updates_per_s"]
+    out["learners"], out["replay"] = learners, tr.replay
+    return out
+
+
+def profile_table(lr: HybridMADDPG, replay: Replay, batch: int, updates: int = 20) -> str:
+    """torch.profiler's self-CPU table of `updates` updates (the top 15 ops)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    rng = np.random.default_rng(1)
+    lr.update(replay.sample(batch, rng), 1.0)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(updates):
+            lr.update(replay.sample(batch, rng), 1.0)
+    return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15)
 
 
 def decision_time(n, d, a, hidden, reps=2000) -> float:
@@ -190,6 +230,12 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="time per measurement")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--e2e-slots", type=int, default=200)
+    ap.add_argument(
+        "--recipe-only",
+        action="store_true",
+        help="only the train_baseline learner and end-to-end figures (new against old)",
+    )
+    ap.add_argument("--profile", action="store_true", help="print the update's op profile")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -206,6 +252,25 @@ def main() -> None:
         "device": "cpu",
         "torch": torch.__version__,
     }
+    rec = recipe_learners(args.e2e_slots, args.seconds)
+    learners, replay = rec.pop("learners"), rec.pop("replay")
+    out["recipe"] = rec
+    out["end_to_end_reference"] = end_to_end(args.e2e_slots, factored=False)
+    out["end_to_end"] = end_to_end(args.e2e_slots)
+    if args.profile:
+        for f, lr in learners.items():
+            print(f"update profile, {'by parts' if f else 'reference layout'}:")
+            print(profile_table(lr, replay, rec["batch"]))
+    if not args.recipe_only:
+        paper_scale(out, args, n, d, s, a, hidden, rep, rng)
+    if args.json:
+        print(json.dumps(out))
+        return
+    show(out, args, n, hidden)
+
+
+def paper_scale(out, args, n, d, s, a, hidden, rep, rng) -> None:
+    """The paper-scale learners (per-agent loop, batched, shared, shared TD3)."""
     loop = LoopMADDPG(n, d, s, a, hidden)
     out["loop_updates_per_s"] = rate(lambda: loop.update(rep, args.batch, rng), args.seconds)
     recipe = {"twin_critics": True, "target_noise": 0.2, "policy_delay": 2, "hover": True}
@@ -224,10 +289,24 @@ def main() -> None:
     out["ratio_batched_vs_loop"] = out["batched_updates_per_s"] / out["loop_updates_per_s"]
     out["ratio_shared_vs_loop"] = out["batched_shared_updates_per_s"] / out["loop_updates_per_s"]
     out["ratio_td3_vs_loop"] = out["batched_shared_td3_updates_per_s"] / out["loop_updates_per_s"]
-    out["end_to_end"] = end_to_end(args.e2e_slots)
     out["numpy_actor_decision_ms"] = 1e3 * decision_time(n, d, a, hidden)
-    if args.json:
-        print(json.dumps(out))
+
+
+def show(out: dict, args, n: int, hidden: tuple[int, ...]) -> None:
+    r = out["recipe"]
+    print(
+        f"train_baseline's learner (batch {r['batch']}, hidden {tuple(r['hidden'])}, "
+        f"{args.threads} thread(s), CPU):"
+    )
+    print(f"  reference layout   {r['reference_updates_per_s']:8.2f} updates/s")
+    print(f"  first layers by parts {r['factored_updates_per_s']:5.2f} updates/s  (x{r['ratio']:.2f})")
+    e0, e1 = out["end_to_end_reference"], out["end_to_end"]
+    print(
+        f"end-to-end training (train_baseline, {e1['slots']}-slot episode): "
+        f"{e0['env_steps_per_s']:.1f} env steps/s reference, {e1['env_steps_per_s']:.1f} by parts"
+        f"  (x{e1['env_steps_per_s'] / e0['env_steps_per_s']:.2f})"
+    )
+    if "loop_updates_per_s" not in out:
         return
     print(
         f"one update of all {n} agents, batch {args.batch}, hidden {hidden}, "
@@ -245,11 +324,6 @@ def main() -> None:
     print(
         f"  shared + twin critics, d=2  {out['batched_shared_td3_updates_per_s']:8.3f} updates/s"
         f"  (x{out['ratio_td3_vs_loop']:.2f})  (train_baseline's learner)"
-    )
-    e = out["end_to_end"]
-    print(
-        f"end-to-end training (train_baseline, {e['slots']}-slot episode): "
-        f"{e['env_steps_per_s']:.1f} env steps/s"
     )
     print(f"numpy actor, one decision ({hidden}): {out['numpy_actor_decision_ms']:.3f} ms")
 

@@ -294,3 +294,40 @@ def test_init_value_starts_the_critics_at_the_discounted_mean_reward():
     learner.init_value(-0.5)
     for critic in (learner.critic, learner.critic_targ):
         torch.testing.assert_close(critic.net.layers[-1].bias, torch.full((2 * N, 1, 1), -5.0))
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        {},  # per-agent critics, no slot features
+        {"share_actor": True, "share_critic": True, "twin_critics": True},
+        {"share_critic": True, "slot_actor": True, "slot_critic": True},
+        {"twin_critics": True, "slot_critic": True, "u_init": (0.0, 0.0, 0.9, 0.9)},
+    ],
+)
+def test_first_layer_by_parts_is_the_concatenated_input(extra):
+    """`factored` computes the critics' (and the slot scorer's) first layer by parts; the Q
+    values, the actor objective and its gradients are those of the concatenated input."""
+    slots = ((-1, -1, 0, 1), (2, 3, 4, 0), (1, -1, 2, 3))  # (K+1, F) rows, −1 = absent
+    extra = {**extra, "slot_index": slots if extra.get("slot_critic") else None}
+    if extra.get("slot_actor") and extra["slot_index"] is None:
+        extra["slot_index"] = slots
+    spec = _spec(hidden=(8, 8), **extra)
+    fac, ref = (HybridMADDPG(dataclasses.replace(spec, factored=f), seed=3) for f in (True, False))
+    t = fac.tensors(_batch(7, seed=1))
+    q_f = fac.q_values(fac.critic, t["state"], t["obs"], t["taken"])
+    q_r = ref.q_values(ref.critic, t["state"], t["obs"], t["taken"])
+    assert q_f.shape == (spec.n_q, N, 7)
+    torch.testing.assert_close(q_f, q_r)
+    fac.gumbel.manual_seed(0)  # both draw the same Gumbel noise
+    ref.gumbel.manual_seed(0)
+    grads = []
+    for a in (fac, ref):
+        a.actor.zero_grad()
+        q_pi, reg = a.actor_objective(t, temperature=0.7)
+        (q_pi.sum() + reg).backward()
+        grads.append((q_pi.detach(), [p.grad.clone() for p in a.actor.parameters()]))
+    torch.testing.assert_close(grads[0][0], grads[1][0])
+    for g_f, g_r in zip(grads[0][1], grads[1][1], strict=True):
+        torch.testing.assert_close(g_f, g_r)
+    assert any(g.abs().sum() > 0 for g in grads[0][1])

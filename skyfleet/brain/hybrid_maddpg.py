@@ -88,6 +88,12 @@ class LearnerSpec:
     invert_gradients: bool = _BRAIN.invert_gradients
     """Scale the actor's gradient on u by the room left towards the bound it pushes to
     (Hausknecht & Stone's inverting gradients for bounded parameterised actions)."""
+    factored: bool = True
+    """Compute the critics' first layer (and the slot scorer's) by parts: the columns every
+    agent shares (s and the joint action) once per sample instead of once per agent and
+    sample, the agent id as a per-agent bias, and the actor step's own-action swap as a
+    correction of agent n's block (`HybridMADDPG.q_values`). The same function as the
+    concatenated input (False, the reference layout), equal to float rounding."""
 
     @property
     def n_q(self) -> int:
@@ -152,6 +158,7 @@ class HybridMADDPG:
                 hover=s.hover,
                 slot_index=s.slot_index if s.slot_actor else None,
                 estimator=s.gumbel_estimator,
+                factored=s.factored,
             )
             self.critic = CentralCritic(n_nets=n_c * s.n_q, d_in=s.critic_in, hidden=s.hidden)
             if s.u_init is not None:
@@ -173,6 +180,7 @@ class HybridMADDPG:
             if s.slot_index is not None and s.slot_critic
             else None
         )
+        self._rows = self._critic_rows()
         self.gumbel = torch.Generator().manual_seed(seed + 1)
         self.smoothing = torch.Generator().manual_seed(seed + 2)
         self.updates = 0
@@ -236,11 +244,78 @@ class HybridMADDPG:
             return torch.cat(parts, dim=-1).reshape(1, n * b, -1)
         return torch.cat(parts, dim=-1)
 
-    def q_values(self, critic, state, obs, joint) -> torch.Tensor:
-        """(n_q, N, B) Q_n for every agent n from each of the n_q (1 or 2, twin) critics."""
+    def q_values(self, critic, state, obs, joint, live=None, n_q=None) -> torch.Tensor:
+        """(n_q, N, B) Q_n for every agent n from the first `n_q` (default: all; 2 when twin)
+        critics. joint (B, N, act_dim): the joint action every critic reads; live (N, B,
+        act_dim), when given: critic n reads agent n's action from live[n] instead (the actor
+        step), the others from joint."""
+        if self.spec.factored:
+            return self._q_factored(critic, state, obs, joint, live, n_q or self.spec.n_q)
+        if live is not None:
+            own = self._eye[:, None, :, None].bool()  # (N, 1, N, 1): critic n swaps in agent n
+            joint = torch.where(own, live[:, :, None, :], joint[None])  # (N, B, N, act_dim)
         x = self.critic_input(state, obs, joint)
         q = critic(x.repeat(self.spec.n_q, 1, 1) if self.spec.n_q > 1 else x)
-        return q.reshape(self.spec.n_q, self.spec.n_agents, state.shape[0])
+        q = q.reshape(self.spec.n_q, self.spec.n_agents, state.shape[0])
+        return q if n_q is None else q[:n_q]
+
+    def _critic_rows(self) -> dict[str, torch.Tensor]:
+        """Rows of the critics' first-layer weight by what they read (`critic_input`'s order
+        [s, o_n, a_n, a_1…a_N, chosen slot's features, agent id]): "shared" the columns equal
+        for every agent n (s, a_1…a_N), "agent" those of agent n (o_n, a_n, its slot's
+        features), "joint" a_1…a_N, "id" the agent id."""
+        s = self.spec
+        n_joint = s.n_agents * s.act_dim
+        a0 = s.state_dim + s.obs_dim  # a_n starts here
+        j0 = a0 + s.act_dim  # a_1…a_N start here
+        f0 = j0 + n_joint  # slot features (or the id) start here
+        n_feat = 0 if self._slot is None else len(s.slot_index[0])
+        rows = {
+            "shared": [*range(s.state_dim), *range(j0, f0)],
+            "agent": [*range(s.state_dim, j0), *range(f0, f0 + n_feat)],
+            "joint": list(range(j0, f0)),
+            "id": list(range(f0 + n_feat, s.critic_in)),
+        }
+        return {k: torch.tensor(v, dtype=torch.long) for k, v in rows.items()}
+
+    def _q_factored(self, critic, state, obs, joint, live, n_q: int) -> torch.Tensor:
+        """`q_values` with the first layer by parts (`LearnerSpec.factored`): per critic
+        h_1[n] = b + [s, a]·W_shared + [o_n, a_n, feat_n]·W_agent + W_id[n]
+        (+ (live_n − a_n)·W_joint[block n] in the actor step)."""
+        s = self.spec
+        n, b, d_a = s.n_agents, state.shape[0], s.act_dim
+        first = critic.net.layers[0]
+        n_c = first.weight.shape[0] // s.n_q  # 1 (shared critic) or N
+        w = first.weight[: n_q * n_c].view(n_q, n_c, s.critic_in, -1)
+        width = w.shape[-1]
+        base = joint - self._act_offset  # (B, N, act_dim)
+        own = base.transpose(0, 1)  # (N, B, act_dim): agent n's own action
+        if live is not None:
+            own_live = live - self._act_offset
+            delta, own = own_live - own, own_live
+        obs_n = obs.transpose(0, 1)  # (N, B, D)
+        parts = [obs_n, own]
+        if self._slot is not None:
+            table = slot_table(obs_n, self._slot)  # (N, B, K+1, F)
+            parts.append((own[..., : s.n_targets, None] * table).sum(-2))
+        x_agent = torch.cat(parts, dim=-1)  # (N, B, D + act_dim + F)
+        x_shared = torch.cat([state, base.reshape(b, n * d_a)], dim=-1)  # (B, S + N·act_dim)
+        h = torch.matmul(x_shared, w[:, :, self._rows["shared"]])  # (n_q, n_c, B, H)
+        w_agent = w[:, :, self._rows["agent"]]
+        if n_c == 1:  # one critic for all: agents folded into the rows of one matmul
+            h_agent = torch.matmul(x_agent.reshape(n * b, -1), w_agent).view(n_q, n, b, width)
+        else:
+            h_agent = torch.matmul(x_agent, w_agent)  # (n_q, N, B, H)
+        h = h + h_agent + first.bias[: n_q * n_c].view(n_q, n_c, 1, width)
+        if self._rows["id"].numel():  # one-hot id · W_id = row n of W_id
+            h = h + w[:, 0, self._rows["id"]].unsqueeze(2)  # (n_q, N, 1, H)
+        if live is not None:
+            w_joint = w[:, :, self._rows["joint"]].view(n_q, n_c, n, d_a, width)
+            ids = torch.arange(n)
+            block = w_joint[:, 0] if n_c == 1 else w_joint[:, ids, ids]  # (n_q, N, act_dim, H)
+            h = h + torch.matmul(delta, block)
+        q = critic.net.tail(h.reshape(n_q * n_c, -1, width), nets=n_q * n_c).squeeze(-1)
+        return q.reshape(n_q, n, b)
 
     @torch.no_grad()
     def init_value(self, mean_reward: float) -> None:
@@ -354,9 +429,7 @@ class HybridMADDPG:
             u_now = u_live.detach()
             u_live.register_hook(lambda g: invert_gradient(g, u_now))
         live = self.joint_action(oh_live, u_live).transpose(0, 1)  # (N, B, act_dim)
-        own = self._eye[:, None, :, None].bool()  # (N, 1, N, 1): critic n swaps in agent n
-        joint = torch.where(own, live[:, :, None, :], t["taken"][None])  # (N, B, N, act_dim)
-        q_pi = self.q_values(self.critic, t["state"], t["obs"], joint)[0]
+        q_pi = self.q_values(self.critic, t["state"], t["obs"], t["taken"], live, n_q=1)[0]
         valid = t["mask"].transpose(0, 1).bool()
         reg = logits.masked_fill(~valid, 0.0).pow(2).mean()
         return q_pi, reg

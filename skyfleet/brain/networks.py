@@ -46,9 +46,19 @@ class StackedMLP(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        for layer in self.layers[:-1]:
-            x = F.relu(layer(x))
-        return self.layers[-1](x)
+        return self.tail(self.layers[0](x))
+
+    def tail(self, h1: torch.Tensor, nets: int | None = None) -> torch.Tensor:
+        """The layers after the first, from its pre-activation h1 (n_nets, B, d_1): for callers
+        that compute the first layer by parts. `nets`: run only the first `nets` of the stacked
+        networks (None: all)."""
+        x = h1
+        for layer in self.layers[1:]:
+            w, b = layer.weight, layer.bias
+            if nets is not None:
+                w, b = w[:nets], b[:nets]
+            x = torch.baddbmm(b, F.relu(x), w)
+        return x
 
 
 @dataclass(frozen=True)
@@ -85,9 +95,11 @@ class DualHeadActor(nn.Module):
         hover: bool = False,
         slot_index: tuple[tuple[int, ...], ...] | None = None,
         estimator: str = "st",
+        factored: bool = False,
     ) -> None:
         super().__init__()
         self.n_targets, self.n_controls, self.discrete_only = n_targets, n_controls, discrete_only
+        self.factored = factored  # slot scorer's first layer by parts (`masked_logits`)
         self.sample = ESTIMATORS[estimator]  # how a temperature turns logits into a target
         self.hover = hover  # velocities held at 0 (u[0:2] = 0); P_tx and f_alloc still learned
         self.encoder = StackedMLP(n_nets=n_nets, d_in=obs_dim, hidden=hidden[:-1], d_out=hidden[-1])
@@ -129,9 +141,17 @@ class DualHeadActor(nn.Module):
             logits = self.disc_head(h)
         else:
             table = slot_table(obs, self.slot_index)  # (n, B, K+1, F)
-            n, b, k1, _ = table.shape
-            z = torch.cat([h.unsqueeze(2).expand(n, b, k1, h.shape[-1]), table], dim=-1)
-            logits = self.disc_head(z.reshape(n, b * k1, -1)).reshape(n, b, k1)
+            n, b, k1, n_feat = table.shape
+            if self.factored:  # [h, feat_k] W = h W_h (once per row) + feat_k W_f (per slot)
+                first, d_h = self.disc_head.layers[0], h.shape[-1]
+                z1 = torch.baddbmm(first.bias, h, first.weight[:, :d_h]).unsqueeze(2)
+                z1 = z1 + torch.bmm(table.reshape(n, b * k1, n_feat), first.weight[:, d_h:]).view(
+                    n, b, k1, -1
+                )
+                logits = self.disc_head.tail(z1.view(n, b * k1, -1)).view(n, b, k1)
+            else:
+                z = torch.cat([h.unsqueeze(2).expand(n, b, k1, h.shape[-1]), table], dim=-1)
+                logits = self.disc_head(z.reshape(n, b * k1, -1)).reshape(n, b, k1)
         return logits.masked_fill(mask == 0, NEG_INF)
 
     def controls(self, h: torch.Tensor, onehot: torch.Tensor) -> torch.Tensor:

@@ -70,6 +70,9 @@ class TrainConfig:
     keep_checkpoints: int = 3
     threads: int = 1
     """torch intra-op threads."""
+    factored: bool = True
+    """The learner's first layers by parts (`LearnerSpec.factored`); False: the reference
+    layout, which reproduces the logs recorded before it (same function, other rounding)."""
 
     def __post_init__(self) -> None:
         for name in ("episodes", "checkpoint_every", "keep_checkpoints", "threads"):
@@ -156,6 +159,7 @@ class Trainer:
             n_targets=env.k + 1,
             zero_features=() if b.rep_obs else reputation_features(env),
             slot_index=slot_features(env) if (b.slot_critic or b.slot_actor) else None,
+            factored=cfg.factored,
         )
         self.learner = HybridMADDPG(self.spec, seed=cfg.seed)
         cap = min(b.replay_size, cfg.episodes * scenario.sim.slots)
