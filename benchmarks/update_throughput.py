@@ -135,13 +135,13 @@ def rate(fn, seconds: float) -> float:
     return k / (time.perf_counter() - t0)
 
 
-def end_to_end(slots: int, factored: bool = True) -> dict:
+def end_to_end(slots: int, reference: bool = False) -> dict:
     """Env steps/s of the training recipe (`train_baseline`), updates included."""
     from skyfleet.brain.training import TrainConfig, Trainer
     from skyfleet.config import load_scenario
 
     sc = load_scenario("train_baseline", [f"brain.warmup_steps={slots}"])
-    tr = Trainer(sc, TrainConfig(episodes=2, episode_slots=slots, factored=factored), None)
+    tr = Trainer(sc, TrainConfig(episodes=2, episode_slots=slots, reference_update=reference), None)
     tr.run_episode()  # warm-up episode fills the replay
     t0 = time.perf_counter()
     tr.run_episode()
@@ -151,8 +151,8 @@ def end_to_end(slots: int, factored: bool = True) -> dict:
 
 def recipe_learners(slots: int, seconds: float, rounds: int = 3) -> dict:
     """Updates/s of the `train_baseline` learner (its own shapes and batch, on a replay filled
-    by one episode of the recipe), the reference layout against the first layers by parts,
-    measured in alternating rounds so that both see the same load."""
+    by one episode of the recipe), the reference path against the default one (first layers
+    by parts, fused Adam), measured in alternating rounds so that both see the same load."""
     from skyfleet.brain.training import TrainConfig, Trainer
     from skyfleet.config import load_scenario
 
@@ -161,7 +161,8 @@ def recipe_learners(slots: int, seconds: float, rounds: int = 3) -> dict:
     tr.run_episode()
     batch, rng = sc.brain.batch_size, np.random.default_rng(0)
     learners = {
-        f: HybridMADDPG(dataclasses.replace(tr.learner.spec, factored=f)) for f in (False, True)
+        f: HybridMADDPG(dataclasses.replace(tr.learner.spec, factored=f, fused_adam=f))
+        for f in (False, True)
     }
     runs: dict[bool, list[float]] = {False: [], True: []}
     for _ in range(rounds):
@@ -255,11 +256,11 @@ def main() -> None:
     rec = recipe_learners(args.e2e_slots, args.seconds)
     learners, replay = rec.pop("learners"), rec.pop("replay")
     out["recipe"] = rec
-    out["end_to_end_reference"] = end_to_end(args.e2e_slots, factored=False)
+    out["end_to_end_reference"] = end_to_end(args.e2e_slots, reference=True)
     out["end_to_end"] = end_to_end(args.e2e_slots)
     if args.profile:
         for f, lr in learners.items():
-            print(f"update profile, {'by parts' if f else 'reference layout'}:")
+            print(f"update profile, {'default path' if f else 'reference path'}:")
             print(profile_table(lr, replay, rec["batch"]))
     if not args.recipe_only:
         paper_scale(out, args, n, d, s, a, hidden, rep, rng)
@@ -298,12 +299,15 @@ def show(out: dict, args, n: int, hidden: tuple[int, ...]) -> None:
         f"train_baseline's learner (batch {r['batch']}, hidden {tuple(r['hidden'])}, "
         f"{args.threads} thread(s), CPU):"
     )
-    print(f"  reference layout   {r['reference_updates_per_s']:8.2f} updates/s")
-    print(f"  first layers by parts {r['factored_updates_per_s']:5.2f} updates/s  (x{r['ratio']:.2f})")
+    print(f"  reference path     {r['reference_updates_per_s']:8.2f} updates/s")
+    print(
+        f"  default path       {r['factored_updates_per_s']:8.2f} updates/s  (x{r['ratio']:.2f})"
+        "  (first layers by parts, fused Adam)"
+    )
     e0, e1 = out["end_to_end_reference"], out["end_to_end"]
     print(
         f"end-to-end training (train_baseline, {e1['slots']}-slot episode): "
-        f"{e0['env_steps_per_s']:.1f} env steps/s reference, {e1['env_steps_per_s']:.1f} by parts"
+        f"{e0['env_steps_per_s']:.1f} env steps/s reference, {e1['env_steps_per_s']:.1f} default"
         f"  (x{e1['env_steps_per_s'] / e0['env_steps_per_s']:.2f})"
     )
     if "loop_updates_per_s" not in out:

@@ -94,6 +94,9 @@ class LearnerSpec:
     sample, the agent id as a per-agent bias, and the actor step's own-action swap as a
     correction of agent n's block (`HybridMADDPG.q_values`). The same function as the
     concatenated input (False, the reference layout), equal to float rounding."""
+    fused_adam: bool = True
+    """Adam's step as one fused kernel over all parameters (torch's `fused=True`) instead
+    of a loop of per-parameter ops (False): the same update rule, other float rounding."""
 
     @property
     def n_q(self) -> int:
@@ -165,8 +168,9 @@ class HybridMADDPG:
                 self.actor.init_controls(s.u_init)
         self.actor_targ = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_targ = copy.deepcopy(self.critic).requires_grad_(False)
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=s.lr_actor)
-        self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=s.lr_critic)
+        fused = {"fused": True} if s.fused_adam else {}
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=s.lr_actor, **fused)
+        self.opt_critic = torch.optim.Adam(self.critic.parameters(), lr=s.lr_critic, **fused)
         self._eye = torch.eye(s.n_agents)
         # critic-side offset of the joint action: 0 on the one-hots, u_init on the controls
         offset = torch.zeros(s.act_dim)
@@ -300,20 +304,25 @@ class HybridMADDPG:
             parts.append((own[..., : s.n_targets, None] * table).sum(-2))
         x_agent = torch.cat(parts, dim=-1)  # (N, B, D + act_dim + F)
         x_shared = torch.cat([state, base.reshape(b, n * d_a)], dim=-1)  # (B, S + N·act_dim)
-        h = torch.matmul(x_shared, w[:, :, self._rows["shared"]])  # (n_q, n_c, B, H)
-        w_agent = w[:, :, self._rows["agent"]]
-        if n_c == 1:  # one critic for all: agents folded into the rows of one matmul
-            h_agent = torch.matmul(x_agent.reshape(n * b, -1), w_agent).view(n_q, n, b, width)
-        else:
-            h_agent = torch.matmul(x_agent, w_agent)  # (n_q, N, B, H)
-        h = h + h_agent + first.bias[: n_q * n_c].view(n_q, n_c, 1, width)
+        bias = first.bias[: n_q * n_c].view(n_q, n_c, 1, width)
         if self._rows["id"].numel():  # one-hot id · W_id = row n of W_id
-            h = h + w[:, 0, self._rows["id"]].unsqueeze(2)  # (n_q, N, 1, H)
+            bias = bias + w[:, 0, self._rows["id"]].unsqueeze(2)  # (n_q, N, 1, H)
+        # the per-sample part plus the biases, (n_q, N, B, H): the matmuls below add onto it
+        h = torch.matmul(x_shared, w[:, :, self._rows["shared"]]) + bias
+        h = h.expand(n_q, n, b, width)
+        w_agent = w[:, :, self._rows["agent"]]  # (n_q, n_c, D + act_dim + F, H)
+        if n_c == 1:  # one critic for all: agents folded into the rows of one matmul
+            x = x_agent.reshape(1, n * b, -1).expand(n_q, n * b, -1)
+            h = torch.baddbmm(h.reshape(n_q, n * b, width), x, w_agent[:, 0])
+        else:
+            x = x_agent.expand(n_q, *x_agent.shape).reshape(n_q * n, b, -1)
+            h = torch.baddbmm(h.reshape(n_q * n, b, width), x, w_agent.flatten(0, 1))
         if live is not None:
             w_joint = w[:, :, self._rows["joint"]].view(n_q, n_c, n, d_a, width)
             ids = torch.arange(n)
             block = w_joint[:, 0] if n_c == 1 else w_joint[:, ids, ids]  # (n_q, N, act_dim, H)
-            h = h + torch.matmul(delta, block)
+            x = delta.expand(n_q, *delta.shape).reshape(n_q * n, b, d_a)
+            h = torch.baddbmm(h.view(n_q * n, b, width), x, block.flatten(0, 1))
         q = critic.net.tail(h.reshape(n_q * n_c, -1, width), nets=n_q * n_c).squeeze(-1)
         return q.reshape(n_q, n, b)
 

@@ -144,11 +144,14 @@ class DualHeadActor(nn.Module):
             n, b, k1, n_feat = table.shape
             if self.factored:  # [h, feat_k] W = h W_h (once per row) + feat_k W_f (per slot)
                 first, d_h = self.disc_head.layers[0], h.shape[-1]
-                z1 = torch.baddbmm(first.bias, h, first.weight[:, :d_h]).unsqueeze(2)
-                z1 = z1 + torch.bmm(table.reshape(n, b * k1, n_feat), first.weight[:, d_h:]).view(
-                    n, b, k1, -1
-                )
-                logits = self.disc_head.tail(z1.view(n, b * k1, -1)).view(n, b, k1)
+                hw = torch.baddbmm(first.bias, h, first.weight[:, :d_h])  # (n, B, H)
+                # slot-major (n·(K+1), B, …), so that h W_h broadcasts over the slots
+                feat = table.permute(0, 2, 1, 3).reshape(n * k1, b, n_feat)
+                w_f = first.weight[:, d_h:].unsqueeze(1).expand(n, k1, n_feat, -1)
+                hw = hw if n == 1 else hw.unsqueeze(1).expand(n, k1, b, -1).reshape(n * k1, b, -1)
+                z1 = torch.baddbmm(hw, feat, w_f.reshape(n * k1, n_feat, -1))
+                out = self.disc_head.tail(z1.view(n, k1 * b, -1))  # (n, (K+1)·B, 1)
+                logits = out.view(n, k1, b).transpose(1, 2)
             else:
                 z = torch.cat([h.unsqueeze(2).expand(n, b, k1, h.shape[-1]), table], dim=-1)
                 logits = self.disc_head(z.reshape(n, b * k1, -1)).reshape(n, b, k1)

@@ -70,9 +70,10 @@ class TrainConfig:
     keep_checkpoints: int = 3
     threads: int = 1
     """torch intra-op threads."""
-    factored: bool = True
-    """The learner's first layers by parts (`LearnerSpec.factored`); False: the reference
-    layout, which reproduces the logs recorded before it (same function, other rounding)."""
+    reference_update: bool = False
+    """Run the learner's reference path (`LearnerSpec.factored` and `fused_adam` off): the
+    same update as the default path to float rounding, and the path that reproduces the
+    training logs recorded before those two (`docs/brain.md`, "Training speed")."""
 
     def __post_init__(self) -> None:
         for name in ("episodes", "checkpoint_every", "keep_checkpoints", "threads"):
@@ -159,7 +160,8 @@ class Trainer:
             n_targets=env.k + 1,
             zero_features=() if b.rep_obs else reputation_features(env),
             slot_index=slot_features(env) if (b.slot_critic or b.slot_actor) else None,
-            factored=cfg.factored,
+            factored=not cfg.reference_update,
+            fused_adam=not cfg.reference_update,
         )
         self.learner = HybridMADDPG(self.spec, seed=cfg.seed)
         cap = min(b.replay_size, cfg.episodes * scenario.sim.slots)
