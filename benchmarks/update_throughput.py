@@ -126,13 +126,15 @@ def filled_replay(n, d, s, a, size=4096, seed=0) -> Replay:
     return rep
 
 
-def rate(fn, seconds: float) -> float:
+def rate(fn, seconds: float, clock=time.perf_counter) -> float:
+    """Calls of fn per second of `clock` (wall time; `time.process_time`: this process's CPU
+    time, which other work on a shared core does not inflate as much)."""
     fn()  # warm-up
-    k, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds or k < 2:
+    k, t0 = 0, clock()
+    while clock() - t0 < seconds or k < 2:
         fn()
         k += 1
-    return k / (time.perf_counter() - t0)
+    return k / (clock() - t0)
 
 
 def end_to_end(slots: int, reference: bool = False) -> dict:
@@ -143,16 +145,21 @@ def end_to_end(slots: int, reference: bool = False) -> dict:
     sc = load_scenario("train_baseline", [f"brain.warmup_steps={slots}"])
     tr = Trainer(sc, TrainConfig(episodes=2, episode_slots=slots, reference_update=reference), None)
     tr.run_episode()  # warm-up episode fills the replay
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     tr.run_episode()
-    dt = time.perf_counter() - t0
-    return {"env_steps_per_s": slots / dt, "slots": slots, "updates": tr.learner.updates}
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    return {
+        "env_steps_per_s": slots / dt,
+        "env_steps_per_cpu_s": slots / dc,
+        "slots": slots,
+        "updates": tr.learner.updates,
+    }
 
 
 def recipe_learners(slots: int, seconds: float, rounds: int = 3) -> dict:
-    """Updates/s of the `train_baseline` learner (its own shapes and batch, on a replay filled
-    by one episode of the recipe), the reference path against the default one (first layers
-    by parts, fused Adam), measured in alternating rounds so that both see the same load."""
+    """Updates per CPU second of the `train_baseline` learner (its own shapes and batch, on a
+    replay filled by one episode of the recipe), the reference path against the default one
+    (first layers by parts, fused Adam), in alternating rounds so that both see one load."""
     from skyfleet.brain.training import TrainConfig, Trainer
     from skyfleet.config import load_scenario
 
@@ -168,7 +175,11 @@ def recipe_learners(slots: int, seconds: float, rounds: int = 3) -> dict:
     for _ in range(rounds):
         for f, lr in learners.items():
             runs[f].append(
-                rate(lambda lr=lr: lr.update(tr.replay.sample(batch, rng), 1.0), seconds / rounds)
+                rate(
+                    lambda lr=lr: lr.update(tr.replay.sample(batch, rng), 1.0),
+                    seconds / rounds,
+                    time.process_time,
+                )
             )
     out = {"batch": batch, "hidden": list(sc.brain.hidden)}
     out["reference_updates_per_s"] = float(np.median(runs[False]))
@@ -299,16 +310,19 @@ def show(out: dict, args, n: int, hidden: tuple[int, ...]) -> None:
         f"train_baseline's learner (batch {r['batch']}, hidden {tuple(r['hidden'])}, "
         f"{args.threads} thread(s), CPU):"
     )
-    print(f"  reference path     {r['reference_updates_per_s']:8.2f} updates/s")
+    print(f"  reference path     {r['reference_updates_per_s']:8.2f} updates per CPU s")
     print(
-        f"  default path       {r['factored_updates_per_s']:8.2f} updates/s  (x{r['ratio']:.2f})"
+        f"  default path       {r['factored_updates_per_s']:8.2f} updates per CPU s"
+        f"  (x{r['ratio']:.2f})"
         "  (first layers by parts, fused Adam)"
     )
     e0, e1 = out["end_to_end_reference"], out["end_to_end"]
     print(
         f"end-to-end training (train_baseline, {e1['slots']}-slot episode): "
         f"{e0['env_steps_per_s']:.1f} env steps/s reference, {e1['env_steps_per_s']:.1f} default"
-        f"  (x{e1['env_steps_per_s'] / e0['env_steps_per_s']:.2f})"
+        f"  (x{e1['env_steps_per_s'] / e0['env_steps_per_s']:.2f}); per CPU s "
+        f"{e0['env_steps_per_cpu_s']:.1f} and {e1['env_steps_per_cpu_s']:.1f}"
+        f"  (x{e1['env_steps_per_cpu_s'] / e0['env_steps_per_cpu_s']:.2f})"
     )
     if "loop_updates_per_s" not in out:
         return
