@@ -331,3 +331,23 @@ def test_first_layer_by_parts_is_the_concatenated_input(extra):
     for g_f, g_r in zip(grads[0][1], grads[1][1], strict=True):
         torch.testing.assert_close(g_f, g_r)
     assert any(g.abs().sum() > 0 for g in grads[0][1])
+
+
+def test_fused_adam_takes_the_same_step():
+    """`fused_adam` is one kernel for Adam's rule: after a few updates (critic and actor) the
+    weights equal those of the per-parameter optimiser to float rounding, and they moved."""
+    spec = _spec(hidden=(8, 8), share_actor=True, share_critic=True)
+    fused, plain = (
+        HybridMADDPG(dataclasses.replace(spec, fused_adam=f), seed=2) for f in (True, False)
+    )
+    before = [p.detach().clone() for p in plain.actor.parameters()]
+    for i in range(3):
+        b = _batch(8, seed=i)
+        fused.update(b, 1.0)
+        plain.update(b, 1.0)
+    for net in ("actor", "critic"):
+        for p, q in zip(
+            getattr(fused, net).parameters(), getattr(plain, net).parameters(), strict=True
+        ):
+            torch.testing.assert_close(p, q)
+    assert any(not torch.equal(p, q) for p, q in zip(before, plain.actor.parameters(), strict=True))
