@@ -84,7 +84,9 @@ def held_out(run_dir: Path, episodes: int) -> dict:
 
 
 def compare_log(log: Path, episodes: int) -> dict:
-    """First differing episode (None: all equal) of seed 0 on each path against `log`."""
+    """Per path, seed 0 against `log`: None when every row is equal, else the first differing
+    episode, its differing columns, and how many rows differ (in all, and in more than the
+    critic loss)."""
     from golden import _rows as log_rows  # the row reader of benchmarks/golden.py
 
     want = log_rows(log, episodes)
@@ -93,8 +95,17 @@ def compare_log(log: Path, episodes: int) -> dict:
         with tempfile.TemporaryDirectory() as d:
             train(0, episodes, [], reference, Path(d))
             have = log_rows(Path(d) / "train.csv", episodes)
-        bad = [w["episode"] for w, h in zip(want, have, strict=True) if w != h]
-        out["reference" if reference else "default"] = int(bad[0]) if bad else None
+        bad = [(w, h) for w, h in zip(want, have, strict=True) if w != h]
+        first = None
+        if bad:
+            w, h = bad[0]
+            cols = [k for k in w if w[k] != h.get(k)]
+            rows_differ = sum(
+                1 for a, b in bad if any(a[k] != b[k] for k in a if k != "critic_loss")
+            )
+            first = {"episode": int(w["episode"]), "columns": cols, "rows_differing": len(bad)}
+            first["rows_differing_beyond_critic_loss"] = rows_differ
+        out["reference" if reference else "default"] = first
     return out
 
 
