@@ -1,6 +1,7 @@
 """The hybrid MADDPG update: critic target on a hand example, the actor's gradient paths,
 Polyak after a step, batched agents against a per-agent loop, determinism."""
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -351,3 +352,22 @@ def test_fused_adam_takes_the_same_step():
         ):
             torch.testing.assert_close(p, q)
     assert any(not torch.equal(p, q) for p, q in zip(before, plain.actor.parameters(), strict=True))
+
+
+def test_loading_a_checkpoint_keeps_the_learners_own_adam():
+    """A checkpoint's optimiser state carries the Adam mode it was written with; a learner
+    that loads it keeps its own (`fused_adam`) and then steps as a fresh one would."""
+    spec = _spec(hidden=(8, 8))
+    old = HybridMADDPG(dataclasses.replace(spec, fused_adam=False), seed=0)
+    old.update(_batch(8), 1.0)
+    new = HybridMADDPG(spec, seed=0)
+    new.load_state_dict(copy.deepcopy(old.state_dict()))  # as from disk: no shared tensors
+    assert all(g["fused"] for opt in (new.opt_actor, new.opt_critic) for g in opt.param_groups)
+    back = HybridMADDPG(dataclasses.replace(spec, fused_adam=False), seed=0)
+    back.load_state_dict(copy.deepcopy(new.state_dict()))
+    assert not any(g["fused"] for g in back.opt_critic.param_groups)
+    b = _batch(8, seed=1)
+    new.update(b, 1.0)
+    back.update(b, 1.0)
+    for p, q in zip(new.critic.parameters(), back.critic.parameters(), strict=True):
+        torch.testing.assert_close(p, q)

@@ -462,6 +462,9 @@ class HybridMADDPG:
     def load_state_dict(self, d: dict) -> None:
         for name in ("actor", "critic", "actor_targ", "critic_targ", "opt_actor", "opt_critic"):
             getattr(self, name).load_state_dict(d[name])
+        for opt in (self.opt_actor, self.opt_critic):  # the spec's Adam, not the checkpoint's
+            for group in opt.param_groups:
+                group["fused"] = True if self.spec.fused_adam else None
         self.gumbel.set_state(d["gumbel"])
         if "smoothing" in d:
             self.smoothing.set_state(d["smoothing"])
