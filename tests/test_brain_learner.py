@@ -1,6 +1,7 @@
 """The hybrid MADDPG update: critic target on a hand example, the actor's gradient paths,
 Polyak after a step, batched agents against a per-agent loop, determinism."""
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -294,3 +295,79 @@ def test_init_value_starts_the_critics_at_the_discounted_mean_reward():
     learner.init_value(-0.5)
     for critic in (learner.critic, learner.critic_targ):
         torch.testing.assert_close(critic.net.layers[-1].bias, torch.full((2 * N, 1, 1), -5.0))
+
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        {},  # per-agent critics, no slot features
+        {"share_actor": True, "share_critic": True, "twin_critics": True},
+        {"share_critic": True, "slot_actor": True, "slot_critic": True},
+        {"twin_critics": True, "slot_critic": True, "u_init": (0.0, 0.0, 0.9, 0.9)},
+    ],
+)
+def test_first_layer_by_parts_is_the_concatenated_input(extra):
+    """`factored` computes the critics' (and the slot scorer's) first layer by parts; the Q
+    values, the actor objective and its gradients are those of the concatenated input."""
+    slots = ((-1, -1, 0, 1), (2, 3, 4, 0), (1, -1, 2, 3))  # (K+1, F) rows, −1 = absent
+    extra = {**extra, "slot_index": slots if extra.get("slot_critic") else None}
+    if extra.get("slot_actor") and extra["slot_index"] is None:
+        extra["slot_index"] = slots
+    spec = _spec(hidden=(8, 8), **extra)
+    fac, ref = (HybridMADDPG(dataclasses.replace(spec, factored=f), seed=3) for f in (True, False))
+    t = fac.tensors(_batch(7, seed=1))
+    q_f = fac.q_values(fac.critic, t["state"], t["obs"], t["taken"])
+    q_r = ref.q_values(ref.critic, t["state"], t["obs"], t["taken"])
+    assert q_f.shape == (spec.n_q, N, 7)
+    torch.testing.assert_close(q_f, q_r)
+    fac.gumbel.manual_seed(0)  # both draw the same Gumbel noise
+    ref.gumbel.manual_seed(0)
+    grads = []
+    for a in (fac, ref):
+        a.actor.zero_grad()
+        q_pi, reg = a.actor_objective(t, temperature=0.7)
+        (q_pi.sum() + reg).backward()
+        grads.append((q_pi.detach(), [p.grad.clone() for p in a.actor.parameters()]))
+    torch.testing.assert_close(grads[0][0], grads[1][0])
+    for g_f, g_r in zip(grads[0][1], grads[1][1], strict=True):
+        torch.testing.assert_close(g_f, g_r)
+    assert any(g.abs().sum() > 0 for g in grads[0][1])
+
+
+def test_fused_adam_takes_the_same_step():
+    """`fused_adam` is one kernel for Adam's rule: after a few updates (critic and actor) the
+    weights equal those of the per-parameter optimiser to float rounding, and they moved."""
+    spec = _spec(hidden=(8, 8), share_actor=True, share_critic=True)
+    fused, plain = (
+        HybridMADDPG(dataclasses.replace(spec, fused_adam=f), seed=2) for f in (True, False)
+    )
+    before = [p.detach().clone() for p in plain.actor.parameters()]
+    for i in range(3):
+        b = _batch(8, seed=i)
+        fused.update(b, 1.0)
+        plain.update(b, 1.0)
+    for net in ("actor", "critic"):
+        for p, q in zip(
+            getattr(fused, net).parameters(), getattr(plain, net).parameters(), strict=True
+        ):
+            torch.testing.assert_close(p, q)
+    assert any(not torch.equal(p, q) for p, q in zip(before, plain.actor.parameters(), strict=True))
+
+
+def test_loading_a_checkpoint_keeps_the_learners_own_adam():
+    """A checkpoint's optimiser state carries the Adam mode it was written with; a learner
+    that loads it keeps its own (`fused_adam`) and then steps as a fresh one would."""
+    spec = _spec(hidden=(8, 8))
+    old = HybridMADDPG(dataclasses.replace(spec, fused_adam=False), seed=0)
+    old.update(_batch(8), 1.0)
+    new = HybridMADDPG(spec, seed=0)
+    new.load_state_dict(copy.deepcopy(old.state_dict()))  # as from disk: no shared tensors
+    assert all(g["fused"] for opt in (new.opt_actor, new.opt_critic) for g in opt.param_groups)
+    back = HybridMADDPG(dataclasses.replace(spec, fused_adam=False), seed=0)
+    back.load_state_dict(copy.deepcopy(new.state_dict()))
+    assert not any(g["fused"] for g in back.opt_critic.param_groups)
+    b = _batch(8, seed=1)
+    new.update(b, 1.0)
+    back.update(b, 1.0)
+    for p, q in zip(new.critic.parameters(), back.critic.parameters(), strict=True):
+        torch.testing.assert_close(p, q)
