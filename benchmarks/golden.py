@@ -6,10 +6,10 @@
 It runs `skyfleet run --json` (wall time, file paths removed) for the baseline, high_load and
 high_threat scenarios × the local, greedy and bundled skychain schemes × seeds 1 and 2 × both
 chain engines (closed form and the real SS-PBFT chain), at `--slots` slots (default 200),
-and `skyfleet eval --policy bundled` on the closed form; `check` also trains the first
+and `skyfleet eval --policy bundled` on the closed form, and it trains the first
 `--train-episodes` episodes (default 30) of `skyfleet train --scenario train_baseline --seed 0`
-and compares its log row for row (wall time removed) with the committed convergence log
-`docs/figures/convergence_seed0.csv`. `check` exits 1 and lists every run
+and keeps its log (wall time removed; `record --train-only` re-records just that, keeping the
+runs). `check` compares both row for row. `check` exits 1 and lists every run
 whose output differs from the recorded one (key by key), 0 when all are identical. The file
 holds the numbers of the commit that recorded it; record again when a change is meant to move
 them, and say so in the commit.
@@ -31,7 +31,6 @@ SCHEMES = ("local", "greedy", "skychain")
 SEEDS = (1, 2)
 ENGINES = ("closed_form", "pbft")
 DROP = ("wall_s", "record", "ledger")
-CONVERGENCE_LOG = Path(__file__).resolve().parents[1] / "docs" / "figures" / "convergence_seed0.csv"
 
 
 def _skyfleet(*args: str) -> dict:
@@ -78,10 +77,8 @@ def _rows(path: Path, n: int) -> list[dict[str, str]]:
     return rows
 
 
-def train_differs(episodes: int) -> list[str]:
-    """Train `episodes` episodes of the convergence recipe (seed 0) and list the rows of its log
-    that differ from the committed convergence log's first rows."""
-    want = _rows(CONVERGENCE_LOG, episodes)
+def train_log(episodes: int) -> list[dict[str, str]]:
+    """The log of `episodes` episodes of the convergence recipe (seed 0), wall time removed."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         args = ["train", "--scenario", "train_baseline", "--seed", "0", "--quiet"]
@@ -94,11 +91,16 @@ def train_differs(episodes: int) -> list[str]:
         )
         if r.returncode != 0:
             raise SystemExit(f"skyfleet train failed: {r.stderr.strip()}")
-        have = _rows(out / "train.csv", episodes)
+        return _rows(out / "train.csv", episodes)
+
+
+def train_differs(want: list[dict[str, str]]) -> list[str]:
+    """Train as many episodes as `want` holds and list the rows of the log that differ."""
+    have = train_log(len(want))
     pairs = zip(want, have, strict=False)
     bad = [f"train episode {w['episode']}: differs" for w, h in pairs if w != h]
     if len(have) != len(want):
-        bad.append(f"train: {len(have)} rows, the committed log has {len(want)}")
+        bad.append(f"train: {len(have)} rows, the recorded log has {len(want)}")
     return bad
 
 
@@ -107,12 +109,20 @@ def main() -> int:
     p.add_argument("action", choices=["record", "check"])
     p.add_argument("--out", default=str(Path(__file__).with_name("golden.json")))
     p.add_argument("--slots", type=int, default=200)
-    p.add_argument("--train-episodes", type=int, default=30, help="0: skip the training check")
+    p.add_argument("--train-episodes", type=int, default=30, help="0: no training log")
+    p.add_argument(
+        "--train-only", action="store_true", help="record: only the training log (keep the runs)"
+    )
     a = p.parse_args()
     if a.action == "record":
-        data = {"slots": a.slots, "runs": runs(a.slots)}
+        if a.train_only:
+            data = json.loads(Path(a.out).read_text())
+        else:
+            data = {"slots": a.slots, "runs": runs(a.slots)}
+        data["train"] = train_log(a.train_episodes) if a.train_episodes else []
         Path(a.out).write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
-        print(f"recorded {len(data['runs'])} runs to {a.out}")
+        n_runs, n_train = len(data["runs"]), len(data["train"])
+        print(f"recorded {n_runs} runs, {n_train} training episodes to {a.out}")
         return 0
     try:
         want = json.loads(Path(a.out).read_text())
@@ -129,15 +139,16 @@ def main() -> int:
     for line in bad:
         print(line)
     print(f"{len(want['runs']) - len(bad)} of {len(want['runs'])} runs identical")
-    if a.train_episodes:
+    want_train = want.get("train", [])[: a.train_episodes]
+    if want_train:
         t0 = time.perf_counter()
-        train_bad = train_differs(a.train_episodes)
+        train_bad = train_differs(want_train)
         print(f"train: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
         for line in train_bad:
             print(line)
         print(
-            f"train: {a.train_episodes - len(train_bad)} of {a.train_episodes} episodes "
-            f"identical to {CONVERGENCE_LOG.name}"
+            f"train: {len(want_train) - len(train_bad)} of {len(want_train)} episodes "
+            "identical to the recorded log"
         )
         bad += train_bad
     return 1 if bad else 0
