@@ -66,7 +66,9 @@ def schedule_fifo(
     small heap of the declined jobs' fallbacks as they arise — O(J log J), and for the tens of
     jobs of a slot several times faster than numpy rounds over tiny arrays. CPU indices need
     not be small: a batch of independent fleets is one call with each fleet's CPUs numbered
-    apart (no CPU is shared, so each fleet's jobs keep their own order).
+    apart (no CPU is shared, so each fleet's jobs keep their own order). From
+    `ROUNDS_MIN_JOBS` jobs on (a batch of fleets) the same recursion runs as numpy rounds over
+    all CPUs at once instead (`_schedule_rounds`: the same numbers, bit for bit).
     """
     j = int(provider.size)
     if j == 0:
@@ -74,6 +76,19 @@ def schedule_fifo(
         zi = np.zeros(0, dtype=np.int64)
         zb = np.zeros(0, dtype=bool)
         return Schedule(e, e, e, zb, zi, e, zb)
+    if j >= ROUNDS_MIN_JOBS and (admission is None or fallback_delay_s > 0.0):
+        return _schedule_rounds(
+            provider,
+            arrival_s,
+            cycles,
+            f_hz,
+            deadline_abs_s,
+            busy_until_s,
+            admission,
+            fallback_cpu,
+            fallback_f_hz,
+            fallback_delay_s,
+        )
     cpu = provider.tolist()
     arr = arrival_s.tolist()
     cyc = cycles.tolist()
@@ -126,6 +141,117 @@ def schedule_fifo(
         np.array(cpu, dtype=np.int64),
         np.array(f),
         np.array(declined),
+    )
+
+
+ROUNDS_MIN_JOBS = 160
+"""From this many jobs `schedule_fifo` walks all CPUs' queues in numpy rounds (the walk in
+Python scalars costs about 1.5 µs a job; a round about 15 µs, whatever the number of CPUs)."""
+
+
+def _schedule_rounds(
+    provider: np.ndarray, arrival_s: np.ndarray, cycles: np.ndarray, f_hz: np.ndarray,
+    deadline_abs_s: np.ndarray, busy_until_s: np.ndarray, admission: np.ndarray | None,
+    fallback_cpu: np.ndarray | None, fallback_f_hz: np.ndarray | None, fallback_delay_s: float,
+) -> Schedule:  # fmt: skip
+    """`schedule_fifo`'s recursion with the CPUs in parallel: round r serves the r-th job of
+    every CPU's queue (each queue in (arrival, index) order), so a slot costs as many numpy
+    rounds as the longest queue has jobs, not one Python step per job.
+
+    A declined job's fallback joins another CPU's queue `fallback_delay_s` (> 0) after the
+    decision, i.e. later in the walk's (arrival, CPU, index) order than the decision itself:
+    every decision depends only on what comes before it in that order. So the queues are
+    served for a guess of the declined set (first: none), the guess is replaced by the jobs
+    that declined, and this repeats until the guess reproduces itself; that fixed point is
+    the walk's own outcome (each decision follows from the earlier ones alone), reached in at
+    most as many passes as the longest chain of declines that feed each other."""
+    j = int(provider.size)
+    idx = np.arange(j)
+    fallback_cpu = provider if fallback_cpu is None else fallback_cpu
+    fallback_f_hz = f_hz if fallback_f_hz is None else fallback_f_hz
+    adm = np.zeros(j, dtype=bool) if admission is None else np.asarray(admission, dtype=bool)
+    busy0 = np.asarray(busy_until_s, dtype=float).copy()
+    w_own = cycles / f_hz  # the walk's cyc[k] / f[k] on the provider and on the fallback
+    w_fb = cycles / fallback_f_hz
+    fb_arr = arrival_s + fallback_delay_s
+    # (CPU, arrival, job) as one integer per item, arrivals replaced by their rank among all
+    # the arrivals an item can have (equal arrivals, equal rank), so a pass sorts one key
+    arr_all = np.concatenate([arrival_s, fb_arr])
+    srt = np.argsort(arr_all)
+    a_rank = np.empty(2 * j, dtype=np.int64)
+    a_rank[srt] = np.cumsum(np.concatenate([[0], np.diff(arr_all[srt]) != 0]))
+    span = (int(a_rank.max()) + 1) * j
+    key_own = provider.astype(np.int64) * span + a_rank[:j] * j + idx
+    key_fb = fallback_cpu.astype(np.int64) * span + a_rank[j:] * j + idx
+    # items 0..J-1: each job at its provider; J + k: job k's fallback (there while k is
+    # guessed declined). A pass serves the queues of the CPUs whose items changed.
+    cpu_all = np.concatenate([provider, fallback_cpu])
+    key_all = np.concatenate([key_own, key_fb])
+    arr_all = np.concatenate([arrival_s, fb_arr])
+    w_all = np.concatenate([w_own, w_fb])
+    chk_all = np.concatenate([adm, np.zeros(j, dtype=bool)])
+    dl_all = np.concatenate([deadline_abs_s, deadline_abs_s])
+    s_all = np.empty(2 * j)
+    full_all = np.empty(2 * j)
+    dec_all = np.zeros(2 * j, dtype=bool)
+    busy = busy0.copy()
+    guess = np.zeros(j, dtype=bool)
+    dirty = np.ones(busy.size, dtype=bool)
+    while True:
+        present = np.concatenate([np.ones(j, dtype=bool), guess])
+        items = np.flatnonzero(present & dirty[cpu_all])
+        busy[dirty] = busy0[dirty]
+        # each CPU's queue in (arrival, job) order; rank = place in its queue
+        items = items[np.argsort(key_all[items])]
+        c_sorted = cpu_all[items]
+        rank = np.arange(items.size) - np.searchsorted(c_sorted, c_sorted, side="left")
+        by_round = items[np.argsort(rank, kind="stable")]
+        bounds = np.concatenate([[0], np.cumsum(np.bincount(rank))]).tolist()
+        c_r, a_r, w_r = cpu_all[by_round], arr_all[by_round], w_all[by_round]
+        dl_r, chk_r = dl_all[by_round], chk_all[by_round]
+        s_r = np.empty(by_round.size)
+        full_r = np.empty(by_round.size)
+        dec_r = np.zeros(by_round.size, dtype=bool)
+        for r in range(len(bounds) - 1):
+            sl = slice(bounds[r], bounds[r + 1])
+            c = c_r[sl]
+            b = busy[c]
+            s = np.maximum(a_r[sl], b)
+            full = s + w_r[sl]
+            d = dl_r[sl]
+            dec = chk_r[sl] & (full > d)
+            busy[c] = np.where((s < d) & ~dec, np.minimum(full, d), b)
+            s_r[sl] = s
+            full_r[sl] = full
+            dec_r[sl] = dec
+        s_all[by_round] = s_r
+        full_all[by_round] = full_r
+        dec_all[by_round] = dec_r
+        declined = dec_all[:j]
+        changed = declined != guess
+        if not changed.any():
+            break
+        dirty = np.zeros(busy.size, dtype=bool)
+        dirty[fallback_cpu[changed]] = True
+        guess = declined.copy()
+    busy_until_s[:] = busy
+    # each job's outcome: its fallback item where it declined, else its item at the provider
+    pick = np.where(declined, idx + j, idx)
+    start = s_all[pick]
+    full = full_all[pick]
+    dl = deadline_abs_s
+    live = start < dl
+    f_run = np.where(declined, fallback_f_hz, f_hz)
+    done = np.where(live, (np.minimum(full, dl) - start) * f_run, 0.0)
+    finish = np.where(live, full, np.inf)
+    return Schedule(
+        start,
+        finish,
+        np.minimum(done, cycles),
+        finish <= dl,
+        np.where(declined, fallback_cpu, provider).astype(np.int64),
+        f_run,
+        declined,
     )
 
 
