@@ -6,6 +6,8 @@ import pytest
 
 from skyfleet.brain.schemes import make_scheme
 from skyfleet.config import load_scenario, replace
+from skyfleet.lacnet import offloading
+from skyfleet.lacnet import vec as vec_module
 from skyfleet.lacnet.env import LacnetEnv
 from skyfleet.lacnet.vec import VecLacnetEnv, make_vec_env
 
@@ -19,6 +21,9 @@ FLOAT_SUMS = (
     "offered_load",
     "cpu_utilization",
 )
+
+FREE_RIDERS = ("adversary.selfish_fraction=0.3", "adversary.selfish_cpu_fraction=0.6")
+"""Selfish providers that run at 60% of the CPU they commit: on-time results the audit flags."""
 
 
 def _scenario(name, slots, *extra):
@@ -42,9 +47,31 @@ def _compare_summaries(single, vec):
         ("baseline", "greedy", ()),
         ("high_threat", "random", ()),  # moving fleets, DoS, Sybils, drops and tampers
         ("baseline", "random", ("n_uav=6", "flight.d_min_m=400.0")),  # the separation guard
+        ("high_threat", "greedy", FREE_RIDERS),  # commitment lies: the audit's malicious branch
     ],
 )
 def test_exact_mode_is_e_single_envs_bit_for_bit(name, scheme, extra):
+    _exact_mode_against_single_envs(name, scheme, extra)
+
+
+@pytest.mark.parametrize(
+    ("name", "scheme", "extra"),
+    [
+        ("baseline", "greedy", ()),
+        ("high_threat", "random", ()),
+        ("high_threat", "greedy", FREE_RIDERS),
+    ],
+)
+def test_exact_mode_with_the_fifo_in_rounds_is_the_walk_of_single_envs(
+    name, scheme, extra, monkeypatch
+):
+    # the batch's FIFO runs in numpy rounds from its first job, the single envs' as the walk
+    monkeypatch.setattr(vec_module, "schedule_fifo", offloading._schedule_rounds)
+    assert 3 * 25 < offloading.ROUNDS_MIN_JOBS  # a single env's slot: about 25 tasks
+    _exact_mode_against_single_envs(name, scheme, extra)
+
+
+def _exact_mode_against_single_envs(name, scheme, extra):
     sc = _scenario(name, 30, *extra)
     e, seed = 3, 11
     singles = [LacnetEnv(sc, seed=seed + i) for i in range(e)]
@@ -75,6 +102,8 @@ def test_exact_mode_is_e_single_envs_bit_for_bit(name, scheme, extra):
         _compare_summaries(env.summary(), vec.summary(i))
     if "flight.d_min_m=400.0" in extra:
         assert held > 0  # the guard held someone: the per-env fallback ran
+    if extra == FREE_RIDERS:
+        assert vec.audit_lies.min() > 0  # every env rated lies
 
 
 def test_schemes_act_on_the_whole_batch_as_on_each_env():

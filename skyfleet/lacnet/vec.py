@@ -61,6 +61,8 @@ from skyfleet.trust.audit import AUDIT_TOLERANCE
 from skyfleet.trust.contract import AUDIT_SEVERITY, MIN_ACCUSER_WEIGHT
 
 RNG_MODES = ("exact", "batched")
+_RECORD = ("env", "time", "req", "prov", "fb", "cycles", "t_comp", "f_commit")
+"""The rows of the pending reputation records, one column per record in submission order."""
 
 
 class _Replay:
@@ -128,6 +130,9 @@ class VecLacnetEnv:
         self._pair[self._iu, self._ju] = self._pair[self._ju, self._iu] = 1 + np.arange(
             self._iu.size
         )
+        self._row_ar = np.arange(e * n)
+        self._row_env = self._row_ar // n
+        """Each of the E·N (env, aircraft) rows' index and env."""
         self._smoother = RuckigSmoother(
             2 * n * e, self.dt, sc.flight.a_max_mps2, sc.flight.j_max_mps3
         )
@@ -208,8 +213,7 @@ class VecLacnetEnv:
         tr = sc.trust
         self._short = np.full((e, n_id), tr.r_init)
         self._long = np.full((e, n_id), tr.r_init)
-        self._pending: dict[str, np.ndarray] = {}
-        self._seq = 0
+        self._pending = np.zeros((len(_RECORD), 0))
         self.audit_lies = np.zeros(e, dtype=np.int64)
         # queues, allocations, metrics
         self.slot = 0
@@ -231,26 +235,35 @@ class VecLacnetEnv:
             [getattr(g, method)(*args, s).ravel() for g, s in zip(streams, sizes, strict=True)]
         )
 
-    def _task_draws(self, streams: list, sizes: list[int]) -> tuple[np.ndarray, ...]:
+    def _task_draws(self, streams: list, sizes: np.ndarray) -> tuple[np.ndarray, ...]:
         """(D bits, C cycles/bit, T^max s) of `sizes[e]` tasks per env (`tasks.draw_tasks`),
-        flat, env-major: each env's from its own stream, or all from the batch's one."""
+        flat, env-major: each env's from its own stream, or all from the batch's one.
+        `draw_tasks`' three `uniform(lo, hi, n)` calls are one `random(3n)` per stream, scaled
+        as `uniform` does (lo + (hi - lo)·u: the same numbers)."""
         tc = self.scenario.tasks
-        ranges = (
-            (tc.data_min_bits, tc.data_max_bits),
-            (tc.density_min_cycles_per_bit, tc.density_max_cycles_per_bit),
-            (tc.deadline_min_s, tc.deadline_max_s),
+        sizes = np.asarray(sizes, dtype=np.int64)
+        tot = int(sizes.sum())
+        sz: int | np.ndarray  # each task's env's count (one count for the batch's stream)
+        if len(streams) == 1 and sizes.size > 1:
+            u = streams[0].random(3 * tot)
+            base, sz = np.arange(tot), tot
+        else:
+            blocks = [g.random(3 * int(z)) for g, z in zip(streams, sizes.tolist(), strict=True)]
+            u = np.concatenate(blocks) if blocks else np.zeros(0)
+            env = np.repeat(np.arange(sizes.size), sizes)
+            off = (np.cumsum(sizes) - sizes)[env]
+            base = 2 * off + np.arange(tot)  # 3·(env's offset) + the task's index in its env
+            sz = sizes[env]
+        return tuple(
+            lo + (hi - lo) * u[base + i * sz]
+            for i, (lo, hi) in enumerate(
+                (
+                    (tc.data_min_bits, tc.data_max_bits),
+                    (tc.density_min_cycles_per_bit, tc.density_max_cycles_per_bit),
+                    (tc.deadline_min_s, tc.deadline_max_s),
+                )
+            )
         )
-        if len(streams) == 1 and len(sizes) > 1:
-            g, tot = streams[0], int(sum(sizes))
-            return tuple(g.uniform(lo, hi, tot) for lo, hi in ranges)
-        parts = [
-            [g.uniform(lo, hi, sz) for lo, hi in ranges]
-            for g, sz in zip(streams, sizes, strict=True)
-            if sz
-        ]
-        if not parts:
-            return (np.zeros(0),) * 3
-        return tuple(np.concatenate([q[i] for q in parts]) for i in range(3))
 
     # ------------------------------------------------------------------ observation
 
@@ -267,7 +280,7 @@ class VecLacnetEnv:
         # A2A channel at the fleet's positions (A2AChannel.sample on every env's pairs)
         iu, ju = self._iu, self._ju
         p = iu.size
-        d = (pos[:, iu] - pos[:, ju]).reshape(e * p, 3)
+        d = (np.take(pos, iu, axis=1) - np.take(pos, ju, axis=1)).reshape(e * p, 3)
         dist_u = np.sqrt(np.einsum("ij,ij->i", d, d)).reshape(e, p)
         a2a = self.a2a
         mean_u = a2a._mean_gain_1m / np.maximum(dist_u * dist_u, 1e-6)
@@ -295,7 +308,7 @@ class VecLacnetEnv:
             counts = np.stack(
                 [g.poisson(r) for g, r in zip(self._st_task, self.dev_rate, strict=True)]
             )
-        bits, dens, dl = self._task_draws(self._st_task, counts.sum(axis=1).tolist())
+        bits, dens, dl = self._task_draws(self._st_task, counts.sum(axis=1))
         flat_counts = counts.ravel()
         dev_g = np.repeat(np.arange(e * m), flat_counts)  # env·M + device of each task
         t_env = dev_g // m
@@ -474,13 +487,13 @@ class VecLacnetEnv:
         ctrl = np.minimum(np.maximum(control, self._ctrl_low), self._ctrl_high)
         t_ok = (target >= 0) & (target <= k)
         slot_idx = np.minimum(np.maximum(target, 0), k)
-        valid = t_ok & (np.take_along_axis(self._mask, slot_idx[..., None], 2)[..., 0] == 1)
+        r_ar = self._row_ar
+        valid = t_ok & (self._mask.ravel()[r_ar * (k + 1) + slot_idx.ravel()] == 1).reshape(e, n)
         self._m.invalid_actions += np.count_nonzero(~valid, axis=1)
         slot_idx = np.where(valid, slot_idx, 0)
-        nb = np.take_along_axis(self._nbr, np.maximum(slot_idx - 1, 0)[..., None], 2)[..., 0]
-        nb = np.where(slot_idx > 0, nb, -1)
+        nb = self._nbr.ravel()[r_ar * k + np.maximum(slot_idx - 1, 0).ravel()].reshape(e, n)
         chosen = np.where(slot_idx > 0, nb, np.arange(n))
-        prov_of = np.take_along_axis(self.identity_owner, chosen, 1)
+        prov_of = self.identity_owner.ravel()[self._row_env * self.n_id + chosen.ravel()]
         p_tx = ctrl[..., 2].ravel()
         f_alloc = np.ascontiguousarray(ctrl[..., 3])
         self.f_alloc = f_alloc
@@ -490,7 +503,7 @@ class VecLacnetEnv:
         bits, cycles, dl = self._t_bits, self._t_cycles, self._t_dl
         n_t = home.size
         prov_id = chosen.ravel()[row]
-        prov = prov_of.ravel()[row]
+        prov = prov_of[row]
         off = prov != home
         release = t0 + self._t_upload
         tx_rate = channel.shannon_rate_bps(
@@ -581,16 +594,18 @@ class VecLacnetEnv:
             t_service = np.zeros(n_t)
             t_service[q_idx] = sched.finish_s[q_job] - sched.start_s[q_job]
             a = np.flatnonzero(accepted)
-            self._queue_records(
-                env=te[a],
-                time=np.where(ok, t0 + latency, t0 + detect)[a],
-                req=home[a],
-                prov=prov_id[a],
-                fb=(ok & (ok | tampered) & ~tampered)[a].astype(np.float64),
-                cycles=cycles[a],
-                t_comp=np.where(returned, t_service, 0.0)[a],
-                f_commit=f_flat[prow[a]],
+            fields = (  # in the order of _RECORD
+                te,
+                np.where(ok, t0 + latency, t0 + detect),
+                home,
+                prov_id,
+                ok & (ok | tampered) & ~tampered,
+                cycles,
+                np.where(returned, t_service, 0.0),
+                f_flat[prow],
             )
+            rec = np.stack([np.asarray(f, dtype=np.float64)[a] for f in fields])
+            self._pending = np.concatenate([self._pending, rec], axis=1)
         # fly
         e_prop = self._fly(ctrl[..., :2])
         # energy and reward
@@ -664,75 +679,72 @@ class VecLacnetEnv:
         f_env = np.repeat(ae, reps)
         f_prov = np.repeat(self.identity_owner[ae, best[ae, ai]], reps)
         sizes = np.bincount(f_env, minlength=e)
-        bits, dens, dl = self._task_draws(self._st_dos, sizes.tolist())
+        bits, dens, dl = self._task_draws(self._st_dos, sizes)
         return f_env, f_prov, bits * dens, dl
 
     # ------------------------------------------------------------------ reputation
-
-    def _queue_records(self, **fields: np.ndarray) -> None:
-        k = fields["env"].size
-        fields["seq"] = self._seq + np.arange(k)
-        self._seq += k
-        p = self._pending
-        if not p:
-            self._pending = dict(fields)
-        else:
-            self._pending = {key: np.concatenate([p[key], v]) for key, v in fields.items()}
 
     def _execute_due(self, t: float) -> None:
         """Rate the records released by `t`, each env's in release order (ties: submission),
         with the contract's rule (`lacnet.chain._ContractFeed.execute_due`), one record of
         every env per round."""
         p = self._pending
-        if not p:
-            return
-        due = p["time"] <= t
+        due = p[1] <= t
         if not due.any():
             return
-        d = {key: v[due] for key, v in p.items()}
-        keep = ~due
-        self._pending = {key: v[keep] for key, v in p.items()} if keep.any() else {}
-        order = np.lexsort((d["seq"], d["time"], d["env"]))
-        d = {key: v[order] for key, v in d.items()}
-        env = d["env"]
-        start = np.searchsorted(env, env, side="left")
-        rank = np.arange(env.size) - start
+        d = p[:, due]
+        self._pending = p[:, ~due]
+        # self-ratings change nothing: drop them, then each env's records in release order
+        # (ties: submission, the pending order, which lexsort keeps); round r rates the r-th
+        # record of every env (one slice each)
+        d = d[:, d[2] != d[3]]
+        if not d.shape[1]:
+            return
+        order = np.lexsort((d[1], d[0]))
+        env_sorted = d[0, order]
+        rank = np.arange(order.size) - np.searchsorted(env_sorted, env_sorted, side="left")
+        by_round = order[np.argsort(rank, kind="stable")]
+        bounds = np.concatenate([[0], np.cumsum(np.bincount(rank))]).tolist()
+        env_f, _, req_f, prov_f, fb_all, cyc, t_comp, f_commit = d[:, by_round]
         tr = self.scenario.trust
         lam, bs0, bl0, pen = tr.fusion_lambda, tr.beta_s, tr.beta_l, tr.r_penalty
+        n_id = self.n_id
         short, long_ = self._short, self._long
-        lie_share = 1.0 - AUDIT_TOLERANCE
-        t_comp = d["t_comp"]
+        short_f, long_f = short.view(), long_.view()
+        short_f.shape = long_f.shape = (-1,)  # flat views (raises rather than copy)
         with np.errstate(divide="ignore"):
-            f_obs = np.where(t_comp > 0, d["cycles"] / np.where(t_comp > 0, t_comp, 1.0), np.inf)
-        lie_all = f_obs < lie_share * d["f_commit"]
-        self_rating = d["req"] == d["prov"]
-        for r in range(int(rank.max()) + 1):
-            sel = np.flatnonzero((rank == r) & ~self_rating)
-            if not sel.size:
-                continue
-            ev = env[sel]
-            req, prv, fb = d["req"][sel], d["prov"][sel], d["fb"][sel]
-            score = lam * short[ev] + (1.0 - lam) * long_[ev]
-            mx = np.maximum(score.max(axis=1), 1e-12)
-            fused_req = lam * short[ev, req] + (1.0 - lam) * long_[ev, req]
-            w_raw = fused_req / mx
-            mal = lie_all[sel] & (w_raw >= MIN_ACCUSER_WEIGHT)
+            f_obs = np.where(t_comp > 0, cyc / np.where(t_comp > 0, t_comp, 1.0), np.inf)
+        lie_all = f_obs < (1.0 - AUDIT_TOLERANCE) * f_commit
+        env = env_f.astype(np.int64)
+        i_req = env * n_id + req_f.astype(np.int64)
+        i_prv = env * n_id + prov_f.astype(np.int64)
+        for r in range(len(bounds) - 1):
+            sl = slice(bounds[r], bounds[r + 1])
+            ev = env[sl]
+            score = lam * short + (1.0 - lam) * long_
+            mx = np.maximum(score.max(axis=1), 1e-12)[ev]
+            w_raw = score.reshape(-1)[i_req[sl]] / mx
+            mal = lie_all[sl] & (w_raw >= MIN_ACCUSER_WEIGHT)
             w = np.minimum(np.maximum(w_raw, 0.0), 1.0)
-            self.audit_lies += np.bincount(ev[mal], minlength=self.num_envs)
-            fbm = np.where(mal, 0.0, fb)
             bs, bl = w * bs0, w * bl0
+            ip = i_prv[sl]
+            s = short_f[ip]
+            lv = long_f[ip]
+            if not mal.any():
+                fb = fb_all[sl]
+                short_f[ip] = np.minimum(np.maximum((1.0 - bs) * s + bs * fb, 0.0), 1.0)
+                long_f[ip] = np.minimum(np.maximum((1.0 - bl) * lv + bl * fb, 0.0), 1.0)
+                continue
+            self.audit_lies += np.bincount(ev[mal], minlength=self.num_envs)
+            fbm = np.where(mal, 0.0, fb_all[sl])
             for rep_i in range(AUDIT_SEVERITY):
-                upd = np.ones(sel.size, dtype=bool) if rep_i == 0 else mal
-                if not upd.any():
-                    break
-                s = short[ev, prv]
-                lv = long_[ev, prv]
+                if rep_i:  # the malicious branch again, on the lies only
+                    ip, mal, bs, bl, fbm = ip[mal], mal[mal], bs[mal], bl[mal], fbm[mal]
+                    s, lv = short_f[ip], long_f[ip]
                 s = np.where(mal, s - bs * pen, (1.0 - bs) * s + bs * fbm)
                 lv = (1.0 - bl) * lv + bl * np.where(mal, 0.0, fbm)
-                s = np.minimum(np.maximum(s, 0.0), 1.0)
-                lv = np.minimum(np.maximum(lv, 0.0), 1.0)
-                short[ev[upd], prv[upd]] = s[upd]
-                long_[ev[upd], prv[upd]] = lv[upd]
+                short_f[ip] = np.minimum(np.maximum(s, 0.0), 1.0)
+                long_f[ip] = np.minimum(np.maximum(lv, 0.0), 1.0)
 
     # ------------------------------------------------------------------ the fleets
 
@@ -784,10 +796,11 @@ class VecLacnetEnv:
         # separation: only where some pair can come within d_min (exact guard per env)
         d_min = cfg.d_min_m
         iu, ju = self._iu, self._ju
-        r0 = prev[:, iu] - prev[:, ju]
-        dr = (cand - prev)[:, iu] - (cand - prev)[:, ju]
-        c = (r0 * r0).sum(axis=2)
-        reach = np.sqrt((dr * dr).sum(axis=2)) + d_min
+        r0 = np.take(prev, iu, axis=1) - np.take(prev, ju, axis=1)
+        step = cand - prev
+        dr = np.take(step, iu, axis=1) - np.take(step, ju, axis=1)
+        c = np.einsum("epk,epk->ep", r0, r0)
+        reach = np.sqrt(np.einsum("epk,epk->ep", dr, dr)) + d_min
         near = (c < (reach * 1.001 + 1e-6) ** 2).any(axis=1)
         pos = cand
         if near.any():
