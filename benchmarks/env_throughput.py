@@ -12,12 +12,15 @@ faster than N·(M + N).
 
 Rows (`--json`): `n`, `slots_per_s` (env-slots/s for a batch), `agent_steps_per_s`,
 `us_per_slot`, `ns_per_link`, plus `num_envs` (1 for the single env), `engine` (the chain
-engine: `none` without the chain) and `path` (`single`, `batched-exact`, `batched-rng`, or
-`baseline@REV`). The batched env runs without the chain only (`skyfleet.lacnet.vec`), so its
-rows come with `--no-chain`. `--baseline REV` also measures the single env of git revision
-REV (extracted to a temporary directory, run in a subprocess in this run) and prints the
-ratios against it. The memory lines: the bytes one env's state takes (single, and per env of
-a batch of 64) and a replay of 1e6 transitions at N = 20 (`skyfleet/brain/replay.py`).
+engine: `none` without the chain), `path` (`single`, `batched-exact`, `batched-rng`; a
+baseline's rows `PATH@REV`), `env_bytes_per_env` (what one env's state takes: the single env,
+or the batch's over E, traced after a few steps) and `replay_bytes_1e6` (a replay of 1e6
+transitions at that N, `skyfleet/brain/replay.py`). The batched env runs without the chain
+only (`skyfleet.lacnet.vec`), so its rows come with `--no-chain`. `--baseline REV` also runs
+this benchmark of git revision REV (extracted to a temporary directory, run in a subprocess
+in this run, with the same N, E and modes where REV's script takes them) and prints each row's
+ratio to REV's row of the same path, E and N (the single env of REV where REV has no batched
+env). The memory line: per env at N = 20 (single; E = 64) and the replay at N = 20.
 
 The fast-path figure the issue targets is `--no-chain`; `--engine pbft` runs the real SS-PBFT
 chain (use fewer slots: it costs tens of ms per block).
@@ -53,7 +56,7 @@ def _scenario(n: int, slots: int, chain: bool, engine: str):
 
 def _row(n: int, m: int, env_slots: int, best: float, num_envs: int, engine: str, path: str):
     us_per_slot = best / env_slots * 1e6
-    return {
+    return {  # (the memory keys are added by main)
         "n": n,
         "slots_per_s": env_slots / best,
         "agent_steps_per_s": env_slots * n / best,
@@ -101,53 +104,77 @@ def measure_vec(
 
 
 def baseline_rows(rev: str, a: argparse.Namespace) -> list[dict]:
-    """The single-env rows of git revision `rev`, measured now by its own benchmark."""
+    """The rows of git revision `rev`, measured now by its own benchmark (with this run's N,
+    E and modes where its script takes them), each `path` suffixed with `@rev`."""
     root = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:
         archive = subprocess.run(
             ["git", "-C", str(root), "archive", rev], capture_output=True, check=True
         )
         subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
-        args = [sys.executable, str(Path(tmp) / "benchmarks" / "env_throughput.py"), "--json"]
+        script = Path(tmp) / "benchmarks" / "env_throughput.py"
+        args = [sys.executable, str(script), "--json"]
         args += ["--slots", str(a.slots), "--scheme", a.scheme, "--repeats", str(a.repeats)]
         args += ["--no-chain"] if a.no_chain else ["--engine", a.engine]
-        out = subprocess.run(
-            args, capture_output=True, text=True, check=True, env={**os.environ, "PYTHONPATH": tmp}
-        )
-    rows = [r for r in json.loads(out.stdout) if r.get("num_envs", 1) == 1]
+        env = {**os.environ, "PYTHONPATH": tmp}
+        helptext = subprocess.run(
+            [sys.executable, str(script), "--help"], capture_output=True, text=True, env=env
+        ).stdout
+        for flag, value in (
+            ("--ns", a.ns),
+            ("--num-envs", a.num_envs),
+            ("--vec-slots", str(a.vec_slots)),
+            ("--rng", a.rng),
+        ):
+            if flag in helptext:
+                args += [flag, value]
+        out = subprocess.run(args, capture_output=True, text=True, check=True, env=env)
+    ns = {int(x) for x in a.ns.split(",")}
+    rows = [r for r in json.loads(out.stdout) if r["n"] in ns]
     for r in rows:
-        r.update(num_envs=1, engine="none" if a.no_chain else a.engine, path=f"baseline@{rev}")
+        r.setdefault("num_envs", 1)
+        r.setdefault("engine", "none" if a.no_chain else a.engine)
+        path = r.get("path", "single")
+        r["path"] = f"{'single' if path.startswith('baseline@') else path}@{rev}"
     return rows
 
 
-def memory() -> dict:
-    """Bytes of one env's state (single env; per env of a batch of 64) and of a replay of 1e6
-    transitions at N = 20, from what is allocated (tracemalloc) and the replay's dtypes."""
-    from skyfleet.brain.replay import Replay, ReplaySpec
+def _ratio(row: dict, base: list[dict]) -> str:
+    """`row`'s slots/s over the baseline row of its path, E and N (else REV's single env)."""
+    key = (row["path"], row["num_envs"], row["n"])
+    by_key = {(r["path"].split("@")[0], r["num_envs"], r["n"]): r for r in base}
+    ref = by_key.get(key) or by_key.get(("single", 1, row["n"]))
+    if ref is None or row["path"].count("@"):
+        return ""
+    mark = "" if ref is by_key.get(key) else " (vs single)"
+    return f"{row['slots_per_s'] / ref['slots_per_s']:.2f}x{mark}"
+
+
+def env_bytes(n: int, num_envs: int, chain: bool = False, engine: str = "closed_form") -> float:
+    """Bytes one env's state takes at N = n: what building it, a reset and three steps leave
+    allocated (tracemalloc), over E for a batch (`num_envs` 0: the single env)."""
     from skyfleet.lacnet.vec import VecLacnetEnv
 
-    sc = _scenario(20, 10, False, "closed_form")
-    out = {}
-    for label, build, per in (
-        ("single_env_bytes", lambda: LacnetEnv(sc, seed=0), 1),
-        ("batched_env_bytes_per_env", lambda: VecLacnetEnv(sc, 64, seed=0), 64),
-    ):
-        tracemalloc.start()
-        env = build()
-        env.reset_arrays(0)
-        scheme = make_scheme("greedy")
-        scheme.reset(env, 0)
-        for _ in range(3):
-            env.step_arrays(*scheme.act(env.observations, env.action_mask))
-        out[label] = tracemalloc.get_traced_memory()[0] / per
-        tracemalloc.stop()
-        del env
-    env = LacnetEnv(sc, seed=0)
-    spec = ReplaySpec(1, sc.n_uav, env.layout.dim, env.state_dim, env.k + 1)
-    one = Replay(spec)
-    per_t = sum(v.nbytes for v in vars(one).values() if hasattr(v, "nbytes"))
-    out["replay_bytes_per_1e6_transitions_n20"] = per_t * 1_000_000
-    return out
+    sc = _scenario(n, 10, chain, engine)
+    tracemalloc.start()
+    env = VecLacnetEnv(sc, num_envs, seed=0) if num_envs else LacnetEnv(sc, seed=0)
+    env.reset_arrays(0)
+    scheme = make_scheme("greedy")
+    scheme.reset(env, 0)
+    for _ in range(3):
+        env.step_arrays(*scheme.act(env.observations, env.action_mask))
+    used = tracemalloc.get_traced_memory()[0]
+    tracemalloc.stop()
+    return used / max(num_envs, 1)
+
+
+def replay_bytes(n: int, transitions: int = 1_000_000) -> int:
+    """Bytes of a replay of `transitions` at N = n (the replay's arrays for one, times)."""
+    from skyfleet.brain.replay import Replay, ReplaySpec
+
+    env = LacnetEnv(_scenario(n, 10, False, "closed_form"), seed=0)
+    one = Replay(ReplaySpec(1, n, env.layout.dim, env.state_dim, env.k + 1))
+    return sum(v.nbytes for v in vars(one).values() if hasattr(v, "nbytes")) * transitions
 
 
 def main() -> None:
@@ -171,6 +198,11 @@ def main() -> None:
         for mode in modes:
             for e in (int(x) for x in a.num_envs.split(",")):
                 rows += [measure_vec(n, e, a.vec_slots, a.scheme, mode, a.repeats) for n in ns]
+    for r in rows:
+        chain_on = r["engine"] != "none"
+        vec_e = 0 if r["path"] == "single" else r["num_envs"]
+        r["env_bytes_per_env"] = env_bytes(r["n"], vec_e, chain_on, a.engine)
+        r["replay_bytes_1e6"] = replay_bytes(r["n"])
     base = baseline_rows(a.baseline, a) if a.baseline else []
     rows += base
     if a.json:
@@ -179,24 +211,21 @@ def main() -> None:
     chain = "off" if a.no_chain else f"on ({a.engine})"
     print(f"scheme {a.scheme}, chain {chain}, best of {a.repeats}, one thread")
     print(
-        f"{'path':>14} {'E':>4} {'N':>3} {'slots/s':>9} {'agent-steps/s':>14} {'us/slot':>8} "
-        f"{'ns per N(M+N)':>14} {'vs baseline':>11}"
+        f"{'path':>20} {'E':>4} {'N':>3} {'slots/s':>9} {'agent-steps/s':>14} {'us/slot':>8} "
+        f"{'ns per N(M+N)':>14} {'kB/env':>7} {'vs ' + (a.baseline or 'baseline'):>18}"
     )
-    base_by_n = {r["n"]: r["slots_per_s"] for r in base}
     for r in rows:
-        ratio = ""
-        if r["n"] in base_by_n and not r["path"].startswith("baseline"):
-            ratio = f"{r['slots_per_s'] / base_by_n[r['n']]:.2f}x"
+        kb = f"{r['env_bytes_per_env'] / 1e3:.0f}" if "env_bytes_per_env" in r else ""
         print(
-            f"{r['path']:>14} {r['num_envs']:>4} {r['n']:>3} {r['slots_per_s']:>9.0f} "
+            f"{r['path']:>20} {r['num_envs']:>4} {r['n']:>3} {r['slots_per_s']:>9.0f} "
             f"{r['agent_steps_per_s']:>14.0f} {r['us_per_slot']:>8.1f} "
-            f"{r['ns_per_link']:>14.1f} {ratio:>11}"
+            f"{r['ns_per_link']:>14.1f} {kb:>7} {_ratio(r, base):>18}"
         )
-    mem = memory()
+    vec64 = env_bytes(20, 64) if a.no_chain else float("nan")
     print(
-        f"memory: single env {mem['single_env_bytes'] / 1e3:.0f} kB, batched env "
-        f"{mem['batched_env_bytes_per_env'] / 1e3:.0f} kB per env (E = 64), replay of 1e6 "
-        f"transitions at N = 20 {mem['replay_bytes_per_1e6_transitions_n20'] / 1e9:.2f} GB"
+        f"memory at N = 20: single env {env_bytes(20, 0) / 1e3:.0f} kB, batched env "
+        f"{vec64 / 1e3:.0f} kB per env (E = 64), replay of 1e6 transitions "
+        f"{replay_bytes(20) / 1e9:.2f} GB"
     )
 
 
