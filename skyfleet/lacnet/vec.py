@@ -176,7 +176,7 @@ class VecLacnetEnv:
         self.identity_owner = np.stack([a.identity_owner for a in advs])
         self.n_id = n_id = self.identity_owner.shape[1]
         self.malicious = self.role != HONEST
-        self._byz_rows = [a._byz for a in advs]
+        self._byz = np.stack([a._byz for a in advs])  # (E, B): every env has B Byzantines
         self._own_identity = self.identity_owner[:, None, :] == np.arange(n)[None, :, None]
         pairs = 1 + self._iu.size
         self._id_pair = (
@@ -653,8 +653,8 @@ class VecLacnetEnv:
         e, n = self.num_envs, self.n
         acfg = self.scenario.adversary
         dos = np.zeros((e, n), dtype=np.int64)
-        byz = self._byz_rows
-        nb = byz[0].size
+        byz = self._byz
+        nb = byz.shape[1]
         empty = (np.zeros(0, dtype=np.int64),) * 2 + (np.zeros(0),) * 2
         if not (self.adv[0].attacking(slot) and acfg.dos_tasks_per_slot > 0 and nb):
             return empty
@@ -662,15 +662,13 @@ class VecLacnetEnv:
             cnt = self._st_dos[0].poisson(acfg.dos_tasks_per_slot, (e, nb))
         else:
             cnt = np.stack([g.poisson(acfg.dos_tasks_per_slot, nb) for g in self._st_dos])
-        dos[np.arange(e)[:, None], np.stack(byz)] = cnt
+        dos[np.arange(e)[:, None], byz] = cnt
         nbr = self._nbr
         nbr_ok = nbr >= 0
-        nb_rep = np.where(
-            nbr_ok,
-            np.take_along_axis(rep, np.maximum(nbr, 0).reshape(e, -1), 1).reshape(nbr.shape),
-            -np.inf,
-        )
-        best = np.take_along_axis(nbr, np.argmax(nb_rep, axis=2)[..., None], 2)[..., 0]
+        env_id = np.arange(e)[:, None, None] * self.n_id
+        nb_rep = np.where(nbr_ok, rep.ravel()[env_id + np.maximum(nbr, 0)], -np.inf)
+        best = nbr.reshape(-1, self.k)[self._row_ar, np.argmax(nb_rep, axis=2).ravel()]
+        best = best.reshape(e, n)
         att = (dos > 0) & nbr_ok.any(axis=2)
         if not att.any():
             return empty
