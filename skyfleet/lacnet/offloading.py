@@ -67,7 +67,7 @@ def schedule_fifo(
     jobs of a slot several times faster than numpy rounds over tiny arrays. CPU indices need
     not be small: a batch of independent fleets is one call with each fleet's CPUs numbered
     apart (no CPU is shared, so each fleet's jobs keep their own order). From
-    `ROUNDS_MIN_JOBS` jobs on (a batch of fleets) the same recursion runs as numpy rounds over
+    `ROUNDS_MIN_JOBS` jobs on (a large batch of fleets) the same recursion runs as numpy rounds over
     all CPUs at once instead (`_schedule_rounds`: the same numbers, bit for bit).
     """
     j = int(provider.size)
@@ -144,9 +144,10 @@ def schedule_fifo(
     )
 
 
-ROUNDS_MIN_JOBS = 160
-"""From this many jobs `schedule_fifo` walks all CPUs' queues in numpy rounds (the walk in
-Python scalars costs about 1.5 µs a job; a round about 15 µs, whatever the number of CPUs)."""
+ROUNDS_MIN_JOBS = 700
+"""From this many jobs `schedule_fifo` serves all CPUs' queues in numpy rounds: the walk costs
+about 1 µs a job, the rounds about 0.25 ms plus 0.4 µs a job (a slot of N = 20, greedy: equal
+at about 700 jobs, a batch of E = 32; at E = 64 the rounds take 0.6 of the walk's time)."""
 
 
 def _schedule_rounds(
