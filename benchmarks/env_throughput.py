@@ -9,18 +9,21 @@ faster than N·(M + N).
                                         [--engine closed_form|pbft] [--json]
                                         [--num-envs 1,8,64,256] [--vec-slots 100]
                                         [--rng both|exact|batched] [--baseline REV]
+                                        [--clock cpu|wall] [--ns 5,10,15,20,25]
 
 Rows (`--json`): `n`, `slots_per_s` (env-slots/s for a batch), `agent_steps_per_s`,
 `us_per_slot`, `ns_per_link`, plus `num_envs` (1 for the single env), `engine` (the chain
 engine: `none` without the chain), `path` (`single`, `batched-exact`, `batched-rng`; a
-baseline's rows `PATH@REV`), `env_bytes_per_env` (what one env's state takes: the single env,
-or the batch's over E, traced after a few steps) and `replay_bytes_1e6` (a replay of 1e6
-transitions at that N, `skyfleet/brain/replay.py`). The batched env runs without the chain
-only (`skyfleet.lacnet.vec`), so its rows come with `--no-chain`. `--baseline REV` also runs
-this benchmark of git revision REV (extracted to a temporary directory, run in a subprocess
-in this run, with the same N, E and modes where REV's script takes them) and prints each row's
-ratio to REV's row of the same path, E and N (the single env of REV where REV has no batched
-env). The memory line: per env at N = 20 (single; E = 64) and the replay at N = 20.
+baseline's rows `PATH@REV`), `env_bytes_per_env` (what one env's state takes: the single env, or
+the batch's over E, traced after a few steps) and `replay_bytes_1e6` (a replay of 1e6
+transitions at that N, `skyfleet/brain/replay.py`). The batched env runs without the chain only
+(`skyfleet.lacnet.vec`), so its rows come with `--no-chain`. `--baseline REV` also runs this
+script on the package of git revision REV (extracted to a temporary directory, run in a
+subprocess in this run: the same harness, clock, N, E and modes) and prints each row's ratio to
+REV's row of the same path, E and N (REV's single env where REV has no batched env). Times are
+the process's CPU time (`--clock cpu`, the default: other work on the machine moves it least) or
+wall time (`--clock wall`), best of `--repeats`. The memory line: per env at N = 20 (single; E =
+64) and the replay at N = 20.
 
 The fast-path figure the issue targets is `--no-chain`; `--engine pbft` runs the real SS-PBFT
 chain (use fewer slots: it costs tens of ms per block).
@@ -68,17 +71,22 @@ def _row(n: int, m: int, env_slots: int, best: float, num_envs: int, engine: str
     }
 
 
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
+"""`cpu`: the process's CPU time (what the machine's other work moves least); `wall`."""
+_clock = CLOCKS["cpu"]
+
+
 def _best(env, scheme_name: str, slots: int, repeats: int, seeds_per_run: int) -> float:
-    """Best wall time of `repeats` runs of `slots` steps (episode seeds r·seeds_per_run…)."""
+    """Best time of `repeats` runs of `slots` steps (episode seeds r·seeds_per_run…)."""
     best = float("inf")
     for r in range(repeats):
         env.reset_arrays(r * seeds_per_run)
         scheme = make_scheme(scheme_name)
         scheme.reset(env, r)
-        t0 = time.perf_counter()
+        t0 = _clock()
         for _ in range(slots):
             env.step_arrays(*scheme.act(env.observations, env.action_mask))
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, _clock() - t0)
     return best
 
 
@@ -104,38 +112,25 @@ def measure_vec(
 
 
 def baseline_rows(rev: str, a: argparse.Namespace) -> list[dict]:
-    """The rows of git revision `rev`, measured now by its own benchmark (with this run's N,
-    E and modes where its script takes them), each `path` suffixed with `@rev`."""
+    """The rows of git revision `rev`'s package, measured now by this script (the same clock,
+    N, E and modes; no batched rows where REV has no batched env), `path` suffixed `@rev`."""
     root = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:
         archive = subprocess.run(
             ["git", "-C", str(root), "archive", rev], capture_output=True, check=True
         )
         subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
-        script = Path(tmp) / "benchmarks" / "env_throughput.py"
-        args = [sys.executable, str(script), "--json"]
+        args = [sys.executable, str(Path(__file__).resolve()), "--json", "--clock", a.clock]
         args += ["--slots", str(a.slots), "--scheme", a.scheme, "--repeats", str(a.repeats)]
         args += ["--no-chain"] if a.no_chain else ["--engine", a.engine]
+        args += ["--ns", a.ns, "--vec-slots", str(a.vec_slots), "--rng", a.rng]
+        has_vec = (Path(tmp) / "skyfleet" / "lacnet" / "vec.py").exists()
+        args += ["--num-envs", a.num_envs if has_vec else ""]
         env = {**os.environ, "PYTHONPATH": tmp}
-        helptext = subprocess.run(
-            [sys.executable, str(script), "--help"], capture_output=True, text=True, env=env
-        ).stdout
-        for flag, value in (
-            ("--ns", a.ns),
-            ("--num-envs", a.num_envs),
-            ("--vec-slots", str(a.vec_slots)),
-            ("--rng", a.rng),
-        ):
-            if flag in helptext:
-                args += [flag, value]
         out = subprocess.run(args, capture_output=True, text=True, check=True, env=env)
-    ns = {int(x) for x in a.ns.split(",")}
-    rows = [r for r in json.loads(out.stdout) if r["n"] in ns]
+    rows = json.loads(out.stdout)
     for r in rows:
-        r.setdefault("num_envs", 1)
-        r.setdefault("engine", "none" if a.no_chain else a.engine)
-        path = r.get("path", "single")
-        r["path"] = f"{'single' if path.startswith('baseline@') else path}@{rev}"
+        r["path"] = f"{r['path']}@{rev}"
     return rows
 
 
@@ -190,7 +185,10 @@ def main() -> None:
     p.add_argument("--rng", default="both", choices=["both", "exact", "batched"])
     p.add_argument("--baseline", metavar="REV", help="also measure the single env of REV")
     p.add_argument("--ns", default=",".join(map(str, NS)), help="fleet sizes N")
+    p.add_argument("--clock", default="cpu", choices=sorted(CLOCKS), help="what is timed")
     a = p.parse_args()
+    global _clock
+    _clock = CLOCKS[a.clock]
     ns = [int(x) for x in a.ns.split(",")]
     rows = [measure(n, a.slots, a.scheme, not a.no_chain, a.engine, a.repeats) for n in ns]
     if a.no_chain and a.num_envs:
@@ -209,7 +207,7 @@ def main() -> None:
         print(json.dumps(rows))
         return
     chain = "off" if a.no_chain else f"on ({a.engine})"
-    print(f"scheme {a.scheme}, chain {chain}, best of {a.repeats}, one thread")
+    print(f"scheme {a.scheme}, chain {chain}, best of {a.repeats}, one thread, {a.clock} time")
     print(
         f"{'path':>20} {'E':>4} {'N':>3} {'slots/s':>9} {'agent-steps/s':>14} {'us/slot':>8} "
         f"{'ns per N(M+N)':>14} {'kB/env':>7} {'vs ' + (a.baseline or 'baseline'):>18}"
