@@ -234,20 +234,19 @@ def observe(
     """
     lay, valid = layout, table.nbr_valid
     r, k = valid.shape
-    # the layout's three blocks in order: own, batch, then K slots of the neighbour features
+    obs = np.zeros((r, lay.dim), dtype=np.float64)
     own = own_features(scales, table)
+    for name in lay.own_names:
+        obs[:, lay.own_index(name)] = own[name]
     per_batch = batch_features(scales, table)
+    for name in lay.batch_names:
+        obs[:, lay.batch_index(name)] = per_batch[name]
     per_nbr = neighbour_features(scales, table)
-    f = np.stack([np.broadcast_to(per_nbr[name], (r, k)) for name in lay.nbr_names], axis=2)
+    f = np.empty((r, k, len(lay.nbr_names)))
+    for j, name in enumerate(lay.nbr_names):
+        f[..., j] = per_nbr[name]
     f[~valid] = 0.0
-    obs = np.concatenate(
-        [
-            np.stack([own[name] for name in lay.own_names], axis=1, dtype=np.float64),
-            np.stack([per_batch[name] for name in lay.batch_names], axis=1, dtype=np.float64),
-            f.reshape(r, -1),
-        ],
-        axis=1,
-    )
+    obs[:, lay.nbr_start :] = f.reshape(r, -1)
     np.minimum(obs, OBS_BOUND, out=obs)
     np.maximum(obs, -OBS_BOUND, out=obs)
     mask = np.concatenate([np.ones((r, 1), dtype=np.int8), valid.astype(np.int8)], axis=1)
