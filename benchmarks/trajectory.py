@@ -16,7 +16,8 @@ Rows, each run on every seed with the closed-form chain (`skyfleet run`'s episod
 It prints TCR, share of offloads to malicious nodes, delay, energy per task, energy per
 aircraft (`energy_system_per_uav_j`: propulsion + tasks + chain, per aircraft and slot) and
 separation holds as mean ± 95 % CI (t over the seeds), and each row's paired difference from
-the first row. It prints figures; it asserts nothing.
+the first row (and, with two policies or more, from the first policy's row).
+It prints figures; it asserts nothing.
 """
 
 from __future__ import annotations
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         for label, p, sc in policies:
             rows[label].append(_run(sc, p, seed))
     first = next(iter(rows.values()))
+    ref = rows[policies[0][0]] if len(policies) > 1 else None
     summary: dict = {}
     for label, rs in rows.items():
         summary[label] = {}
@@ -102,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
             mean, ci, _ = mean_ci95(r[m] for r in rs)
             dmean, dci, _ = mean_ci95(r[m] - f[m] for r, f in zip(rs, first, strict=True))
             summary[label][m] = {"mean": mean, "ci95": ci, "diff": dmean, "diff_ci95": dci}
+            if ref is not None:
+                pm, pci, _ = mean_ci95(r[m] - f[m] for r, f in zip(rs, ref, strict=True))
+                summary[label][m].update(diff_policy=pm, diff_policy_ci95=pci)
     if args.json:
         print(json.dumps({"seeds": seeds, "slots": args.slots, "rows": summary}, indent=1))
         return 0
@@ -111,7 +116,11 @@ def main(argv: list[str] | None = None) -> int:
         for m, v in ms.items():
             ci = "n/a" if v["ci95"] is None else f"{v['ci95']:.4g}"
             dci = "n/a" if v["diff_ci95"] is None else f"{v['diff_ci95']:.4g}"
-            print(f"  {m:26s} {v['mean']:.4g} ± {ci}   (vs first row: {v['diff']:+.4g} ± {dci})")
+            line = f"  {m:26s} {v['mean']:.4g} ± {ci}   (vs first row: {v['diff']:+.4g} ± {dci}"
+            if "diff_policy" in v:
+                pci = "n/a" if v["diff_policy_ci95"] is None else f"{v['diff_policy_ci95']:.4g}"
+                line += f"; vs the first policy: {v['diff_policy']:+.4g} ± {pci}"
+            print(line + ")")
     return 0
 
 

@@ -10,6 +10,7 @@ from skyfleet.config import FlightConfig, ScenarioError, load_scenario, replace
 from skyfleet.flight.guidance import (
     ORBIT_GAIN_PER_S,
     TRAJECTORIES,
+    orbit_radius_limit,
     orbit_velocity,
     velocity_command,
 )
@@ -63,6 +64,25 @@ def test_speed_zero_holds_and_radius_zero_holds_at_the_station():
     np.testing.assert_array_equal(velocity_command("velocity", a, a, a, V_MAX), a)
 
 
+def test_the_radius_cap_keeps_every_two_circles_d_min_apart():
+    # stations at (0,0), (150,0) and (0,400): nearest 150, 150 and 400 m; d_min 50 m
+    st = np.array([[0.0, 0.0], [150.0, 0.0], [0.0, 400.0]])
+    np.testing.assert_allclose(orbit_radius_limit(st, 50.0), [50.0, 50.0, 175.0])
+    assert orbit_radius_limit(st[:1], 50.0)[0] == np.inf  # alone: no cap
+    assert orbit_radius_limit(np.array([[0.0, 0.0], [30.0, 0.0]]), 50.0).tolist() == [0, 0]
+    # batched (E, N, 2) stations give (E, N)
+    assert orbit_radius_limit(np.stack([st, st]), 50.0).shape == (2, 3)
+    # the command keeps the chord inside the cap: 80 m asked with a 50 m cap flies a circle of
+    # 50/√2 m, and a 2.5 s command at most 50/√2/2.5 m/s along it
+    r = 50.0 / np.sqrt(2.0)
+    on = np.array([[r, 0.0]])
+    cap = np.array([50.0])
+    v = velocity_command("orbit", np.array([[10.0, 80.0]]), on, np.zeros((1, 2)), V_MAX, cap)
+    np.testing.assert_allclose(v, [[0.0, 10.0]], atol=1e-12)  # no period given: the speed asked
+    v = velocity_command("orbit", np.array([[-20.0, 80.0]]), on, np.zeros((1, 2)), V_MAX, cap, 2.5)
+    np.testing.assert_allclose(v, [[0.0, -r / 2.5]], atol=1e-12)
+
+
 def test_the_scenario_names_a_known_trajectory_in_one_line():
     assert FlightConfig().trajectory == "velocity"
     for t in TRAJECTORIES:
@@ -86,6 +106,22 @@ class _Orbiting:
         control = np.array(np.broadcast_to(control, (obs.shape[0], 4)))
         control[:, 0], control[:, 1] = self.speed, self.radius
         return target, control
+
+
+def test_the_widest_orbits_asked_for_need_no_separation_hold():
+    sc = load_scenario(
+        "baseline", ["sim.slots=60", 'trust.engine="closed_form"', 'flight.trajectory="orbit"']
+    )
+    env = LacnetEnv(sc, seed=7)
+    env.reset_arrays(7)
+    scheme = _Orbiting(24.0, sc.flight.orbit_radius_max_m)
+    scheme.reset(env, 7)
+    for _ in range(sc.sim.slots):
+        env.step_arrays(*scheme.act(env.observations, env.action_mask))
+    assert env.metrics.held == 0
+    d = env.fleet.pos_enu_m[:, :2] - env.station_xy
+    # within its cap, up to a slot's chord at 24 m/s past the circle
+    assert np.all(np.hypot(d[:, 0], d[:, 1]) <= env.orbit_limit_m + 24.0 * 2.5)
 
 
 def test_a_fleet_on_orbits_keeps_its_stations_and_flies_at_the_cheap_speed():

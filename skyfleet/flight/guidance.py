@@ -16,6 +16,8 @@ power (docs/paper-deviations.md, "Trajectories as orbits about the station").
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 TRAJECTORIES = ("velocity", "orbit")
@@ -58,18 +60,52 @@ def orbit_velocity(
     return v * scale[..., None]
 
 
+def orbit_radius_limit(station_xy: np.ndarray, d_min_m: float) -> np.ndarray:
+    """The largest orbit radius (…, N) each aircraft may fly so that no two circles come
+    closer than d_min: half of (horizontal distance to the nearest other station − d_min),
+    at least 0 (inf for an aircraft alone). Two circles of radii r_i, r_j about stations D
+    apart are at least D − r_i − r_j apart, and r_i, r_j ≤ (D − d_min)/2 makes that ≥ d_min.
+    `station_xy` (…, N, 2)."""
+    st = np.asarray(station_xy, np.float64)
+    diff = st[..., :, None, :] - st[..., None, :, :]
+    dist = np.hypot(diff[..., 0], diff[..., 1])
+    n = st.shape[-2]
+    dist[..., np.arange(n), np.arange(n)] = np.inf
+    nearest = dist.min(axis=-1) if n > 1 else np.full(st.shape[:-1], np.inf)
+    return np.maximum(0.5 * (nearest - d_min_m), 0.0)
+
+
 def velocity_command(
     trajectory: str,
     action_xy: np.ndarray,
     pos_xy: np.ndarray,
     station_xy: np.ndarray,
     v_max_mps: float,
+    radius_limit_m: np.ndarray | float = np.inf,
+    period_s: float = 0.0,
 ) -> np.ndarray:
-    """The velocity command (…, 2) of the horizontal action under `trajectory`."""
+    """The velocity command (…, 2) of the horizontal action under `trajectory`, held for
+    `period_s` (a slot). An orbit stays inside `radius_limit_m` (`orbit_radius_limit`: then
+    no two circles come within d_min, so the separation guard does not fight the policy):
+    a command held for a period flies a chord, which leaves a circle of radius r by up to
+    √(r² + (v·period)²), so the radius is capped at limit/√2 and the speed at radius/period,
+    which keeps that chord inside the limit."""
     if trajectory == "velocity":
         return np.asarray(action_xy, np.float64)
     a = np.asarray(action_xy, np.float64)
-    return orbit_velocity(pos_xy, station_xy, a[..., 0], a[..., 1], v_max_mps)
+    limit = np.asarray(radius_limit_m, np.float64)
+    radius = np.minimum(np.maximum(a[..., 1], 0.0), limit / math.sqrt(2.0))
+    speed = a[..., 0]
+    if period_s > 0:
+        cap = radius / period_s
+        speed = np.clip(speed, -cap, cap)
+    return orbit_velocity(pos_xy, station_xy, speed, radius, v_max_mps)
 
 
-__all__ = ["ORBIT_GAIN_PER_S", "TRAJECTORIES", "orbit_velocity", "velocity_command"]
+__all__ = [
+    "ORBIT_GAIN_PER_S",
+    "TRAJECTORIES",
+    "orbit_radius_limit",
+    "orbit_velocity",
+    "velocity_command",
+]

@@ -35,6 +35,7 @@ from pettingzoo import ParallelEnv
 
 from skyfleet.comms import channel
 from skyfleet.config import Scenario, load_scenario, replace
+from skyfleet.flight.guidance import orbit_radius_limit
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.lacnet import slot as ph
 from skyfleet.lacnet.adversaries import BYZANTINE, HONEST
@@ -163,6 +164,8 @@ class LacnetEnv(ParallelEnv):
         self.fleet.reset(world.pos_enu_m)
         self.station_xy = world.pos_enu_m[:, :2].copy()
         """(N, 2) each aircraft's station: where it was launched (the centre of its orbits)."""
+        self.orbit_limit_m = orbit_radius_limit(self.station_xy, sc.flight.d_min_m)
+        """(N,) the largest orbit radius each aircraft flies (`flight.guidance`)."""
         self.gen = TaskGenerators(sc.tasks, self.dev_rate, st.tasks)
         self.slot = 0
         self.busy_until = np.zeros(self.n)
@@ -314,7 +317,9 @@ class LacnetEnv(ParallelEnv):
         self._mailbox.post(slot_outcomes(slot, t0, dec, arr, off, sv, st))
         self._task_seq = ph.record(chain, slot, self._task_seq, arr, off, sv, st, dec, t0)
         ph.forge(chain, adv, slot, sc.adversary.sybil_identities)
-        e_prop = ph.fly(self.fleet, dec.v_xy_mps, self.station_xy, sc.flight, self.dt)
+        e_prop = ph.fly(
+            self.fleet, dec.v_xy_mps, self.station_xy, self.orbit_limit_m, sc.flight, self.dt
+        )
         en = ph.energy(e_prop, arr.home, off, sv, st)
         rw = ph.reward(sc.reward, arr, off, sv, en.uav_j, rep, chain.enabled)
         held = int(np.count_nonzero(self.fleet.held))

@@ -458,15 +458,20 @@ def fly(
     fleet: KinematicFleet,
     action_xy: np.ndarray,
     station_xy: np.ndarray,
+    radius_limit_m: np.ndarray,
     cfg: FlightConfig,
     dt_s: float,
 ) -> np.ndarray:
     """Move the fleet one slot under the horizontal actions (N, 2), read as `cfg.trajectory`
-    says (`flight.guidance`; stations (N, 2) for orbits); (N,) propulsion energy at the
-    slot's mean speed, J."""
+    says (`flight.guidance`; stations (N, 2) and radius caps (N,) for orbits); (N,)
+    propulsion energy at the slot's mean speed, J."""
     speed_before = fleet.speed_mps.copy()
     pos_xy = fleet.pos_enu_m[:, :2]
-    fleet.step(velocity_command(cfg.trajectory, action_xy, pos_xy, station_xy, cfg.v_max_mps))
+    fleet.step(
+        velocity_command(
+            cfg.trajectory, action_xy, pos_xy, station_xy, cfg.v_max_mps, radius_limit_m, dt_s
+        )
+    )
     speed = 0.5 * (speed_before + fleet.speed_mps)
     return propulsion_power_w(speed, cfg) * dt_s
 

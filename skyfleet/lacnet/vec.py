@@ -39,7 +39,7 @@ import numpy as np
 
 from skyfleet.comms import channel
 from skyfleet.config import Scenario, load_scenario, replace
-from skyfleet.flight.guidance import velocity_command
+from skyfleet.flight.guidance import orbit_radius_limit, velocity_command
 from skyfleet.flight.kinematics import halt, stop_at_area
 from skyfleet.flight.propulsion import propulsion_power_w
 from skyfleet.flight.separation import enforce_separation
@@ -204,6 +204,8 @@ class VecLacnetEnv:
         self.pos_enu_m = pos
         self.station_xy = pos[..., :2].copy()
         """(E, N, 2) each aircraft's station (where it was launched; the centre of its orbits)."""
+        self.orbit_limit_m = orbit_radius_limit(self.station_xy, sc.flight.d_min_m)
+        """(E, N) the largest orbit radius each aircraft flies (`flight.guidance`)."""
         self.vel_enu_mps = np.zeros((e, n, 2))
         self.acc_enu_mps2 = np.zeros((e, n, 2))
         self.speed_mps = np.zeros((e, n))
@@ -613,7 +615,13 @@ class VecLacnetEnv:
         fc = self.scenario.flight
         e_prop = self._fly(
             velocity_command(
-                fc.trajectory, ctrl[..., :2], self.pos_enu_m[..., :2], self.station_xy, fc.v_max_mps
+                fc.trajectory,
+                ctrl[..., :2],
+                self.pos_enu_m[..., :2],
+                self.station_xy,
+                fc.v_max_mps,
+                self.orbit_limit_m,
+                self.dt,
             )
         )
         # energy and reward

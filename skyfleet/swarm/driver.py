@@ -42,7 +42,7 @@ import numpy as np
 
 from skyfleet.comms import dialect
 from skyfleet.config import Scenario
-from skyfleet.flight.guidance import velocity_command
+from skyfleet.flight.guidance import orbit_radius_limit, velocity_command
 from skyfleet.flight.lockstep import LockstepDriver, WallClock, create_lockstep_file
 from skyfleet.flight.mavlink_fleet import MavlinkFleet
 from skyfleet.lacnet.adversaries import BYZANTINE
@@ -344,6 +344,8 @@ class Swarm:
             pos[:, :2],
             self.world.pos_enu_m[:, :2],  # the stations: where the aircraft were launched
             fc.v_max_mps,
+            orbit_radius_limit(self.world.pos_enu_m[:, :2], fc.d_min_m),
+            self.dt,  # one command per slot
         )
         self.fleet.command(vel_cmd)
 
