@@ -138,8 +138,8 @@ def test_plans_of_the_ablation_and_the_convergence():
     chain = {j.scheme: j.scenario.trust.enabled for j in a.jobs}
     assert chain == {**dict.fromkeys(a.schemes, True), "no-chain": False}
     assert set(a.schemes) == {"skychain", *PAPER_SEVERITY}
-    with pytest.raises(UsageError, match="scheme 'bc-madrl' has no bundled policy"):
-        plan_experiment("compare", schemes=["skychain", "bc-madrl"], seeds=1, quick=True)
+    with pytest.raises(UsageError, match="scheme 'maddpg' has no bundled policy"):
+        plan_experiment("compare", schemes=["skychain", "maddpg"], seeds=1, quick=True)
     assert {j.policy for j in a.jobs if j.scheme != "no-agentic"} == {"bundled"}
     assert all(j.scenario.adversary == a.jobs[0].scenario.adversary for j in a.jobs)
     c = plan_experiment("convergence", scenario="high_load", seeds=3, quick=True)

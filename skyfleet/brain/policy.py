@@ -59,10 +59,9 @@ LEARNED: dict[str, Learned] = {
     "no-chain": Learned(False, _NO_CHAIN, "drl-nobc_baseline.npz"),
     "no-trust-reward": Learned(True, _NO_TRUST_REWARD, "no-trust-reward_baseline.npz"),
     "no-hybrid": Learned(True, _NO_HYBRID, "no-hybrid_baseline.npz"),
-    # no bundled policy yet for bc-madrl and maddpg: their training runs did not fit this
-    # machine's CPU (docs/brain.md, "Bundled policies")
-    "bc-madrl": Learned(True, (*_NO_TRUST_REWARD, *_NO_HYBRID), None),
-    # Lowe et al.'s MADDPG: relaxed Gumbel-Softmax, N critics on N rewards, no TD3 stabilisers
+    "bc-madrl": Learned(True, (*_NO_TRUST_REWARD, *_NO_HYBRID), "bc-madrl_baseline.npz"),
+    # Lowe et al.'s MADDPG: relaxed Gumbel-Softmax, N critics on N rewards, no TD3 stabilisers;
+    # no bundled policy yet (docs/brain.md, "Bundled policies")
     "maddpg": Learned(
         False,
         (

@@ -27,12 +27,12 @@ DEFAULT_SCHEMES = (
     "gto",
     "flao",
     "drl-nobc",
+    "bc-madrl",
     "no-agentic",
     "skychain",
 )
-"""The comparison: the home-made references, the paper's comparison schemes that have a
-bundled policy or need none (bc-madrl has none yet: add it with --schemes and --policy, or
-run without --quick to train it) and SkyChain."""
+"""The comparison: the home-made references, the paper's comparison schemes (MADDPG is in
+the convergence comparison only, as in the paper) and SkyChain."""
 
 PAPER_SEVERITY = ("no-chain", "no-trust-reward", "no-hybrid", "no-agentic")
 """SkyChain's four ablations in the paper's order of severity (most severe first)."""
