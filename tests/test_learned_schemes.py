@@ -138,8 +138,6 @@ def test_plans_of_the_ablation_and_the_convergence():
     chain = {j.scheme: j.scenario.trust.enabled for j in a.jobs}
     assert chain == {**dict.fromkeys(a.schemes, True), "no-chain": False}
     assert set(a.schemes) == {"skychain", *PAPER_SEVERITY}
-    with pytest.raises(UsageError, match="scheme 'maddpg' has no bundled policy"):
-        plan_experiment("compare", schemes=["skychain", "maddpg"], seeds=1, quick=True)
     assert {j.policy for j in a.jobs if j.scheme != "no-agentic"} == {"bundled"}
     assert all(j.scenario.adversary == a.jobs[0].scenario.adversary for j in a.jobs)
     c = plan_experiment("convergence", scenario="high_load", seeds=3, quick=True)
@@ -293,3 +291,18 @@ def test_schemes_of_one_recipe_share_one_trained_policy(tmp_path):
     r = plan_experiment("sweep-arrival", schemes=["skychain"], seeds=1, cache=tmp_path / "c")
     assert len(r.trainings) == 1 and len({j.policy for j in r.jobs}) == 1
     assert r.trainings[0].scenario.tasks.arrival_rate == 0.5  # the scenario's, not a point's
+
+
+def test_a_learned_scheme_without_a_shipped_policy_asks_for_one(monkeypatch):
+    """An install without a scheme's bundled file (LEARNED names none) refuses 'bundled' in one
+    line that names the command that trains it, and flies a policy given by path."""
+    import dataclasses
+
+    from skyfleet.brain import policy as pol
+
+    monkeypatch.setitem(pol.LEARNED, "maddpg", dataclasses.replace(LEARNED["maddpg"], bundled=None))
+    with pytest.raises(UsageError, match="scheme 'maddpg' has no bundled policy") as err:
+        make_scheme("maddpg")
+    assert "skyfleet train --scheme maddpg" in str(err.value) and "\n" not in str(err.value)
+    path = str(bundled_path("maddpg_baseline.npz"))
+    assert make_scheme("maddpg", policy=path).uses_chain is False

@@ -60,8 +60,7 @@ LEARNED: dict[str, Learned] = {
     "no-trust-reward": Learned(True, _NO_TRUST_REWARD, "no-trust-reward_baseline.npz"),
     "no-hybrid": Learned(True, _NO_HYBRID, "no-hybrid_baseline.npz"),
     "bc-madrl": Learned(True, (*_NO_TRUST_REWARD, *_NO_HYBRID), "bc-madrl_baseline.npz"),
-    # Lowe et al.'s MADDPG: relaxed Gumbel-Softmax, N critics on N rewards, no TD3 stabilisers;
-    # no bundled policy yet (docs/brain.md, "Bundled policies")
+    # Lowe et al.'s MADDPG: relaxed Gumbel-Softmax, N critics on N rewards, no TD3 stabilisers
     "maddpg": Learned(
         False,
         (
@@ -73,7 +72,7 @@ LEARNED: dict[str, Learned] = {
             "brain.target_noise=0.0",
             "brain.policy_delay=1",
         ),
-        None,
+        "maddpg_baseline.npz",
     ),
 }
 
