@@ -189,6 +189,19 @@ def check_shape(
         raise UsageError(f"{source}: policy shape does not match the scenario: {', '.join(bad)}")
 
 
+def check_actor(actor: NumpyActor, env: Any, source: str) -> None:
+    """`check_shape` of a loaded actor against an env: its fleet size (None for an actor
+    without agent ids), neighbour slots, observation size and trajectory."""
+    check_shape(
+        actor.fleet_size,
+        actor.n_targets - 1,
+        actor.obs_dim,
+        env,
+        source,
+        actor.decoding.trajectory,
+    )
+
+
 class PolicyScheme:
     """A trained actor as a `Scheme`: deterministic μ(o) for every agent, numpy only."""
 
@@ -207,9 +220,7 @@ class PolicyScheme:
 
     def reset(self, env: Any, seed: int) -> None:
         a = self.actor
-        check_shape(
-            a.fleet_size, a.n_targets - 1, a.obs_dim, env, self.source, a.decoding.trajectory
-        )
+        check_actor(a, env, self.source)
         self._agents = np.arange(env.n)
 
     def act(self, obs: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -302,9 +313,7 @@ def load_scheme_policy(path_or_bundled: str | Path, env: Any = None, name: str |
         scheme.name = "drl-nobc"
     if env is not None:
         a = scheme.actor
-        check_shape(
-            a.fleet_size, a.n_targets - 1, a.obs_dim, env, scheme.source, a.decoding.trajectory
-        )
+        check_actor(a, env, scheme.source)
     return scheme
 
 
@@ -324,6 +333,7 @@ __all__ = [
     "SkyChainScheme",
     "actor_arrays",
     "bundled_path",
+    "check_actor",
     "check_shape",
     "load_policy",
     "load_scheme_policy",

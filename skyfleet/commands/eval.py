@@ -64,7 +64,7 @@ def evaluate(scheme, sc, seed: int, episodes: int) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from skyfleet.brain.policy import check_shape, load_scheme_policy
+    from skyfleet.brain.policy import check_actor, load_scheme_policy
     from skyfleet.lacnet.env import LacnetEnv
 
     if args.episodes < 1:
@@ -79,9 +79,7 @@ def main(args: argparse.Namespace) -> int:
     a = getattr(scheme, "actor", None)
     if a is not None:
         env = LacnetEnv(sc, seed=seed)
-        check_shape(
-            a.fleet_size, a.n_targets - 1, a.obs_dim, env, scheme.source, a.decoding.trajectory
-        )
+        check_actor(a, env, scheme.source)
     out = evaluate(scheme, sc, seed, args.episodes)
     out.update(
         {

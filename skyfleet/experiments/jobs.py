@@ -258,11 +258,11 @@ def plan_experiment(
             pol, uses_chain = of[name]
             on = sc.trust.enabled and uses_chain
             s = sc if on == sc.trust.enabled else replace(sc, **{"trust.enabled": on})
+            if name in trained:  # trained at the point's N, the scenario's other values
+                sets = [*(overrides or []), f"n_uav={sc.n_uav}"]
+                train_sc = train_scenario(scenario, name, sets, False)
             for seed in seed_list:
                 if name in trained:
-                    train_sc = train_scenario(
-                        scenario, name, [*(overrides or []), f"n_uav={sc.n_uav}"], False
-                    )
                     pol = plan_training(plan, name, train_sc, seed, episodes, Path(cache), found)
                 plan.jobs.append(Job(len(plan.jobs), name, s, seed, value, pol))
     plan.cached = len(found)

@@ -45,9 +45,9 @@ def orbit_velocity(
     d = np.asarray(pos_xy, np.float64) - np.asarray(station_xy, np.float64)
     r = np.hypot(d[..., 0], d[..., 1])
     radius = np.maximum(np.asarray(radius_m, np.float64), 0.0)
-    away = np.where(r > 1e-9, 1.0, 0.0)
-    out_x = np.where(away > 0, d[..., 0] / np.maximum(r, 1e-9), 1.0)
-    out_y = np.where(away > 0, d[..., 1] / np.maximum(r, 1e-9), 0.0)
+    away = r > 1e-9  # at the station the outward direction is +x
+    out_x = np.where(away, d[..., 0] / np.maximum(r, 1e-9), 1.0)
+    out_y = np.where(away, d[..., 1] / np.maximum(r, 1e-9), 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         reach = np.where(radius > 0, np.minimum(r / radius, 1.0), 0.0)
     tangential = np.asarray(speed_mps, np.float64) * reach

@@ -126,6 +126,9 @@ class Swarm:
         self.n = sc.n_uav
         self.dt = sc.sim.slot_s
         self.world = World.draw(sc, spec.seed)
+        self._stations = self.world.pos_enu_m[:, :2].copy()
+        """Where the aircraft were launched: the centres of orbits (`flight.guidance`)."""
+        self._orbit_limit = orbit_radius_limit(self._stations, sc.flight.d_min_m)
         self.now = 0.0
         self._events: list[_Event] = []
         self._seq = 0
@@ -342,9 +345,9 @@ class Swarm:
             fc.trajectory,
             np.stack([a.velocity for a in self.agents]),
             pos[:, :2],
-            self.world.pos_enu_m[:, :2],  # the stations: where the aircraft were launched
+            self._stations,
             fc.v_max_mps,
-            orbit_radius_limit(self.world.pos_enu_m[:, :2], fc.d_min_m),
+            self._orbit_limit,
             self.dt,  # one command per slot
         )
         self.fleet.command(vel_cmd)
