@@ -44,7 +44,8 @@ def test_each_learned_scheme_ships_the_policy_of_its_recipe(name):
     assert (actor.n_agents, actor.n_targets, actor.obs_dim) == (20, 7, 62)
     assert actor.meta["uses_chain"] is spec.uses_chain
     assert actor.discrete_only is ("brain.discrete_only=true" in spec.train_sets)
-    assert actor.hover  # the recipe holds the velocities
+    # the recipe flies orbits with one actor for every aircraft, no agent id
+    assert not actor.hover and actor.decoding.trajectory == "orbit" and actor.fleet_size is None
     assert actor.meta["episode"] == 300 and actor.meta["train_config"]["seed"] == 0
     scheme = make_scheme(name)
     assert (scheme.name, scheme.uses_chain) == (name, spec.uses_chain)
@@ -214,11 +215,16 @@ def test_convergence_summary_of_made_up_curves():
 def test_tiny_convergence_and_ablation_runs_write_their_files(cli, tmp_path):
     argv = ["experiment", "convergence", "--schemes", "skychain,maddpg", "--seeds", "2"]
     argv += ["--episodes", "2", *TRAIN_TINY, "--json"]
-    one = cli(*argv, "--workers", "1", "--out", str(tmp_path / "a"))
-    two = cli(*argv, "--workers", "2", "--out", str(tmp_path / "b"))
+    one = cli(
+        *argv, "--workers", "1", "--out", str(tmp_path / "a"), "--cache", str(tmp_path / "ca")
+    )
+    two = cli(
+        *argv, "--workers", "2", "--out", str(tmp_path / "b"), "--cache", str(tmp_path / "cb")
+    )
     assert one.returncode == 0 and two.returncode == 0, one.stderr + two.stderr
     assert json.loads(one.stdout) == json.loads(two.stdout)  # no wall times in the summary
-    assert one.stderr.count("\n") == 4 and "[4/4]" in one.stderr
+    assert one.stderr.count("\n") == 5 and "[4/4]" in one.stderr
+    assert one.stderr.startswith("policies: 4 to train, 0 from")
     lines = (tmp_path / "a" / "convergence.csv").read_text().splitlines()
     assert len(lines) == 1 + 2 * 2 * 2  # (scheme, seed, episode)
     assert (tmp_path / "a" / "convergence.png").read_bytes()[:4] == b"\x89PNG"
@@ -271,6 +277,32 @@ def test_without_quick_each_seed_trains_once_and_the_cache_serves_the_rerun(cli,
     assert mine.arrays.keys() == theirs.arrays.keys()
     for k, v in mine.arrays.items():
         np.testing.assert_array_equal(v, theirs.arrays[k], err_msg=k)
+
+
+def test_convergence_and_the_other_experiments_share_the_policy_cache(cli, tmp_path):
+    """Without --quick a convergence run is the policy training of compare (same scenario,
+    seed, recipe): whichever runs first trains it and caches the policy with its log; the
+    other reads both. A convergence read from the cache equals one trained afresh."""
+    cache = tmp_path / "cache"
+    sets = [*TRAIN_TINY, "--set", 'trust.engine="closed_form"', "--episodes", "2"]
+    conv = ["convergence", "--schemes", "skychain", "--seeds", "2", *sets, "--json"]
+    fresh = cli("experiment", *conv, "--cache", str(tmp_path / "c0"), "--out", str(tmp_path / "f"))
+    assert fresh.returncode == 0, fresh.stderr
+    assert "policies: 2 to train, 0 from" in fresh.stderr
+    cmp = ["compare", "--schemes", "skychain", "--seeds", "2", *sets, "--cache", str(cache)]
+    one = cli("experiment", *cmp, "--json", "--out", str(tmp_path / "a"))
+    assert one.returncode == 0 and "policies: 2 to train, 0 from" in one.stderr, one.stderr
+    assert len(list(cache.glob("*.npz"))) == len(list(cache.glob("*.log.json"))) == 2
+    read = cli("experiment", *conv, "--cache", str(cache), "--out", str(tmp_path / "r"))
+    assert read.returncode == 0, read.stderr
+    assert "policies: 0 to train, 2 from" in read.stderr and "[1/" not in read.stderr
+    assert json.loads(read.stdout) == json.loads(fresh.stdout)
+    f_csv = (tmp_path / "f" / "convergence.csv").read_text()
+    assert (tmp_path / "r" / "convergence.csv").read_text() == f_csv
+    # and the other way round: convergence's cache serves compare
+    two = cli("experiment", *cmp[:-1], str(tmp_path / "c0"), "--json", "--out", str(tmp_path / "b"))
+    assert two.returncode == 0 and "policies: 0 to train, 2 from" in two.stderr, two.stderr
+    assert json.loads(two.stdout) == json.loads(one.stdout)
 
 
 def test_schemes_of_one_recipe_share_one_trained_policy(tmp_path):

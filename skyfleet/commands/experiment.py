@@ -59,7 +59,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="DIR",
         default=str(DEFAULT_CACHE),
         help="without --quick: where trained policies are kept, one file per (scheme, "
-        "training scenario, seed, recipe hash), and reused (default: %(default)s)",
+        "training scenario, seed, recipe hash) with its training log, and reused — by "
+        "convergence too (default: %(default)s)",
     )
     p.add_argument(
         "--schemes",
@@ -119,13 +120,23 @@ def cache_dir(path: str) -> Path:
     return d
 
 
-def keep_policy(path: str | None, data: bytes) -> None:
-    """Write a trained policy into the cache, whole or not at all (a temporary file renamed)."""
-    assert path is not None
-    target = Path(path)
+def _write_whole(target: Path, data: bytes) -> None:
+    """Write a file whole or not at all (a temporary file renamed)."""
     tmp = target.with_suffix(".tmp")
     tmp.write_bytes(data)
     tmp.replace(target)
+
+
+def keep_policy(path: str | None, row: dict) -> None:
+    """Write a training run's policy into the cache (`row`'s `actor_npz`, popped), and its
+    row, the training log included, beside it (`log_file`): the log first, so a policy in the
+    cache has its log (what convergence reads instead of training again)."""
+    from skyfleet.experiments.jobs import log_file
+
+    assert path is not None
+    data = row.pop("actor_npz")
+    _write_whole(log_file(path), json.dumps(row).encode("utf-8"))
+    _write_whole(Path(path), data)
 
 
 def command_line(args: argparse.Namespace, seeds: int) -> str:
@@ -186,7 +197,8 @@ def main(args: argparse.Namespace) -> int:
         args.cache,
     )
     out = output_dir(args, outputs.file_names(plan), plan.scenario)
-    total = len(plan.trainings) + len(plan.jobs)
+    todo = [j for j in plan.jobs if j.index not in plan.cached_rows]
+    total = len(plan.trainings) + len(todo)
     bar = progress_bar(total, "jobs", enabled=args.progress or sys.stderr.isatty())
     done = [0]
 
@@ -199,7 +211,7 @@ def main(args: argparse.Namespace) -> int:
 
     def on_trained(job, row) -> None:
         done[0] += 1
-        keep_policy(job.train_to, row.pop("actor_npz"))
+        keep_policy(job.train_to, row)
         say(
             f"[{done[0]}/{total}] trained {job.scheme} seed {job.seed} ({job.episodes} "
             f"episodes, last tcr {row['tcr']:.3f}): {job.train_to}"
@@ -207,6 +219,8 @@ def main(args: argparse.Namespace) -> int:
 
     def on_done(job, row) -> None:
         done[0] += 1
+        if "actor_npz" in row:  # a convergence run without --quick: its policy, to the cache
+            keep_policy(job.train_to, row)
         at = "" if job.value is None else f" {plan.axis}={job.value}"
         what = (
             f"tcr {row['tcr']:.3f} delay {row['delay_s']:.2f} s"
@@ -215,16 +229,21 @@ def main(args: argparse.Namespace) -> int:
         )
         say(f"[{done[0]}/{total}] {job.scheme}{at} seed {job.seed}: {what}")
 
-    if plan.trainings or plan.cached:
+    to_cache = len(plan.trainings) + sum(j.train_to is not None for j in todo)
+    if to_cache or plan.cached:
         print(
-            f"policies: {len(plan.trainings)} to train, {plan.cached} from {args.cache}",
+            f"policies: {to_cache} to train, {plan.cached} from {args.cache}",
             file=sys.stderr,
             flush=True,
         )
-    if plan.trainings:
+    if to_cache:
         cache_dir(args.cache)
+    if plan.trainings:
         run_jobs(plan.trainings, args.executor, workers, on_trained, args.address)
-    rows = run_jobs(plan.jobs, args.executor, workers, on_done, args.address)
+    ran = iter(run_jobs(todo, args.executor, workers, on_done, args.address) if todo else [])
+    rows = [
+        plan.cached_rows[j.index] if j.index in plan.cached_rows else next(ran) for j in plan.jobs
+    ]
     bar.close()
     summ = outputs.write_all(
         plan, rows, metric_keys(rows), out, command_line(args, seeds or DEFAULT_SEEDS)

@@ -13,6 +13,7 @@ function of a picklable `Job`, so a process pool (or, later, a cluster) can run 
 from __future__ import annotations
 
 import hashlib
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -128,6 +129,8 @@ class Plan:
     """Policies to train before `jobs` run (not under --quick; none already cached)."""
     cached: int = 0
     """Trained policies the jobs use that were found in the cache."""
+    cached_rows: dict[int, dict[str, Any]] = field(default_factory=dict)
+    """Convergence rows read from the cache, by job index: those jobs are not run."""
 
 
 def _scheme(name: str, policy: str | None):
@@ -185,10 +188,18 @@ def train_scenario(scenario: str, scheme: str, overrides: list[str], quick: bool
 
 
 def plan_convergence(
-    plan: Plan, scenario: str, overrides: list[str], policies: dict, episodes: int | None
+    plan: Plan,
+    scenario: str,
+    overrides: list[str],
+    policies: dict,
+    episodes: int | None,
+    cache: Path,
 ) -> Plan:
     """The training jobs of `convergence`, in a fixed order (scheme, seed); `episodes` None:
-    the recipe's (`TRAIN_EPISODES`, `QUICK_TRAIN_EPISODES` under --quick)."""
+    the recipe's (`TRAIN_EPISODES`, `QUICK_TRAIN_EPISODES` under --quick). Without --quick a
+    run is the policy training of the other experiments (same scenario, seed, recipe): it
+    goes to the same cache file, with its log beside it (`log_file`), and a run whose policy
+    and log are both cached is read, not trained (`Plan.cached_rows`)."""
     from skyfleet.brain.policy import LEARNED
 
     for name in plan.schemes:
@@ -203,8 +214,37 @@ def plan_convergence(
     for name in plan.schemes:
         sc = train_scenario(scenario, name, overrides, plan.quick)
         for seed in plan.seeds:
-            plan.jobs.append(Job(len(plan.jobs), name, sc, seed, None, None, episodes))
+            to = None if plan.quick else str(policy_file(cache, owner(name), sc, seed, episodes))
+            job = Job(len(plan.jobs), name, sc, seed, None, None, episodes, to)
+            plan.jobs.append(job)
+            row = None if to is None else cached_log(to)
+            if row is not None:
+                plan.cached_rows[job.index] = {**row, "scheme": name}
+    plan.cached = len(plan.cached_rows)
     return plan
+
+
+def owner(scheme: str) -> str:
+    """The learned scheme whose name a trained policy is kept under: schemes of one recipe
+    (no-chain is drl-nobc) share one policy, the first one's in `LEARNED`."""
+    from skyfleet.brain.policy import LEARNED
+
+    sets = LEARNED[scheme].train_sets
+    return next(n for n, spec in LEARNED.items() if spec.train_sets == sets)
+
+
+def log_file(policy: str | Path) -> Path:
+    """The training run's row (its log, `curve`) kept beside a cached policy file."""
+    return Path(policy).with_suffix(".log.json")
+
+
+def cached_log(policy: str | Path) -> dict[str, Any] | None:
+    """The cached row of a training run whose policy and log are both in the cache, else
+    None (a policy cached before logs were kept is trained again by convergence)."""
+    log = log_file(policy)
+    if not (Path(policy).is_file() and log.is_file()):
+        return None
+    return json.loads(log.read_text("utf-8"))
 
 
 def plan_experiment(
@@ -241,7 +281,8 @@ def plan_experiment(
     if exp.trains:
         name = load_scenario(scenario, list(overrides or [])).name
         plan = Plan(experiment, name, None, [None], schemes, seed_list, quick)
-        return plan_convergence(plan, scenario, list(overrides or []), policies or {}, episodes)
+        sets = list(overrides or [])
+        return plan_convergence(plan, scenario, sets, policies or {}, episodes, Path(cache))
     from skyfleet.brain.policy import LEARNED
 
     policies = policies or {}
@@ -295,12 +336,9 @@ def plan_training(
     recipe, such as no-chain and drl-nobc, share it). The training
     seed is the evaluation seed; N is the point's (a sweep over N trains at each N), every
     other sweep axis keeps the scenario's value (one policy serves every point)."""
-    from skyfleet.brain.policy import LEARNED
 
     n_ep = TRAIN_EPISODES if episodes is None else episodes
-    # schemes of one recipe (no-chain is drl-nobc) share one policy: the first one's name
-    sets = LEARNED[scheme].train_sets
-    scheme = next(n for n, spec in LEARNED.items() if spec.train_sets == sets)
+    scheme = owner(scheme)
     path = str(policy_file(cache, scheme, train_sc, seed, n_ep))
     if Path(path).is_file():
         found.add(path)
