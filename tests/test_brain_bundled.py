@@ -15,8 +15,9 @@ def test_bundled_policy_is_shipped_and_fits_the_baseline():
     actor = load_policy("bundled")
     assert (actor.n_agents, actor.n_targets, actor.obs_dim) == (20, 7, 62)
     assert bundled_path().stat().st_size < 1_000_000
-    # the hybrid actor of `train_baseline`: the continuous head is there (trajectory held)
-    assert not actor.discrete_only and actor.hover
+    # the hybrid actor of `train_baseline`: the continuous head with live orbits, no agent id
+    assert not actor.discrete_only and not actor.hover
+    assert actor.decoding.trajectory == "orbit" and actor.fleet_size is None
 
 
 def test_skychain_scheme_runs_the_bundled_policy_without_torch():
@@ -66,9 +67,9 @@ def test_policy_shape_error_names_each_dimension_in_one_line(cli):
     )
     with pytest.raises(UsageError, match=r"aircraft 21 \(scenario has 20\), neighbour slots 5"):
         check_shape(21, 5, 62, env, "p.npz")
-    r = cli("run", "--scheme", "skychain", "--policy", "bundled", "--set", "n_uav=10")
+    r = cli("run", "--scheme", "skychain", "--policy", "bundled", "--set", "comms.neighbor_slots=5")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
-    assert "aircraft 20 (scenario has 10)" in r.stderr
+    assert "neighbour slots 6 (scenario has 5), observation size 62 (scenario has" in r.stderr
 
 
 def test_scenario_list_names_every_shipped_scenario_and_sweep(cli):

@@ -192,4 +192,7 @@ def test_training_recipe_keeps_the_baseline_shape():
     assert train.n_uav == base.n_uav and train.comms == base.comms and train.tasks == base.tasks
     assert train.adversary == base.adversary and train.reward == base.reward
     assert train.trust.engine == "closed_form" and train.sim.slots == 100
-    assert train.brain.hover and train.brain.twin_critics and train.brain.team_reward == 1.0
+    assert train.brain.twin_critics and train.brain.team_reward == 1.0
+    # live orbits about the stations (the baseline's trajectory), an actor without agent ids
+    assert base.flight.trajectory == train.flight.trajectory == "orbit"
+    assert not train.brain.hover and not train.brain.agent_id

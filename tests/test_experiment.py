@@ -56,9 +56,15 @@ def test_plans_of_each_experiment():
 
 
 def test_a_policy_that_does_not_fit_a_point_is_skipped_not_fatal():
+    # the bundled policy flies any N (no agent id), not another number of neighbour slots
     sc = plan_experiment("sweep-agents", schemes=["skychain"], seeds=1).jobs[0].scenario
-    row = run_job(Job(0, "skychain", replace(sc, **{"sim.slots": 2}), 1, 5, "bundled"))
-    assert row["status"].startswith("skipped:") and "aircraft 20" in row["status"]
+    assert (
+        run_job(Job(0, "skychain", replace(sc, **{"sim.slots": 2}), 1, 5, "bundled"))["status"]
+        == "ok"
+    )
+    other_k = replace(sc, **{"sim.slots": 2, "comms.neighbor_slots": 5})
+    row = run_job(Job(0, "skychain", other_k, 1, 5, "bundled"))
+    assert row["status"].startswith("skipped:") and "neighbour slots 6" in row["status"]
 
 
 def test_sweep_files_table_and_plots(tmp_path):

@@ -173,15 +173,15 @@ def test_orbiting_costs_less_propulsion_energy_than_hovering():
     assert 0.70 < orbit / hover < 0.82  # 126/168.5 = 0.75, plus the climb-out and tasks
 
 
-def test_a_velocity_policy_is_refused_where_the_scenario_flies_orbits():
+def test_an_orbit_policy_is_refused_where_the_scenario_flies_velocities():
     from skyfleet.brain.policy import PolicyScheme
     from skyfleet.errors import UsageError
 
     sc = replace(
         load_scenario("baseline", ["sim.slots=2", 'trust.engine="closed_form"']),
-        **{"flight.trajectory": "orbit"},
+        **{"flight.trajectory": "velocity"},
     )
     env = LacnetEnv(sc, seed=0)
     env.reset_arrays(0)
-    with pytest.raises(UsageError, match=r"flight.trajectory velocity \(scenario has orbit\)"):
+    with pytest.raises(UsageError, match=r"flight.trajectory orbit \(scenario has velocity\)"):
         PolicyScheme("bundled").reset(env, 0)

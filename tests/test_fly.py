@@ -231,7 +231,10 @@ def moving_actor(tmp_path_factory):
     v_max = actor.decoding.v_max_mps
     arrays[b][..., 0] = math.atanh(V_TEST[0] / v_max)
     arrays[b][..., 1] = math.atanh(V_TEST[1] / v_max)
-    meta = dict(actor.meta, hover=False)
+    # the velocity action, whatever the bundled actor flies: u is (v_x, v_y) / v_max
+    meta = dict(
+        actor.meta, hover=False, decoding={**actor.meta["decoding"], "trajectory": "velocity"}
+    )
     return str(save_actor(tmp_path_factory.mktemp("actor") / "moving.npz", arrays, meta))
 
 

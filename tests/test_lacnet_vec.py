@@ -24,6 +24,7 @@ FLOAT_SUMS = (
 
 FREE_RIDERS = ("adversary.selfish_fraction=0.3", "adversary.selfish_cpu_fraction=0.6")
 """Selfish providers that run at 60% of the CPU they commit: on-time results the audit flags."""
+VELOCITY = 'flight.trajectory="velocity"'  # the action is the velocity itself: random velocities
 
 
 def _scenario(name, slots, *extra):
@@ -45,9 +46,10 @@ def _compare_summaries(single, vec):
     ("name", "scheme", "extra"),
     [
         ("baseline", "greedy", ()),
-        ("high_threat", "random", ()),  # moving fleets, DoS, Sybils, drops and tampers
-        ("baseline", "random", ("n_uav=6", "flight.d_min_m=400.0")),  # the separation guard
-        ("baseline", "random", ('flight.trajectory="orbit"',)),  # random orbits
+        # moving fleets, DoS, Sybils, drops and tampers
+        ("high_threat", "random", (VELOCITY,)),
+        ("baseline", "random", ("n_uav=6", "flight.d_min_m=400.0", VELOCITY)),  # separation guard
+        ("baseline", "random", ()),  # random orbits (the baseline's trajectory)
         ("high_threat", "greedy", FREE_RIDERS),  # commitment lies: the audit's malicious branch
     ],
 )
@@ -59,7 +61,7 @@ def test_exact_mode_is_e_single_envs_bit_for_bit(name, scheme, extra):
     ("name", "scheme", "extra"),
     [
         ("baseline", "greedy", ()),
-        ("high_threat", "random", ()),
+        ("high_threat", "random", (VELOCITY,)),
         ("high_threat", "greedy", FREE_RIDERS),
     ],
 )
