@@ -6,7 +6,8 @@ simulated time, with the swarm's own cost.
 
 Per seed it runs `Swarm` (N sitl vehicles in lockstep, N agents over the signed dialect, the
 medium) and `skyfleet run`'s episode loop for duration / slot_s slots, and prints TCR, share of
-offloads to malicious nodes, delay and energy per task side by side, then mean ± 95 % CI
+offloads to malicious nodes, delay, energy per task and energy per aircraft and slot (the
+swarm's propulsion from the vehicles' telemetry speeds) side by side, then mean ± 95 % CI
 (t-interval over the seeds) of each and of the difference. Cost per run: wall time, the
 speed-up reached (sim s / wall s), CPU seconds of the vehicle processes per vehicle and of the
 driver (medium, agents, fleet link) per agent, the lowest setpoint rate and the smallest
@@ -32,7 +33,7 @@ from skyfleet.lacnet.env import LacnetEnv
 from skyfleet.lacnet.episode import run_episode
 from skyfleet.swarm.driver import Swarm, SwarmSpec
 
-METRICS = ("tcr", "malicious_share", "delay_s", "energy_task_j")
+METRICS = ("tcr", "malicious_share", "delay_s", "energy_task_j", "energy_system_per_uav_j")
 PER_RUN = (
     "speedup",
     "cpu_per_vehicle_s",
@@ -127,7 +128,7 @@ def main() -> int:
     print(f"{a.vehicles} vehicles, {a.duration:g} s, seeds {a.seeds} (mean ± 95% CI)")
     for k in METRICS:
         (ms, hs), (mf, hf), (md, hd) = (summary[k][x] for x in ("swarm", "fast", "diff"))
-        print(f"  {k:16s} swarm {ms:.4f} ± {hs:.4f}   fast {mf:.4f} ± {hf:.4f}   "
+        print(f"  {k:24s} swarm {ms:.4f} ± {hs:.4f}   fast {mf:.4f} ± {hf:.4f}   "
               f"diff {md:+.4f} ± {hd:.4f}")  # fmt: skip
     for k in PER_RUN:
         m, h = summary[k]

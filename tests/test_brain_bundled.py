@@ -83,9 +83,9 @@ def test_scenario_list_names_every_shipped_scenario_and_sweep(cli):
 @pytest.mark.slow
 def test_bundled_policy_figures_over_six_seeds():
     """The README's figure: the bundled policy on the baseline, closed-form chain, 1000 slots,
-    seeds 1-6 gives TCR 0.884 ± 0.018 (mean ± 95 % CI) and 0.06 % of offloads to malicious
-    nodes. The band: the mean within ±0.03 of 0.884, every seed above greedy's mean (0.774),
-    and under 0.5 % malicious share on every seed."""
+    seeds 1-6 gives TCR 0.882 ± 0.020 (mean ± 95 % CI) and 0.03 % of offloads to malicious
+    nodes. The band: the mean within ±0.03 of 0.882, every seed above greedy's mean (0.774,
+    with the chain), and under 0.5 % malicious share on every seed."""
     import skyfleet
     from skyfleet.brain.schemes import make_scheme
 
@@ -104,5 +104,5 @@ def test_bundled_policy_figures_over_six_seeds():
         mal.append(out["malicious_share"])
     m = float(np.mean(tcr))
     half = stats.t.ppf(0.975, 5) * np.std(tcr, ddof=1) / np.sqrt(6)
-    assert abs(m - 0.884) < 0.03, (tcr, half)
+    assert abs(m - 0.882) < 0.03, (tcr, half)
     assert min(tcr) > 0.774 and max(mal) < 0.005, (tcr, mal)
