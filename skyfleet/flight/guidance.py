@@ -89,7 +89,9 @@ def velocity_command(
     no two circles come within d_min, so the separation guard does not fight the policy):
     a command held for a period flies a chord, which leaves a circle of radius r by up to
     √(r² + (v·period)²), so the radius is capped at limit/√2 and the speed at radius/period,
-    which keeps that chord inside the limit."""
+    which keeps that chord inside the limit for an aircraft on its circle. One that is still
+    closing on a new radius can overshoot it (the radial part closes 125 % of the gap in a
+    2.5 s slot); the separation guard then holds the pair."""
     if trajectory == "velocity":
         return np.asarray(action_xy, np.float64)
     a = np.asarray(action_xy, np.float64)

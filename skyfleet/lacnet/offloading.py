@@ -188,7 +188,6 @@ def _schedule_rounds(
     # guessed declined). A pass serves the queues of the CPUs whose items changed.
     cpu_all = np.concatenate([provider, fallback_cpu])
     key_all = np.concatenate([key_own, key_fb])
-    arr_all = np.concatenate([arrival_s, fb_arr])
     w_all = np.concatenate([w_own, w_fb])
     chk_all = np.concatenate([adm, np.zeros(j, dtype=bool)])
     dl_all = np.concatenate([deadline_abs_s, deadline_abs_s])
