@@ -419,6 +419,10 @@ class RewardConfig:
         _in(self, "fail_delay_factor", 0.0, 1e3)
 
 
+MATMUL_PRECISIONS = ("float32", "bfloat16")
+"""`BrainConfig.matmul`'s values."""
+
+
 @dataclass(frozen=True)
 class BrainConfig:
     """Hybrid-action MADDPG: the paper's hyper-parameters (Table defaults), then the training
@@ -493,6 +497,9 @@ class BrainConfig:
     """Critic updates per actor (and Polyak) update."""
     invert_gradients: bool = False
     """Scale the actor's control gradient by the room left to the bound it pushes towards."""
+    matmul: str = "float32"
+    """Precision of the hidden layers' matmuls in a learner update: "float32", or "bfloat16"
+    (CPU autocast; the weights, the Adam state, the output layers and acting stay float32)."""
 
     def __post_init__(self) -> None:
         _in(self, "gamma", 0.0, 1.0)
@@ -518,6 +525,12 @@ class BrainConfig:
             _in(self, name, 0.0, 10.0)
         _in(self, "team_reward", 0.0, 1.0)
         _in(self, "logit_reg", 0.0, 1.0e3)
+        _check(
+            self.matmul in MATMUL_PRECISIONS,
+            "matmul",
+            self.matmul,
+            "one of " + ", ".join(f'"{p}"' for p in MATMUL_PRECISIONS),
+        )
         estimators = ("st", "rao", "soft")
         _check(
             self.gumbel_estimator in estimators,

@@ -354,6 +354,48 @@ def test_fused_adam_takes_the_same_step():
     assert any(not torch.equal(p, q) for p, q in zip(before, plain.actor.parameters(), strict=True))
 
 
+def test_bfloat16_matmuls_keep_float32_outputs_weights_and_a_close_step():
+    """`matmul = "bfloat16"`: the update's hidden layers run in bfloat16 (autocast), the
+    output layers in float32 — so Q keeps a float32 grid (bfloat16 would round Q ≈ −10 to
+    steps of 0.0625) — and the weights stay float32 and move as the float32 update moves
+    them, to bfloat16's ~3 significant digits (2^-8 ≈ 0.4 % per rounding)."""
+    spec = _spec(hidden=(16, 16), share_actor=True, share_critic=True, twin_critics=True)
+    lo, hi = (
+        HybridMADDPG(dataclasses.replace(spec, matmul=m), seed=5) for m in ("bfloat16", "float32")
+    )
+    for a in (lo, hi):
+        with torch.no_grad():
+            a.critic.net.layers[-1].bias.fill_(-10.0)  # Q near −10, off bfloat16's grid
+    b = _batch(16, seed=4)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        t = lo.tensors(b)
+        q = lo.q_values(lo.critic, t["state"], t["obs"], t["taken"])
+        x = lo.critic_input(t["state"], t["obs"], t["taken"])
+        hidden = lo.critic.net.layers[0](x.repeat(spec.n_q, 1, 1))
+    assert hidden.dtype == torch.bfloat16 and q.dtype == torch.float32
+    grid = torch.tensor(0.0625)
+    assert (torch.remainder(q.detach(), grid) != 0).any()  # not on bfloat16's grid near −10
+    before = [p.detach().clone() for p in hi.critic.parameters()]
+    out_lo, out_hi = lo.update(b, 1.0), hi.update(b, 1.0)
+    assert out_lo["critic_loss"] == pytest.approx(out_hi["critic_loss"], rel=0.05)
+    for p_lo, p_hi, p0 in zip(lo.critic.parameters(), hi.critic.parameters(), before, strict=True):
+        assert p_lo.dtype == torch.float32
+        step_lo, step_hi = p_lo.detach() - p0, p_hi.detach() - p0
+        # Adam's first step is ±lr where the gradient's sign is clear; bfloat16 flips only
+        # entries whose float32 gradient is near 0
+        agree = (torch.sign(step_lo) == torch.sign(step_hi)).float().mean()
+        assert agree > 0.9
+
+
+def test_an_unknown_matmul_precision_is_refused_in_one_line():
+    from skyfleet.config import ScenarioError, load_scenario
+
+    with pytest.raises(
+        ScenarioError, match=r"brain\.matmul = 'float16': expected one of \"float32\", \"bfloat16\""
+    ):
+        load_scenario("train_baseline", ['brain.matmul="float16"'])
+
+
 def test_loading_a_checkpoint_keeps_the_learners_own_adam():
     """A checkpoint's optimiser state carries the Adam mode it was written with; a learner
     that loads it keeps its own (`fused_adam`) and then steps as a fresh one would."""

@@ -96,6 +96,10 @@ class LearnerSpec:
     sample, the agent id as a per-agent bias, and the actor step's own-action swap as a
     correction of agent n's block (`HybridMADDPG.q_values`). The same function as the
     concatenated input (False, the reference layout), equal to float rounding."""
+    matmul: str = _BRAIN.matmul
+    """Precision of the hidden layers' matmuls in `update` ("float32" or "bfloat16": CPU
+    autocast around the update's forward passes, each network's output layer run in float32
+    (`StackedMLP.tail`); the weights, their gradients and Adam's state stay float32)."""
     fused_adam: bool = True
     """Adam's step as one fused kernel over all parameters (torch's `fused=True`) instead
     of a loop of per-parameter ops (False): the same update rule, other float rounding."""
@@ -371,8 +375,12 @@ class HybridMADDPG:
     ) -> dict[str, float]:
         """One gradient step of every critic and (unless `train_actor` is False: critic warm-up)
         every actor on a minibatch (numpy arrays (B, …))."""
-        t = self.tensors(batch)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.spec.matmul == "bfloat16"):
+            return self._update(self.tensors(batch), temperature, train_actor)
 
+    def _update(
+        self, t: dict[str, torch.Tensor], temperature: float, train_actor: bool
+    ) -> dict[str, float]:
         # 1. targets (Eq. 25): y_n = r_n + γ Q'_n(s', o', a') with a'_j = μ'_j(o'_j)
         y = self.td_targets(t)
 

@@ -37,8 +37,13 @@ class StackedLinear(nn.Module):
 class StackedMLP(nn.Module):
     """ReLU MLP d_in → hidden… → d_out for `n_nets` networks at once (no activation at the end)."""
 
-    def __init__(self, *, n_nets: int, d_in: int, hidden: tuple[int, ...], d_out: int) -> None:
+    def __init__(
+        self, *, n_nets: int, d_in: int, hidden: tuple[int, ...], d_out: int, float_out: bool = True
+    ) -> None:
         super().__init__()
+        self.float_out = float_out
+        """Under a bfloat16 autocast, run the last layer in float32 (an output: Q, logits,
+        controls; False for a layer whose output is another network's hidden input)."""
         dims = (d_in, *hidden, d_out)
         self.layers = nn.ModuleList(
             StackedLinear(n_nets=n_nets, d_in=a, d_out=b)
@@ -53,11 +58,18 @@ class StackedMLP(nn.Module):
         that compute the first layer by parts. `nets`: run only the first `nets` of the stacked
         networks (None: all)."""
         x = h1
-        for layer in self.layers[1:]:
+        last = len(self.layers) - 2
+        for i, layer in enumerate(self.layers[1:]):
             w, b = layer.weight, layer.bias
             if nets is not None:
                 w, b = w[:nets], b[:nets]
-            x = torch.baddbmm(b, F.relu(x), w)
+            if i == last and self.float_out and torch.is_autocast_enabled("cpu"):
+                # the output layer in float32 under a bfloat16 autocast: Q ≈ −10 would move
+                # in steps of 0.06 in bfloat16, coarser than the rewards it must tell apart
+                with torch.autocast("cpu", enabled=False):
+                    x = torch.baddbmm(b, F.relu(x).float(), w)
+            else:
+                x = torch.baddbmm(b, F.relu(x), w)
         return x
 
 
@@ -102,7 +114,9 @@ class DualHeadActor(nn.Module):
         self.factored = factored  # slot scorer's first layer by parts (`masked_logits`)
         self.sample = ESTIMATORS[estimator]  # how a temperature turns logits into a target
         self.hover = hover  # velocities held at 0 (u[0:2] = 0); P_tx and f_alloc still learned
-        self.encoder = StackedMLP(n_nets=n_nets, d_in=obs_dim, hidden=hidden[:-1], d_out=hidden[-1])
+        self.encoder = StackedMLP(
+            n_nets=n_nets, d_in=obs_dim, hidden=hidden[:-1], d_out=hidden[-1], float_out=False
+        )
         if slot_index is None:  # one linear layer h → K+1 logits
             self.slot_index = None
             self.disc_head: nn.Module = StackedLinear(
