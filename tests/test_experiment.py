@@ -1,6 +1,7 @@
 """`skyfleet experiment`: the t-interval, the jobs of each experiment, the files and JSON it
 writes, equal numbers under 1 and 2 worker processes, and one-line errors."""
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -11,8 +12,9 @@ import pytest
 
 from skyfleet.cli import main as cli_main
 from skyfleet.config import replace
+from skyfleet.experiments import jobs as jobs_mod
 from skyfleet.experiments import outputs
-from skyfleet.experiments.jobs import FIRST_SEED, Job, plan_experiment, run_job
+from skyfleet.experiments.jobs import FIRST_SEED, Job, plan_experiment, run_job, run_unit, units
 from skyfleet.experiments.stats import mean_ci95, summarise
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,6 +67,52 @@ def test_a_policy_that_does_not_fit_a_point_is_skipped_not_fatal():
     other_k = replace(sc, **{"sim.slots": 2, "comms.neighbor_slots": 5})
     row = run_job(Job(0, "skychain", other_k, 1, 5, "bundled"))
     assert row["status"].startswith("skipped:") and "neighbour slots 6" in row["status"]
+
+
+def _short(plan_jobs, slots=40, **sets):
+    return [
+        dataclasses.replace(j, scenario=replace(j.scenario, **{"sim.slots": slots, **sets}))
+        for j in plan_jobs
+    ]
+
+
+def test_seeds_of_a_batchable_scheme_run_as_one_batched_env_with_the_single_episodes_rows():
+    schemes = ["greedy", "gto", "drl-nobc", "no-agentic"]
+    jobs = _short(plan_experiment("compare", schemes=schemes, seeds=3, quick=True).jobs)
+    # greedy and the chain-free trained actor act on batches; gto keeps per-episode stats
+    # and no-agentic runs with the chain: those run alone
+    assert units(jobs) == [[0, 1, 2], [3], [4], [5], [6, 7, 8], [9], [10], [11]]
+    for unit in ([0, 1, 2], [6, 7, 8]):
+        batched = run_unit([jobs[i] for i in unit])
+        for i, row in zip(unit, batched, strict=True):
+            alone = run_job(jobs[i])
+            assert row.keys() == alone.keys() and row["status"] == "ok"
+            for k, want in alone.items():
+                if isinstance(want, float) and not isinstance(want, bool):
+                    # the batched env adds the metrics per env in one pass (not pairwise)
+                    assert row[k] == pytest.approx(want, rel=1e-12, abs=1e-300), k
+                else:
+                    assert row[k] == want, k
+    assert all(row["tasks"] > 0 for row in batched)
+
+
+def test_units_break_at_a_gap_in_the_seeds_another_point_and_the_cap(monkeypatch):
+    jobs = _short(plan_experiment("sweep-arrival", schemes=["local"], seeds=3, quick=True).jobs)
+    assert units(jobs) == [[0, 1, 2], [3, 4, 5], [6, 7, 8], [9, 10, 11], [12, 13, 14]]
+    assert units([jobs[0], jobs[2], jobs[1]]) == [[0], [1], [2]]
+    monkeypatch.setattr(jobs_mod, "BATCH_ENVS", 2)
+    assert units(jobs[:3]) == [[0, 1], [2]]
+
+
+def test_a_batched_unit_whose_policy_does_not_fit_skips_every_seed():
+    jobs = plan_experiment("compare", schemes=["skychain"], seeds=2, quick=True).jobs
+    jobs = _short(jobs, 2, **{"trust.enabled": False, "comms.neighbor_slots": 5})
+    assert units(jobs) == [[0, 1]]
+    rows = run_unit(jobs)
+    assert [r["seed"] for r in rows] == [FIRST_SEED, FIRST_SEED + 1]
+    assert all(
+        r["status"].startswith("skipped:") and "neighbour slots 6" in r["status"] for r in rows
+    )
 
 
 def test_sweep_files_table_and_plots(tmp_path):

@@ -206,6 +206,7 @@ class PolicyScheme:
     """A trained actor as a `Scheme`: deterministic μ(o) for every agent, numpy only."""
 
     needs_policy = True
+    acts_on_batches = True
 
     def __init__(
         self,

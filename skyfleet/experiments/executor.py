@@ -2,10 +2,12 @@
 
 Every job seeds everything it draws from its own seed, so where it runs changes nothing:
 rows come back in job order and equal jobs give equal rows under any number of workers and
-either executor. The executors are a table (`EXECUTORS`): name → function of (jobs, workers,
+either executor. What travels is a unit of jobs (`jobs.units`): consecutive seeds of one
+batchable (scheme, point, policy) run as one batched env, every other job alone; the units
+depend on the jobs only. The executors are a table (`EXECUTORS`): name → function of (jobs, workers,
 on_done, address).
 
-`ray` runs each job as a Ray task (`run_job` as a remote function, one CPU each) on the cluster
+`ray` runs each unit as a Ray task (`run_unit` as a remote function, one CPU each) on the cluster
 at `address` (what `ray start --head` prints), or on a local Ray instance started for the
 experiment with `workers` CPUs when no address is given. Every node of a cluster needs skyfleet
 installed (the same commit as the driver); only the jobs and their rows travel. Ray is the
@@ -22,7 +24,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 from skyfleet.errors import UsageError
-from skyfleet.experiments.jobs import Job, run_job
+from skyfleet.experiments.jobs import Job, run_unit, units
 
 OnDone = Callable[[Job, dict[str, Any]], None]
 
@@ -35,10 +37,13 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _finished(rows: list[Any], i: int, row: dict[str, Any], jobs: Sequence[Job], on_done) -> None:
-    rows[i] = row
-    if on_done is not None:
-        on_done(jobs[i], row)
+def _finished(
+    rows: list[Any], unit: list[int], out: list[dict[str, Any]], jobs: Sequence[Job], on_done
+) -> None:
+    for i, row in zip(unit, out, strict=True):
+        rows[i] = row
+        if on_done is not None:
+            on_done(jobs[i], row)
 
 
 def run_local(
@@ -48,13 +53,14 @@ def run_local(
     worker processes (spawned, so a worker starts from a clean interpreter)."""
     n = default_workers() if workers is None else workers
     rows: list[Any] = [None] * len(jobs)
-    if n <= 1 or len(jobs) <= 1:
-        for i, job in enumerate(jobs):
-            _finished(rows, i, run_job(job), jobs, on_done)
+    todo = units(list(jobs))
+    if n <= 1 or len(todo) <= 1:
+        for unit in todo:
+            _finished(rows, unit, run_unit([jobs[i] for i in unit]), jobs, on_done)
         return rows
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(n, len(jobs)), mp_context=ctx) as pool:
-        futures = {pool.submit(run_job, job): i for i, job in enumerate(jobs)}
+    with ProcessPoolExecutor(max_workers=min(n, len(todo)), mp_context=ctx) as pool:
+        futures = {pool.submit(run_unit, [jobs[i] for i in u]): u for u in todo}
         for fut in as_completed(futures):
             _finished(rows, futures[fut], fut.result(), jobs, on_done)
     return rows
@@ -95,13 +101,14 @@ def _ray_start(ray: Any, workers: int | None, address: str | None) -> bool:
 def run_ray(
     jobs: Sequence[Job], workers: int | None, on_done: OnDone | None, address: str | None
 ) -> list[dict[str, Any]]:
-    """Every job as a Ray task; rows in job order, `on_done` here as each one finishes."""
+    """Every unit as a Ray task; rows in job order, `on_done` here as each job finishes."""
     ray = _ray()
     started = _ray_start(ray, workers, address)
     try:
-        remote = ray.remote(num_cpus=1)(run_job)
-        refs = [remote.remote(job) for job in jobs]
-        index = {ref: i for i, ref in enumerate(refs)}
+        remote = ray.remote(num_cpus=1)(run_unit)
+        todo = units(list(jobs))
+        refs = [remote.remote([jobs[i] for i in unit]) for unit in todo]
+        index = dict(zip(refs, todo, strict=True))
         rows: list[Any] = [None] * len(jobs)
         pending = list(refs)
         while pending:

@@ -396,16 +396,78 @@ def run_training(job: Job) -> dict[str, Any]:
     }
 
 
-def run_one_episode(job: Job) -> dict[str, Any]:
-    """Run one episode job and return its row: the job's columns, "status" ("ok", or "skipped:
-    why" when a learned scheme's policy does not fit the point, e.g. another N) and the scalar
-    keys of `run --json` (no wall time: rows of equal jobs are equal)."""
-    from skyfleet.brain.schemes import scheme_stats
-    from skyfleet.lacnet.env import LacnetEnv
-    from skyfleet.lacnet.episode import run_episode
+BATCH_ENVS = 16
+"""At most this many seeds of one (point, scheme, policy) run as one batched env."""
 
+
+def batchable(job: Job) -> bool:
+    """An episode job whose scheme acts on a whole batch (`acts_on_batches`: the stateless
+    fixed schemes and the trained actors) and runs without the chain — what the batched env
+    (`VecLacnetEnv`) runs."""
+    from skyfleet.brain.schemes import scheme_class
+
+    if job.episodes is not None or job.scenario.trust.enabled:
+        return False
+    return bool(getattr(scheme_class(job.scheme), "acts_on_batches", False))
+
+
+def units(jobs: list[Job] | tuple[Job, ...]) -> list[list[int]]:
+    """The jobs' indices as the units an executor runs: consecutive batchable jobs of one
+    (scheme, scenario point, policy) whose seeds follow each other, up to `BATCH_ENVS`, make
+    one unit (`run_unit` runs them as one batched env); every other job is a unit alone.
+    Depends on the jobs only, never on the workers: equal plans give equal units."""
+    out: list[list[int]] = []
+    prev: Job | None = None
+    for i, job in enumerate(jobs):
+        ok = batchable(job)
+        if (
+            ok
+            and prev is not None
+            and len(out[-1]) < BATCH_ENVS
+            and (job.scheme, job.policy, job.value) == (prev.scheme, prev.policy, prev.value)
+            and job.seed == prev.seed + 1
+            and job.scenario == prev.scenario
+        ):
+            out[-1].append(i)
+        else:
+            out.append([i])
+        prev = job if ok else None
+    return out
+
+
+def run_unit(jobs: list[Job]) -> list[dict[str, Any]]:
+    """The rows of one unit of `units`: one job as `run_job`, several as one batched env."""
+    return [run_job(jobs[0])] if len(jobs) == 1 else run_batched_episodes(jobs)
+
+
+def run_batched_episodes(jobs: list[Job]) -> list[dict[str, Any]]:
+    """E episode jobs of one (scheme, point, policy) with seeds s, s+1, …, s+E−1 as one
+    `VecLacnetEnv(rng="exact")`: env e is the single env of seed s + e, bit for bit, so each
+    row is `run_one_episode`'s but for the metrics' float sums, which the batched env adds
+    per env in one pass instead of numpy's pairwise order (equal to ~1e-12 relative)."""
+    from skyfleet.brain.schemes import scheme_stats
+    from skyfleet.lacnet.vec import VecLacnetEnv
+
+    job = jobs[0]
+    seeds = [j.seed for j in jobs]
+    if seeds != list(range(job.seed, job.seed + len(jobs))):
+        raise ValueError(f"seeds {seeds}: a batched unit runs consecutive seeds")
+    scheme = _scheme(job.scheme, job.policy)
+    env = VecLacnetEnv(job.scenario, len(jobs), seed=job.seed, rng="exact")
+    env.reset_arrays(job.seed)
+    try:
+        scheme.reset(env, job.seed)
+    except UsageError as err:  # a policy whose shape does not fit this point
+        return [{**_job_columns(j), "status": f"skipped: {err}"} for j in jobs]
+    for _ in range(job.scenario.sim.slots):
+        env.step_arrays(*scheme.act(env.observations, env.action_mask))
+    stats = flat_stats(scheme_stats(scheme))
+    return [_episode_row(j, env.summary(e), stats) for e, j in enumerate(jobs)]
+
+
+def _job_columns(job: Job) -> dict[str, Any]:
     sc = job.scenario
-    row: dict[str, Any] = {
+    return {
         "scheme": job.scheme,
         "scenario": sc.name,
         "value": job.value,
@@ -419,19 +481,35 @@ def run_one_episode(job: Job) -> dict[str, Any]:
         "engine": sc.trust.engine if sc.trust.enabled else "none",
         "policy": job.policy or "",
     }
-    scheme = _scheme(job.scheme, job.policy)
-    env = LacnetEnv(sc, seed=job.seed)
-    try:
-        out = run_episode(env, scheme, job.seed)
-    except UsageError as err:  # a policy whose shape does not fit this point
-        return {**row, "status": f"skipped: {err}"}
-    row["status"] = "ok"
+
+
+def _episode_row(job: Job, out: dict[str, Any], stats: dict[str, Any]) -> dict[str, Any]:
+    """A job's row from its episode's summary: the job's columns, "ok", the summary's scalars
+    (not the wall time), the scheme's stats."""
+    row = {**_job_columns(job), "status": "ok"}
     for k, v in out.items():
         if k in ("wall_s", "nodes", "engine") or isinstance(v, dict | list):
             continue
         row[k] = v
-    row.update(flat_stats(scheme_stats(scheme)))
+    row.update(stats)
     return row
+
+
+def run_one_episode(job: Job) -> dict[str, Any]:
+    """Run one episode job and return its row: the job's columns, "status" ("ok", or "skipped:
+    why" when a learned scheme's policy does not fit the point, e.g. another N) and the scalar
+    keys of `run --json` (no wall time: rows of equal jobs are equal)."""
+    from skyfleet.brain.schemes import scheme_stats
+    from skyfleet.lacnet.env import LacnetEnv
+    from skyfleet.lacnet.episode import run_episode
+
+    scheme = _scheme(job.scheme, job.policy)
+    env = LacnetEnv(job.scenario, seed=job.seed)
+    try:
+        out = run_episode(env, scheme, job.seed)
+    except UsageError as err:  # a policy whose shape does not fit this point
+        return {**_job_columns(job), "status": f"skipped: {err}"}
+    return _episode_row(job, out, flat_stats(scheme_stats(scheme)))
 
 
 def metric_keys(rows: list[dict[str, Any]]) -> list[str]:
@@ -464,5 +542,7 @@ __all__ = [
     "metric_keys",
     "plan_experiment",
     "run_job",
+    "run_unit",
+    "units",
     "train_scenario",
 ]

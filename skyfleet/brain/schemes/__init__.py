@@ -22,6 +22,9 @@ class Scheme(Protocol):
     """True if the scheme is meant to run with the chain (reputation observed)."""
     needs_policy: bool
     """True if the scheme needs trained weights (``--policy``)."""
+    acts_on_batches: bool
+    """True if `act` takes a batched env's (E, N, …) arrays, acting on env e as on it alone
+    (the experiments then run its seeds as one `VecLacnetEnv`)."""
 
     def reset(self, env: Any, seed: int) -> None: ...
 

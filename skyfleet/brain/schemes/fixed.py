@@ -18,6 +18,9 @@ import numpy as np
 class _Fixed:
     uses_chain = False
     needs_policy = False
+    acts_on_batches = False
+    """`act` takes a batched env's (E, N, …) arrays and its actions for env e are those it
+    would take on env e alone (a scheme with per-episode state or `stats` does not)."""
 
     def reset(self, env: Any, seed: int) -> None:
         self.layout = env.layout
@@ -53,6 +56,7 @@ class LocalScheme(_Fixed):
     """Every aircraft computes its own tasks."""
 
     name = "local"
+    acts_on_batches = True
 
     def act(self, obs, mask):
         return np.zeros(obs.shape[:-1], dtype=np.int64), self._hover
@@ -62,6 +66,7 @@ class RandomScheme(_Fixed):
     """Uniformly random available target and uniformly random controls."""
 
     name = "random"
+    acts_on_batches = True
 
     def act(self, obs, mask):
         if self.num_envs is None:
@@ -85,6 +90,7 @@ class GreedyScheme(_Fixed):
     backlog of j + cycles / f_j^max. Trust-agnostic."""
 
     name = "greedy"
+    acts_on_batches = True
 
     def act(self, obs, mask):
         ix, s = self._ix, self.scales
