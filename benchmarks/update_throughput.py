@@ -2,7 +2,8 @@
 (Algorithm 1: N separate actors and critics, a minibatch per agent, N target actors queried for
 every critic) against skyfleet's batched `HybridMADDPG.update` (agents stacked in one tensor;
 per-agent networks, and shared networks with an agent id). Prints updates/s for each and the
-ratio, the same for the training recipe's learner (shared, twin critics, policy delay 2), then
+ratio, the same for the training recipe's learner (shared, twin critics, policy delay 2: the
+reference path, the default one, and the default with `brain.matmul = "bfloat16"`), then
 the end-to-end training throughput (env steps/s, updates included) of the `train_baseline`
 recipe, and the numpy actor's time per decision.
 
@@ -167,14 +168,18 @@ def recipe_learners(slots: int, seconds: float, rounds: int = 3) -> dict:
     tr = Trainer(sc, TrainConfig(episodes=1, episode_slots=slots), None)
     tr.run_episode()
     batch, rng = sc.brain.batch_size, np.random.default_rng(0)
+    spec = tr.learner.spec
     learners = {
-        f: HybridMADDPG(dataclasses.replace(tr.learner.spec, factored=f, fused_adam=f))
-        for f in (False, True)
+        "reference": HybridMADDPG(dataclasses.replace(spec, factored=False, fused_adam=False)),
+        "factored": HybridMADDPG(dataclasses.replace(spec, factored=True, fused_adam=True)),
+        "bfloat16": HybridMADDPG(
+            dataclasses.replace(spec, factored=True, fused_adam=True, matmul="bfloat16")
+        ),
     }
-    runs: dict[bool, list[float]] = {False: [], True: []}
+    runs: dict[str, list[float]] = {k: [] for k in learners}
     for _ in range(rounds):
-        for f, lr in learners.items():
-            runs[f].append(
+        for k, lr in learners.items():
+            runs[k].append(
                 rate(
                     lambda lr=lr: lr.update(tr.replay.sample(batch, rng), 1.0),
                     seconds / rounds,
@@ -182,9 +187,10 @@ def recipe_learners(slots: int, seconds: float, rounds: int = 3) -> dict:
                 )
             )
     out = {"batch": batch, "hidden": list(sc.brain.hidden)}
-    out["reference_updates_per_s"] = float(np.median(runs[False]))
-    out["factored_updates_per_s"] = float(np.median(runs[True]))
+    for k in learners:
+        out[f"{k}_updates_per_s"] = float(np.median(runs[k]))
     out["ratio"] = out["factored_updates_per_s"] / out["reference_updates_per_s"]
+    out["ratio_bfloat16"] = out["bfloat16_updates_per_s"] / out["factored_updates_per_s"]
     out["learners"], out["replay"] = learners, tr.replay
     return out
 
@@ -270,8 +276,8 @@ def main() -> None:
     out["end_to_end_reference"] = end_to_end(args.e2e_slots, reference=True)
     out["end_to_end"] = end_to_end(args.e2e_slots)
     if args.profile:
-        for f, lr in learners.items():
-            print(f"update profile, {'default path' if f else 'reference path'}:")
+        for k, lr in learners.items():
+            print(f"update profile, {k} path:")
             print(profile_table(lr, replay, rec["batch"]))
     if not args.recipe_only:
         paper_scale(out, args, n, d, s, a, hidden, rep, rng)
@@ -315,6 +321,10 @@ def show(out: dict, args, n: int, hidden: tuple[int, ...]) -> None:
         f"  default path       {r['factored_updates_per_s']:8.2f} updates per CPU s"
         f"  (x{r['ratio']:.2f})"
         "  (first layers by parts, fused Adam)"
+    )
+    print(
+        f"  bfloat16 matmuls   {r['bfloat16_updates_per_s']:8.2f} updates per CPU s"
+        f'  (x{r["ratio_bfloat16"]:.2f} of the default)  (brain.matmul = "bfloat16")'
     )
     e0, e1 = out["end_to_end_reference"], out["end_to_end"]
     print(
