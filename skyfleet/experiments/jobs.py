@@ -446,6 +446,7 @@ def run_batched_episodes(jobs: list[Job]) -> list[dict[str, Any]]:
     row is `run_one_episode`'s but for the metrics' float sums, which the batched env adds
     per env in one pass instead of numpy's pairwise order (equal to ~1e-12 relative)."""
     from skyfleet.brain.schemes import scheme_stats
+    from skyfleet.lacnet.episode import run_episode
     from skyfleet.lacnet.vec import VecLacnetEnv
 
     job = jobs[0]
@@ -454,15 +455,12 @@ def run_batched_episodes(jobs: list[Job]) -> list[dict[str, Any]]:
         raise ValueError(f"seeds {seeds}: a batched unit runs consecutive seeds")
     scheme = _scheme(job.scheme, job.policy)
     env = VecLacnetEnv(job.scenario, len(jobs), seed=job.seed, rng="exact")
-    env.reset_arrays(job.seed)
     try:
-        scheme.reset(env, job.seed)
+        out = run_episode(env, scheme, job.seed)
     except UsageError as err:  # a policy whose shape does not fit this point
         return [{**_job_columns(j), "status": f"skipped: {err}"} for j in jobs]
-    for _ in range(job.scenario.sim.slots):
-        env.step_arrays(*scheme.act(env.observations, env.action_mask))
     stats = flat_stats(scheme_stats(scheme))
-    return [_episode_row(j, env.summary(e), stats) for e, j in enumerate(jobs)]
+    return [_episode_row(j, o, stats) for j, o in zip(jobs, out, strict=True)]
 
 
 def _job_columns(job: Job) -> dict[str, Any]:

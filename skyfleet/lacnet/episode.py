@@ -20,10 +20,12 @@ def run_episode(
     slots: int | None = None,
     on_slot: Callable[[Any], None] | None = None,
     on_start: Callable[[Any], None] | None = None,
-) -> dict[str, Any]:
+) -> Any:
     """Reset `env` and `scheme` with `seed`, step `slots` slots (default: the scenario's) with
     the scheme's actions, and return `env.summary()` with the loop's wall time (`wall_s`).
-    `on_start(env)` runs after the reset, `on_slot(env)` after every slot."""
+    `on_start(env)` runs after the reset, `on_slot(env)` after every slot. A batched env
+    (`VecLacnetEnv`: episodes seed, seed + 1, …) gives one summary per env, each with the
+    batch's wall time."""
     n = env.scenario.sim.slots if slots is None else slots
     t0 = time.perf_counter()
     env.reset_arrays(seed)
@@ -38,5 +40,7 @@ def run_episode(
         if on_slot is not None:
             on_slot(env)
     out = env.summary()
-    out["wall_s"] = time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    for summary in out if isinstance(out, list) else [out]:
+        summary["wall_s"] = wall
     return out
