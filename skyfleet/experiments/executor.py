@@ -4,8 +4,8 @@ Every job seeds everything it draws from its own seed, so where it runs changes 
 rows come back in job order and equal jobs give equal rows under any number of workers and
 either executor. What travels is a unit of jobs (`jobs.units`): consecutive seeds of one
 batchable (scheme, point, policy) run as one batched env, every other job alone; the units
-depend on the jobs only. The executors are a table (`EXECUTORS`): name → function of (jobs, workers,
-on_done, address).
+depend on the jobs only. The executors are a table (`EXECUTORS`): name → function of (jobs,
+workers, on_done, address).
 
 `ray` runs each unit as a Ray task (`run_unit` as a remote function, one CPU each) on the cluster
 at `address` (what `ray start --head` prints), or on a local Ray instance started for the
