@@ -88,7 +88,7 @@ def test_seeds_of_a_batchable_scheme_run_as_one_batched_env_with_the_single_epis
             alone = run_job(jobs[i])
             assert row.keys() == alone.keys() and row["status"] == "ok"
             for k, want in alone.items():
-                if isinstance(want, float) and not isinstance(want, bool):
+                if isinstance(want, float):
                     # the batched env adds the metrics per env in one pass (not pairwise)
                     assert row[k] == pytest.approx(want, rel=1e-12, abs=1e-300), k
                 else:

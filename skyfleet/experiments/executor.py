@@ -53,7 +53,7 @@ def run_local(
     worker processes (spawned, so a worker starts from a clean interpreter)."""
     n = default_workers() if workers is None else workers
     rows: list[Any] = [None] * len(jobs)
-    todo = units(list(jobs))
+    todo = units(jobs)
     if n <= 1 or len(todo) <= 1:
         for unit in todo:
             _finished(rows, unit, run_unit([jobs[i] for i in unit]), jobs, on_done)
@@ -106,7 +106,7 @@ def run_ray(
     started = _ray_start(ray, workers, address)
     try:
         remote = ray.remote(num_cpus=1)(run_unit)
-        todo = units(list(jobs))
+        todo = units(jobs)
         refs = [remote.remote([jobs[i] for i in unit]) for unit in todo]
         index = dict(zip(refs, todo, strict=True))
         rows: list[Any] = [None] * len(jobs)

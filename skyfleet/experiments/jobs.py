@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -411,7 +412,7 @@ def batchable(job: Job) -> bool:
     return bool(getattr(scheme_class(job.scheme), "acts_on_batches", False))
 
 
-def units(jobs: list[Job] | tuple[Job, ...]) -> list[list[int]]:
+def units(jobs: Sequence[Job]) -> list[list[int]]:
     """The jobs' indices as the units an executor runs: consecutive batchable jobs of one
     (scheme, scenario point, policy) whose seeds follow each other, up to `BATCH_ENVS`, make
     one unit (`run_unit` runs them as one batched env); every other job is a unit alone.
@@ -458,7 +459,7 @@ def run_batched_episodes(jobs: list[Job]) -> list[dict[str, Any]]:
     try:
         out = run_episode(env, scheme, job.seed)
     except UsageError as err:  # a policy whose shape does not fit this point
-        return [{**_job_columns(j), "status": f"skipped: {err}"} for j in jobs]
+        return [_skipped(j, err) for j in jobs]
     stats = flat_stats(scheme_stats(scheme))
     return [_episode_row(j, o, stats) for j, o in zip(jobs, out, strict=True)]
 
@@ -479,6 +480,11 @@ def _job_columns(job: Job) -> dict[str, Any]:
         "engine": sc.trust.engine if sc.trust.enabled else "none",
         "policy": job.policy or "",
     }
+
+
+def _skipped(job: Job, err: UsageError) -> dict[str, Any]:
+    """The row of a job whose policy does not fit its point: its columns and why."""
+    return {**_job_columns(job), "status": f"skipped: {err}"}
 
 
 def _episode_row(job: Job, out: dict[str, Any], stats: dict[str, Any]) -> dict[str, Any]:
@@ -506,7 +512,7 @@ def run_one_episode(job: Job) -> dict[str, Any]:
     try:
         out = run_episode(env, scheme, job.seed)
     except UsageError as err:  # a policy whose shape does not fit this point
-        return {**_job_columns(job), "status": f"skipped: {err}"}
+        return _skipped(job, err)
     return _episode_row(job, out, flat_stats(scheme_stats(scheme)))
 
 
