@@ -9,7 +9,8 @@ speed-up work) the same measurement also runs on that revision's `skyfleet` pack
 from git into a temporary directory, in a child process on the same CPU — and the figures are
 printed as ratios against it; `--closed-form` adds the closed-form engine on the new path
 (what the real chain costs over it). `--profile K` prints the K functions with the most own time
-(cProfile, one run) with their call counts and shares, for wall-clock-independent comparison.
+(cProfile, one run) with their call counts and shares, for wall-clock-independent comparison,
+and the Ed25519 signatures of that run by the function that asked for them.
 Pin it: `taskset -c 1 python benchmarks/chain_throughput.py`.
 """
 
@@ -83,11 +84,26 @@ def _profile(env, slots: int, k: int) -> list[dict]:
     rows = sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:k]  # type: ignore[attr-defined]
     out = []
     for (file, line, fn), (_cc, nc, tt, ct, _callers) in rows:
-        where = f"{Path(file).name}:{line}({fn})" if line else fn
         out.append(
-            {"function": where, "calls": nc, "own_s": tt, "own_pct": 100 * tt / total, "cum_s": ct}
+            {
+                "function": _where(file, line, fn),
+                "calls": nc,
+                "own_s": tt,
+                "own_pct": 100 * tt / total,
+                "cum_s": ct,
+            }
         )
+    # who signs: the callers of the identities' `sign` from outside identity.py, with counts
+    for (file, _line, fn), (*_, callers) in st.stats.items():  # type: ignore[attr-defined]
+        outside = {c: v for c, v in callers.items() if not c[0].endswith("identity.py")}
+        if fn == "sign" and file.endswith("identity.py") and outside:
+            for c, v in sorted(outside.items(), key=lambda kv: -kv[1][1]):
+                out.append({"function": _where(*c), "calls": v[1], "signs": True})
     return out
+
+
+def _where(file: str, line: int, fn: str) -> str:
+    return f"{Path(file).name}:{line}({fn})" if line else fn
 
 
 def _old_tree(rev: str, tmp: str) -> Path:
@@ -126,7 +142,12 @@ def _print_profile(name: str, rows: list[dict]) -> None:
     print(f"\nprofile, {name} (one run; own time, share of the profiled total)")
     print(f"{'calls':>9} {'own s':>7} {'own %':>6}  function")
     for r in rows:
-        print(f"{r['calls']:>9} {r['own_s']:>7.3f} {r['own_pct']:>6.1f}  {r['function']}")
+        if not r.get("signs"):
+            print(f"{r['calls']:>9} {r['own_s']:>7.3f} {r['own_pct']:>6.1f}  {r['function']}")
+    print("signatures by caller")
+    for r in rows:
+        if r.get("signs"):
+            print(f"{r['calls']:>9}  {r['function']}")
 
 
 def main() -> None:
