@@ -414,10 +414,16 @@ class A2AChannel:
             np.empty(0, np.intp),
             np.empty(0, np.intp),
         )
+        self._gather: NDArray[np.intp] = np.empty((0, 0), np.intp)
 
     def _upper(self, n: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
         if n != self._cache_n:
-            self._iu = np.triu_indices(n, 1)
+            self._iu = iu, ju = np.triu_indices(n, 1)
+            # (N, N) index into [0, pair 0, pair 1, …]: 0 on the diagonal, 1 + p at both
+            # (i, j) and (j, i) of pair p, so one gather fills a symmetric matrix
+            g = np.zeros((n, n), np.intp)
+            g[iu, ju] = g[ju, iu] = np.arange(1, iu.size + 1)
+            self._gather = g
             self._cache_n = n
         return self._iu
 
@@ -434,15 +440,11 @@ class A2AChannel:
         e = rng.standard_exponential(iu.size)
         cos_phi = np.cos((2.0 * math.pi) * rng.random(iu.size))
         gain_u = mean_u * _rician_from_polar(self.k_lin, e, cos_phi)
-        gain = np.zeros((n, n))
-        mean = np.zeros((n, n))
-        dist = np.zeros((n, n))
-        gain[iu, ju] = gain_u
-        gain[ju, iu] = gain_u
-        mean[iu, ju] = mean_u
-        mean[ju, iu] = mean_u
-        dist[iu, ju] = dist_u
-        dist[ju, iu] = dist_u
+        per_pair = np.zeros((3, iu.size + 1))
+        per_pair[0, 1:] = gain_u
+        per_pair[1, 1:] = mean_u
+        per_pair[2, 1:] = dist_u
+        gain, mean, dist = per_pair[:, self._gather]
         return A2ASample(gain, mean, dist)
 
     def mean_gain_lin(self, dist_m: ArrayLike) -> FloatArray:

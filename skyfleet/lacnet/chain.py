@@ -183,7 +183,9 @@ class _ContractFeed:
         """Execute, as batch number `batch`, the records released by `t` whose commitment's
         batch came before this one, in release order."""
         heap, later = self._heap, []
-        table = self.table
+        if not heap or heap[0][0] > t:
+            return
+        table = self.table.scalars()
         lie_share = 1.0 - AUDIT_TOLERANCE
         while heap and heap[0][0] <= t:
             item = heapq.heappop(heap)
@@ -194,11 +196,12 @@ class _ContractFeed:
             if req == prov:
                 continue
             lie = infer_cpu_hz(cyc, t_comp) < lie_share * f_commit
-            w = float(table.fused(req) / max(table.max_score(), 1e-12))
+            w = table.fused(req) / max(table.max_score(), 1e-12)
             malicious = lie and w >= MIN_ACCUSER_WEIGHT
             self.lies += int(malicious)
             for _ in range(AUDIT_SEVERITY if malicious else 1):
                 table.update_weighted(prov, 0.0 if malicious else fb, malicious, w)
+        table.store()
         for item in later:
             heapq.heappush(heap, item)
 

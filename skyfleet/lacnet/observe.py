@@ -234,7 +234,7 @@ def observe(
     """
     lay, valid = layout, table.nbr_valid
     r, k = valid.shape
-    obs = np.zeros((r, lay.dim), dtype=np.float64)
+    obs = np.empty((r, lay.dim))  # every column is written below
     own = own_features(scales, table)
     for name in lay.own_names:
         obs[:, lay.own_index(name)] = own[name]
@@ -249,7 +249,8 @@ def observe(
     obs[:, lay.nbr_start :] = f.reshape(r, -1)
     np.minimum(obs, OBS_BOUND, out=obs)
     np.maximum(obs, -OBS_BOUND, out=obs)
-    mask = np.concatenate([np.ones((r, 1), dtype=np.int8), valid.astype(np.int8)], axis=1)
+    mask = np.ones((r, k + 1), dtype=np.int8)
+    mask[:, 1:] = valid
     return obs.astype(np.float32), mask
 
 

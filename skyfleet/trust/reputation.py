@@ -11,12 +11,51 @@ measured, not observed by the agents).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from skyfleet.config import TrustConfig
 
 
-class ReputationTable:
+class _Tracks:
+    """The single-node reads and the weighted update, on any indexable tracks `short`, `long`
+    (numpy arrays in `ReputationTable`, lists of floats in `ScalarReputation`) with the cached
+    maximum `_max` (None: unknown) and the config `cfg`."""
+
+    cfg: TrustConfig
+    short: Any
+    long: Any
+    _max: float | None
+
+    def max_score(self) -> float:
+        raise NotImplementedError
+
+    def fused(self, j: int) -> float:
+        """R_j alone: the same arithmetic as `score`, for one node."""
+        lam = self.cfg.fusion_lambda
+        return lam * self.short[j] + (1.0 - lam) * self.long[j]
+
+    def update_weighted(self, j: int, feedback: float, malicious: bool, weight: float) -> None:
+        """One event on node `j` whose step is scaled by `weight` ∈ [0, 1] (the submitter's
+        credibility): β → weight·β on both tracks and on the penalty. weight = 1 is `update`."""
+        w = min(max(float(weight), 0.0), 1.0)
+        bs, bl, pen = w * self.cfg.beta_s, w * self.cfg.beta_l, self.cfg.r_penalty
+        was = self.fused(j) if self._max is not None else None
+        s, l = self.short[j], self.long[j]
+        s = s - bs * pen if malicious else (1.0 - bs) * s + bs * feedback
+        l = (1.0 - bl) * l + bl * (0.0 if malicious else feedback)
+        self.short[j] = min(max(s, 0.0), 1.0)
+        self.long[j] = min(max(l, 0.0), 1.0)
+        if self._max is not None:  # keep the maximum exact without a pass over all nodes
+            now = float(self.fused(j))
+            if now >= self._max:
+                self._max = now
+            elif was == self._max:
+                self._max = None  # the top node fell: the next call looks again
+
+
+class ReputationTable(_Tracks):
     """Dual-track reputation of `n` nodes; `update` applies one batch of feedback events."""
 
     def __init__(self, n: int, cfg: TrustConfig) -> None:
@@ -37,11 +76,6 @@ class ReputationTable:
         """Fused reputation R_j, shape (n,)."""
         lam = self.cfg.fusion_lambda
         return lam * self.short + (1.0 - lam) * self.long
-
-    def fused(self, j: int) -> float:
-        """R_j alone: the same arithmetic as `score`, for one node."""
-        lam = self.cfg.fusion_lambda
-        return lam * self.short[j] + (1.0 - lam) * self.long[j]
 
     def max_score(self) -> float:
         """max_j R_j (cached between changes; equal to `score.max()`)."""
@@ -71,23 +105,11 @@ class ReputationTable:
             self.long = np.r_[self.long, pad]
             self._max = None
 
-    def update_weighted(self, j: int, feedback: float, malicious: bool, weight: float) -> None:
-        """One event on node `j` whose step is scaled by `weight` ∈ [0, 1] (the submitter's
-        credibility): β → weight·β on both tracks and on the penalty. weight = 1 is `update`."""
-        w = min(max(float(weight), 0.0), 1.0)
-        bs, bl, pen = w * self.cfg.beta_s, w * self.cfg.beta_l, self.cfg.r_penalty
-        was = self.fused(j) if self._max is not None else None
-        s, l = self.short[j], self.long[j]
-        s = s - bs * pen if malicious else (1.0 - bs) * s + bs * feedback
-        l = (1.0 - bl) * l + bl * (0.0 if malicious else feedback)
-        self.short[j] = min(max(s, 0.0), 1.0)
-        self.long[j] = min(max(l, 0.0), 1.0)
-        if self._max is not None:  # keep the maximum exact without a pass over all nodes
-            now = float(self.fused(j))
-            if now >= self._max:
-                self._max = now
-            elif was == self._max:
-                self._max = None  # the top node fell: the next call looks again
+    def scalars(self) -> ScalarReputation:
+        """The tracks as Python floats, for a run of single-node reads and updates (one
+        `ScalarReputation.store` writes them back): the arithmetic of `fused`, `max_score` and
+        `update_weighted`, number for number, without a numpy scalar per operation."""
+        return ScalarReputation(self)
 
     def update(self, provider: np.ndarray, feedback: np.ndarray, malicious: np.ndarray) -> None:
         """Apply feedback events in order.
@@ -117,3 +139,32 @@ class ReputationTable:
             s = s - bs * pen if m else (1.0 - bs) * s + bs * f
             short[j] = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
             long_[j] = (1.0 - bl) * long_[j] + bl * (0.0 if m else f)
+
+
+class ScalarReputation(_Tracks):
+    """A `ReputationTable`'s tracks as lists of floats (`ReputationTable.scalars`). Float
+    arithmetic on Python floats and on numpy float64 scalars is the same IEEE arithmetic, so a
+    run of updates here leaves the table exactly as the same `update_weighted` calls would."""
+
+    def __init__(self, table: ReputationTable) -> None:
+        self.cfg = table.cfg
+        self._table = table
+        self.short: list[float] = table.short.tolist()
+        self.long: list[float] = table.long.tolist()
+        self._max = table._max
+
+    def max_score(self) -> float:
+        """`ReputationTable.max_score` over the lists."""
+        if self._max is None:
+            lam = self.cfg.fusion_lambda
+            self._max = max(
+                [lam * s + (1.0 - lam) * lv for s, lv in zip(self.short, self.long, strict=True)]
+            )
+        return self._max
+
+    def store(self) -> None:
+        """Write the tracks (and the cached maximum) back to the table."""
+        t = self._table
+        t.short[:] = self.short
+        t.long[:] = self.long
+        t._max = self._max
