@@ -77,12 +77,13 @@ def _short(plan_jobs, slots=40, **sets):
 
 
 def test_seeds_of_a_batchable_scheme_run_as_one_batched_env_with_the_single_episodes_rows():
-    schemes = ["greedy", "gto", "drl-nobc", "no-agentic"]
+    schemes = ["greedy", "gto", "drl-nobc", "no-agentic", "skychain"]
     jobs = _short(plan_experiment("compare", schemes=schemes, seeds=3, quick=True).jobs)
-    # greedy and the chain-free trained actor act on batches; gto keeps per-episode stats
-    # and no-agentic runs with the chain: those run alone
-    assert units(jobs) == [[0, 1, 2], [3], [4], [5], [6, 7, 8], [9], [10], [11]]
-    for unit in ([0, 1, 2], [6, 7, 8]):
+    # greedy, no-agentic and the trained actors act on batches (the last two with the
+    # closed-form chain of --quick); gto keeps per-episode stats: it runs alone
+    assert [j.scenario.trust.enabled for j in jobs[9::3]] == [True, True]
+    assert units(jobs) == [[0, 1, 2], [3], [4], [5], [6, 7, 8], [9, 10, 11], [12, 13, 14]]
+    for unit in ([0, 1, 2], [6, 7, 8], [9, 10, 11], [12, 13, 14]):
         batched = run_unit([jobs[i] for i in unit])
         for i, row in zip(unit, batched, strict=True):
             alone = run_job(jobs[i])

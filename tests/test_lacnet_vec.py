@@ -27,9 +27,14 @@ FREE_RIDERS = ("adversary.selfish_fraction=0.3", "adversary.selfish_cpu_fraction
 VELOCITY = 'flight.trajectory="velocity"'  # the action is the velocity itself: random velocities
 
 
-def _scenario(name, slots, *extra):
+CLOSED_FORM = {"trust.enabled": True, "trust.engine": "closed_form"}
+"""The closed-form chain: reputation observed and rewarded, no Sybil admitted, T_BC and E_BC
+paid, records executed at block boundaries (2 s blocks, 2.5 s slots)."""
+
+
+def _scenario(name, slots, *extra, chain=False):
     sc = load_scenario(name, [f"sim.slots={slots}", *extra])
-    return replace(sc, **{"trust.enabled": False})
+    return replace(sc, **(CLOSED_FORM if chain else {"trust.enabled": False}))
 
 
 def _compare_summaries(single, vec):
@@ -61,6 +66,18 @@ def test_exact_mode_is_e_single_envs_bit_for_bit(name, scheme, extra):
     ("name", "scheme", "extra"),
     [
         ("baseline", "greedy", ()),
+        ("high_threat", "random", (VELOCITY,)),  # Sybils refused, DoS aimed by reputation
+        ("high_threat", "greedy", FREE_RIDERS),
+    ],
+)
+def test_exact_mode_with_the_closed_form_chain_is_e_single_envs_bit_for_bit(name, scheme, extra):
+    _exact_mode_against_single_envs(name, scheme, extra, chain=True)
+
+
+@pytest.mark.parametrize(
+    ("name", "scheme", "extra"),
+    [
+        ("baseline", "greedy", ()),
         ("high_threat", "random", (VELOCITY,)),
         ("high_threat", "greedy", FREE_RIDERS),
     ],
@@ -74,8 +91,8 @@ def test_exact_mode_with_the_fifo_in_rounds_is_the_walk_of_single_envs(
     _exact_mode_against_single_envs(name, scheme, extra)
 
 
-def _exact_mode_against_single_envs(name, scheme, extra):
-    sc = _scenario(name, 30, *extra)
+def _exact_mode_against_single_envs(name, scheme, extra, chain=False):
+    sc = _scenario(name, 30, *extra, chain=chain)
     e, seed = 3, 11
     singles = [LacnetEnv(sc, seed=seed + i) for i in range(e)]
     schemes = [make_scheme(scheme) for _ in range(e)]
@@ -107,15 +124,22 @@ def _exact_mode_against_single_envs(name, scheme, extra):
         assert held > 0  # the guard held someone: the per-env fallback ran
     if extra == FREE_RIDERS:
         assert vec.audit_lies.min() > 0  # every env rated lies
+    if chain:
+        # 30 slots of 2.5 s are 75 s: blocks at 2, 4, …, 74 s
+        assert vec.blocks == 37 == singles[0].summary()["blocks"]
+        assert vec.observations[..., vec.layout.own_index("reputation")].min() > 0
 
 
-def test_schemes_act_on_the_whole_batch_as_on_each_env():
-    sc = _scenario("high_threat", 5)
+@pytest.mark.parametrize(
+    ("names", "chain"), [(("greedy", "local", "random"), False), (("no-agentic",), True)]
+)
+def test_schemes_act_on_the_whole_batch_as_on_each_env(names, chain):
+    sc = _scenario("high_threat", 5, chain=chain)  # no-agentic filters on the reputation
     e = 4
     vec = VecLacnetEnv(sc, e, seed=3)
     vec.reset_arrays(3)
     singles = [LacnetEnv(sc, seed=3 + i) for i in range(e)]
-    for name in ("greedy", "local", "random"):
+    for name in names:
         batch = make_scheme(name)
         batch.reset(vec, 7)
         ones = [make_scheme(name) for _ in range(e)]
@@ -169,9 +193,11 @@ def test_pettingzoo_style_step_equals_array_step():
     assert all(v.all() for v in truncs.values()) and a.agents == []
 
 
-def test_the_chain_is_refused():
-    with pytest.raises(ValueError, match="without the chain"):
-        VecLacnetEnv(load_scenario("baseline"), 2)
+def test_the_real_chain_is_refused():
+    with pytest.raises(ValueError, match='trust.engine = "closed_form"'):
+        VecLacnetEnv(load_scenario("baseline"), 2)  # the baseline runs the pbft engine
+    env = make_vec_env("baseline", num_envs=2, **CLOSED_FORM)
+    assert env.chain_enabled and make_vec_env("baseline", num_envs=2).chain_enabled is False
     with pytest.raises(ValueError, match="rng"):
         make_vec_env("baseline", num_envs=2, rng="fast")
 

@@ -403,11 +403,12 @@ BATCH_ENVS = 16
 
 def batchable(job: Job) -> bool:
     """An episode job whose scheme acts on a whole batch (`acts_on_batches`: the stateless
-    fixed schemes and the trained actors) and runs without the chain — what the batched env
-    (`VecLacnetEnv`) runs."""
+    fixed schemes, no-agentic and the trained actors) and runs without the chain or with the
+    closed form — what the batched env (`VecLacnetEnv`) runs."""
     from skyfleet.brain.schemes import scheme_class
 
-    if job.episodes is not None or job.scenario.trust.enabled:
+    tr = job.scenario.trust
+    if job.episodes is not None or (tr.enabled and tr.engine != "closed_form"):
         return False
     return bool(getattr(scheme_class(job.scheme), "acts_on_batches", False))
 

@@ -2,14 +2,17 @@
 
 What it is: the single env's slot (`skyfleet.lacnet.slot`) run on the E episodes at once, for
 the scenarios without the chain (`trust.enabled = false`; reputation is still measured by the
-contract's rating rule, off chain, as in `NoChain`). Every per-aircraft and per-task array of
-the single env gains a leading env axis or becomes a flat array over all envs' tasks (env-major,
-each env's tasks in the single env's order); the few sequential recursions are batched as
-follows: the FIFO CPUs of all envs are one `schedule_fifo` call over (E·(N+1)) CPUs (envs
-share no CPU, so one heap serves them all in each env's own order); the fleets are one Ruckig
-call over 2·E·N axes (axes are independent: `Synchronization.No`), with the separation guard
-run per env only where a pair comes near; the reputation records are rated in rounds, one
-record of every env per round.
+contract's rating rule, off chain, as in `NoChain`) or with the closed-form chain
+(`trust.engine = "closed_form"`, as `ClosedFormChain`: reputation observed and in the reward,
+no Sybil identity admitted, T_BC and E_BC per offload from its own `task_overhead`, and the
+records executed at the block boundaries, which fall at the same times in every env). Every
+per-aircraft and per-task array of the single env gains a leading env axis or becomes a flat
+array over all envs' tasks (env-major, each env's tasks in the single env's order); the few
+sequential recursions are batched as follows: the FIFO CPUs of all envs are one
+`schedule_fifo` call over (E·(N+1)) CPUs (envs share no CPU, so one heap serves them all in
+each env's own order); the fleets are one Ruckig call over 2·E·N axes (axes are independent:
+`Synchronization.No`), with the separation guard run per env only where a pair comes near;
+the reputation records are rated in rounds, one record of every env per round.
 
 Two random modes (`rng=`):
 
@@ -26,8 +29,8 @@ Two random modes (`rng=`):
   compares per-episode metrics over many episodes). World draws (hardware, start positions,
   adversaries) stay per env and identical. For training, where only the distribution matters.
 
-Not supported: the chain engines (closed form and pbft; `make_vec_env` refuses them), a
-`SlotRecord` per slot (`last`), and Rerun recordings.
+Not supported: the real SS-PBFT engine (`trust.engine = "pbft"`: refused), a `SlotRecord` per
+slot (`last`), and Rerun recordings.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ from skyfleet.flight.propulsion import propulsion_power_w
 from skyfleet.flight.separation import enforce_separation
 from skyfleet.flight.smoothing import RuckigSmoother
 from skyfleet.lacnet.adversaries import BYZANTINE, HONEST, SELFISH
+from skyfleet.lacnet.chain import ClosedFormChain
 from skyfleet.lacnet.metrics import EpisodeMetrics
 from skyfleet.lacnet.observe import (
     OBS_BOUND,
@@ -62,8 +66,10 @@ from skyfleet.trust.audit import AUDIT_TOLERANCE
 from skyfleet.trust.contract import AUDIT_SEVERITY, MIN_ACCUSER_WEIGHT
 
 RNG_MODES = ("exact", "batched")
-_RECORD = ("env", "time", "req", "prov", "fb", "cycles", "t_comp", "f_commit")
-"""The rows of the pending reputation records, one column per record in submission order."""
+_RECORD = ("env", "time", "req", "prov", "fb", "cycles", "t_comp", "f_commit", "after")
+"""The rows of the pending reputation records, one column per record in submission order;
+`after`: the block whose commitment it waits for (it executes in a later block; −1 without the
+chain, where a record executes at the end of the slot it is released in)."""
 
 
 class _Replay:
@@ -89,10 +95,11 @@ class VecLacnetEnv:
         self, scenario: Scenario, num_envs: int, seed: int | None = None, rng: str = "exact"
     ) -> None:
         sc = scenario
-        if sc.trust.enabled:
+        if sc.trust.enabled and sc.trust.engine != "closed_form":
             raise ValueError(
-                "the batched env runs without the chain only: set trust.enabled = false "
-                f"(scenario {sc.name!r} has trust.engine = {sc.trust.engine!r})"
+                "the batched env runs the closed-form chain or none: set trust.engine = "
+                f'"closed_form" or trust.enabled = false (scenario {sc.name!r} has '
+                f"trust.engine = {sc.trust.engine!r})"
             )
         if num_envs < 1:
             raise ValueError(f"num_envs = {num_envs}: expected at least 1")
@@ -123,6 +130,13 @@ class VecLacnetEnv:
         self._ctrl_low.flags.writeable = self._ctrl_high.flags.writeable = False
         self.a2g = channel.A2GChannel(sc.comms)
         self.a2a = channel.A2AChannel(sc.comms)
+        self.chain_enabled = bool(sc.trust.enabled)
+        """The closed-form chain runs (`lacnet.chain.ClosedFormChain`): reputation is observed
+        and rewarded, Sybil identities are refused, an offload pays T_BC and E_BC, and records
+        execute at block boundaries."""
+        self._closed = (
+            ClosedFormChain(n, n, sc.trust, sc.comms) if self.chain_enabled else None
+        )  # its `task_overhead` is elementwise: it prices every env's offloads in one call
         self.noise_w = channel.noise_power_w(sc.comms.noise_dbm_per_hz, sc.comms.bandwidth_hz)
         self.state_dim = n * (len(self.layout.own_names) + len(STATE_BATCH_FEATURES))
         self._iu, self._ju = np.triu_indices(n, 1)
@@ -220,6 +234,10 @@ class VecLacnetEnv:
         self._long = np.full((e, n_id), tr.r_init)
         self._pending = np.zeros((len(_RECORD), 0))
         self.audit_lies = np.zeros(e, dtype=np.int64)
+        self._block = 1 if self.chain_enabled else 0  # the next block's number
+        self._next_block_s = tr.block_interval_s
+        self.blocks = 0
+        """Blocks cut so far (the same in every env: the chain's clock is the slots')."""
         # queues, allocations, metrics
         self.slot = 0
         self.busy_until = np.zeros((e, n))
@@ -303,6 +321,8 @@ class VecLacnetEnv:
         gain_u = mean_u * channel._rician_from_polar(a2a.k_lin, ex, cos_phi)
         # (E, P+1) per pair, column 0 the diagonal's zero; (N, N) matrices are gathers of it
         self._gain_pad = gain_pad = np.concatenate([np.zeros((e, 1)), gain_u], axis=1)
+        if self.chain_enabled:  # the mean gain prices the chain's messages (Eq. 15's γ̄)
+            self._mean_pad = np.concatenate([np.zeros((e, 1)), mean_u], axis=1)
         dist_pad = np.concatenate([np.zeros((e, 1)), dist_u], axis=1)
         # tasks (TaskGenerators.emit per env) and their A2G association and upload
         tc = sc.tasks
@@ -379,6 +399,8 @@ class VecLacnetEnv:
         owner = self.identity_owner
         dmat = dist_pad.ravel()[self._id_pair]  # (E, N, I) distance to each identity's aircraft
         dmat[self._own_identity] = np.inf
+        if self.chain_enabled:  # the chain admits no forged identity (`admits_sybils`)
+            dmat[:, :, n:] = np.inf
         dmat[dmat > comms.a2a_range_m] = np.inf
         kk = min(k, self.n_id)
         idx = np.argsort(dmat, axis=2, kind="stable")[..., :kk]
@@ -402,13 +424,20 @@ class VecLacnetEnv:
         flat_backlog = backlog.ravel()
         flat_cpu = self.cpu_max_hz.ravel()
         flat_f = self.f_alloc.ravel()
+        if self.chain_enabled:
+            score = self.score
+            own_rep = score[:, :n].ravel()
+            nbr_rep = score.ravel()[(np.arange(e)[:, None, None] * self.n_id + nb_id)]
+            nbr_rep = nbr_rep.reshape(rows, k)
+        else:
+            own_rep, nbr_rep = np.zeros(rows), np.zeros((rows, k))
         self._table = NeighbourTable(
             pos_enu_m=flat_pos,
             vel_enu_mps=self.vel_enu_mps.reshape(rows, 2),
             cpu_max_hz=flat_cpu,
             backlog_s=flat_backlog,
             f_alloc_hz=flat_f,
-            reputation=np.zeros(rows),
+            reputation=own_rep,
             task_count=np.bincount(self._t_row, minlength=rows),
             task_bits=np.bincount(self._t_row, bits, rows),
             task_cycles=np.bincount(self._t_row, self._t_cycles, rows),
@@ -424,7 +453,7 @@ class VecLacnetEnv:
             ).reshape(rows, k),
             nbr_backlog_s=flat_backlog[nb_g],
             nbr_cpu_max_hz=flat_cpu[nb_g],
-            nbr_reputation=np.zeros((rows, k)),
+            nbr_reputation=nbr_rep,
             nbr_f_alloc_hz=flat_f[nb_g],
         )
         obs, mask = observe(self.layout, self.scales, self._table)
@@ -518,6 +547,11 @@ class VecLacnetEnv:
         e_tx = p_tx[row] * tx_s
         t_bc = np.zeros(n_t)
         e_bc = np.zeros(n_t)
+        if self._closed is not None and off.any():
+            p_off = p_tx[row[off]]
+            pair_off = self._pair[home[off], prov[off]]
+            snr = p_off * self._mean_pad[te[off], pair_off] / self.noise_w
+            t_bc[off], e_bc[off] = self._closed.task_overhead(snr, p_off, tx_rate[off])
         acfg = sc.adversary
         attacking = self.adv[0].attacking(slot)
         u = self._draw(self._st_beh, "random", self._t_count.tolist())
@@ -608,6 +642,7 @@ class VecLacnetEnv:
                 cycles,
                 np.where(returned, t_service, 0.0),
                 f_flat[prow],
+                np.full(n_t, self._block if self.chain_enabled else -1),
             )
             rec = np.stack([np.asarray(f, dtype=np.float64)[a] for f in fields])
             self._pending = np.concatenate([self._pending, rec], axis=1)
@@ -636,7 +671,9 @@ class VecLacnetEnv:
             )
         )
         d_cost = np.bincount(row, np.where(ok, latency, rw.fail_delay_factor * dl), rows)
-        trust_term = np.zeros(rows)
+        trust_term: np.ndarray = np.zeros(rows)
+        if self.chain_enabled and off.any():
+            trust_term = np.bincount(row[off], rep.ravel()[te * self.n_id + prov_id][off], rows)
         rewards = -(rw.w_d * d_cost / rw.delay_ref_s + rw.w_e * e_uav / rw.energy_ref_j)
         rewards += rw.w_r * trust_term
         # count
@@ -658,8 +695,17 @@ class VecLacnetEnv:
             self._capacity_cycles,
             np.bincount(te, cycles, e),
         )
-        # the slot's end: due records rated, then the next slot's channels and tasks
-        self._execute_due(t0 + dt)
+        # the slot's end: due records rated (with the chain, in each block cut by then), then
+        # the next slot's channels and tasks
+        if self.chain_enabled:
+            bi = sc.trust.block_interval_s
+            while self._next_block_s <= t0 + dt + 1e-9:  # `ClosedFormChain.advance`
+                self._execute_due(self._next_block_s - 1e-12)
+                self._block += 1
+                self._next_block_s += bi
+                self.blocks += 1
+        else:
+            self._execute_due(t0 + dt)
         self.slot += 1
         self._observe()
         return rewards.reshape(e, n)
@@ -703,7 +749,7 @@ class VecLacnetEnv:
         with the contract's rule (`lacnet.chain._ContractFeed.execute_due`), one record of
         every env per round."""
         p = self._pending
-        due = p[1] <= t
+        due = (p[1] <= t) & (p[8] < self._block)  # released, and its commitment's block is cut
         if not due.any():
             return
         d = p[:, due]
@@ -719,7 +765,7 @@ class VecLacnetEnv:
         rank = np.arange(order.size) - np.searchsorted(env_sorted, env_sorted, side="left")
         by_round = order[np.argsort(rank, kind="stable")]
         bounds = np.concatenate([[0], np.cumsum(np.bincount(rank))]).tolist()
-        env_f, _, req_f, prov_f, fb_all, cyc, t_comp, f_commit = d[:, by_round]
+        env_f, _, req_f, prov_f, fb_all, cyc, t_comp, f_commit, _ = d[:, by_round]
         tr = self.scenario.trust
         lam, bs0, bl0, pen = tr.fusion_lambda, tr.beta_s, tr.beta_l, tr.r_penalty
         n_id = self.n_id
@@ -856,7 +902,9 @@ class VecLacnetEnv:
             }
             for j in range(self.n)
         ]
-        out["chain"] = False
+        out["chain"] = self.chain_enabled
+        if self.chain_enabled:
+            out.update(blocks=self.blocks, engine="closed_form")
         out["audit_lies"] = int(self.audit_lies[i])
         return out
 
@@ -982,7 +1030,8 @@ def make_vec_env(
     **overrides: Any,
 ) -> VecLacnetEnv:
     """E envs of a shipped scenario name, a TOML path or a `Scenario`, without the chain
-    (`trust.enabled` is set to false unless an override says otherwise, which is refused)."""
+    unless the overrides ask for the closed form (`trust.enabled` is set to false unless an
+    override says otherwise; with `trust.engine` other than "closed_form" that is refused)."""
     sc = name_or_path if isinstance(name_or_path, Scenario) else load_scenario(name_or_path)
     overrides = {"trust.enabled": False, **overrides}
     sc = replace(sc, **overrides)

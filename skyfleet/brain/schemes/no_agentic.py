@@ -22,6 +22,7 @@ class NoAgenticScheme(_Fixed):
 
     name = "no-agentic"
     uses_chain = True
+    acts_on_batches = True
 
     def __init__(self, threshold: float | None = None) -> None:
         self.threshold = threshold
@@ -39,10 +40,11 @@ class NoAgenticScheme(_Fixed):
         self._th = env.scenario.trust.r_init if self.threshold is None else self.threshold
 
     def act(self, obs, mask):
-        ix = self._ix
-        dist = np.hypot(obs[:, ix["nb_dx"]], obs[:, ix["nb_dy"]]).astype(np.float64)
-        ok = (mask[:, 1:] == 1) & (obs[:, ix["nb_rep"]] >= self._th - 1e-6)
+        ix = self._ix  # (…, N, obs_dim): one env's rows or a batched env's
+        dist = np.hypot(obs[..., ix["nb_dx"]], obs[..., ix["nb_dy"]]).astype(np.float64)
+        ok = (mask[..., 1:] == 1) & (obs[..., ix["nb_rep"]] >= self._th - 1e-6)
         dist = np.where(ok, dist, np.inf)
-        best = np.argmin(dist, axis=1)
-        target = np.where(np.isfinite(dist[np.arange(len(best)), best]), best + 1, 0)
+        best = np.argmin(dist, axis=-1)
+        found = np.isfinite(np.take_along_axis(dist, best[..., None], axis=-1)[..., 0])
+        target = np.where(found, best + 1, 0)
         return target.astype(np.int64), self._hover
