@@ -16,8 +16,9 @@ Rows (`--json`): `n`, `slots_per_s` (env-slots/s for a batch), `agent_steps_per_
 engine: `none` without the chain), `path` (`single`, `batched-exact`, `batched-rng`; a
 baseline's rows `PATH@REV`), `env_bytes_per_env` (what one env's state takes: the single env, or
 the batch's over E, traced after a few steps) and `replay_bytes_1e6` (a replay of 1e6
-transitions at that N, `skyfleet/brain/replay.py`). The batched env runs without the chain only
-(`skyfleet.lacnet.vec`), so its rows come with `--no-chain`. `--baseline REV` also runs this
+transitions at that N, `skyfleet/brain/replay.py`). The batched env (`skyfleet.lacnet.vec`) runs
+without the chain or with the closed form, so its rows come with `--no-chain` or the default
+`--engine closed_form`, not with `--engine pbft`. `--baseline REV` also runs this
 script on the package of git revision REV (extracted to a temporary directory, run in a
 subprocess in this run: the same harness, clock, N, E and modes) and prints each row's ratio to
 REV's row of the same path, E and N (REV's single env where REV has no batched env). Times are
@@ -100,15 +101,23 @@ def measure(
 
 
 def measure_vec(
-    n: int, num_envs: int, slots: int, scheme_name: str, rng: str, repeats: int = 3
+    n: int,
+    num_envs: int,
+    slots: int,
+    scheme_name: str,
+    rng: str,
+    repeats: int = 3,
+    chain: bool = False,
 ) -> dict:
-    """The batched env (no chain): best of `repeats` runs of `slots` steps of `num_envs` envs."""
+    """The batched env (no chain, or the closed form): best of `repeats` runs of `slots` steps
+    of `num_envs` envs."""
     from skyfleet.lacnet.vec import VecLacnetEnv
 
-    sc = _scenario(n, slots, False, "closed_form")
+    sc = _scenario(n, slots, chain, "closed_form")
     best = _best(VecLacnetEnv(sc, num_envs, seed=0, rng=rng), scheme_name, slots, repeats, num_envs)
     path = "batched-exact" if rng == "exact" else "batched-rng"
-    return _row(n, sc.tasks.n_devices, slots * num_envs, best, num_envs, "none", path)
+    engine = "closed_form" if chain else "none"
+    return _row(n, sc.tasks.n_devices, slots * num_envs, best, num_envs, engine, path)
 
 
 def baseline_rows(rev: str, a: argparse.Namespace) -> list[dict]:
@@ -180,7 +189,7 @@ def main() -> None:
     p.add_argument("--engine", default="closed_form", choices=["closed_form", "pbft"])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--json", action="store_true")
-    p.add_argument("--num-envs", default="1,8,64,256", help="batch sizes (no chain only)")
+    p.add_argument("--num-envs", default="1,8,64,256", help="batch sizes (not with pbft)")
     p.add_argument("--vec-slots", type=int, default=100, help="steps per batched measurement")
     p.add_argument("--rng", default="both", choices=["both", "exact", "batched"])
     p.add_argument("--baseline", metavar="REV", help="also measure the single env of REV")
@@ -191,11 +200,14 @@ def main() -> None:
     _clock = CLOCKS[a.clock]
     ns = [int(x) for x in a.ns.split(",")]
     rows = [measure(n, a.slots, a.scheme, not a.no_chain, a.engine, a.repeats) for n in ns]
-    if a.no_chain and a.num_envs:
+    if (a.no_chain or a.engine == "closed_form") and a.num_envs:
         modes = ["exact", "batched"] if a.rng == "both" else [a.rng]
         for mode in modes:
             for e in (int(x) for x in a.num_envs.split(",")):
-                rows += [measure_vec(n, e, a.vec_slots, a.scheme, mode, a.repeats) for n in ns]
+                rows += [
+                    measure_vec(n, e, a.vec_slots, a.scheme, mode, a.repeats, not a.no_chain)
+                    for n in ns
+                ]
     for r in rows:
         chain_on = r["engine"] != "none"
         vec_e = 0 if r["path"] == "single" else r["num_envs"]
@@ -219,7 +231,7 @@ def main() -> None:
             f"{r['agent_steps_per_s']:>14.0f} {r['us_per_slot']:>8.1f} "
             f"{r['ns_per_link']:>14.1f} {kb:>7} {_ratio(r, base):>18}"
         )
-    vec64 = env_bytes(20, 64) if a.no_chain else float("nan")
+    vec64 = env_bytes(20, 64, not a.no_chain) if a.engine == "closed_form" else float("nan")
     print(
         f"memory at N = 20: single env {env_bytes(20, 0) / 1e3:.0f} kB, batched env "
         f"{vec64 / 1e3:.0f} kB per env (E = 64), replay of 1e6 transitions "

@@ -500,6 +500,11 @@ class BrainConfig:
     matmul: str = "float32"
     """Precision of the hidden layers' matmuls in a learner update: "float32", or "bfloat16"
     (CPU autocast; the weights, the Adam state, the output layers and acting stay float32)."""
+    num_envs: int = 1
+    """Episodes run side by side as one batched env (`VecLacnetEnv`, the closed-form chain or
+    none) feeding the one replay: the actor acts on all of them in one call, and an update
+    round still comes every `update_every` transitions (1: one `LacnetEnv`, an episode at a
+    time)."""
 
     def __post_init__(self) -> None:
         _in(self, "gamma", 0.0, 1.0)
@@ -515,7 +520,7 @@ class BrainConfig:
         _in(self, "batch_size", 1, 1 << 20)
         _in(self, "replay_size", 1, 1 << 30)
         _in(self, "tau", 0.0, 1.0, lo_open=True)
-        for name in ("update_every", "updates_per", "policy_delay", "anneal_episodes"):
+        for name in ("update_every", "updates_per", "policy_delay", "anneal_episodes", "num_envs"):
             _in(self, name, 1, 1 << 30)
         for name in ("warmup_steps", "critic_warmup"):
             _in(self, name, 0, 1 << 40)

@@ -11,6 +11,7 @@ import torch
 from skyfleet.brain.policy import load_policy, resolve_checkpoint  # noqa: E402
 from skyfleet.brain.training import CSV_FIELDS, TrainConfig, Trainer  # noqa: E402
 from skyfleet.config import load_scenario  # noqa: E402
+from skyfleet.errors import UsageError
 
 SETS = ["n_uav=5", "trust.engine=closed_form", "brain.hidden=[16,16,8]", "brain.batch_size=16"]
 CLI_SETS = [x for s in SETS for x in ("--set", s)]
@@ -252,3 +253,33 @@ def test_train_no_chain_then_drl_nobc_runs_it(cli, tmp_path):
     r = cli("run", "--scheme", "skychain", "--policy", str(out), *CLI_SETS, "--slots", "2")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "trained without the chain" in r.stderr
+
+
+def test_batched_episodes_run_the_single_envs_worlds_with_its_update_count(tmp_path):
+    """brain.num_envs = 4: episode k's world is the single trainer's episode k (the same
+    hardware and episode seed), an update round still comes every `update_every` transitions
+    (the single trainer's counts at the rounds' ends), the last round runs the episodes left,
+    and a checkpoint is written when a round crosses a multiple of `checkpoint_every`."""
+    single = _trainer(episodes=6)
+    batched = _trainer(tmp_path, episodes=6, sets=["brain.num_envs=4"])
+    assert batched.vec is not None and batched.vec.num_envs == 4
+    seeds = [batched.episode_seed(k) for k in range(4)]
+    obs = batched.vec.reset_arrays(seeds)
+    for k, s in enumerate(seeds):
+        np.testing.assert_array_equal(obs[k], single.env.reset_arrays(s))
+    one, four = single.run(), batched.run()
+    assert [r["episode"] for r in four] == [1, 2, 3, 4, 5, 6]
+    # 12 slots an episode; updates from one batch (16 transitions) on, a round every 2:
+    # 48 transitions by the first round's end, (48 − 16)/2 + 1 = 17 rounds; 72, 29 rounds
+    assert [(r["env_steps"], r["updates"]) for r in four] == [(48, 17)] * 4 + [(72, 29)] * 2
+    assert [(r["env_steps"], r["updates"]) for r in one[3::2]] == [(48, 17), (72, 29)]
+    # checkpoint_every = 1: both rounds crossed a multiple, the last one wrote episode 6
+    assert sorted(p.name for p in (tmp_path / "checkpoints").glob("ep_*.pt"))[-1] == "ep_000006.pt"
+    with open(tmp_path / "train.csv") as f:
+        assert [int(r["episode"]) for r in csv.DictReader(f)] == [1, 2, 3, 4, 5, 6]
+
+
+def test_batched_episodes_refuse_the_real_chain_in_one_line():
+    msg = 'brain.num_envs = 2: .*closed-form chain or none .*"pbft"'
+    with pytest.raises(UsageError, match=msg):
+        _trainer(sets=["brain.num_envs=2", "trust.engine=pbft"])

@@ -355,16 +355,22 @@ class HybridMADDPG:
         rng: np.random.Generator,
     ) -> tuple[np.ndarray, np.ndarray]:
         """One slot for all agents: obs (N, D), mask (N, K+1) → target (N,), u (N, 4) in
-        [−1, 1]. temperature None and noise_std 0: the deterministic policy."""
-        o = torch.from_numpy(np.asarray(obs, np.float32))[None]
-        m = torch.from_numpy(np.asarray(mask))[None]
+        [−1, 1]; or a batched env's slot, obs (E, N, D), mask (E, N, K+1) → (E, N), (E, N, 4).
+        temperature None and noise_std 0: the deterministic policy."""
+        one = np.ndim(obs) == 2
+        o = torch.from_numpy(np.asarray(obs, np.float32))
+        m = torch.from_numpy(np.asarray(mask))
+        if one:
+            o, m = o[None], m[None]
         _, onehot, u = self.run_actor(self.actor, o, m, temperature, self.gumbel)
-        target = onehot[:, 0].argmax(-1).numpy()
-        u = u[:, 0].numpy().astype(np.float64)
+        target = onehot.argmax(-1).transpose(0, 1).numpy()  # run_actor's (N, B, …): agents first
+        u = u.transpose(0, 1).numpy().astype(np.float64)
+        if one:
+            target, u = target[0], u[0]
         if noise_std > 0 and not self.spec.discrete_only:
             noise = rng.normal(0.0, noise_std, u.shape)
             if self.spec.hover:
-                noise[:, :2] = 0.0  # held velocities stay held
+                noise[..., :2] = 0.0  # held velocities stay held
             u = np.clip(u + noise, -1.0, 1.0)
         return target, u
 

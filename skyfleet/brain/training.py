@@ -150,6 +150,20 @@ class Trainer:
         self.scenario, self.cfg = scenario, cfg
         self.out = None if out_dir is None else Path(out_dir)
         self.env = env = LacnetEnv(scenario, seed=cfg.seed)
+        e = scenario.brain.num_envs
+        tr = scenario.trust
+        if e > 1 and tr.enabled and tr.engine != "closed_form":
+            raise UsageError(
+                f"brain.num_envs = {e}: the batched env runs the closed-form chain or none "
+                f'(trust.engine = "{tr.engine}"; set trust.engine = "closed_form" or '
+                "brain.num_envs = 1)"
+            )
+        self.vec = None
+        """E > 1: the batched env of `brain.num_envs` episodes (on `env`'s hardware)."""
+        if e > 1:
+            from skyfleet.lacnet.vec import VecLacnetEnv
+
+            self.vec = VecLacnetEnv(scenario, e, seed=cfg.seed, hardware_seed=cfg.seed)
         self.decoding = ControlDecoding.from_env(env)
         b = scenario.brain
         self.spec = LearnerSpec.from_brain(
@@ -178,17 +192,16 @@ class Trainer:
         return int(np.random.SeedSequence([self.cfg.seed, episode]).generate_state(1)[0])
 
     def run_episode(self) -> dict[str, Any]:
-        env, learner, replay = self.env, self.learner, self.replay
+        """One episode on the single env (`brain.num_envs` = 1)."""
+        env, replay = self.env, self.replay
         bc = self.scenario.brain
         t0 = time.perf_counter()
         temperature, noise = schedule(bc, self.episode)
         obs = env.reset_arrays(self.episode_seed(self.episode)).copy()
         state, mask = env.state(), env.action_mask.copy()
         total, losses = 0.0, []
-        batch = bc.batch_size
-        slots = self.scenario.sim.slots
-        for t in range(slots):
-            target, u = learner.act(obs, mask, temperature, noise, self.rng_explore)
+        for _ in range(self.scenario.sim.slots):
+            target, u = self.learner.act(obs, mask, temperature, noise, self.rng_explore)
             reward = env.step_arrays(target, decode_controls(u, obs, self.decoding))
             nobs, nstate, nmask = env.observations.copy(), env.state(), env.action_mask.copy()
             # the episode ends on a time limit, not a terminal state: bootstrap through it
@@ -196,20 +209,79 @@ class Trainer:
             replay.add(obs, state, mask, target, u, r_train, nobs, nstate, nmask, done=False)
             obs, state, mask = nobs, nstate, nmask
             total += float(reward.mean())
-            self.env_steps += 1
-            ready = replay.size >= max(bc.warmup_steps, batch)
-            if ready and self.env_steps % bc.update_every == 0:
-                if learner.updates == 0:
-                    learner.init_value(replay.reward_mean())
-                for _ in range(bc.updates_per):
-                    train_actor = learner.updates >= bc.critic_warmup
-                    b = replay.sample(batch, self.rng_sample)
-                    losses.append(learner.update(b, temperature, train_actor))
-            del t
-        m = env.summary()
+            self._learn(1, temperature, losses)
         self.episode += 1
-        row = {
-            "episode": self.episode,
+        row = self._row(self.episode, env.summary(), total, temperature, noise, losses)
+        row["wall_s"] = time.perf_counter() - t0
+        self.rows.append(row)
+        return row
+
+    def run_round(self) -> list[dict[str, Any]]:
+        """`brain.num_envs` episodes side by side on the batched env (at the end of the run,
+        the episodes left): the episode seeds of the next E episode numbers, one actor call a
+        slot for all of them, their transitions added env by env, an update round every
+        `update_every` transitions; each episode's row as `run_episode`'s, the round's wall
+        time shared equally and its temperature and noise those of its first episode."""
+        vec, replay, bc = self.vec, self.replay, self.scenario.brain
+        assert vec is not None
+        t0 = time.perf_counter()
+        first = self.episode
+        e = min(vec.num_envs, self.cfg.episodes - first)
+        if e < vec.num_envs:
+            from skyfleet.lacnet.vec import VecLacnetEnv
+
+            vec = VecLacnetEnv(self.scenario, e, seed=self.cfg.seed, hardware_seed=self.cfg.seed)
+        temperature, noise = schedule(bc, first)
+        obs = vec.reset_arrays([self.episode_seed(first + i) for i in range(e)]).copy()
+        state, mask = vec.state(), vec.action_mask.copy()
+        total, losses = np.zeros(e), []
+        for _ in range(self.scenario.sim.slots):
+            target, u = self.learner.act(obs, mask, temperature, noise, self.rng_explore)
+            reward = vec.step_arrays(target, decode_controls(u, obs, self.decoding))
+            nobs, nstate, nmask = vec.observations.copy(), vec.state(), vec.action_mask.copy()
+            mean = reward.mean(axis=1)
+            r_train = (1.0 - bc.team_reward) * reward + bc.team_reward * mean[:, None]
+            for i in range(e):
+                replay.add(
+                    obs[i], state[i], mask[i], target[i], u[i], r_train[i],
+                    nobs[i], nstate[i], nmask[i], done=False,
+                )  # fmt: skip
+            obs, state, mask = nobs, nstate, nmask
+            total += mean
+            self._learn(e, temperature, losses)
+        wall = (time.perf_counter() - t0) / e
+        rows = []
+        for i in range(e):
+            m = vec.summary(i)
+            row = self._row(first + i + 1, m, float(total[i]), temperature, noise, losses)
+            row["wall_s"] = wall
+            rows.append(row)
+        self.episode = first + e
+        self.rows.extend(rows)
+        return rows
+
+    def _learn(self, transitions: int, temperature: float, losses: list) -> None:
+        """`transitions` more in the replay: the update rounds due, each of `updates_per`
+        gradient steps — one at every `update_every`-th transition at which the replay held
+        the warm-up (and a batch), as the single env's loop has them one transition at a
+        time (their updates come after the last of the `transitions`)."""
+        bc, learner, replay = self.scenario.brain, self.learner, self.replay
+        ue, after = bc.update_every, self.env_steps + transitions
+        # the first transition count c at which the replay held the warm-up
+        first = max(self.env_steps + 1, after - replay.size + max(bc.warmup_steps, bc.batch_size))
+        self.env_steps = after
+        for _ in range(max(0, after // ue - (first - 1) // ue)):
+            if learner.updates == 0:
+                learner.init_value(replay.reward_mean())
+            for _ in range(bc.updates_per):
+                train_actor = learner.updates >= bc.critic_warmup
+                b = replay.sample(bc.batch_size, self.rng_sample)
+                losses.append(learner.update(b, temperature, train_actor))
+
+    def _row(self, episode, m, total, temperature, noise, losses) -> dict[str, Any]:
+        learner = self.learner
+        return {
+            "episode": episode,
             "env_steps": self.env_steps,
             "updates": learner.updates,
             "reward": total,
@@ -227,25 +299,26 @@ class Trainer:
             "actor_loss": float(np.mean([x["actor_loss"] for x in losses]))
             if losses
             else float("nan"),
-            "wall_s": time.perf_counter() - t0,
         }
-        self.rows.append(row)
-        return row
 
     def run(self, progress=None) -> list[dict[str, Any]]:
         """Train until `cfg.episodes` episodes are done; checkpoint and log as configured."""
         if self.out is not None:
             self.out.mkdir(parents=True, exist_ok=True)
             (self.out / "scenario.toml").write_text(scenario_to_toml(self.scenario))
+        every = self.cfg.checkpoint_every
         while self.episode < self.cfg.episodes:
-            row = self.run_episode()
+            before = self.episode
+            rows = [self.run_episode()] if self.vec is None else self.run_round()
             if self.out is not None:
-                self._log(row)
+                for row in rows:
+                    self._log(row)
                 last = self.episode == self.cfg.episodes
-                if last or self.episode % self.cfg.checkpoint_every == 0:
+                if last or self.episode // every > before // every:
                     self.save_checkpoint()
             if progress is not None:
-                progress(row)
+                for row in rows:
+                    progress(row)
         return self.rows
 
     # ------------------------------------------------------------------ outputs

@@ -92,8 +92,17 @@ class VecLacnetEnv:
     metadata = {"name": "lacnet_vec_v0", "render_modes": [], "is_parallelizable": True}
 
     def __init__(
-        self, scenario: Scenario, num_envs: int, seed: int | None = None, rng: str = "exact"
+        self,
+        scenario: Scenario,
+        num_envs: int,
+        seed: int | None = None,
+        rng: str = "exact",
+        hardware_seed: int | None = None,
     ) -> None:
+        """`seed`: env e is `LacnetEnv(scenario, seed=seed + e)` (its hardware drawn from seed
+        + e); `hardware_seed`: every env's hardware drawn from that one seed instead (E
+        episodes on one set of aircraft and devices, as one `LacnetEnv(seed=hardware_seed)`
+        runs them one after another: what the trainer's batched episodes are)."""
         sc = scenario
         if sc.trust.enabled and sc.trust.engine != "closed_form":
             raise ValueError(
@@ -116,7 +125,10 @@ class VecLacnetEnv:
         self.layout = ObsLayout(self.k)
         self.scales = Scales.for_scenario(sc)
         self._base_seed = sc.seed if seed is None else int(seed)
-        hws = [Hardware.draw(sc, self._base_seed + i) for i in range(e)]
+        if hardware_seed is None:
+            hws = [Hardware.draw(sc, self._base_seed + i) for i in range(e)]
+        else:
+            hws = [Hardware.draw(sc, int(hardware_seed))] * e
         self.hardware = hws
         self.cpu_max_hz = np.stack([h.cpu_max_hz for h in hws])
         self.cpu_min_hz = sc.tasks.f_alloc_min_fraction * self.cpu_max_hz
