@@ -151,19 +151,8 @@ class Trainer:
         self.out = None if out_dir is None else Path(out_dir)
         self.env = env = LacnetEnv(scenario, seed=cfg.seed)
         e = scenario.brain.num_envs
-        tr = scenario.trust
-        if e > 1 and tr.enabled and tr.engine != "closed_form":
-            raise UsageError(
-                f"brain.num_envs = {e}: the batched env runs the closed-form chain or none "
-                f'(trust.engine = "{tr.engine}"; set trust.engine = "closed_form" or '
-                "brain.num_envs = 1)"
-            )
-        self.vec = None
+        self.vec = None if e == 1 else self._batched_env(e)
         """E > 1: the batched env of `brain.num_envs` episodes (on `env`'s hardware)."""
-        if e > 1:
-            from skyfleet.lacnet.vec import VecLacnetEnv
-
-            self.vec = VecLacnetEnv(scenario, e, seed=cfg.seed, hardware_seed=cfg.seed)
         self.decoding = ControlDecoding.from_env(env)
         b = scenario.brain
         self.spec = LearnerSpec.from_brain(
@@ -228,9 +217,7 @@ class Trainer:
         first = self.episode
         e = min(vec.num_envs, self.cfg.episodes - first)
         if e < vec.num_envs:
-            from skyfleet.lacnet.vec import VecLacnetEnv
-
-            vec = VecLacnetEnv(self.scenario, e, seed=self.cfg.seed, hardware_seed=self.cfg.seed)
+            vec = self._batched_env(e)
         temperature, noise = schedule(bc, first)
         obs = vec.reset_arrays([self.episode_seed(first + i) for i in range(e)]).copy()
         state, mask = vec.state(), vec.action_mask.copy()
@@ -259,6 +246,19 @@ class Trainer:
         self.episode = first + e
         self.rows.extend(rows)
         return rows
+
+    def _batched_env(self, e: int):
+        """`e` episodes side by side, all on the single env's hardware (seed `cfg.seed`)."""
+        from skyfleet.lacnet.vec import VecLacnetEnv, supports
+
+        sc = self.scenario
+        if not supports(sc):
+            raise UsageError(
+                f"brain.num_envs = {sc.brain.num_envs}: the batched env runs the closed-form "
+                f'chain or none (trust.engine = "{sc.trust.engine}"; set trust.engine = '
+                '"closed_form" or brain.num_envs = 1)'
+            )
+        return VecLacnetEnv(sc, e, seed=self.cfg.seed, hardware_seed=self.cfg.seed)
 
     def _learn(self, transitions: int, temperature: float, losses: list) -> None:
         """`transitions` more in the replay: the update rounds due, each of `updates_per`

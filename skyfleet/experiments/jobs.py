@@ -406,9 +406,9 @@ def batchable(job: Job) -> bool:
     fixed schemes, no-agentic and the trained actors) and runs without the chain or with the
     closed form — what the batched env (`VecLacnetEnv`) runs."""
     from skyfleet.brain.schemes import scheme_class
+    from skyfleet.lacnet.vec import supports
 
-    tr = job.scenario.trust
-    if job.episodes is not None or (tr.enabled and tr.engine != "closed_form"):
+    if job.episodes is not None or not supports(job.scenario):
         return False
     return bool(getattr(scheme_class(job.scheme), "acts_on_batches", False))
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 import hashlib
 import heapq
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -313,17 +314,33 @@ class ClosedFormChain(NoChain):
         t_bc = 8.0 * self.trust.tx_size_bytes / rate_bps / (1.0 - p_out)
         return t_bc, e_bc
 
-    def advance(self, t_end_s, pos_enu_m, speed_mps) -> ChainTick:
-        # what is sent by τ is in the block cut at the next block boundary after τ
+    @property
+    def next_block(self) -> int:
+        """The number of the next block to be cut: a record submitted now executes in a later
+        one (its commitment is in this one)."""
+        return self._batch
+
+    @property
+    def blocks(self) -> int:
+        """Blocks cut so far."""
+        return self._blocks
+
+    def cut_blocks(self, t_end_s: float) -> Iterator[tuple[float, int]]:
+        """Cut the blocks due by `t_end_s`, in order: yields (the last release time a record
+        may have to be in it, its number) before counting it cut. What is sent by τ is in the
+        block cut at the next block boundary after τ."""
         bi = self.trust.block_interval_s
-        n_blocks = 0
         while self._next_block <= t_end_s + 1e-9:
-            self._feed.execute_due(self._next_block - 1e-12, self._batch)
+            yield self._next_block - 1e-12, self._batch
             self._batch += 1
             self._next_block += bi
-            n_blocks += 1
-        self._blocks += n_blocks
-        return ChainTick(np.zeros(self.n_uav), blocks=n_blocks)
+            self._blocks += 1
+
+    def advance(self, t_end_s, pos_enu_m, speed_mps) -> ChainTick:
+        before = self._blocks
+        for t, batch in self.cut_blocks(t_end_s):
+            self._feed.execute_due(t, batch)
+        return ChainTick(np.zeros(self.n_uav), blocks=self._blocks - before)
 
     def stats(self) -> dict:
         return {"blocks": self._blocks, "engine": "closed_form", **super().stats()}

@@ -66,6 +66,13 @@ from skyfleet.trust.audit import AUDIT_TOLERANCE
 from skyfleet.trust.contract import AUDIT_SEVERITY, MIN_ACCUSER_WEIGHT
 
 RNG_MODES = ("exact", "batched")
+
+
+def supports(sc: Scenario) -> bool:
+    """The batched env runs `sc`: without the chain, or with the closed form (not pbft)."""
+    return not sc.trust.enabled or sc.trust.engine == "closed_form"
+
+
 _RECORD = ("env", "time", "req", "prov", "fb", "cycles", "t_comp", "f_commit", "after")
 """The rows of the pending reputation records, one column per record in submission order;
 `after`: the block whose commitment it waits for (it executes in a later block; −1 without the
@@ -104,7 +111,7 @@ class VecLacnetEnv:
         episodes on one set of aircraft and devices, as one `LacnetEnv(seed=hardware_seed)`
         runs them one after another: what the trainer's batched episodes are)."""
         sc = scenario
-        if sc.trust.enabled and sc.trust.engine != "closed_form":
+        if not supports(sc):
             raise ValueError(
                 "the batched env runs the closed-form chain or none: set trust.engine = "
                 f'"closed_form" or trust.enabled = false (scenario {sc.name!r} has '
@@ -146,9 +153,10 @@ class VecLacnetEnv:
         """The closed-form chain runs (`lacnet.chain.ClosedFormChain`): reputation is observed
         and rewarded, Sybil identities are refused, an offload pays T_BC and E_BC, and records
         execute at block boundaries."""
-        self._closed = (
-            ClosedFormChain(n, n, sc.trust, sc.comms) if self.chain_enabled else None
-        )  # its `task_overhead` is elementwise: it prices every env's offloads in one call
+        self._closed: ClosedFormChain | None = None
+        """With the chain, the batch's `ClosedFormChain` (made at each reset): its elementwise
+        `task_overhead` prices every env's offloads in one call, and its block clock
+        (`cut_blocks`) is every env's — the blocks fall at the same times in all."""
         self.noise_w = channel.noise_power_w(sc.comms.noise_dbm_per_hz, sc.comms.bandwidth_hz)
         self.state_dim = n * (len(self.layout.own_names) + len(STATE_BATCH_FEATURES))
         self._iu, self._ju = np.triu_indices(n, 1)
@@ -246,10 +254,8 @@ class VecLacnetEnv:
         self._long = np.full((e, n_id), tr.r_init)
         self._pending = np.zeros((len(_RECORD), 0))
         self.audit_lies = np.zeros(e, dtype=np.int64)
-        self._block = 1 if self.chain_enabled else 0  # the next block's number
-        self._next_block_s = tr.block_interval_s
-        self.blocks = 0
-        """Blocks cut so far (the same in every env: the chain's clock is the slots')."""
+        if self.chain_enabled:
+            self._closed = ClosedFormChain(n, n, tr, sc.comms)
         # queues, allocations, metrics
         self.slot = 0
         self.busy_until = np.zeros((e, n))
@@ -654,7 +660,7 @@ class VecLacnetEnv:
                 cycles,
                 np.where(returned, t_service, 0.0),
                 f_flat[prow],
-                np.full(n_t, self._block if self.chain_enabled else -1),
+                np.full(n_t, -1 if self._closed is None else self._closed.next_block),
             )
             rec = np.stack([np.asarray(f, dtype=np.float64)[a] for f in fields])
             self._pending = np.concatenate([self._pending, rec], axis=1)
@@ -684,7 +690,7 @@ class VecLacnetEnv:
         )
         d_cost = np.bincount(row, np.where(ok, latency, rw.fail_delay_factor * dl), rows)
         trust_term: np.ndarray = np.zeros(rows)
-        if self.chain_enabled and off.any():
+        if self._closed is not None and off.any():
             trust_term = np.bincount(row[off], rep.ravel()[te * self.n_id + prov_id][off], rows)
         rewards = -(rw.w_d * d_cost / rw.delay_ref_s + rw.w_e * e_uav / rw.energy_ref_j)
         rewards += rw.w_r * trust_term
@@ -709,15 +715,11 @@ class VecLacnetEnv:
         )
         # the slot's end: due records rated (with the chain, in each block cut by then), then
         # the next slot's channels and tasks
-        if self.chain_enabled:
-            bi = sc.trust.block_interval_s
-            while self._next_block_s <= t0 + dt + 1e-9:  # `ClosedFormChain.advance`
-                self._execute_due(self._next_block_s - 1e-12)
-                self._block += 1
-                self._next_block_s += bi
-                self.blocks += 1
+        if self._closed is None:
+            self._execute_due(t0 + dt, 0)
         else:
-            self._execute_due(t0 + dt)
+            for t_block, block in self._closed.cut_blocks(t0 + dt):
+                self._execute_due(t_block, block)
         self.slot += 1
         self._observe()
         return rewards.reshape(e, n)
@@ -756,12 +758,13 @@ class VecLacnetEnv:
 
     # ------------------------------------------------------------------ reputation
 
-    def _execute_due(self, t: float) -> None:
-        """Rate the records released by `t`, each env's in release order (ties: submission),
-        with the contract's rule (`lacnet.chain._ContractFeed.execute_due`), one record of
-        every env per round."""
+    def _execute_due(self, t: float, block: int) -> None:
+        """Rate, as block number `block` (0 without the chain), the records released by `t`
+        whose commitment's block came before it, each env's in release order (ties:
+        submission), with the contract's rule (`lacnet.chain._ContractFeed.execute_due`), one
+        record of every env per round."""
         p = self._pending
-        due = (p[1] <= t) & (p[8] < self._block)  # released, and its commitment's block is cut
+        due = (p[1] <= t) & (p[8] < block)  # released, and its commitment's block is cut
         if not due.any():
             return
         d = p[:, due]
@@ -919,6 +922,11 @@ class VecLacnetEnv:
             out.update(blocks=self.blocks, engine="closed_form")
         out["audit_lies"] = int(self.audit_lies[i])
         return out
+
+    @property
+    def blocks(self) -> int:
+        """Blocks cut so far in this episode (the same in every env; 0 without the chain)."""
+        return 0 if self._closed is None else self._closed.blocks
 
     # ------------------------------------------------------------------ PettingZoo-style
 
