@@ -14,6 +14,7 @@ from skyfleet.lacnet.observe import (
     Scales,
     batch_summary,
     global_state,
+    nearest,
     observe,
     select_neighbours,
     table_for_one,
@@ -154,6 +155,27 @@ def test_neighbours_are_the_nearest_admitted_identities_within_range():
     np.testing.assert_array_equal(nbr, [[2, 3], [0, -1], [0, -1]])
     # more slots than identities: padded
     assert select_neighbours(dist, owner, own, admitted, 500.0, 6).shape == (3, 6)
+
+
+def test_nearest_sorts_rows_by_distance_then_index_and_marks_short_rows():
+    inf = np.inf
+    d = np.array(
+        [
+            [5.0, 1.0, inf, 1.0, 0.0],  # a tie (1, 3) in index order
+            [inf, inf, inf, inf, inf],  # nothing eligible
+            [2.0, inf, 3.0, inf, inf],  # fewer than K finite
+        ]
+    )
+    np.testing.assert_array_equal(nearest(d, 3), [[4, 1, 3], [-1, -1, -1], [0, 2, -1]])
+    # any leading shape: an (E, N, I) batch is its rows' answer
+    np.testing.assert_array_equal(nearest(np.stack([d, d[::-1]]), 2)[1], [[0, 2], [-1, -1], [4, 1]])
+    # more slots than entries: padded with -1
+    np.testing.assert_array_equal(nearest(d[:, :2], 4)[0], [1, 0, -1, -1])
+    # distances a few units in the last place apart are a tie (index order), a relative
+    # difference of 1e-12 is not
+    a = 1000.0
+    close = np.array([[np.nextafter(np.nextafter(a, inf), inf), a, a * (1 - 1e-12)]])
+    np.testing.assert_array_equal(nearest(close, 3), [[2, 0, 1]])
 
 
 def _one_aircraft_table(env, i):

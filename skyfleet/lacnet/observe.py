@@ -234,7 +234,10 @@ def observe(
     """
     lay, valid = layout, table.nbr_valid
     r, k = valid.shape
-    obs = np.empty((r, lay.dim))  # every column is written below
+    # float32 from the start: each float64 feature is rounded once as it is written, and the
+    # clip on the float32 values gives what clipping the float64 ones and then rounding gives
+    # (rounding is monotonic and ±OBS_BOUND is a float32)
+    obs = np.empty((r, lay.dim), dtype=np.float32)  # every column is written below
     own = own_features(scales, table)
     for name in lay.own_names:
         obs[:, lay.own_index(name)] = own[name]
@@ -242,16 +245,15 @@ def observe(
     for name in lay.batch_names:
         obs[:, lay.batch_index(name)] = per_batch[name]
     per_nbr = neighbour_features(scales, table)
-    f = np.empty((r, k, len(lay.nbr_names)))
+    f = obs[:, lay.nbr_start :].reshape(r, k, len(lay.nbr_names), copy=False)  # a view
     for j, name in enumerate(lay.nbr_names):
         f[..., j] = per_nbr[name]
     f[~valid] = 0.0
-    obs[:, lay.nbr_start :] = f.reshape(r, -1)
     np.minimum(obs, OBS_BOUND, out=obs)
     np.maximum(obs, -OBS_BOUND, out=obs)
     mask = np.ones((r, k + 1), dtype=np.int8)
     mask[:, 1:] = valid
-    return obs.astype(np.float32), mask
+    return obs, mask
 
 
 def global_state(
@@ -291,12 +293,30 @@ def select_neighbours(
     d[own_identity] = np.inf
     d[:, ~admitted] = np.inf
     d[d > range_m] = np.inf
-    kk = min(k, d.shape[1])
-    idx = np.argsort(d, axis=1, kind="stable")[:, :kk]
-    dsel = d[np.arange(d.shape[0])[:, None], idx]
-    nbr = np.where(np.isfinite(dsel), idx, -1)
-    if kk < k:
-        nbr = np.pad(nbr, ((0, 0), (0, k - kk)), constant_values=-1)
+    return nearest(d, k)
+
+
+_INF_KEY = int(np.array(np.inf).view(np.int64))
+
+
+def nearest(dist_m: np.ndarray, k: int) -> np.ndarray:
+    """(…, K) indices of the K smallest entries of each row of `dist_m` (…, I), non-negative
+    float64 distances (inf: not eligible), nearest first, ties in index order; −1 where a row
+    has fewer than K finite entries.
+
+    One sort of int64 keys: a non-negative float64's bits order like its value, so each key is
+    the distance's bits with its lowest ⌈log2 I⌉ mantissa bits replaced by the index. Two
+    distances that agree but for those bits (a relative difference below 2^(⌈log2 I⌉ − 52),
+    ≈ 1e-14 at I = 24) count as equal and keep index order, as exactly equal ones do.
+    """
+    i = dist_m.shape[-1]
+    low = (1 << max(1, (i - 1).bit_length())) - 1
+    key = (dist_m.view(np.int64) & ~low) | np.arange(i)
+    key.sort(axis=-1)
+    top = key[..., :k]
+    nbr = np.where(top < _INF_KEY, top & low, -1)
+    if i < k:
+        nbr = np.concatenate([nbr, np.full((*nbr.shape[:-1], k - i), -1)], axis=-1)
     return nbr
 
 

@@ -57,6 +57,7 @@ from skyfleet.lacnet.observe import (
     ObsLayout,
     Scales,
     global_state,
+    nearest,
     observe,
 )
 from skyfleet.lacnet.offloading import computation_energy_j, schedule_fifo
@@ -212,7 +213,6 @@ class VecLacnetEnv:
         self.n_id = n_id = self.identity_owner.shape[1]
         self.malicious = self.role != HONEST
         self._byz = np.stack([a._byz for a in advs])  # (E, B): every env has B Byzantines
-        self._own_identity = self.identity_owner[:, None, :] == np.arange(n)[None, :, None]
         pairs = 1 + self._iu.size
         self._id_pair = (
             np.arange(e)[:, None, None] * pairs
@@ -250,8 +250,10 @@ class VecLacnetEnv:
         self._assoc_pos = np.full_like(pos, np.nan)  # never equal: the first slot computes
         # reputation (off chain) and its pending records
         tr = sc.trust
-        self._short = np.full((e, n_id), tr.r_init)
-        self._long = np.full((e, n_id), tr.r_init)
+        # (E, I, 2): each identity's short- and long-term track side by side, so that a
+        # rating updates both in one pass; _short and _long are views of it
+        self._tracks = np.full((e, n_id, 2), tr.r_init)
+        self._short, self._long = self._tracks[..., 0], self._tracks[..., 1]
         self._pending = np.zeros((len(_RECORD), 0))
         self.audit_lies = np.zeros(e, dtype=np.int64)
         if self.chain_enabled:
@@ -322,7 +324,8 @@ class VecLacnetEnv:
         iu, ju = self._iu, self._ju
         p = iu.size
         d = (np.take(pos, iu, axis=1) - np.take(pos, ju, axis=1)).reshape(e * p, 3)
-        dist_u = np.sqrt(np.einsum("ij,ij->i", d, d)).reshape(e, p)
+        self._pair_sq = sq_u = np.einsum("ij,ij->i", d, d).reshape(e, p)  # _fly's guard reads it
+        dist_u = np.sqrt(sq_u)
         a2a = self.a2a
         mean_u = a2a._mean_gain_1m / np.maximum(dist_u * dist_u, 1e-6)
         chan = self._st_chan
@@ -341,7 +344,10 @@ class VecLacnetEnv:
         self._gain_pad = gain_pad = np.concatenate([np.zeros((e, 1)), gain_u], axis=1)
         if self.chain_enabled:  # the mean gain prices the chain's messages (Eq. 15's γ̄)
             self._mean_pad = np.concatenate([np.zeros((e, 1)), mean_u], axis=1)
-        dist_pad = np.concatenate([np.zeros((e, 1)), dist_u], axis=1)
+        # distances cut at the A2A range, and column 0 (an aircraft to itself) inf: gathered
+        # per identity, an aircraft's own identities and those out of range are no neighbours
+        far = np.where(dist_u > comms.a2a_range_m, np.inf, dist_u)
+        dist_pad = np.concatenate([np.full((e, 1), np.inf), far], axis=1)
         # tasks (TaskGenerators.emit per env) and their A2G association and upload
         tc = sc.tasks
         m = tc.n_devices
@@ -416,17 +422,9 @@ class VecLacnetEnv:
         # neighbours (select_neighbours on every env)
         owner = self.identity_owner
         dmat = dist_pad.ravel()[self._id_pair]  # (E, N, I) distance to each identity's aircraft
-        dmat[self._own_identity] = np.inf
         if self.chain_enabled:  # the chain admits no forged identity (`admits_sybils`)
             dmat[:, :, n:] = np.inf
-        dmat[dmat > comms.a2a_range_m] = np.inf
-        kk = min(k, self.n_id)
-        idx = np.argsort(dmat, axis=2, kind="stable")[..., :kk]
-        dsel = np.take_along_axis(dmat, idx, 2)
-        nbr = np.where(np.isfinite(dsel), idx, -1)
-        if kk < k:
-            nbr = np.pad(nbr, ((0, 0), (0, 0), (0, k - kk)), constant_values=-1)
-        self._nbr = nbr
+        self._nbr = nbr = nearest(dmat, k)
         # the neighbour table of all E·N rows (fleet_table with reputation not observed)
         rows = e * n
         backlog = np.maximum(self.busy_until - self.slot * self.dt, 0.0)
@@ -785,41 +783,42 @@ class VecLacnetEnv:
         lam, bs0, bl0, pen = tr.fusion_lambda, tr.beta_s, tr.beta_l, tr.r_penalty
         n_id = self.n_id
         short, long_ = self._short, self._long
-        short_f, long_f = short.view(), long_.view()
-        short_f.shape = long_f.shape = (-1,)  # flat views (raises rather than copy)
+        tracks = self._tracks.reshape(-1, 2)  # (E·I, 2) a view: [short, long] per row
+        beta0 = np.array([bs0, bl0])
         with np.errstate(divide="ignore"):
             f_obs = np.where(t_comp > 0, cyc / np.where(t_comp > 0, t_comp, 1.0), np.inf)
         lie_all = f_obs < (1.0 - AUDIT_TOLERANCE) * f_commit
+        lie_any = np.logical_or.reduceat(lie_all, bounds[:-1]).tolist()
         env = env_f.astype(np.int64)
         i_req = env * n_id + req_f.astype(np.int64)
         i_prv = env * n_id + prov_f.astype(np.int64)
+        fb_col = fb_all[:, None]
         for r in range(len(bounds) - 1):
             sl = slice(bounds[r], bounds[r + 1])
             ev = env[sl]
             score = lam * short + (1.0 - lam) * long_
             mx = np.maximum(score.max(axis=1), 1e-12)[ev]
             w_raw = score.reshape(-1)[i_req[sl]] / mx
-            mal = lie_all[sl] & (w_raw >= MIN_ACCUSER_WEIGHT)
             w = np.minimum(np.maximum(w_raw, 0.0), 1.0)
-            bs, bl = w * bs0, w * bl0
             ip = i_prv[sl]
-            s = short_f[ip]
-            lv = long_f[ip]
-            if not mal.any():
-                fb = fb_all[sl]
-                short_f[ip] = np.minimum(np.maximum((1.0 - bs) * s + bs * fb, 0.0), 1.0)
-                long_f[ip] = np.minimum(np.maximum((1.0 - bl) * lv + bl * fb, 0.0), 1.0)
+            mal = lie_all[sl] & (w_raw >= MIN_ACCUSER_WEIGHT) if lie_any[r] else None
+            if mal is None or not mal.any():  # both tracks in one pass
+                b = w[:, None] * beta0
+                new = (1.0 - b) * tracks[ip] + b * fb_col[sl]
+                tracks[ip] = np.minimum(np.maximum(new, 0.0), 1.0)
                 continue
+            bs, bl = w * bs0, w * bl0
+            s, lv = tracks[ip, 0], tracks[ip, 1]
             self.audit_lies += np.bincount(ev[mal], minlength=self.num_envs)
             fbm = np.where(mal, 0.0, fb_all[sl])
             for rep_i in range(AUDIT_SEVERITY):
                 if rep_i:  # the malicious branch again, on the lies only
                     ip, mal, bs, bl, fbm = ip[mal], mal[mal], bs[mal], bl[mal], fbm[mal]
-                    s, lv = short_f[ip], long_f[ip]
+                    s, lv = tracks[ip, 0], tracks[ip, 1]
                 s = np.where(mal, s - bs * pen, (1.0 - bs) * s + bs * fbm)
                 lv = (1.0 - bl) * lv + bl * np.where(mal, 0.0, fbm)
-                short_f[ip] = np.minimum(np.maximum(s, 0.0), 1.0)
-                long_f[ip] = np.minimum(np.maximum(lv, 0.0), 1.0)
+                tracks[ip, 0] = np.minimum(np.maximum(s, 0.0), 1.0)
+                tracks[ip, 1] = np.minimum(np.maximum(lv, 0.0), 1.0)
 
     # ------------------------------------------------------------------ the fleets
 
@@ -871,10 +870,9 @@ class VecLacnetEnv:
         # separation: only where some pair can come within d_min (exact guard per env)
         d_min = cfg.d_min_m
         iu, ju = self._iu, self._ju
-        r0 = np.take(prev, iu, axis=1) - np.take(prev, ju, axis=1)
+        c = self._pair_sq  # the squared pair distances at `prev`, as _observe measured them
         step = cand - prev
         dr = np.take(step, iu, axis=1) - np.take(step, ju, axis=1)
-        c = np.einsum("epk,epk->ep", r0, r0)
         reach = np.sqrt(np.einsum("epk,epk->ep", dr, dr)) + d_min
         near = (c < (reach * 1.001 + 1e-6) ** 2).any(axis=1)
         pos = cand
