@@ -117,8 +117,8 @@ def _check_pairs(
         r0 = inc @ prev_pos_enu_m
         dr = inc @ disp
     else:
-        r0 = prev_pos_enu_m[iu] - prev_pos_enu_m[ju]
-        dr = disp[iu] - disp[ju]
+        r0 = np.take(prev_pos_enu_m, iu, axis=0) - np.take(prev_pos_enu_m, ju, axis=0)
+        dr = np.take(disp, iu, axis=0) - np.take(disp, ju, axis=0)
     c = np.einsum("ij,ij->i", r0, r0)
     a = np.einsum("ij,ij->i", dr, dr)
     reach = np.sqrt(a) + math.sqrt(d2min)

@@ -391,7 +391,7 @@ def fleet_table(
         task_min_deadline_s=batch.min_deadline_s,
         task_max_upload_s=batch.max_upload_s,
         nbr_valid=valid,
-        nbr_pos_enu_m=pos_enu_m[nb_phys],
+        nbr_pos_enu_m=np.take(pos_enu_m, nb_phys, axis=0),
         nbr_rate_bps=rate_pmax_bps[np.arange(n)[:, None], nb_phys],
         nbr_backlog_s=backlog_s[nb_phys],
         nbr_cpu_max_hz=cpu_max_hz[nb_phys],

@@ -84,9 +84,10 @@ def arrive(
     active = np.flatnonzero(seen)
     lut = np.cumsum(seen) - 1
     col = lut[batch.device]
-    mean_g = a2g.mean_gain_lin(pos_enu_m, dev_pos_enu_m[active])  # (N, M_active)
+    dev_a = np.take(dev_pos_enu_m, active, axis=0)  # (take: rows faster than fancy indexing)
+    mean_g = a2g.mean_gain_lin(pos_enu_m, dev_a)  # (N, M_active)
     assoc = np.argmax(mean_g, axis=0)  # the aircraft each active device attaches to
-    link = a2g.sample_pairs(pos_enu_m[assoc], dev_pos_enu_m[active], rng)
+    link = a2g.sample_pairs(np.take(pos_enu_m, assoc, axis=0), dev_a, rng)
     g = link.gain_lin[col]
     up_rate = channel.shannon_rate_bps(comms.bandwidth_hz, comms.p_device_w, g, noise_w)
     return Arrivals(batch, assoc[col], batch.data_bits / up_rate)

@@ -211,6 +211,11 @@ class VecLacnetEnv:
         self.role = np.stack([a.role for a in advs])
         self.identity_owner = np.stack([a.identity_owner for a in advs])
         self.n_id = n_id = self.identity_owner.shape[1]
+        # offsets into flattened (E, I), (E, N), (E, P+1) and (N, N) arrays, shaped (E, N, K)
+        self._off_id = np.arange(e)[:, None, None] * self.n_id
+        self._off_n = np.arange(e)[:, None, None] * n
+        self._off_pair = np.arange(e)[:, None, None] * (1 + self._iu.size)
+        self._off_row = (np.arange(n) * n)[None, :, None]
         self.malicious = self.role != HONEST
         self._byz = np.stack([a._byz for a in advs])  # (E, B): every env has B Byzantines
         pairs = 1 + self._iu.size
@@ -369,7 +374,7 @@ class VecLacnetEnv:
         # (A2GChannel.mean_gain_lin), kept per (env, device) until the env's fleet moves
         dev = self.dev_pos
         act_env = active // m
-        dev_a = dev.reshape(e * m, 3)[active]
+        dev_a = np.take(dev.reshape(e * m, 3), active, axis=0)
         moved = (pos != self._assoc_pos).any(axis=(1, 2))
         if moved.any():
             self._assoc_ok[moved] = False
@@ -377,11 +382,13 @@ class VecLacnetEnv:
         ok_flat = self._assoc_ok.ravel()
         miss = active[~ok_flat[active]]
         if miss.size:
-            mean_g = self._mean_gain(pos[miss // m], dev.reshape(e * m, 3)[miss])
+            mean_g = self._mean_gain(
+                np.take(pos, miss // m, axis=0), np.take(dev.reshape(e * m, 3), miss, axis=0)
+            )
             self._assoc.ravel()[miss] = np.argmax(mean_g, axis=1)
             ok_flat[miss] = True
         assoc = self._assoc.ravel()[active]  # (A,)
-        uav_l = pos.reshape(e * n, 3)[act_env * n + assoc]
+        uav_l = np.take(pos.reshape(e * n, 3), act_env * n + assoc, axis=0)
         dd = uav_l - dev_a
         r2l = dd[:, 0] * dd[:, 0] + dd[:, 1] * dd[:, 1]
         horiz_l = np.sqrt(r2l)
@@ -434,8 +441,10 @@ class VecLacnetEnv:
         np.maximum.at(max_up, self._t_row, self._t_upload)
         valid = nbr >= 0
         nb_id = np.where(valid, nbr, 0)
-        nb_phys = np.take_along_axis(owner, nb_id.reshape(e, -1), 1).reshape(e, n, k)
-        nb_g = (np.arange(e)[:, None, None] * n + nb_phys).reshape(rows, k)
+        # flat 1-D gathers (faster than take_along_axis or two index arrays)
+        nb_flat = self._off_id + nb_id  # env·I + identity
+        nb_phys = owner.ravel()[nb_flat]
+        nb_g = (self._off_n + nb_phys).reshape(rows, k)
         flat_pos = pos.reshape(rows, 3)
         flat_backlog = backlog.ravel()
         flat_cpu = self.cpu_max_hz.ravel()
@@ -443,8 +452,7 @@ class VecLacnetEnv:
         if self.chain_enabled:
             score = self.score
             own_rep = score[:, :n].ravel()
-            nbr_rep = score.ravel()[(np.arange(e)[:, None, None] * self.n_id + nb_id)]
-            nbr_rep = nbr_rep.reshape(rows, k)
+            nbr_rep = score.ravel()[nb_flat].reshape(rows, k)
         else:
             own_rep, nbr_rep = np.zeros(rows), np.zeros((rows, k))
         self._table = NeighbourTable(
@@ -460,11 +468,11 @@ class VecLacnetEnv:
             task_min_deadline_s=min_dl,
             task_max_upload_s=max_up,
             nbr_valid=valid.reshape(rows, k),
-            nbr_pos_enu_m=flat_pos[nb_g],
+            nbr_pos_enu_m=np.take(flat_pos, nb_g, axis=0),  # (take: ~6x fancy indexing)
             nbr_rate_bps=channel.shannon_rate_bps(
                 comms.bandwidth_hz,
                 self._p_max[:, None],
-                gain_pad[np.arange(e)[:, None, None], self._pair[np.arange(n)[:, None], nb_phys]],
+                gain_pad.ravel()[self._off_pair + self._pair.ravel()[self._off_row + nb_phys]],
                 self.noise_w,
             ).reshape(rows, k),
             nbr_backlog_s=flat_backlog[nb_g],
@@ -797,9 +805,10 @@ class VecLacnetEnv:
             sl = slice(bounds[r], bounds[r + 1])
             ev = env[sl]
             score = lam * short + (1.0 - lam) * long_
-            mx = np.maximum(score.max(axis=1), 1e-12)[ev]
-            w_raw = score.reshape(-1)[i_req[sl]] / mx
-            w = np.minimum(np.maximum(w_raw, 0.0), 1.0)
+            mx = score.max(axis=1, initial=1e-12)[ev]
+            # the contract clips the weight to [0, 1]; here it is in [0, 1] already (a score is
+            # a convex mix of tracks in [0, 1], over a max no smaller than it)
+            w = w_raw = score.reshape(-1)[i_req[sl]] / mx
             ip = i_prv[sl]
             mal = lie_all[sl] & (w_raw >= MIN_ACCUSER_WEIGHT) if lie_any[r] else None
             if mal is None or not mal.any():  # both tracks in one pass
