@@ -150,6 +150,25 @@ about 1 µs a job, the rounds about 0.25 ms plus 0.4 µs a job (a slot of N = 20
 at about 700 jobs, a batch of E = 32; at E = 64 the rounds take 0.6 of the walk's time)."""
 
 
+def round_order(groups: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    """Rounds over queues: for items sorted by group (`groups`, each group's items in queue
+    order), the permutation listing the first item of every group, then the second of every
+    group, and so on (groups in their order within a round), and the bounds of the rounds in
+    it (round r is `perm[bounds[r]:bounds[r + 1]]`)."""
+    n = groups.size
+    if n == 0:
+        return np.zeros(0, dtype=np.intp), [0]
+    head = np.empty(n, dtype=bool)  # the first item of its group
+    head[0] = True
+    np.not_equal(groups[1:], groups[:-1], out=head[1:])
+    starts = np.flatnonzero(head)
+    rank = np.arange(n) - np.repeat(starts, np.diff(np.append(starts, n)))  # place in queue
+    counts = np.bincount(rank)
+    # a stable sort of small integers is a radix sort (numpy: 16 bits or fewer)
+    perm = np.argsort(rank.astype(np.int16) if counts.size < 1 << 15 else rank, kind="stable")
+    return perm, np.concatenate([[0], np.cumsum(counts)]).tolist()
+
+
 def _schedule_rounds(
     provider: np.ndarray, arrival_s: np.ndarray, cycles: np.ndarray, f_hz: np.ndarray,
     deadline_abs_s: np.ndarray, busy_until_s: np.ndarray, admission: np.ndarray | None,
@@ -203,27 +222,28 @@ def _schedule_rounds(
         busy[dirty] = busy0[dirty]
         # each CPU's queue in (arrival, job) order; rank = place in its queue
         items = items[np.argsort(key_all[items])]
-        c_sorted = cpu_all[items]
-        rank = np.arange(items.size) - np.searchsorted(c_sorted, c_sorted, side="left")
-        by_round = items[np.argsort(rank, kind="stable")]
-        bounds = np.concatenate([[0], np.cumsum(np.bincount(rank))]).tolist()
+        perm, bounds = round_order(cpu_all[items])
+        by_round = items[perm]
         c_r, a_r, w_r = cpu_all[by_round], arr_all[by_round], w_all[by_round]
         dl_r, chk_r = dl_all[by_round], chk_all[by_round]
         s_r = np.empty(by_round.size)
         full_r = np.empty(by_round.size)
         dec_r = np.zeros(by_round.size, dtype=bool)
-        for r in range(len(bounds) - 1):
+        # rounds without an admission check decline nothing (dec_r stays False there)
+        checks = np.logical_or.reduceat(chk_r, bounds[:-1]).tolist() if chk_r.size else []
+        for r, check in enumerate(checks):
             sl = slice(bounds[r], bounds[r + 1])
             c = c_r[sl]
             b = busy[c]
-            s = np.maximum(a_r[sl], b)
-            full = s + w_r[sl]
+            s = np.maximum(a_r[sl], b, out=s_r[sl])
+            full = np.add(s, w_r[sl], out=full_r[sl])
             d = dl_r[sl]
-            dec = chk_r[sl] & (full > d)
-            busy[c] = np.where((s < d) & ~dec, np.minimum(full, d), b)
-            s_r[sl] = s
-            full_r[sl] = full
-            dec_r[sl] = dec
+            run = s < d  # the job starts before its deadline: it holds the CPU to min(full, T)
+            if check:
+                dec = np.greater(full, d, out=dec_r[sl])
+                dec &= chk_r[sl]
+                run = np.greater(run, dec)  # and it did not decline (bool: a > b is a & ~b)
+            busy[c] = np.minimum(full, d, out=b, where=run)
         s_all[by_round] = s_r
         full_all[by_round] = full_r
         dec_all[by_round] = dec_r

@@ -60,7 +60,7 @@ from skyfleet.lacnet.observe import (
     nearest,
     observe,
 )
-from skyfleet.lacnet.offloading import computation_energy_j, schedule_fifo
+from skyfleet.lacnet.offloading import computation_energy_j, round_order, schedule_fifo
 from skyfleet.lacnet.slot import DECLINE_NOTICE_S, control_bounds
 from skyfleet.lacnet.world import Hardware, World
 from skyfleet.trust.audit import AUDIT_TOLERANCE
@@ -782,10 +782,8 @@ class VecLacnetEnv:
         if not d.shape[1]:
             return
         order = np.lexsort((d[1], d[0]))
-        env_sorted = d[0, order]
-        rank = np.arange(order.size) - np.searchsorted(env_sorted, env_sorted, side="left")
-        by_round = order[np.argsort(rank, kind="stable")]
-        bounds = np.concatenate([[0], np.cumsum(np.bincount(rank))]).tolist()
+        perm, bounds = round_order(d[0, order])
+        by_round = order[perm]
         env_f, _, req_f, prov_f, fb_all, cyc, t_comp, f_commit, _ = d[:, by_round]
         tr = self.scenario.trust
         lam, bs0, bl0, pen = tr.fusion_lambda, tr.beta_s, tr.beta_l, tr.r_penalty
@@ -798,24 +796,31 @@ class VecLacnetEnv:
         lie_all = f_obs < (1.0 - AUDIT_TOLERANCE) * f_commit
         lie_any = np.logical_or.reduceat(lie_all, bounds[:-1]).tolist()
         env = env_f.astype(np.int64)
-        i_req = env * n_id + req_f.astype(np.int64)
         i_prv = env * n_id + prov_f.astype(np.int64)
         fb_col = fb_all[:, None]
+        # the fused scores, identity-major (I, E) so that each env's max is one vectorised
+        # reduction; kept up to date as the tracks change (the `score` property's formula)
+        e = self.num_envs
+        score_t = np.ascontiguousarray((lam * short + (1.0 - lam) * long_).T)
+        score_f = score_t.reshape(-1)
+        s_req = req_f.astype(np.int64) * e + env
+        s_prv = prov_f.astype(np.int64) * e + env
         for r in range(len(bounds) - 1):
             sl = slice(bounds[r], bounds[r + 1])
             ev = env[sl]
-            score = lam * short + (1.0 - lam) * long_
-            mx = score.max(axis=1, initial=1e-12)[ev]
+            mx = score_t.max(axis=0, initial=1e-12)[ev]
             # the contract clips the weight to [0, 1]; here it is in [0, 1] already (a score is
             # a convex mix of tracks in [0, 1], over a max no smaller than it)
-            w = w_raw = score.reshape(-1)[i_req[sl]] / mx
+            w = w_raw = score_f[s_req[sl]] / mx
             ip = i_prv[sl]
             mal = lie_all[sl] & (w_raw >= MIN_ACCUSER_WEIGHT) if lie_any[r] else None
             if mal is None or not mal.any():  # both tracks in one pass
                 b = w[:, None] * beta0
                 new = (1.0 - b) * tracks[ip] + b * fb_col[sl]
-                tracks[ip] = np.minimum(np.maximum(new, 0.0), 1.0)
+                tracks[ip] = new = np.minimum(np.maximum(new, 0.0), 1.0)
+                score_f[s_prv[sl]] = lam * new[:, 0] + (1.0 - lam) * new[:, 1]
                 continue
+            ip_all = ip
             bs, bl = w * bs0, w * bl0
             s, lv = tracks[ip, 0], tracks[ip, 1]
             self.audit_lies += np.bincount(ev[mal], minlength=self.num_envs)
@@ -828,6 +833,7 @@ class VecLacnetEnv:
                 lv = (1.0 - bl) * lv + bl * np.where(mal, 0.0, fbm)
                 tracks[ip, 0] = np.minimum(np.maximum(s, 0.0), 1.0)
                 tracks[ip, 1] = np.minimum(np.maximum(lv, 0.0), 1.0)
+            score_f[s_prv[sl]] = lam * tracks[ip_all, 0] + (1.0 - lam) * tracks[ip_all, 1]
 
     # ------------------------------------------------------------------ the fleets
 
