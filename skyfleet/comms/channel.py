@@ -102,7 +102,7 @@ def a2g_k_factor_lin(elev_deg: ArrayLike, k0_db: float, k90_db: float) -> FloatA
     """
     k0 = 10.0 ** (k0_db / 10.0)
     k2 = math.log(10.0 ** ((k90_db - k0_db) / 10.0)) / 90.0
-    theta = np.clip(np.asarray(elev_deg, float), 0.0, 90.0)
+    theta = np.minimum(np.maximum(np.asarray(elev_deg, float), 0.0), 90.0)  # (np.clip: slower)
     return k0 * np.exp(k2 * theta)
 
 

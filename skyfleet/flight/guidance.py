@@ -48,13 +48,13 @@ def orbit_velocity(
     away = r > 1e-9  # at the station the outward direction is +x
     out_x = np.where(away, d[..., 0] / np.maximum(r, 1e-9), 1.0)
     out_y = np.where(away, d[..., 1] / np.maximum(r, 1e-9), 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        reach = np.where(radius > 0, np.minimum(r / radius, 1.0), 0.0)
+    circle = radius > 0
+    reach = np.where(circle, np.minimum(r / np.where(circle, radius, 1.0), 1.0), 0.0)
     tangential = np.asarray(speed_mps, np.float64) * reach
-    radial = np.clip(gain_per_s * (radius - r), -v_max_mps, v_max_mps)
-    v = np.stack(
-        [radial * out_x - tangential * out_y, radial * out_y + tangential * out_x], axis=-1
-    )
+    radial = np.minimum(np.maximum(gain_per_s * (radius - r), -v_max_mps), v_max_mps)
+    v = np.empty((*np.broadcast_shapes(radial.shape, tangential.shape, out_x.shape), 2))
+    v[..., 0] = radial * out_x - tangential * out_y
+    v[..., 1] = radial * out_y + tangential * out_x
     norm = np.hypot(v[..., 0], v[..., 1])
     scale = np.minimum(1.0, v_max_mps / np.maximum(norm, 1e-300))
     return v * scale[..., None]
@@ -100,7 +100,7 @@ def velocity_command(
     speed = a[..., 0]
     if period_s > 0:
         cap = radius / period_s
-        speed = np.clip(speed, -cap, cap)
+        speed = np.minimum(np.maximum(speed, -cap), cap)
     return orbit_velocity(pos_xy, station_xy, speed, radius, v_max_mps)
 
 
