@@ -3,12 +3,13 @@
 every critic) against skyfleet's batched `HybridMADDPG.update` (agents stacked in one tensor;
 per-agent networks, and shared networks with an agent id). Prints updates/s for each and the
 ratio, the same for the training recipe's learner (shared, twin critics, policy delay 2: the
-reference path, the default one, and the default with `brain.matmul = "bfloat16"`), then
+reference path, the default one, and the default with `brain.matmul = "bfloat16"`; with
+`--compile` both of the latter also through `torch.compile`, `brain.compile = true`), then
 the end-to-end training throughput (env steps/s, updates included) of the `train_baseline`
 recipe, and the numpy actor's time per decision.
 
     python benchmarks/update_throughput.py [--n 20] [--batch 1024] [--hidden 256,256,128]
-        [--seconds 10] [--threads 1] [--json]
+        [--seconds 10] [--threads 1] [--recipe-only] [--compile] [--profile] [--json]
 
 Figures, not asserts: CPU-bound and sensitive to other load on the machine.
 """
@@ -157,10 +158,12 @@ def end_to_end(slots: int, reference: bool = False) -> dict:
     }
 
 
-def recipe_learners(slots: int, seconds: float, rounds: int = 3) -> dict:
+def recipe_learners(slots: int, seconds: float, rounds: int = 3, compile_: bool = False) -> dict:
     """Updates per CPU second of the `train_baseline` learner (its own shapes and batch, on a
     replay filled by one episode of the recipe), the reference path against the default one
-    (first layers by parts, fused Adam), in alternating rounds so that both see one load."""
+    (first layers by parts, fused Adam), in alternating rounds so that both see one load.
+    `compile_`: also the default path and bfloat16 under `torch.compile` (`brain.compile`),
+    each one's compilation (its first updates) timed apart."""
     from skyfleet.brain.training import TrainConfig, Trainer
     from skyfleet.config import load_scenario
 
@@ -176,6 +179,17 @@ def recipe_learners(slots: int, seconds: float, rounds: int = 3) -> dict:
             dataclasses.replace(spec, factored=True, fused_adam=True, matmul="bfloat16")
         ),
     }
+    out: dict = {"batch": batch, "hidden": list(sc.brain.hidden)}
+    for name, matmul in (("compiled", "float32"), ("bfloat16_compiled", "bfloat16")):
+        if not compile_:
+            break
+        lr = HybridMADDPG(dataclasses.replace(spec, factored=True, matmul=matmul, compile=True))
+        c0, w0 = time.process_time(), time.perf_counter()
+        for _ in range(2 * spec.policy_delay):  # both branches of the policy delay compile
+            lr.update(tr.replay.sample(batch, rng), 1.0)
+        out[f"{name}_compile_cpu_s"] = time.process_time() - c0
+        out[f"{name}_compile_wall_s"] = time.perf_counter() - w0
+        learners[name] = lr
     runs: dict[str, list[float]] = {k: [] for k in learners}
     for _ in range(rounds):
         for k, lr in learners.items():
@@ -186,11 +200,15 @@ def recipe_learners(slots: int, seconds: float, rounds: int = 3) -> dict:
                     time.process_time,
                 )
             )
-    out = {"batch": batch, "hidden": list(sc.brain.hidden)}
     for k in learners:
         out[f"{k}_updates_per_s"] = float(np.median(runs[k]))
     out["ratio"] = out["factored_updates_per_s"] / out["reference_updates_per_s"]
     out["ratio_bfloat16"] = out["bfloat16_updates_per_s"] / out["factored_updates_per_s"]
+    if compile_:
+        out["ratio_compiled"] = out["compiled_updates_per_s"] / out["factored_updates_per_s"]
+        out["ratio_bfloat16_compiled"] = (
+            out["bfloat16_compiled_updates_per_s"] / out["bfloat16_updates_per_s"]
+        )
     out["learners"], out["replay"] = learners, tr.replay
     return out
 
@@ -254,6 +272,9 @@ def main() -> None:
         help="only the train_baseline learner and end-to-end figures (new against old)",
     )
     ap.add_argument("--profile", action="store_true", help="print the update's op profile")
+    ap.add_argument(
+        "--compile", action="store_true", help="also the default path under torch.compile"
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -270,7 +291,7 @@ def main() -> None:
         "device": "cpu",
         "torch": torch.__version__,
     }
-    rec = recipe_learners(args.e2e_slots, args.seconds)
+    rec = recipe_learners(args.e2e_slots, args.seconds, compile_=args.compile)
     learners, replay = rec.pop("learners"), rec.pop("replay")
     out["recipe"] = rec
     out["end_to_end_reference"] = end_to_end(args.e2e_slots, reference=True)
@@ -326,6 +347,17 @@ def show(out: dict, args, n: int, hidden: tuple[int, ...]) -> None:
         f"  bfloat16 matmuls   {r['bfloat16_updates_per_s']:8.2f} updates per CPU s"
         f'  (x{r["ratio_bfloat16"]:.2f} of the default)  (brain.matmul = "bfloat16")'
     )
+    for name, label, base in (
+        ("compiled", "torch.compile     ", "the default"),
+        ("bfloat16_compiled", "bfloat16, compiled", "bfloat16"),
+    ):
+        if f"{name}_updates_per_s" in r:
+            print(
+                f"  {label} {r[f'{name}_updates_per_s']:8.2f} updates per CPU s"
+                f"  (x{r[f'ratio_{name}']:.2f} of {base}; compiling took"
+                f" {r[f'{name}_compile_cpu_s']:.1f} s CPU, {r[f'{name}_compile_wall_s']:.1f} s"
+                " wall first)"
+            )
     e0, e1 = out["end_to_end_reference"], out["end_to_end"]
     print(
         f"end-to-end training (train_baseline, {e1['slots']}-slot episode): "

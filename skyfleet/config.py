@@ -500,6 +500,10 @@ class BrainConfig:
     matmul: str = "float32"
     """Precision of the hidden layers' matmuls in a learner update: "float32", or "bfloat16"
     (CPU autocast; the weights, the Adam state, the output layers and acting stay float32)."""
+    compile: bool = False
+    """Run the learner update's forward passes (TD targets, the critics' Q, the actor
+    objective) through `torch.compile` (inductor: needs a C++ compiler; the first updates
+    compile, later ones run the generated kernels; other float rounding than eager)."""
     num_envs: int = 1
     """Episodes run side by side as one batched env (`VecLacnetEnv`, the closed-form chain or
     none) feeding the one replay: the actor acts on all of them in one call, and an update

@@ -413,3 +413,32 @@ def test_loading_a_checkpoint_keeps_the_learners_own_adam():
     back.update(b, 1.0)
     for p, q in zip(new.critic.parameters(), back.critic.parameters(), strict=True):
         torch.testing.assert_close(p, q)
+
+
+def test_compile_without_a_cxx_compiler_is_refused_in_one_line(monkeypatch):
+    from skyfleet.brain import hybrid_maddpg
+    from skyfleet.errors import UsageError
+
+    monkeypatch.delenv("CXX", raising=False)
+    monkeypatch.setattr(hybrid_maddpg.shutil, "which", lambda name: None)
+    with pytest.raises(UsageError, match=r"^brain\.compile = true: .* needs a C\+\+ compiler"):
+        HybridMADDPG(dataclasses.replace(_spec(), compile=True))
+    HybridMADDPG(_spec())  # eager needs none
+
+
+@pytest.mark.slow
+def test_a_compiled_update_is_the_eager_update_to_float_rounding():
+    """`compile = true` runs the same functions through inductor: from one initialisation and
+    the same minibatches, losses and weights agree to float32 rounding over a few updates
+    (both branches of the policy delay, the twin critics, target smoothing)."""
+    spec = _spec(hidden=(16, 16), share_actor=True, share_critic=True, twin_critics=True)
+    spec = dataclasses.replace(spec, policy_delay=2, target_noise=0.2)
+    eager, comp = (HybridMADDPG(dataclasses.replace(spec, compile=c), seed=3) for c in (False, True))
+    for i in range(4):
+        b = _batch(16, seed=i)
+        out_e, out_c = eager.update(b, 1.0), comp.update(b, 1.0)
+        for k in ("critic_loss", "actor_loss", "q_mean"):
+            assert out_c[k] == pytest.approx(out_e[k], rel=1e-4, abs=1e-6)
+    for net in ("actor", "critic"):
+        for p, q in zip(getattr(eager, net).parameters(), getattr(comp, net).parameters()):
+            torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5)

@@ -13,6 +13,8 @@ Joint action per agent: [one-hot target (K+1), controls u (4) in [−1, 1]] (u a
 from __future__ import annotations
 
 import copy
+import os
+import shutil
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -22,6 +24,7 @@ from torch.nn import functional as F
 
 from skyfleet.brain.networks import CentralCritic, DualHeadActor, polyak_, slot_table
 from skyfleet.config import BrainConfig
+from skyfleet.errors import UsageError
 
 _BRAIN = BrainConfig()
 """The `[brain]` defaults: the learner's hyper-parameters have no second set."""
@@ -100,6 +103,10 @@ class LearnerSpec:
     """Precision of the hidden layers' matmuls in `update` ("float32" or "bfloat16": CPU
     autocast around the update's forward passes, each network's output layer run in float32
     (`StackedMLP.tail`); the weights, their gradients and Adam's state stay float32)."""
+    compile: bool = _BRAIN.compile
+    """Run `td_targets`, `q_values` and `actor_objective` through `torch.compile` (inductor,
+    default mode): the first calls of each compile it (≈ 15 s of CPU with an empty cache), then
+    the generated kernels run; the same functions, other float rounding. Acting is eager."""
     fused_adam: bool = True
     """Adam's step as one fused kernel over all parameters (torch's `fused=True`) instead
     of a loop of per-parameter ops (False): the same update rule, other float rounding."""
@@ -194,6 +201,11 @@ class HybridMADDPG:
         self.gumbel = torch.Generator().manual_seed(seed + 1)
         self.smoothing = torch.Generator().manual_seed(seed + 2)
         self.updates = 0
+        if s.compile:
+            require_cxx()
+            self.td_targets = torch.compile(self.td_targets)  # type: ignore[method-assign]
+            self.q_values = torch.compile(self.q_values)  # type: ignore[method-assign]
+            self.actor_objective = torch.compile(self.actor_objective)  # type: ignore[method-assign]
 
     # ------------------------------------------------------------------ input plumbing
 
@@ -381,11 +393,14 @@ class HybridMADDPG:
     ) -> dict[str, float]:
         """One gradient step of every critic and (unless `train_actor` is False: critic warm-up)
         every actor on a minibatch (numpy arrays (B, …))."""
+        temp: float | torch.Tensor = temperature
+        if self.spec.compile:  # as a tensor the compiled graph takes the annealed temperature
+            temp = torch.tensor(temperature, dtype=torch.float32)  # as an input (no recompile)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.spec.matmul == "bfloat16"):
-            return self._update(self.tensors(batch), temperature, train_actor)
+            return self._update(self.tensors(batch), temp, train_actor)
 
     def _update(
-        self, t: dict[str, torch.Tensor], temperature: float, train_actor: bool
+        self, t: dict[str, torch.Tensor], temperature: float | torch.Tensor, train_actor: bool
     ) -> dict[str, float]:
         # 1. targets (Eq. 25): y_n = r_n + γ Q'_n(s', o', a') with a'_j = μ'_j(o'_j)
         y = self.td_targets(t)
@@ -487,6 +502,16 @@ class HybridMADDPG:
         if "smoothing" in d:
             self.smoothing.set_state(d["smoothing"])
         self.updates = int(d["updates"])
+
+
+def require_cxx() -> None:
+    """UsageError unless a C++ compiler is there for torch.compile's CPU backend (inductor
+    builds its kernels with $CXX, else g++ or clang++)."""
+    if not (os.environ.get("CXX") or shutil.which("g++") or shutil.which("clang++")):
+        raise UsageError(
+            "brain.compile = true: torch.compile's CPU backend needs a C++ compiler "
+            "(g++ or clang++ on the PATH, or $CXX), and none was found"
+        )
 
 
 def invert_gradient(grad: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
