@@ -433,12 +433,15 @@ def test_a_compiled_update_is_the_eager_update_to_float_rounding():
     (both branches of the policy delay, the twin critics, target smoothing)."""
     spec = _spec(hidden=(16, 16), share_actor=True, share_critic=True, twin_critics=True)
     spec = dataclasses.replace(spec, policy_delay=2, target_noise=0.2)
-    eager, comp = (HybridMADDPG(dataclasses.replace(spec, compile=c), seed=3) for c in (False, True))
+    eager, comp = (
+        HybridMADDPG(dataclasses.replace(spec, compile=c), seed=3) for c in (False, True)
+    )
     for i in range(4):
         b = _batch(16, seed=i)
         out_e, out_c = eager.update(b, 1.0), comp.update(b, 1.0)
         for k in ("critic_loss", "actor_loss", "q_mean"):
             assert out_c[k] == pytest.approx(out_e[k], rel=1e-4, abs=1e-6)
     for net in ("actor", "critic"):
-        for p, q in zip(getattr(eager, net).parameters(), getattr(comp, net).parameters()):
+        params = zip(getattr(eager, net).parameters(), getattr(comp, net).parameters(), strict=True)
+        for p, q in params:
             torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5)
