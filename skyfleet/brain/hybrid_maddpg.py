@@ -105,8 +105,9 @@ class LearnerSpec:
     (`StackedMLP.tail`); the weights, their gradients and Adam's state stay float32)."""
     compile: bool = _BRAIN.compile
     """Run `td_targets`, `q_values` and `actor_objective` through `torch.compile` (inductor,
-    default mode): the first calls of each compile it (≈ 15 s of CPU with an empty cache), then
-    the generated kernels run; the same functions, other float rounding. Acting is eager."""
+    default mode): the first calls of each compile it (on one core ≈ 15 s of CPU and 30-50 s of
+    g++ with an empty inductor cache, a few seconds from a warm one), then the generated kernels
+    run; the same functions, other float rounding. Acting is eager."""
     fused_adam: bool = True
     """Adam's step as one fused kernel over all parameters (torch's `fused=True`) instead
     of a loop of per-parameter ops (False): the same update rule, other float rounding."""
