@@ -69,6 +69,11 @@ from skyfleet.trust.contract import AUDIT_SEVERITY, MIN_ACCUSER_WEIGHT
 RNG_MODES = ("exact", "batched")
 
 
+def _fused(tracks: np.ndarray, lam: float) -> np.ndarray:
+    """R = λ R_s + (1 − λ) R_l of tracks (…, 2) [short, long] (`ReputationTable.score`)."""
+    return lam * tracks[..., 0] + (1.0 - lam) * tracks[..., 1]
+
+
 def supports(sc: Scenario) -> bool:
     """The batched env runs `sc`: without the chain, or with the closed form (not pbft)."""
     return not sc.trust.enabled or sc.trust.engine == "closed_form"
@@ -256,9 +261,8 @@ class VecLacnetEnv:
         # reputation (off chain) and its pending records
         tr = sc.trust
         # (E, I, 2): each identity's short- and long-term track side by side, so that a
-        # rating updates both in one pass; _short and _long are views of it
+        # rating updates both in one pass
         self._tracks = np.full((e, n_id, 2), tr.r_init)
-        self._short, self._long = self._tracks[..., 0], self._tracks[..., 1]
         self._pending = np.zeros((len(_RECORD), 0))
         self.audit_lies = np.zeros(e, dtype=np.int64)
         if self.chain_enabled:
@@ -318,8 +322,7 @@ class VecLacnetEnv:
     @property
     def score(self) -> np.ndarray:
         """(E, I) fused reputation per identity (measured off chain)."""
-        lam = self.scenario.trust.fusion_lambda
-        return lam * self._short + (1.0 - lam) * self._long
+        return _fused(self._tracks, self.scenario.trust.fusion_lambda)
 
     def _observe(self) -> None:
         sc, e, n, k = self.scenario, self.num_envs, self.n, self.k
@@ -788,7 +791,6 @@ class VecLacnetEnv:
         tr = self.scenario.trust
         lam, bs0, bl0, pen = tr.fusion_lambda, tr.beta_s, tr.beta_l, tr.r_penalty
         n_id = self.n_id
-        short, long_ = self._short, self._long
         tracks = self._tracks.reshape(-1, 2)  # (E·I, 2) a view: [short, long] per row
         beta0 = np.array([bs0, bl0])
         with np.errstate(divide="ignore"):
@@ -801,7 +803,7 @@ class VecLacnetEnv:
         # the fused scores, identity-major (I, E) so that each env's max is one vectorised
         # reduction; kept up to date as the tracks change (the `score` property's formula)
         e = self.num_envs
-        score_t = np.ascontiguousarray((lam * short + (1.0 - lam) * long_).T)
+        score_t = np.ascontiguousarray(self.score.T)
         score_f = score_t.reshape(-1)
         s_req = req_f.astype(np.int64) * e + env
         s_prv = prov_f.astype(np.int64) * e + env
@@ -811,14 +813,14 @@ class VecLacnetEnv:
             mx = score_t.max(axis=0, initial=1e-12)[ev]
             # the contract clips the weight to [0, 1]; here it is in [0, 1] already (a score is
             # a convex mix of tracks in [0, 1], over a max no smaller than it)
-            w = w_raw = score_f[s_req[sl]] / mx
+            w = score_f[s_req[sl]] / mx
             ip = i_prv[sl]
-            mal = lie_all[sl] & (w_raw >= MIN_ACCUSER_WEIGHT) if lie_any[r] else None
+            mal = lie_all[sl] & (w >= MIN_ACCUSER_WEIGHT) if lie_any[r] else None
             if mal is None or not mal.any():  # both tracks in one pass
                 b = w[:, None] * beta0
                 new = (1.0 - b) * tracks[ip] + b * fb_col[sl]
                 tracks[ip] = new = np.minimum(np.maximum(new, 0.0), 1.0)
-                score_f[s_prv[sl]] = lam * new[:, 0] + (1.0 - lam) * new[:, 1]
+                score_f[s_prv[sl]] = _fused(new, lam)
                 continue
             ip_all = ip
             bs, bl = w * bs0, w * bl0
@@ -833,7 +835,7 @@ class VecLacnetEnv:
                 lv = (1.0 - bl) * lv + bl * np.where(mal, 0.0, fbm)
                 tracks[ip, 0] = np.minimum(np.maximum(s, 0.0), 1.0)
                 tracks[ip, 1] = np.minimum(np.maximum(lv, 0.0), 1.0)
-            score_f[s_prv[sl]] = lam * tracks[ip_all, 0] + (1.0 - lam) * tracks[ip_all, 1]
+            score_f[s_prv[sl]] = _fused(tracks[ip_all], lam)
 
     # ------------------------------------------------------------------ the fleets
 
