@@ -1,20 +1,35 @@
-"""The FIFO CPUs served in numpy rounds (`offloading._schedule_rounds`, what `schedule_fifo`
-runs on a batch of fleets) give the Python walk's schedule bit for bit."""
+"""The FIFO CPUs compiled (`kernels.fifo_walk`, what `schedule_fifo` runs where numba is there)
+and served in numpy rounds (`offloading._schedule_rounds`, what it runs on a batch of fleets
+without numba) give the Python walk's schedule bit for bit."""
+
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
-from skyfleet.lacnet import offloading
+from skyfleet.lacnet import kernels, offloading
 from skyfleet.lacnet.offloading import ROUNDS_MIN_JOBS, _schedule_rounds, schedule_fifo
 
 
 def _schedule_walk(**kw):
     """`schedule_fifo` as the walk in Python scalars, whatever the number of jobs."""
     saved, offloading.ROUNDS_MIN_JOBS = offloading.ROUNDS_MIN_JOBS, 1 << 62
+    jit, kernels.fifo_walk = kernels.fifo_walk, None
     try:
         return schedule_fifo(**kw)
     finally:
         offloading.ROUNDS_MIN_JOBS = saved
+        kernels.fifo_walk = jit
+
+
+def _assert_same(walk, other, b_walk, b_other):
+    for name in walk.__dataclass_fields__:
+        a, b = getattr(walk, name), getattr(other, name)
+        assert a.dtype == b.dtype, name
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    np.testing.assert_array_equal(b_walk, b_other)
 
 
 def _jobs(rng: np.random.Generator, j: int, cpus: int, ties: bool) -> dict:
@@ -49,12 +64,24 @@ def test_rounds_equal_the_walk_bit_for_bit(seed):
     rng = np.random.default_rng(seed)
     j, cpus = int(rng.integers(1, 400)), int(rng.integers(1, 40))
     kw = _jobs(rng, j, cpus, ties=seed % 2 == 0)
-    walk, rounds, b_walk, b_rounds = _both(kw)
-    for name in walk.__dataclass_fields__:
-        a, b = getattr(walk, name), getattr(rounds, name)
-        assert a.dtype == b.dtype, name
-        np.testing.assert_array_equal(a, b, err_msg=name)
-    np.testing.assert_array_equal(b_walk, b_rounds)
+    _assert_same(*_both(kw))
+
+
+needs_numba = pytest.mark.skipif(kernels.fifo_walk is None, reason="compiled loops are off")
+
+
+@needs_numba
+@pytest.mark.parametrize("seed", range(12))
+def test_the_compiled_walk_equals_the_walk_bit_for_bit(seed):
+    rng = np.random.default_rng(100 + seed)
+    j, cpus = int(rng.integers(1, 400)), int(rng.integers(1, 40))
+    kw = _jobs(rng, j, cpus, ties=seed % 2 == 0)
+    if seed % 3 == 0:  # no admission control, no fallback arrays (their defaults)
+        kw = {**kw, "admission": None, "fallback_cpu": None, "fallback_f_hz": None}
+    b_walk, b_jit = kw["busy_until_s"].copy(), kw["busy_until_s"].copy()
+    walk = _schedule_walk(**{**kw, "busy_until_s": b_walk})
+    jit = schedule_fifo(**{**kw, "busy_until_s": b_jit})
+    _assert_same(walk, jit, b_walk, b_jit)
 
 
 def test_rounds_follow_a_chain_of_declines():
@@ -83,14 +110,16 @@ def test_rounds_follow_a_chain_of_declines():
     np.testing.assert_array_equal(rounds.cpu, [1, 2, 2])
     np.testing.assert_array_equal(rounds.on_time, [True, True, False])
     np.testing.assert_allclose(b_rounds, [10.0, 1.001, 2.2])
-    for name in walk.__dataclass_fields__:
-        np.testing.assert_array_equal(getattr(walk, name), getattr(rounds, name), err_msg=name)
-    np.testing.assert_array_equal(b_walk, b_rounds)
+    _assert_same(walk, rounds, b_walk, b_rounds)
+    if kernels.fifo_walk is not None:  # and compiled
+        b_jit = kw["busy_until_s"].copy()
+        _assert_same(walk, schedule_fifo(**{**kw, "busy_until_s": b_jit}), b_walk, b_jit)
 
 
 def test_schedule_fifo_runs_rounds_on_a_batch(monkeypatch):
     rng = np.random.default_rng(7)
     kw = _jobs(rng, ROUNDS_MIN_JOBS + 5, 30, ties=False)
+    monkeypatch.setattr(kernels, "fifo_walk", None)  # without numba
     calls = []
     real = offloading._schedule_rounds
     monkeypatch.setattr(offloading, "_schedule_rounds", lambda *a: calls.append(1) or real(*a))
@@ -98,3 +127,11 @@ def test_schedule_fifo_runs_rounds_on_a_batch(monkeypatch):
     walk = _schedule_walk(**{**kw, "busy_until_s": kw["busy_until_s"].copy()})
     assert calls == [1]
     np.testing.assert_array_equal(got.finish_s, walk.finish_s)
+
+
+def test_skyfleet_jit_0_turns_the_compiled_loops_off():
+    code = "from skyfleet.lacnet import kernels as k; print(k.fifo_walk is None, k.rate is None)"
+    env = {**os.environ, kernels.JIT_ENV: "0"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "True"]

@@ -6,7 +6,7 @@ import pytest
 
 from skyfleet.brain.schemes import make_scheme
 from skyfleet.config import load_scenario, replace
-from skyfleet.lacnet import offloading
+from skyfleet.lacnet import kernels, offloading
 from skyfleet.lacnet import vec as vec_module
 from skyfleet.lacnet.env import LacnetEnv
 from skyfleet.lacnet.vec import VecLacnetEnv, make_vec_env
@@ -82,10 +82,11 @@ def test_exact_mode_with_the_closed_form_chain_is_e_single_envs_bit_for_bit(name
         ("high_threat", "greedy", FREE_RIDERS),
     ],
 )
-def test_exact_mode_with_the_fifo_in_rounds_is_the_walk_of_single_envs(
-    name, scheme, extra, monkeypatch
-):
-    # the batch's FIFO runs in numpy rounds from its first job, the single envs' as the walk
+def test_exact_mode_on_the_numpy_paths_is_the_walk_of_single_envs(name, scheme, extra, monkeypatch):
+    # the compiled loops off (as without numba): the batch's FIFO runs in numpy rounds from its
+    # first job, the single envs' as the Python walk, and the ratings in numpy rounds
+    monkeypatch.setattr(kernels, "fifo_walk", None)
+    monkeypatch.setattr(kernels, "rate", None)
     monkeypatch.setattr(vec_module, "schedule_fifo", offloading._schedule_rounds)
     assert 3 * 25 < offloading.ROUNDS_MIN_JOBS  # a single env's slot: about 25 tasks
     _exact_mode_against_single_envs(name, scheme, extra)

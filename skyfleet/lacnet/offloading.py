@@ -12,10 +12,11 @@ Computation energy (Eq. 11) is κ f² times the cycles actually executed.
 
 from __future__ import annotations
 
-import heapq
 from dataclasses import dataclass
 
 import numpy as np
+
+from skyfleet.lacnet import kernels
 
 
 @dataclass(frozen=True)
@@ -62,13 +63,14 @@ def schedule_fifo(
 
     A FIFO queue is a sequential recursion (each start depends on the previous end on the same
     CPU; abandon, abort and fallback make it non-linear), so the jobs are walked once in
-    (arrival, CPU, index) order as Python scalars: the jobs in one sorted list, merged with a
-    small heap of the declined jobs' fallbacks as they arise — O(J log J), and for the tens of
-    jobs of a slot several times faster than numpy rounds over tiny arrays. CPU indices need
-    not be small: a batch of independent fleets is one call with each fleet's CPUs numbered
-    apart (no CPU is shared, so each fleet's jobs keep their own order). From
-    `ROUNDS_MIN_JOBS` jobs on (a large batch of fleets) the same recursion runs as numpy rounds over
-    all CPUs at once instead (`_schedule_rounds`: the same numbers, bit for bit).
+    (arrival, CPU, index) order (`kernels.walk`): the jobs in one sorted list, merged with a
+    small heap of the declined jobs' fallbacks as they arise — O(J log J). The walk is
+    compiled by numba (`kernels.fifo_walk`: 11 µs for a slot's 25 jobs, 18 µs for 200); with
+    the compiled loops off it runs in Python scalars (27 / 158 µs), and from
+    `ROUNDS_MIN_JOBS` jobs on (a large batch of fleets) as numpy rounds over all CPUs at once
+    instead (`_schedule_rounds`). All three give the same numbers, bit for bit. CPU indices
+    need not be small: a batch of independent fleets is one call with each fleet's CPUs
+    numbered apart (no CPU is shared, so each fleet's jobs keep their own order).
     """
     j = int(provider.size)
     if j == 0:
@@ -76,7 +78,11 @@ def schedule_fifo(
         zi = np.zeros(0, dtype=np.int64)
         zb = np.zeros(0, dtype=bool)
         return Schedule(e, e, e, zb, zi, e, zb)
-    if j >= ROUNDS_MIN_JOBS and (admission is None or fallback_delay_s > 0.0):
+    if (
+        kernels.fifo_walk is None
+        and j >= ROUNDS_MIN_JOBS
+        and (admission is None or fallback_delay_s > 0.0)
+    ):
         return _schedule_rounds(
             provider,
             arrival_s,
@@ -89,65 +95,44 @@ def schedule_fifo(
             fallback_f_hz,
             fallback_delay_s,
         )
-    cpu = provider.tolist()
-    arr = arrival_s.tolist()
-    cyc = cycles.tolist()
-    f = f_hz.tolist()
-    dl = deadline_abs_s.tolist()
-    adm = [False] * j if admission is None else admission.tolist()
-    fb_cpu = cpu if fallback_cpu is None else fallback_cpu.tolist()
-    fb_f = f if fallback_f_hz is None else fallback_f_hz.tolist()
-    busy = busy_until_s.tolist()
-    start = [0.0] * j
-    finish = [0.0] * j
-    done = [0.0] * j
-    declined = [False] * j
-    inf = float("inf")
-    # (arrival, cpu, index): ties in arrival are served in CPU then index order
-    queue = np.lexsort((np.arange(j), provider, arrival_s)).tolist()
-    side: list[tuple[float, int, int]] = []  # declined jobs on their way to the fallback CPU
-    nxt = 0
-    while nxt < j or side:
-        if side and (nxt == j or side[0] < (arr[queue[nxt]], cpu[queue[nxt]], queue[nxt])):
-            a, p, k = heapq.heappop(side)
-        else:
-            k = queue[nxt]
-            nxt += 1
-            a, p = arr[k], cpu[k]
-        s = a if a > busy[p] else busy[p]
-        full = s + cyc[k] / f[k]
-        if adm[k] and not declined[k] and full > dl[k]:
-            declined[k] = True
-            p2 = fb_cpu[k]
-            cpu[k] = p2
-            f[k] = fb_f[k]
-            heapq.heappush(side, (a + fallback_delay_s, p2, k))
-            continue
-        start[k] = s
-        if s < dl[k]:
-            end = full if full < dl[k] else dl[k]
-            finish[k] = full
-            done[k] = (end - s) * f[k]
-            busy[p] = end
-        else:  # cannot start before its deadline: abandoned, CPU untouched
-            finish[k] = inf
+    # (arrival, CPU, index): ties in arrival are served in CPU then index order
+    queue = np.lexsort((np.arange(j), provider, arrival_s))
+    cpu = np.array(provider, dtype=np.int64)
+    f = np.array(f_hz, dtype=np.float64)
+    adm = np.zeros(j, dtype=bool) if admission is None else np.asarray(admission, dtype=bool)
+    fb_cpu = cpu if fallback_cpu is None else np.asarray(fallback_cpu, dtype=np.int64)
+    fb_f = f if fallback_f_hz is None else np.asarray(fallback_f_hz, dtype=np.float64)
+    ins = (queue, cpu, arrival_s, cycles, f, deadline_abs_s, adm, fb_cpu, fb_f)
+    busy = np.array(busy_until_s, dtype=np.float64)
+    outs = (np.zeros(j), np.zeros(j), np.zeros(j), np.zeros(j, dtype=bool))  # start … declined
+    heap = (np.zeros(j), np.zeros(j, dtype=np.int64), np.zeros(j, dtype=np.int64))
+    if kernels.fifo_walk is not None:  # compiled
+        f64 = np.float64
+        ins = tuple(np.asarray(x, dtype=f64) if x.dtype.kind == "f" else x for x in ins)
+        kernels.fifo_walk(*ins, float(fallback_delay_s), busy, *outs, *heap)
+    else:  # the same loop in Python scalars: on lists, several times faster than on arrays
+        py = [x.tolist() for x in (*ins, busy, *outs, *heap)]
+        kernels.walk(*py[:9], float(fallback_delay_s), *py[9:])
+        cpu, f, busy = np.array(py[1], dtype=np.int64), np.array(py[4]), np.array(py[9])
+        outs = (np.array(py[10]), np.array(py[11]), np.array(py[12]), np.array(py[13]))
     busy_until_s[:] = busy
-    finish_a = np.array(finish)
+    start, finish, done, declined = outs
     return Schedule(
-        np.array(start),
-        finish_a,
-        np.minimum(np.array(done), cycles),  # clip rounding: a completed job did its cycles
-        finish_a <= deadline_abs_s,
-        np.array(cpu, dtype=np.int64),
-        np.array(f),
-        np.array(declined),
+        start,
+        finish,
+        np.minimum(done, cycles),  # clip rounding: a completed job did its cycles
+        finish <= deadline_abs_s,
+        cpu,
+        f,
+        declined,
     )
 
 
 ROUNDS_MIN_JOBS = 700
-"""From this many jobs `schedule_fifo` serves all CPUs' queues in numpy rounds: the walk costs
-about 1 µs a job, the rounds about 0.25 ms plus 0.4 µs a job (a slot of N = 20, greedy: equal
-at about 700 jobs, a batch of E = 32; at E = 64 the rounds take 0.6 of the walk's time)."""
+"""From this many jobs `schedule_fifo` without the compiled walk serves all CPUs' queues in
+numpy rounds: the Python walk costs about 1 µs a job, the rounds about 0.25 ms plus 0.4 µs a
+job (a slot of N = 20, greedy: equal at about 700 jobs, a batch of E = 32; at E = 64 the rounds
+take 0.6 of the walk's time)."""
 
 
 def round_order(groups: np.ndarray) -> tuple[np.ndarray, list[int]]:

@@ -47,6 +47,7 @@ from skyfleet.flight.kinematics import halt, stop_at_area
 from skyfleet.flight.propulsion import propulsion_power_w
 from skyfleet.flight.separation import enforce_separation
 from skyfleet.flight.smoothing import RuckigSmoother
+from skyfleet.lacnet import kernels
 from skyfleet.lacnet.adversaries import BYZANTINE, HONEST, SELFISH
 from skyfleet.lacnet.chain import ClosedFormChain
 from skyfleet.lacnet.metrics import EpisodeMetrics
@@ -72,6 +73,14 @@ RNG_MODES = ("exact", "batched")
 def _fused(tracks: np.ndarray, lam: float) -> np.ndarray:
     """R = λ R_s + (1 − λ) R_l of tracks (…, 2) [short, long] (`ReputationTable.score`)."""
     return lam * tracks[..., 0] + (1.0 - lam) * tracks[..., 1]
+
+
+def _audited_lie(cycles: np.ndarray, t_comp: np.ndarray, f_commit: np.ndarray) -> np.ndarray:
+    """The audit's verdict per record: the observed rate below the committed one by more than
+    the tolerance (`trust.audit`; no time measured: no lie)."""
+    with np.errstate(divide="ignore"):
+        f_obs = np.where(t_comp > 0, cycles / np.where(t_comp > 0, t_comp, 1.0), np.inf)
+    return f_obs < (1.0 - AUDIT_TOLERANCE) * f_commit
 
 
 def supports(sc: Scenario) -> bool:
@@ -785,17 +794,18 @@ class VecLacnetEnv:
         if not d.shape[1]:
             return
         order = np.lexsort((d[1], d[0]))
+        tr = self.scenario.trust
+        if kernels.rate is not None:  # the records one by one, compiled (same numbers)
+            self._rate_compiled(d[:, order], tr)
+            return
         perm, bounds = round_order(d[0, order])
         by_round = order[perm]
         env_f, _, req_f, prov_f, fb_all, cyc, t_comp, f_commit, _ = d[:, by_round]
-        tr = self.scenario.trust
         lam, bs0, bl0, pen = tr.fusion_lambda, tr.beta_s, tr.beta_l, tr.r_penalty
         n_id = self.n_id
         tracks = self._tracks.reshape(-1, 2)  # (E·I, 2) a view: [short, long] per row
         beta0 = np.array([bs0, bl0])
-        with np.errstate(divide="ignore"):
-            f_obs = np.where(t_comp > 0, cyc / np.where(t_comp > 0, t_comp, 1.0), np.inf)
-        lie_all = f_obs < (1.0 - AUDIT_TOLERANCE) * f_commit
+        lie_all = _audited_lie(cyc, t_comp, f_commit)
         lie_any = np.logical_or.reduceat(lie_all, bounds[:-1]).tolist()
         env = env_f.astype(np.int64)
         i_prv = env * n_id + prov_f.astype(np.int64)
@@ -836,6 +846,27 @@ class VecLacnetEnv:
                 tracks[ip, 0] = np.minimum(np.maximum(s, 0.0), 1.0)
                 tracks[ip, 1] = np.minimum(np.maximum(lv, 0.0), 1.0)
             score_f[s_prv[sl]] = _fused(tracks[ip_all], lam)
+
+    def _rate_compiled(self, d: np.ndarray, tr: Any) -> None:
+        """`_execute_due`'s ratings by `kernels.rate`: the records `d` (its pending rows) in
+        each env's release order."""
+        env, _, req, prov, fb, cyc, t_comp, f_commit, _ = d
+        kernels.rate(
+            env.astype(np.int64),
+            req.astype(np.int64),
+            prov.astype(np.int64),
+            np.ascontiguousarray(fb),
+            _audited_lie(cyc, t_comp, f_commit),
+            self._tracks,
+            np.ascontiguousarray(self.score),
+            self.audit_lies,
+            tr.beta_s,
+            tr.beta_l,
+            tr.fusion_lambda,
+            tr.r_penalty,
+            MIN_ACCUSER_WEIGHT,
+            AUDIT_SEVERITY,
+        )
 
     # ------------------------------------------------------------------ the fleets
 

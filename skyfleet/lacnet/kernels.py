@@ -1,0 +1,166 @@
+"""Compiled loops for the env's sequential recursions (numba), with numpy paths as fallback.
+
+Two recursions of a slot do not vectorise: the FIFO CPUs (each start waits for the previous
+end on the same CPU, with abandon, abort and admission fallbacks) and the reputation contract's
+ratings (each rating reads the scores the previous one left). In numpy they run as rounds over
+all queues at once (`offloading._schedule_rounds`, `VecLacnetEnv._execute_due`), whose length is
+set by the busiest queue, not by the batch; here they are the plain loops, compiled by numba
+(`njit`, no fastmath): the same IEEE-754 operations on the same float64 values in the same
+order as the Python walk and the numpy rounds, so the same numbers bit for bit
+(`tests/test_lacnet_fifo.py`, `tests/test_lacnet_vec.py`). Compiled on first use (about 1.4 s of
+CPU for both) and cached beside this file (numba's `cache=True`; a read-only install falls back
+to numba's user-wide cache), so later processes only load them: importing numba and the first
+call of a cached kernel add about 0.8 s of CPU to a process's start.
+
+`SKYFLEET_JIT=0` in the environment turns the kernels off (the numpy paths run, with the same
+numbers); without numba installed they are off too.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+JIT_ENV = "SKYFLEET_JIT"
+
+
+def _njit() -> Callable[[Callable], Any] | None:
+    if os.environ.get(JIT_ENV, "1").strip() == "0":
+        return None
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba.njit(cache=True, nogil=True)
+
+
+# -- the FIFO CPUs -------------------------------------------------------------------------
+
+
+def walk(
+    queue: Any,
+    cpu: Any,
+    arr: Any,
+    cyc: Any,
+    f: Any,
+    dl: Any,
+    adm: Any,
+    fb_cpu: Any,
+    fb_f: Any,
+    fb_delay: float,
+    busy: Any,
+    start: Any,
+    finish: Any,
+    done: Any,
+    declined: Any,
+    ha: Any,
+    hp: Any,
+    hk: Any,
+) -> None:
+    """`offloading.schedule_fifo`'s walk: the jobs in `queue` order (arrival, CPU, index)
+    merged with a binary heap (`ha`, `hp`, `hk`: room for every job) of the declined jobs'
+    fallbacks, (arrival there, CPU, job) compared as tuples; `cpu`, `f`, `busy` and the outputs
+    `start`, `finish`, `done`, `declined` are written in place. Run as it is on Python lists
+    (numba off) or compiled on arrays (`fifo_walk`)."""
+    j = len(queue)
+    hn = 0
+    nxt = 0
+    while nxt < j or hn > 0:
+        side = hn > 0 and (
+            nxt == j or (ha[0], hp[0], hk[0]) < (arr[queue[nxt]], cpu[queue[nxt]], queue[nxt])
+        )
+        if side:
+            a, p, k = ha[0], hp[0], hk[0]
+            hn -= 1  # pop: the last entry sifts down from the root
+            last = (ha[hn], hp[hn], hk[hn])
+            i = 0
+            while 2 * i + 1 < hn:
+                c = 2 * i + 1
+                if c + 1 < hn and (ha[c + 1], hp[c + 1], hk[c + 1]) < (ha[c], hp[c], hk[c]):
+                    c += 1
+                if not (ha[c], hp[c], hk[c]) < last:
+                    break
+                ha[i], hp[i], hk[i] = ha[c], hp[c], hk[c]
+                i = c
+            ha[i], hp[i], hk[i] = last
+        else:
+            k = queue[nxt]
+            nxt += 1
+            a, p = arr[k], cpu[k]
+        s = a if a > busy[p] else busy[p]
+        full = s + cyc[k] / f[k]
+        if adm[k] and not declined[k] and full > dl[k]:
+            declined[k] = True
+            p2 = fb_cpu[k]
+            cpu[k] = p2
+            f[k] = fb_f[k]
+            new = (a + fb_delay, p2, k)  # push: sift up from the end
+            i = hn
+            hn += 1
+            while i > 0 and new < (ha[(i - 1) // 2], hp[(i - 1) // 2], hk[(i - 1) // 2]):
+                par = (i - 1) // 2
+                ha[i], hp[i], hk[i] = ha[par], hp[par], hk[par]
+                i = par
+            ha[i], hp[i], hk[i] = new
+            continue
+        start[k] = s
+        if s < dl[k]:
+            end = full if full < dl[k] else dl[k]
+            finish[k] = full
+            done[k] = (end - s) * f[k]
+            busy[p] = end
+        else:  # cannot start before its deadline: abandoned, CPU untouched
+            finish[k] = np.inf
+
+
+# -- the reputation contract's ratings -----------------------------------------------------
+
+
+def _rate(
+    env: np.ndarray,
+    req: np.ndarray,
+    prov: np.ndarray,
+    fb: np.ndarray,
+    lie: np.ndarray,
+    tracks: np.ndarray,
+    score: np.ndarray,
+    lies: np.ndarray,
+    beta_s: float,
+    beta_l: float,
+    lam: float,
+    penalty: float,
+    min_weight: float,
+    severity: int,
+) -> None:
+    """`VecLacnetEnv._execute_due`'s ratings, record after record (each env's records in their
+    order; envs share nothing): tracks (E, I, 2) [short, long], the fused scores (E, I) and the
+    lies counted per env (E,) are updated in place."""
+    for r in range(env.size):
+        e, i_r, i_p = env[r], req[r], prov[r]
+        mx = 1e-12  # the accuser's weight: its score over the env's best (the contract's rule)
+        for i in range(score.shape[1]):
+            if score[e, i] > mx:
+                mx = score[e, i]
+        w = score[e, i_r] / mx
+        bs, bl = w * beta_s, w * beta_l
+        s, lv = tracks[e, i_p, 0], tracks[e, i_p, 1]
+        if lie[r] and w >= min_weight:  # an audited lie: the malicious branch, `severity` times
+            lies[e] += 1
+            for _ in range(severity):
+                s = min(max(s - bs * penalty, 0.0), 1.0)
+                lv = min(max((1.0 - bl) * lv + bl * 0.0, 0.0), 1.0)
+        else:
+            s = min(max((1.0 - bs) * s + bs * fb[r], 0.0), 1.0)
+            lv = min(max((1.0 - bl) * lv + bl * fb[r], 0.0), 1.0)
+        tracks[e, i_p, 0], tracks[e, i_p, 1] = s, lv
+        score[e, i_p] = lam * s + (1.0 - lam) * lv
+
+
+_jit = _njit()
+fifo_walk: Callable[..., None] | None = None if _jit is None else _jit(walk)
+"""The compiled FIFO walk, or None (kernels off)."""
+rate: Callable[..., None] | None = None if _jit is None else _jit(_rate)
+"""The compiled ratings, or None (kernels off)."""
