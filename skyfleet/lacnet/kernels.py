@@ -120,10 +120,8 @@ def walk(
 
 
 def _rate(
-    env: np.ndarray,
-    req: np.ndarray,
-    prov: np.ndarray,
-    fb: np.ndarray,
+    order: np.ndarray,
+    rec: np.ndarray,
     lie: np.ndarray,
     tracks: np.ndarray,
     score: np.ndarray,
@@ -135,11 +133,15 @@ def _rate(
     min_weight: float,
     severity: int,
 ) -> None:
-    """`VecLacnetEnv._execute_due`'s ratings, record after record (each env's records in their
-    order; envs share nothing): tracks (E, I, 2) [short, long], the fused scores (E, I) and the
-    lies counted per env (E,) are updated in place."""
-    for r in range(env.size):
-        e, i_r, i_p = env[r], req[r], prov[r]
+    """`VecLacnetEnv._execute_due`'s ratings, record after record in `order` (each env's
+    records in their order; envs share nothing): `rec` holds the records as the pending rows
+    (env, release time, requester, provider, feedback, …) and `lie` the audit's verdicts;
+    self-ratings change nothing and are skipped. Tracks (E, I, 2) [short, long], the fused
+    scores (E, I) and the lies counted per env (E,) are updated in place."""
+    for r in order:
+        e, i_r, i_p = int(rec[0, r]), int(rec[2, r]), int(rec[3, r])
+        if i_r == i_p:
+            continue
         mx = 1e-12  # the accuser's weight: its score over the env's best (the contract's rule)
         for i in range(score.shape[1]):
             if score[e, i] > mx:
@@ -153,8 +155,9 @@ def _rate(
                 s = min(max(s - bs * penalty, 0.0), 1.0)
                 lv = min(max((1.0 - bl) * lv + bl * 0.0, 0.0), 1.0)
         else:
-            s = min(max((1.0 - bs) * s + bs * fb[r], 0.0), 1.0)
-            lv = min(max((1.0 - bl) * lv + bl * fb[r], 0.0), 1.0)
+            fb = rec[4, r]
+            s = min(max((1.0 - bs) * s + bs * fb, 0.0), 1.0)
+            lv = min(max((1.0 - bl) * lv + bl * fb, 0.0), 1.0)
         tracks[e, i_p, 0], tracks[e, i_p, 1] = s, lv
         score[e, i_p] = lam * s + (1.0 - lam) * lv
 

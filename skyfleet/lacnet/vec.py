@@ -12,7 +12,8 @@ sequential recursions are batched as follows: the FIFO CPUs of all envs are one
 `schedule_fifo` call over (E·(N+1)) CPUs (envs share no CPU, so one heap serves them all in
 each env's own order); the fleets are one Ruckig call over 2·E·N axes (axes are independent:
 `Synchronization.No`), with the separation guard run per env only where a pair comes near;
-the reputation records are rated in rounds, one record of every env per round.
+the reputation records are rated record by record in compiled code (`kernels.rate`; without
+it in numpy rounds, one record of every env per round).
 
 Two random modes (`rng=`):
 
@@ -26,8 +27,11 @@ Two random modes (`rng=`):
 - ``"batched"``: one stream per kind for the whole batch (tasks, channels, behaviours, DoS),
   drawn in one call each. Each env then sees a different but equally distributed draw — the
   episodes are statistically indistinguishable from single-env ones, not identical (a test
-  compares per-episode metrics over many episodes). World draws (hardware, start positions,
-  adversaries) stay per env and identical. For training, where only the distribution matters.
+  compares per-episode metrics over many episodes). The A2A fading's uniform phase is drawn
+  and its cosine taken in float32 (a 2^-24 grid, an ulp of 6e-8), five times cheaper than
+  in float64 and below anything a fading statistic can resolve. World draws (hardware, start
+  positions, adversaries) stay per env and identical. For training, where only the
+  distribution matters.
 
 Not supported: the real SS-PBFT engine (`trust.engine = "pbft"`: refused), a `SlotRecord` per
 slot (`last`), and Rerun recordings.
@@ -348,7 +352,9 @@ class VecLacnetEnv:
         chan = self._st_chan
         if len(chan) == 1 and e > 1:
             ex = chan[0].standard_exponential((e, p))
-            cos_phi = np.cos((2.0 * math.pi) * chan[0].random((e, p)))
+            # the Rician phase in float32 (module docstring, "batched")
+            u32 = chan[0].random((e, p), dtype=np.float32)
+            cos_phi = np.cos(np.float32(2.0 * math.pi) * u32).astype(np.float64)
         else:
             ex = np.empty((e, p))
             cos_phi = np.empty((e, p))
@@ -779,14 +785,18 @@ class VecLacnetEnv:
     def _execute_due(self, t: float, block: int) -> None:
         """Rate, as block number `block` (0 without the chain), the records released by `t`
         whose commitment's block came before it, each env's in release order (ties:
-        submission), with the contract's rule (`lacnet.chain._ContractFeed.execute_due`), one
-        record of every env per round."""
+        submission), with the contract's rule (`lacnet.chain._ContractFeed.execute_due`):
+        record by record compiled (`_rate_compiled`), else one record of every env per round."""
         p = self._pending
         due = (p[1] <= t) & (p[8] < block)  # released, and its commitment's block is cut
         if not due.any():
             return
         d = p[:, due]
         self._pending = p[:, ~due]
+        tr = self.scenario.trust
+        if kernels.rate is not None:  # the records one by one, compiled (same numbers)
+            self._rate_compiled(d, tr)
+            return
         # self-ratings change nothing: drop them, then each env's records in release order
         # (ties: submission, the pending order, which lexsort keeps); round r rates the r-th
         # record of every env (one slice each)
@@ -794,10 +804,6 @@ class VecLacnetEnv:
         if not d.shape[1]:
             return
         order = np.lexsort((d[1], d[0]))
-        tr = self.scenario.trust
-        if kernels.rate is not None:  # the records one by one, compiled (same numbers)
-            self._rate_compiled(d[:, order], tr)
-            return
         perm, bounds = round_order(d[0, order])
         by_round = order[perm]
         env_f, _, req_f, prov_f, fb_all, cyc, t_comp, f_commit, _ = d[:, by_round]
@@ -848,15 +854,13 @@ class VecLacnetEnv:
             score_f[s_prv[sl]] = _fused(tracks[ip_all], lam)
 
     def _rate_compiled(self, d: np.ndarray, tr: Any) -> None:
-        """`_execute_due`'s ratings by `kernels.rate`: the records `d` (its pending rows) in
-        each env's release order."""
-        env, _, req, prov, fb, cyc, t_comp, f_commit, _ = d
+        """`_execute_due`'s ratings by `kernels.rate`: the due records `d` (pending rows) in
+        release order (ties: submission, the pending order, which a stable sort keeps), so
+        each env's in its own order; envs share nothing, so how they interleave is moot."""
         kernels.rate(
-            env.astype(np.int64),
-            req.astype(np.int64),
-            prov.astype(np.int64),
-            np.ascontiguousarray(fb),
-            _audited_lie(cyc, t_comp, f_commit),
+            np.argsort(d[1], kind="stable"),
+            d,
+            _audited_lie(d[5], d[6], d[7]),
             self._tracks,
             np.ascontiguousarray(self.score),
             self.audit_lies,
