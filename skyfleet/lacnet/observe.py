@@ -249,8 +249,7 @@ def observe(
     for j, name in enumerate(lay.nbr_names):
         f[..., j] = per_nbr[name]
     f[~valid] = 0.0
-    np.minimum(obs, OBS_BOUND, out=obs)
-    np.maximum(obs, -OBS_BOUND, out=obs)
+    np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)  # one pass: 3x two in place at E·N = 1280
     mask = np.ones((r, k + 1), dtype=np.int8)
     mask[:, 1:] = valid
     return obs, mask

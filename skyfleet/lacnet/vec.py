@@ -924,9 +924,22 @@ class VecLacnetEnv:
         iu, ju = self._iu, self._ju
         c = self._pair_sq  # the squared pair distances at `prev`, as _observe measured them
         step = cand - prev
-        dr = np.take(step, iu, axis=1) - np.take(step, ju, axis=1)
-        reach = np.sqrt(np.einsum("epk,epk->ep", dr, dr)) + d_min
-        near = (c < (reach * 1.001 + 1e-6) ** 2).any(axis=1)
+        # a pair's relative step is at most twice the env's longest step: envs whose closest
+        # pair is farther apart than that bound (inflated by 1e-9, far beyond rounding) allows
+        # cannot have a near pair, and the exact test runs on the others only
+        longest = np.sqrt(np.einsum("enk,enk->en", step, step).max(axis=1))
+        bound = 2.0 * longest * (1.0 + 1e-9) + d_min
+        near = c.min(axis=1, initial=np.inf) < (bound * 1.001 + 1e-6) ** 2
+        if near.any():
+            some = None if near.all() else np.flatnonzero(near)
+            st, c_s = (step, c) if some is None else (step[some], c[some])
+            dr = np.take(st, iu, axis=1) - np.take(st, ju, axis=1)
+            reach = np.sqrt(np.einsum("epk,epk->ep", dr, dr)) + d_min
+            exact = (c_s < (reach * 1.001 + 1e-6) ** 2).any(axis=1)
+            if some is None:
+                near = exact
+            else:
+                near[some] = exact
         pos = cand
         if near.any():
             pos = cand.copy()
