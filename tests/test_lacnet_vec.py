@@ -84,9 +84,10 @@ def test_exact_mode_with_the_closed_form_chain_is_e_single_envs_bit_for_bit(name
 )
 def test_exact_mode_on_the_numpy_paths_is_the_walk_of_single_envs(name, scheme, extra, monkeypatch):
     # the compiled loops off (as without numba): the batch's FIFO runs in numpy rounds from its
-    # first job, the single envs' as the Python walk, and the ratings in numpy rounds
-    monkeypatch.setattr(kernels, "fifo_walk", None)
-    monkeypatch.setattr(kernels, "rate", None)
+    # first job, the single envs' as the Python walk, the ratings in numpy rounds, and each
+    # env's draws are Generator calls from Python
+    for kernel in ("fifo_walk", "rate", "draw_poisson", "draw_random", "draw_a2a", "draw_a2g"):
+        monkeypatch.setattr(kernels, kernel, None)
     monkeypatch.setattr(vec_module, "schedule_fifo", offloading._schedule_rounds)
     assert 3 * 25 < offloading.ROUNDS_MIN_JOBS  # a single env's slot: about 25 tasks
     _exact_mode_against_single_envs(name, scheme, extra)
@@ -244,3 +245,41 @@ def test_the_batched_env_imports_no_torch_pettingzoo_or_gymnasium():
         "bad = {'torch', 'pettingzoo', 'gymnasium'} & set(sys.modules); assert not bad, bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.skipif(kernels.draw_random is None, reason="compiled loops are off")
+def test_compiled_draws_are_the_generators_own_draws():
+    # each env's draws from its own generator, as E Python calls make them (sizes with zeros,
+    # Poisson rates on both sides of numpy's switch to its rejection sampler at 10), and the
+    # generators left in the same states
+    e = 6
+    mine = [np.random.default_rng(i) for i in range(e)]
+    ref = [np.random.default_rng(i) for i in range(e)]
+    typed = kernels.generators(mine)
+    lam = np.random.default_rng(99).uniform(0.0, 30.0, (e, 25))
+    counts = np.empty(lam.shape, dtype=np.int64)
+    kernels.draw_poisson(typed, lam, counts)
+    np.testing.assert_array_equal(
+        counts, np.stack([g.poisson(r) for g, r in zip(ref, lam, strict=True)])
+    )
+    sizes = np.array([0, 3, 7, 0, 9, 2])
+    u = np.empty(sizes.sum())
+    kernels.draw_random(typed, sizes, u)
+    np.testing.assert_array_equal(
+        u, np.concatenate([g.random(s) for g, s in zip(ref, sizes, strict=True)])
+    )
+    ex, ph = np.empty((e, 11)), np.empty((e, 11))
+    kernels.draw_a2a(typed, ex, ph)
+    for i, g in enumerate(ref):
+        np.testing.assert_array_equal(ex[i], g.standard_exponential(11))
+        np.testing.assert_array_equal(ph[i], g.random(11))
+    uni, ex_l, z_l = np.empty((2, sizes.sum())), np.empty(sizes.sum()), np.empty(sizes.sum())
+    kernels.draw_a2g(typed, sizes, uni, ex_l, z_l)
+    want = [
+        (g.random((2, s)), g.standard_exponential(s), g.standard_normal(s))
+        for g, s in zip(ref, sizes, strict=True)
+    ]
+    np.testing.assert_array_equal(uni, np.concatenate([w[0] for w in want], axis=1))
+    np.testing.assert_array_equal(ex_l, np.concatenate([w[1] for w in want]))
+    np.testing.assert_array_equal(z_l, np.concatenate([w[2] for w in want]))
+    assert [g.bit_generator.state for g in mine] == [g.bit_generator.state for g in ref]

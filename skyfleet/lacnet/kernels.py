@@ -1,4 +1,5 @@
-"""Compiled loops for the env's sequential recursions (numba), with numpy paths as fallback.
+"""Compiled loops (numba) for the env's sequential recursions and the exact batched env's
+per-env draws, with the numpy paths as fallback.
 
 Two recursions of a slot do not vectorise: the FIFO CPUs (each start waits for the previous
 end on the same CPU, with abandon, abort and admission fallbacks) and the reputation contract's
@@ -11,6 +12,11 @@ order as the Python walk and the numpy rounds, so the same numbers bit for bit
 CPU for both) and cached beside this file (numba's `cache=True`; a read-only install falls back
 to numba's user-wide cache), so later processes only load them: importing numba and the first
 call of a cached kernel add about 0.8 s of CPU to a process's start.
+
+The exact batched env draws each env's own streams (`VecLacnetEnv`, `rng="exact"`): E
+Generator calls per kind of draw from Python, or one compiled loop over the E generators
+(`draw_*`, numba's Generator methods: numpy's algorithms on the same bit generators, so the
+same numbers and the same states after).
 
 `SKYFLEET_JIT=0` in the environment turns the kernels off (the numpy paths run, with the same
 numbers); without numba installed they are off too.
@@ -162,8 +168,68 @@ def _rate(
         score[e, i_p] = lam * s + (1.0 - lam) * lv
 
 
+# -- per-env random streams ----------------------------------------------------------------
+# numba's Generator methods run numpy's own algorithms on the generator's bit generator and
+# advance its state, so a loop over E generators draws, env by env, exactly what E calls of
+# the same methods from Python draw (`tests/test_lacnet_vec.py`, exact mode against single envs)
+
+
+def _draw_poisson(gens: Any, lam: np.ndarray, out: np.ndarray) -> None:
+    """out[e, k] = gens[e].poisson(lam[e, k]), each env's row in order."""
+    for e in range(len(gens)):
+        g = gens[e]
+        for k in range(lam.shape[1]):
+            out[e, k] = g.poisson(lam[e, k])
+
+
+def _draw_random(gens: Any, sizes: np.ndarray, out: np.ndarray) -> None:
+    """Env e's `random(sizes[e])` into `out` (flat, env-major)."""
+    o = 0
+    for e in range(len(gens)):
+        g = gens[e]
+        for k in range(sizes[e]):
+            out[o + k] = g.random()
+        o += sizes[e]
+
+
+def _draw_a2a(gens: Any, ex: np.ndarray, u: np.ndarray) -> None:
+    """Env e's `standard_exponential(P)` into ex[e], then its `random(P)` into u[e]."""
+    for e in range(len(gens)):
+        g = gens[e]
+        ex[e] = g.standard_exponential(ex.shape[1])
+        u[e] = g.random(u.shape[1])
+
+
+def _draw_a2g(gens: Any, sizes: np.ndarray, uni: np.ndarray, ex: np.ndarray, z: np.ndarray) -> None:
+    """Env e's `random((2, n))`, `standard_exponential(n)`, `standard_normal(n)` (n =
+    sizes[e]) into its stretch of uni (2, L), ex (L,), z (L,)."""
+    o = 0
+    for e in range(len(gens)):
+        g = gens[e]
+        n = sizes[e]
+        uni[:, o : o + n] = g.random((2, n))
+        ex[o : o + n] = g.standard_exponential(n)
+        z[o : o + n] = g.standard_normal(n)
+        o += n
+
+
 _jit = _njit()
 fifo_walk: Callable[..., None] | None = None if _jit is None else _jit(walk)
 """The compiled FIFO walk, or None (kernels off)."""
 rate: Callable[..., None] | None = None if _jit is None else _jit(_rate)
 """The compiled ratings, or None (kernels off)."""
+draw_poisson: Callable[..., None] | None = None if _jit is None else _jit(_draw_poisson)
+draw_random: Callable[..., None] | None = None if _jit is None else _jit(_draw_random)
+draw_a2a: Callable[..., None] | None = None if _jit is None else _jit(_draw_a2a)
+draw_a2g: Callable[..., None] | None = None if _jit is None else _jit(_draw_a2g)
+"""The compiled per-env draws, or None (kernels off)."""
+
+
+def generators(gens: list[np.random.Generator]) -> Any:
+    """The generators as the list the compiled draws take (numba's typed List, which refers
+    to the same generators), or None with the kernels off."""
+    if draw_random is None:
+        return None
+    from numba import typed
+
+    return typed.List(gens)

@@ -20,9 +20,12 @@ Two random modes (`rng=`):
 - ``"exact"`` (default): every env keeps the single env's own random streams, so env e is
   *identical* to `LacnetEnv(scenario, seed=seed + e)` reset with episode seed + e: the same
   observations, masks, rewards, positions and queues, bit for bit (`tests/test_lacnet_vec.py`).
-  The streams are drawn env by env (a dozen small draws each per slot); everything else runs
-  on the whole batch. Episode metrics are sums over the same numbers, added per env in one
-  pass (`np.bincount`) instead of `np.sum`'s pairwise order: equal to float rounding.
+  The streams are drawn env by env (a dozen small draws each per slot), each kind of draw in
+  one compiled loop over the envs' generators (`kernels.draw_*`: numba runs numpy's own
+  algorithms on each generator's bit generator and advances it, so the same numbers as the
+  Python calls, which run with the kernels off); everything else runs on the whole batch.
+  Episode metrics are sums over the same numbers, added per env in one pass (`np.bincount`)
+  instead of `np.sum`'s pairwise order: equal to float rounding.
   This is the mode for evaluation: a batched sweep gives the numbers of E single runs.
 - ``"batched"``: one stream per kind for the whole batch (tasks, channels, behaviours, DoS),
   drawn in one call each. Each env then sees a different but equally distributed draw — the
@@ -252,7 +255,13 @@ class VecLacnetEnv:
             self._st_chan = [s.channel for s in st]
             self._st_beh = [s.behaviour for s in st]
             self._st_dos = [s.dos for s in st]
+            # the same generators as the compiled draws take them (None: kernels off)
+            self._typed = {
+                id(x): kernels.generators(x)
+                for x in (self._st_task, self._st_chan, self._st_beh, self._st_dos)
+            }
         else:
+            self._typed = {}
             ss = np.random.SeedSequence([*seeds, 0xBA7C4]).spawn(4)
             g = [np.random.default_rng(s) for s in ss]
             self._st_task, self._st_chan, self._st_beh, self._st_dos = ([x] for x in g)
@@ -296,6 +305,11 @@ class VecLacnetEnv:
         order; in batched mode one draw of the total size from the batch's stream."""
         if len(streams) == 1 and len(sizes) != 1:
             return getattr(streams[0], method)(*args, int(sum(sizes)))
+        typed = self._typed.get(id(streams))
+        if typed is not None and method == "random" and not args:
+            out = np.empty(int(sum(sizes)))
+            kernels.draw_random(typed, np.asarray(sizes, dtype=np.int64), out)
+            return out
         return np.concatenate(
             [getattr(g, method)(*args, s).ravel() for g, s in zip(streams, sizes, strict=True)]
         )
@@ -313,8 +327,7 @@ class VecLacnetEnv:
             u = streams[0].random(3 * tot)
             base, sz = np.arange(tot), tot
         else:
-            blocks = [g.random(3 * int(z)) for g, z in zip(streams, sizes.tolist(), strict=True)]
-            u = np.concatenate(blocks) if blocks else np.zeros(0)
+            u = self._draw(streams, "random", (3 * sizes).tolist())
             env = np.repeat(np.arange(sizes.size), sizes)
             off = (np.cumsum(sizes) - sizes)[env]
             base = 2 * off + np.arange(tot)  # 3·(env's offset) + the task's index in its env
@@ -358,9 +371,13 @@ class VecLacnetEnv:
         else:
             ex = np.empty((e, p))
             cos_phi = np.empty((e, p))
-            for i, g in enumerate(chan):
-                ex[i] = g.standard_exponential(p)
-                cos_phi[i] = g.random(p)
+            typed = self._typed.get(id(chan))
+            if typed is not None:
+                kernels.draw_a2a(typed, ex, cos_phi)
+            else:
+                for i, g in enumerate(chan):
+                    ex[i] = g.standard_exponential(p)
+                    cos_phi[i] = g.random(p)
             cos_phi = np.cos((2.0 * math.pi) * cos_phi)
         gain_u = mean_u * channel._rician_from_polar(a2a.k_lin, ex, cos_phi)
         # (E, P+1) per pair, column 0 the diagonal's zero; (N, N) matrices are gathers of it
@@ -376,6 +393,9 @@ class VecLacnetEnv:
         m = tc.n_devices
         if len(self._st_task) == 1 and e > 1:
             counts = self._st_task[0].poisson(self.dev_rate)
+        elif (typed := self._typed.get(id(self._st_task))) is not None:
+            counts = np.empty(self.dev_rate.shape, dtype=np.int64)
+            kernels.draw_poisson(typed, self.dev_rate, counts)
         else:
             counts = np.stack(
                 [g.poisson(r) for g, r in zip(self._st_task, self.dev_rate, strict=True)]
@@ -413,15 +433,17 @@ class VecLacnetEnv:
         dist_l = np.sqrt(r2l + dd[:, 2] * dd[:, 2])
         elev_l = np.degrees(np.arctan2(dd[:, 2], horiz_l))
         n_act = np.bincount(act_env, minlength=e)
-        lsz = n_act.tolist()
+        lt = int(n_act.sum())
         if len(chan) == 1 and e > 1:
-            lt = int(n_act.sum())
             uni = chan[0].random((2, lt))
             ex_l = chan[0].standard_exponential(lt)
             z_l = chan[0].standard_normal(lt)
+        elif (typed := self._typed.get(id(chan))) is not None:
+            uni, ex_l, z_l = np.empty((2, lt)), np.empty(lt), np.empty(lt)
+            kernels.draw_a2g(typed, n_act, uni, ex_l, z_l)
         else:
             uni0, uni1, ex_p, z_p = [], [], [], []
-            for g, sz in zip(chan, lsz, strict=True):
+            for g, sz in zip(chan, n_act.tolist(), strict=True):
                 u = g.random((2, sz))
                 uni0.append(u[0])
                 uni1.append(u[1])
@@ -760,6 +782,9 @@ class VecLacnetEnv:
             return empty
         if len(self._st_dos) == 1 and e > 1:
             cnt = self._st_dos[0].poisson(acfg.dos_tasks_per_slot, (e, nb))
+        elif (typed := self._typed.get(id(self._st_dos))) is not None:
+            cnt = np.empty((e, nb), dtype=np.int64)
+            kernels.draw_poisson(typed, np.full((e, nb), float(acfg.dos_tasks_per_slot)), cnt)
         else:
             cnt = np.stack([g.poisson(acfg.dos_tasks_per_slot, nb) for g in self._st_dos])
         dos[np.arange(e)[:, None], byz] = cnt
