@@ -106,13 +106,15 @@ def schedule_fifo(
     busy = np.array(busy_until_s, dtype=np.float64)
     outs = (np.zeros(j), np.zeros(j), np.zeros(j), np.zeros(j, dtype=bool))  # start … declined
     heap = (np.zeros(j), np.zeros(j, dtype=np.int64), np.zeros(j, dtype=np.int64))
-    if kernels.fifo_walk is not None:  # compiled
+    compiled = kernels.fifo_walk
+    if compiled is not None:
         f64 = np.float64
-        ins = tuple(np.asarray(x, dtype=f64) if x.dtype.kind == "f" else x for x in ins)
-        kernels.fifo_walk(*ins, float(fallback_delay_s), busy, *outs, *heap)
+        arrays = [np.asarray(x, dtype=f64) if x.dtype.kind == "f" else x for x in ins]
+        compiled(*arrays, float(fallback_delay_s), busy, *outs, *heap)
     else:  # the same loop in Python scalars: on lists, several times faster than on arrays
         py = [x.tolist() for x in (*ins, busy, *outs, *heap)]
-        kernels.walk(*py[:9], float(fallback_delay_s), *py[9:])
+        walk_args = [*py[:9], float(fallback_delay_s), *py[9:]]
+        kernels.walk(*walk_args)
         cpu, f, busy = np.array(py[1], dtype=np.int64), np.array(py[4]), np.array(py[9])
         outs = (np.array(py[10]), np.array(py[11]), np.array(py[12]), np.array(py[13]))
     busy_until_s[:] = busy

@@ -305,10 +305,10 @@ class VecLacnetEnv:
         order; in batched mode one draw of the total size from the batch's stream."""
         if len(streams) == 1 and len(sizes) != 1:
             return getattr(streams[0], method)(*args, int(sum(sizes)))
-        typed = self._typed.get(id(streams))
-        if typed is not None and method == "random" and not args:
+        typed, draw = self._typed.get(id(streams)), kernels.draw_random
+        if typed is not None and draw is not None and method == "random" and not args:
             out = np.empty(int(sum(sizes)))
-            kernels.draw_random(typed, np.asarray(sizes, dtype=np.int64), out)
+            draw(typed, np.asarray(sizes, dtype=np.int64), out)
             return out
         return np.concatenate(
             [getattr(g, method)(*args, s).ravel() for g, s in zip(streams, sizes, strict=True)]
@@ -371,9 +371,9 @@ class VecLacnetEnv:
         else:
             ex = np.empty((e, p))
             cos_phi = np.empty((e, p))
-            typed = self._typed.get(id(chan))
-            if typed is not None:
-                kernels.draw_a2a(typed, ex, cos_phi)
+            typed, draw_a2a = self._typed.get(id(chan)), kernels.draw_a2a
+            if typed is not None and draw_a2a is not None:
+                draw_a2a(typed, ex, cos_phi)
             else:
                 for i, g in enumerate(chan):
                     ex[i] = g.standard_exponential(p)
@@ -393,9 +393,11 @@ class VecLacnetEnv:
         m = tc.n_devices
         if len(self._st_task) == 1 and e > 1:
             counts = self._st_task[0].poisson(self.dev_rate)
-        elif (typed := self._typed.get(id(self._st_task))) is not None:
+        elif (typed := self._typed.get(id(self._st_task))) is not None and (
+            poisson := kernels.draw_poisson
+        ) is not None:
             counts = np.empty(self.dev_rate.shape, dtype=np.int64)
-            kernels.draw_poisson(typed, self.dev_rate, counts)
+            poisson(typed, self.dev_rate, counts)
         else:
             counts = np.stack(
                 [g.poisson(r) for g, r in zip(self._st_task, self.dev_rate, strict=True)]
@@ -438,9 +440,11 @@ class VecLacnetEnv:
             uni = chan[0].random((2, lt))
             ex_l = chan[0].standard_exponential(lt)
             z_l = chan[0].standard_normal(lt)
-        elif (typed := self._typed.get(id(chan))) is not None:
+        elif (typed := self._typed.get(id(chan))) is not None and (
+            draw_a2g := kernels.draw_a2g
+        ) is not None:
             uni, ex_l, z_l = np.empty((2, lt)), np.empty(lt), np.empty(lt)
-            kernels.draw_a2g(typed, n_act, uni, ex_l, z_l)
+            draw_a2g(typed, n_act, uni, ex_l, z_l)
         else:
             uni0, uni1, ex_p, z_p = [], [], [], []
             for g, sz in zip(chan, n_act.tolist(), strict=True):
@@ -782,9 +786,11 @@ class VecLacnetEnv:
             return empty
         if len(self._st_dos) == 1 and e > 1:
             cnt = self._st_dos[0].poisson(acfg.dos_tasks_per_slot, (e, nb))
-        elif (typed := self._typed.get(id(self._st_dos))) is not None:
+        elif (typed := self._typed.get(id(self._st_dos))) is not None and (
+            poisson := kernels.draw_poisson
+        ) is not None:
             cnt = np.empty((e, nb), dtype=np.int64)
-            kernels.draw_poisson(typed, np.full((e, nb), float(acfg.dos_tasks_per_slot)), cnt)
+            poisson(typed, np.full((e, nb), float(acfg.dos_tasks_per_slot)), cnt)
         else:
             cnt = np.stack([g.poisson(acfg.dos_tasks_per_slot, nb) for g in self._st_dos])
         dos[np.arange(e)[:, None], byz] = cnt
@@ -819,8 +825,9 @@ class VecLacnetEnv:
         d = p[:, due]
         self._pending = p[:, ~due]
         tr = self.scenario.trust
-        if kernels.rate is not None:  # the records one by one, compiled (same numbers)
-            self._rate_compiled(d, tr)
+        rate = kernels.rate
+        if rate is not None:  # the records one by one, compiled (same numbers)
+            self._rate_compiled(rate, d, tr)
             return
         # self-ratings change nothing: drop them, then each env's records in release order
         # (ties: submission, the pending order, which lexsort keeps); round r rates the r-th
@@ -878,11 +885,12 @@ class VecLacnetEnv:
                 tracks[ip, 1] = np.minimum(np.maximum(lv, 0.0), 1.0)
             score_f[s_prv[sl]] = _fused(tracks[ip_all], lam)
 
-    def _rate_compiled(self, d: np.ndarray, tr: Any) -> None:
-        """`_execute_due`'s ratings by `kernels.rate`: the due records `d` (pending rows) in
-        release order (ties: submission, the pending order, which a stable sort keeps), so
-        each env's in its own order; envs share nothing, so how they interleave is moot."""
-        kernels.rate(
+    def _rate_compiled(self, rate: Any, d: np.ndarray, tr: Any) -> None:
+        """`_execute_due`'s ratings by `rate` (`kernels.rate`): the due records `d` (pending
+        rows) in release order (ties: submission, the pending order, which a stable sort
+        keeps), so each env's in its own order; envs share nothing, so how they interleave is
+        moot."""
+        rate(
             np.argsort(d[1], kind="stable"),
             d,
             _audited_lie(d[5], d[6], d[7]),
