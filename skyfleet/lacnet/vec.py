@@ -957,9 +957,9 @@ class VecLacnetEnv:
         iu, ju = self._iu, self._ju
         c = self._pair_sq  # the squared pair distances at `prev`, as _observe measured them
         step = cand - prev
-        # a pair's relative step is at most twice the env's longest step: envs whose closest
-        # pair is farther apart than that bound (inflated by 1e-9, far beyond rounding) allows
-        # cannot have a near pair, and the exact test runs on the others only
+        # a pair's relative step is at most twice the env's longest step, so an env whose
+        # closest pair is farther apart than that bound (inflated by 1e-9, far beyond any
+        # rounding) plus d_min cannot have a near pair: the exact test runs on the others only
         longest = np.sqrt(np.einsum("enk,enk->en", step, step).max(axis=1))
         bound = 2.0 * longest * (1.0 + 1e-9) + d_min
         near = c.min(axis=1, initial=np.inf) < (bound * 1.001 + 1e-6) ** 2
