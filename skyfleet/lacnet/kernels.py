@@ -16,7 +16,9 @@ call of a cached kernel add about 0.8 s of CPU to a process's start.
 The exact batched env draws each env's own streams (`VecLacnetEnv`, `rng="exact"`): E
 Generator calls per kind of draw from Python, or one compiled loop over the E generators
 (`draw_*`, numba's Generator methods: numpy's algorithms on the same bit generators, so the
-same numbers and the same states after).
+same numbers and the same states after). The generators go in as numba's typed list
+(`generators`): the first one a process builds costs about 0.6 s of CPU (numba compiles the
+list's machinery), each later one about 1 ms for 64 generators.
 
 `SKYFLEET_JIT=0` in the environment turns the kernels off (the numpy paths run, with the same
 numbers); without numba installed they are off too.
