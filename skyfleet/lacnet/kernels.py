@@ -8,17 +8,17 @@ all queues at once (`offloading._schedule_rounds`, `VecLacnetEnv._execute_due`),
 set by the busiest queue, not by the batch; here they are the plain loops, compiled by numba
 (`njit`, no fastmath): the same IEEE-754 operations on the same float64 values in the same
 order as the Python walk and the numpy rounds, so the same numbers bit for bit
-(`tests/test_lacnet_fifo.py`, `tests/test_lacnet_vec.py`). Compiled on first use (about 1.4 s of
-CPU for both) and cached beside this file (numba's `cache=True`; a read-only install falls back
-to numba's user-wide cache), so later processes only load them: importing numba and the first
-call of a cached kernel add about 0.8 s of CPU to a process's start.
+(`tests/test_lacnet_fifo.py`, `tests/test_lacnet_vec.py`). Compiled on first use (about 6 s of
+CPU for all the kernels here, with an empty cache) and cached beside this file (numba's
+`cache=True`; a read-only install falls back to numba's user-wide cache), so later processes
+only load them: importing numba and a batched env's first steps on the cached kernels (the
+typed list of generators included) cost about 0.65 s of CPU more than with `SKYFLEET_JIT=0`.
 
 The exact batched env draws each env's own streams (`VecLacnetEnv`, `rng="exact"`): E
 Generator calls per kind of draw from Python, or one compiled loop over the E generators
 (`draw_*`, numba's Generator methods: numpy's algorithms on the same bit generators, so the
 same numbers and the same states after). The generators go in as numba's typed list
-(`generators`): the first one a process builds costs about 0.6 s of CPU (numba compiles the
-list's machinery), each later one about 1 ms for 64 generators.
+(`generators`): about 1 ms to build for 64 generators, once per reset.
 
 `SKYFLEET_JIT=0` in the environment turns the kernels off (the numpy paths run, with the same
 numbers); without numba installed they are off too.

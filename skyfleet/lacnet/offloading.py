@@ -66,7 +66,7 @@ def schedule_fifo(
     (arrival, CPU, index) order (`kernels.walk`): the jobs in one sorted list, merged with a
     small heap of the declined jobs' fallbacks as they arise — O(J log J). The walk is
     compiled by numba (`kernels.fifo_walk`: 11 µs for a slot's 25 jobs, 18 µs for 200); with
-    the compiled loops off it runs in Python scalars (27 / 158 µs), and from
+    the compiled loops off it runs in Python scalars (24 / 150 µs), and from
     `ROUNDS_MIN_JOBS` jobs on (a large batch of fleets) as numpy rounds over all CPUs at once
     instead (`_schedule_rounds`). All three give the same numbers, bit for bit. CPU indices
     need not be small: a batch of independent fleets is one call with each fleet's CPUs
@@ -95,28 +95,35 @@ def schedule_fifo(
             fallback_f_hz,
             fallback_delay_s,
         )
-    # (arrival, CPU, index): ties in arrival are served in CPU then index order
-    queue = np.lexsort((np.arange(j), provider, arrival_s))
+    # (arrival, CPU, index): ties in arrival are served in CPU then index order (lexsort is
+    # stable, so the index order is what is left of a tie)
+    queue = np.lexsort((provider, arrival_s))
     cpu = np.array(provider, dtype=np.int64)
     f = np.array(f_hz, dtype=np.float64)
     adm = np.zeros(j, dtype=bool) if admission is None else np.asarray(admission, dtype=bool)
     fb_cpu = cpu if fallback_cpu is None else np.asarray(fallback_cpu, dtype=np.int64)
     fb_f = f if fallback_f_hz is None else np.asarray(fallback_f_hz, dtype=np.float64)
     ins = (queue, cpu, arrival_s, cycles, f, deadline_abs_s, adm, fb_cpu, fb_f)
-    busy = np.array(busy_until_s, dtype=np.float64)
-    outs = (np.zeros(j), np.zeros(j), np.zeros(j), np.zeros(j, dtype=bool))  # start … declined
-    heap = (np.zeros(j), np.zeros(j, dtype=np.int64), np.zeros(j, dtype=np.int64))
+    delay = float(fallback_delay_s)
     compiled = kernels.fifo_walk
     if compiled is not None:
         f64 = np.float64
         arrays = [np.asarray(x, dtype=f64) if x.dtype.kind == "f" else x for x in ins]
-        compiled(*arrays, float(fallback_delay_s), busy, *outs, *heap)
+        busy = np.array(busy_until_s, dtype=f64)
+        outs = (np.zeros(j), np.zeros(j), np.zeros(j), np.zeros(j, dtype=bool))  # start …
+        heap = (np.zeros(j), np.zeros(j, dtype=np.int64), np.zeros(j, dtype=np.int64))
+        compiled(*arrays, delay, busy, *outs, *heap)
     else:  # the same loop in Python scalars: on lists, several times faster than on arrays
-        py = [x.tolist() for x in (*ins, busy, *outs, *heap)]
-        walk_args = [*py[:9], float(fallback_delay_s), *py[9:]]
-        kernels.walk(*walk_args)
-        cpu, f, busy = np.array(py[1], dtype=np.int64), np.array(py[4]), np.array(py[9])
-        outs = (np.array(py[10]), np.array(py[11]), np.array(py[12]), np.array(py[13]))
+        q_l, cpu_l, arr_l, cyc_l, f_l, dl_l, adm_l, fbc_l, fbf_l, busy_l = (
+            x.tolist() for x in (*ins, busy_until_s)
+        )
+        start_l, finish_l, done_l, dec_l = [0.0] * j, [0.0] * j, [0.0] * j, [False] * j
+        kernels.walk(
+            q_l, cpu_l, arr_l, cyc_l, f_l, dl_l, adm_l, fbc_l, fbf_l, delay, busy_l,
+            start_l, finish_l, done_l, dec_l, [0.0] * j, [0] * j, [0] * j,
+        )  # fmt: skip
+        cpu, f, busy = np.array(cpu_l, dtype=np.int64), np.array(f_l), np.array(busy_l)
+        outs = (np.array(start_l), np.array(finish_l), np.array(done_l), np.array(dec_l))
     busy_until_s[:] = busy
     start, finish, done, declined = outs
     return Schedule(
