@@ -85,11 +85,20 @@ TRAIN_EPISODES = 300
 QUICK_TRAIN_EPISODES = 50
 """Training episodes of a convergence run under `--quick`."""
 
-QUICK_TRAIN_SETS = ("brain.warmup_steps=500", "brain.critic_warmup=100", "brain.anneal_episodes=25")
+QUICK_TRAIN_SETS = (
+    "brain.update_every=4",
+    "brain.num_envs=1",
+    "brain.warmup_steps=500",
+    "brain.critic_warmup=100",
+    "brain.anneal_episodes=25",
+)
 """`--quick` shortens the recipe's warm-ups and annealing to fit 50 episodes: exploration
-500 env steps (1000), critic-only updates 100 (500), temperature and noise annealed over 25
+500 env steps (1000), critic-only updates 100, temperature and noise annealed over 25
 episodes (150), so the actor learns from episode 6 (the recipe: 31) and explores at its final
-level for the last half."""
+level for the last half. It keeps the update rate the recipe had before its speed-up, an
+update round every 4 transitions on one env (the recipe: every 16, four episodes side by
+side): the sparser updates learn as much per episode over 300 episodes, but less in the
+first hundred (docs/brain.md, "Training speed"), which is all a quick run has."""
 
 NOT_METRICS = frozenset({"wall_s", "seed", "slots", "slot_s", "c5_reliability"})
 """Numeric keys of `run --json` that are not measurements (or not reproducible: wall time)."""
