@@ -426,12 +426,10 @@ class PbftChain:
     def task_overhead(self, snr_mean_lin, p_tx_w, rate_bps):
         """Latency: the chain's last measured T_BC (closed form until a block has run); the
         energy is charged per node when the blocks really run (`advance`)."""
-        t_cf, _ = self._closed.task_overhead(snr_mean_lin, p_tx_w, rate_bps)
-        t = (
-            t_cf
-            if self._t_bc_measured is None
-            else np.full(np.shape(rate_bps), self._t_bc_measured)
-        )
+        if self._t_bc_measured is None:
+            t, _ = self._closed.task_overhead(snr_mean_lin, p_tx_w, rate_bps)
+        else:
+            t = np.full(np.shape(rate_bps), self._t_bc_measured)
         return t, np.zeros(np.shape(rate_bps))
 
     def submit(self, slot: int, offloads: Offloads, outcomes: Outcomes) -> None:
