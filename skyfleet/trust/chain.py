@@ -116,6 +116,7 @@ def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None
     chan = A2AChannel(comms)
     p = comms.p_tx_max_w if p_tx_w is None else p_tx_w
     th = snr_threshold(trust.r_min_bps, comms.bandwidth_hz)
+    upper: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # n -> the pairs i < j
 
     def make(pos: np.ndarray, rng: np.random.Generator) -> tuple[LinkModel, np.ndarray]:
         s = chan.sample(pos, rng)
@@ -123,7 +124,7 @@ def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None
         n = len(rate)
         # one power for every transmitter, so the mean SNR and Eq. 15 are symmetric: computed
         # on the pairs i < j only and mirrored (the Marcum-Q term is most of this function)
-        iu, ju = np.triu_indices(n, 1)
+        iu, ju = upper.get(n) or upper.setdefault(n, np.triu_indices(n, 1))
         p_up = outage_probability(chan.k_lin, p * s.mean_gain_lin[iu, ju] / chan.noise_w, th)
         p_all = np.ones((n, n))  # Eq. 15 gives 1 where γ̄ = 0: no link to itself
         p_all[iu, ju] = p_all[ju, iu] = p_up
