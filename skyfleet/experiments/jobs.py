@@ -97,8 +97,9 @@ QUICK_TRAIN_SETS = (
 episodes (150), so the actor learns from episode 6 (the recipe: 31) and explores at its final
 level for the last half. It keeps the update rate the recipe had before its speed-up, an
 update round every 4 transitions on one env (the recipe: every 16, four episodes side by
-side): the sparser updates learn as much per episode over 300 episodes, but less in the
-first hundred (docs/brain.md, "Training speed"), which is all a quick run has."""
+side): the sparser updates reach as high a plateau in 300 episodes, but learn less in the
+first hundred (docs/brain.md, "Training speed"), which is all a quick run has. The resolved
+values are the quick profile's before the recipe changed, so its runs are too."""
 
 NOT_METRICS = frozenset({"wall_s", "seed", "slots", "slot_s", "c5_reliability"})
 """Numeric keys of `run --json` that are not measurements (or not reproducible: wall time)."""
