@@ -10,10 +10,15 @@ per seed and mean ± 95% CI (Student t over the seeds); the load average at star
 
     taskset -c 1 python benchmarks/train_speed.py --seeds 0 1 2 --out runs/speed
         [--set brain.update_every=8] [--reference] [--episodes 300] [--eval-episodes 3]
+        [--against brain.update_every=4 --against brain.num_envs=1 ...]
     taskset -c 1 python benchmarks/train_speed.py --compare-log docs/figures/convergence_seed0.csv
         [--episodes 30]   # both update paths, row for row against a recorded log (seed 0)
 
 `--reference` trains on the learner's reference path (`TrainConfig.reference_update`).
+`--against KEY=VALUE` (repeatable) trains each seed a second time, right after, with those
+values over `--set` — e.g. the recipe before its speed-up, `--against brain.update_every=4
+--against brain.num_envs=1 --against brain.critic_warmup=500` — and reports the ratios of its
+times to this path's (wall and CPU, for all episodes and to 95 %), per seed and mean ± 95 % CI.
 `--compare-log` trains seed 0 on both paths and reports, for each, the first episode whose
 log row (wall time removed) differs from the recorded one — the check `benchmarks/golden.py`
 makes with the default path only.
@@ -117,6 +122,14 @@ def main() -> None:
     ap.add_argument("--reference", action="store_true", help="the learner's reference path")
     ap.add_argument("--eval-episodes", type=int, default=3)
     ap.add_argument("--out", help="keep the runs here (default: a temporary directory)")
+    ap.add_argument(
+        "--against",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="also train each seed with these values over --set (the path to compare with), "
+        "right after it, and print the ratios",
+    )
     ap.add_argument("--compare-log", type=Path, metavar="CSV")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -132,16 +145,27 @@ def main() -> None:
     from skyfleet.experiments.stats import mean_ci95
 
     root = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="train_speed_"))
-    runs = []
-    for seed in args.seeds:
-        d = root / f"seed{seed}"
-        r = train(seed, args.episodes or 300, args.sets, args.reference, d)
+
+    def run(seed: int, sets: list[str], d: Path) -> dict:
+        r = train(seed, args.episodes or 300, sets, args.reference, d)
         r.update({f"eval_{k}": v for k, v in held_out(d, args.eval_episodes).items()})
         r["load_avg_end"] = os.getloadavg()
+        return r
+
+    runs = []
+    for seed in args.seeds:
+        r = run(seed, args.sets, root / f"seed{seed}")
+        if args.against:  # the same seed on the other path, right after (the same load)
+            b = run(seed, [*args.sets, *args.against], root / "against" / f"seed{seed}")
+            r["against"] = b
+            for k in ("wall_s", "cpu_s", "wall_s_95", "cpu_s_95"):
+                r[f"ratio_{k}"] = None if not (b[k] and r[k]) else b[k] / r[k]
         runs.append(r)
         if not args.json:
             print(json.dumps(r), flush=True)
     keys = ("episode_95", "env_steps_95", "wall_s_95", "cpu_s_95", "eval_tcr", "plateau_tcr")
+    if args.against:
+        keys += ("ratio_wall_s", "ratio_cpu_s", "ratio_wall_s_95", "ratio_cpu_s_95")
     summary = {k: mean_ci95(r[k] for r in runs)[:2] for k in keys}
     out = {"sets": args.sets, "reference": args.reference, "runs": runs, "mean_ci95": summary}
     out["load_avg"] = [load0, os.getloadavg()]
@@ -149,6 +173,8 @@ def main() -> None:
         print(json.dumps(out))
         return
     print(f"train_baseline {' '.join(args.sets)}{' (reference path)' if args.reference else ''}")
+    if args.against:
+        print(f"ratios: the path with {' '.join(args.against)} over this one, seed by seed")
     print("seed  ep95  steps95  wall95 s  cpu95 s  held-out TCR")
     for r in runs:
         print(
