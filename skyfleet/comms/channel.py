@@ -434,7 +434,7 @@ class A2AChannel:
             raise ValueError(f"pos_enu_m must be (N, 3), got {pos.shape}")
         n = pos.shape[0]
         iu, ju = self._upper(n)
-        d = pos[iu] - pos[ju]
+        d = np.take(pos, iu, axis=0) - np.take(pos, ju, axis=0)  # (take: faster row gathers)
         dist_u = np.sqrt(np.einsum("ij,ij->i", d, d))
         mean_u = self._mean_gain_1m / np.maximum(dist_u * dist_u, 1e-6)
         e = rng.standard_exponential(iu.size)
@@ -444,7 +444,7 @@ class A2AChannel:
         per_pair[0, 1:] = gain_u
         per_pair[1, 1:] = mean_u
         per_pair[2, 1:] = dist_u
-        gain, mean, dist = per_pair[:, self._gather]
+        gain, mean, dist = np.take(per_pair, self._gather, axis=1)
         return A2ASample(gain, mean, dist)
 
     def mean_gain_lin(self, dist_m: ArrayLike) -> FloatArray:
