@@ -362,6 +362,21 @@ def test_a2a_rates_snr_and_outage() -> None:
     assert out[0, 1] == pytest.approx(expect, abs=1e-15)
 
 
+def test_a2a_outage_with_one_power_is_eq15_on_every_pair() -> None:
+    """A scalar power takes Eq. 15 on the pairs i < j and mirrors it: the same numbers as the
+    module function on every ordered pair's mean SNR, diagonal 1."""
+    chan = ch.A2AChannel(CommsConfig())
+    g = rng(7)
+    pos = np.column_stack([g.uniform(0, 9e3, 9), g.uniform(0, 9e3, 9), g.uniform(60, 140, 9)])
+    s = chan.sample(pos, g)
+    out = chan.outage_probability(s, 0.1, 1e6)
+    th = ch.snr_threshold(1e6, CommsConfig().bandwidth_hz)
+    full = ch.outage_probability(chan.k_lin, chan.mean_snr_lin(s, 0.1), th)
+    np.testing.assert_array_equal(out, full)
+    np.testing.assert_array_equal(out, out.T)
+    assert np.all(np.diag(out) == 1.0) and ((out > 0.0) & (out < 1.0)).any()
+
+
 def test_a2a_los_probability_matrix() -> None:
     cfg = CommsConfig()
     chan = ch.A2AChannel(cfg)

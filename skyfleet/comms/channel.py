@@ -473,8 +473,21 @@ class A2AChannel:
     def outage_probability(
         self, sample: A2ASample, p_tx_w: ArrayLike, r_min_bps: float
     ) -> FloatArray:
-        """Eq. 15 for every ordered pair (i → j), (N, N); diagonal 1 (no link to itself)."""
+        """Eq. 15 for every ordered pair (i → j), (N, N); diagonal 1 (no link to itself).
+
+        With one power for every transmitter (a scalar ``p_tx_w``) the matrix is symmetric, as
+        the sample is: Eq. 15 (its Marcum-Q term is the cost) runs on the pairs i < j and one
+        gather fills both halves, the same numbers as on every pair.
+        """
         th = snr_threshold(r_min_bps, self.cfg.bandwidth_hz)
+        p = np.asarray(p_tx_w, float)
+        n = sample.mean_gain_lin.shape[0]
+        if p.ndim == 0 and n > 1:
+            iu, ju = self._upper(n)
+            per_pair = np.ones(iu.size + 1)  # index 0: the diagonal
+            snr_u = p * sample.mean_gain_lin[iu, ju] / self.noise_w
+            per_pair[1:] = outage_probability(self.k_lin, snr_u, th)
+            return np.take(per_pair, self._gather)
         return outage_probability(self.k_lin, self.mean_snr_lin(sample, p_tx_w), th)
 
     def los_probability(self, pos_enu_m: ArrayLike) -> FloatArray:

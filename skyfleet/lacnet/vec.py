@@ -895,7 +895,7 @@ class VecLacnetEnv:
             d,
             _audited_lie(d[5], d[6], d[7]),
             self._tracks,
-            np.ascontiguousarray(self.score),
+            self.score,  # a fresh (E, I) array: the kernel's scratch, kept current as it rates
             self.audit_lies,
             tr.beta_s,
             tr.beta_l,

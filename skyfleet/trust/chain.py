@@ -36,12 +36,7 @@ from typing import TypeVar
 import numpy as np
 
 # trust takes from comms the A2A channel (rate, outage, LoS, distance) that times every message
-from skyfleet.comms.channel import (
-    SPEED_OF_LIGHT_MPS,
-    A2AChannel,
-    outage_probability,
-    snr_threshold,
-)
+from skyfleet.comms.channel import SPEED_OF_LIGHT_MPS, A2AChannel
 from skyfleet.config import CommsConfig, TrustConfig
 from skyfleet.trust.audit import CommittedParams, commitment
 from skyfleet.trust.certify import Certifier
@@ -115,21 +110,14 @@ def channel_link_fn(comms: CommsConfig, trust: TrustConfig, p_tx_w: float | None
     turn on automatic partition handling)."""
     chan = A2AChannel(comms)
     p = comms.p_tx_max_w if p_tx_w is None else p_tx_w
-    th = snr_threshold(trust.r_min_bps, comms.bandwidth_hz)
-    upper: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # n -> the pairs i < j
 
     def make(pos: np.ndarray, rng: np.random.Generator) -> tuple[LinkModel, np.ndarray]:
         s = chan.sample(pos, rng)
+        # Python floats once per interval, so each pair's Link is made without conversions
         rate = chan.rate_bps(s, p).tolist()
-        n = len(rate)
-        # one power for every transmitter, so the mean SNR and Eq. 15 are symmetric: computed
-        # on the pairs i < j only and mirrored (the Marcum-Q term is most of this function)
-        iu, ju = upper.get(n) or upper.setdefault(n, np.triu_indices(n, 1))
-        p_up = outage_probability(chan.k_lin, p * s.mean_gain_lin[iu, ju] / chan.noise_w, th)
-        p_all = np.ones((n, n))  # Eq. 15 gives 1 where γ̄ = 0: no link to itself
-        p_all[iu, ju] = p_all[ju, iu] = p_up
-        p_out = np.minimum(p_all, 0.999).tolist()
+        p_out = np.minimum(chan.outage_probability(s, p, trust.r_min_bps), 0.999).tolist()
         delay = (s.dist_m / SPEED_OF_LIGHT_MPS).tolist()
+        n = len(rate)
         los = chan.los_probability(pos)
         links: list[list[Link | None]] = [[None] * n for _ in range(n)]  # made once per pair
 
