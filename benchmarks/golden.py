@@ -13,6 +13,16 @@ runs). `check` compares both row for row. `check` exits 1 and lists every run
 whose output differs from the recorded one (key by key), 0 when all are identical. The file
 holds the numbers of the commit that recorded it; record again when a change is meant to move
 them, and say so in the commit.
+
+The numbers are the machine's too: numpy picks its SIMD loops by CPU, and float functions such
+as tanh and exp (the numpy actor, the channel models) can differ in the last bit between
+vector units. Recorded on the project's usual machine, the bundled skychain runs and the
+training log differ on an AVX2-only AMD EPYC while the local and greedy runs agree. On a new
+machine, record the tree before a change there first and check against that file:
+
+    git archive REV skyfleet benchmarks | tar -x -C /tmp/base
+    PYTHONPATH=/tmp/base python /tmp/base/benchmarks/golden.py record --out /tmp/base.json
+    python benchmarks/golden.py check --out /tmp/base.json
 """
 
 from __future__ import annotations

@@ -203,13 +203,21 @@ def test_closed_form_t_bc_and_e_bc_are_eqs_15_and_16_by_hand():
     assert p_out[0] > 0.8 and 0.1 < p_out[1] < 0.3 and p_out[2] < 1e-20  # across the curve
 
 
-def test_model_feed_rates_as_the_contract_does_on_the_same_records():
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python"])
+def test_model_feed_rates_as_the_contract_does_on_the_same_records(compiled, monkeypatch):
     """The model engines apply the contract's rating rule to each record's fields without
     building transactions: fed the same commitments and records (successes, failures, tampers
     and free-riders whose observed speed is far below their commitment), the contract and the
-    no-chain feed end with the same reputations, bit for bit, and the same lie count."""
+    no-chain feed end with the same reputations, bit for bit, and the same lie count — with
+    the ratings compiled (where numba is there) and run in Python."""
+    from skyfleet.lacnet import kernels
     from skyfleet.lacnet.chain import NoChain, _commitment_tx, _offload_record
     from skyfleet.trust.contract import ReputationContract
+
+    if compiled and kernels.rate is None:
+        pytest.skip("compiled loops are off")
+    if not compiled:
+        monkeypatch.setattr(kernels, "rate", None)
 
     cfg = TrustConfig()
     n = 6

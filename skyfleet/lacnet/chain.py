@@ -26,7 +26,6 @@ rules are one set everywhere (see docs/architecture.md).
 from __future__ import annotations
 
 import hashlib
-import heapq
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -36,17 +35,14 @@ import numpy as np
 
 from skyfleet.comms import channel
 from skyfleet.config import CommsConfig, Scenario, TrustConfig
+from skyfleet.lacnet.ratings import RECORD, Ratings
 from skyfleet.trust.audit import (
-    AUDIT_TOLERANCE,
     SALT_BYTES,
     CommittedParams,
     commitment,
-    infer_cpu_hz,
 )
 from skyfleet.trust.chain import TrustLayer, channel_link_fn
-from skyfleet.trust.contract import AUDIT_SEVERITY, MIN_ACCUSER_WEIGHT
 from skyfleet.trust.identity import Identity
-from skyfleet.trust.reputation import ReputationTable
 from skyfleet.trust.tx import PRICE_SCALE, CommitmentTx, OffloadRecord
 
 
@@ -138,21 +134,24 @@ class _ContractFeed:
     known, a requester never rates itself (its own identities are never its neighbours), and
     each record opens its commitment (the same f_commit, P_tx and salt). So the feed applies
     `ReputationContract._rate` on each record's fields directly — the audit's speed check,
-    the credibility weight w = R_requester / max R, and Eqs. 17-19 through
-    `ReputationTable.update_weighted` — without building, hashing and re-checking the
-    transactions (`tests/test_lacnet_chain.py` checks it against the contract on the same
-    records).
-
-    Records wait in a heap by release time (ties: arrival order); a slot pushes and pops a few
-    tens of them, for which a heap of tuples is cheaper than sorting numpy arrays every slot.
+    the credibility weight w = R_requester / max R, and Eqs. 17-19 — without building, hashing
+    and re-checking the transactions (`tests/test_lacnet_chain.py` checks it against the
+    contract on the same records). The records and tracks are `lacnet.ratings.Ratings` of one
+    env, the batched env's mechanism (record by record, compiled).
     """
 
     def __init__(self, n_identities: int, trust: TrustConfig) -> None:
-        self.table = ReputationTable(n_identities, trust)
-        self.lies = 0
+        self.ratings = Ratings(1, n_identities, trust)
+
+    @property
+    def score(self) -> np.ndarray:
+        """Fused reputation per identity, (I,)."""
+        return self.ratings.score[0]
+
+    @property
+    def lies(self) -> int:
         """Verified commitment lies applied (the contract's `totals.lies`)."""
-        self._heap: list[tuple[float, int, int, int, int, float, float, float, float]] = []
-        self._seq = 0
+        return int(self.ratings.audit_lies[0])
 
     def commit(self, slot: int, offloads: Offloads, batch: int) -> None:
         """The commitments of `offloads` for the batch numbered `batch`: each executes before
@@ -161,50 +160,25 @@ class _ContractFeed:
     def submit(self, slot: int, offloads: Offloads, outcomes: Outcomes, after: int) -> None:
         """Queue the records of `offloads`, each executable at its release time in a batch
         numbered above `after` (the batch that carries its commitment)."""
-        fb = outcomes.ok & outcomes.deadline_met & outcomes.hash_ok
-        rows = zip(
-            outcomes.time_s.tolist(),
-            offloads.requester.tolist(),
-            offloads.provider.tolist(),
-            fb.tolist(),
-            offloads.cycles.tolist(),
-            outcomes.t_compute_s.tolist(),
-            offloads.f_commit_hz.tolist(),
-            strict=True,
-        )
-        heap, seq = self._heap, self._seq
-        for t, req, prov, ok, cyc, t_comp, f_commit in rows:
-            heapq.heappush(
-                heap, (t, seq, after, req, prov, 1.0 if ok else 0.0, cyc, t_comp, f_commit)
-            )
-            seq += 1
-        self._seq = seq
+        j = offloads.requester.shape[0]
+        if not j:
+            return
+        rec = np.empty((len(RECORD), j))
+        rec[0] = 0.0
+        rec[1] = outcomes.time_s
+        rec[2] = offloads.requester
+        rec[3] = offloads.provider
+        rec[4] = outcomes.ok & outcomes.deadline_met & outcomes.hash_ok
+        rec[5] = offloads.cycles
+        rec[6] = outcomes.t_compute_s
+        rec[7] = offloads.f_commit_hz
+        rec[8] = after
+        self.ratings.push(rec)
 
     def execute_due(self, t: float, batch: int) -> None:
         """Execute, as batch number `batch`, the records released by `t` whose commitment's
         batch came before this one, in release order."""
-        heap, later = self._heap, []
-        if not heap or heap[0][0] > t:
-            return
-        table = self.table.scalars()
-        lie_share = 1.0 - AUDIT_TOLERANCE
-        while heap and heap[0][0] <= t:
-            item = heapq.heappop(heap)
-            if item[2] >= batch:  # released, but its commitment is in this batch: the next one
-                later.append(item)
-                continue
-            _, _, _, req, prov, fb, cyc, t_comp, f_commit = item
-            if req == prov:
-                continue
-            lie = infer_cpu_hz(cyc, t_comp) < lie_share * f_commit
-            w = table.fused(req) / max(table.max_score(), 1e-12)
-            malicious = lie and w >= MIN_ACCUSER_WEIGHT
-            self.lies += int(malicious)
-            for _ in range(AUDIT_SEVERITY if malicious else 1):
-                table.update_weighted(prov, 0.0 if malicious else fb, malicious, w)
-        table.store()
-        for item in later:
-            heapq.heappush(heap, item)
+        self.ratings.execute_due(t, batch)
 
 
 def _params(offloads: Offloads, k: int) -> CommittedParams:
@@ -256,7 +230,7 @@ class NoChain:
 
     @property
     def score(self) -> np.ndarray:
-        return self._feed.table.score
+        return self._feed.score
 
     def commit(self, slot: int, offloads: Offloads) -> None:
         self._feed.commit(slot, offloads, self._batch)

@@ -130,7 +130,6 @@ def walk(
 def _rate(
     order: np.ndarray,
     rec: np.ndarray,
-    lie: np.ndarray,
     tracks: np.ndarray,
     score: np.ndarray,
     lies: np.ndarray,
@@ -140,12 +139,15 @@ def _rate(
     penalty: float,
     min_weight: float,
     severity: int,
+    lie_share: float,
 ) -> None:
-    """`VecLacnetEnv._execute_due`'s ratings, record after record in `order` (each env's
-    records in their order; envs share nothing): `rec` holds the records as the pending rows
-    (env, release time, requester, provider, feedback, …) and `lie` the audit's verdicts;
-    self-ratings change nothing and are skipped. Tracks (E, I, 2) [short, long], the fused
-    scores (E, I) and the lies counted per env (E,) are updated in place."""
+    """`lacnet.ratings.Ratings`' ratings, record after record in `order` (each env's records in
+    their order; envs share nothing): `rec` holds the records as the pending rows (env,
+    release time, requester, provider, feedback, cycles, service time, committed frequency, …);
+    the audit finds a lie where the observed rate cycles / service time (none measured: no lie)
+    is below `lie_share` × the committed one (`ratings.audited_lie`). Self-ratings change
+    nothing and are skipped. Tracks (E, I, 2) [short, long], the fused scores (E, I), kept
+    current, and the lies counted per env (E,) are updated in place."""
     for r in order:
         e, i_r, i_p = int(rec[0, r]), int(rec[2, r]), int(rec[3, r])
         if i_r == i_p:
@@ -157,7 +159,9 @@ def _rate(
         w = score[e, i_r] / mx
         bs, bl = w * beta_s, w * beta_l
         s, lv = tracks[e, i_p, 0], tracks[e, i_p, 1]
-        if lie[r] and w >= min_weight:  # an audited lie: the malicious branch, `severity` times
+        t_comp = rec[6, r]
+        lie = t_comp > 0 and rec[5, r] / t_comp < lie_share * rec[7, r]
+        if lie and w >= min_weight:  # an audited lie: the malicious branch, `severity` times
             lies[e] += 1
             for _ in range(severity):
                 s = min(max(s - bs * penalty, 0.0), 1.0)

@@ -12,8 +12,9 @@ sequential recursions are batched as follows: the FIFO CPUs of all envs are one
 `schedule_fifo` call over (E·(N+1)) CPUs (envs share no CPU, so one heap serves them all in
 each env's own order); the fleets are one Ruckig call over 2·E·N axes (axes are independent:
 `Synchronization.No`), with the separation guard run per env only where a pair comes near;
-the reputation records are rated record by record in compiled code (`kernels.rate`; without
-it in numpy rounds, one record of every env per round).
+the reputation records are rated record by record in compiled code (`lacnet.ratings`, shared
+with the single env's model engines; without the kernels in numpy rounds, one record of every
+env per round).
 
 Two random modes (`rng=`):
 
@@ -68,37 +69,17 @@ from skyfleet.lacnet.observe import (
     nearest,
     observe,
 )
-from skyfleet.lacnet.offloading import computation_energy_j, round_order, schedule_fifo
+from skyfleet.lacnet.offloading import computation_energy_j, schedule_fifo
+from skyfleet.lacnet.ratings import Ratings
 from skyfleet.lacnet.slot import DECLINE_NOTICE_S, control_bounds
 from skyfleet.lacnet.world import Hardware, World
-from skyfleet.trust.audit import AUDIT_TOLERANCE
-from skyfleet.trust.contract import AUDIT_SEVERITY, MIN_ACCUSER_WEIGHT
 
 RNG_MODES = ("exact", "batched")
-
-
-def _fused(tracks: np.ndarray, lam: float) -> np.ndarray:
-    """R = λ R_s + (1 − λ) R_l of tracks (…, 2) [short, long] (`ReputationTable.score`)."""
-    return lam * tracks[..., 0] + (1.0 - lam) * tracks[..., 1]
-
-
-def _audited_lie(cycles: np.ndarray, t_comp: np.ndarray, f_commit: np.ndarray) -> np.ndarray:
-    """The audit's verdict per record: the observed rate below the committed one by more than
-    the tolerance (`trust.audit`; no time measured: no lie)."""
-    with np.errstate(divide="ignore"):
-        f_obs = np.where(t_comp > 0, cycles / np.where(t_comp > 0, t_comp, 1.0), np.inf)
-    return f_obs < (1.0 - AUDIT_TOLERANCE) * f_commit
 
 
 def supports(sc: Scenario) -> bool:
     """The batched env runs `sc`: without the chain, or with the closed form (not pbft)."""
     return not sc.trust.enabled or sc.trust.engine == "closed_form"
-
-
-_RECORD = ("env", "time", "req", "prov", "fb", "cycles", "t_comp", "f_commit", "after")
-"""The rows of the pending reputation records, one column per record in submission order;
-`after`: the block whose commitment it waits for (it executes in a later block; −1 without the
-chain, where a record executes at the end of the slot it is released in)."""
 
 
 class _Replay:
@@ -280,13 +261,9 @@ class VecLacnetEnv:
         self._assoc = np.zeros((e, m), dtype=np.int64)
         self._assoc_ok = np.zeros((e, m), dtype=bool)
         self._assoc_pos = np.full_like(pos, np.nan)  # never equal: the first slot computes
-        # reputation (off chain) and its pending records
+        # reputation (off chain): the tracks, the pending records and the lies counted
         tr = sc.trust
-        # (E, I, 2): each identity's short- and long-term track side by side, so that a
-        # rating updates both in one pass
-        self._tracks = np.full((e, n_id, 2), tr.r_init)
-        self._pending = np.zeros((len(_RECORD), 0))
-        self.audit_lies = np.zeros(e, dtype=np.int64)
+        self._ratings = Ratings(e, n_id, tr)
         if self.chain_enabled:
             self._closed = ClosedFormChain(n, n, tr, sc.comms)
         # queues, allocations, metrics
@@ -348,7 +325,12 @@ class VecLacnetEnv:
     @property
     def score(self) -> np.ndarray:
         """(E, I) fused reputation per identity (measured off chain)."""
-        return _fused(self._tracks, self.scenario.trust.fusion_lambda)
+        return self._ratings.score
+
+    @property
+    def audit_lies(self) -> np.ndarray:
+        """(E,) verified commitment lies applied per env (the contract's `totals.lies`)."""
+        return self._ratings.audit_lies
 
     def _observe(self) -> None:
         sc, e, n, k = self.scenario, self.num_envs, self.n, self.k
@@ -701,7 +683,7 @@ class VecLacnetEnv:
             t_service = np.zeros(n_t)
             t_service[q_idx] = sched.finish_s[q_job] - sched.start_s[q_job]
             a = np.flatnonzero(accepted)
-            fields = (  # in the order of _RECORD
+            fields = (  # in the order of ratings.RECORD
                 te,
                 np.where(ok, t0 + latency, t0 + detect),
                 home,
@@ -712,8 +694,7 @@ class VecLacnetEnv:
                 f_flat[prow],
                 np.full(n_t, -1 if self._closed is None else self._closed.next_block),
             )
-            rec = np.stack([np.asarray(f, dtype=np.float64)[a] for f in fields])
-            self._pending = np.concatenate([self._pending, rec], axis=1)
+            self._ratings.push(np.stack([np.asarray(f, dtype=np.float64)[a] for f in fields]))
         # fly
         fc = self.scenario.flight
         e_prop = self._fly(
@@ -766,10 +747,10 @@ class VecLacnetEnv:
         # the slot's end: due records rated (with the chain, in each block cut by then), then
         # the next slot's channels and tasks
         if self._closed is None:
-            self._execute_due(t0 + dt, 0)
+            self._ratings.execute_due(t0 + dt, 0)
         else:
             for t_block, block in self._closed.cut_blocks(t0 + dt):
-                self._execute_due(t_block, block)
+                self._ratings.execute_due(t_block, block)
         self.slot += 1
         self._observe()
         return rewards.reshape(e, n)
@@ -812,98 +793,6 @@ class VecLacnetEnv:
         return f_env, f_prov, bits * dens, dl
 
     # ------------------------------------------------------------------ reputation
-
-    def _execute_due(self, t: float, block: int) -> None:
-        """Rate, as block number `block` (0 without the chain), the records released by `t`
-        whose commitment's block came before it, each env's in release order (ties:
-        submission), with the contract's rule (`lacnet.chain._ContractFeed.execute_due`):
-        record by record compiled (`_rate_compiled`), else one record of every env per round."""
-        p = self._pending
-        due = (p[1] <= t) & (p[8] < block)  # released, and its commitment's block is cut
-        if not due.any():
-            return
-        d = p[:, due]
-        self._pending = p[:, ~due]
-        tr = self.scenario.trust
-        rate = kernels.rate
-        if rate is not None:  # the records one by one, compiled (same numbers)
-            self._rate_compiled(rate, d, tr)
-            return
-        # self-ratings change nothing: drop them, then each env's records in release order
-        # (ties: submission, the pending order, which lexsort keeps); round r rates the r-th
-        # record of every env (one slice each)
-        d = d[:, d[2] != d[3]]
-        if not d.shape[1]:
-            return
-        order = np.lexsort((d[1], d[0]))
-        perm, bounds = round_order(d[0, order])
-        by_round = order[perm]
-        env_f, _, req_f, prov_f, fb_all, cyc, t_comp, f_commit, _ = d[:, by_round]
-        lam, bs0, bl0, pen = tr.fusion_lambda, tr.beta_s, tr.beta_l, tr.r_penalty
-        n_id = self.n_id
-        tracks = self._tracks.reshape(-1, 2)  # (E·I, 2) a view: [short, long] per row
-        beta0 = np.array([bs0, bl0])
-        lie_all = _audited_lie(cyc, t_comp, f_commit)
-        lie_any = np.logical_or.reduceat(lie_all, bounds[:-1]).tolist()
-        env = env_f.astype(np.int64)
-        i_prv = env * n_id + prov_f.astype(np.int64)
-        fb_col = fb_all[:, None]
-        # the fused scores, identity-major (I, E) so that each env's max is one vectorised
-        # reduction; kept up to date as the tracks change (the `score` property's formula)
-        e = self.num_envs
-        score_t = np.ascontiguousarray(self.score.T)
-        score_f = score_t.reshape(-1)
-        s_req = req_f.astype(np.int64) * e + env
-        s_prv = prov_f.astype(np.int64) * e + env
-        for r in range(len(bounds) - 1):
-            sl = slice(bounds[r], bounds[r + 1])
-            ev = env[sl]
-            mx = score_t.max(axis=0, initial=1e-12)[ev]
-            # the contract clips the weight to [0, 1]; here it is in [0, 1] already (a score is
-            # a convex mix of tracks in [0, 1], over a max no smaller than it)
-            w = score_f[s_req[sl]] / mx
-            ip = i_prv[sl]
-            mal = lie_all[sl] & (w >= MIN_ACCUSER_WEIGHT) if lie_any[r] else None
-            if mal is None or not mal.any():  # both tracks in one pass
-                b = w[:, None] * beta0
-                new = (1.0 - b) * tracks[ip] + b * fb_col[sl]
-                tracks[ip] = new = np.minimum(np.maximum(new, 0.0), 1.0)
-                score_f[s_prv[sl]] = _fused(new, lam)
-                continue
-            ip_all = ip
-            bs, bl = w * bs0, w * bl0
-            s, lv = tracks[ip, 0], tracks[ip, 1]
-            self.audit_lies += np.bincount(ev[mal], minlength=self.num_envs)
-            fbm = np.where(mal, 0.0, fb_all[sl])
-            for rep_i in range(AUDIT_SEVERITY):
-                if rep_i:  # the malicious branch again, on the lies only
-                    ip, mal, bs, bl, fbm = ip[mal], mal[mal], bs[mal], bl[mal], fbm[mal]
-                    s, lv = tracks[ip, 0], tracks[ip, 1]
-                s = np.where(mal, s - bs * pen, (1.0 - bs) * s + bs * fbm)
-                lv = (1.0 - bl) * lv + bl * np.where(mal, 0.0, fbm)
-                tracks[ip, 0] = np.minimum(np.maximum(s, 0.0), 1.0)
-                tracks[ip, 1] = np.minimum(np.maximum(lv, 0.0), 1.0)
-            score_f[s_prv[sl]] = _fused(tracks[ip_all], lam)
-
-    def _rate_compiled(self, rate: Any, d: np.ndarray, tr: Any) -> None:
-        """`_execute_due`'s ratings by `rate` (`kernels.rate`): the due records `d` (pending
-        rows) in release order (ties: submission, the pending order, which a stable sort
-        keeps), so each env's in its own order; envs share nothing, so how they interleave is
-        moot."""
-        rate(
-            np.argsort(d[1], kind="stable"),
-            d,
-            _audited_lie(d[5], d[6], d[7]),
-            self._tracks,
-            self.score,  # a fresh (E, I) array: the kernel's scratch, kept current as it rates
-            self.audit_lies,
-            tr.beta_s,
-            tr.beta_l,
-            tr.fusion_lambda,
-            tr.r_penalty,
-            MIN_ACCUSER_WEIGHT,
-            AUDIT_SEVERITY,
-        )
 
     # ------------------------------------------------------------------ the fleets
 

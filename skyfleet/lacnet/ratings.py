@@ -1,0 +1,180 @@
+"""The reputation contract's ratings without consensus, for E episodes at once (E ≥ 1).
+
+The model engines (`lacnet.chain.NoChain`, `ClosedFormChain`) and the batched env
+(`lacnet.vec.VecLacnetEnv`) do not order signed transactions: they decide only *when* a
+requester's record executes, and their records are the contract's happy path by construction
+(`lacnet.chain._ContractFeed`). `Ratings` holds what that needs, once for every caller: each
+identity's short- and long-term track of every env side by side (E, I, 2), so a rating updates
+both in one pass; the pending records as the rows of `RECORD`, one column per record in
+submission order; and the verified commitment lies applied per env. `execute_due(t, block)`
+rates the records released by `t` whose commitment's block came before `block`, each env's in
+release order (ties: submission), with `trust.contract.ReputationContract._rate`'s rule (the
+audit's speed check, the credibility weight w = R_requester / max R, Eqs. 17-19):
+
+- record by record, compiled (`kernels.rate`, numba), for any E;
+- without the kernels: one env record by record in Python (the same function, uncompiled);
+  E > 1 envs in numpy rounds, one record of every env per round.
+
+All three are the same IEEE-754 operations in the same order per env, so the same numbers bit
+for bit as `trust.reputation.ReputationTable.update_weighted` on the contract's records
+(`tests/test_lacnet_chain.py`, `tests/test_lacnet_vec.py`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from skyfleet.config import TrustConfig
+from skyfleet.lacnet import kernels
+from skyfleet.lacnet.offloading import round_order
+from skyfleet.trust.audit import AUDIT_TOLERANCE
+from skyfleet.trust.contract import AUDIT_SEVERITY, MIN_ACCUSER_WEIGHT
+
+RECORD = ("env", "time", "req", "prov", "fb", "cycles", "t_comp", "f_commit", "after")
+"""The rows of the pending records, one column per record in submission order; `after`: the
+block whose commitment it waits for (it executes in a later block; −1 without the chain, where
+a record executes at the end of the slot it is released in)."""
+
+
+def fused(tracks: np.ndarray, lam: float) -> np.ndarray:
+    """R = λ R_s + (1 − λ) R_l of tracks (…, 2) [short, long] (`ReputationTable.score`)."""
+    return lam * tracks[..., 0] + (1.0 - lam) * tracks[..., 1]
+
+
+def audited_lie(cycles: np.ndarray, t_comp: np.ndarray, f_commit: np.ndarray) -> np.ndarray:
+    """The audit's verdict per record: the observed rate below the committed one by more than
+    the tolerance (`trust.audit`; no time measured: no lie)."""
+    with np.errstate(divide="ignore"):
+        f_obs = np.where(t_comp > 0, cycles / np.where(t_comp > 0, t_comp, 1.0), np.inf)
+    return f_obs < (1.0 - AUDIT_TOLERANCE) * f_commit
+
+
+class Ratings:
+    """The tracks, pending records and lie counts of `num_envs` episodes over `n_identities`
+    identities each (see the module docstring)."""
+
+    def __init__(self, num_envs: int, n_identities: int, trust: TrustConfig) -> None:
+        self.num_envs = num_envs
+        self.trust = trust
+        self.tracks = np.full((num_envs, n_identities, 2), trust.r_init)
+        """(E, I, 2) [short, long] per identity."""
+        self._score = fused(self.tracks, trust.fusion_lambda)
+        """(E, I) the fused scores, kept current as the tracks change."""
+        self.pending = np.zeros((len(RECORD), 0))
+        self._earliest = math.inf
+        """No pending record is released before this time."""
+        self.audit_lies = np.zeros(num_envs, dtype=np.int64)
+        """Verified commitment lies applied per env (the contract's `totals.lies`)."""
+
+    @property
+    def score(self) -> np.ndarray:
+        """(E, I) fused reputation per identity (a copy)."""
+        return self._score.copy()
+
+    def push(self, records: np.ndarray) -> None:
+        """Queue records (len(RECORD), J), each column in the order of `RECORD`."""
+        if records.shape[1]:
+            self.pending = np.concatenate([self.pending, records], axis=1)
+            self._earliest = min(self._earliest, float(records[1].min()))
+
+    def execute_due(self, t: float, block: int) -> None:
+        """Rate, as block number `block` (0 without the chain), the records released by `t`
+        whose commitment's block came before it, each env's in release order (ties:
+        submission, the pending order)."""
+        if t < self._earliest:
+            return
+        p = self.pending
+        due = (p[1] <= t) & (p[8] < block)  # released, and its commitment's block is cut
+        if not due.any():
+            return
+        d = p[:, due]
+        self.pending = p = p[:, ~due]
+        self._earliest = float(p[1].min()) if p.shape[1] else math.inf
+        rate = kernels.rate
+        if rate is None and self.num_envs == 1:
+            rate = kernels._rate  # the same loop, uncompiled: one env's few records a slot
+        if rate is not None:
+            self._walk(rate, d)
+        else:
+            self._rounds(d)
+
+    def _walk(self, rate, d: np.ndarray) -> None:
+        """The due records `d` one by one in release order (ties: submission, the pending
+        order, which a stable sort keeps), so each env's in its own order; envs share
+        nothing, so how they interleave is moot."""
+        tr = self.trust
+        rate(
+            np.argsort(d[1], kind="stable"),
+            d,
+            self.tracks,
+            self._score,
+            self.audit_lies,
+            tr.beta_s,
+            tr.beta_l,
+            tr.fusion_lambda,
+            tr.r_penalty,
+            MIN_ACCUSER_WEIGHT,
+            AUDIT_SEVERITY,
+            1.0 - AUDIT_TOLERANCE,
+        )
+
+    def _rounds(self, d: np.ndarray) -> None:
+        """The due records `d` in numpy rounds: round r rates the r-th record of every env."""
+        # self-ratings change nothing: drop them, then each env's records in release order
+        # (ties: submission, the pending order, which lexsort keeps)
+        d = d[:, d[2] != d[3]]
+        if not d.shape[1]:
+            return
+        tr = self.trust
+        order = np.lexsort((d[1], d[0]))
+        perm, bounds = round_order(d[0, order])
+        by_round = order[perm]
+        env_f, _, req_f, prov_f, fb_all, cyc, t_comp, f_commit, _ = d[:, by_round]
+        lam, bs0, bl0, pen = tr.fusion_lambda, tr.beta_s, tr.beta_l, tr.r_penalty
+        n_id = self.tracks.shape[1]
+        tracks = self.tracks.reshape(-1, 2)  # (E·I, 2) a view: [short, long] per row
+        beta0 = np.array([bs0, bl0])
+        lie_all = audited_lie(cyc, t_comp, f_commit)
+        lie_any = np.logical_or.reduceat(lie_all, bounds[:-1]).tolist()
+        env = env_f.astype(np.int64)
+        i_prv = env * n_id + prov_f.astype(np.int64)
+        fb_col = fb_all[:, None]
+        # the fused scores, identity-major (I, E) so that each env's max is one vectorised
+        # reduction; kept up to date as the tracks change (the `score` property's formula)
+        e = self.num_envs
+        score_t = np.ascontiguousarray(self._score.T)
+        score_f = score_t.reshape(-1)
+        s_req = req_f.astype(np.int64) * e + env
+        s_prv = prov_f.astype(np.int64) * e + env
+        for r in range(len(bounds) - 1):
+            sl = slice(bounds[r], bounds[r + 1])
+            ev = env[sl]
+            mx = score_t.max(axis=0, initial=1e-12)[ev]
+            # the contract clips the weight to [0, 1]; here it is in [0, 1] already (a score is
+            # a convex mix of tracks in [0, 1], over a max no smaller than it)
+            w = score_f[s_req[sl]] / mx
+            ip = i_prv[sl]
+            mal = lie_all[sl] & (w >= MIN_ACCUSER_WEIGHT) if lie_any[r] else None
+            if mal is None or not mal.any():  # both tracks in one pass
+                b = w[:, None] * beta0
+                new = (1.0 - b) * tracks[ip] + b * fb_col[sl]
+                tracks[ip] = new = np.minimum(np.maximum(new, 0.0), 1.0)
+                score_f[s_prv[sl]] = fused(new, lam)
+                continue
+            ip_all = ip
+            bs, bl = w * bs0, w * bl0
+            s, lv = tracks[ip, 0], tracks[ip, 1]
+            self.audit_lies += np.bincount(ev[mal], minlength=e)
+            fbm = np.where(mal, 0.0, fb_all[sl])
+            for rep_i in range(AUDIT_SEVERITY):
+                if rep_i:  # the malicious branch again, on the lies only
+                    ip, mal, bs, bl, fbm = ip[mal], mal[mal], bs[mal], bl[mal], fbm[mal]
+                    s, lv = tracks[ip, 0], tracks[ip, 1]
+                s = np.where(mal, s - bs * pen, (1.0 - bs) * s + bs * fbm)
+                lv = (1.0 - bl) * lv + bl * np.where(mal, 0.0, fbm)
+                tracks[ip, 0] = np.minimum(np.maximum(s, 0.0), 1.0)
+                tracks[ip, 1] = np.minimum(np.maximum(lv, 0.0), 1.0)
+            score_f[s_prv[sl]] = fused(tracks[ip_all], lam)
+        self._score[:] = score_t.T
