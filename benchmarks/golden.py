@@ -20,7 +20,7 @@ vector units. Recorded on the project's usual machine, the bundled skychain runs
 training log differ on an AVX2-only AMD EPYC while the local and greedy runs agree. On a new
 machine, record the tree before a change there first and check against that file:
 
-    git archive REV skyfleet benchmarks | tar -x -C /tmp/base
+    mkdir -p /tmp/base && git archive REV skyfleet benchmarks | tar -x -C /tmp/base
     PYTHONPATH=/tmp/base python /tmp/base/benchmarks/golden.py record --out /tmp/base.json
     python benchmarks/golden.py check --out /tmp/base.json
 """
