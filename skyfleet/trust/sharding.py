@@ -55,11 +55,13 @@ def greedy_shards(
     p = sub[iu, ju]
     ok = p >= p_th
     order = np.lexsort((ju[ok], iu[ok], -p[ok]))
-    for a, b in zip(iu[ok][order], ju[ok][order], strict=True):
+    rows = sub.tolist()  # the cross-pair test on floats: a few pairs, no array per candidate
+    for a, b in zip(iu[ok][order].tolist(), ju[ok][order].tolist(), strict=True):
         ca, cb = cluster[a], cluster[b]
         if ca == cb or len(members[ca]) + len(members[cb]) > max_size:
             continue
-        if sub[np.ix_(members[ca], members[cb])].min() < p_th:
+        mb = members[cb]
+        if any(rows[x][y] < p_th for x in members[ca] for y in mb):
             continue
         keep, gone = min(ca, cb), max(ca, cb)
         for x in members[gone]:
