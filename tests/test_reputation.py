@@ -65,25 +65,3 @@ def test_the_cached_maximum_is_the_score_maximum():
             t.grow(8)
         assert t.max_score() == t.score.max()
         assert t.fused(j) == t.score[j]
-
-
-def test_scalar_updates_leave_the_table_as_the_array_updates_do():
-    """A run of `scalars()` reads and updates, stored back, gives the tracks and the cached
-    maximum that the same `update_weighted` calls on the arrays give, bit for bit."""
-    rng = np.random.default_rng(1)
-    a, b = ReputationTable(7, TrustConfig()), ReputationTable(7, TrustConfig())
-    for _ in range(5):
-        view = b.scalars()
-        for _ in range(60):
-            j, req = int(rng.integers(7)), int(rng.integers(7))
-            w = a.fused(req) / a.max_score()
-            assert view.fused(req) / view.max_score() == w
-            fb, mal = float(rng.random() < 0.7), bool(rng.random() < 0.1)
-            a.update_weighted(j, fb, mal, w)
-            view.update_weighted(j, fb, mal, w)
-        view.store()
-        np.testing.assert_array_equal(b.short, a.short)
-        np.testing.assert_array_equal(b.long, a.long)
-        assert b.max_score() == a.max_score() == a.score.max()
-        a.reset_node(0)  # the array path changes the table between runs: the view starts anew
-        b.reset_node(0)

@@ -5,57 +5,18 @@ verified malicious act, R_init for a new node. Long-term track: R_l <- (1-β_l) 
 Fused: R = λ R_s + (1-λ) R_l. Scores are clipped to [0, 1] (the paper defines R ∈ [0, 1]).
 
 This module is pure numpy and deterministic: the contract executes it identically on every
-replica, and the simulator uses it directly when the chain is off (reputation is then only
-measured, not observed by the agents).
+replica. The simulator's model engines and its batched env rate with the same arithmetic
+without the transactions (`skyfleet.lacnet.ratings`, checked against the contract).
 """
 
 from __future__ import annotations
-
-from typing import Any
 
 import numpy as np
 
 from skyfleet.config import TrustConfig
 
 
-class _Tracks:
-    """The single-node reads and the weighted update, on any indexable tracks `short`, `long`
-    (numpy arrays in `ReputationTable`, lists of floats in `ScalarReputation`) with the cached
-    maximum `_max` (None: unknown) and the config `cfg`."""
-
-    cfg: TrustConfig
-    short: Any
-    long: Any
-    _max: float | None
-
-    def max_score(self) -> float:
-        raise NotImplementedError
-
-    def fused(self, j: int) -> float:
-        """R_j alone: the same arithmetic as `score`, for one node."""
-        lam = self.cfg.fusion_lambda
-        return lam * self.short[j] + (1.0 - lam) * self.long[j]
-
-    def update_weighted(self, j: int, feedback: float, malicious: bool, weight: float) -> None:
-        """One event on node `j` whose step is scaled by `weight` ∈ [0, 1] (the submitter's
-        credibility): β → weight·β on both tracks and on the penalty. weight = 1 is `update`."""
-        w = min(max(float(weight), 0.0), 1.0)
-        bs, bl, pen = w * self.cfg.beta_s, w * self.cfg.beta_l, self.cfg.r_penalty
-        was = self.fused(j) if self._max is not None else None
-        s, l = self.short[j], self.long[j]
-        s = s - bs * pen if malicious else (1.0 - bs) * s + bs * feedback
-        l = (1.0 - bl) * l + bl * (0.0 if malicious else feedback)
-        self.short[j] = min(max(s, 0.0), 1.0)
-        self.long[j] = min(max(l, 0.0), 1.0)
-        if self._max is not None:  # keep the maximum exact without a pass over all nodes
-            now = float(self.fused(j))
-            if now >= self._max:
-                self._max = now
-            elif was == self._max:
-                self._max = None  # the top node fell: the next call looks again
-
-
-class ReputationTable(_Tracks):
+class ReputationTable:
     """Dual-track reputation of `n` nodes; `update` applies one batch of feedback events."""
 
     def __init__(self, n: int, cfg: TrustConfig) -> None:
@@ -105,11 +66,28 @@ class ReputationTable(_Tracks):
             self.long = np.r_[self.long, pad]
             self._max = None
 
-    def scalars(self) -> ScalarReputation:
-        """The tracks as Python floats, for a run of single-node reads and updates (one
-        `ScalarReputation.store` writes them back): the arithmetic of `fused`, `max_score` and
-        `update_weighted`, number for number, without a numpy scalar per operation."""
-        return ScalarReputation(self)
+    def fused(self, j: int) -> float:
+        """R_j alone: the same arithmetic as `score`, for one node."""
+        lam = self.cfg.fusion_lambda
+        return lam * self.short[j] + (1.0 - lam) * self.long[j]
+
+    def update_weighted(self, j: int, feedback: float, malicious: bool, weight: float) -> None:
+        """One event on node `j` whose step is scaled by `weight` ∈ [0, 1] (the submitter's
+        credibility): β → weight·β on both tracks and on the penalty. weight = 1 is `update`."""
+        w = min(max(float(weight), 0.0), 1.0)
+        bs, bl, pen = w * self.cfg.beta_s, w * self.cfg.beta_l, self.cfg.r_penalty
+        was = self.fused(j) if self._max is not None else None
+        s, l = self.short[j], self.long[j]
+        s = s - bs * pen if malicious else (1.0 - bs) * s + bs * feedback
+        l = (1.0 - bl) * l + bl * (0.0 if malicious else feedback)
+        self.short[j] = min(max(s, 0.0), 1.0)
+        self.long[j] = min(max(l, 0.0), 1.0)
+        if self._max is not None:  # keep the maximum exact without a pass over all nodes
+            now = float(self.fused(j))
+            if now >= self._max:
+                self._max = now
+            elif was == self._max:
+                self._max = None  # the top node fell: the next call looks again
 
     def update(self, provider: np.ndarray, feedback: np.ndarray, malicious: np.ndarray) -> None:
         """Apply feedback events in order.
@@ -139,32 +117,3 @@ class ReputationTable(_Tracks):
             s = s - bs * pen if m else (1.0 - bs) * s + bs * f
             short[j] = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
             long_[j] = (1.0 - bl) * long_[j] + bl * (0.0 if m else f)
-
-
-class ScalarReputation(_Tracks):
-    """A `ReputationTable`'s tracks as lists of floats (`ReputationTable.scalars`). Float
-    arithmetic on Python floats and on numpy float64 scalars is the same IEEE arithmetic, so a
-    run of updates here leaves the table exactly as the same `update_weighted` calls would."""
-
-    def __init__(self, table: ReputationTable) -> None:
-        self.cfg = table.cfg
-        self._table = table
-        self.short: list[float] = table.short.tolist()
-        self.long: list[float] = table.long.tolist()
-        self._max = table._max
-
-    def max_score(self) -> float:
-        """`ReputationTable.max_score` over the lists."""
-        if self._max is None:
-            lam = self.cfg.fusion_lambda
-            self._max = max(
-                [lam * s + (1.0 - lam) * lv for s, lv in zip(self.short, self.long, strict=True)]
-            )
-        return self._max
-
-    def store(self) -> None:
-        """Write the tracks (and the cached maximum) back to the table."""
-        t = self._table
-        t.short[:] = self.short
-        t.long[:] = self.long
-        t._max = self._max
