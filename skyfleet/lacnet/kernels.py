@@ -4,7 +4,7 @@ per-env draws, with the numpy paths as fallback.
 Two recursions of a slot do not vectorise: the FIFO CPUs (each start waits for the previous
 end on the same CPU, with abandon, abort and admission fallbacks) and the reputation contract's
 ratings (each rating reads the scores the previous one left). In numpy they run as rounds over
-all queues at once (`offloading._schedule_rounds`, `VecLacnetEnv._execute_due`), whose length is
+all queues at once (`offloading._schedule_rounds`, `ratings.Ratings._rounds`), whose length is
 set by the busiest queue, not by the batch; here they are the plain loops, compiled by numba
 (`njit`, no fastmath): the same IEEE-754 operations on the same float64 values in the same
 order as the Python walk and the numpy rounds, so the same numbers bit for bit
