@@ -17,8 +17,10 @@ them, and say so in the commit.
 The numbers are the machine's too: numpy picks its SIMD loops by CPU, and float functions such
 as tanh and exp (the numpy actor, the channel models) can differ in the last bit between
 vector units. Recorded on the project's usual machine, the bundled skychain runs and the
-training log differ on an AVX2-only AMD EPYC while the local and greedy runs agree. On a new
-machine, record the tree before a change there first and check against that file:
+training log differ on an AVX2-only AMD EPYC while the local and greedy runs agree. `record`
+writes the CPU, numpy's release and the SIMD targets numpy uses (`machine`), and `check`
+says when they are not this machine's. On a new machine, record the tree before a change
+there first and check against that file:
 
     mkdir -p /tmp/base && git archive REV skyfleet benchmarks | tar -x -C /tmp/base
     PYTHONPATH=/tmp/base python /tmp/base/benchmarks/golden.py record --out /tmp/base.json
@@ -41,6 +43,29 @@ SCHEMES = ("local", "greedy", "skychain")
 SEEDS = (1, 2)
 ENGINES = ("closed_form", "pbft")
 DROP = ("wall_s", "record", "ledger")
+
+
+def machine() -> dict:
+    """What the numbers depend on beyond the code: the CPU, numpy's release and the SIMD
+    targets numpy dispatches to on it (its float loops differ between them in the last bit)."""
+    import platform
+
+    import numpy as np
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    try:
+        from numpy._core import _multiarray_umath as um
+
+        feats = um.__cpu_features__
+        simd = [t for t in um.__cpu_dispatch__ if feats.get(t)]
+    except (ImportError, AttributeError):
+        simd = []
+    return {"cpu": cpu, "numpy": np.__version__, "simd": simd}
 
 
 def _skyfleet(*args: str) -> dict:
@@ -130,6 +155,7 @@ def main() -> int:
         else:
             data = {"slots": a.slots, "runs": runs(a.slots)}
         data["train"] = train_log(a.train_episodes) if a.train_episodes else []
+        data["machine"] = machine()
         Path(a.out).write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
         n_runs, n_train = len(data["runs"]), len(data["train"])
         print(f"recorded {n_runs} runs, {n_train} training episodes to {a.out}")
@@ -139,6 +165,12 @@ def main() -> int:
     except (OSError, ValueError) as err:
         print(f"{a.out}: cannot read the recorded numbers ({err})", file=sys.stderr)
         return 2
+    here, there = machine(), want.get("machine")
+    if there != here:
+        print(
+            f"recorded on {there or 'a machine it does not name'}, checked on {here}: runs that"
+            " differ may be the machine's (see this script's docstring)"
+        )
     have = runs(int(want["slots"]))
     bad = []
     for key, exp in want["runs"].items():
