@@ -35,7 +35,7 @@ import numpy as np
 
 from skyfleet.comms import channel
 from skyfleet.config import CommsConfig, Scenario, TrustConfig
-from skyfleet.lacnet.ratings import RECORD, Ratings
+from skyfleet.lacnet.ratings import Ratings
 from skyfleet.trust.audit import (
     SALT_BYTES,
     CommittedParams,
@@ -160,20 +160,17 @@ class _ContractFeed:
     def submit(self, slot: int, offloads: Offloads, outcomes: Outcomes, after: int) -> None:
         """Queue the records of `offloads`, each executable at its release time in a batch
         numbered above `after` (the batch that carries its commitment)."""
-        j = offloads.requester.shape[0]
-        if not j:
-            return
-        rec = np.empty((len(RECORD), j))
-        rec[0] = 0.0
-        rec[1] = outcomes.time_s
-        rec[2] = offloads.requester
-        rec[3] = offloads.provider
-        rec[4] = outcomes.ok & outcomes.deadline_met & outcomes.hash_ok
-        rec[5] = offloads.cycles
-        rec[6] = outcomes.t_compute_s
-        rec[7] = offloads.f_commit_hz
-        rec[8] = after
-        self.ratings.push(rec)
+        self.ratings.push(
+            0.0,
+            outcomes.time_s,
+            offloads.requester,
+            offloads.provider,
+            outcomes.ok & outcomes.deadline_met & outcomes.hash_ok,
+            offloads.cycles,
+            outcomes.t_compute_s,
+            offloads.f_commit_hz,
+            after,
+        )
 
     def execute_due(self, t: float, batch: int) -> None:
         """Execute, as batch number `batch`, the records released by `t` whose commitment's

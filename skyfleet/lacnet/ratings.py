@@ -73,11 +73,36 @@ class Ratings:
         """(E, I) fused reputation per identity (a copy)."""
         return self._score.copy()
 
-    def push(self, records: np.ndarray) -> None:
-        """Queue records (len(RECORD), J), each column in the order of `RECORD`."""
-        if records.shape[1]:
-            self.pending = np.concatenate([self.pending, records], axis=1)
-            self._earliest = min(self._earliest, float(records[1].min()))
+    def push(
+        self,
+        env: np.ndarray | float,
+        time_s: np.ndarray,
+        requester: np.ndarray,
+        provider: np.ndarray,
+        feedback: np.ndarray,
+        cycles: np.ndarray,
+        t_compute_s: np.ndarray,
+        f_commit_hz: np.ndarray,
+        after: int,
+    ) -> None:
+        """Queue J records, the fields of `RECORD` as (J,) arrays (`env` may be one number for
+        all): when each requester learns the outcome, who rated whom, the feedback F, the
+        audit's inputs and the block whose commitment each waits for."""
+        j = np.shape(time_s)[0]
+        if not j:
+            return
+        rec = np.empty((len(RECORD), j))
+        rec[0] = env
+        rec[1] = time_s
+        rec[2] = requester
+        rec[3] = provider
+        rec[4] = feedback
+        rec[5] = cycles
+        rec[6] = t_compute_s
+        rec[7] = f_commit_hz
+        rec[8] = after
+        self.pending = np.concatenate([self.pending, rec], axis=1)
+        self._earliest = min(self._earliest, float(rec[1].min()))
 
     def execute_due(self, t: float, block: int) -> None:
         """Rate, as block number `block` (0 without the chain), the records released by `t`

@@ -683,18 +683,17 @@ class VecLacnetEnv:
             t_service = np.zeros(n_t)
             t_service[q_idx] = sched.finish_s[q_job] - sched.start_s[q_job]
             a = np.flatnonzero(accepted)
-            fields = (  # in the order of ratings.RECORD
-                te,
-                np.where(ok, t0 + latency, t0 + detect),
-                home,
-                prov_id,
-                ok & (ok | tampered) & ~tampered,
-                cycles,
-                np.where(returned, t_service, 0.0),
-                f_flat[prow],
-                np.full(n_t, -1 if self._closed is None else self._closed.next_block),
+            self._ratings.push(
+                te[a],
+                np.where(ok, t0 + latency, t0 + detect)[a],
+                home[a],
+                prov_id[a],
+                (ok & (ok | tampered) & ~tampered)[a],
+                cycles[a],
+                np.where(returned, t_service, 0.0)[a],
+                f_flat[prow][a],
+                -1 if self._closed is None else self._closed.next_block,
             )
-            self._ratings.push(np.stack([np.asarray(f, dtype=np.float64)[a] for f in fields]))
         # fly
         fc = self.scenario.flight
         e_prop = self._fly(
