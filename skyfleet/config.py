@@ -319,8 +319,19 @@ class TrustConfig:
     """Penalty coefficient R_penalty of a verified malicious act (paper: silent)."""
     checkpoint_blocks: int = 10
     """Checkpoint interval K, blocks."""
+    keys: str = "fresh"
+    """Where a run's consortium keys (node identities, CA, link keys) come from: "fresh" — the
+    OS CSPRNG, new every run (or a key store given by `--keys DIR`); "deterministic-test-keys"
+    — derived from the seed, for reproducible tests only: anyone who knows the seed holds
+    them, so the commands warn on stderr."""
 
     def __post_init__(self) -> None:
+        _check(
+            self.keys in ("fresh", "deterministic-test-keys"),
+            "keys",
+            self.keys,
+            'one of "fresh", "deterministic-test-keys"',
+        )
         _check(
             self.engine in ("pbft", "closed_form"),
             "engine",

@@ -85,7 +85,7 @@ def test_every_node_keeps_its_own_ledger_and_the_honest_ones_agree(tmp_path) -> 
     assert sorted(heads) == [str(i) for i in range(5)]
     assert out["ledger_height"] == out["blocks"] > 0
     assert out["ledgers_agree"]
-    assert len({h for i, h in heads.items() if int(i) not in byz}) == 1
+    assert len({h["hash"] for i, h in heads.items() if int(i) not in byz}) == 1
     # the nodes ran consensus themselves: their own PBFT messages, their own ORDER votes
     assert out["consensus"] == "agents" and out["consensus_msgs"] > 10 * out["blocks"]
     assert out["ledger_sync"]["from_consensus"] > 0
@@ -205,8 +205,8 @@ def test_twenty_vehicles_for_300_s_match_the_fast_path(tmp_path) -> None:
     for i in range(20):
         if i not in byz:
             led = Ledger.open(str(ledgers / f"node-{i:02d}.db"))
-            assert led.verify().ok and led.head_hash.hex() == out["ledger_heads"][str(i)]
-    assert len({out["ledger_heads"][str(i)] for i in range(20) if i not in byz}) == 1
+            assert led.verify().ok and led.head_hash.hex() == out["ledger_heads"][str(i)]["hash"]
+    assert len({out["ledger_heads"][str(i)]["hash"] for i in range(20) if i not in byz}) == 1
     rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
     v = subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, text=True)
     assert v.returncode == 0, v.stderr
@@ -251,7 +251,7 @@ def test_every_agent_in_its_own_process_gives_the_same_run(tmp_path) -> None:
         led = Ledger.open(str(where / f"node-0{i}.db"))
         v = led.verify()
         assert v.ok and v.blocks == many["ledger_height"], (i, v)
-        assert led.head_hash.hex() == many["ledger_heads"][str(i)]
+        assert led.head_hash.hex() == many["ledger_heads"][str(i)]["hash"]
 
 
 def test_a_ledger_directory_is_never_overwritten(cli, tmp_path) -> None:

@@ -50,6 +50,14 @@ OPTIONS: dict[str, tuple[str, dict[str, Any]]] = {
             "training output directory (its latest checkpoint), or 'bundled'",
         },
     ),
+    "keys": (
+        "--keys",
+        {
+            "metavar": "DIR",
+            "help": "consortium key store: reuse the keys in DIR, or create it with fresh keys "
+            "(default: fresh keys from the OS CSPRNG, not kept)",
+        },
+    ),
     "json": ("--json", {"action": "store_true", "help": "print one JSON object on stdout"}),
     "progress": (
         "--progress",
@@ -122,6 +130,38 @@ def scenario_from_args(args: argparse.Namespace, scheme: Any = None, every_schem
     if getattr(args, "no_chain", False) or off:
         sc = replace(sc, **{"trust.enabled": False})
     return sc, sc.seed if seed is None else seed
+
+
+def keys_from_args(args: argparse.Namespace, sc: Any) -> str | None:
+    """Where the run's consortium keys come from (`trust.keys.make_consortium`): ``--keys DIR``
+    (checked: a directory that is empty, new, or a key store), seed-derived test keys where the
+    scenario says ``trust.keys = "deterministic-test-keys"`` (with a warning on stderr: anyone
+    who knows the seed holds them), else None — fresh keys from the OS CSPRNG."""
+    from pathlib import Path
+
+    from skyfleet.trust.keys import DETERMINISTIC_KEYS
+
+    where = getattr(args, "keys", None)
+    test_keys = sc.trust.keys == DETERMINISTIC_KEYS
+    if where:
+        if test_keys:
+            raise UsageError(f'--keys and trust.keys = "{DETERMINISTIC_KEYS}": give one')
+        kd = Path(where)
+        if kd.exists() and not kd.is_dir():
+            raise UsageError(f"--keys = {where!r}: not a directory")
+        if kd.is_dir() and any(kd.iterdir()) and not (kd / "ca.key").is_file():
+            raise UsageError(f"--keys = {where!r}: not a skyfleet key store (no ca.key)")
+        if not kd.resolve().parent.is_dir():
+            raise UsageError(f"--keys = {where!r}: its parent directory does not exist")
+        return where
+    if test_keys:
+        print(
+            f"skyfleet: warning: trust.keys = {DETERMINISTIC_KEYS!r}: every key follows from "
+            "the seed; for tests only, never on a network anyone else can reach",
+            file=sys.stderr,
+        )
+        return DETERMINISTIC_KEYS
+    return None
 
 
 def scheme_from_args(args: argparse.Namespace):

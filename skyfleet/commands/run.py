@@ -8,7 +8,14 @@ import sys
 from pathlib import Path
 
 from skyfleet.brain.schemes import scheme_names, scheme_stats
-from skyfleet.commands import add_options, progress_bar, scenario_from_args, scheme_from_args
+from skyfleet.commands import (
+    OPTIONS,
+    add_options,
+    keys_from_args,
+    progress_bar,
+    scenario_from_args,
+    scheme_from_args,
+)
 from skyfleet.errors import UsageError
 from skyfleet.lacnet.episode import run_episode
 
@@ -23,13 +30,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="write the chain's ledger to a SQLite file (implies --chain)",
     )
-    p.add_argument(
-        "--keys",
-        metavar="DIR",
-        help="consortium key store: reuse the keys in DIR, or create it with fresh keys "
-        "(default: fresh keys from the OS CSPRNG, not kept; implies --chain)",
+    add_options(
+        p,
+        "keys",
+        "json",
+        "progress",
+        keys={"help": OPTIONS["keys"][1]["help"].removesuffix(")") + "; implies --chain)"},
     )
-    add_options(p, "json", "progress")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -53,16 +60,11 @@ def main(args: argparse.Namespace) -> int:
             )
         if not Path(args.ledger).resolve().parent.is_dir():
             raise UsageError(f"--ledger = {args.ledger!r}: its directory does not exist")
-    if args.keys:
-        if not sc.trust.enabled or sc.trust.engine != "pbft":
-            raise UsageError('--keys needs the chain on with trust.engine = "pbft"')
-        kd = Path(args.keys)
-        if kd.exists() and not kd.is_dir():
-            raise UsageError(f"--keys = {args.keys!r}: not a directory")
-        if kd.is_dir() and any(kd.iterdir()) and not (kd / "ca.key").is_file():
-            raise UsageError(f"--keys = {args.keys!r}: not a skyfleet key store (no ca.key)")
+    if args.keys and (not sc.trust.enabled or sc.trust.engine != "pbft"):
+        raise UsageError('--keys needs the chain on with trust.engine = "pbft"')
+    keys = keys_from_args(args, sc) if sc.trust.enabled and sc.trust.engine == "pbft" else None
     try:
-        env = LacnetEnv(sc, seed=seed, ledger_path=args.ledger, keys=args.keys)
+        env = LacnetEnv(sc, seed=seed, ledger_path=args.ledger, keys=keys)
     except ValueError as err:
         if not args.keys or "key store" not in str(err):
             raise

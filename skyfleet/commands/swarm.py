@@ -2,7 +2,8 @@
 offloading to each other over the signed skyfleet dialect through the A2A medium.
 
 Prints the same summary and JSON keys as `skyfleet run`, plus `dropped_frames` (per reason),
-`min_separation_m`, `setpoint_hz_min`, `ledger_heads` (node id → head block hash, hex; with the
+`min_separation_m`, `setpoint_hz_min`, `ledger_heads` (node id → its ledger's head, height and
+block hash, hex, for `ledger verify --head HEIGHT:HASH`; with the
 real chain engine every node keeps its own ledger, in `--ledger DIR` if given) and `wall_s`.
 Progress goes to stderr. See docs/swarm.md.
 """
@@ -19,6 +20,7 @@ from skyfleet.brain.schemes import scheme_names
 from skyfleet.commands import (
     add_options,
     count,
+    keys_from_args,
     number,
     progress_bar,
     scenario_from_args,
@@ -66,7 +68,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="keep each node's ledger as DIR/node-NN.db (real chain engine; default: temporary)",
     )
-    add_options(p, "json", "progress")
+    add_options(p, "keys", "json", "progress")
 
 
 def _stop_on_sigterm() -> None:
@@ -129,6 +131,7 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"n_uav = {sc.n_uav}: the swarm runs at most 64 vehicles on one machine")
     if args.ledger:
         _check_ledger_dir(args.ledger, sc)
+    keys = keys_from_args(args, sc)
     assert duration is not None
     slots = max(1, round(duration / sc.sim.slot_s))
     show = args.progress or (sys.stderr.isatty() and not args.json)
@@ -145,6 +148,7 @@ def main(args: argparse.Namespace) -> int:
         speedup=speedup,
         record=args.record,
         ledger_dir=args.ledger,
+        keys=keys,
         autopilot=args.autopilot,
         connect=urls,
         processes=args.processes,
@@ -165,7 +169,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"  setpoints        min {out['setpoint_hz_min']:.1f} Hz per vehicle")
         print(f"  dropped frames   {', '.join(f'{k} {v}' for k, v in d.items() if v) or 'none'}")
         if out["ledger_heads"]:
-            heads = set(out["ledger_heads"].values())
+            heads = {h["hash"] for h in out["ledger_heads"].values()}
             agree = "all honest agree" if out["ledgers_agree"] else "honest ledgers DIFFER"
             n, h = len(out["ledger_heads"]), out["ledger_height"]
             print(f"  node ledgers     {n} at height {h}, {len(heads)} distinct heads, {agree}")

@@ -25,9 +25,9 @@ from collections.abc import Callable
 
 import numpy as np
 
+from skyfleet.comms.endpoint import MAX_DATAGRAM, RCVBUF_BYTES
 from skyfleet.comms.medium import Medium
 
-MAX_DATAGRAM = 65_507
 SIGNED = 0x01
 """MAVLink 2 incompat flag: the frame carries a 13-byte signature (link id, 48-bit timestamp,
 6-byte signature) at its end."""
@@ -61,11 +61,15 @@ class Router:
         self._inbox: dict[int, socket.socket] = {}
         for n in sorted(endpoints):
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
             s.bind((host, 0))
             s.setblocking(False)
             self._inbox[n] = s
         self._by_sock = {s.fileno(): n for n, s in self._inbox.items()}
         self._out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._out.bind((host, 0))
+        self.source: tuple[str, int] = self._out.getsockname()
+        """The address every delivered frame comes from: the one source an agent reads."""
         self._queue: list[tuple[float, int, int, bytes]] = []
         self._seq = 0
         self.forwarded = 0

@@ -40,6 +40,16 @@ SIGNATURE_LEN = 13
 IFLAG_SIGNED = 0x01
 EPOCH_2015_S = 1_420_070_400
 """MAVLink signing timestamps count 10 µs units from 2015-01-01 00:00:00 UTC."""
+NEW_STREAM_BEHIND_S = 60.0
+"""A new stream may start at most this far behind the receiver's clock (the MAVLink signing
+spec's one minute: an older first frame is a capture being replayed)."""
+FUTURE_S = 5.0
+"""A frame may be stamped at most this far ahead of the receiver's clock. The spec sets no
+bound, but a stream only moves forward: a frame accepted far ahead locks its genuine sender out
+until the clock catches up, so anyone holding a key (an insider, or a key that leaked) could
+silence a sender for as long as the window. The swarm's senders stamp the receivers' own clock
+(sim time on one epoch; in the field GPS time) plus 10 µs a frame, and frames arrive after
+they were sent, so a few seconds is ample margin for clock error and a burst of frames."""
 
 DROP_REASONS = (
     "bad_data",
@@ -114,7 +124,8 @@ class FrameGate:
     """Checks incoming frames (see the module docstring) and decodes the ones that pass.
 
     `keys` maps node id → link key (`link_keys`); `now_s` is the receiver's Unix time. A frame
-    may be at most `skew_s` ahead of it; a new stream may start at most `skew_s` behind it.
+    may be at most `future_s` ahead of it (`FUTURE_S`); a new stream may start at most
+    `behind_s` behind it (`NEW_STREAM_BEHIND_S`).
     At most `max_streams` streams are tracked, and at most `streams_per_sender` per sender, so
     one member cannot fill the table for the others.
     """
@@ -125,7 +136,8 @@ class FrameGate:
         keys: Mapping[int, bytes],
         now_s: Callable[[], float],
         *,
-        skew_s: float = 60.0,
+        future_s: float = FUTURE_S,
+        behind_s: float = NEW_STREAM_BEHIND_S,
         max_streams: int = 1024,
         streams_per_sender: int = 4,
     ) -> None:
@@ -133,7 +145,8 @@ class FrameGate:
         self._mav = dialect.MAVLink(None)  # no key: it only parses, after the checks here
         self._keys = {sysid_of(n): k for n, k in keys.items()}
         self._now_s = now_s
-        self._skew = int(skew_s * 100_000)
+        self._ahead = int(future_s * 100_000)
+        self._behind = int(behind_s * 100_000)
         self.max_streams, self.streams_per_sender = max_streams, streams_per_sender
         self.streams: dict[tuple[int, int, int], int] = {}
         self._per_sender: dict[int, int] = {}
@@ -198,11 +211,11 @@ class FrameGate:
             return "bad_signature"
         stamp = int.from_bytes(frame[-12:-6], "little")
         now = mavlink_timestamp(self._now_s())
-        if stamp > now + self._skew:
+        if stamp > now + self._ahead:
             return "future"
         last = self.streams.get((frame[-13], sysid, compid))
         if last is None:
-            if stamp + self._skew < now:
+            if stamp + self._behind < now:
                 return "replay"  # a new stream from before the window: an old capture
             if len(self.streams) >= self.max_streams:
                 return "streams_full"

@@ -483,6 +483,7 @@ class PbftChain:
             "audit_lies": self.layer.contract.totals.lies,
             "partitions": tot.get("partitions", 0),
             "merges": tot.get("merges", 0),
+            "ledger_head": head_of(self.layer.ledger),
         }
 
 

@@ -57,6 +57,8 @@ from skyfleet.swarm.service import AgentChain, ChainService, equip
 from skyfleet.swarm.tally import Tally
 from skyfleet.swarm.vehicles import VehicleProcesses
 from skyfleet.swarm.wire import Inbox, TaskUpload, encode, frames
+from skyfleet.trust.keys import make_consortium
+from skyfleet.trust.ledger import Head
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,8 @@ class SwarmSpec:
     ledger_dir: str | None = None
     """Each node's ledger as its own SQLite file here (node-NN.db); None: a temporary one."""
     keys: str | None = None
+    """The consortium's keys (`trust.keys.make_consortium`): None — fresh from the OS CSPRNG;
+    a key store directory; or "deterministic-test-keys" (tests only)."""
     autopilot: str = "ardupilot"
     connect: tuple[str, ...] = ()
     """Fly these running vehicles (``udpout:HOST:PORT`` each, one per aircraft) instead of
@@ -144,6 +148,14 @@ class Swarm:
             self.chain = ChainService(
                 sc, spec.seed, adv.role == BYZANTINE, self.tally.slot_of, None, spec.keys
             )
+        cons = (
+            self.chain.consortium
+            if isinstance(self.chain, AgentChain)
+            else make_consortium(self.n, spec.seed, spec.keys)
+        )
+        self.link_keys = link_table(cons)
+        """Every node's and the ground gateway's link key: from the run's one consortium (fresh
+        keys unless `spec.keys` names a key store or the test keys)."""
         rep = (lambda: self.chain.score) if self.chain.enabled else None
         self.agents = make_agents(self.world, sc, spec.seed, rep)
         if isinstance(self.chain, ChainService) and self.chain.enabled:
@@ -167,7 +179,7 @@ class Swarm:
             self.mod,
             self.sc,
             self.run_spec.seed,
-            self.run_spec.keys,
+            self.link_keys,
             self._unix_now,
             lambda: self.now,
             lambda: self.fleet.pos_enu_m,
@@ -176,7 +188,7 @@ class Swarm:
         )
         self.endpoints, self.router = self.links.endpoints, self.links.router
         for h in self.hosts:
-            h.call("ports", self.links.ports)
+            h.call("ports", self.links.ports, self.links.router.source)
         self.ports, self.ground_signer = self.links.ports, self.links.ground_signer
         hw, st = self.world.hardware, self.world.streams
         self.ground = GroundDevices(self.sc, hw.dev_pos_enu_m, hw.dev_rate, st.tasks, st.channel)
@@ -195,7 +207,7 @@ class Swarm:
         spec, sc = self.run_spec, self.sc
         chain = self.chain if isinstance(self.chain, AgentChain) else None
         paths = self._ledger_paths(tmp) if chain is not None else [None] * self.n
-        table = link_table(self.n, spec.seed, spec.keys)
+        table = self.link_keys
         specs = []
         for a, path in zip(self.agents, paths, strict=True):
             hs = HostSpec(sc, spec.seed, a.node, table, self._t_unix0, chain=self.chain.enabled)
@@ -583,9 +595,13 @@ class Swarm:
             vehicles.stop()
 
     def _dropped(self) -> dict[str, int]:
-        """Frames dropped so far: by the agents' gates per reason, and by the medium."""
+        """Frames dropped so far: by the agents' endpoints (a foreign source), gates and inboxes
+        (a message not from its signer, or not for this node) per reason, and by the medium."""
         dropped: dict[str, int] = {}
-        gates = [h.dropped for h in self.hosts] or [e.gate.dropped for e in self.endpoints]
+        gates = [h.dropped for h in self.hosts] or [
+            e.gate.dropped | e.dropped | box.refused
+            for e, box in zip(self.endpoints, self.inboxes, strict=True)
+        ]
         for g in gates:
             for k, v in g.items():
                 dropped[k] = dropped.get(k, 0) + v
@@ -619,7 +635,7 @@ class Swarm:
         return out
 
     def _ledgers(self) -> dict:
-        """Each node's ledger head (node id → hex hash) and what its sync did."""
+        """Each node's ledger head (node id → {"height", "hash"}) and what its sync did."""
         reps = [(a, a.replica) for a in self.agents if a.replica is not None]
         honest = {r.head_hash for _, r in reps if not r.forge}  # Byzantine nodes aside
         sync: dict[str, int] = {}
@@ -627,7 +643,7 @@ class Swarm:
             for key, v in (r.stats + r.refused).items():
                 sync[key] = sync.get(key, 0) + v
         return {
-            "ledger_heads": {str(a.node): r.head_hash.hex() for a, r in reps},
+            "ledger_heads": {str(a.node): Head(r.height, r.head_hash).as_dict() for a, r in reps},
             "ledger_height": max(self._chain_height(), 0),
             "ledgers_agree": len(honest) <= 1
             and all(r.height == self._chain_height() for _, r in reps if not r.forge),

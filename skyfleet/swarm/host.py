@@ -18,7 +18,9 @@ driver reads are the last reported state).
 from __future__ import annotations
 
 import multiprocessing as mp
+import queue
 import select
+import threading
 import traceback
 from collections import Counter
 from dataclasses import dataclass, field
@@ -28,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from skyfleet.comms import dialect
-from skyfleet.comms.endpoint import UdpEndpoint
+from skyfleet.comms.endpoint import MAX_DATAGRAM, UdpEndpoint
 from skyfleet.comms.signing import FrameGate, FrameSigner
 from skyfleet.config import Scenario
 from skyfleet.lacnet.world import World
@@ -84,7 +86,13 @@ class _Host:
         self.endpoint = UdpEndpoint(
             FrameSigner(self.mod, spec.node, keys[spec.node], unix), FrameGate(self.mod, keys, unix)
         )
+        self.endpoint.accept_from = ("", 0)  # nothing until the driver names the router
         self.inbox = Inbox(spec.node)
+        self._frames: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        """The medium's datagrams, in arrival order, as the reader thread drained them."""
+        self._closing = threading.Event()
+        self._reader = threading.Thread(target=self._drain, name="endpoint-reader", daemon=True)
+        self._reader.start()
         self.ports: dict[int, tuple[str, int]] = {}
         self.sent = 0
 
@@ -116,8 +124,29 @@ class _Host:
                 back.append(o)
         return back
 
-    def do_ports(self, ports) -> None:
+    def _drain(self) -> None:
+        """The endpoint's socket, read as datagrams arrive (not only when the driver says
+        frames are waiting): a datagram from anyone but the router is dropped at once, so a
+        flood neither fills the kernel's buffer nor takes a genuine frame's place."""
+        sock = self.endpoint.sock
+        while not self._closing.is_set():
+            try:
+                ready, _, _ = select.select([sock], [], [], 0.2)
+            except (OSError, ValueError):  # the socket was closed
+                return
+            while ready:
+                try:
+                    data, addr = sock.recvfrom(MAX_DATAGRAM)
+                except BlockingIOError:
+                    break
+                except OSError:
+                    return
+                if self.endpoint.from_medium(addr):
+                    self._frames.put(data)
+
+    def do_ports(self, ports, router) -> None:
         self.ports = ports
+        self.endpoint.accept_from = tuple(router)
 
     def do_start_slot(self, k, now, pos, vel) -> list:
         self.now = now
@@ -157,16 +186,17 @@ class _Host:
         return []
 
     def do_deliver(self, now, count) -> list:
-        """The medium sent `count` frames to this node's socket: take each through the gate."""
+        """The medium sent `count` frames to this node's socket: take each through the gate
+        (the reader thread has already set aside everything that did not come from it)."""
         self.now = now
-        got, out = 0, []
-        sock = self.endpoint.sock
-        while got < count:
-            ready, _, _ = select.select([sock], [], [], 5.0)
-            if not ready:
-                raise RuntimeError(f"node {self.spec.node}: {count - got} frames never arrived")
-            data, _ = sock.recvfrom(65_507)
-            got += 1
+        out: list = []
+        for got in range(count):
+            try:
+                data = self._frames.get(timeout=5.0)
+            except queue.Empty:
+                raise RuntimeError(
+                    f"node {self.spec.node}: {count - got} frames never arrived"
+                ) from None
             for m in self.endpoint.gate.feed(data):
                 msg = self.inbox.take(m, now)
                 if msg is not None:
@@ -182,7 +212,7 @@ class _Host:
             "p_tx_w": a.p_tx_w,
             "invalid_actions": a.invalid_actions,
             "fake_jobs": a.fake_jobs,
-            "dropped": dict(self.endpoint.gate.dropped),
+            "dropped": self.endpoint.gate.dropped | self.endpoint.dropped | self.inbox.refused,
             "sent": self.sent,
         }
         if a.replica is not None and a.consensus is not None:
@@ -201,6 +231,8 @@ class _Host:
         return st
 
     def close(self) -> None:
+        self._closing.set()
+        self._reader.join(2.0)
         if self.agent.replica is not None:
             self.agent.replica.close()
         self.endpoint.close()

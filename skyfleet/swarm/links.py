@@ -1,9 +1,11 @@
 """The SIL swarm's radio side: link keys, one signed UDP endpoint per agent, the ground
 gateway's signer and the router over the medium.
 
-Keys come from a consortium CA (`trust.keys.make_consortium`: a key store, fresh keys, or
-seed-derived test keys): the epoch's link master (`ConsortiumCA.link_master`) and one link key
-per node and for the ground gateway (`comms.signing.link_keys`).
+Keys come from the run's one consortium CA (`trust.keys.make_consortium`: fresh keys by default,
+a key store, or — where a scenario asks for them — seed-derived test keys): the epoch's link
+master (`ConsortiumCA.link_master`) and one link key per node and for the ground gateway
+(`comms.signing.link_keys`). The chain's consortium is the same object, so the link keys are
+exactly as secret as the node identities.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from skyfleet.comms.medium import Medium
 from skyfleet.comms.router import Router
 from skyfleet.comms.signing import FrameGate, FrameSigner, link_keys
 from skyfleet.swarm.ground import GROUND_NODE
-from skyfleet.trust.keys import DETERMINISTIC_KEYS, make_consortium
+from skyfleet.trust.identity import Consortium
 
 
 @dataclass
@@ -36,18 +38,17 @@ class Links:
         self.router.close()
 
 
-def link_table(n: int, seed: int, keys: str | None) -> dict[int, bytes]:
-    """The epoch's link key of every node and of the ground gateway."""
-    cons = make_consortium(n, seed, keys or DETERMINISTIC_KEYS)
+def link_table(cons: Consortium) -> dict[int, bytes]:
+    """The epoch's link key of every node of `cons` and of the ground gateway."""
     master = cons.ca.link_master(cons.chain_id, cons.record.epoch)
-    return link_keys(master, [*range(n), GROUND_NODE])
+    return link_keys(master, [*(nid for nid, _ in cons.record.members), GROUND_NODE])
 
 
 def build_links(
     mod: Any,
     sc,
     seed: int,
-    keys: str | None,
+    table: dict[int, bytes],
     unix_now: Callable[[], float],
     sim_now: Callable[[], float],
     positions: Callable[[], np.ndarray],
@@ -57,7 +58,6 @@ def build_links(
     """The router and, unless the agents' endpoints live elsewhere (`addresses`: bound in the
     agents' own processes), one signed endpoint per agent."""
     n = sc.n_uav
-    table = link_table(n, seed, keys)
     endpoints = []
     if addresses is None:
         endpoints = [
@@ -73,6 +73,8 @@ def build_links(
         positions=positions,
         refresh_s=refresh_s,
     )
+    for e in endpoints:
+        e.accept_from = router.source  # only the medium talks to an agent
     ground = FrameSigner(mod, GROUND_NODE, table[GROUND_NODE], unix_now)
     return Links(table, endpoints, ground, router, router.ports())
 

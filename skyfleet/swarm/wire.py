@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from skyfleet.comms.chunks import Reassembler, fragment
+from skyfleet.swarm.ground import GROUND_NODE
 from skyfleet.swarm.consensus import CheckpointVote, Framed, OrderVote, TxOffer
 from skyfleet.swarm.offload import Accept, Decline, Request, Result, Task
 from skyfleet.swarm.replica import BlockOffer, SyncRequest
@@ -339,12 +340,59 @@ HEADERS = ("SKY_PBFT_PREPREPARE", "SKY_PBFT_VIEW_CHANGE", "SKY_PBFT_NEW_VIEW", "
 """Header messages whose body follows as a chunked object."""
 
 
+SENDER_FIELD = {
+    "SKY_BEACON": "node",
+    "SKY_COMMITMENT": "node",
+    "SKY_OFFLOAD_REQUEST": "requester",
+    "SKY_OFFLOAD_FEEDBACK": "requester",
+    "SKY_OFFLOAD_ACCEPT": "provider",
+    "SKY_OFFLOAD_DECLINE": "provider",
+    "SKY_OFFLOAD_RESULT": "provider",
+    "SKY_TX": "sender",
+    "SKY_SYNC_REQUEST": "sender",
+    "SKY_SYNC_BLOCK": "sender",
+    "SKY_REPUTATION": "sender",
+}
+"""The field that names the node that sent a message, for every message a node only ever sends
+under its own name. PBFT messages and their chunks are not bound: a decision is relayed down
+the dissemination tree under its decider's name, and what they carry is authenticated by its
+sender's Ed25519 signature or the decision's quorum certificate (`trust.pbft`)."""
+RECEIVER_FIELD = {
+    "SKY_TASK": "aircraft",
+    "SKY_OFFLOAD_REQUEST": "provider",
+    "SKY_OFFLOAD_ACCEPT": "requester",
+    "SKY_OFFLOAD_DECLINE": "requester",
+    "SKY_OFFLOAD_RESULT": "requester",
+    "SKY_SYNC_REQUEST": "target",
+    "SKY_SYNC_BLOCK": "target",
+}
+"""The field that names the node a point-to-point message is for."""
+REFUSALS = ("wrong_sender", "misaddressed")
+
+
+def claimed_sender(mavmsg: Any) -> int | None:
+    """The node a dialect message says sent it (the ground gateway for SKY_TASK; None for a
+    message that is not bound to its signer)."""
+    kind = mavmsg.get_type()
+    if kind == "SKY_TASK":
+        return GROUND_NODE
+    field = SENDER_FIELD.get(kind)
+    return None if field is None else getattr(mavmsg, field)
+
+
 class Inbox:
     """A node's decoder: typed messages from dialect messages, block offers reassembled from
-    their chunks in a bounded buffer (`comms.chunks.Reassembler`)."""
+    their chunks in a bounded buffer (`comms.chunks.Reassembler`).
+
+    A message bound to its sender (`SENDER_FIELD`) is taken only from the node whose link key
+    signed its frame (the frame's system id, which the gate checked, is the message's sender
+    field + 1; a task only from the ground gateway), and a point-to-point one only when it is
+    meant for this node: a member holds the key table and could
+    otherwise sign one message as another member. Refusals are counted (`refused`)."""
 
     def __init__(self, node: int, max_headers: int = 256) -> None:
         self.node = node
+        self.refused = dict.fromkeys(REFUSALS, 0)
         self.reassembler = Reassembler(max_objects=32, max_bytes=1 << 20)
         self._heads: dict[tuple[int, int], Any] = {}
         self._max_headers = max_headers
@@ -358,6 +406,14 @@ class Inbox:
 
     def take(self, mavmsg: Any, now_s: float) -> Any | None:
         kind = mavmsg.get_type()
+        claimed = claimed_sender(mavmsg)
+        if claimed is not None and mavmsg.get_srcSystem() != claimed + 1:
+            self.refused["wrong_sender"] += 1
+            return None
+        to = RECEIVER_FIELD.get(kind)
+        if to is not None and getattr(mavmsg, to) != self.node:
+            self.refused["misaddressed"] += 1
+            return None
         if kind == "SKY_SYNC_BLOCK":
             if mavmsg.target == self.node:
                 self._keep((mavmsg.sender, mavmsg.object), mavmsg)
@@ -389,7 +445,9 @@ class Inbox:
 
 
 __all__ = [
+    "REFUSALS",
     "Beacon",
+    "claimed_sender",
     "DECODERS",
     "ENCODERS",
     "Inbox",

@@ -55,6 +55,41 @@ class LedgerError(Exception):
 
 
 @dataclass(frozen=True)
+class Head:
+    """Where a ledger ended: its last block's height and hash (height −1: no block yet, the
+    hash then being the genesis predecessor). Every prefix of a ledger verifies, so a run
+    reports its ledgers' heads and `ledger verify --head` pins one: a file cut back, or another
+    chain, no longer passes."""
+
+    height: int
+    hash: bytes
+
+    def text(self) -> str:
+        """``HEIGHT:HEX``, the form `parse` and ``ledger verify --head`` read."""
+        return f"{self.height}:{self.hash.hex()}"
+
+    def as_dict(self) -> dict:
+        return {"height": self.height, "hash": self.hash.hex()}
+
+    @classmethod
+    def parse(cls, text: str) -> Head:
+        """``HEIGHT:HEX`` (64 hex digits) → Head; ValueError saying what was expected."""
+        height, _, digest = text.partition(":")
+        try:
+            h, raw = int(height), bytes.fromhex(digest)
+        except ValueError:
+            h, raw = -2, b""
+        if h < -1 or len(raw) != 32:
+            raise ValueError("expected HEIGHT:HASH, a block height and 64 hex digits")
+        return cls(h, raw)
+
+
+def head_of(ledger: Ledger) -> dict:
+    """A ledger's head as a run's JSON reports it: {"height": …, "hash": hex}."""
+    return Head(ledger.head_height, ledger.head_hash).as_dict()
+
+
+@dataclass(frozen=True)
 class VerifyResult:
     ok: bool
     height: int | None = None
@@ -257,6 +292,18 @@ class Ledger:
         return LedgerEntry(self.block(height), self.checkpoint(height), changes)
 
     # -- verification ----------------------------------------------------------------------
+
+    def check_head(self, pinned: Head) -> str:
+        """Why this ledger does not end at (or extend) the pinned head; "" if it does."""
+        mine = Head(self.head_height, self.head_hash)
+        if self.head_height < pinned.height:
+            return f"ends at height {mine.text()}, short of the pinned head {pinned.text()}"
+        at = self.head_hash if pinned.height == self.head_height else None
+        if at is None:
+            at = self.block(pinned.height).hash if pinned.height >= 0 else GENESIS_PREV
+        if at != pinned.hash:
+            return f"block {pinned.height} is {at.hex()}, not the pinned head's {pinned.text()}"
+        return ""
 
     def verify(self) -> VerifyResult:
         """Re-check the whole chain; the first failure names its height."""
