@@ -286,7 +286,44 @@ def test_two_ledger_runs_with_one_seed_have_other_keys_and_the_same_metrics(cli,
         outs.append(d)
     cas = [Ledger.open(str(tmp_path / f"{k}.db")).ca_public for k in range(2)]
     assert cas[0] != cas[1]
+    heads = [d.pop("ledger_head") for d in outs]
+    assert heads[0]["height"] == heads[1]["height"] == outs[0]["blocks"] - 1
+    assert heads[0]["hash"] != heads[1]["hash"]  # other keys: another chain
     assert outs[0] == outs[1]
+
+
+def test_a_ledger_cut_back_past_its_checkpoint_verifies_alone_but_not_against_its_head(
+    cli, tmp_path
+):
+    """Every prefix of a ledger verifies; the head a run reports pins where it ended."""
+    db, other = tmp_path / "a.db", tmp_path / "b.db"
+    heads = []
+    for path in (db, other):
+        r = cli("run", "--slots", "30", "--seed", "2", "--ledger", str(path), "--json")
+        assert r.returncode == 0, r.stderr
+        heads.append(json.loads(r.stdout)["ledger_head"])
+    head = f"{heads[0]['height']}:{heads[0]['hash']}"
+    r = cli("ledger", "verify", str(db), "--head", head)
+    assert r.returncode == 0 and "as pinned" in r.stdout, r.stdout
+    led = Ledger.open(str(db))
+    assert (led.head_height, led.head_hash.hex()) == (heads[0]["height"], heads[0]["hash"])
+    cp = led.latest_checkpoint()
+    led.close()
+    assert cp is not None and cp.height < heads[0]["height"]
+    cut = cp.height - 2  # back past the last checkpoint
+    with sqlite3.connect(db) as c:
+        for table in ("blocks", "txs", "checkpoints"):
+            c.execute(f"DELETE FROM {table} WHERE height > ?", (cut,))
+    alone = cli("ledger", "verify", str(db))
+    assert alone.returncode == 0, alone.stdout  # the prefix is a valid chain on its own
+    r = cli("ledger", "verify", str(db), "--head", head)
+    assert r.returncode == 1 and len(r.stdout.strip().splitlines()) == 1
+    assert f"ends at height {cut}:" in r.stdout and "short of the pinned head" in r.stdout
+    r = cli("ledger", "verify", str(other), "--head", f"{cut}:{heads[0]['hash']}")
+    assert r.returncode == 1 and f"block {cut} is" in r.stdout  # another chain
+    for bad in ("12", "x:ab", f"3:{'0' * 62}"):
+        r = cli("ledger", "verify", str(db), "--head", bad)
+        assert r.returncode == 2 and "--head" in r.stderr and "Traceback" not in r.stderr
 
 
 # -- fast sync and replay --------------------------------------------------------------

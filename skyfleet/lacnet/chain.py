@@ -43,6 +43,7 @@ from skyfleet.trust.audit import (
 )
 from skyfleet.trust.chain import TrustLayer, channel_link_fn
 from skyfleet.trust.identity import Identity
+from skyfleet.trust.ledger import head_of
 from skyfleet.trust.tx import PRICE_SCALE, CommitmentTx, OffloadRecord
 
 

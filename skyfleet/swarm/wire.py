@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from skyfleet.comms.chunks import Reassembler, fragment
-from skyfleet.swarm.ground import GROUND_NODE
 from skyfleet.swarm.consensus import CheckpointVote, Framed, OrderVote, TxOffer
+from skyfleet.swarm.ground import GROUND_NODE
 from skyfleet.swarm.offload import Accept, Decline, Request, Result, Task
 from skyfleet.swarm.replica import BlockOffer, SyncRequest
 from skyfleet.trust.messages import (
