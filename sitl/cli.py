@@ -96,6 +96,12 @@ def _add_clock_options(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="launcher: vehicles share one clock and run as fast as the CPUs allow",
     )
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing key (32 bytes, raw or 64 hex digits): sign everything sent and "
+        "refuse unsigned frames but RADIO_STATUS (default: unsigned until a SETUP_SIGNING)",
+    )
     p.add_argument("--lockstep-file", help=argparse.SUPPRESS)
     p.add_argument("--lockstep-index", type=int, default=0, help=argparse.SUPPRESS)
 
@@ -138,6 +144,19 @@ def _fence(args):
     return Fence(lat, lon, e, n)
 
 
+def _signing_key(path: str | None) -> bytes | None:
+    from sitl.signing import read_key
+
+    if path is None:
+        return None
+    try:
+        return read_key(path)
+    except OSError as err:
+        raise UsageError(f"--signing-key {path!r}: {err.strerror}") from None
+    except ValueError as err:
+        raise UsageError(f"--signing-key {path!r}: {err}") from None
+
+
 def _run_vehicle(args) -> int:
     import socket
 
@@ -166,6 +185,7 @@ def _run_vehicle(args) -> int:
         fence=_fence(args),
         extra_out=tuple(outs),
         autopilot=args.autopilot,
+        signing_key=_signing_key(args.signing_key),
     )
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -179,7 +199,8 @@ def _run_vehicle(args) -> int:
     vehicle.install_signal_handlers()
     print(
         f"vehicle {cfg.sysid}: udpout:{cfg.bind_host}:{cfg.port} (sysid {cfg.sysid}, "
-        f"lat {lat:.7f} lon {lon:.7f}, {args.spawn_agl_m:g} m AGL)",
+        f"lat {lat:.7f} lon {lon:.7f}, {args.spawn_agl_m:g} m AGL, "
+        f"{'signed' if cfg.signing_key else 'unsigned'})",
         flush=True,
     )
     vehicle.run()
@@ -224,6 +245,7 @@ def _run_launcher(args) -> int:
         _fence(args)  # validate here: one line now rather than N failed children
     for o in args.out:
         _host_port(o)
+    _signing_key(args.signing_key)  # one line now rather than N failed children
     return launch(
         spawns,
         base_port=args.base_port,
@@ -235,4 +257,5 @@ def _run_launcher(args) -> int:
         physics_hz=args.physics_hz,
         outs=tuple(args.out),
         autopilot=args.autopilot,
+        signing_key_file=args.signing_key,
     )

@@ -58,8 +58,13 @@ class VehicleConfig:
     """Extra destinations that always get telemetry (ArduPilot SITL's --out)."""
     autopilot: str = "ardupilot"
     """Whose mode encoding and mode rules: one of AUTOPILOT_NAMES."""
+    signing_key: bytes | None = None
+    """MAVLink 2 signing key (32 bytes): sign what is sent, refuse what is not signed with it
+    (`sitl.signing`); None: an unsigned link until a SETUP_SIGNING sets one."""
 
     def __post_init__(self) -> None:
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError(f"signing key of {len(self.signing_key)} bytes: expected 32")
         if not (0 <= self.instance <= 254):
             raise ValueError(
                 f"instance = {self.instance}: must be in 0..254 (sysid = instance + 1)"

@@ -35,6 +35,7 @@ def vehicle_argv(
     physics_hz: float,
     outs: tuple[str, ...] = (),
     autopilot: str = "ardupilot",
+    signing_key_file: str | None = None,
 ) -> list[str]:
     argv = [
         sys.executable,
@@ -65,6 +66,8 @@ def vehicle_argv(
         argv += ["--fence", fence]
     for o in outs:
         argv += ["--out", o]
+    if signing_key_file:
+        argv += ["--signing-key", signing_key_file]
     return argv
 
 
@@ -79,6 +82,7 @@ def launch(
     physics_hz: float = 250.0,
     outs: tuple[str, ...] = (),
     autopilot: str = "ardupilot",
+    signing_key_file: str | None = None,
     out=sys.stdout,
     ready_timeout_s: float = 60.0,
 ) -> int:
@@ -109,6 +113,7 @@ def launch(
                 physics_hz,
                 outs,
                 autopilot,
+                signing_key_file,
             )
             procs.append(_spawn(argv))
         if not _announce(procs, out, time.monotonic() + ready_timeout_s):

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl.outbox import Outbox
+from sitl.signing import LinkSigning
 
 MAX_PEERS = 16
 
@@ -29,6 +30,9 @@ class Counters:
     """All good frames received."""
     nacks: int = 0
     """COMMAND_ACKs sent with a result other than ACCEPTED (errors_count3)."""
+    unsigned_refused: int = 0
+    """Frames refused by message signing: unsigned, badly signed or replayed (errors_count4;
+    per reason in `Link.signing.refused`)."""
 
 
 class Link:
@@ -40,6 +44,7 @@ class Link:
         sysid: int,
         extra_out: tuple[tuple[str, int], ...],
         wall_s: Callable[[], float],
+        signing: LinkSigning | None = None,
     ) -> None:
         sock.setblocking(False)
         self.sock = sock
@@ -52,6 +57,14 @@ class Link:
         self.peers: dict[tuple, float] = {}
         """Address → wall time last heard."""
         self.counters = Counters()
+        self.signing = signing or LinkSigning(None, wall_s)
+        self.sign_outgoing()
+
+    def sign_outgoing(self) -> None:
+        """Sign what is sent with the signing key (or stop signing without one)."""
+        sig = self.mav.signing
+        sig.secret_key = self.signing.key
+        sig.sign_outgoing = self.signing.active
 
     @property
     def listened_to(self) -> bool:
@@ -88,6 +101,9 @@ class Link:
             self.counters.bad_frames += 1
             return False
         self.counters.frames += 1
+        if self.signing.check(mtype, bytes(m.get_msgbuf())):
+            self.counters.unsigned_refused += 1
+            return False
         if m.get_srcSystem() == self.sysid and m.get_srcComponent() == 1:
             return False  # our own echo
         target = getattr(m, "target_system", 0)
@@ -111,6 +127,8 @@ class Link:
     # --- send ----------------------------------------------------------------------------
     def send(self, msg, addr: tuple | None = None) -> None:
         """Pack once; send to `addr`, or to every peer and --out destination."""
+        if self.signing.active:
+            self.mav.signing.timestamp = self.signing.outgoing_stamp()
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         dests = [addr] if addr is not None else list(self.peers) + list(self.extra_out)

@@ -269,7 +269,7 @@ def sys_status(s: Snapshot):
         errors_count1=min(c.refused, 65535),
         errors_count2=min(c.foreign, 65535),
         errors_count3=min(c.nacks, 65535),
-        errors_count4=0,
+        errors_count4=min(c.unsigned_refused, 65535),
     )
 
 

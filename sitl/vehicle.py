@@ -53,6 +53,7 @@ from sitl.modes import Mode, Now
 from sitl.outbox import Outbox
 from sitl.params import ParamTable, default_params
 from sitl.px4 import Px4Flight
+from sitl.signing import LinkSigning
 from sitl.state import VehicleState
 from sitl.telemetry import LoadMeter, Snapshot, Telemetry
 
@@ -127,7 +128,8 @@ class Vehicle:
         if sock is None:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.bind((config.bind_host, config.port))
-        self.link = _Link(sock, self.sysid, config.extra_out, wall_s)
+        signing = LinkSigning(config.signing_key, unix_s)
+        self.link = _Link(sock, self.sysid, config.extra_out, wall_s, signing)
         self.counters = self.link.counters
         self.out = Outbox()
         self.sim_s = 0.0

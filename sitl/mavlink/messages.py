@@ -7,6 +7,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl.mavlink import Refused
 from sitl.mavlink.commands import on_command_int, on_command_long, on_set_mode
 from sitl.mavlink.setpoints import on_setpoint_global, on_setpoint_local
 from sitl.outbox import ENC
@@ -18,6 +19,17 @@ def on_heartbeat(h, m, addr) -> None:
     """A GCS heartbeat (type GCS or onboard controller, or from SYSID_MYGCS) feeds the watchdog."""
     if m.type in GCS_TYPES or m.get_srcSystem() == h.params["SYSID_MYGCS"]:
         h.flight.gcs.heard(h.sim_s, h.wall_s())
+
+
+def on_setup_signing(h, m, addr) -> None:
+    """SETUP_SIGNING: a new key (a zero key and timestamp: signing off), only while disarmed;
+    with a key already set, only a frame signed with it got this far (`sitl.signing`)."""
+    if h.armed:
+        raise Refused("Signing: won't set up a key while armed")
+    h.link.signing.set_key(bytes(m.secret_key), int(m.initial_timestamp))
+    h.link.sign_outgoing()
+    state = "on" if h.link.signing.active else "off"
+    h.out.text(mavlink.MAV_SEVERITY_INFO, f"Signing: {state}")
 
 
 def on_request_data_stream(h, m, addr) -> None:
@@ -41,6 +53,7 @@ def handlers(h) -> dict[str, Callable]:
         "SET_POSITION_TARGET_GLOBAL_INT": on_setpoint_global,
         "REQUEST_DATA_STREAM": on_request_data_stream,
         "TIMESYNC": on_timesync,
+        "SETUP_SIGNING": on_setup_signing,
     }
     bound = {k: functools.partial(f, h) for k, f in table.items()}
     bound.update(

@@ -58,6 +58,15 @@ OPTIONS: dict[str, tuple[str, dict[str, Any]]] = {
             "(default: fresh keys from the OS CSPRNG, not kept)",
         },
     ),
+    "vehicle-key": (
+        "--vehicle-key",
+        {
+            "metavar": "FILE",
+            "help": "the vehicles' MAVLink 2 signing key (32 bytes, raw or 64 hex digits, as "
+            "set on the autopilot by SETUP_SIGNING): sign the link and take only signed "
+            "telemetry (default: an unsigned link, with a warning)",
+        },
+    ),
     "json": ("--json", {"action": "store_true", "help": "print one JSON object on stdout"}),
     "progress": (
         "--progress",
@@ -162,6 +171,27 @@ def keys_from_args(args: argparse.Namespace, sc: Any) -> str | None:
         )
         return DETERMINISTIC_KEYS
     return None
+
+
+def vehicle_key_from_args(args: argparse.Namespace, what: str) -> bytes | None:
+    """The ``--vehicle-key`` file's key, or None with one stderr line that the link to `what`
+    is unsigned (anyone who reaches its port can command it)."""
+    from skyfleet.flight.mavlink_fleet import read_signing_key
+
+    path = getattr(args, "vehicle_key", None)
+    if path is None:
+        print(
+            f"skyfleet: warning: the link to {what} is unsigned (no --vehicle-key): anyone who "
+            "reaches its port can command it",
+            file=sys.stderr,
+        )
+        return None
+    try:
+        return read_signing_key(path)
+    except OSError as err:
+        raise UsageError(f"--vehicle-key = {path!r}: {err.strerror}") from None
+    except ValueError as err:
+        raise UsageError(f"--vehicle-key = {path!r}: {err}") from None
 
 
 def scheme_from_args(args: argparse.Namespace):

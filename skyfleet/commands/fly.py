@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from skyfleet.commands import add_options, number, scenario_from_args
+from skyfleet.commands import add_options, number, scenario_from_args, vehicle_key_from_args
 from skyfleet.errors import UsageError
 
 FLY, HOLD, LAND = "fly", "hold", "land"
@@ -107,7 +107,9 @@ class FaultMonitor:
       nothing new is decided, the velocity is zero at once — then LAND once it returns (or
       after `give_up_wall_s` without it);
     - bad actor output: HOLD for that slot; `bad_limit` in a row: LAND;
-    - lost mesh (no beacon for `mesh_timeout_s`, when a mesh is watched): LAND.
+    - lost mesh (no beacon for `mesh_timeout_s`, when a mesh is watched): LAND;
+    - the vehicle taken over (it left the guided mode, `flight.mavlink_fleet.ModeWatch`): HOLD
+      while it may still come back, LAND once the watch gives it up (or at once if it disarmed).
     """
 
     link_timeout_s: float = LINK_TIMEOUT_S
@@ -120,6 +122,8 @@ class FaultMonitor:
     gave_up: bool = False
     mesh_lost: bool = False
     bad_run: int = 0
+    vehicle_held: bool = False
+    vehicle_lost: bool = False
 
     def link(self, silent_wall_s: float, rate: float, at_s: float) -> None:
         """Telemetry has been silent ``silent_wall_s`` wall s; the vehicle runs ``rate``
@@ -139,6 +143,14 @@ class FaultMonitor:
                 self._fault("lost_mesh", at_s)
             self.mesh_lost = True
 
+    def vehicle(
+        self, held: bool, lost: bool, new_faults: list[dict[str, Any]], at_s: float
+    ) -> None:
+        """The take-over watch's verdict on the vehicle, and the faults it noticed since."""
+        for f in new_faults:
+            self._fault(str(f["kind"]), at_s, f"mode {f['mode']}" if "mode" in f else None)
+        self.vehicle_held, self.vehicle_lost = held, lost
+
     def output(self, problem: str | None, at_s: float) -> None:
         """One decision's output: None if usable, else what is wrong with it."""
         if problem is None:
@@ -148,9 +160,9 @@ class FaultMonitor:
         self._fault("bad_output", at_s, problem)
 
     def action(self) -> str:
-        if self.gave_up:
+        if self.gave_up or self.vehicle_lost:
             return LAND
-        if self.link_lost:
+        if self.link_lost or self.vehicle_held:
             return HOLD
         if self.link_returned or self.mesh_lost or self.bad_run >= self.bad_limit:
             return LAND
@@ -320,7 +332,7 @@ class Flight:
         f, clock, mon = self.fleet, self.clock, self.monitor
         slot_s = float(self.sc.sim.slot_s)
         self.t0 = clock.now()
-        next_slot, heard_wall, braked = self.t0, time.monotonic(), False
+        next_slot, heard_wall, braked, seen = self.t0, time.monotonic(), False, 0
         if self.mesh is not None:
             self.mesh.last_s = self.t0
         while True:
@@ -329,6 +341,9 @@ class Flight:
             now = clock.now()
             at = now - self.t0
             mon.link(time.monotonic() - heard_wall, clock.rate, at)
+            w = f.watch
+            mon.vehicle(bool(w.held[0]), bool(w.given_up[0]), w.faults[seen:], at)
+            seen = len(w.faults)
             if self.mesh is not None:
                 self.mesh.poll(now)
                 mon.mesh(now - (self.mesh.last_s or self.t0), at)
@@ -421,6 +436,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="HOST:PORT to hear the swarm's beacons on; none for 3 slots is a fault (default: "
         "no mesh: no neighbours, no tasks, no mesh checks)",
     )
+    add_options(p, "vehicle-key")
     p.add_argument(
         "--landing-timeout",
         metavar="S",
@@ -458,12 +474,13 @@ def _policy(path: str, agent_text: str, k: int) -> tuple[Any, int]:
     return actor, agent
 
 
-def _connect(url: str, sc: Any) -> tuple[Any, VehicleClock]:
+def _connect(url: str, sc: Any, key: bytes | None) -> tuple[Any, VehicleClock]:
     from skyfleet.flight.mavlink_fleet import FleetError, MavlinkFleet
 
     clock = VehicleClock()
     try:
-        fleet = MavlinkFleet([url], sc.flight, clock.now)
+        keys = None if key is None else [key]
+        fleet = MavlinkFleet([url], sc.flight, clock.now, signing_keys=keys)
     except (ValueError, OSError) as err:
         raise UsageError(f"--connect = {url!r}: {err}") from None
     clock.source = lambda: float(fleet.state.vehicle_time_s[0])
@@ -485,7 +502,8 @@ def main(args: argparse.Namespace) -> int:
     actor, agent = _policy(args.policy, args.agent, sc.comms.neighbor_slots)
     obs = OwnObservation(sc, sc.comms.neighbor_slots, agent)
     mesh = MeshWatch(args.mesh) if args.mesh else None
-    fleet, clock = _connect(args.connect, sc)
+    key = vehicle_key_from_args(args, args.connect)
+    fleet, clock = _connect(args.connect, sc, key)
     try:
         return _fly(
             args,

@@ -25,6 +25,7 @@ from skyfleet.commands import (
     progress_bar,
     scenario_from_args,
     scheme_from_args,
+    vehicle_key_from_args,
 )
 from skyfleet.errors import UsageError
 
@@ -68,7 +69,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="keep each node's ledger as DIR/node-NN.db (real chain engine; default: temporary)",
     )
-    add_options(p, "keys", "json", "progress")
+    add_options(p, "vehicle-key", "keys", "json", "progress")
 
 
 def _stop_on_sigterm() -> None:
@@ -118,6 +119,9 @@ def main(args: argparse.Namespace) -> int:
     if urls and n is not None and n != len(urls):
         raise UsageError(f"--connect: {len(urls)} vehicles given, --vehicles = {n}")
     n = n or (len(urls) or None)
+    if args.vehicle_key and not urls:
+        raise UsageError("--vehicle-key needs --connect (the swarm's own vehicles get fresh keys)")
+    vehicle_key = vehicle_key_from_args(args, "the --connect vehicles") if urls else None
     if n is not None:
         args.overrides = [*args.overrides, f"n_uav={n}"]
     duration = number("--duration", args.duration)
@@ -151,6 +155,7 @@ def main(args: argparse.Namespace) -> int:
         keys=keys,
         autopilot=args.autopilot,
         connect=urls,
+        vehicle_key=vehicle_key,
         processes=args.processes,
         on_progress=progress,
     )

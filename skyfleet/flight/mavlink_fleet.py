@@ -66,6 +66,7 @@ V_MAX_SHRINK = 1e-5
 """Setpoints stay this fraction under v_max: the autopilot refuses one over v_max, and float32
 rounding on the wire must not push a clamped vector over it."""
 COMMAND_RETRY_WALL_S = 1.0
+SIGNING_KEY_BYTES = 32
 WALL_WAIT_S = 0.002
 """Without ``advance``, how long a blocking call waits on the socket per turn, wall s."""
 LAG_S = 0.5
@@ -99,6 +100,8 @@ class TelemetryState:
         3 taking off, 4 landing)."""
         self.autopilot: list[Autopilot | None] = [None] * n
         """Each vehicle's encoding, from its HEARTBEAT.autopilot (None: no heartbeat yet)."""
+        self.home_geo: FloatArray = np.full((n, 3), np.nan)
+        """Home as HOME_POSITION last reported it: latitude, longitude (deg), altitude AMSL (m)."""
         self.home_amsl_m: FloatArray = np.full(n, np.nan)
         """Home's altitude AMSL (HOME_POSITION, else GLOBAL_POSITION_INT alt − relative_alt), m."""
         self._home_reported = np.zeros(n, dtype=bool)
@@ -174,11 +177,104 @@ class TelemetryState:
 
     def _home(self, i: int, m) -> None:
         self.home_amsl_m[i] = m.altitude * 1e-3
+        self.home_geo[i] = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
         self._home_reported[i] = True
 
     def _text(self, i: int, m) -> None:
         text = m.text
         self.last_text[i] = text.decode(errors="replace") if isinstance(text, bytes) else text
+
+
+# ===================================================================================== take-over
+TAKEOVER_GRACE_S = 3.0
+"""A vehicle out of the guided mode it was put in is held this long (sim s) for it to come back
+before it is told to land where it is."""
+HOME_MOVED_M = 1.0
+"""A reported home this far from the one at take-off (or 1 m in altitude) has been moved."""
+
+
+class ModeWatch:
+    """Notices, from telemetry, a vehicle that is no longer flown by this agent although nobody
+    here told it so: it left the guided mode it was put in (another GCS, a mode switch on the
+    radio, an autopilot failsafe), it disarmed in flight, or its home moved (HOME_POSITION).
+
+    Pure: `update` is fed each turn's telemetry and returns the vehicles to land now. The rule
+    (the same as `skyfleet fly`'s on a fault): a vehicle out of its mode is held — zero
+    velocity, nothing new decided — and landed where it is unless it is back in its mode within
+    `grace_s`; a disarmed one is given up at once (it can no longer be commanded). Every event
+    is one entry in `faults` (vehicle, kind, sim time; ``back_at_s`` when it came back)."""
+
+    def __init__(self, n: int, grace_s: float = TAKEOVER_GRACE_S) -> None:
+        self.grace_s = grace_s
+        self.watching = np.zeros(n, dtype=bool)
+        self.out_since: FloatArray = np.full(n, np.nan)
+        self.given_up = np.zeros(n, dtype=bool)
+        self.home: FloatArray = np.full((n, 3), np.nan)
+        self.faults: list[dict[str, object]] = []
+        self._open: dict[int, dict[str, object]] = {}
+
+    @property
+    def held(self) -> NDArray[np.bool_]:
+        """Vehicles held at zero velocity (out of their mode, or given up)."""
+        return ~np.isnan(self.out_since) | self.given_up
+
+    def start(self, idx: Sequence[int] | NDArray[np.intp], home_geo: FloatArray) -> None:
+        """Watch these vehicles from now on (in their guided mode, armed, airborne)."""
+        for i in map(int, idx):
+            self.watching[i], self.given_up[i] = True, False
+            self.out_since[i] = np.nan
+            self.home[i] = home_geo[i]
+
+    def stop(self) -> None:
+        """This agent itself ends the flight (landing, RTL): nothing more is a take-over."""
+        self.watching[:] = False
+
+    def update(
+        self,
+        now_s: float,
+        in_mode: NDArray[np.bool_],
+        armed: NDArray[np.bool_],
+        home_geo: FloatArray,
+        mode: NDArray[np.int64],
+    ) -> list[int]:
+        land: list[int] = []
+        for i in map(int, np.flatnonzero(self.watching)):
+            if not armed[i]:
+                self._fault(i, "disarmed", now_s)
+                self.watching[i], self.given_up[i] = False, True
+                continue
+            if not in_mode[i]:
+                if np.isnan(self.out_since[i]):
+                    self.out_since[i] = now_s
+                    self._fault(i, "taken_over", now_s, mode=int(mode[i]))
+                elif now_s - self.out_since[i] >= self.grace_s - 1e-9:
+                    self.watching[i], self.given_up[i] = False, True
+                    self._open[i]["landed_at_s"] = round(float(now_s), 3)
+                    land.append(i)
+            elif not np.isnan(self.out_since[i]):
+                self.out_since[i] = np.nan
+                self._open[i]["back_at_s"] = round(float(now_s), 3)
+            self._home_moved(i, home_geo[i], now_s)
+        return land
+
+    def _home_moved(self, i: int, geo: FloatArray, now_s: float) -> None:
+        old = self.home[i]
+        if np.isnan(geo).any():
+            return
+        if np.isnan(old).any():
+            self.home[i] = geo
+            return
+        north = (geo[0] - old[0]) * 111_320.0
+        east = (geo[1] - old[1]) * 111_320.0 * math.cos(math.radians(old[0]))
+        if math.hypot(north, east) > HOME_MOVED_M or abs(geo[2] - old[2]) > HOME_MOVED_M:
+            self._fault(i, "home_changed", now_s)
+            self.home[i] = geo
+
+    def _fault(self, i: int, kind: str, now_s: float, **detail: object) -> None:
+        entry: dict[str, object] = {"vehicle": i, "kind": kind, "at_s": round(float(now_s), 3)}
+        entry.update(detail)
+        self.faults.append(entry)
+        self._open[i] = entry
 
 
 # ====================================================================================== shaping
@@ -309,10 +405,39 @@ def parse_address(addr: Address | str) -> Address:
     return socket.gethostbyname(host), port
 
 
-class VehicleLink:
-    """One UDP socket to N vehicles: send to vehicle i, receive (i, message) pairs."""
+def read_signing_key(path: str) -> bytes:
+    """A vehicle's MAVLink 2 signing key from a file: 32 raw bytes or 64 hex digits; ValueError
+    saying what the file holds otherwise (OSError if it cannot be read)."""
+    with open(path, "rb") as f:
+        raw = f.read(4096)
+    if len(raw) != SIGNING_KEY_BYTES:
+        try:
+            raw = bytes.fromhex(raw.decode("ascii").strip())
+        except (UnicodeDecodeError, ValueError):
+            raw = b""
+    if len(raw) != SIGNING_KEY_BYTES:
+        raise ValueError("expected a 32-byte key (raw, or as 64 hex digits)")
+    return raw
 
-    def __init__(self, addresses: Sequence[Address | str], source_system: int) -> None:
+
+def _unix_stamp() -> int:
+    """MAVLink signing time now: 10 µs units since 2015-01-01 UTC."""
+    return max(int((time.time() - 1_420_070_400) * 100_000), 0)
+
+
+class VehicleLink:
+    """One UDP socket to N vehicles: send to vehicle i, receive (i, message) pairs.
+
+    With ``signing_keys`` (one 32-byte key per vehicle) every frame to vehicle i is MAVLink 2
+    signed with its key, stamped from the wall clock, and only frames from it signed with that
+    key are taken (pymavlink's check; unsigned telemetry is dropped)."""
+
+    def __init__(
+        self,
+        addresses: Sequence[Address | str],
+        source_system: int,
+        signing_keys: Sequence[bytes] | None = None,
+    ) -> None:
         self.addresses = [parse_address(a) for a in addresses]
         self.index = {a: i for i, a in enumerate(self.addresses)}
         if len(self.index) != len(self.addresses):
@@ -321,17 +446,39 @@ class VehicleLink:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         self.sock.bind(("0.0.0.0", 0))
         self.sock.setblocking(False)
-        self.mav = mavlink2.MAVLink(
-            None, srcSystem=source_system, srcComponent=mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER
-        )
-        self._parser = mavlink2.MAVLink(None)
-        self._parser.robust_parsing = True
+        if signing_keys is not None and len(signing_keys) != len(self.addresses):
+            raise ValueError(f"{len(signing_keys)} signing keys for {len(self.addresses)} vehicles")
+        keys = list(signing_keys) if signing_keys is not None else [None] * len(self.addresses)
+        self.signed = signing_keys is not None
+        self._tx = [self._endpoint(source_system, k) for k in keys]
+        """Each vehicle's packer (its own signing stream and sequence)."""
+        self._rx = [self._endpoint(0, k) for k in keys]
+        for p in self._rx:
+            p.robust_parsing = True
+        self.mav = self._tx[0]
+        """Builds messages (``…_encode``); `send` packs them with the vehicle's own packer."""
         self.sysid = [0] * len(self.addresses)
         """Each vehicle's system id, learnt from its first autopilot HEARTBEAT (0: not yet)."""
 
+    @staticmethod
+    def _endpoint(source_system: int, key: bytes | None) -> mavlink2.MAVLink:
+        mav = mavlink2.MAVLink(
+            None, srcSystem=source_system, srcComponent=mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER
+        )
+        if key is not None:
+            if len(key) != SIGNING_KEY_BYTES:
+                raise ValueError(f"signing key of {len(key)} bytes: expected 32")
+            mav.signing.secret_key = bytes(key)
+            mav.signing.sign_outgoing = True
+            mav.signing.timestamp = _unix_stamp()
+        return mav
+
     def send(self, i: int, msg: object) -> None:
-        buf = msg.pack(self.mav)  # type: ignore[attr-defined]
-        self.mav.seq = (self.mav.seq + 1) % 256
+        mav = self._tx[i]
+        if self.signed:
+            mav.signing.timestamp = max(mav.signing.timestamp, _unix_stamp())
+        buf = msg.pack(mav)  # type: ignore[attr-defined]
+        mav.seq = (mav.seq + 1) % 256
         try:
             self.sock.sendto(buf, self.addresses[i])
         except OSError:  # e.g. a vehicle not up yet: ICMP unreachable; retried by the caller
@@ -353,7 +500,7 @@ class VehicleLink:
         return out
 
     def _parse(self, i: int, data: bytes) -> list[object]:
-        p = self._parser
+        p = self._rx[i]
         p.buf, p.buf_index = bytearray(), 0
         try:
             msgs = p.parse_buffer(data) or []
@@ -390,6 +537,7 @@ class FleetStream:
     ``now_s``: sim time, s. ``advance(dt_s)``: let sim time pass by ``dt_s`` while a blocking
     call waits (a `LockstepDriver.step`); None: wait on the socket in wall time.
     ``margin_m``: added to d_min by the separation rule (default 2 m + one period at v_max).
+    ``signing_keys``: one MAVLink 2 signing key per vehicle (`VehicleLink`); None: unsigned.
     """
 
     def __init__(
@@ -401,6 +549,7 @@ class FleetStream:
         *,
         advance: Callable[[float], object] | None = None,
         margin_m: float | None = None,
+        signing_keys: Sequence[bytes] | None = None,
     ) -> None:
         if not addresses:
             raise ValueError(f"{type(self).__name__} needs at least one vehicle address")
@@ -410,7 +559,7 @@ class FleetStream:
         self.advance = advance
         self.period_s = 1.0 / max(cfg.setpoint_hz, MIN_SETPOINT_HZ)
         self.margin_m = 2.0 + cfg.v_max_mps * self.period_s if margin_m is None else margin_m
-        self.link = VehicleLink(addresses, source_system)
+        self.link = VehicleLink(addresses, source_system, signing_keys)
         self.state = TelemetryState(cfg, self.n)
         self.shaper = SetpointShaper(cfg, self.n, self.period_s, self.margin_m)
         self.engaged = np.zeros(self.n, dtype=bool)
@@ -423,6 +572,8 @@ class FleetStream:
         self._last_sent_s = np.full(self.n, np.nan)
         self._hb_wall_s = -math.inf
         self._hb_sim_s = -math.inf
+        self.watch = ModeWatch(self.n)
+        """Take-overs noticed since `take_off` (`ModeWatch`)."""
 
     # --- telemetry, as arrays -------------------------------------------------------------
     pos_enu_m = property(lambda self: self.state.pos_enu_m)
@@ -486,7 +637,9 @@ class FleetStream:
         self._next_due_s = now + self.period_s if late else self._next_due_s + self.period_s
         stamp_ms = int(now * 1000) & 0xFFFFFFFF if math.isfinite(now) else 0
         s = self.state
-        out = self.shaper.shape(self.desired_enu_mps, s.pos_enu_m, self.engaged, s.vel_enu_mps)
+        self._guard(now)
+        desired = np.where(self.watch.held[:, None], 0.0, self.desired_enu_mps)
+        out = self.shaper.shape(desired, s.pos_enu_m, self.engaged, s.vel_enu_mps)
         for i in map(int, np.flatnonzero(self.engaged)):
             ve, vn, vu = out[i]
             self.link.send(
@@ -503,6 +656,27 @@ class FleetStream:
             self._last_sent_s[i] = now
         self.last_setpoint_enu_mps = out
         return int(self.engaged.sum())
+
+    def _guard(self, now: float) -> None:
+        """The take-over rule (`ModeWatch`): a vehicle held is braked at once; one given up
+        leaves the stream, and is told to land where it is (not waited for)."""
+        s = self.state
+        before = self.watch.held.copy()
+        land = self.watch.update(now, self.guided_now(), s.armed, s.home_geo, s.mode)
+        for i in map(int, np.flatnonzero(self.watch.held & ~before)):
+            self.shaper.reset(i, (0.0, 0.0))
+        for i in land:
+            self.link.send(
+                i,
+                self.link.mav.command_long_encode(
+                    self.link.sysid[i], 1, mavlink2.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0
+                ),
+            )
+        self.engaged &= ~self.watch.given_up
+
+    def guided_now(self) -> NDArray[np.bool_]:
+        """Vehicles whose reported mode is their guided one (overridden by `MavlinkFleet`)."""
+        return np.ones(self.n, dtype=bool)
 
     def restart_setpoint_count(self) -> None:
         """Measure `setpoint_hz` from now on (e.g. after a take-off's own setpoints)."""
@@ -617,6 +791,9 @@ class MavlinkFleet(FleetStream):
         """Vehicle ``i``'s encoding (ArduCopter's until its HEARTBEAT says otherwise)."""
         return self.state.autopilot[i] or ARDUPILOT
 
+    def guided_now(self) -> NDArray[np.bool_]:
+        return self.in_mode("guided")
+
     def in_mode(self, which: str) -> NDArray[np.bool_]:
         """Vehicles whose reported mode is their encoding's ``which`` ("guided", "hold",
         "land", "rtl", "takeoff")."""
@@ -691,6 +868,7 @@ class MavlinkFleet(FleetStream):
             self.wait_for(lambda: self._sent >= due, timeout_s, "setpoint stream not started")
             self.set_mode(rest, "guided")
             self.wait_for(lambda: self.in_mode("guided"), timeout_s, "not in the guided mode")
+        self.watch.start(range(self.n), s.home_geo)
 
     def _takeoff_param7(self, i: int, alt_m: float) -> float:
         try:
@@ -701,11 +879,13 @@ class MavlinkFleet(FleetStream):
     def land(self, timeout_s: float = 10.0) -> None:
         """MAV_CMD_NAV_LAND to every vehicle (each lands where it is); the stream stops."""
         self.engaged[:] = False
+        self.watch.stop()
         self.send_command(range(self.n), mavlink2.MAV_CMD_NAV_LAND, timeout_s=timeout_s)
 
     def rtl(self, timeout_s: float = 10.0) -> None:
         """MAV_CMD_NAV_RETURN_TO_LAUNCH to every vehicle; the stream stops."""
         self.engaged[:] = False
+        self.watch.stop()
         self.send_command(range(self.n), mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH, timeout_s=timeout_s)
 
     def wait_landed(self, timeout_s: float = 180.0) -> None:

@@ -83,6 +83,11 @@ class SwarmSpec:
     starting our own; their clock is wall time × `speedup`."""
     processes: bool = False
     """Each agent in a process of its own (`swarm.host`), as on companion computers."""
+    sign_vehicles: bool = True
+    """The sitl vehicles started here each get a fresh MAVLink 2 signing key, and the link to
+    them is signed (False: unsigned vehicles, as a stock autopilot out of the box)."""
+    vehicle_key: bytes | None = None
+    """With `connect`: the signing key of the running vehicles (None: an unsigned link)."""
     on_progress: Callable[[float], None] | None = None
 
 
@@ -119,6 +124,11 @@ class _Event:
     kind: str = field(compare=False)
     node: int = field(compare=False)
     item: Any = field(compare=False)
+
+
+def spec_keys(key: bytes | None, n: int) -> list[bytes] | None:
+    """One signing key for each of `n` running vehicles (None: unsigned)."""
+    return None if key is None else [key] * n
 
 
 class Swarm:
@@ -543,11 +553,13 @@ class Swarm:
         spec, sc = self.run_spec, self.sc
         clock = Path(tmp) / "lockstep.clock"
         create_lockstep_file(clock, self.n, limit_s=0.0)
-        vehicles = VehicleProcesses(sc, self.world.pos_enu_m, clock, autopilot=spec.autopilot)
+        vehicles = VehicleProcesses(
+            sc, self.world.pos_enu_m, clock, autopilot=spec.autopilot, signed=spec.sign_vehicles
+        )
         with LockstepDriver(clock) as self.drv:
             try:
                 vehicles.start()
-                self._fly(vehicles.addresses)
+                self._fly(vehicles.addresses, vehicles.signing_keys)
             finally:
                 self._close(vehicles)
 
@@ -556,14 +568,16 @@ class Swarm:
         (the rate they run at; 1 for real ones)."""
         with WallClock(self.run_spec.speedup or 1.0) as self.drv:
             try:
-                self._fly(addresses)
+                self._fly(addresses, spec_keys(self.run_spec.vehicle_key, len(addresses)))
             finally:
                 self._close(None)
 
-    def _fly(self, addresses: list) -> None:
+    def _fly(self, addresses: list, signing_keys: list[bytes] | None) -> None:
         """Take the vehicles over, then run the loop (and write the recording if asked)."""
         spec, sc = self.run_spec, self.sc
-        self.fleet = MavlinkFleet(addresses, sc.flight, self.drv.slowest, advance=self.drv.step)
+        self.fleet = MavlinkFleet(
+            addresses, sc.flight, self.drv.slowest, advance=self.drv.step, signing_keys=signing_keys
+        )
         self.fleet.connect(timeout_s=30.0)
         self.fleet.take_off(self.world.pos_enu_m[:, 2])
         self.fleet.restart_setpoint_count()  # the swarm's stream, not the take-over's
@@ -628,6 +642,7 @@ class Swarm:
         out.update(self.chain.stats())
         out["dropped_frames"] = self._dropped()
         out["min_separation_m"] = float(self.fleet.min_separation_m())
+        out["vehicle_faults"] = self.fleet.watch.faults
         hz = self.fleet.setpoint_hz()
         out["setpoint_hz_min"] = float(np.nanmin(hz)) if np.isfinite(hz).any() else 0.0
         out.update(self._ledgers())

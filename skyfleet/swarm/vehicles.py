@@ -46,7 +46,13 @@ def free_base_port(n: int, rng: random.Random | None = None) -> int:
 
 
 def vehicle_argv(
-    sc: Scenario, i: int, pos_enu_m: np.ndarray, base_port: int, clock_file: Path, autopilot: str
+    sc: Scenario,
+    i: int,
+    pos_enu_m: np.ndarray,
+    base_port: int,
+    clock_file: Path,
+    autopilot: str,
+    key_file: Path | None = None,
 ) -> list[str]:
     f = sc.flight
     east, north, up = (float(x) for x in pos_enu_m)
@@ -60,6 +66,8 @@ def vehicle_argv(
     argv += ["--lockstep-file", str(clock_file), "--lockstep-index", str(i)]
     if autopilot != "ardupilot":
         argv += ["--autopilot", autopilot]
+    if key_file is not None:
+        argv += ["--signing-key", str(key_file)]
     return argv
 
 
@@ -85,18 +93,38 @@ class VehicleProcesses:
         base_port: int | None = None,
         autopilot: str = "ardupilot",
         ready_timeout_s: float = 60.0,
+        signed: bool = True,
     ) -> None:
         self.n = int(pos_enu_m.shape[0])
         self.base_port = free_base_port(self.n) if base_port is None else base_port
+        self.signing_keys: list[bytes] | None = (
+            [os.urandom(32) for _ in range(self.n)] if signed else None
+        )
+        """Each vehicle's own MAVLink 2 signing key, fresh from the OS CSPRNG (None: the
+        vehicles are unsigned)."""
+        key_files = [self._key_file(clock_file, i) for i in range(self.n)] if signed else None
         self.argv = [
-            vehicle_argv(sc, i, pos_enu_m[i], self.base_port, clock_file, autopilot)
+            vehicle_argv(
+                sc, i, pos_enu_m[i], self.base_port, clock_file, autopilot,
+                None if key_files is None else key_files[i],
+            )
             for i in range(self.n)
-        ]
+        ]  # fmt: skip
         self.ready_timeout_s = ready_timeout_s
         self.log_dir = Path(clock_file).parent
         """Each vehicle's stderr goes to vehicleN.log here."""
         self.procs: list[subprocess.Popen] = []
         self._logs: list = []
+
+    def _key_file(self, clock_file: Path, i: int) -> Path:
+        """Vehicle i's key, written beside the lockstep clock (the run's private temporary
+        directory), readable by the owner only."""
+        assert self.signing_keys is not None
+        path = Path(clock_file).parent / f"vehicle{i + 1}.key"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "wb") as f:
+            f.write(self.signing_keys[i])
+        return path
 
     @property
     def addresses(self) -> list[tuple[str, int]]:
