@@ -642,11 +642,23 @@ class Swarm:
         out.update(self.chain.stats())
         out["dropped_frames"] = self._dropped()
         out["min_separation_m"] = float(self.fleet.min_separation_m())
-        out["vehicle_faults"] = self.fleet.watch.faults
+        out["vehicle_faults"] = self._vehicle_faults()
         hz = self.fleet.setpoint_hz()
         out["setpoint_hz_min"] = float(np.nanmin(hz)) if np.isfinite(hz).any() else 0.0
         out.update(self._ledgers())
         out["wall_s"] = self.wall_s
+        return out
+
+    def _vehicle_faults(self) -> list[dict]:
+        """Take-overs the fleet noticed (`flight.mavlink_fleet.ModeWatch`), on the swarm's
+        clock (the vehicles' clock runs `_t0_sim` ahead: the take-off)."""
+        out = []
+        for f in self.fleet.watch.faults:
+            g = dict(f)
+            for key in ("at_s", "back_at_s", "landed_at_s"):
+                if key in g:
+                    g[key] = round(float(g[key]) - self._t0_sim, 3)  # type: ignore[arg-type]
+            out.append(g)
         return out
 
     def _ledgers(self) -> dict:
