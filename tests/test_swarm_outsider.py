@@ -147,10 +147,11 @@ def test_no_default_run_has_keys_that_a_seed_reproduces() -> None:
     the scenario's test keys are exactly the seed's."""
     from skyfleet.lacnet.env import LacnetEnv
     from skyfleet.swarm.links import link_table
-    from skyfleet.trust.identity import Consortium
+    from skyfleet.swarm.service import AgentChain
 
     sc = load_scenario("baseline", ["n_uav=4"])
-    derived = [Consortium.deterministic_for_tests(4, s) for s in range(2000)]
+    # what anyone who reads --seed computes: the seed's test consortium and its genesis
+    derived = [AgentChain(sc, s, int, DETERMINISTIC_KEYS).consortium for s in range(2000)]
     link0 = {link_table(c)[0] for c in derived}
     cas = {c.ca.public for c in derived}
     for seed in (0, 1, 1999):
