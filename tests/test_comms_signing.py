@@ -14,6 +14,7 @@ from skyfleet.comms import dialect
 from skyfleet.comms.endpoint import UdpEndpoint
 from skyfleet.comms.signing import (
     DROP_REASONS,
+    FUTURE_S,
     FrameGate,
     FrameSigner,
     link_key,
@@ -159,6 +160,18 @@ def test_a_member_cannot_stamp_far_ahead(mod) -> None:
     ahead = signer(mod, 1, Clock(T0 + 3600.0)).pack(vote(mod))
     assert g.feed(ahead) == [] and g.dropped["future"] == 1
     assert len(g.feed(signer(mod, 1, clock).pack(vote(mod)))) == 1
+
+
+def test_a_stamp_more_than_five_seconds_ahead_is_refused(mod) -> None:
+    """The window ahead is FUTURE_S (5 s), not the minute a new stream may lag by: a frame
+    stamped 10 s ahead would otherwise lock the genuine sender out for 10 s."""
+    assert FUTURE_S == 5.0
+    clock = Clock()
+    g = gate(mod, clock)
+    assert g.feed(signer(mod, 1, Clock(T0 + 10.0)).pack(vote(mod))) == []
+    assert g.dropped["future"] == 1
+    assert len(g.feed(signer(mod, 2, Clock(T0 + 2.0)).pack(vote(mod)))) == 1  # clock error
+    assert len(g.feed(signer(mod, 1, clock).pack(vote(mod)))) == 1  # not locked out
 
 
 def test_the_stream_table_is_bounded(mod) -> None:
