@@ -65,6 +65,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="vehicles speak ArduCopter's modes (default) or PX4's (OFFBOARD, AUTO.*)",
     )
     p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="every vehicle's MAVLink 2 signing key (32 bytes, raw or 64 hex digits): they "
+        "sign what they send and refuse unsigned frames (default: unsigned, as a stock "
+        "autopilot, until a SETUP_SIGNING)",
+    )
+    p.add_argument(
         "--on-ground",
         action="store_true",
         help="spawn disarmed on the ground under the scenario positions, not at altitude",
@@ -120,6 +127,15 @@ def sitl_argv(args: argparse.Namespace) -> list[str]:
         if not host or not port.isdigit() or not (1 <= int(port) <= 65535):
             raise UsageError(f"--out {o!r}: expected HOST:PORT")
         argv += ["--out", o]
+    if args.signing_key:
+        from skyfleet.flight.mavlink_fleet import read_signing_key
+
+        try:
+            read_signing_key(args.signing_key)
+        except (OSError, ValueError) as err:
+            why = err.strerror if isinstance(err, OSError) else err
+            raise UsageError(f"--signing-key = {args.signing_key!r}: {why}") from None
+        argv += ["--signing-key", args.signing_key]
     for east_m, north_m, up_m in enu:
         lat, lon, _ = enu_to_geodetic(
             float(east_m), float(north_m), 0.0, f.origin_lat_deg, f.origin_lon_deg, f.origin_alt_m
