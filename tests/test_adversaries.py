@@ -99,27 +99,27 @@ def test_offloaded_task_latency_is_upload_forward_queue_compute_and_t_bc():
     env.reset_arrays(0)
     ctrl = np.column_stack([np.zeros((env.n, 2)), env.control_high[:, 2:]])
     for _ in range(200):
-        if len(env._batch) == 1 and env.action_mask[env._home[0], 1] == 1:
+        if len(env.arrivals.tasks) == 1 and env.action_mask[env.arrivals.home[0], 1] == 1:
             break
         env.step_arrays(np.zeros(env.n, np.int64), ctrl)
     else:
         pytest.fail("no slot with a single offloadable task")
     sc = env.scenario
     t0 = env.slot * env.dt
-    home = int(env._home[0])
+    home = int(env.arrivals.home[0])
     prov = int(env.neighbor_ids[home, 0])
-    d_bits, cycles = float(env._batch.data_bits[0]), float(env._batch.cycles[0])
+    d_bits, cycles = float(env.arrivals.tasks.data_bits[0]), float(env.arrivals.tasks.cycles[0])
     p = float(ctrl[home, 2])
-    gain = float(env._a2a.gain_lin[home, prov])
+    gain = float(env.a2a_sample.gain_lin[home, prov])
     n0 = env.noise_w
     r_ij = sc.comms.bandwidth_hz * math.log2(1 + p * gain / n0)
-    upload = float(env._upload_s[0])
+    upload = float(env.arrivals.upload_s[0])
     arrival = t0 + upload + d_bits / r_ij
     start = max(arrival, float(env.busy_until[prov]))
     compute = cycles / float(ctrl[prov, 3])
     # Eq. 15: P_out of a Rician link, = the non-central χ² CDF at the threshold
     k = 10 ** (sc.comms.k_a2a_db / 10)
-    snr = p * float(env._a2a.mean_gain_lin[home, prov]) / n0
+    snr = p * float(env.a2a_sample.mean_gain_lin[home, prov]) / n0
     g_th = 2 ** (sc.trust.r_min_bps / sc.comms.bandwidth_hz) - 1
     p_out = float(ncx2.cdf(2 * (k + 1) * g_th / snr, 2, 2 * k))
     t_bc = 8 * sc.trust.tx_size_bytes / r_ij / (1 - min(p_out, 0.999))

@@ -113,7 +113,7 @@ def test_observation_decodes_to_physical_values():
     np.testing.assert_allclose(
         obs[:, lay.own_index("cpu_max")] * s.cpu_hz, env.cpu_max_hz, rtol=1e-5
     )
-    cnt = np.bincount(env._home, minlength=env.n)
+    cnt = np.bincount(env.arrivals.home, minlength=env.n)
     np.testing.assert_allclose(obs[:, lay.batch_index("count")] * s.count, cnt, rtol=1e-6)
     # neighbour slots are the nearest admitted identities, in order of distance
     d = np.linalg.norm(env.fleet.pos_enu_m[:, None, :2] - env.fleet.pos_enu_m[None, :, :2], axis=2)
@@ -204,7 +204,7 @@ def test_capacity_exceeds_load_in_baseline_but_not_in_high_load():
         env = skyfleet.make_env(name, seed=0, **FAST)
         env.reset_arrays(0)
         capacity_hz = env.cpu_max_hz.sum()
-        load_hz = env.gen.offered_load_hz(env.dt)
+        load_hz = TaskGenerators(env.scenario.tasks, env.dev_rate, None).offered_load_hz(env.dt)
         assert bool(capacity_hz > load_hz) == more, (name, capacity_hz, load_hz)
 
 

@@ -184,7 +184,7 @@ def _one_aircraft_table(env, i):
     owner = env.adv.identity_owner
     t_now = env.slot * env.dt
     backlog = np.maximum(env.busy_until - t_now, 0.0)
-    rate_row = env.a2a.rate_bps(env._a2a, np.full(env.n, env.scenario.comms.p_tx_max_w))[i]
+    rate_row = env.a2a.rate_bps(env.a2a_sample, np.full(env.n, env.scenario.comms.p_tx_max_w))[i]
     rep = env.chain.score if env.chain.enabled else np.zeros(env.adv.n_identities)
     nbrs = []
     for ident in env.neighbor_ids[i]:
@@ -201,14 +201,14 @@ def _one_aircraft_table(env, i):
                 float(env.f_alloc[j]),
             )
         )
-    mine = env._home == i
-    b = env._batch
+    mine = env.arrivals.home == i
+    b = env.arrivals.tasks
     batch = batch_summary(
         np.zeros(int(mine.sum()), dtype=np.int64),
         b.data_bits[mine],
         b.cycles[mine],
         b.deadline_s[mine],
-        env._upload_s[mine],
+        env.arrivals.upload_s[mine],
         rows=1,
         deadline_max_s=env.scenario.tasks.deadline_max_s,
     )
@@ -247,7 +247,7 @@ def test_env_observations_are_observe_of_its_table_and_of_one_aircraft_tables(na
             o1, m1 = observe(env.layout, env.scales, _one_aircraft_table(env, i))
             np.testing.assert_array_equal(o1[0], env.observations[i], err_msg=f"aircraft {i}")
             np.testing.assert_array_equal(m1[0], env.action_mask[i])
-        checked_tasks += len(env._batch)
+        checked_tasks += len(env.arrivals.tasks)
         env.step_arrays(*s.act(env.observations, env.action_mask))
     assert checked_tasks > 0 and env.action_mask[:, 1:].any()
     seen_rep = env.observations[:, env.layout.nbr_index("reputation")]

@@ -7,20 +7,9 @@ import pytest
 from skyfleet.brain.schemes import make_scheme
 from skyfleet.config import load_scenario, replace
 from skyfleet.lacnet import kernels, offloading
-from skyfleet.lacnet import vec as vec_module
-from skyfleet.lacnet.env import LacnetEnv
+from skyfleet.lacnet import slot as slot_module
+from skyfleet.lacnet.env import LacnetEnv, make_env
 from skyfleet.lacnet.vec import VecLacnetEnv, make_vec_env
-
-FLOAT_SUMS = (
-    "delay_s",
-    "energy_task_j",
-    "energy_system_j",
-    "energy_system_per_uav_j",
-    "trust",
-    "propulsion_j_per_slot",
-    "offered_load",
-    "cpu_utilization",
-)
 
 FREE_RIDERS = ("adversary.selfish_fraction=0.3", "adversary.selfish_cpu_fraction=0.6")
 """Selfish providers that run at 60% of the CPU they commit: on-time results the audit flags."""
@@ -38,13 +27,7 @@ def _scenario(name, slots, *extra, chain=False):
 
 
 def _compare_summaries(single, vec):
-    assert single.keys() == vec.keys()
-    for key, want in single.items():
-        if key in FLOAT_SUMS and want is not None:
-            # the same numbers added per env in one pass instead of np.sum's pairwise order
-            assert vec[key] == pytest.approx(want, rel=1e-12, abs=1e-300), key
-        else:
-            assert vec[key] == want, key
+    assert vec == single  # the same sums in the same order: one implementation
 
 
 @pytest.mark.parametrize(
@@ -88,7 +71,7 @@ def test_exact_mode_on_the_numpy_paths_is_the_walk_of_single_envs(name, scheme, 
     # env's draws are Generator calls from Python
     for kernel in ("fifo_walk", "rate", "draw_poisson", "draw_random", "draw_a2a", "draw_a2g"):
         monkeypatch.setattr(kernels, kernel, None)
-    monkeypatch.setattr(vec_module, "schedule_fifo", offloading._schedule_rounds)
+    monkeypatch.setattr(slot_module, "schedule_fifo", offloading._schedule_rounds)
     assert 3 * 25 < offloading.ROUNDS_MIN_JOBS  # a single env's slot: about 25 tasks
     _exact_mode_against_single_envs(name, scheme, extra)
 
@@ -283,3 +266,37 @@ def test_compiled_draws_are_the_generators_own_draws():
     np.testing.assert_array_equal(ex_l, np.concatenate([w[1] for w in want]))
     np.testing.assert_array_equal(z_l, np.concatenate([w[2] for w in want]))
     assert [g.bit_generator.state for g in mine] == [g.bit_generator.state for g in ref]
+
+
+@pytest.mark.parametrize("chain", [False, True])
+def test_make_env_of_seed_s_plus_e_is_env_e_of_make_vec_env_over_300_slots(chain):
+    # the single env is the batch's E = 1 case of the same phases: env e of an E = 8 batch
+    # equals `make_env(seed = s + e)` in everything, the episode's summary included (the same
+    # sums in the same order), over 300 slots of moving fleets, DoS, drops and tampers
+    over = {"sim.slots": 300, "flight.trajectory": "velocity", **(CLOSED_FORM if chain else {})}
+    e, s = 8, 21
+    vec = make_vec_env("high_threat", num_envs=e, seed=s, **over)
+    vec.reset_arrays(s)
+    singles = [
+        make_env("high_threat", seed=s + i, **{"trust.enabled": False, **over}) for i in range(e)
+    ]
+    rngs = [np.random.default_rng(100 + i) for i in range(e)]
+    for env in singles:
+        env.reset_arrays(env._base_seed)
+    k = vec.k
+    for _ in range(300):
+        target = np.stack([r.integers(0, k + 1, vec.n) for r in rngs])
+        lo, hi = vec.control_low, vec.control_high
+        control = np.stack(
+            [lo[i] + (hi[i] - lo[i]) * r.random((vec.n, 4)) for i, r in enumerate(rngs)]
+        )
+        rewards = vec.step_arrays(target, control)
+        for i, env in enumerate(singles):
+            np.testing.assert_array_equal(rewards[i], env.step_arrays(target[i], control[i]))
+            np.testing.assert_array_equal(vec.observations[i], env.observations)
+            np.testing.assert_array_equal(vec.action_mask[i], env.action_mask)
+            np.testing.assert_array_equal(vec.pos_enu_m[i], env.fleet.pos_enu_m)
+            np.testing.assert_array_equal(vec.score[i], env.chain.score)
+    for i, env in enumerate(singles):
+        assert vec.summary(i) == env.summary()
+    assert sum(m["dos_fake_jobs"] for m in vec.summary()) > 0

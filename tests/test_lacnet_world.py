@@ -25,5 +25,5 @@ def test_world_is_the_envs(name: str, seed: int) -> None:
     np.testing.assert_array_equal(w.adversaries.role, env.adv.role)
     assert w.adversaries.malicious.sum() == sc.n_byzantine + sc.n_selfish
     first = TaskGenerators(sc.tasks, w.hardware.dev_rate, w.streams.tasks).emit()
-    np.testing.assert_array_equal(first.device, env._batch.device)
-    np.testing.assert_array_equal(first.cycles, env._batch.cycles)
+    np.testing.assert_array_equal(first.device, env.arrivals.tasks.device)
+    np.testing.assert_array_equal(first.cycles, env.arrivals.tasks.cycles)

@@ -40,11 +40,11 @@ def agent_in(env: LacnetEnv, i: int, behaviour: Behaviour | None = None) -> Agen
         b = Beacon(j, t0, tuple(pos[j]), tuple(vel[j]), max(env.busy_until[j] - t0, 0.0),
                    float(env.cpu_max_hz[j]), float(env.f_alloc[j]))  # fmt: skip
         a.on_message(b, t0)
-    batch = env._batch
-    for k in np.flatnonzero(env._home == i):
+    batch = env.arrivals.tasks
+    for k in np.flatnonzero(env.arrivals.home == i):
         t = Task(int(k), i, float(batch.data_bits[k]), float(batch.cycles[k]), t0,
                  t0 + float(batch.deadline_s[k]))  # fmt: skip
-        a.on_message(TaskUpload(t, int(batch.device[k])), t0 + float(env._upload_s[k]))
+        a.on_message(TaskUpload(t, int(batch.device[k])), t0 + float(env.arrivals.upload_s[k]))
     return a
 
 

@@ -106,7 +106,7 @@ def a2g_k_factor_lin(elev_deg: ArrayLike, k0_db: float, k90_db: float) -> FloatA
     return k0 * np.exp(k2 * theta)
 
 
-def _rician_from_polar(k_lin: ArrayLike, e: FloatArray, cos_phi: FloatArray) -> FloatArray:
+def rician_from_polar(k_lin: ArrayLike, e: FloatArray, cos_phi: FloatArray) -> FloatArray:
     """|α|² for unit-mean Rician fading, from E ~ Exp(1) and cos φ with φ ~ U(0, 2π).
 
     With X = √(2E)·cos φ and Y = √(2E)·sin φ (Box–Muller, so X, Y are iid N(0, 1)),
@@ -124,7 +124,7 @@ def rician_power_gain(
 
     α = √(K/(K+1)) + √(1/(2(K+1)))·(X + jY), X, Y ~ N(0, 1); K = 0 gives Rayleigh fading
     (|α|² exponential with mean 1). ``k_lin`` broadcasts against ``size`` (default: its shape).
-    Drawn in polar form (see `_rician_from_polar`).
+    Drawn in polar form (see `rician_from_polar`).
     """
     k = np.asarray(k_lin, float)
     if np.any(k < 0) or not np.all(np.isfinite(k)):
@@ -136,7 +136,7 @@ def rician_power_gain(
     out_shape = np.broadcast_shapes(shape, k.shape)
     e = rng.standard_exponential(out_shape)
     cos_phi = np.cos((2.0 * math.pi) * rng.random(out_shape))
-    return _rician_from_polar(k, e, cos_phi)
+    return rician_from_polar(k, e, cos_phi)
 
 
 # --------------------------------------------------------------------------- rate
@@ -337,30 +337,62 @@ class A2GChannel:
         dev = np.asarray(dev_pos_enu_m, float)
         if uav.shape != dev.shape or uav.ndim != 2 or uav.shape[1] != 3:
             raise ValueError(f"expected two (L, 3) arrays, got {uav.shape} and {dev.shape}")
-        d = uav - dev
-        r2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
-        horiz = np.sqrt(r2)
-        dist = np.sqrt(r2 + d[:, 2] * d[:, 2])
-        elev = np.degrees(np.arctan2(d[:, 2], horiz))
-        return self._draw(dist, elev, rng)
+        return self._draw(*self.pair_geometry(uav, dev), rng)
 
     def mean_gain_lin(self, uav_pos_enu_m: ArrayLike, dev_pos_enu_m: ArrayLike) -> FloatArray:
         """10^(−PL/10) with PL the expected path loss of Eq. 3, (N, M); no randomness."""
-        cfg = self.cfg
         _, dist, elev = self.geometry(uav_pos_enu_m, dev_pos_enu_m)
-        p_los = a2g_los_probability(elev, cfg.los_a, cfg.los_b)
-        fs_gain = self._fs_gain / np.maximum(dist * dist, 1e-6)
+        return self.mean_gain_at(dist, elev)
+
+    def mean_gain_fleets(self, uav_pos_enu_m: ArrayLike, dev_pos_enu_m: ArrayLike) -> FloatArray:
+        """`mean_gain_lin` of L fleets (L, N, 3), each to one device (L, 3): (L, N)."""
+        uav = np.asarray(uav_pos_enu_m, float)
+        dev = np.asarray(dev_pos_enu_m, float)
+        dx = uav[:, :, 0] - dev[:, None, 0]
+        dy = uav[:, :, 1] - dev[:, None, 1]
+        dz = uav[:, :, 2] - dev[:, None, 2]
+        r2 = dx * dx + dy * dy
+        horiz = np.sqrt(r2)
+        dist = np.sqrt(r2 + dz * dz)
+        return self.mean_gain_at(dist, np.degrees(np.arctan2(dz, horiz)))
+
+    def mean_gain_at(self, dist_m: FloatArray, elev_deg: FloatArray) -> FloatArray:
+        """10^(−PL/10) of Eq. 3 at 3-D distances and elevations of any shape."""
+        cfg = self.cfg
+        p_los = a2g_los_probability(elev_deg, cfg.los_a, cfg.los_b)
+        fs_gain = self._fs_gain / np.maximum(dist_m * dist_m, 1e-6)
         return fs_gain * np.exp(_NEG_DB_TO_LN * (cfg.eta_nlos_db + self._d_eta * p_los))
 
+    @staticmethod
+    def pair_geometry(
+        uav_pos_enu_m: FloatArray, dev_pos_enu_m: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """(3-D distance, elevation in degrees) of L links, aircraft row l with device row l
+        (both (L, 3))."""
+        d = uav_pos_enu_m - dev_pos_enu_m
+        r2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+        horiz = np.sqrt(r2)
+        dist = np.sqrt(r2 + d[:, 2] * d[:, 2])
+        return dist, np.degrees(np.arctan2(d[:, 2], horiz))
+
     def _draw(self, dist: FloatArray, elev: FloatArray, rng: np.random.Generator) -> A2GSample:
-        cfg = self.cfg
         shape = dist.shape
-        p_los = a2g_los_probability(elev, cfg.los_a, cfg.los_b)
-        # Free-space gain (c / (4π f d))², the linear form of the FSPL term of Eq. 4.
-        fs_gain = self._fs_gain / np.maximum(dist * dist, 1e-6)
         uni = rng.random((2, *shape))
         e = rng.standard_exponential(shape)
         z = rng.standard_normal(shape)
+        return self.sample_from_draws(dist, elev, uni, e, z)
+
+    def sample_from_draws(
+        self, dist: FloatArray, elev: FloatArray, uni: FloatArray, e: FloatArray, z: FloatArray
+    ) -> A2GSample:
+        """The links at 3-D distances `dist` and elevations `elev` (any shape S) from given
+        draws: uniforms (2, *S) (LoS state, fading phase), Exp(1) and N(0, 1) (S) — what
+        `sample` draws from its generator, in that order; for callers that draw them
+        elsewhere (several episodes' streams at once)."""
+        cfg = self.cfg
+        p_los = a2g_los_probability(elev, cfg.los_a, cfg.los_b)
+        # Free-space gain (c / (4π f d))², the linear form of the FSPL term of Eq. 4.
+        fs_gain = self._fs_gain / np.maximum(dist * dist, 1e-6)
         los = uni[0] < p_los
         losf = los.astype(float)
         # Excess loss η + shadowing ξ of the drawn state (Eqs. 4, 6), dB.
@@ -368,7 +400,7 @@ class A2GChannel:
             cfg.shadow_nlos_db + self._d_sigma * losf
         ) * z
         k = losf * a2g_k_factor_lin(elev, cfg.k_a2g_0deg_db, cfg.k_a2g_90deg_db)
-        fading = _rician_from_polar(k, e, np.cos((2.0 * math.pi) * uni[1]))
+        fading = rician_from_polar(k, e, np.cos((2.0 * math.pi) * uni[1]))
         gain = fs_gain * np.exp(_NEG_DB_TO_LN * excess_db) * fading
         mean_excess_db = cfg.eta_nlos_db + self._d_eta * p_los
         mean_gain = fs_gain * np.exp(_NEG_DB_TO_LN * mean_excess_db)
@@ -434,18 +466,38 @@ class A2AChannel:
             raise ValueError(f"pos_enu_m must be (N, 3), got {pos.shape}")
         n = pos.shape[0]
         iu, ju = self._upper(n)
-        d = np.take(pos, iu, axis=0) - np.take(pos, ju, axis=0)  # (take: faster row gathers)
-        dist_u = np.sqrt(np.einsum("ij,ij->i", d, d))
-        mean_u = self._mean_gain_1m / np.maximum(dist_u * dist_u, 1e-6)
+        dist_u = np.sqrt(self.pair_sq_m2(pos[None])[0])
         e = rng.standard_exponential(iu.size)
         cos_phi = np.cos((2.0 * math.pi) * rng.random(iu.size))
-        gain_u = mean_u * _rician_from_polar(self.k_lin, e, cos_phi)
+        gain_u, mean_u = self.pair_gains(dist_u, e, cos_phi)
         per_pair = np.zeros((3, iu.size + 1))
         per_pair[0, 1:] = gain_u
         per_pair[1, 1:] = mean_u
         per_pair[2, 1:] = dist_u
         gain, mean, dist = np.take(per_pair, self._gather, axis=1)
         return A2ASample(gain, mean, dist)
+
+    def pair_sq_m2(self, pos_enu_m: FloatArray) -> FloatArray:
+        """(E, P) squared distances of the unordered pairs i < j (`np.triu_indices` order) of
+        E fleets (E, N, 3)."""
+        e, n = pos_enu_m.shape[:2]
+        iu, ju = self._upper(n)
+        d = (np.take(pos_enu_m, iu, axis=1) - np.take(pos_enu_m, ju, axis=1)).reshape(-1, 3)
+        return np.einsum("ij,ij->i", d, d).reshape(e, iu.size)  # (take: faster row gathers)
+
+    def pair_gains(
+        self, dist_m: FloatArray, e: FloatArray, cos_phi: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """(instantaneous, mean) power gains of links at distances `dist_m` (any shape) from
+        Exp(1) draws `e` and the cosines of U(0, 2π) phases `cos_phi` (Rician K_A2A)."""
+        mean = self.mean_gain_lin(dist_m)
+        return mean * rician_from_polar(self.k_lin, e, cos_phi), mean
+
+    def upper(self, n: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+        """The unordered pairs of n aircraft (i < j, `np.triu_indices`) and the (N, N) index of
+        each ordered pair into [diagonal, pair 0, pair 1, …] (0 on the diagonal)."""
+        iu, ju = self._upper(n)
+        return iu, ju, self._gather
 
     def mean_gain_lin(self, dist_m: ArrayLike) -> FloatArray:
         """Mean A2A power gain 10^(−(FSPL + η_LoS)/10) at distance `dist_m` (no fading) — what

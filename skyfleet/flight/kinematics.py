@@ -9,7 +9,9 @@ One `step` per slot Δt, for all N aircraft at once:
    ‖Δq‖ ≤ v_max·Δt (C1), since independent axes can briefly exceed the norm;
 4. the area boundary stops the outward velocity component and zeroes that axis's acceleration;
 5. `enforce_separation` restores d_min (C2), holding aircraft at their previous positions
-   (velocity and acceleration zeroed) as the last resort; `held` says which.
+   (velocity and acceleration zeroed) as the last resort; `held` says which. It runs only on
+   the fleets where some pair can come that close in the step (a bound on the pairs' relative
+   step says which; where none can, it would change nothing).
 
 Altitudes are quasi-static: set at `reset`, never changed by `step`.
 """
@@ -55,45 +57,73 @@ def halt(held: NDArray[np.bool_], vel: FloatArray, acc: FloatArray, speed: Float
 
 
 class KinematicFleet:
-    """N point-mass aircraft in the ENU frame (x east, y north, z up), metres and seconds."""
+    """N point-mass aircraft in the ENU frame (x east, y north, z up), metres and seconds.
 
-    def __init__(self, cfg: FlightConfig, n: int, dt_s: float) -> None:
+    `num_envs = E` holds E independent fleets of N, every array with a leading env axis
+    (E, N, …), stepped in one call (one Ruckig call over the 2·E·N axes, which are
+    independent); None (the default) holds one fleet with (N, …) arrays, stepped as E = 1 of
+    the same code."""
+
+    def __init__(self, cfg: FlightConfig, n: int, dt_s: float, num_envs: int | None = None) -> None:
         if n < 1:
             raise ValueError(f"n = {n}: expected at least one aircraft")
         if not (dt_s > 0 and math.isfinite(dt_s)):
             raise ValueError(f"dt_s = {dt_s}: expected a positive slot length in seconds")
+        if num_envs is not None and num_envs < 1:
+            raise ValueError(f"num_envs = {num_envs}: expected at least 1")
         self.cfg = cfg
         self.n = n
         self.dt_s = dt_s
+        self.num_envs = num_envs
+        self._e = 1 if num_envs is None else num_envs
+        self._lead: tuple[int, ...] = () if num_envs is None else (num_envs,)
         self.budget_m = cfg.v_max_mps * dt_s
         """C1 budget v_max·Δt: the farthest an aircraft may move in one slot, metres."""
         self._area = (cfg.area_x_m, cfg.area_y_m)
         self._hi_xy = np.array([cfg.area_x_m, cfg.area_y_m])
-        self._smoother = RuckigSmoother(2 * n, dt_s, cfg.a_max_mps2, cfg.j_max_mps3)
-        self.pos_enu_m = np.zeros((n, 3))
-        """Positions (x, y, z), metres."""
-        self.vel_enu_mps = np.zeros((n, 2))
-        """Horizontal velocities (v_x, v_y), m/s."""
-        self.acc_enu_mps2 = np.zeros((n, 2))
-        """Horizontal accelerations (a_x, a_y), m/s²."""
-        self.speed_mps = np.zeros(n)
-        """Horizontal speeds ‖v‖, m/s."""
-        self.held = np.zeros(n, dtype=bool)
-        """Aircraft the separation guard kept at their previous position in the last step."""
-        self.pushed = np.zeros(n, dtype=bool)
-        """Aircraft the separation guard pushed apart (and did not hold) in the last step."""
+        self._smoother = RuckigSmoother(2 * n * self._e, dt_s, cfg.a_max_mps2, cfg.j_max_mps3)
+        self._iu, self._ju = np.triu_indices(n, 1)
+        self._zero_state()
         self._ready = False
 
+    def _zero_state(self) -> None:
+        lead, n = self._lead, self.n
+        self.pos_enu_m = np.zeros((*lead, n, 3))
+        """Positions (x, y, z), metres."""
+        self.vel_enu_mps = np.zeros((*lead, n, 2))
+        """Horizontal velocities (v_x, v_y), m/s."""
+        self.acc_enu_mps2 = np.zeros((*lead, n, 2))
+        """Horizontal accelerations (a_x, a_y), m/s²."""
+        self.speed_mps = np.zeros((*lead, n))
+        """Horizontal speeds ‖v‖, m/s."""
+        self.held = np.zeros((*lead, n), dtype=bool)
+        """Aircraft the separation guard kept at their previous position in the last step."""
+        self.pushed = np.zeros((*lead, n), dtype=bool)
+        """Aircraft the separation guard pushed apart (and did not hold) in the last step."""
+
     def reset(self, pos_enu_m: ArrayLike) -> None:
-        """Place the fleet at rest at ``pos_enu_m`` (N, 3); z is the quasi-static altitude.
+        """Place the fleet at rest at ``pos_enu_m`` (N, 3) (E fleets: (E, N, 3)); z is the
+        quasi-static altitude.
 
         Raises ValueError if a position is outside the area or the altitude band, or two aircraft
         are closer than d_min.
         """
-        cfg = self.cfg
         pos = np.array(pos_enu_m, dtype=float)
-        if pos.shape != (self.n, 3):
-            raise ValueError(f"pos_enu_m has shape {pos.shape}: expected ({self.n}, 3)")
+        want = (*self._lead, self.n, 3)
+        if pos.shape != want:
+            raise ValueError(f"pos_enu_m has shape {pos.shape}: expected {want}")
+        for p in pos.reshape(self._e, self.n, 3):
+            self._check(p)
+        cfg = self.cfg
+        np.clip(pos[..., 0], 0.0, cfg.area_x_m, out=pos[..., 0])
+        np.clip(pos[..., 1], 0.0, cfg.area_y_m, out=pos[..., 1])
+        np.clip(pos[..., 2], cfg.altitude_min_m, cfg.altitude_max_m, out=pos[..., 2])
+        self._zero_state()
+        self.pos_enu_m = pos
+        self._ready = True
+
+    def _check(self, pos: FloatArray) -> None:
+        cfg = self.cfg
         if not np.all(np.isfinite(pos)):
             raise ValueError("pos_enu_m contains a non-finite value")
         tol = 1e-9
@@ -121,76 +151,107 @@ class KinematicFleet:
             raise ValueError(
                 f"closest pair is {sep:.6g} m apart: expected ≥ d_min = {cfg.d_min_m} m"
             )
-        np.clip(pos[:, 0], 0.0, cfg.area_x_m, out=pos[:, 0])
-        np.clip(pos[:, 1], 0.0, cfg.area_y_m, out=pos[:, 1])
-        np.clip(pos[:, 2], cfg.altitude_min_m, cfg.altitude_max_m, out=pos[:, 2])
-        self.pos_enu_m = pos
-        self.vel_enu_mps = np.zeros((self.n, 2))
-        self.acc_enu_mps2 = np.zeros((self.n, 2))
-        self.speed_mps = np.zeros(self.n)
-        self.held = np.zeros(self.n, dtype=bool)
-        self.pushed = np.zeros(self.n, dtype=bool)
-        self._ready = True
 
-    def step(self, cmd_vel_enu_mps: ArrayLike) -> None:
-        """Advance one slot towards the commanded horizontal velocities (N, 2), m/s."""
+    def step(self, cmd_vel_enu_mps: ArrayLike, pair_sq_m2: FloatArray | None = None) -> None:
+        """Advance one slot towards the commanded horizontal velocities (N, 2) (E fleets:
+        (E, N, 2)), m/s. `pair_sq_m2`: (E, P) squared distances of the pairs i < j at the
+        current positions, if the caller has them (otherwise measured here)."""
         if not self._ready:
             raise RuntimeError("KinematicFleet.step called before reset")
         cfg = self.cfg
-        n = self.n
+        e, n = self._e, self.n
         v_max = cfg.v_max_mps
+        budget = self.budget_m
         cmd = np.asarray(cmd_vel_enu_mps, dtype=float)
-        if cmd.shape != (n, 2):
-            raise ValueError(f"cmd_vel_enu_mps has shape {cmd.shape}: expected ({n}, 2)")
-        norm = np.hypot(cmd[:, 0], cmd[:, 1])
-        norm_max = float(norm.max())
-        if not math.isfinite(norm_max):
+        if cmd.shape != (*self._lead, n, 2):
+            raise ValueError(
+                f"cmd_vel_enu_mps has shape {cmd.shape}: expected {(*self._lead, n, 2)}"
+            )
+        cmd = cmd.reshape(e, n, 2)
+        norm = np.hypot(cmd[..., 0], cmd[..., 1])
+        if not np.all(np.isfinite(norm)):
             raise ValueError("cmd_vel_enu_mps contains a non-finite value")
-        # 1. Clamp each commanded vector to v_max (Ruckig ignores max_velocity here).
-        if norm_max > v_max:
-            cmd = cmd * np.minimum(1.0, v_max / np.maximum(norm, 1e-300))[:, None]
-
-        prev = self.pos_enu_m
-        prev_xy = prev[:, :2]
-        # 2. One Ruckig call for all 2N axes, flattened [x0, y0, x1, y1, ...].
-        p, v, a = self._smoother.step(
-            prev_xy.ravel(), self.vel_enu_mps.ravel(), self.acc_enu_mps2.ravel(), cmd.ravel()
-        )
-        xy = p.reshape(n, 2)
-        vel = v.reshape(n, 2)
-        acc = a.reshape(n, 2)
-
+        # 1. Clamp each commanded vector to v_max (Ruckig ignores max_velocity here); a factor
+        # of exactly 1 where ‖v‖ ≤ v_max.
+        cmd = cmd * np.minimum(1.0, v_max / np.maximum(norm, 1e-300))[..., None]
+        prev = self.pos_enu_m.reshape(e, n, 3)
+        prev_xy = prev[..., :2]
+        vel0 = self.vel_enu_mps.reshape(e, n, 2)
+        acc0 = self.acc_enu_mps2.reshape(e, n, 2)
+        # 2. One Ruckig call for all 2·E·N axes, flattened [x0, y0, x1, y1, ...].
+        if (vel0 != 0.0).any() or (acc0 != 0.0).any() or (cmd != 0.0).any():
+            p, v, a = self._smoother.step(prev_xy.ravel(), vel0.ravel(), acc0.ravel(), cmd.ravel())
+            xy, vel, acc = p.reshape(e, n, 2), v.reshape(e, n, 2), a.reshape(e, n, 2)
+        else:  # every axis at rest with a zero target: Ruckig leaves it where it is
+            xy, vel, acc = prev_xy.copy(), np.zeros((e, n, 2)), np.zeros((e, n, 2))
         # 3. Speed and C1 clamps (independent axes can briefly exceed the norm).
-        speed = np.hypot(vel[:, 0], vel[:, 1])
-        if speed.max() > v_max:
-            s = np.minimum(1.0, v_max / np.maximum(speed, 1e-300))
-            vel *= s[:, None]
-            acc *= s[:, None]
-            speed *= s
+        speed = np.hypot(vel[..., 0], vel[..., 1])
+        s = np.minimum(1.0, v_max / np.maximum(speed, 1e-300))
+        vel = vel * s[..., None]
+        acc = acc * s[..., None]
+        speed = speed * s
         disp = xy - prev_xy
-        step_m = np.hypot(disp[:, 0], disp[:, 1])
-        if step_m.max() > self.budget_m:
-            s = np.minimum(1.0, self.budget_m / np.maximum(step_m, 1e-300))
-            xy = prev_xy + disp * s[:, None]
-
+        step_m = np.hypot(disp[..., 0], disp[..., 1])
+        over = step_m.max(axis=1) > budget
+        if over.any():
+            s = np.minimum(1.0, budget / np.maximum(step_m, 1e-300))
+            xy = np.where(over[:, None, None], prev_xy + disp * s[..., None], xy)
         # 4. Area boundary: clip, stop outward motion, reset that axis's acceleration.
-        if stop_at_area(xy, vel, acc, self._hi_xy).any():
-            speed = np.hypot(vel[:, 0], vel[:, 1])
-
-        # 5. Separation (C2).
+        xy = np.array(xy)  # owned: clipped in place
+        edge = np.asarray(stop_at_area(xy, vel, acc, self._hi_xy).any(axis=(1, 2)))
+        if edge.any():
+            speed = np.where(edge[:, None], np.hypot(vel[..., 0], vel[..., 1]), speed)
         cand = prev.copy()
-        cand[:, :2] = xy
-        pos, held, pushed = enforce_separation(prev, cand, cfg.d_min_m, self.budget_m, self._area)
-        halt(held, vel, acc, speed)
-        self.pos_enu_m = pos
-        self.vel_enu_mps = vel
-        self.acc_enu_mps2 = acc
-        self.speed_mps = speed
-        self.held = held
-        self.pushed = pushed
+        cand[..., :2] = xy
+        # 5. Separation (C2), run per fleet only where some pair can come within d_min.
+        held = np.zeros((e, n), dtype=bool)
+        pushed = np.zeros((e, n), dtype=bool)
+        near = self._near(prev, cand, pair_sq_m2)
+        pos = cand
+        if near.any():
+            pos = cand.copy()
+            for i in np.flatnonzero(near).tolist():
+                pos[i], held[i], pushed[i] = enforce_separation(
+                    prev[i], cand[i], cfg.d_min_m, budget, self._area
+                )
+            halt(held, vel, acc, speed)
+        shape = self._lead
+        self.pos_enu_m = pos.reshape(*shape, n, 3)
+        self.vel_enu_mps = vel.reshape(*shape, n, 2)
+        self.acc_enu_mps2 = acc.reshape(*shape, n, 2)
+        self.speed_mps = speed.reshape(*shape, n)
+        self.held = held.reshape(*shape, n)
+        self.pushed = pushed.reshape(*shape, n)
+
+    def _near(self, prev: FloatArray, cand: FloatArray, c: FloatArray | None) -> NDArray[np.bool_]:
+        """(E,) the fleets where some pair can come within d_min on the way from `prev` to
+        `cand` (each (E, N, 3)); the others need no separation guard. A pair's relative step
+        is at most twice the fleet's longest step, so a fleet whose closest pair is farther
+        apart than that bound (inflated by 1e-9, far beyond any rounding) plus d_min has no
+        near pair; the exact pair test runs on the others only."""
+        d_min = self.cfg.d_min_m
+        iu, ju = self._iu, self._ju
+        if c is None:
+            d = np.take(prev, iu, axis=1) - np.take(prev, ju, axis=1)
+            c = np.einsum("epk,epk->ep", d, d)
+        step = cand - prev
+        longest = np.sqrt(np.einsum("enk,enk->en", step, step).max(axis=1))
+        bound = 2.0 * longest * (1.0 + 1e-9) + d_min
+        near = c.min(axis=1, initial=np.inf) < (bound * 1.001 + 1e-6) ** 2
+        if near.any():
+            some = None if near.all() else np.flatnonzero(near)
+            st, c_s = (step, c) if some is None else (step[some], c[some])
+            dr = np.take(st, iu, axis=1) - np.take(st, ju, axis=1)
+            reach = np.sqrt(np.einsum("epk,epk->ep", dr, dr)) + d_min
+            exact = (c_s < (reach * 1.001 + 1e-6) ** 2).any(axis=1)
+            if some is None:
+                near = exact
+            else:
+                near[some] = exact
+        return near
 
     def propulsion_power_w(self) -> FloatArray:
-        """Eq. 13 at each aircraft's current horizontal speed, (N,), W."""
+        """Eq. 13 at each aircraft's current horizontal speed, (N,) (E fleets: (E, N)), W."""
         return propulsion_power_w(self.speed_mps, self.cfg)
 
 

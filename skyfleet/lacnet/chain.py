@@ -61,6 +61,8 @@ class Offloads:
     f_commit_hz: np.ndarray
     """CPU frequency the provider committed to (its allocation in the slot)."""
     p_tx_w: np.ndarray
+    env: np.ndarray | int = 0
+    """The episode of each offload (a batch of episodes; the model engines only)."""
 
 
 @dataclass(frozen=True)
@@ -102,6 +104,11 @@ class ChainModel(Protocol):
         """Fused reputation per identity, (I,)."""
         ...
 
+    @property
+    def scores(self) -> np.ndarray:
+        """(E, I) fused reputation per identity of each episode (E = 1 but for a batch)."""
+        ...
+
     def commit(self, slot: int, offloads: Offloads) -> None: ...
 
     def task_overhead(
@@ -120,7 +127,7 @@ class ChainModel(Protocol):
         self, t_end_s: float, pos_enu_m: np.ndarray, speed_mps: np.ndarray
     ) -> ChainTick: ...
 
-    def stats(self) -> dict: ...
+    def stats(self, i: int = 0) -> dict: ...
 
 
 class _ContractFeed:
@@ -140,18 +147,8 @@ class _ContractFeed:
     env, the batched env's mechanism (record by record, compiled).
     """
 
-    def __init__(self, n_identities: int, trust: TrustConfig) -> None:
-        self.ratings = Ratings(1, n_identities, trust)
-
-    @property
-    def score(self) -> np.ndarray:
-        """Fused reputation per identity, (I,)."""
-        return self.ratings.score[0]
-
-    @property
-    def lies(self) -> int:
-        """Verified commitment lies applied (the contract's `totals.lies`)."""
-        return int(self.ratings.audit_lies[0])
+    def __init__(self, n_identities: int, trust: TrustConfig, num_envs: int = 1) -> None:
+        self.ratings = Ratings(num_envs, n_identities, trust)
 
     def commit(self, slot: int, offloads: Offloads, batch: int) -> None:
         """The commitments of `offloads` for the batch numbered `batch`: each executes before
@@ -161,7 +158,7 @@ class _ContractFeed:
         """Queue the records of `offloads`, each executable at its release time in a batch
         numbered above `after` (the batch that carries its commitment)."""
         self.ratings.push(
-            0.0,
+            offloads.env,
             outcomes.time_s,
             offloads.requester,
             offloads.provider,
@@ -217,17 +214,34 @@ def _offload_record(
 
 
 class NoChain:
+    """`num_envs` episodes' off-chain ratings side by side (`Offloads.env` says whose): the
+    batched env's E envs; `score` is the first's, `scores` all."""
+
     enabled = False
     admits_sybils = True
 
-    def __init__(self, n_uav: int, n_identities: int, trust: TrustConfig) -> None:
+    def __init__(
+        self, n_uav: int, n_identities: int, trust: TrustConfig, num_envs: int = 1
+    ) -> None:
         self.n_uav = n_uav
-        self._feed = _ContractFeed(n_identities, trust)
+        self.num_envs = num_envs
+        self._feed = _ContractFeed(n_identities, trust, num_envs)
         self._batch = 0
 
     @property
     def score(self) -> np.ndarray:
-        return self._feed.score
+        """Fused reputation per identity of the first episode, (I,)."""
+        return self._feed.ratings.score[0]
+
+    @property
+    def scores(self) -> np.ndarray:
+        """(E, I) fused reputation per identity of every episode."""
+        return self._feed.ratings.score
+
+    @property
+    def audit_lies(self) -> np.ndarray:
+        """(E,) verified commitment lies applied per episode (the contract's `totals.lies`)."""
+        return self._feed.ratings.audit_lies
 
     def commit(self, slot: int, offloads: Offloads) -> None:
         self._feed.commit(slot, offloads, self._batch)
@@ -245,10 +259,11 @@ class NoChain:
 
     def advance(self, t_end_s, pos_enu_m, speed_mps) -> ChainTick:
         self._feed.execute_due(t_end_s, self._batch)
-        return ChainTick(np.zeros(self.n_uav))
+        return ChainTick(np.zeros(self.n_uav * self.num_envs))
 
-    def stats(self) -> dict:
-        return {"audit_lies": self._feed.lies}
+    def stats(self, i: int = 0) -> dict:
+        """Episode i's chain figures."""
+        return {"audit_lies": int(self.audit_lies[i])}
 
 
 class ClosedFormChain(NoChain):
@@ -259,8 +274,15 @@ class ClosedFormChain(NoChain):
     enabled = True
     admits_sybils = False
 
-    def __init__(self, n_uav: int, n_identities: int, trust: TrustConfig, comms: CommsConfig):
-        super().__init__(n_uav, n_identities, trust)
+    def __init__(
+        self,
+        n_uav: int,
+        n_identities: int,
+        trust: TrustConfig,
+        comms: CommsConfig,
+        num_envs: int = 1,
+    ):
+        super().__init__(n_uav, n_identities, trust, num_envs)
         self.trust = trust
         self.shard_size = 3 * trust.shard_f + 1
         self._snr_th = channel.snr_threshold(trust.r_min_bps, comms.bandwidth_hz)
@@ -311,10 +333,10 @@ class ClosedFormChain(NoChain):
         before = self._blocks
         for t, batch in self.cut_blocks(t_end_s):
             self._feed.execute_due(t, batch)
-        return ChainTick(np.zeros(self.n_uav), blocks=self._blocks - before)
+        return ChainTick(np.zeros(self.n_uav * self.num_envs), blocks=self._blocks - before)
 
-    def stats(self) -> dict:
-        return {"blocks": self._blocks, "engine": "closed_form", **super().stats()}
+    def stats(self, i: int = 0) -> dict:
+        return {"blocks": self._blocks, "engine": "closed_form", **super().stats(i)}
 
 
 class _Score:
@@ -374,6 +396,11 @@ class PbftChain:
         self._t_bc_measured: float | None = None
         self._forged = 0
         self._partitioned_blocks = 0
+
+    @property
+    def scores(self) -> np.ndarray:
+        """(1, I): the one episode's `score`."""
+        return self.score[None]
 
     @property
     def score(self) -> np.ndarray:
@@ -468,7 +495,7 @@ class PbftChain:
             self._next_block += bi
         return tick
 
-    def stats(self) -> dict:
+    def stats(self, i: int = 0) -> dict:
         tot = self.layer.totals
         return {
             "engine": "pbft",
@@ -493,11 +520,19 @@ def make_chain(
     byzantine: np.ndarray,
     ledger_path: str | None = None,
     keys: str | None = None,
+    num_envs: int = 1,
 ) -> ChainModel:
-    """The chain model a scenario asks for (``trust.enabled``, ``trust.engine``)."""
+    """The chain model a scenario asks for (``trust.enabled``, ``trust.engine``), for
+    `num_envs` episodes side by side (the model engines; the real engine runs one)."""
     n = scenario.n_uav
     if not scenario.trust.enabled:
-        return NoChain(n, n_identities, scenario.trust)
+        return NoChain(n, n_identities, scenario.trust, num_envs)
     if scenario.trust.engine == "closed_form":
-        return ClosedFormChain(n, n_identities, scenario.trust, scenario.comms)
+        return ClosedFormChain(n, n_identities, scenario.trust, scenario.comms, num_envs)
+    if num_envs != 1:
+        raise ValueError(
+            "the batched env runs the closed-form chain or none: set trust.engine = "
+            f'"closed_form" or trust.enabled = false (scenario {scenario.name!r} has '
+            f"trust.engine = {scenario.trust.engine!r})"
+        )
     return PbftChain(scenario, n_identities, seed, byzantine, ledger_path or ":memory:", keys)

@@ -38,24 +38,20 @@ from skyfleet.config import Scenario, load_scenario, replace
 from skyfleet.flight.guidance import orbit_radius_limit
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.lacnet import slot as ph
-from skyfleet.lacnet.adversaries import BYZANTINE, HONEST
+from skyfleet.lacnet.adversaries import BYZANTINE
 from skyfleet.lacnet.chain import ChainModel, make_chain
-from skyfleet.lacnet.metrics import EpisodeMetrics
+from skyfleet.lacnet.draws import SlotDraws
+from skyfleet.lacnet.metrics import BatchMetrics, EpisodeMetrics
 from skyfleet.lacnet.observe import (
     OBS_BOUND,
     STATE_BATCH_FEATURES,
     NeighbourTable,
     ObsLayout,
     Scales,
-    batch_summary,
-    fleet_table,
     global_state,
-    observe,
-    select_neighbours,
 )
 from skyfleet.lacnet.outcomes import OutcomeMailbox, TaskOutcomes, no_outcomes, slot_outcomes
 from skyfleet.lacnet.slot import DECLINE_NOTICE_S, SlotRecord, control_bounds
-from skyfleet.lacnet.tasks import TaskGenerators
 from skyfleet.lacnet.world import Hardware, World
 
 
@@ -87,7 +83,7 @@ class LacnetEnv(ParallelEnv):
         self.hardware = hw = Hardware.draw(sc, self._base_seed)
         self.cpu_max_hz = hw.cpu_max_hz
         self.cpu_min_hz = sc.tasks.f_alloc_min_fraction * self.cpu_max_hz
-        self._capacity_cycles = float(self.cpu_max_hz.sum() * self.dt)
+        self._capacity = np.array([float(self.cpu_max_hz.sum() * self.dt)])
         self.dev_pos = hw.dev_pos_enu_m
         self.dev_rate = hw.dev_rate
         self.a2g = channel.A2GChannel(sc.comms)
@@ -141,36 +137,26 @@ class LacnetEnv(ParallelEnv):
             seed = int(self._rng.integers(2**62))
         self.episode_seed = int(seed)
         world = World.episode(sc, int(seed), self.hardware)
-        st = world.streams
-        self._rng_task, self._rng_chan, self._rng_beh, self._rng_dos = (
-            st.tasks,
-            st.channel,
-            st.behaviour,
-            st.dos,
-        )
+        self._draws = SlotDraws.exact([world.streams])
         self.adv = world.adversaries
+        self._roles = ph.roles([self.adv])
         n_id = self.adv.n_identities
         self.chain: ChainModel = make_chain(
             sc, n_id, int(seed), self.adv.role == BYZANTINE, self.ledger_path, self.keys
         )
         self._task_seq = 0
-        admitted = np.ones(n_id, dtype=bool)
-        admitted[self.n :] = self.chain.admits_sybils
-        self._admitted = admitted
-        self._own_identity = self.adv.identity_owner[None, :] == np.arange(self.n)[:, None]
-        self._admission = np.append(self.adv.role == HONEST, False)
-        self._p_max = np.full(self.n, sc.comms.p_tx_max_w)
+        self._frame = ph.Frame(self.a2a, self.adv.identity_owner[None], self.n, self.k)
         self.fleet = KinematicFleet(sc.flight, self.n, self.dt)
         self.fleet.reset(world.pos_enu_m)
         self.station_xy = world.pos_enu_m[:, :2].copy()
         """(N, 2) each aircraft's station: where it was launched (the centre of its orbits)."""
         self.orbit_limit_m = orbit_radius_limit(self.station_xy, sc.flight.d_min_m)
         """(N,) the largest orbit radius each aircraft flies (`flight.guidance`)."""
-        self.gen = TaskGenerators(sc.tasks, self.dev_rate, st.tasks)
+        self._assoc = ph.Association(world.pos_enu_m[None], sc.tasks.n_devices)
         self.slot = 0
         self.busy_until = np.zeros(self.n)
         self.f_alloc = self.cpu_max_hz.copy()
-        self.metrics = EpisodeMetrics(self.n, sc.sim.slots, sc.tasks.reliability)
+        self._m = BatchMetrics(1, self.n, sc.sim.slots, sc.tasks.reliability)
         self.last: SlotRecord | None = None
         self._mailbox = OutcomeMailbox()
         self._outcomes = no_outcomes()
@@ -178,49 +164,36 @@ class LacnetEnv(ParallelEnv):
         self._observe()
         return self._obs
 
+    @property
+    def metrics(self) -> EpisodeMetrics:
+        """The episode's metrics so far (a copy)."""
+        return self._m.episode(0)
+
     # ------------------------------------------------------------------ observation
 
     def _observe(self) -> None:
         """Draw this slot's channels and tasks at the current positions; build observations."""
-        sc, pos = self.scenario, self.fleet.pos_enu_m
-        self._links = links = ph.draw_links(self.a2a, pos, self._p_max, self._rng_chan)
-        self._a2a = links.a2a
-        arr = ph.arrive(
-            self.gen, self.a2g, pos, self.dev_pos, sc.comms, self.noise_w, self._rng_chan
-        )
-        self._arrivals = arr
-        self._batch, self._home, self._upload_s = arr.tasks, arr.home, arr.upload_s
-        owner = self.adv.identity_owner
-        self._nbr = select_neighbours(
-            links.a2a.dist_m,
-            owner,
-            self._own_identity,
-            self._admitted,
-            sc.comms.a2a_range_m,
-            self.k,
-        )
-        b = arr.tasks
-        self._table = fleet_table(
-            self._nbr,
-            owner,
-            pos,
-            self.fleet.vel_enu_mps,
-            self.cpu_max_hz,
-            np.maximum(self.busy_until - self.slot * self.dt, 0.0),
-            self.f_alloc,
-            self.chain.score if self.chain.enabled else None,
-            links.rate_pmax_bps,
-            batch_summary(
-                arr.home,
-                b.data_bits,
-                b.cycles,
-                b.deadline_s,
-                arr.upload_s,
-                self.n,
-                sc.tasks.deadline_max_s,
-            ),
-        )
-        self._obs, self._mask = observe(self.layout, self.scales, self._table)
+        sc, fleet, chain = self.scenario, self.fleet, self.chain
+        v = ph.look(
+            self._frame, sc, self.a2a, self.a2g, self._assoc, self.layout, self.scales,
+            fleet.pos_enu_m[None], fleet.vel_enu_mps, self.dev_pos[None], self.dev_rate[None],
+            self.cpu_max_hz, np.maximum(self.busy_until - self.slot * self.dt, 0.0),
+            self.f_alloc, chain.scores if chain.enabled else None, chain.admits_sybils,
+            self.noise_w, self._draws,
+        )  # fmt: skip
+        self._view = v
+        self._links, self._arrivals, self._table = v.links, v.arrivals, v.table
+        self._nbr, self._obs, self._mask = v.nbr[0], v.obs, v.mask
+
+    @property
+    def a2a_sample(self) -> channel.A2ASample:
+        """This slot's A2A channel as (N, N) matrices."""
+        return self._links.sample(0, self._frame.pair)
+
+    @property
+    def arrivals(self) -> ph.Arrivals:
+        """This slot's tasks (T,), each on the aircraft it sits on."""
+        return self._arrivals
 
     @property
     def neighbour_table(self) -> NeighbourTable:
@@ -291,45 +264,20 @@ class LacnetEnv(ParallelEnv):
     def step_arrays(self, target: np.ndarray, control: np.ndarray) -> np.ndarray:
         """Advance one slot. target: (N,) slot index in 0..K (0 = local); control: (N, 4)
         [v_x m/s, v_y m/s, P_tx W, f_alloc Hz]. Returns rewards (N,)."""
-        sc, slot, adv, chain = self.scenario, self.slot, self.adv, self.chain
+        sc, slot, chain = self.scenario, self.slot, self.chain
         t0 = slot * self.dt
-        kappa = sc.tasks.kappa
-        rep = chain.score  # the reputations the agents saw (they change in `chain_tick`)
-        dec = ph.decide(
-            target,
-            control,
-            self._ctrl_low,
-            self._ctrl_high,
-            self._mask,
-            self._nbr,
-            adv.identity_owner,
-        )
-        self.metrics.invalid_actions += dec.n_invalid
-        self.f_alloc = dec.f_alloc_hz
-        arr = self._arrivals
-        off = ph.offload(
-            arr, dec, self._links, t0, sc.comms, self.noise_w, chain, adv, slot, self._rng_beh
-        )
-        fl = ph.flood(adv, slot, self._nbr, rep, sc.tasks, self._rng_dos)
-        sv = ph.serve(arr, off, fl, self.f_alloc, self._admission, self.busy_until, t0, kappa)
-        self.busy_until = sv.busy_until_s
-        st = ph.settle(arr, off, sv, self.cpu_max_hz, t0, kappa)
-        self._mailbox.post(slot_outcomes(slot, t0, dec, arr, off, sv, st))
-        self._task_seq = ph.record(chain, slot, self._task_seq, arr, off, sv, st, dec, t0)
-        ph.forge(chain, adv, slot, sc.adversary.sybil_identities)
-        e_prop = ph.fly(
-            self.fleet, dec.v_xy_mps, self.station_xy, self.orbit_limit_m, sc.flight, self.dt
-        )
-        en = ph.energy(e_prop, arr.home, off, sv, st)
-        rw = ph.reward(sc.reward, arr, off, sv, en.uav_j, rep, chain.enabled)
-        held = int(np.count_nonzero(self.fleet.held))
-        ph.count(
-            self.metrics, arr, off, sv, st, en, fl, rep, adv.malicious, held, self._capacity_cycles
-        )
+        r = ph.step(
+            self._frame, sc, self._roles, chain, self.fleet, self._m, self._draws, self._view,
+            self._ctrl_low, self._ctrl_high, self.busy_until[None], self.cpu_max_hz,
+            self.station_xy, self.orbit_limit_m, self._capacity, self.noise_w, slot,
+            self._task_seq, target, control,
+        )  # fmt: skip
+        self._task_seq = r.task_seq
+        self.f_alloc = r.decision.f_alloc_hz
+        self.busy_until = r.served.busy_until_s[0]
+        arr, off, sv = self._arrivals, r.offload, r.served
+        self._mailbox.post(slot_outcomes(slot, t0, r.decision, arr, off, sv, r.settled))
         t_end = t0 + self.dt
-        e_uav = ph.chain_tick(
-            chain, self.metrics, self.fleet, t_end, sc.reward, en.uav_j, rw.reward
-        )
         self.last = ph.slot_record(
             slot,
             t_end,
@@ -339,19 +287,19 @@ class LacnetEnv(ParallelEnv):
             arr,
             off,
             sv,
-            rw,
-            e_uav,
+            r.reward,
+            r.e_uav_j,
         )
         self._outcomes = self._mailbox.deliver(t_end)
         self.slot += 1
         self._observe()
-        return rw.reward
+        return r.reward.reward
 
     # ------------------------------------------------------------------ summary
 
     def summary(self) -> dict[str, Any]:
         """Episode metrics so far (keys as in `skyfleet run --json`)."""
-        out = self.metrics.summary(self.dt)
+        out = self._m.episode(0).summary(self.dt)
         rep = self.chain.score
         out["nodes"] = [
             {

@@ -133,3 +133,74 @@ class EpisodeMetrics:
             "c5_min_requester_tcr": float(rate.min()) if rate.size else None,
             "c5_met_share": float(np.mean(rate >= self.reliability)) if rate.size else None,
         }
+
+
+class BatchMetrics:
+    """`EpisodeMetrics` of E episodes as (E,) accumulators (E = 1: the single env's), each
+    slot's figures added per episode in one pass (`np.bincount`)."""
+
+    INT = ("slots", "tasks", "ok", "offloaded", "to_malicious", "held", "fake_jobs", "blocks")
+    FLOAT = (
+        "delay_sum",
+        "task_energy_sum",
+        "trust_sum",
+        "system_energy_sum",
+        "propulsion_sum",
+        "cycles_done",
+        "capacity_cycles",
+        "offered_cycles",
+        "bc_energy_sum",
+    )
+
+    def __init__(self, e: int, n: int, slots: int, reliability: float) -> None:
+        self.e, self.n, self.slots_planned, self.reliability = e, n, slots, reliability
+        self.acc: dict[str, np.ndarray] = {k: np.zeros(e, dtype=np.int64) for k in self.INT}
+        self.acc.update({k: np.zeros(e) for k in self.FLOAT})
+        self.invalid_actions = np.zeros(e, dtype=np.int64)
+        self.tasks_by_requester = np.zeros((e, n), dtype=np.int64)
+        self.ok_by_requester = np.zeros((e, n), dtype=np.int64)
+
+    def add(
+        self, env, row, ok, delay_s, task_energy_j, offloaded, to_malicious, trust,
+        uav_energy_j, propulsion_j, held, fake_jobs, cycles_done, capacity_cycles, offered_cycles,
+    ) -> None:  # fmt: skip
+        """One slot: per task (T,) its episode `env` and requester row (episode·N +
+        aircraft); per aircraft (E, N); per episode (E,)."""
+        e, n, a = self.e, self.n, self.acc
+        a["slots"] += 1
+        self.tasks_by_requester += np.bincount(row, minlength=e * n).reshape(e, n)
+        self.ok_by_requester += np.bincount(row[ok], minlength=e * n).reshape(e, n)
+        a["cycles_done"] += cycles_done
+        a["capacity_cycles"] += capacity_cycles
+        a["offered_cycles"] += offered_cycles
+        a["tasks"] += np.bincount(env, minlength=e)
+        a["ok"] += np.bincount(env[ok], minlength=e)
+        a["delay_sum"] += np.bincount(env, delay_s, e)
+        a["task_energy_sum"] += np.bincount(env, task_energy_j, e)
+        a["offloaded"] += np.bincount(env[offloaded], minlength=e)
+        a["to_malicious"] += np.bincount(env[to_malicious], minlength=e)
+        a["trust_sum"] += np.bincount(env[offloaded], trust[offloaded], e)
+        a["system_energy_sum"] += uav_energy_j.sum(axis=1)
+        a["propulsion_sum"] += propulsion_j.sum(axis=1)
+        a["held"] += held
+        a["fake_jobs"] += fake_jobs
+
+    def add_chain(self, tick: Any) -> None:
+        """Energy the chain's blocks cost (pbft engine): shared by the tasks, spent by the
+        fleet; `tick.e_bc_j` per aircraft (E·N,)."""
+        e_bc = np.reshape(tick.e_bc_j, (self.e, -1)).sum(axis=1)
+        for k in ("bc_energy_sum", "task_energy_sum", "system_energy_sum"):
+            self.acc[k] += e_bc
+        self.acc["blocks"] += tick.blocks
+
+    def episode(self, i: int) -> EpisodeMetrics:
+        """Episode i's `EpisodeMetrics` (a copy)."""
+        m = EpisodeMetrics(self.n, self.slots_planned, self.reliability)
+        for k in self.INT:
+            setattr(m, k, int(self.acc[k][i]))
+        for k in self.FLOAT:
+            setattr(m, k, float(self.acc[k][i]))
+        m.invalid_actions = int(self.invalid_actions[i])
+        m.tasks_by_requester = self.tasks_by_requester[i].copy()
+        m.ok_by_requester = self.ok_by_requester[i].copy()
+        return m

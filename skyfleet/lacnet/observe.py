@@ -356,46 +356,63 @@ def batch_summary(
 def fleet_table(
     nbr: np.ndarray,
     identity_owner: np.ndarray,
+    pair: np.ndarray,
     pos_enu_m: np.ndarray,
     vel_enu_mps: np.ndarray,
     cpu_max_hz: np.ndarray,
     backlog_s: np.ndarray,
     f_alloc_hz: np.ndarray,
     reputation: np.ndarray | None,
-    rate_pmax_bps: np.ndarray,
+    rate_pmax_pad_bps: np.ndarray,
     batch: BatchSummary,
 ) -> NeighbourTable:
-    """The table of a whole fleet (R = N) from its (N, …) arrays: `nbr` (N, K) from
-    `select_neighbours`, `reputation` (I,) per identity (None: not observed, zeros),
-    `rate_pmax_bps` (N, N) A2A rates at P_max. Arrays are gathered, not copied where avoidable:
-    the table describes the slot it was built in."""
-    n = pos_enu_m.shape[0]
+    """The table of E whole fleets (R = E·N rows, env-major) from their arrays: `nbr`
+    (E, N, K) neighbour identities (−1: empty), `identity_owner` (E, I), per aircraft
+    (E, N, …) arrays (or their (E·N, …) rows), `reputation` (E, I) per identity (None: not
+    observed, zeros), `rate_pmax_pad_bps` (E, P+1) the A2A rate at P_max of each unordered
+    pair with `pair` (N, N) the index of each ordered pair into it, `batch` over the E·N rows.
+    Arrays are gathered, not copied where avoidable: the table describes the slot it was built
+    in."""
+    e, n, k = nbr.shape
+    n_id = identity_owner.shape[1]
+    rows = e * n
+    env = np.arange(e)[:, None, None]
     valid = nbr >= 0
     nb_id = np.where(valid, nbr, 0)
-    nb_phys = identity_owner[nb_id]
+    # flat 1-D gathers (faster than take_along_axis or two index arrays)
+    nb_flat = env * n_id + nb_id  # env·I + identity
+    nb_phys = identity_owner.ravel()[nb_flat]
+    nb_g = (env * n + nb_phys).reshape(rows, k)
+    flat_pos = pos_enu_m.reshape(rows, 3)
+    flat_backlog = backlog_s.reshape(rows)
+    flat_cpu = cpu_max_hz.reshape(rows)
+    flat_f = f_alloc_hz.reshape(rows)
     if reputation is None:
-        rep, nb_rep = np.zeros(n), np.zeros(nbr.shape)
+        rep, nb_rep = np.zeros(rows), np.zeros((rows, k))
     else:
-        rep, nb_rep = reputation[:n], reputation[nb_id]
+        rep = reputation[:, :n].ravel()
+        nb_rep = reputation.ravel()[nb_flat].reshape(rows, k)
+    pairs = rate_pmax_pad_bps.shape[1]
+    pair_of = pair.ravel()[(np.arange(n) * n)[None, :, None] + nb_phys]
     return NeighbourTable(
-        pos_enu_m=pos_enu_m,
-        vel_enu_mps=vel_enu_mps,
-        cpu_max_hz=cpu_max_hz,
-        backlog_s=backlog_s,
-        f_alloc_hz=f_alloc_hz,
+        pos_enu_m=flat_pos,
+        vel_enu_mps=vel_enu_mps.reshape(rows, 2),
+        cpu_max_hz=flat_cpu,
+        backlog_s=flat_backlog,
+        f_alloc_hz=flat_f,
         reputation=rep,
         task_count=batch.n_tasks,
         task_bits=batch.bits,
         task_cycles=batch.cycles,
         task_min_deadline_s=batch.min_deadline_s,
         task_max_upload_s=batch.max_upload_s,
-        nbr_valid=valid,
-        nbr_pos_enu_m=np.take(pos_enu_m, nb_phys, axis=0),
-        nbr_rate_bps=rate_pmax_bps[np.arange(n)[:, None], nb_phys],
-        nbr_backlog_s=backlog_s[nb_phys],
-        nbr_cpu_max_hz=cpu_max_hz[nb_phys],
+        nbr_valid=valid.reshape(rows, k),
+        nbr_pos_enu_m=np.take(flat_pos, nb_g, axis=0),  # (take: ~6x fancy indexing)
+        nbr_rate_bps=rate_pmax_pad_bps.ravel()[env * pairs + pair_of].reshape(rows, k),
+        nbr_backlog_s=flat_backlog[nb_g],
+        nbr_cpu_max_hz=flat_cpu[nb_g],
         nbr_reputation=nb_rep,
-        nbr_f_alloc_hz=f_alloc_hz[nb_phys],
+        nbr_f_alloc_hz=flat_f[nb_g],
     )
 
 

@@ -65,12 +65,12 @@ def slot_outcomes(
     n_t = len(b)
     on_home = np.zeros(n_t, dtype=bool)
     q = sv.queued_idx
-    on_home[q] = sv.schedule.cpu[: q.size] == home[q]
+    on_home[q] = sv.cpu_local[sv.queued_job] == home[q]
     own_e = off.e_tx_j + off.e_bc_j + st.e_retry_j + np.where(on_home, sv.e_comp_j, 0.0)
     return TaskOutcomes(
         requester=home.astype(np.int64),
         slot=np.full(n_t, slot, dtype=np.int64),
-        target=dec.target[home],
+        target=dec.target[arr.row],
         data_bits=b.data_bits.astype(np.float64),
         cycles=b.cycles.astype(np.float64),
         deadline_s=b.deadline_s.astype(np.float64),

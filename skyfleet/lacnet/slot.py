@@ -1,14 +1,22 @@
-"""The phases of one LACNet slot, each a function of typed inputs to a typed output.
+"""The phases of one LACNet slot for E episodes at once, each a function of typed inputs to a
+typed output: the one implementation that the single env (`LacnetEnv`, E = 1) and the batched
+env (`VecLacnetEnv`, E > 1) both run.
 
-This module owns the mechanics between two observations; `LacnetEnv` owns the state that
-carries over (queues, allocations, the fleet, the chain) and calls the phases in order:
+This module owns the mechanics between two observations; the envs own the state that carries
+over (queues, allocations, the fleet, the chain) and call the phases in order:
 
-    decide → offload → flood → serve → settle → record → fly → energy → reward
-           → count (metrics) → chain_tick, then links + arrive for the next slot's observation.
+    decide → offload → flood → serve → settle → record → forge → fly → energy → reward
+           → count (metrics) → chain_tick, then draw_links + arrive + neighbours for the next
+           slot's observation.
 
-Each output is a NamedTuple with unit-suffixed fields: per task (T,), per job (J,) or per
-aircraft (N,). The phases keep the floating-point operations of the original inline step in
-their original order, so the numbers are bit-identical to it.
+Shapes: per aircraft (E, N, …) arrays, or their flat (E·N, …) rows (row = env·N + aircraft);
+the slot's tasks (T,) flat over all envs, env-major, each env's in the single env's order, with
+their env and row; per job (J,), the tasks that reach a CPU and then each env's DoS fakes. The
+few sequential recursions run on the whole batch: the FIFO CPUs of all envs are one
+`schedule_fifo` call over E·(N+1) CPUs (envs share no CPU, so one walk serves them all in each
+env's own order), the fleets one `KinematicFleet` step, the ratings one `lacnet.ratings` walk.
+The random draws come from `lacnet.draws.SlotDraws`: in exact mode each env's from its own
+streams, so env e of a batch is the single env of the same seed, bit for bit.
 """
 
 from __future__ import annotations
@@ -19,78 +27,301 @@ from typing import NamedTuple
 import numpy as np
 
 from skyfleet.comms import channel
-from skyfleet.config import CommsConfig, FlightConfig, RewardConfig, Scenario, TaskConfig
+from skyfleet.config import (
+    AdversaryConfig,
+    CommsConfig,
+    FlightConfig,
+    RewardConfig,
+    Scenario,
+    TaskConfig,
+)
 from skyfleet.flight.guidance import velocity_command
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.flight.propulsion import propulsion_power_w
-from skyfleet.lacnet.adversaries import BYZANTINE, Adversaries
+from skyfleet.lacnet.adversaries import BYZANTINE, HONEST, SELFISH, Adversaries
 from skyfleet.lacnet.chain import ChainModel, Offloads, Outcomes
-from skyfleet.lacnet.metrics import EpisodeMetrics
+from skyfleet.lacnet.draws import SlotDraws
+from skyfleet.lacnet.metrics import BatchMetrics
+from skyfleet.lacnet.observe import (
+    NeighbourTable,
+    ObsLayout,
+    Scales,
+    batch_summary,
+    fleet_table,
+    nearest,
+    observe,
+)
 from skyfleet.lacnet.offloading import (
     Schedule,
     computation_energy_j,
     schedule_fifo,
     transmission_energy_j,
 )
-from skyfleet.lacnet.tasks import TaskBatch, TaskGenerators, draw_tasks
+from skyfleet.lacnet.tasks import TaskBatch
 
 DECLINE_NOTICE_S = 1.0e-3
 """Time for a provider's decline to reach the requester, s."""
+
+
+# ---------------------------------------------------------------------- the batch's frame
+
+
+class Frame:
+    """Index arrays of E episodes of N aircraft, K slots and I identities each: the unordered
+    aircraft pairs (P of them; column 0 of the (E, P+1) per-pair arrays is the diagonal) and
+    the flat offsets that gather (E, N, …) arrays in one step."""
+
+    def __init__(self, a2a: channel.A2AChannel, identity_owner: np.ndarray, n: int, k: int) -> None:
+        self.e, self.n_id = e, n_id = identity_owner.shape
+        self.n, self.k = n, k
+        self.identity_owner = identity_owner
+        """(E, I) the aircraft behind each identity."""
+        self.iu, self.ju, pair = a2a.upper(n)
+        self.pair = pair.copy()
+        """(N, N) 1 + the index of the unordered pair (i, j); 0 on the diagonal."""
+        pairs = 1 + self.iu.size
+        self.rows = e * n
+        self.row_ar = np.arange(e * n)
+        self.row_env = self.row_ar // n
+        """Each of the E·N (env, aircraft) rows' index and env."""
+        self.off_id = np.arange(e)[:, None, None] * n_id
+        self.off_n = np.arange(e)[:, None, None] * n
+        self.off_pair = np.arange(e)[:, None, None] * pairs
+        self.off_row = (np.arange(n) * n)[None, :, None]
+        self.id_pair = (
+            np.arange(e)[:, None, None] * pairs
+            + self.pair[np.arange(n)[:, None], identity_owner[:, None, :]]
+        )
+        """(E, N, I) flat index into the (E, P+1) pair arrays of each (aircraft, identity)."""
+
+
+class Roles(NamedTuple):
+    """The adversaries of E episodes (`Adversaries` of each), stacked."""
+
+    role: np.ndarray
+    """(E, N)"""
+    malicious: np.ndarray
+    """(E, N) Byzantine or selfish."""
+    byzantine: np.ndarray
+    """(E, B) the Byzantine aircraft of each env (every env has B)."""
+    admission: np.ndarray
+    """(E·(N+1),) the CPUs that decline the offloads they cannot finish in time: the honest
+    aircraft (the virtual CPU N of each env does not)."""
+    first: Adversaries
+    """The first env's (the attack schedule is every env's)."""
+
+
+def roles(advs: list[Adversaries]) -> Roles:
+    role = np.stack([a.role for a in advs])
+    e = role.shape[0]
+    admission = np.concatenate([role == HONEST, np.zeros((e, 1), dtype=bool)], axis=1)
+    byz = np.stack([np.flatnonzero(a.role == BYZANTINE) for a in advs])
+    return Roles(role, role != HONEST, byz, admission.ravel(), advs[0])
 
 
 # ---------------------------------------------------------------------- start of a slot
 
 
 class Links(NamedTuple):
-    """The slot's A2A channel at the fleet's positions."""
+    """The slot's A2A channel of every env, per unordered pair."""
 
-    a2a: channel.A2ASample
-    rate_pmax_bps: np.ndarray
-    """(N, N) A2A rate at P_max."""
+    pair_sq_m2: np.ndarray
+    """(E, P) squared distances (the fleet's separation guard reads them)."""
+    gain_pad: np.ndarray
+    """(E, P+1) instantaneous power gain, column 0 the diagonal's zero."""
+    mean_pad: np.ndarray
+    """(E, P+1) mean power gain (Eq. 15's γ̄ prices the chain's messages)."""
+    dist_pad: np.ndarray
+    """(E, P+1) distances cut at the A2A range (inf beyond it), column 0 inf: gathered per
+    identity, an aircraft's own identities and those out of range are no neighbours."""
+
+    def sample(self, i: int, pair: np.ndarray) -> channel.A2ASample:
+        """Env i's links as (N, N) matrices (`A2AChannel.sample`'s form)."""
+        dist = np.concatenate([[0.0], np.sqrt(self.pair_sq_m2[i])])
+        return channel.A2ASample(
+            np.take(self.gain_pad[i], pair), np.take(self.mean_pad[i], pair), np.take(dist, pair)
+        )
 
 
 def draw_links(
-    a2a: channel.A2AChannel, pos_enu_m: np.ndarray, p_max_w: np.ndarray, rng: np.random.Generator
+    a2a: channel.A2AChannel, pos_enu_m: np.ndarray, range_m: float, draws: SlotDraws
 ) -> Links:
-    sample = a2a.sample(pos_enu_m, rng)
-    return Links(sample, a2a.rate_bps(sample, p_max_w))
+    """`A2AChannel.sample` of every env's pairs at the fleets' positions (E, N, 3)."""
+    sq = a2a.pair_sq_m2(pos_enu_m)
+    e, p = sq.shape
+    dist_u = np.sqrt(sq)
+    gain_u, mean_u = a2a.pair_gains(dist_u, *draws.a2a(e, p))
+    zero = np.zeros((e, 1))
+    far = np.where(dist_u > range_m, np.inf, dist_u)
+    return Links(
+        sq,
+        np.concatenate([zero, gain_u], axis=1),
+        np.concatenate([zero, mean_u], axis=1),
+        np.concatenate([np.full((e, 1), np.inf), far], axis=1),
+    )
 
 
 class Arrivals(NamedTuple):
-    """The tasks released at the start of the slot and the aircraft each sits on."""
+    """The tasks released at the start of the slot (T,) and the aircraft each sits on."""
 
     tasks: TaskBatch
+    """`device`: the ground device (of its env)."""
+    env: np.ndarray
     home: np.ndarray
-    """(T,) aircraft the task's device attaches to."""
+    """Aircraft (of its env) the task's device attaches to."""
+    row: np.ndarray
+    """env·N + home."""
+    cycles: np.ndarray
     upload_s: np.ndarray
-    """(T,) upload time from the device at the slot's A2G rate."""
+    """Upload time from the device at the slot's A2G rate."""
+    per_env: np.ndarray
+    """(E,) tasks per env."""
+
+
+class Association:
+    """The aircraft each ground device attaches to, (E, M), kept per env until its fleet
+    moves (the argmax of the mean A2G gain is a function of the positions)."""
+
+    def __init__(self, pos_enu_m: np.ndarray, m: int) -> None:
+        e = pos_enu_m.shape[0]
+        self.assoc = np.zeros((e, m), dtype=np.int64)
+        self.ok = np.zeros((e, m), dtype=bool)
+        self.pos = np.full_like(pos_enu_m, np.nan)  # never equal: the first slot computes
+
+    def of(
+        self, a2g: channel.A2GChannel, pos: np.ndarray, dev_flat: np.ndarray, active: np.ndarray
+    ) -> np.ndarray:
+        """The aircraft of each active device (env·M + device, (A,))."""
+        e, m = self.assoc.shape
+        moved = (pos != self.pos).any(axis=(1, 2))
+        if moved.any():
+            self.ok[moved] = False
+            self.pos[moved] = pos[moved]
+        ok_flat = self.ok.ravel()
+        miss = active[~ok_flat[active]]
+        if miss.size:
+            mean_g = a2g.mean_gain_fleets(
+                np.take(pos, miss // m, axis=0), np.take(dev_flat, miss, axis=0)
+            )
+            self.assoc.ravel()[miss] = np.argmax(mean_g, axis=1)
+            ok_flat[miss] = True
+        return self.assoc.ravel()[active]
 
 
 def arrive(
-    gen: TaskGenerators,
+    assoc: Association,
     a2g: channel.A2GChannel,
     pos_enu_m: np.ndarray,
     dev_pos_enu_m: np.ndarray,
+    dev_rate: np.ndarray,
+    cfg: TaskConfig,
     comms: CommsConfig,
     noise_w: float,
-    rng: np.random.Generator,
+    draws: SlotDraws,
 ) -> Arrivals:
-    """Tasks land on the aircraft with the best A2G link on average (Eq. 3 path loss: a device
-    associates on its long-term link, as in cellular attach); the upload itself runs at the
-    slot's instantaneous rate on that link. Only the links of devices that emitted a task this
-    slot are drawn (from `rng`)."""
-    batch = gen.emit()
-    seen = np.bincount(batch.device, minlength=dev_pos_enu_m.shape[0]) > 0
-    active = np.flatnonzero(seen)
-    lut = np.cumsum(seen) - 1
-    col = lut[batch.device]
-    dev_a = np.take(dev_pos_enu_m, active, axis=0)  # (take: rows faster than fancy indexing)
-    mean_g = a2g.mean_gain_lin(pos_enu_m, dev_a)  # (N, M_active)
-    assoc = np.argmax(mean_g, axis=0)  # the aircraft each active device attaches to
-    link = a2g.sample_pairs(np.take(pos_enu_m, assoc, axis=0), dev_a, rng)
-    g = link.gain_lin[col]
-    up_rate = channel.shannon_rate_bps(comms.bandwidth_hz, comms.p_device_w, g, noise_w)
-    return Arrivals(batch, assoc[col], batch.data_bits / up_rate)
+    """Each device emits Poisson(λ_m) tasks (`tasks.TaskGenerators.emit`); tasks land on the
+    aircraft with the best A2G link on average (Eq. 3 path loss: a device associates on its
+    long-term link, as in cellular attach); the upload itself runs at the slot's instantaneous
+    rate on that link. Only the links of devices that emitted a task this slot are drawn."""
+    e, n = pos_enu_m.shape[:2]
+    m = cfg.n_devices
+    counts = draws.poisson(draws.task, dev_rate)
+    per_env = counts.sum(axis=1)
+    bits, dens, dl = draws.tasks(draws.task, per_env, cfg)
+    flat_counts = counts.ravel()
+    dev_g = np.repeat(np.arange(e * m), flat_counts)  # env·M + device of each task
+    t_env = dev_g // m
+    seen = flat_counts > 0
+    active = np.flatnonzero(seen)  # env·M + device of each active device, env-major
+    col = (np.cumsum(seen) - 1)[dev_g]
+    dev_flat = dev_pos_enu_m.reshape(e * m, 3)
+    dev_a = np.take(dev_flat, active, axis=0)  # (take: rows faster than fancy indexing)
+    home_a = assoc.of(a2g, pos_enu_m, dev_flat, active)
+    act_env = active // m
+    uav_a = np.take(pos_enu_m.reshape(e * n, 3), act_env * n + home_a, axis=0)
+    dist, elev = a2g.pair_geometry(uav_a, dev_a)
+    link = a2g.sample_from_draws(dist, elev, *draws.a2g(np.bincount(act_env, minlength=e)))
+    up_rate = channel.shannon_rate_bps(
+        comms.bandwidth_hz, comms.p_device_w, link.gain_lin[col], noise_w
+    )
+    home = home_a[col]
+    return Arrivals(
+        TaskBatch(dev_g - t_env * m, bits, dens, dl),
+        t_env,
+        home,
+        t_env * n + home,
+        bits * dens,
+        bits / up_rate,
+        per_env,
+    )
+
+
+def neighbours(fr: Frame, links: Links, admits_sybils: bool) -> np.ndarray:
+    """(E, N, K) identities in each aircraft's neighbour slots, nearest first (−1: empty): an
+    identity is a neighbour when admitted (forged ones only where `admits_sybils`), not the
+    observer's own and its aircraft within the A2A range; ties keep identity order."""
+    dmat = links.dist_pad.ravel()[fr.id_pair]  # (E, N, I) distance to each identity's aircraft
+    if not admits_sybils:
+        dmat[:, :, fr.n :] = np.inf
+    return nearest(dmat, fr.k)
+
+
+class View(NamedTuple):
+    """What the agents see at the start of a slot, and the draws it rests on."""
+
+    links: Links
+    arrivals: Arrivals
+    nbr: np.ndarray
+    """(E, N, K) identities in the neighbour slots (−1: empty)."""
+    table: NeighbourTable
+    """E·N rows."""
+    obs: np.ndarray
+    """(E·N, obs_dim) float32."""
+    mask: np.ndarray
+    """(E·N, K+1) int8."""
+
+
+def look(
+    fr: Frame,
+    sc: Scenario,
+    a2a: channel.A2AChannel,
+    a2g: channel.A2GChannel,
+    assoc: Association,
+    layout: ObsLayout,
+    scales: Scales,
+    pos_enu_m: np.ndarray,
+    vel_enu_mps: np.ndarray,
+    dev_pos_enu_m: np.ndarray,
+    dev_rate: np.ndarray,
+    cpu_max_hz: np.ndarray,
+    backlog_s: np.ndarray,
+    f_alloc_hz: np.ndarray,
+    reputation: np.ndarray | None,
+    admits_sybils: bool,
+    noise_w: float,
+    draws: SlotDraws,
+) -> View:
+    """Draw the slot's channels and tasks at the fleets' positions (E, N, 3), choose the
+    neighbours and observe (`observe.observe` of the fleets' `NeighbourTable`); per aircraft
+    arrays (E, N, …) or their rows, `reputation` (E, I) (None: not observed)."""
+    comms = sc.comms
+    links = draw_links(a2a, pos_enu_m, comms.a2a_range_m, draws)
+    arr = arrive(assoc, a2g, pos_enu_m, dev_pos_enu_m, dev_rate, sc.tasks, comms, noise_w, draws)
+    nbr = neighbours(fr, links, admits_sybils)
+    rate_pad = channel.shannon_rate_bps(
+        comms.bandwidth_hz, comms.p_tx_max_w, links.gain_pad, noise_w
+    )
+    b = arr.tasks
+    summary = batch_summary(
+        arr.row, b.data_bits, arr.cycles, b.deadline_s, arr.upload_s, fr.rows,
+        sc.tasks.deadline_max_s,
+    )  # fmt: skip
+    table = fleet_table(
+        nbr, fr.identity_owner, fr.pair, pos_enu_m, vel_enu_mps, cpu_max_hz, backlog_s,
+        f_alloc_hz, reputation, rate_pad, summary,
+    )  # fmt: skip
+    obs, mask = observe(layout, scales, table)
+    return View(links, arr, nbr, table, obs, mask)
 
 
 # ---------------------------------------------------------------------- the step
@@ -99,36 +330,36 @@ def arrive(
 def control_bounds(
     sc: Scenario, cpu_min_hz: np.ndarray, cpu_max_hz: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The one definition of the continuous action's bounds, (N, 4) each (read-only):
+    """The one definition of the continuous action's bounds, (…, N, 4) each (read-only):
     [v_x, v_y] within ±v_max (`flight.trajectory = "orbit"`: orbit speed within ±v_max,
     radius in [0, orbit_radius_max_m]), P_tx in [P_min, P_max], f_alloc in [f_min, f^max]
-    per aircraft."""
+    per aircraft (`cpu_*_hz` (…, N))."""
     c, f = sc.comms, sc.flight
     v = f.v_max_mps
     y_lo, y_hi = (0.0, f.orbit_radius_max_m) if f.trajectory == "orbit" else (-v, v)
-    n = cpu_max_hz.shape[0]
-    low = np.column_stack([np.full(n, -v), np.full(n, y_lo), np.full(n, c.p_tx_min_w), cpu_min_hz])
-    high = np.column_stack([np.full(n, v), np.full(n, y_hi), np.full(n, c.p_tx_max_w), cpu_max_hz])
+    one = np.ones_like(cpu_max_hz)
+    low = np.stack([-v * one, y_lo * one, c.p_tx_min_w * one, cpu_min_hz], axis=-1)
+    high = np.stack([v * one, y_hi * one, c.p_tx_max_w * one, cpu_max_hz], axis=-1)
     low.flags.writeable = high.flags.writeable = False
     return low, high
 
 
 class Decision(NamedTuple):
-    """The agents' hybrid actions, clipped to their bounds and decoded (N,)."""
+    """The agents' hybrid actions, clipped to their bounds and decoded, per row (E·N,)."""
 
     v_xy_mps: np.ndarray
-    """(N, 2) horizontal action: the velocity command, or an orbit's speed and radius
+    """(E·N, 2) horizontal action: the velocity command, or an orbit's speed and radius
     (`flight.trajectory`; `fly` turns it into the command)."""
     p_tx_w: np.ndarray
     f_alloc_hz: np.ndarray
     provider_id: np.ndarray
     """Identity chosen for the aircraft's batch (its own for local computing)."""
     provider: np.ndarray
-    """Aircraft behind `provider_id`."""
-    n_invalid: int
-    """Targets that were masked or out of range (computed locally instead)."""
+    """Aircraft (of its env) behind `provider_id`."""
+    n_invalid: np.ndarray
+    """(E,) targets that were masked or out of range (computed locally instead)."""
     target: np.ndarray
-    """(N,) the slot that runs each batch, 0..K (0 for a masked or out-of-range target)."""
+    """The slot that runs each batch, 0..K (0 for a masked or out-of-range target)."""
 
 
 def decide(
@@ -141,30 +372,36 @@ def decide(
     identity_owner: np.ndarray,
     own_id: np.ndarray | None = None,
 ) -> Decision:
-    """target: (N,) slot 0..K (0 = local); control: (N, 4) [v_x, v_y, P_tx, f_alloc]. A
-    non-finite control is 0 before clipping; a masked or out-of-range slot computes locally.
-    `own_id`: each row's own identity (default: row i is identity i, as in the env)."""
-    n, k = nbr.shape
-    target = np.asarray(target, dtype=np.int64)
-    control = np.asarray(control, dtype=np.float64)
+    """target: (E, N) slot 0..K (0 = local); control: (E, N, 4) [v_x, v_y, P_tx, f_alloc];
+    mask (E, N, K+1), nbr (E, N, K), identity_owner (E, I) (one env: the leading axis may be
+    left out). A non-finite control is 0 before clipping; a masked or out-of-range slot
+    computes locally. `own_id`: each row's own identity (default: row i is identity i)."""
+    owner = np.asarray(identity_owner)
+    e = 1 if owner.ndim == 1 else owner.shape[0]
+    owner = owner.reshape(e, -1)
+    k = nbr.shape[-1]
+    target = np.asarray(target, dtype=np.int64).reshape(e, -1)
+    n = target.shape[1]
+    control = np.asarray(control, dtype=np.float64).reshape(e, n, 4)
     if not np.all(np.isfinite(control)):
         control = np.where(np.isfinite(control), control, 0.0)
-    ctrl = np.minimum(np.maximum(control, ctrl_low), ctrl_high)
+    ctrl = np.minimum(np.maximum(control, ctrl_low.reshape(-1, n, 4)), ctrl_high.reshape(-1, n, 4))
     t_ok = (target >= 0) & (target <= k)
     slot_idx = np.minimum(np.maximum(target, 0), k)
-    valid = t_ok & (mask[np.arange(n), slot_idx] == 1)
-    n_invalid = int(np.count_nonzero(~valid))
+    r_ar = np.arange(e * n)
+    valid = t_ok & (mask.ravel()[r_ar * (k + 1) + slot_idx.ravel()] == 1).reshape(e, n)
     slot_idx = np.where(valid, slot_idx, 0)
-    nb = np.where(slot_idx > 0, nbr[np.arange(n), np.maximum(slot_idx - 1, 0)], -1)
-    chosen_id = np.where(slot_idx > 0, nb, np.arange(n) if own_id is None else own_id)
+    nb = nbr.ravel()[r_ar * k + np.maximum(slot_idx - 1, 0).ravel()].reshape(e, n)
+    own = np.arange(n) if own_id is None else np.asarray(own_id).reshape(e, n)
+    chosen = np.where(slot_idx > 0, nb, own).ravel()
     return Decision(
-        ctrl[:, :2],
-        ctrl[:, 2],
-        ctrl[:, 3],
-        chosen_id,
-        identity_owner[chosen_id],
-        n_invalid,
-        slot_idx,
+        ctrl[..., :2].reshape(e * n, 2),
+        ctrl[..., 2].ravel(),
+        np.ascontiguousarray(ctrl[..., 3]).ravel(),
+        chosen,
+        owner.ravel()[(r_ar // n) * owner.shape[1] + chosen],
+        np.count_nonzero(~valid, axis=1),
+        slot_idx.ravel(),
     )
 
 
@@ -173,6 +410,9 @@ class Offload(NamedTuple):
 
     provider_id: np.ndarray
     provider: np.ndarray
+    """Aircraft of the task's env."""
+    provider_row: np.ndarray
+    """env·N + provider."""
     offloaded: np.ndarray
     """The provider is another aircraft."""
     tx_rate_bps: np.ndarray
@@ -193,6 +433,7 @@ class Offload(NamedTuple):
 
 
 def offload(
+    fr: Frame,
     arr: Arrivals,
     dec: Decision,
     links: Links,
@@ -200,86 +441,118 @@ def offload(
     comms: CommsConfig,
     noise_w: float,
     chain: ChainModel,
-    adv: Adversaries,
+    rl: Roles,
+    acfg: AdversaryConfig,
     slot: int,
-    rng: np.random.Generator,
+    draws: SlotDraws,
 ) -> Offload:
-    """Send every task over the A2A link at its home's power; providers behave (from `rng`)."""
-    b, home = arr.tasks, arr.home
-    n_t = len(b)
-    p_tx = dec.p_tx_w
-    prov_id = dec.provider_id[home]
-    prov = dec.provider[home]
+    """Send every task over the A2A link at its home's power; providers behave (Byzantine ones
+    drop or tamper, selfish ones free-ride while attacking: `Adversaries.provider_behaviour`)."""
+    n = fr.n
+    te, home, row = arr.env, arr.home, arr.row
+    n_t = home.size
+    p_tx = dec.p_tx_w[row]
+    prov_id = dec.provider_id[row]
+    prov = dec.provider[row]
     off = prov != home
-    release = t0_s + arr.upload_s
-    tx_rate = channel.shannon_rate_bps(
-        comms.bandwidth_hz, p_tx[home], links.a2a.gain_lin[home, prov], noise_w
-    )
-    tx_s = np.where(off, b.data_bits / np.maximum(tx_rate, 1.0), 0.0)
-    e_tx = transmission_energy_j(p_tx[home], tx_s)
+    pair = fr.pair[home, prov]
+    tx_rate = channel.shannon_rate_bps(comms.bandwidth_hz, p_tx, links.gain_pad[te, pair], noise_w)
+    tx_s = np.where(off, arr.tasks.data_bits / np.maximum(tx_rate, 1.0), 0.0)
     t_bc = np.zeros(n_t)
     e_bc = np.zeros(n_t)
     if chain.enabled and off.any():
-        snr = p_tx[home[off]] * links.a2a.mean_gain_lin[home[off], prov[off]] / noise_w
-        t_bc[off], e_bc[off] = chain.task_overhead(snr, p_tx[home[off]], tx_rate[off])
-    beh = adv.provider_behaviour(prov, slot, rng)
-    dropped = off & beh.dropped
-    tampered = off & beh.tampered
+        p_off = p_tx[off]
+        snr = p_off * links.mean_pad[te[off], pair[off]] / noise_w
+        t_bc[off], e_bc[off] = chain.task_overhead(snr, p_off, tx_rate[off])
+    u = draws.random(draws.beh, arr.per_env)
+    attacking = rl.first.attacking(slot)
+    prow = te * n + prov
+    role = rl.role.ravel()[prow]
+    byz = (role == BYZANTINE) & attacking
+    b_drop = byz & (u < acfg.p_drop)
+    b_tamper = byz & ~b_drop & (u < acfg.p_drop + acfg.p_tamper)
+    selfish = (role == SELFISH) & attacking
+    cpu_frac = np.where(selfish, acfg.selfish_cpu_fraction, 1.0)
+    dropped = off & b_drop
+    tampered = off & b_tamper
     return Offload(
         provider_id=prov_id,
         provider=prov,
+        provider_row=prow,
         offloaded=off,
         tx_rate_bps=tx_rate,
         tx_s=tx_s,
-        e_tx_j=e_tx,
+        e_tx_j=transmission_energy_j(p_tx, tx_s),
         t_bc_s=t_bc,
         e_bc_j=e_bc,
         dropped=dropped,
         tampered=tampered,
-        cpu_fraction=np.where(off, beh.cpu_fraction, 1.0),
+        cpu_fraction=np.where(off, cpu_frac, 1.0),
         queued=~(dropped | tampered),
-        arrival_s=release + tx_s,
-        deadline_abs_s=t0_s + b.deadline_s - t_bc,
+        arrival_s=t0_s + arr.upload_s + tx_s,
+        deadline_abs_s=t0_s + arr.tasks.deadline_s - t_bc,
     )
 
 
 class Flood(NamedTuple):
-    """DoS fake requests: the aircraft each lands on (F,) and the fake tasks (None: none)."""
+    """DoS fake requests (F,): the env and aircraft each lands on, its work and T^max."""
 
+    env: np.ndarray
     provider: np.ndarray
-    tasks: TaskBatch | None
+    cycles: np.ndarray
+    deadline_s: np.ndarray
 
 
 def flood(
-    adv: Adversaries,
+    fr: Frame,
+    rl: Roles,
     slot: int,
+    acfg: AdversaryConfig,
     nbr: np.ndarray,
     rep: np.ndarray,
     cfg: TaskConfig,
-    rng: np.random.Generator,
+    draws: SlotDraws,
 ) -> Flood:
-    """Fake requests flooded at each attacker's highest-reputation neighbour (from `rng`)."""
-    dos = adv.dos_counts(slot, rng)
-    if not dos.any():
-        return Flood(np.zeros(0, dtype=np.int64), None)
+    """Fake requests flooded by each attacking Byzantine aircraft (Poisson counts) at its
+    highest-reputation neighbour (`rep` (E, I)); the fake tasks drawn as real ones."""
+    e, n, k = fr.e, fr.n, fr.k
+    byz = rl.byzantine
+    nb = byz.shape[1]
+    empty = Flood(*(np.zeros(0, dtype=np.int64),) * 2, *(np.zeros(0),) * 2)
+    if not (rl.first.attacking(slot) and acfg.dos_tasks_per_slot > 0 and nb):
+        return empty
+    cnt = draws.poisson(draws.dos, np.full((e, nb), float(acfg.dos_tasks_per_slot)))
+    dos = np.zeros((e, n), dtype=np.int64)
+    dos[np.arange(e)[:, None], byz] = cnt
     nbr_ok = nbr >= 0
-    nb_rep = np.where(nbr_ok, rep[np.maximum(nbr, 0)], -np.inf)
-    best = nbr[np.arange(nbr.shape[0]), np.argmax(nb_rep, axis=1)]
-    attackers = np.flatnonzero((dos > 0) & nbr_ok.any(axis=1))
-    if not attackers.size:
-        return Flood(np.zeros(0, dtype=np.int64), None)
-    dos_prov = np.repeat(adv.identity_owner[best[attackers]], dos[attackers])
-    return Flood(dos_prov, draw_tasks(cfg, int(dos_prov.size), rng))
+    nb_rep = np.where(nbr_ok, rep.ravel()[fr.off_id + np.maximum(nbr, 0)], -np.inf)
+    best = nbr.reshape(-1, k)[fr.row_ar, np.argmax(nb_rep, axis=2).ravel()].reshape(e, n)
+    att = (dos > 0) & nbr_ok.any(axis=2)
+    if not att.any():
+        return empty
+    ae, ai = np.nonzero(att)
+    reps = dos[ae, ai]
+    f_env = np.repeat(ae, reps)
+    f_prov = np.repeat(fr.identity_owner[ae, best[ae, ai]], reps)
+    bits, dens, dl = draws.tasks(draws.dos, np.bincount(f_env, minlength=e), cfg)
+    return Flood(f_env, f_prov, bits * dens, dl)
 
 
 class Served(NamedTuple):
-    """What the FIFO CPUs made of the slot's jobs: the queued tasks first, then the fakes."""
+    """What the FIFO CPUs made of the slot's jobs: each env's queued tasks, then its fakes."""
 
     schedule: Schedule
+    """Over E·(N+1) CPUs (env·(N+1) + cpu; cpu N is the env's virtual CPU)."""
     queued_idx: np.ndarray
-    """(Q,) task index of each of the first Q jobs."""
+    """(Q,) task index of each queued task."""
+    queued_job: np.ndarray
+    """(Q,) its job index."""
+    job_env: np.ndarray
+    """(J,) the env of each job."""
+    cpu_local: np.ndarray
+    """(J,) the CPU of its env each job ran on (N: discarded on the virtual CPU)."""
     busy_until_s: np.ndarray
-    """(N,) when each CPU becomes free after this slot's jobs."""
+    """(E, N) when each CPU becomes free after this slot's jobs."""
     on_fleet: np.ndarray
     """(J,) the job ran on an aircraft (not discarded on the virtual CPU N)."""
     e_comp_job_j: np.ndarray
@@ -294,40 +567,8 @@ class Served(NamedTuple):
     """(T,) offloaded and not declined: a commitment and a record on the chain."""
 
 
-def _jobs(
-    arr: Arrivals,
-    off: Offload,
-    fl: Flood,
-    f_alloc_hz: np.ndarray,
-    admission: np.ndarray,
-    t0_s: float,
-) -> tuple[np.ndarray, ...]:
-    """Every job that reaches a CPU, as the arguments of `schedule_fifo` (after busy_until):
-    the queued tasks (index `q_idx`), then the fake ones (fallback: the virtual CPU N)."""
-    q_idx = np.flatnonzero(off.queued)
-    j_prov = off.provider[q_idx]
-    j_arr = off.arrival_s[q_idx]
-    j_cyc = arr.tasks.cycles[q_idx]
-    j_f = f_alloc_hz[j_prov] * off.cpu_fraction[q_idx]
-    j_dl = off.deadline_abs_s[q_idx]
-    j_adm = off.offloaded[q_idx] & admission[j_prov]
-    j_fb = arr.home[q_idx]
-    j_fb_f = f_alloc_hz[j_fb]
-    fake, dos_prov = fl.tasks, fl.provider
-    if fake is not None:
-        n = f_alloc_hz.shape[0]
-        j_prov = np.concatenate([j_prov, dos_prov])
-        j_arr = np.concatenate([j_arr, np.full(dos_prov.size, t0_s)])
-        j_cyc = np.concatenate([j_cyc, fake.cycles])
-        j_f = np.concatenate([j_f, f_alloc_hz[dos_prov]])
-        j_dl = np.concatenate([j_dl, t0_s + fake.deadline_s])
-        j_adm = np.concatenate([j_adm, admission[dos_prov]])
-        j_fb = np.concatenate([j_fb, np.full(dos_prov.size, n)])
-        j_fb_f = np.concatenate([j_fb_f, np.full(dos_prov.size, 1e30)])
-    return q_idx, j_prov, j_arr, j_cyc, j_f, j_dl, j_adm, j_fb, j_fb_f
-
-
 def serve(
+    fr: Frame,
     arr: Arrivals,
     off: Offload,
     fl: Flood,
@@ -337,36 +578,68 @@ def serve(
     t0_s: float,
     kappa: float,
 ) -> Served:
-    """Queue every job that reaches a CPU. Honest providers (`admission` (N+1,)) decline the
-    offloaded jobs they cannot finish in time, which the requester then computes itself; DoS
-    fake jobs a victim declines are discarded (virtual CPU N)."""
-    n = busy_until_s.shape[0]
-    b = arr.tasks
-    n_t = len(b)
-    q_idx, j_prov, j_arr, j_cyc, j_f, j_dl, j_adm, j_fb, j_fb_f = _jobs(
-        arr, off, fl, f_alloc_hz, admission, t0_s
-    )
-    busy = np.append(busy_until_s, t0_s)
+    """Queue every job that reaches a CPU (`f_alloc_hz` (E·N,)). Honest providers
+    (`admission` (E·(N+1),)) decline the offloaded jobs they cannot finish in time, which the
+    requester then computes itself; DoS fake jobs a victim declines are discarded (virtual CPU
+    N)."""
+    e, n = fr.e, fr.n
+    te, home, row = arr.env, arr.home, arr.row
+    n_t = home.size
+    prov, prow = off.provider, off.provider_row
+    q_idx = np.flatnonzero(off.queued)
+    cpus = n + 1
+    q_env = te[q_idx]
+    j_prov = q_env * cpus + prov[q_idx]
+    j_arr = off.arrival_s[q_idx]
+    j_cyc = arr.cycles[q_idx]
+    j_f = f_alloc_hz[prow[q_idx]] * off.cpu_fraction[q_idx]
+    j_dl = off.deadline_abs_s[q_idx]
+    j_adm = off.offloaded[q_idx] & admission[j_prov]
+    j_fb = q_env * cpus + home[q_idx]
+    j_fb_f = f_alloc_hz[row[q_idx]]
+    nq = q_idx.size
+    if fl.env.size:
+        fp = fl.env * cpus + fl.provider
+        order = np.argsort(np.concatenate([q_env, fl.env]), kind="stable")
+        j_env = np.concatenate([q_env, fl.env])[order]
+        j_prov = np.concatenate([j_prov, fp])[order]
+        j_arr = np.concatenate([j_arr, np.full(fp.size, t0_s)])[order]
+        j_cyc = np.concatenate([j_cyc, fl.cycles])[order]
+        j_f = np.concatenate([j_f, f_alloc_hz[fl.env * n + fl.provider]])[order]
+        j_dl = np.concatenate([j_dl, t0_s + fl.deadline_s])[order]
+        j_adm = np.concatenate([j_adm, admission[fp]])[order]
+        j_fb = np.concatenate([j_fb, fl.env * cpus + n])[order]
+        j_fb_f = np.concatenate([j_fb_f, np.full(fp.size, 1e30)])[order]
+        pos_of = np.empty(order.size, dtype=np.int64)
+        pos_of[order] = np.arange(order.size)
+        q_job = pos_of[:nq]  # job index of each queued task
+    else:
+        j_env = q_env
+        q_job = np.arange(nq)
+    busy = np.concatenate([busy_until_s, np.full((e, 1), t0_s)], axis=1).ravel()
     sched = schedule_fifo(
         j_prov, j_arr, j_cyc, j_f, j_dl, busy, j_adm, j_fb, j_fb_f, DECLINE_NOTICE_S
     )
-    on_fleet = sched.cpu < n
+    cpu_local = sched.cpu % cpus
+    on_fleet = cpu_local < n
     e_comp_jobs = np.where(
         on_fleet, computation_energy_j(kappa, sched.f_hz, sched.cycles_done), 0.0
     )
-    q = q_idx.size
     e_comp = np.zeros(n_t)
-    e_comp[q_idx] = e_comp_jobs[:q]
+    e_comp[q_idx] = e_comp_jobs[q_job]
     finish = np.full(n_t, np.inf)
-    finish[q_idx] = sched.finish_s[:q]
+    finish[q_idx] = sched.finish_s[q_job]
     declined = np.zeros(n_t, dtype=bool)
-    declined[q_idx] = sched.declined[:q]
+    declined[q_idx] = sched.declined[q_job]
     latency = finish - t0_s + np.where(declined, 0.0, off.t_bc_s)
-    ok = off.queued & (latency <= b.deadline_s + 1e-9)
+    ok = off.queued & (latency <= arr.tasks.deadline_s + 1e-9)
     return Served(
         schedule=sched,
         queued_idx=q_idx,
-        busy_until_s=busy[:n],
+        queued_job=q_job,
+        job_env=j_env,
+        cpu_local=cpu_local,
+        busy_until_s=busy.reshape(e, cpus)[:, :n].copy(),
         on_fleet=on_fleet,
         e_comp_job_j=e_comp_jobs,
         e_comp_j=e_comp,
@@ -390,12 +663,13 @@ def settle(
     arr: Arrivals, off: Offload, sv: Served, cpu_max_hz: np.ndarray, t0_s: float, kappa: float
 ) -> Settled:
     """The failure rule: the requester learns of a failure at T^max (at once for a detected
-    tamper) and recomputes the task itself at full speed — charged, not queued."""
-    b, home = arr.tasks, arr.home
-    cycles = b.cycles
-    detect = np.where(off.tampered, off.arrival_s - t0_s, b.deadline_s)
-    retry_s = cycles / cpu_max_hz[home]
-    e_retry = np.where(sv.ok, 0.0, computation_energy_j(kappa, cpu_max_hz[home], cycles))
+    tamper) and recomputes the task itself at full speed — charged, not queued
+    (`cpu_max_hz` (E·N,))."""
+    cycles = arr.cycles
+    cpu_home = cpu_max_hz[arr.row]
+    detect = np.where(off.tampered, off.arrival_s - t0_s, arr.tasks.deadline_s)
+    retry_s = cycles / cpu_home
+    e_retry = np.where(sv.ok, 0.0, computation_energy_j(kappa, cpu_home, cycles))
     return Settled(detect, np.where(sv.ok, sv.latency_s, detect + retry_s), e_retry)
 
 
@@ -415,44 +689,46 @@ def record(
     accepted = sv.accepted
     if not accepted.any():
         return task_seq
-    b, home, prov, ok, tampered = arr.tasks, arr.home, off.provider, sv.ok, off.tampered
-    cycles = b.cycles
-    n_t, q_idx, sched = len(b), sv.queued_idx, sv.schedule
-    n_off = int(np.count_nonzero(accepted))
+    ok, tampered = sv.ok, off.tampered
+    n_t, q_idx, q_job, sched = arr.home.size, sv.queued_idx, sv.queued_job, sv.schedule
+    a = np.flatnonzero(accepted)
+    prow = off.provider_row[a]
+    cycles = arr.cycles[a]
     offl = Offloads(
-        task_id=task_seq + np.arange(n_off),
-        requester=home[accepted],
-        provider=off.provider_id[accepted],
-        cycles=cycles[accepted],
-        price=cycles[accepted] / 1e9,
-        f_commit_hz=dec.f_alloc_hz[prov[accepted]],
-        p_tx_w=dec.p_tx_w[prov[accepted]],
+        task_id=task_seq + np.arange(a.size),
+        requester=arr.home[a],
+        provider=off.provider_id[a],
+        cycles=cycles,
+        price=cycles / 1e9,
+        f_commit_hz=dec.f_alloc_hz[prow],
+        p_tx_w=dec.p_tx_w[prow],
+        env=arr.env[a],
     )
     chain.commit(slot, offl)
     returned = np.zeros(n_t, dtype=bool)
-    returned[q_idx] = sched.on_time[: q_idx.size]
+    returned[q_idx] = sched.on_time[q_job]
     t_service = np.zeros(n_t)
-    t_service[q_idx] = sched.finish_s[: q_idx.size] - sched.start_s[: q_idx.size]
+    t_service[q_idx] = sched.finish_s[q_job] - sched.start_s[q_job]
     chain.submit(
         slot,
         offl,
         Outcomes(
-            time_s=np.where(ok, t0_s + sv.latency_s, t0_s + st.detect_s)[accepted],
-            ok=ok[accepted],
-            deadline_met=(ok | tampered)[accepted],
-            hash_ok=~tampered[accepted],
-            t_compute_s=np.where(returned, t_service, 0.0)[accepted],
+            time_s=np.where(ok, t0_s + sv.latency_s, t0_s + st.detect_s)[a],
+            ok=ok[a],
+            deadline_met=(ok | tampered)[a],
+            hash_ok=~tampered[a],
+            t_compute_s=np.where(returned, t_service, 0.0)[a],
         ),
     )
-    return task_seq + n_off
+    return task_seq + a.size
 
 
-def forge(chain: ChainModel, adv: Adversaries, slot: int, sybil_identities: int) -> None:
-    """Byzantine aircraft present their forged identities while attacking (with the chain)."""
-    byz_on = adv.role == BYZANTINE
-    if chain.enabled and sybil_identities and adv.attacking(slot):
-        if byz_on.any():
-            chain.forge_identities(slot, np.flatnonzero(byz_on))
+def forge(chain: ChainModel, rl: Roles, slot: int, sybil_identities: int) -> None:
+    """Byzantine aircraft present their forged identities while attacking (with the chain;
+    only the real engine acts on them, and it runs one env)."""
+    if chain.enabled and sybil_identities and rl.first.attacking(slot):
+        if rl.byzantine.size:
+            chain.forge_identities(slot, rl.byzantine.ravel())
 
 
 def fly(
@@ -462,51 +738,65 @@ def fly(
     radius_limit_m: np.ndarray,
     cfg: FlightConfig,
     dt_s: float,
+    pair_sq_m2: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Move the fleet one slot under the horizontal actions (N, 2), read as `cfg.trajectory`
-    says (`flight.guidance`; stations (N, 2) and radius caps (N,) for orbits); (N,)
-    propulsion energy at the slot's mean speed, J."""
+    """Move the fleets one slot under the horizontal actions (rows (E·N, 2)), read as
+    `cfg.trajectory` says (`flight.guidance`; stations and radius caps shaped as the fleet's
+    positions, for orbits); (E, N) propulsion energy at the slot's mean speed, J.
+    `pair_sq_m2` (E, P): the pairs' squared distances at the current positions, if known."""
+    shape = fleet.pos_enu_m.shape[:-1]
     speed_before = fleet.speed_mps.copy()
-    pos_xy = fleet.pos_enu_m[:, :2]
+    pos_xy = fleet.pos_enu_m[..., :2]
     fleet.step(
         velocity_command(
-            cfg.trajectory, action_xy, pos_xy, station_xy, cfg.v_max_mps, radius_limit_m, dt_s
-        )
+            cfg.trajectory,
+            action_xy.reshape(*shape, 2),
+            pos_xy,
+            station_xy,
+            cfg.v_max_mps,
+            radius_limit_m,
+            dt_s,
+        ),
+        pair_sq_m2,
     )
     speed = 0.5 * (speed_before + fleet.speed_mps)
-    return propulsion_power_w(speed, cfg) * dt_s
+    return (propulsion_power_w(speed, cfg) * dt_s).reshape(-1, fleet.n)
 
 
 class Energy(NamedTuple):
     task_j: np.ndarray
     """(T,) transmission + computation + chain + retry energy of each task."""
     uav_j: np.ndarray
-    """(N,) each aircraft's energy in the slot (the E_i of the reward)."""
+    """(E·N,) each aircraft's energy in the slot (the E_i of the reward)."""
     propulsion_j: np.ndarray
+    """(E, N)"""
 
 
-def energy(e_prop_j: np.ndarray, home: np.ndarray, off: Offload, sv: Served, st: Settled) -> Energy:
+def energy(
+    fr: Frame, e_prop_j: np.ndarray, arr: Arrivals, off: Offload, sv: Served, st: Settled
+) -> Energy:
     """Per task and per aircraft; a job on the virtual CPU costs nothing."""
-    n = e_prop_j.shape[0]
+    n, rows = fr.n, fr.rows
     task_e = off.e_tx_j + sv.e_comp_j + off.e_bc_j + st.e_retry_j
     e_uav = (
-        e_prop_j
-        + np.bincount(home, off.e_tx_j + off.e_bc_j + st.e_retry_j, n)
-        + np.bincount(np.minimum(sv.schedule.cpu, n - 1), sv.e_comp_job_j, n)
+        e_prop_j.ravel()
+        + np.bincount(arr.row, off.e_tx_j + off.e_bc_j + st.e_retry_j, rows)
+        + np.bincount(sv.job_env * n + np.minimum(sv.cpu_local, n - 1), sv.e_comp_job_j, rows)
     )
     return Energy(task_e, e_uav, e_prop_j)
 
 
 class Reward(NamedTuple):
     delay_cost_s: np.ndarray
-    """(N,) Σ latency of completed + fail_delay_factor·T^max of failed tasks."""
+    """(E·N,) Σ latency of completed + fail_delay_factor·T^max of failed tasks."""
     trust_term: np.ndarray
-    """(N,) Σ R_j over the offloaded tasks (0 without the chain)."""
+    """(E·N,) Σ R_j over the offloaded tasks (0 without the chain)."""
     reward: np.ndarray
-    """(N,) −(w_D·T_i/T_ref + w_E·E_i/E_ref) + w_R·trust_term."""
+    """(E·N,) −(w_D·T_i/T_ref + w_E·E_i/E_ref) + w_R·trust_term."""
 
 
 def reward(
+    fr: Frame,
     rw: RewardConfig,
     arr: Arrivals,
     off: Offload,
@@ -515,21 +805,23 @@ def reward(
     rep: np.ndarray,
     chain_enabled: bool,
 ) -> Reward:
-    n = e_uav_j.shape[0]
-    home, o = arr.home, off.offloaded
+    """`rep` (E, I): the reputations at decision time."""
+    rows, row, o = fr.rows, arr.row, off.offloaded
     d_cost = np.bincount(
-        home, np.where(sv.ok, sv.latency_s, rw.fail_delay_factor * arr.tasks.deadline_s), n
+        row, np.where(sv.ok, sv.latency_s, rw.fail_delay_factor * arr.tasks.deadline_s), rows
     )
-    trust_term = np.zeros(n)
+    trust_term = np.zeros(rows)
     if chain_enabled and o.any():
-        trust_term = np.bincount(home[o], rep[off.provider_id[o]], n).astype(np.float64)
+        r_prov = rep.ravel()[arr.env * fr.n_id + off.provider_id]
+        trust_term = np.bincount(row[o], r_prov[o], rows)
     rewards = -(rw.w_d * d_cost / rw.delay_ref_s + rw.w_e * e_uav_j / rw.energy_ref_j)
     rewards += rw.w_r * trust_term
     return Reward(d_cost, trust_term, rewards)
 
 
 def count(
-    metrics: EpisodeMetrics,
+    fr: Frame,
+    metrics: BatchMetrics,
     arr: Arrivals,
     off: Offload,
     sv: Served,
@@ -537,49 +829,120 @@ def count(
     en: Energy,
     fl: Flood,
     rep: np.ndarray,
-    malicious: np.ndarray,
-    held: int,
-    capacity_cycles: float,
+    rl: Roles,
+    held: np.ndarray,
+    capacity_cycles: np.ndarray,
 ) -> None:
-    """Add the slot to the episode metrics."""
-    o = off.offloaded
-    metrics.add_slot(
-        ok=sv.ok,
-        delay_s=st.delay_s,
-        task_energy_j=en.task_j,
-        offloaded=o,
-        to_malicious=o & malicious[off.provider],
-        trust=rep[off.provider_id[o]],
-        uav_energy_j=en.uav_j,
-        propulsion_j=en.propulsion_j,
-        held=held,
-        fake_jobs=int(fl.provider.size),
-        cycles_done=float(sv.schedule.cycles_done[sv.on_fleet].sum()),
-        capacity_cycles=capacity_cycles,
-        offered_cycles=float(arr.tasks.cycles.sum()),
-        requester=arr.home,
+    """Add the slot to the episode metrics (`held` (E, N), `capacity_cycles` (E,))."""
+    e, te, o = fr.e, arr.env, off.offloaded
+    metrics.add(
+        te,
+        arr.row,
+        sv.ok,
+        st.delay_s,
+        en.task_j,
+        o,
+        o & rl.malicious.ravel()[off.provider_row],
+        rep.ravel()[te * fr.n_id + off.provider_id],
+        en.uav_j.reshape(e, fr.n),
+        en.propulsion_j,
+        np.count_nonzero(held.reshape(e, fr.n), axis=1),
+        np.bincount(fl.env, minlength=e),
+        np.bincount(sv.job_env[sv.on_fleet], sv.schedule.cycles_done[sv.on_fleet], e),
+        capacity_cycles,
+        np.bincount(te, arr.cycles, e),
     )
 
 
 def chain_tick(
     chain: ChainModel,
-    metrics: EpisodeMetrics,
-    fleet: KinematicFleet,
+    metrics: BatchMetrics,
+    pos_enu_m: np.ndarray,
+    speed_mps: np.ndarray,
     t_end_s: float,
     rw: RewardConfig,
     e_uav_j: np.ndarray,
     rewards: np.ndarray,
 ) -> np.ndarray:
-    """Advance the chain to the slot's end. The pbft engine measures each aircraft's chain
-    energy in the slot's blocks (the closed form charges it per task, as e_bc): it is part of
-    E_i, so of the reward, which is charged in place. Returns E_i (N,)."""
-    tick = chain.advance(t_end_s, fleet.pos_enu_m, fleet.speed_mps)
+    """Advance the chain to the slot's end: the model engines rate the records due by then
+    (in each block cut by then, with the closed form). The pbft engine measures each
+    aircraft's chain energy in the slot's blocks (the closed form charges it per task, as
+    e_bc): it is part of E_i, so of the reward, which is charged in place. Returns E_i."""
+    tick = chain.advance(t_end_s, pos_enu_m, speed_mps)
     if tick.blocks:
         metrics.add_chain(tick)
         if tick.e_bc_j.any():
             e_uav_j = e_uav_j + tick.e_bc_j
             rewards -= rw.w_e * tick.e_bc_j / rw.energy_ref_j
     return e_uav_j
+
+
+class Stepped(NamedTuple):
+    """What `step` made of a slot (each phase's output)."""
+
+    decision: Decision
+    offload: Offload
+    flood: Flood
+    served: Served
+    settled: Settled
+    energy: Energy
+    reward: Reward
+    e_uav_j: np.ndarray
+    """(E·N,) each aircraft's energy in the slot, the chain's blocks included."""
+    task_seq: int
+    """The next task id."""
+
+
+def step(
+    fr: Frame,
+    sc: Scenario,
+    rl: Roles,
+    chain: ChainModel,
+    fleet: KinematicFleet,
+    metrics: BatchMetrics,
+    draws: SlotDraws,
+    view: View,
+    ctrl_low: np.ndarray,
+    ctrl_high: np.ndarray,
+    busy_until_s: np.ndarray,
+    cpu_max_hz: np.ndarray,
+    station_xy: np.ndarray,
+    radius_limit_m: np.ndarray,
+    capacity_cycles: np.ndarray,
+    noise_w: float,
+    slot: int,
+    task_seq: int,
+    target: np.ndarray,
+    control: np.ndarray,
+) -> Stepped:
+    """One slot of every env, from the agents' actions (target (E, N), control (E, N, 4)) on
+    `view` to the chain's tick at its end: the phases in order. The fleets move in place and
+    the metrics count the slot; `busy_until_s` (E, N) and `cpu_max_hz` (E·N,)."""
+    t0 = slot * sc.sim.slot_s
+    kappa = sc.tasks.kappa
+    rep = chain.scores  # the reputations the agents saw (they change in `chain_tick`)
+    links, arr = view.links, view.arrivals
+    mask = view.mask
+    dec = decide(target, control, ctrl_low, ctrl_high, mask, view.nbr, fr.identity_owner)
+    metrics.invalid_actions += dec.n_invalid
+    off = offload(fr, arr, dec, links, t0, sc.comms, noise_w, chain, rl, sc.adversary, slot, draws)
+    fl = flood(fr, rl, slot, sc.adversary, view.nbr, rep, sc.tasks, draws)
+    sv = serve(fr, arr, off, fl, dec.f_alloc_hz, rl.admission, busy_until_s, t0, kappa)
+    st = settle(arr, off, sv, cpu_max_hz, t0, kappa)
+    task_seq = record(chain, slot, task_seq, arr, off, sv, st, dec, t0)
+    forge(chain, rl, slot, sc.adversary.sybil_identities)
+    e_prop = fly(
+        fleet, dec.v_xy_mps, station_xy, radius_limit_m, sc.flight, sc.sim.slot_s,
+        links.pair_sq_m2,
+    )  # fmt: skip
+    en = energy(fr, e_prop, arr, off, sv, st)
+    rw = reward(fr, sc.reward, arr, off, sv, en.uav_j, rep, chain.enabled)
+    count(fr, metrics, arr, off, sv, st, en, fl, rep, rl, fleet.held, capacity_cycles)
+    e_uav = chain_tick(
+        chain, metrics, fleet.pos_enu_m, fleet.speed_mps, t0 + sc.sim.slot_s, sc.reward,
+        en.uav_j, rw.reward,
+    )  # fmt: skip
+    return Stepped(dec, off, fl, sv, st, en, rw, e_uav, task_seq)
 
 
 # ---------------------------------------------------------------------- the slot's record

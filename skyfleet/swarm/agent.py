@@ -215,7 +215,7 @@ class Agent:
             self._identities,
             own_id=np.array([self.node]),
         )  # the fast path's own decoding of the hybrid action, on one row
-        self.invalid_actions += d.n_invalid
+        self.invalid_actions += int(d.n_invalid.sum())
         self.velocity = d.v_xy_mps[0].copy()
         self.p_tx_w = float(d.p_tx_w[0])
         self.offload.f_alloc_hz = float(d.f_alloc_hz[0])
