@@ -16,6 +16,7 @@ from skyfleet.brain.schemes import make_scheme
 from skyfleet.config import load_scenario
 from skyfleet.lacnet.env import LacnetEnv
 from skyfleet.lacnet.episode import run_episode
+from skyfleet.record import RecordSpec
 from skyfleet.swarm.driver import Swarm, SwarmSpec
 from skyfleet.trust.ledger import Ledger
 
@@ -77,7 +78,9 @@ def test_every_node_keeps_its_own_ledger_and_the_honest_ones_agree(tmp_path) -> 
     verify`, and every node that is not Byzantine ends on the same head."""
     sc = load_scenario("baseline", ["n_uav=5", "adversary.byzantine_fraction=0.2"])
     rrd = tmp_path / "chain.rrd"
-    spec = SwarmSpec(sc, 2, 30.0, make_scheme("greedy"), record=str(rrd), ledger_dir=str(tmp_path))
+    spec = SwarmSpec(
+        sc, 2, 30.0, make_scheme("greedy"), record=RecordSpec(str(rrd)), ledger_dir=str(tmp_path)
+    )
     out = Swarm(spec).run()
     byz = [n["id"] for n in out["nodes"] if n["role"] == "byzantine"]
     assert len(byz) == 1
@@ -189,7 +192,7 @@ def test_twenty_vehicles_for_300_s_match_the_fast_path(tmp_path) -> None:
             1,
             300.0,
             make_scheme("skychain", policy="bundled"),
-            record=str(rrd),
+            record=RecordSpec(str(rrd)),
             ledger_dir=str(ledgers),
         )
     ).run()

@@ -50,6 +50,25 @@ OPTIONS: dict[str, tuple[str, dict[str, Any]]] = {
             "training output directory (its latest checkpoint), or 'bundled'",
         },
     ),
+    "record": ("--record", {"metavar": "FILE.rrd", "help": "write a Rerun recording"}),
+    "serve": (
+        "--serve",
+        {
+            "metavar": "PORT",
+            "nargs": "?",
+            "const": "9876",
+            "help": "stream the run live: host a gRPC server on PORT (default 9876, all "
+            "interfaces) that `rerun --connect` watches; after the run it serves on until Ctrl-C",
+        },
+    ),
+    "viewer": (
+        "--viewer",
+        {
+            "action": "store_true",
+            "help": "spawn the Rerun viewer here and stream the run to it (none can start: one "
+            "line, the run goes on)",
+        },
+    ),
     "json": ("--json", {"action": "store_true", "help": "print one JSON object on stdout"}),
     "progress": (
         "--progress",
@@ -122,6 +141,34 @@ def scenario_from_args(args: argparse.Namespace, scheme: Any = None, every_schem
     if getattr(args, "no_chain", False) or off:
         sc = replace(sc, **{"trust.enabled": False})
     return sc, sc.seed if seed is None else seed
+
+
+def record_spec_from_args(args: argparse.Namespace):
+    """The `RecordSpec` of ``--record``, ``--serve`` and ``--viewer`` (false when none is
+    given), or one clear line: a file name that does not end in .rrd or whose directory does
+    not exist, a port that is not one or is taken."""
+    import socket
+    from pathlib import Path
+
+    from skyfleet.record import RecordSpec
+
+    path = getattr(args, "record", None)
+    if path and not path.endswith(".rrd"):
+        raise UsageError(f"--record = {path!r}: expected a file name ending in .rrd")
+    if path and not Path(path).resolve().parent.is_dir():
+        raise UsageError(f"--record = {path!r}: its directory does not exist")
+    port = count("--serve", getattr(args, "serve", None), 1)
+    if port is not None:
+        if port > 65535:
+            raise UsageError(f"--serve = {port}: expected a port number (1-65535)")
+        with socket.socket() as s:
+            try:
+                s.bind(("0.0.0.0", port))
+            except OSError as err:
+                raise UsageError(
+                    f"--serve = {port}: cannot listen there ({err.strerror})"
+                ) from None
+    return RecordSpec(path=path or None, serve_port=port, viewer=bool(getattr(args, "viewer", 0)))
 
 
 def scheme_from_args(args: argparse.Namespace):

@@ -13,7 +13,12 @@ import time
 import numpy as np
 
 from skyfleet.brain.schemes import scheme_names
-from skyfleet.commands import add_options, scenario_from_args, scheme_from_args
+from skyfleet.commands import (
+    add_options,
+    record_spec_from_args,
+    scenario_from_args,
+    scheme_from_args,
+)
 from skyfleet.errors import UsageError
 
 
@@ -26,20 +31,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     add_options(p, "scenario", "set")
     p.add_argument("--episodes", type=int, default=1, help="episodes to evaluate")
-    add_options(p, "slots", "chain", "no-chain", "json")
+    add_options(p, "slots", "chain", "no-chain", "record", "serve", "viewer", "json")
     add_options(p, "seed", seed={"help": "first episode seed (default: the scenario's)"})
 
 
-def evaluate(scheme, sc, seed: int, episodes: int) -> dict:
-    """Mean of `env.summary()` over `episodes` episodes (seeds seed, seed+1, …)."""
+def evaluate(scheme, sc, seed: int, episodes: int, recorder=None) -> dict:
+    """Mean of `env.summary()` over `episodes` episodes (seeds seed, seed+1, …); a `recorder`
+    records them one after another on its one timeline."""
     from skyfleet.lacnet.env import LacnetEnv
     from skyfleet.lacnet.episode import run_episode
 
     env = LacnetEnv(sc, seed=seed)
     per = []
     t0 = time.perf_counter()
+    hooks = {} if recorder is None else {"on_start": recorder.start, "on_slot": recorder.log_slot}
     for e in range(episodes):
-        s = run_episode(env, scheme, seed + e)
+        s = run_episode(env, scheme, seed + e, **hooks)
         s.pop("wall_s")
         s["episode_seed"] = seed + e
         per.append(s)
@@ -75,12 +82,20 @@ def main(args: argparse.Namespace) -> int:
         scheme = load_scheme_policy(args.policy)
     else:
         scheme = scheme_from_args(args)
+    record = record_spec_from_args(args)
     sc, seed = scenario_from_args(args, scheme)
     a = getattr(scheme, "actor", None)
     if a is not None:
         env = LacnetEnv(sc, seed=seed)
         check_actor(a, env, scheme.source)
-    out = evaluate(scheme, sc, seed, args.episodes)
+    recorder = None
+    if record:
+        from skyfleet.record import open_recorder
+
+        recorder = open_recorder(record)
+    out = evaluate(scheme, sc, seed, args.episodes, recorder)
+    if recorder is not None:
+        recorder.close()
     out.update(
         {
             "scenario": sc.name,
@@ -88,15 +103,17 @@ def main(args: argparse.Namespace) -> int:
             "policy": None if args.policy is None else str(args.policy),
             "seed": seed,
             "episodes": args.episodes,
-            "record": None,
+            "record": args.record,
         }
     )
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(out), flush=True)
     else:
         from skyfleet.commands.run import format_summary
 
         what = f"policy {args.policy}" if args.scheme is None else f"scheme {args.scheme}"
         print(f"{what}  ({args.episodes} episode(s), means)")
-        print(format_summary(out))
+        print(format_summary(out), flush=True)
+    if recorder is not None:
+        recorder.linger()
     return 0

@@ -8,7 +8,13 @@ import sys
 from pathlib import Path
 
 from skyfleet.brain.schemes import scheme_names, scheme_stats
-from skyfleet.commands import add_options, progress_bar, scenario_from_args, scheme_from_args
+from skyfleet.commands import (
+    add_options,
+    progress_bar,
+    record_spec_from_args,
+    scenario_from_args,
+    scheme_from_args,
+)
 from skyfleet.errors import UsageError
 from skyfleet.lacnet.episode import run_episode
 
@@ -16,8 +22,7 @@ from skyfleet.lacnet.episode import run_episode
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_options(p, "scenario", "set")
     p.add_argument("--scheme", default="greedy", help=f"one of: {', '.join(scheme_names())}")
-    add_options(p, "slots", "seed", "policy", "chain", "no-chain")
-    p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
+    add_options(p, "slots", "seed", "policy", "chain", "no-chain", "record", "serve", "viewer")
     p.add_argument(
         "--ledger",
         metavar="FILE",
@@ -36,10 +41,7 @@ def main(args: argparse.Namespace) -> int:
     from skyfleet.lacnet.env import LacnetEnv
 
     scheme = scheme_from_args(args)
-    if args.record and not args.record.endswith(".rrd"):
-        raise UsageError(f"--record = {args.record!r}: expected a file name ending in .rrd")
-    if args.record and not Path(args.record).resolve().parent.is_dir():
-        raise UsageError(f"--record = {args.record!r}: its directory does not exist")
+    record = record_spec_from_args(args)
     # a scheme runs with the chain only if it uses it (`Scheme.uses_chain`), as in the
     # experiments; asking for the chain's ledger or keys asks for the chain
     args.chain = args.chain or (bool(args.ledger or args.keys) and not args.no_chain)
@@ -68,10 +70,10 @@ def main(args: argparse.Namespace) -> int:
             raise
         raise UsageError(f"--keys = {args.keys!r}: {err}") from None
     recorder = None
-    if args.record:
-        from skyfleet.record.rerun_recorder import RerunRecorder
+    if record:
+        from skyfleet.record import open_recorder
 
-        recorder = RerunRecorder(args.record)
+        recorder = open_recorder(record)
     show = args.progress or (sys.stderr.isatty() and sc.sim.slots >= 200)
     bar = progress_bar(sc.sim.slots, "slots", enabled=show)
 
@@ -101,9 +103,11 @@ def main(args: argparse.Namespace) -> int:
         }
     )
     if args.json:
-        print(json.dumps(out, sort_keys=False))
+        print(json.dumps(out, sort_keys=False), flush=True)
     else:
-        print(format_summary(out))
+        print(format_summary(out), flush=True)
+    if recorder:
+        recorder.linger()
     return 0
 
 

@@ -21,6 +21,7 @@ from skyfleet.commands import (
     count,
     number,
     progress_bar,
+    record_spec_from_args,
     scenario_from_args,
     scheme_from_args,
 )
@@ -54,7 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="fly these running vehicles (udpout:HOST:PORT, one per aircraft, in node order) "
         "instead of starting sitl ones; their clock is wall time x --speedup (default 1)",
     )
-    p.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording")
+    add_options(p, "record", "serve", "viewer")
     p.add_argument(
         "--processes",
         action="store_true",
@@ -120,10 +121,7 @@ def main(args: argparse.Namespace) -> int:
         args.overrides = [*args.overrides, f"n_uav={n}"]
     duration = number("--duration", args.duration)
     speedup = number("--speedup", args.speedup)
-    if args.record and not args.record.endswith(".rrd"):
-        raise UsageError(f"--record = {args.record!r}: expected a file name ending in .rrd")
-    if args.record and not Path(args.record).resolve().parent.is_dir():
-        raise UsageError(f"--record = {args.record!r}: its directory does not exist")
+    record = record_spec_from_args(args)
     sc, seed = scenario_from_args(args, scheme)
     if sc.n_uav > 64:
         raise UsageError(f"n_uav = {sc.n_uav}: the swarm runs at most 64 vehicles on one machine")
@@ -143,7 +141,7 @@ def main(args: argparse.Namespace) -> int:
         duration,
         scheme,
         speedup=speedup,
-        record=args.record,
+        record=record if record else None,
         ledger_dir=args.ledger,
         autopilot=args.autopilot,
         connect=urls,
@@ -151,7 +149,8 @@ def main(args: argparse.Namespace) -> int:
         on_progress=progress,
     )
     _stop_on_sigterm()
-    out = Swarm(spec).run()
+    swarm = Swarm(spec)
+    out = swarm.run()
     bar.close()
     out.update({"scenario": sc.name, "scheme": args.scheme, "seed": seed, "record": args.record})
     if args.json:
@@ -169,4 +168,7 @@ def main(args: argparse.Namespace) -> int:
             agree = "all honest agree" if out["ledgers_agree"] else "honest ledgers DIFFER"
             n, h = len(out["ledger_heads"]), out["ledger_height"]
             print(f"  node ledgers     {n} at height {h}, {len(heads)} distinct heads, {agree}")
+    sys.stdout.flush()
+    if swarm.recorder is not None:
+        swarm.recorder.linger()
     return 0

@@ -327,7 +327,7 @@ class LacnetEnv(ParallelEnv):
             self.metrics, arr, off, sv, st, en, fl, rep, adv.malicious, held, self._capacity_cycles
         )
         t_end = t0 + self.dt
-        e_uav = ph.chain_tick(
+        e_uav, tick = ph.chain_tick(
             chain, self.metrics, self.fleet, t_end, sc.reward, en.uav_j, rw.reward
         )
         self.last = ph.slot_record(
@@ -341,6 +341,8 @@ class LacnetEnv(ParallelEnv):
             sv,
             rw,
             e_uav,
+            tick,
+            self.metrics,
         )
         self._outcomes = self._mailbox.deliver(t_end)
         self.slot += 1

@@ -23,9 +23,36 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class SoFar:
+    """The task metrics of an episode so far, as its running totals (what a live view plots;
+    at the episode's end they give `EpisodeMetrics.summary`'s tcr, delay_s, energy_task_j)."""
+
+    tasks: int
+    """Real tasks with a known outcome."""
+    completed: int
+    """Of those, completed within T_k^max with a correct result."""
+    delay_sum_s: float
+    energy_task_sum_j: float
+    """Transmission, computation, recomputation and the chain's share, J."""
+
+    @property
+    def tcr(self) -> float:
+        return self.completed / max(self.tasks, 1)
+
+    @property
+    def delay_s(self) -> float:
+        return self.delay_sum_s / max(self.tasks, 1)
+
+    @property
+    def energy_task_j(self) -> float:
+        return self.energy_task_sum_j / max(self.tasks, 1)
 
 
 class EpisodeMetrics:
@@ -97,6 +124,9 @@ class EpisodeMetrics:
         self.task_energy_sum += e
         self.system_energy_sum += e
         self.blocks += tick.blocks
+
+    def so_far(self) -> SoFar:
+        return SoFar(self.tasks, self.ok, self.delay_sum, self.task_energy_sum)
 
     def summary(self, slot_s: float) -> dict[str, Any]:
         t = max(self.tasks, 1)

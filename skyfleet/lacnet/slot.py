@@ -24,8 +24,8 @@ from skyfleet.flight.guidance import velocity_command
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.flight.propulsion import propulsion_power_w
 from skyfleet.lacnet.adversaries import BYZANTINE, Adversaries
-from skyfleet.lacnet.chain import ChainModel, Offloads, Outcomes
-from skyfleet.lacnet.metrics import EpisodeMetrics
+from skyfleet.lacnet.chain import ChainModel, ChainTick, Offloads, Outcomes
+from skyfleet.lacnet.metrics import EpisodeMetrics, SoFar
 from skyfleet.lacnet.offloading import (
     Schedule,
     computation_energy_j,
@@ -569,17 +569,17 @@ def chain_tick(
     rw: RewardConfig,
     e_uav_j: np.ndarray,
     rewards: np.ndarray,
-) -> np.ndarray:
+) -> tuple[np.ndarray, ChainTick]:
     """Advance the chain to the slot's end. The pbft engine measures each aircraft's chain
     energy in the slot's blocks (the closed form charges it per task, as e_bc): it is part of
-    E_i, so of the reward, which is charged in place. Returns E_i (N,)."""
+    E_i, so of the reward, which is charged in place. Returns E_i (N,) and what the chain did."""
     tick = chain.advance(t_end_s, fleet.pos_enu_m, fleet.speed_mps)
     if tick.blocks:
         metrics.add_chain(tick)
         if tick.e_bc_j.any():
             e_uav_j = e_uav_j + tick.e_bc_j
             rewards -= rw.w_e * tick.e_bc_j / rw.energy_ref_j
-    return e_uav_j
+    return e_uav_j, tick
 
 
 # ---------------------------------------------------------------------- the slot's record
@@ -596,6 +596,10 @@ class SlotView:
     offload_from: np.ndarray
     offload_to: np.ndarray
     offload_ok: np.ndarray
+    chain: ChainTick
+    """What the chain did in the slot (blocks, view changes, the last interval's shards)."""
+    so_far: SoFar
+    """The episode's task metrics up to the slot's end."""
 
 
 @dataclass
@@ -626,6 +630,8 @@ def slot_record(
     sv: Served,
     rw: Reward,
     e_uav_j: np.ndarray,
+    tick: ChainTick,
+    metrics: EpisodeMetrics,
 ) -> SlotRecord:
     """The record of a finished slot (positions and reputations copied)."""
     o = off.offloaded
@@ -638,6 +644,8 @@ def slot_record(
         offload_from=arr.home[o],
         offload_to=off.provider[o],
         offload_ok=sv.ok[o],
+        chain=tick,
+        so_far=metrics.so_far(),
         offload_identity=off.provider_id[o],
         n_tasks=len(arr.tasks),
         n_ok=int(np.count_nonzero(sv.ok)),

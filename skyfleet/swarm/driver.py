@@ -48,6 +48,7 @@ from skyfleet.flight.mavlink_fleet import MavlinkFleet
 from skyfleet.lacnet.adversaries import BYZANTINE
 from skyfleet.lacnet.slot import SlotView
 from skyfleet.lacnet.world import World
+from skyfleet.record import RecordSpec, open_recorder
 from skyfleet.swarm.agent import DECISION_LAG_S, Agent, make_agents
 from skyfleet.swarm.ground import GroundDevices
 from skyfleet.swarm.host import HostSpec, RemoteAgent, spawn
@@ -68,8 +69,8 @@ class SwarmSpec:
     """A `brain.schemes` scheme object (reset here with the swarm's view)."""
     speedup: float | None = None
     """Sim time per wall time at most (1: real time); None: as fast as it goes."""
-    record: str | None = None
-    """Write a Rerun recording (.rrd) here."""
+    record: RecordSpec | None = None
+    """Where the run's Rerun recording goes (a file, a live server, a viewer)."""
     ledger_dir: str | None = None
     """Each node's ledger as its own SQLite file here (node-NN.db); None: a temporary one."""
     keys: str | None = None
@@ -152,7 +153,6 @@ class Swarm:
         self._rounds = 0
         """Consensus rounds started (with consensus by the agents)."""
         self.inboxes = [Inbox(i) for i in range(self.n)]
-        self._shards: tuple[tuple[int, ...], ...] = ()
         self._finished: list[Outcome] = []
         self._uploading = 0
         self.recorder: Any = None
@@ -357,11 +357,9 @@ class Swarm:
         self.tally.flight(k, speed, self.dt)
         tick = self.chain.advance((k + 1) * self.dt, self.fleet.pos_enu_m.copy(), speed)
         if tick.blocks or tick.msgs:
-            self.tally.chain_ticks.append(tick)
-        if tick.shards:
-            self._shards = tick.shards
+            self.tally.chain(tick)
         if self.recorder is not None:
-            self._record_slot(k)
+            self._record_slot(k, tick)
         if k + 1 < self.slots:
             self._push((k + 1) * self.dt, "slot", -1, k + 1)
         else:
@@ -388,7 +386,18 @@ class Swarm:
     def adv(self):
         return self.world.adversaries
 
-    def _record_slot(self, k: int) -> None:
+    @property
+    def neighbor_ids(self) -> np.ndarray:
+        """(N, K) node behind each neighbour slot of the agents' last decisions (−1: none; all
+        −1 for agents in processes of their own, whose views stay in their process)."""
+        views = [getattr(a, "view", None) for a in self.agents]
+        nbrs = [() if v is None else v.neighbours for v in views]
+        out = np.full((self.n, max(map(len, nbrs), default=0)), -1, dtype=np.int64)
+        for i, nb in enumerate(nbrs):
+            out[i, : len(nb)] = nb
+        return out
+
+    def _record_slot(self, k: int, tick) -> None:
         done, self._finished = self._finished, []
         off = [o for o in done if o.target != o.task.requester]
         self.last = SlotView(
@@ -399,6 +408,8 @@ class Swarm:
             offload_from=np.array([o.task.requester for o in off], dtype=np.int64),
             offload_to=np.array([o.target for o in off], dtype=np.int64),
             offload_ok=np.array([o.ok for o in off], dtype=bool),
+            chain=tick,
+            so_far=self.tally.so_far(),
         )
         rec = self.recorder
         rec.log_slot(self)
@@ -407,9 +418,6 @@ class Swarm:
         heights = {f"uav_{a.node}": a.replica.height for a in self.agents if a.replica is not None}
         if heights:
             rec.log_counts(self.now, "ledger_height", heights)
-            rec.log_counts(self.now, "chain", {"blocks": max(self._chain_height(), 0)})
-        if self._shards:
-            rec.log_shards(self.now, self.fleet.pos_enu_m, self._shards)
 
     # ------------------------------------------------------------- the loop
 
@@ -556,10 +564,11 @@ class Swarm:
         self.fleet.take_off(self.world.pos_enu_m[:, 2])
         self.fleet.restart_setpoint_count()  # the swarm's stream, not the take-over's
         self._links()
-        if spec.record is not None:
-            from skyfleet.record.rerun_recorder import RerunRecorder
-
-            self.recorder = RerunRecorder(spec.record)
+        if spec.record:
+            counts = ["dropped_frames", "medium"]
+            if any(a.replica is not None for a in self.agents):
+                counts.append("ledger_height")
+            self.recorder = open_recorder(spec.record, counts=counts)
             self.recorder.start(self)
         self._wall0 = time.monotonic()
         self._t0_sim = self.drv.slowest()

@@ -13,7 +13,7 @@ from collections import defaultdict
 import numpy as np
 
 from skyfleet.flight.propulsion import propulsion_power_w
-from skyfleet.lacnet.metrics import EpisodeMetrics
+from skyfleet.lacnet.metrics import EpisodeMetrics, SoFar
 from skyfleet.swarm.offload import Outcome
 
 
@@ -32,12 +32,29 @@ class Tally:
         self.chain_ticks: list = []
         self.provider_j: dict[tuple[int, int], float] = {}
         """Computation energy a provider spent on each offloaded task, J."""
+        self._so_far = [0, 0, 0.0, 0.0]
+        """Running totals of `so_far` (tasks, completed, delay, task energy)."""
 
     def slot_of(self, t_s: float) -> int:
         return int(t_s // self.sc.sim.slot_s + 1e-9)
 
     def outcome(self, o: Outcome) -> None:
         self.outcomes[self.slot_of(o.task.slot_start_s)].append(o)
+        run = self._so_far
+        run[0] += 1
+        run[1] += int(o.ok)
+        run[2] += o.delay_s
+        run[3] += o.energy_j
+
+    def chain(self, tick) -> None:
+        """A slot's chain tick (blocks placed or consensus messages sent)."""
+        self.chain_ticks.append(tick)
+        self._so_far[3] += float(np.sum(tick.e_bc_j))
+
+    def so_far(self) -> SoFar:
+        """The task metrics of the outcomes known so far, as `EpisodeMetrics.so_far` counts
+        them (the same totals once the last tasks are drained)."""
+        return SoFar(*self._so_far)
 
     def spent(
         self, node: int, energy_j: float, cycles: float, task: tuple[int, int] | None = None
@@ -48,6 +65,7 @@ class Tally:
         self.cycles_done += cycles
         if task is not None:
             self.provider_j[task] = self.provider_j.get(task, 0.0) + energy_j
+            self._so_far[3] += energy_j
 
     def flight(self, k: int, speed_mps: np.ndarray, dt_s: float) -> None:
         """Propulsion over one slot from the telemetry speeds (Eqs. 13–14)."""
