@@ -283,3 +283,58 @@ def test_batched_episodes_refuse_the_real_chain_in_one_line():
     msg = 'brain.num_envs = 2: .*closed-form chain or none .*"pbft"'
     with pytest.raises(UsageError, match=msg):
         _trainer(sets=["brain.num_envs=2", "trust.engine=pbft"])
+
+
+def test_tensorboard_scalars_read_back_with_tensorboards_reader(tmp_path, cli):
+    """Three episodes with --tensorboard: tensorboard's own event reader finds every episode's
+    reward, metrics, losses and exploration, equal to the CSV log's rows."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from skyfleet.brain.training import BOARD_TAGS
+
+    out, board = tmp_path / "t", tmp_path / "tb"
+    r = cli(
+        "train", *CLI_SETS, "--episodes", "3", "--episode-slots", "10", "--warmup", "10",
+        "--update-every", "2", "--out", str(out), "--tensorboard", str(board), "--quiet",
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    with open(out / "train.csv") as f:
+        rows = list(csv.DictReader(f))
+    acc = EventAccumulator(str(board))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    for key in ("reward", "tcr", "delay_s", "energy_task_j", "actor_loss", "critic_loss",
+                "temperature", "noise_std"):  # fmt: skip
+        assert BOARD_TAGS[key] in tags, key
+    for key, tag in BOARD_TAGS.items():
+        if tag not in tags:
+            assert all(float(row[key]) != float(row[key]) for row in rows), key  # all NaN
+            continue
+        events = acc.Scalars(tag)
+        want = {int(row["episode"]): float(row[key]) for row in rows if row[key] != "nan"}
+        assert {e.step: e.value for e in events} == pytest.approx(want, rel=1e-5), key
+    assert [e.step for e in acc.Scalars("episode/reward")] == [1, 2, 3]
+
+
+def test_tensorboard_without_the_package_is_one_line(tmp_path, cli):
+    """Where tensorboard is not installed: one line naming what to install, nothing trained
+    (the package is hidden from this run by a path entry that shadows it)."""
+    shadow = tmp_path / "shadow" / "tensorboard"
+    shadow.mkdir(parents=True)
+    (shadow / "__init__.py").write_text("raise ImportError('tensorboard is not installed')\n")
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(shadow.parent), str(root)]))
+    r = subprocess.run(
+        [sys.executable, "-m", "skyfleet", "train", *CLI_SETS, "--episodes", "1",
+         "--out", str(tmp_path / "o"), "--tensorboard", str(tmp_path / "tb")],
+        capture_output=True, text=True, env=env, cwd=root, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 2
+    assert "pip install 'skyfleet[tensorboard]'" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()

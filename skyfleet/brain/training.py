@@ -1,7 +1,8 @@
 """The training loop of Algorithm 1 around `HybridMADDPG`: act with exploration, step the env's
 array API, store joint transitions, update every `update_every` env steps; log one CSV row per
-episode; checkpoint every `checkpoint_every` episodes (weights, optimisers, RNG states, resolved
-scenario, package versions); resume from an output directory.
+episode (and, with `TrainConfig.tensorboard`, the same row as TensorBoard scalars); checkpoint
+every `checkpoint_every` episodes (weights, optimisers, RNG states, resolved scenario, package
+versions); resume from an output directory.
 
 Everything that shapes learning — network sizes, γ, τ, learning rates, batch and replay size,
 and the loop's knobs (schedules, update frequency, sharing, ablations, stabilisers) — comes
@@ -37,6 +38,24 @@ from skyfleet.config import (
 )
 from skyfleet.errors import UsageError
 
+BOARD_TAGS: dict[str, str] = {
+    "reward": "episode/reward",
+    "tcr": "metrics/tcr",
+    "delay_s": "metrics/delay_s",
+    "energy_task_j": "metrics/energy_task_j",
+    "trust": "metrics/trust",
+    "malicious_share": "metrics/malicious_share",
+    "offload_share": "metrics/offload_share",
+    "actor_loss": "loss/actor",
+    "critic_loss": "loss/critic",
+    "temperature": "exploration/temperature",
+    "noise_std": "exploration/noise_std",
+    "updates": "progress/updates",
+    "wall_s": "progress/wall_s",
+}
+"""CSV column → TensorBoard tag of the scalars written per episode (step: the episode number);
+an undefined value (a loss before the first update, trust with nothing offloaded) is left out."""
+
 CSV_FIELDS = (
     "episode",
     "env_steps",
@@ -70,6 +89,9 @@ class TrainConfig:
     keep_checkpoints: int = 3
     threads: int = 1
     """torch intra-op threads."""
+    tensorboard: str | None = None
+    """Also write each episode's row as TensorBoard scalars (`BOARD_TAGS`) to this directory
+    (needs the `tensorboard` package: the `tensorboard` extra)."""
     reference_update: bool = False
     """Run the learner's reference path (`LearnerSpec.factored` and `fused_adam` off): the
     same update as the default path to float rounding, and the path that reproduces the
@@ -307,18 +329,27 @@ class Trainer:
             self.out.mkdir(parents=True, exist_ok=True)
             (self.out / "scenario.toml").write_text(scenario_to_toml(self.scenario))
         every = self.cfg.checkpoint_every
-        while self.episode < self.cfg.episodes:
-            before = self.episode
-            rows = [self.run_episode()] if self.vec is None else self.run_round()
-            if self.out is not None:
-                for row in rows:
-                    self._log(row)
-                last = self.episode == self.cfg.episodes
-                if last or self.episode // every > before // every:
-                    self.save_checkpoint()
-            if progress is not None:
-                for row in rows:
-                    progress(row)
+        board = None if self.cfg.tensorboard is None else board_writer(self.cfg.tensorboard)
+        try:
+            while self.episode < self.cfg.episodes:
+                before = self.episode
+                rows = [self.run_episode()] if self.vec is None else self.run_round()
+                if board is not None:
+                    for row in rows:
+                        write_board(board, row)
+                    board.flush()
+                if self.out is not None:
+                    for row in rows:
+                        self._log(row)
+                    last = self.episode == self.cfg.episodes
+                    if last or self.episode // every > before // every:
+                        self.save_checkpoint()
+                if progress is not None:
+                    for row in rows:
+                        progress(row)
+        finally:
+            if board is not None:
+                board.close()
         return self.rows
 
     # ------------------------------------------------------------------ outputs
@@ -383,8 +414,41 @@ class Trainer:
         return tr
 
 
+def board_class():
+    """torch's TensorBoard event writer class, or one clear line if the package is absent."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        raise UsageError(
+            "--tensorboard needs the tensorboard package: pip install 'skyfleet[tensorboard]' "
+            "(or pip install tensorboard)"
+        ) from None
+    return SummaryWriter
+
+
+def board_writer(log_dir: str | Path):
+    """A TensorBoard event writer for `log_dir` (see `board_class`)."""
+    return board_class()(log_dir=str(log_dir))
+
+
+def write_board(writer, row: dict[str, Any]) -> None:
+    """One episode's row as scalars at step = its episode number."""
+    for key, tag in BOARD_TAGS.items():
+        v = row.get(key)
+        if v is not None and np.isfinite(v):
+            writer.add_scalar(tag, float(v), global_step=int(row["episode"]))
+
+
 def summary_line(row: dict[str, Any]) -> str:
     return json.dumps({k: row[k] for k in ("episode", "reward", "tcr", "malicious_share")})
 
 
-__all__ = ["CSV_FIELDS", "TrainConfig", "Trainer", "reputation_features", "schedule", "versions"]
+__all__ = [
+    "BOARD_TAGS",
+    "CSV_FIELDS",
+    "TrainConfig",
+    "Trainer",
+    "reputation_features",
+    "schedule",
+    "versions",
+]

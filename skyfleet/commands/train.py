@@ -3,8 +3,10 @@
 Outputs in --out DIR: `train.csv` (one row per episode: reward and the four metrics),
 `scenario.toml` (resolved), `checkpoints/ep_NNNNNN.pt` (weights, optimisers, RNG states,
 scenario, package versions) and `actor.npz` (the latest actor for the numpy runtime).
-TensorBoard is not written: `torch.utils.tensorboard` needs the `tensorboard` package, which
-is not a dependency.
+With `--tensorboard DIR`, each episode's row also goes to TensorBoard event files in DIR
+(episode reward, TCR, delay, energy, trust, actor and critic losses, exploration temperature and
+noise; `skyfleet.brain.training.BOARD_TAGS`): `tensorboard --logdir DIR` plots them. It needs
+the `tensorboard` package (`pip install 'skyfleet[tensorboard]'`); without it, one line says so.
 """
 
 from __future__ import annotations
@@ -97,6 +99,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--resume", metavar="DIR", help="continue the run in DIR from its latest checkpoint"
     )
+    p.add_argument(
+        "--tensorboard",
+        metavar="DIR",
+        help="also write the training curves as TensorBoard scalars in DIR (the tensorboard "
+        "extra; with --resume: default the run's own)",
+    )
     g = p.add_argument_group("learning (shorthands for --set; defaults: the scenario's values)")
     for flag, fld, kind, text in VALUE_FLAGS:
         g.add_argument(flag, dest=fld, type=kind, metavar=fld.upper(), help=text)
@@ -109,8 +117,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from skyfleet.brain.training import TrainConfig, Trainer
+    import dataclasses
 
+    from skyfleet.brain.training import TrainConfig, Trainer, board_class
+
+    if args.tensorboard:
+        board_class()  # the package is there (before any training)
+        if Path(args.tensorboard).exists() and not Path(args.tensorboard).is_dir():
+            raise UsageError(f"--tensorboard = {args.tensorboard!r}: not a directory")
     if args.resume:
         if args.out and Path(args.out).resolve() != Path(args.resume).resolve():
             raise UsageError("--resume continues in its own directory: drop --out")
@@ -121,6 +135,8 @@ def main(args: argparse.Namespace) -> int:
                 "--resume keeps the run's own scenario: drop --set, --scheme and the learning flags"
             )
         trainer = Trainer.resume(args.resume, episodes=args.episodes)
+        if args.tensorboard:
+            trainer.cfg = dataclasses.replace(trainer.cfg, tensorboard=args.tensorboard)
         if trainer.episode >= trainer.cfg.episodes:
             raise UsageError(
                 f"--resume {args.resume}: already at episode {trainer.episode} of "
@@ -142,6 +158,7 @@ def main(args: argparse.Namespace) -> int:
             seed=args.seed,
             checkpoint_every=args.checkpoint_every,
             threads=args.threads,
+            tensorboard=args.tensorboard,
         )
         trainer = Trainer(sc, cfg, out)
     todo = trainer.cfg.episodes - trainer.episode
