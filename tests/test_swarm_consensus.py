@@ -67,6 +67,7 @@ class Net:
         ]
         self.chain.add_nodes(self.nodes)
         self.inbox = [Inbox(i) for i in range(n)]
+        self.packers = [self.mod.MAVLink(None, srcSystem=i + 1, srcComponent=191) for i in range(n)]
         self.q: list = []
         self.seq = 0
         self.mute, self.cut, self.heal_s = set(mute), set(cut), float("inf")
@@ -88,6 +89,7 @@ class Net:
                 off = off or d > self.sc.comms.a2a_range_m  # as the medium: out of range
                 for m in frames(self.mod, o.msg):
                     self.frames += 1
+                    m.pack(self.packers[i])  # the frame's header names its sender, as on the wire
                     if not off:
                         self.push(max(o.at_s, now) + DELAY_S, "frame", o.to, m)
 

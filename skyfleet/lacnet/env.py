@@ -289,6 +289,8 @@ class LacnetEnv(ParallelEnv):
             sv,
             r.reward,
             r.e_uav_j,
+            r.tick,
+            self._m.so_far(0),
         )
         self._outcomes = self._mailbox.deliver(t_end)
         self.slot += 1

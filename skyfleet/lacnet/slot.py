@@ -39,9 +39,9 @@ from skyfleet.flight.guidance import velocity_command
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.flight.propulsion import propulsion_power_w
 from skyfleet.lacnet.adversaries import BYZANTINE, HONEST, SELFISH, Adversaries
-from skyfleet.lacnet.chain import ChainModel, Offloads, Outcomes
+from skyfleet.lacnet.chain import ChainModel, ChainTick, Offloads, Outcomes
 from skyfleet.lacnet.draws import SlotDraws
-from skyfleet.lacnet.metrics import BatchMetrics
+from skyfleet.lacnet.metrics import BatchMetrics, SoFar
 from skyfleet.lacnet.observe import (
     NeighbourTable,
     ObsLayout,
@@ -863,18 +863,19 @@ def chain_tick(
     rw: RewardConfig,
     e_uav_j: np.ndarray,
     rewards: np.ndarray,
-) -> np.ndarray:
+) -> tuple[np.ndarray, ChainTick]:
     """Advance the chain to the slot's end: the model engines rate the records due by then
     (in each block cut by then, with the closed form). The pbft engine measures each
     aircraft's chain energy in the slot's blocks (the closed form charges it per task, as
-    e_bc): it is part of E_i, so of the reward, which is charged in place. Returns E_i."""
+    e_bc): it is part of E_i, so of the reward, which is charged in place. Returns E_i and
+    what the chain did."""
     tick = chain.advance(t_end_s, pos_enu_m, speed_mps)
     if tick.blocks:
         metrics.add_chain(tick)
         if tick.e_bc_j.any():
             e_uav_j = e_uav_j + tick.e_bc_j
             rewards -= rw.w_e * tick.e_bc_j / rw.energy_ref_j
-    return e_uav_j
+    return e_uav_j, tick
 
 
 class Stepped(NamedTuple):
@@ -891,6 +892,8 @@ class Stepped(NamedTuple):
     """(E·N,) each aircraft's energy in the slot, the chain's blocks included."""
     task_seq: int
     """The next task id."""
+    tick: ChainTick
+    """What the chain did at the slot's end."""
 
 
 def step(
@@ -938,11 +941,11 @@ def step(
     en = energy(fr, e_prop, arr, off, sv, st)
     rw = reward(fr, sc.reward, arr, off, sv, en.uav_j, rep, chain.enabled)
     count(fr, metrics, arr, off, sv, st, en, fl, rep, rl, fleet.held, capacity_cycles)
-    e_uav = chain_tick(
+    e_uav, tick = chain_tick(
         chain, metrics, fleet.pos_enu_m, fleet.speed_mps, t0 + sc.sim.slot_s, sc.reward,
         en.uav_j, rw.reward,
     )  # fmt: skip
-    return Stepped(dec, off, fl, sv, st, en, rw, e_uav, task_seq)
+    return Stepped(dec, off, fl, sv, st, en, rw, e_uav, task_seq, tick)
 
 
 # ---------------------------------------------------------------------- the slot's record
@@ -959,6 +962,10 @@ class SlotView:
     offload_from: np.ndarray
     offload_to: np.ndarray
     offload_ok: np.ndarray
+    chain: ChainTick
+    """What the chain did in the slot (blocks, view changes, the last interval's shards)."""
+    so_far: SoFar
+    """The episode's task metrics up to the slot's end."""
 
 
 @dataclass
@@ -989,6 +996,8 @@ def slot_record(
     sv: Served,
     rw: Reward,
     e_uav_j: np.ndarray,
+    tick: ChainTick,
+    so_far: SoFar,
 ) -> SlotRecord:
     """The record of a finished slot (positions and reputations copied)."""
     o = off.offloaded
@@ -1001,6 +1010,8 @@ def slot_record(
         offload_from=arr.home[o],
         offload_to=off.provider[o],
         offload_ok=sv.ok[o],
+        chain=tick,
+        so_far=so_far,
         offload_identity=off.provider_id[o],
         n_tasks=len(arr.tasks),
         n_ok=int(np.count_nonzero(sv.ok)),
