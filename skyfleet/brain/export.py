@@ -20,64 +20,15 @@ from __future__ import annotations
 
 import io
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
+from skyfleet.lacnet.controls import ControlDecoding, decode_controls
+
 FORMAT = "skyfleet-actor/1"
 NEG_INF = -1.0e9
-
-
-@dataclass(frozen=True)
-class ControlDecoding:
-    """How u ∈ [−1, 1]^4 maps to physical controls."""
-
-    v_max_mps: float
-    p_tx_min_w: float
-    p_tx_max_w: float
-    f_alloc_min_fraction: float
-    cpu_scale_hz: float
-    """Observation unit of the own `cpu_max` feature, Hz."""
-    cpu_index: int
-    """Index of the own `cpu_max` feature in the observation."""
-    trajectory: str = "velocity"
-    """`flight.trajectory`: "orbit" reads u_1 as the orbit radius in [0, orbit_radius_max_m]."""
-    orbit_radius_max_m: float = 0.0
-
-    @classmethod
-    def from_env(cls, env) -> ControlDecoding:
-        sc = env.scenario
-        return cls(
-            v_max_mps=float(sc.flight.v_max_mps),
-            p_tx_min_w=float(sc.comms.p_tx_min_w),
-            p_tx_max_w=float(sc.comms.p_tx_max_w),
-            f_alloc_min_fraction=float(sc.tasks.f_alloc_min_fraction),
-            cpu_scale_hz=float(env.scales.cpu_hz),
-            cpu_index=int(env.layout.own_index("cpu_max")),
-            trajectory=str(sc.flight.trajectory),
-            orbit_radius_max_m=float(sc.flight.orbit_radius_max_m),
-        )
-
-
-def decode_controls(u: np.ndarray, obs: np.ndarray, dec: ControlDecoding) -> np.ndarray:
-    """u (…, 4) in [−1, 1], obs (…, obs_dim) → [v_x, v_y, P_tx, f_alloc] (…, 4), float64
-    (with orbits: [speed, radius, P_tx, f_alloc])."""
-    u = np.clip(np.asarray(u, np.float64), -1.0, 1.0)
-    half = 0.5 * (u + 1.0)
-    f_max = np.asarray(obs, np.float64)[..., dec.cpu_index] * dec.cpu_scale_hz
-    frac = dec.f_alloc_min_fraction
-    return np.stack(
-        [
-            u[..., 0] * dec.v_max_mps,
-            half[..., 1] * dec.orbit_radius_max_m
-            if dec.trajectory == "orbit"
-            else u[..., 1] * dec.v_max_mps,
-            dec.p_tx_min_w + half[..., 2] * (dec.p_tx_max_w - dec.p_tx_min_w),
-            f_max * (frac + half[..., 3] * (1.0 - frac)),
-        ],
-        axis=-1,
-    )
 
 
 class NumpyActor:

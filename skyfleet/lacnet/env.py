@@ -3,8 +3,11 @@
 One `step` is one slot of length Δt (docs/architecture.md, "Where each concern lives"); the env
 keeps the state that carries over and runs the slot as the named phases of `skyfleet.lacnet.slot`:
 
-1. `decide`: each agent's hybrid action picks one target for its batch — itself or one of K
-   neighbour slots — and continuous controls [v_x, v_y, P_tx, f_alloc];
+1. `decide`: each agent's action picks one target for its batch — itself or one of K
+   neighbour slots — and the controls of `skyfleet.lacnet.controls` (under the shipped orbit
+   trajectory [speed, radius, P_tx, f_alloc]; under the velocity one [v_x, v_y, P_tx,
+   f_alloc]); the form of the action is the env's action mode (`skyfleet.lacnet.actions`:
+   hybrid, discrete or continuous);
 2. `offload`, `flood`, `serve`, `settle`: offloaded data goes over the A2A link at the chosen
    power; adversarial providers drop, tamper or free-ride and flood fake requests; every CPU
    serves its FIFO queue at the frequency it allocated; failed tasks are recomputed at home;
@@ -18,6 +21,17 @@ keeps the state that carries over and runs the slot as the named phases of `skyf
 
 Every task's outcome is posted in its slot and delivered (`outcomes`) in the slot its requester
 learns it (`skyfleet.lacnet.outcomes`): the experience a learning scheme may use.
+
+Seeding follows Gymnasium: the constructor's `seed` fixes the hardware (each aircraft's f^max,
+the ground devices) unless `hardware_seed` is given, and seeds the stream of episode seeds that
+`reset()` without a seed draws from; `reset(seed=s)` fixes the episode (positions, adversaries,
+tasks, channels) and reseeds that stream, so copies of one env seeded with different episode
+seeds (TorchRL's `SerialEnv.set_seed`) run different episodes on the same aircraft.
+
+`infos[agent]` carries the action mask (in the mode's form) and the slot's fleet-wide metrics
+(`STEP_METRICS`: tasks whose outcome was counted, completed, failed, their delay and the fleet's
+energy, offloads and offloads to malicious aircraft); summed over an episode they are
+`summary()`'s totals.
 
 The hot path works on (N, …) arrays; `step_arrays` is the array API that `step` wraps.
 `ObsLayout`, `Scales`, `OBS_BOUND`, `STATE_BATCH_FEATURES` (from `observe`) and `SlotRecord`,
@@ -38,6 +52,7 @@ from skyfleet.config import Scenario, load_scenario, replace
 from skyfleet.flight.guidance import orbit_radius_limit
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.lacnet import slot as ph
+from skyfleet.lacnet.actions import action_mode
 from skyfleet.lacnet.adversaries import BYZANTINE
 from skyfleet.lacnet.chain import ChainModel, make_chain
 from skyfleet.lacnet.draws import SlotDraws
@@ -54,9 +69,39 @@ from skyfleet.lacnet.outcomes import OutcomeMailbox, TaskOutcomes, no_outcomes, 
 from skyfleet.lacnet.slot import DECLINE_NOTICE_S, SlotRecord, control_bounds
 from skyfleet.lacnet.world import Hardware, World
 
+STEP_METRICS = (
+    "tasks",
+    "completed",
+    "failed",
+    "delay_sum_s",
+    "energy_j",
+    "offloaded",
+    "malicious_offloads",
+)
+"""The per-slot metrics in every agent's `infos` (fleet-wide, the slot just run): tasks whose
+outcome was counted in it, of those completed in time and correct, failed (the rest), the sum of
+their delays (s, as `delay_s` counts them), the fleet's energy in the slot (J, propulsion,
+transmission, computation, chain), offloads made, and offloads to malicious aircraft."""
+
+_STEP_SOURCES = {
+    "tasks": "tasks",
+    "completed": "ok",
+    "delay_sum_s": "delay_sum",
+    "energy_j": "system_energy_sum",
+    "offloaded": "offloaded",
+    "malicious_offloads": "to_malicious",
+}
+"""`STEP_METRICS` read as the slot's change of a `BatchMetrics` accumulator (failed: the rest)."""
+
 
 class LacnetEnv(ParallelEnv):
-    """LACNet offloading game: N aircraft agents with hybrid actions."""
+    """LACNet offloading game: N aircraft agents, actions in one of `actions.ACTION_MODES`.
+
+    `actions`: "hybrid" (target and physical control), "discrete" (target only, station held)
+    or "continuous" (one Box(−1, 1)), see `skyfleet.lacnet.actions`. `team_reward` C ∈ [0, 1]:
+    each agent's reward is (1 − C)·r_i + C·mean_j r_j. `hardware_seed`: the hardware's seed
+    (default: `seed`). `state_neighbours`: `state()` also carries every agent's K neighbour
+    slots as it observes them."""
 
     metadata = {"name": "lacnet_v0", "render_modes": [], "is_parallelizable": True}
 
@@ -66,8 +111,17 @@ class LacnetEnv(ParallelEnv):
         seed: int | None = None,
         ledger_path: str | None = None,
         keys: str | None = None,
+        actions: str = "hybrid",
+        team_reward: float = 0.0,
+        hardware_seed: int | None = None,
+        state_neighbours: bool = False,
     ) -> None:
+        if not 0.0 <= float(team_reward) <= 1.0:
+            raise ValueError(f"team_reward = {team_reward}: expected a number in [0, 1]")
         self.scenario = sc = scenario
+        self.actions = action_mode(actions)
+        self.team_reward = float(team_reward)
+        self.state_neighbours = bool(state_neighbours)
         self.ledger_path = ledger_path
         self.keys = keys
         """Key store directory for the pbft engine's consortium (None: fresh CSPRNG keys); the
@@ -79,8 +133,9 @@ class LacnetEnv(ParallelEnv):
         self.agents: list[str] = []
         self.layout = ObsLayout(self.k)
         self._base_seed = sc.seed if seed is None else int(seed)
+        self.hardware_seed = self._base_seed if hardware_seed is None else int(hardware_seed)
         # Hardware is fixed for the env's life (it bounds the action spaces): f_n^max per aircraft.
-        self.hardware = hw = Hardware.draw(sc, self._base_seed)
+        self.hardware = hw = Hardware.draw(sc, self.hardware_seed)
         self.cpu_max_hz = hw.cpu_max_hz
         self.cpu_min_hz = sc.tasks.f_alloc_min_fraction * self.cpu_max_hz
         self._capacity = np.array([float(self.cpu_max_hz.sum() * self.dt)])
@@ -92,10 +147,18 @@ class LacnetEnv(ParallelEnv):
         self.scales = Scales.for_scenario(sc)
         self._ctrl_low, self._ctrl_high = control_bounds(sc, self.cpu_min_hz, self.cpu_max_hz)
         self._obs_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.layout.dim,), np.float32)
-        self.state_dim = n * (len(self.layout.own_names) + len(STATE_BATCH_FEATURES))
+        per_agent = len(self.layout.own_names) + len(STATE_BATCH_FEATURES)
+        if self.state_neighbours:
+            per_agent += self.layout.dim - self.layout.nbr_start
+        self.state_dim = n * per_agent
         self.state_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.state_dim,), np.float32)
         self._episode = 0
-        self._rng = np.random.default_rng(np.random.SeedSequence([self._base_seed, 0xE915]))
+        self._rng = self._episode_stream(self._base_seed)
+
+    @staticmethod
+    def _episode_stream(seed: int) -> np.random.Generator:
+        """The stream of episode seeds that `reset()` without a seed draws from."""
+        return np.random.default_rng(np.random.SeedSequence([int(seed), 0xE915]))
 
     # ------------------------------------------------------------------ spaces
 
@@ -105,36 +168,37 @@ class LacnetEnv(ParallelEnv):
 
     @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Space:
-        i = self.possible_agents.index(agent)
-        low = self._ctrl_low[i].astype(np.float32)
-        high = self._ctrl_high[i].astype(np.float32)
-        return spaces.Dict(
-            {
-                "target": spaces.Discrete(self.k + 1),
-                "control": spaces.Box(low, high, dtype=np.float32),
-            }
-        )
+        """The agent's space in the env's action mode (`skyfleet.lacnet.actions`)."""
+        return self.actions.space(self, self.possible_agents.index(agent))
 
     @property
     def control_low(self) -> np.ndarray:
-        """(N, 4) lower bounds of [v_x, v_y, P_tx, f_alloc] (read-only)."""
+        """(N, 4) lower bounds of the physical control (read-only): [−v_max, −v_max, P_min,
+        f_min] under the velocity trajectory, [−v_max, 0, P_min, f_min] under orbits (speed,
+        radius); the components are those of `skyfleet.lacnet.controls`."""
         return self._ctrl_low
 
     @property
     def control_high(self) -> np.ndarray:
-        """(N, 4) upper bounds of [v_x, v_y, P_tx, f_alloc] (read-only)."""
+        """(N, 4) upper bounds of the physical control (read-only): [v_max, v_max, P_max,
+        f^max] under the velocity trajectory, [v_max, orbit_radius_max_m, P_max, f^max] under
+        orbits; the components are those of `skyfleet.lacnet.controls`."""
         return self._ctrl_high
 
     # ------------------------------------------------------------------ reset
 
     def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode: `seed` fixes it (and reseeds the stream of later unseeded
+        resets); None takes the next seed of that stream."""
         self.reset_arrays(seed)
-        return self._obs_dict(), self._info_dict()
+        return self._obs_dict(), self._info_dict(None)
 
     def reset_arrays(self, seed: int | None = None) -> np.ndarray:
         sc = self.scenario
         if seed is None:
             seed = int(self._rng.integers(2**62))
+        else:
+            self._rng = self._episode_stream(int(seed))
         self.episode_seed = int(seed)
         world = World.episode(sc, int(seed), self.hardware)
         self._draws = SlotDraws.exact([world.streams])
@@ -225,35 +289,42 @@ class LacnetEnv(ParallelEnv):
     def _obs_dict(self) -> dict[str, np.ndarray]:
         return {a: self._obs[i] for i, a in enumerate(self.agents)}
 
-    def _info_dict(self) -> dict[str, dict]:
-        # the mask takes the form the declared Dict action space's `sample(mask=...)` accepts:
-        # one entry per sub-space, an int8 mask for the discrete target, None for the Box
-        return {
-            a: {"action_mask": {"target": self._mask[i], "control": None}}
-            for i, a in enumerate(self.agents)
-        }
+    def _info_dict(self, step: dict[str, float] | None) -> dict[str, dict]:
+        """Each agent's mask in the action mode's form and the slot's `STEP_METRICS` (zeros
+        after a reset, so that the keys never change)."""
+        metrics = step if step is not None else dict.fromkeys(STEP_METRICS, 0.0)
+        key, mode = self.actions.mask_key, self.actions
+        return {a: {key: mode.mask(self._mask[i]), **metrics} for i, a in enumerate(self.agents)}
+
+    def _step_metrics(self, before: dict[str, float]) -> dict[str, float]:
+        """`STEP_METRICS` of the slot just run, from the accumulators `before` it."""
+        acc = self._m.acc
+        out = {k: float(acc[src][0]) - before[src] for k, src in _STEP_SOURCES.items()}
+        out["failed"] = out["tasks"] - out["completed"]
+        return {k: out[k] for k in STEP_METRICS}
 
     def state(self) -> np.ndarray:
-        """Global state for centralised critics: per aircraft the own features of `ObsLayout`
-        (reputation always, even where the actors do not observe it) and the batch's count and
-        cycles, normalised like the observations (`observe.global_state`)."""
-        return global_state(self.layout, self.scales, self._table, self.chain.score[: self.n])
+        """Global state for centralised critics, (state_dim,) float32, normalised like the
+        observations: per aircraft the own features of `ObsLayout` (reputation always, even
+        where the actors do not observe it) and the batch's count and cycles
+        (`observe.global_state`); with `state_neighbours`, then every aircraft's K neighbour
+        slots as its observation holds them (`ObsLayout.nbr_names` per slot)."""
+        st = global_state(self.layout, self.scales, self._table, self.chain.score[: self.n])
+        if not self.state_neighbours:
+            return st
+        own = st.reshape(self.n, -1)
+        return np.concatenate([own, self._obs[:, self.layout.nbr_start :]], axis=1).ravel()
 
     # ------------------------------------------------------------------ step
 
     def step(self, actions: dict[str, Any]):
-        n = self.n
-        target = np.zeros(n, dtype=np.int64)
-        control = np.column_stack([np.zeros(n), np.zeros(n), self.control_high[:, 2:]])
-        for i, a in enumerate(self.possible_agents):
-            act = actions.get(a)
-            if act is None:
-                continue
-            target[i] = int(np.asarray(act["target"]).reshape(-1)[0])
-            control[i] = np.asarray(act["control"], dtype=np.float64).reshape(4)
+        """One slot from each agent's action in the env's mode; an agent missing from
+        `actions` computes locally and holds station."""
+        target, control = self.actions.decode(self, actions)
+        before = {src: float(self._m.acc[src][0]) for src in _STEP_SOURCES.values()}
         rewards = self.step_arrays(target, control)
         done = self.slot >= self.scenario.sim.slots
-        obs, infos = self._obs_dict(), self._info_dict()
+        obs, infos = self._obs_dict(), self._info_dict(self._step_metrics(before))
         rew = {a: float(rewards[i]) for i, a in enumerate(self.agents)}
         terms = {a: False for a in self.agents}
         truncs = {a: done for a in self.agents}
@@ -263,7 +334,9 @@ class LacnetEnv(ParallelEnv):
 
     def step_arrays(self, target: np.ndarray, control: np.ndarray) -> np.ndarray:
         """Advance one slot. target: (N,) slot index in 0..K (0 = local); control: (N, 4)
-        [v_x m/s, v_y m/s, P_tx W, f_alloc Hz]. Returns rewards (N,)."""
+        physical (`skyfleet.lacnet.controls`: [v_x m/s, v_y m/s, P_tx W, f_alloc Hz], under
+        orbits [speed m/s, radius m, P_tx W, f_alloc Hz]), whatever the action mode. Returns
+        rewards (N,), with the env's `team_reward` mixing applied."""
         sc, slot, chain = self.scenario, self.slot, self.chain
         t0 = slot * self.dt
         r = ph.step(
@@ -295,7 +368,9 @@ class LacnetEnv(ParallelEnv):
         self._outcomes = self._mailbox.deliver(t_end)
         self.slot += 1
         self._observe()
-        return r.reward.reward
+        rew = r.reward.reward
+        c = self.team_reward
+        return rew if c == 0.0 else (1.0 - c) * rew + c * rew.mean()
 
     # ------------------------------------------------------------------ summary
 
@@ -318,13 +393,27 @@ class LacnetEnv(ParallelEnv):
 
 
 def make_env(
-    name_or_path: str = "baseline", seed: int | None = None, **overrides: Any
+    name_or_path: str | Scenario = "baseline",
+    seed: int | None = None,
+    actions: str = "hybrid",
+    team_reward: float = 0.0,
+    hardware_seed: int | None = None,
+    state_neighbours: bool = False,
+    **overrides: Any,
 ) -> LacnetEnv:
-    """Build the env from a shipped scenario name, a TOML path, or a `Scenario`."""
+    """Build the env from a shipped scenario name, a TOML path, or a `Scenario`; the options
+    are `LacnetEnv`'s, the other keywords scenario overrides."""
     sc = name_or_path if isinstance(name_or_path, Scenario) else load_scenario(name_or_path)
     if overrides:
         sc = replace(sc, **overrides)
-    return LacnetEnv(sc, seed=seed)
+    return LacnetEnv(
+        sc,
+        seed=seed,
+        actions=actions,
+        team_reward=team_reward,
+        hardware_seed=hardware_seed,
+        state_neighbours=state_neighbours,
+    )
 
 
 __all__ = [
@@ -334,6 +423,7 @@ __all__ = [
     "LacnetEnv",
     "ObsLayout",
     "Scales",
+    "STEP_METRICS",
     "SlotRecord",
     "make_env",
 ]

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from skyfleet.lacnet.controls import hold_station
+
 
 class _Fixed:
     uses_chain = False
@@ -44,12 +46,7 @@ class _Fixed:
             "nb_backlog": lay.nbr_index("backlog"),
             "nb_cpu": lay.nbr_index("cpu_max"),
         }
-        self._hover = self._hover_full()
-
-    def _hover_full(self) -> np.ndarray:
-        c = self.high.copy()
-        c[..., 0:2] = 0.0
-        return c
+        self._hover = hold_station(self.high)
 
 
 class LocalScheme(_Fixed):

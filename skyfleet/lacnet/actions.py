@@ -1,0 +1,154 @@
+"""The env's action modes: one table entry per form an agent's action may take (`ACTION_MODES`).
+
+Every mode declares one gymnasium space per agent and decodes the agents' actions into the slot's
+arrays, target (N,) in 0..K and control (N, 4) in physical units (`lacnet.controls`):
+
+- ``"hybrid"`` (the default): ``Dict(target=Discrete(K + 1), control=Box(low_i, high_i))`` in
+  physical units, per aircraft bounds (`slot.control_bounds`). A missing ``"control"`` holds
+  station. The mask in ``infos[agent]["action_mask"]`` is ``{"target": int8 (K+1,), "control":
+  None}``, the form the Dict space's ``sample(mask=…)`` takes.
+- ``"discrete"``: ``Discrete(K + 1)``, the target only; the control is fixed as the fixed
+  schemes fix it (`controls.hold_station`: no motion, full power, full CPU). The mask is an int8
+  array (K+1,) in ``infos[agent]["action_mask"]`` (what TorchRL's `PettingZooWrapper` and
+  BenchMARL read).
+- ``"continuous"``: ``Box(−1, 1, (K + 1 + 4,))``: K + 1 target scores, the masked argmax of which
+  is the target (ties: the lowest slot, 0 = compute locally), then u ∈ [−1, 1]^4 decoded by
+  `controls.decode_controls`, the function the numpy actor runs. The target mask is an int8
+  array (K+1,) in ``infos[agent]["target_mask"]`` (not ``action_mask``: it does not mask the
+  Box, and wrappers read ``action_mask`` as the mask of the whole action).
+
+A target that is masked or out of range is computed locally and counted (``invalid_actions``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from gymnasium import spaces
+
+from skyfleet.lacnet.controls import ControlDecoding, decode_controls, hold_station
+
+
+class ActionEnv(Protocol):
+    """What a mode reads off the env: sizes, bounds, and the current slot's arrays."""
+
+    n: int
+    k: int
+    possible_agents: list[str]
+
+    @property
+    def control_low(self) -> np.ndarray: ...
+    @property
+    def control_high(self) -> np.ndarray: ...
+    @property
+    def observations(self) -> np.ndarray: ...
+    @property
+    def action_mask(self) -> np.ndarray: ...
+
+
+def _rows(env: ActionEnv, actions: Mapping[str, Any]) -> list[tuple[int, Any]]:
+    """(agent index, action) of the agents that acted."""
+    return [(i, actions[a]) for i, a in enumerate(env.possible_agents) if a in actions]
+
+
+@dataclass(frozen=True)
+class HybridActions:
+    """Target and control in physical units (the env's native form)."""
+
+    name: str = "hybrid"
+    mask_key: str = "action_mask"
+
+    def space(self, env: ActionEnv, i: int) -> spaces.Space:
+        low = env.control_low[i].astype(np.float32)
+        high = env.control_high[i].astype(np.float32)
+        return spaces.Dict({"target": spaces.Discrete(env.k + 1), "control": spaces.Box(low, high)})
+
+    def decode(self, env: ActionEnv, actions: Mapping[str, Any]):
+        target = np.zeros(env.n, dtype=np.int64)
+        control = hold_station(env.control_high)
+        for i, act in _rows(env, actions):
+            target[i] = int(np.asarray(act["target"]).reshape(-1)[0])
+            if act.get("control") is not None:
+                control[i] = np.asarray(act["control"], dtype=np.float64).reshape(4)
+        return target, control
+
+    def mask(self, row: np.ndarray) -> Any:
+        return {"target": row, "control": None}
+
+
+@dataclass(frozen=True)
+class DiscreteActions:
+    """The target only; the control holds station at full power and CPU."""
+
+    name: str = "discrete"
+    mask_key: str = "action_mask"
+
+    def space(self, env: ActionEnv, i: int) -> spaces.Space:
+        return spaces.Discrete(env.k + 1)
+
+    def decode(self, env: ActionEnv, actions: Mapping[str, Any]):
+        target = np.zeros(env.n, dtype=np.int64)
+        for i, act in _rows(env, actions):
+            target[i] = int(np.asarray(act).reshape(-1)[0])
+        return target, hold_station(env.control_high)
+
+    def mask(self, row: np.ndarray) -> Any:
+        return row
+
+
+@dataclass(frozen=True)
+class ContinuousActions:
+    """K + 1 target scores and u ∈ [−1, 1]^4, all in one Box(−1, 1)."""
+
+    name: str = "continuous"
+    mask_key: str = "target_mask"
+
+    def space(self, env: ActionEnv, i: int) -> spaces.Space:
+        return spaces.Box(-1.0, 1.0, (env.k + 1 + 4,), np.float32)
+
+    def decode(self, env: ActionEnv, actions: Mapping[str, Any]):
+        k1 = env.k + 1
+        a = np.zeros((env.n, k1 + 4))
+        for i, act in _rows(env, actions):
+            a[i] = np.asarray(act, dtype=np.float64).reshape(k1 + 4)
+        return decode_continuous(
+            a, env.observations, env.action_mask, ControlDecoding.from_env(env)
+        )
+
+    def mask(self, row: np.ndarray) -> Any:
+        return row
+
+
+def decode_continuous(
+    a: np.ndarray, obs: np.ndarray, mask: np.ndarray, dec: ControlDecoding
+) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous-mode actions (…, K+1+4) → target (…,), control (…, 4) physical: the masked
+    argmax of the K + 1 scores, and `decode_controls` of the last four (clipped to [−1, 1])."""
+    a = np.asarray(a, dtype=np.float64)
+    k1 = np.shape(mask)[-1]
+    scores = np.where(np.asarray(mask) == 1, a[..., :k1], -np.inf)
+    return np.argmax(scores, axis=-1).astype(np.int64), decode_controls(a[..., k1:], obs, dec)
+
+
+ACTION_MODES = {m.name: m for m in (HybridActions(), DiscreteActions(), ContinuousActions())}
+"""name → mode: the values of the env's ``actions=`` option."""
+
+
+def action_mode(name: str):
+    """The mode called `name`, or a ValueError naming the choices."""
+    if name not in ACTION_MODES:
+        raise ValueError(f"actions = {name!r}: expected one of {', '.join(ACTION_MODES)}")
+    return ACTION_MODES[name]
+
+
+__all__ = [
+    "ACTION_MODES",
+    "ContinuousActions",
+    "DiscreteActions",
+    "HybridActions",
+    "action_mode",
+    "decode_continuous",
+]
