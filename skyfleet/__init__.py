@@ -1,6 +1,7 @@
 """skyfleet: autonomy stack for swarms of low-altitude aircraft that share computing.
 
-`skyfleet.make_env(name_or_path, seed=..., **overrides)` builds the LACNet PettingZoo env;
+`skyfleet.make_env(name_or_path, seed=..., actions=..., **overrides)` builds the LACNet PettingZoo
+env (actions "hybrid", "discrete" or "continuous": docs/brain.md, "Bring your own learner");
 `skyfleet.make_vec_env(name_or_path, num_envs=E, seed=..., **overrides)` steps E of its episodes
 as (E, N, …) arrays in one call (without the chain).
 """
@@ -12,15 +13,36 @@ from typing import Any
 __version__ = "0.1.0"
 
 
-def make_env(name_or_path: str = "baseline", seed: int | None = None, **overrides: Any) -> Any:
+def make_env(
+    name_or_path: str = "baseline",
+    seed: int | None = None,
+    actions: str = "hybrid",
+    team_reward: float = 0.0,
+    hardware_seed: int | None = None,
+    state_neighbours: bool = False,
+    **overrides: Any,
+) -> Any:
     """The LACNet `ParallelEnv` of a shipped scenario or a TOML file.
 
+    `seed` fixes the hardware (unless `hardware_seed` is given) and the stream of unseeded
+    resets; `reset(seed=s)` fixes an episode. `actions`: "hybrid" (Dict of the target and the
+    physical control), "discrete" (Discrete(K + 1), station held) or "continuous" (Box(−1, 1)
+    of K + 1 target scores and four controls); `team_reward` C mixes (1 − C)·r_i + C·mean r;
+    `state_neighbours` adds the agents' neighbour slots to `state()` (`lacnet.env.LacnetEnv`).
     Overrides use dotted keys with ``__`` for the dot, e.g. ``tasks__arrival_rate=0.9``, or
     top-level keys such as ``n_uav=10``.
     """
     from skyfleet.lacnet.env import make_env as _make_env
 
-    return _make_env(name_or_path, seed=seed, **overrides)
+    return _make_env(
+        name_or_path,
+        seed=seed,
+        actions=actions,
+        team_reward=team_reward,
+        hardware_seed=hardware_seed,
+        state_neighbours=state_neighbours,
+        **overrides,
+    )
 
 
 def make_vec_env(

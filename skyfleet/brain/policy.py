@@ -10,6 +10,13 @@ A policy argument is one of:
 Whatever the source, acting runs through `export.NumpyActor`, so `skyfleet run --scheme
 skychain` needs no torch once the policy is an `.npz`.
 
+An outside policy is any callable ``policy(obs, mask) -> actions`` from the fleet's observations
+(N, obs_dim) and target masks (N, K+1) to its actions in one of the env's action modes
+(`skyfleet.lacnet.actions`): ``(target, control)`` (hybrid, physical units), ``target``
+(discrete) or (N, K+1+4) in [−1, 1] (continuous). `CallableScheme` flies it as a scheme;
+`load_callable("module:function")` or ``"path/to/file.py:function"`` finds it (`skyfleet eval
+--policy`). Its mode is the one asked for, else its ``actions`` attribute, else hybrid.
+
 `LEARNED` is the table of the learned schemes: each one is the `train_baseline` recipe plus the
 `--set` changes that make it that scheme (`skyfleet train --scheme NAME` applies them), whether
 it runs with the chain, and the file of its bundled policy (seed 0 of its recipe).
@@ -17,6 +24,7 @@ it runs with the chain, and the file of its bundled policy (seed 0 of its recipe
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -305,6 +313,84 @@ MaddpgScheme = _learned(
 )
 
 
+class CallableScheme:
+    """An outside policy (see the module docstring) as a `Scheme`: scored as any other, on the
+    scenario's chain (it observes reputations where the scenario has them). A ``reset(seed)``
+    method of the callable, if it has one, runs at the start of each episode."""
+
+    needs_policy = False
+    uses_chain = True
+    acts_on_batches = True
+
+    def __init__(self, policy: Callable, actions: str | None = None, name: str = "") -> None:
+        from skyfleet.lacnet.actions import action_mode
+
+        self.name = name or getattr(policy, "__qualname__", type(policy).__name__)
+        if not callable(policy):
+            raise UsageError(f"{self.name}: not a callable (obs, mask) -> actions")
+        self.policy = policy
+        self.source = self.name
+        try:
+            self.mode = action_mode(actions or getattr(policy, "actions", "hybrid"))
+        except ValueError as err:
+            raise UsageError(f"{self.name}: {err}") from None
+
+    def reset(self, env: Any, seed: int) -> None:
+        self._env = env
+        start = getattr(self.policy, "reset", None)
+        if callable(start):
+            start(seed)
+
+    def act(self, obs: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        try:
+            target, control = self.mode.from_arrays(self._env, self.policy(obs, mask))
+        except (TypeError, ValueError, IndexError) as err:
+            raise UsageError(
+                f"{self.name}: its {self.mode.name} actions cannot be read ({err})"
+            ) from None
+        want = np.shape(mask)[:-1]
+        if np.shape(target) != want or np.shape(control) != (*want, 4):
+            raise UsageError(
+                f"{self.name}: {self.mode.name} actions gave targets {np.shape(target)} and "
+                f"controls {np.shape(control)}: expected {want} and {(*want, 4)}"
+            )
+        return target, control
+
+
+def load_callable(spec: str, actions: str | None = None) -> CallableScheme:
+    """``module:function`` (an importable module) or ``path/to/file.py:function`` → the
+    `CallableScheme` of that callable; one clear line where it cannot be had."""
+    import importlib
+    import importlib.util
+
+    where, _, attr = spec.rpartition(":")
+    if not where or not attr:
+        raise UsageError(f"--policy = {spec!r}: expected module:function or file.py:function")
+    if where.endswith(".py") and not Path(where).is_file():
+        raise UsageError(f"--policy = {spec!r}: no such file {where}")
+    try:
+        if where.endswith(".py"):
+            found = importlib.util.spec_from_file_location(Path(where).stem, where)
+            if found is None or found.loader is None:
+                raise ImportError(f"{where} is not a Python module")
+            module = importlib.util.module_from_spec(found)
+            found.loader.exec_module(module)
+        else:
+            module = importlib.import_module(where)
+    except Exception as err:  # noqa: BLE001 - whatever the user's module raises on import
+        raise UsageError(
+            f"--policy = {spec!r}: cannot import {where} ({type(err).__name__}: {err})"
+        ) from None
+    if not hasattr(module, attr):
+        raise UsageError(f"--policy = {spec!r}: {where} has no attribute {attr!r}")
+    return CallableScheme(getattr(module, attr), actions, name=spec)
+
+
+def is_callable_spec(policy: str) -> bool:
+    """A ``--policy`` value that names a callable (``module:function``), not a file."""
+    return ":" in policy and not Path(policy).exists()
+
+
 def load_scheme_policy(path_or_bundled: str | Path, env: Any = None, name: str | None = None):
     """What `skyfleet run --scheme NAME --policy PATH|bundled` calls: the scheme, shape-checked
     against `env` when given (UsageError in one line otherwise). name None: "skychain" for a
@@ -323,6 +409,7 @@ __all__ = [
     "LEARNED",
     "TRAIN_RECIPE",
     "BcMadrlScheme",
+    "CallableScheme",
     "DrlNoBcScheme",
     "Learned",
     "LearnedScheme",
@@ -336,6 +423,8 @@ __all__ = [
     "bundled_path",
     "check_actor",
     "check_shape",
+    "is_callable_spec",
+    "load_callable",
     "load_policy",
     "load_scheme_policy",
     "resolve_checkpoint",

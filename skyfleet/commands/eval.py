@@ -1,8 +1,10 @@
-"""`skyfleet eval`: run a trained policy (deterministic actor), or any scheme by name, for E
-episodes of a scenario and report the episode metrics with the same keys as `skyfleet run`
-(numbers are means over the episodes; `per_episode` lists each episode's summary). Each episode
-starts the scheme afresh (`reset`): a learning scheme such as `flao` learns again from scratch
-in each, and the first episode is `skyfleet run --seed S` of the scheme."""
+"""`skyfleet eval`: run a trained policy (deterministic actor), an outside policy
+(``--policy module:function``: any callable from observations and masks to actions in one of the
+env's action modes, `brain.policy.CallableScheme`), or any scheme by name, for E episodes of a
+scenario and report the episode metrics with the same keys as `skyfleet run` (numbers are means
+over the episodes; `per_episode` lists each episode's summary). Each episode starts the scheme
+afresh (`reset`): a learning scheme such as `flao` learns again from scratch in each, and the
+first episode is `skyfleet run --seed S` of the scheme."""
 
 from __future__ import annotations
 
@@ -20,10 +22,26 @@ from skyfleet.commands import (
     scheme_from_args,
 )
 from skyfleet.errors import UsageError
+from skyfleet.lacnet.actions import ACTION_MODES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_options(p, "policy")
+    add_options(
+        p,
+        "policy",
+        policy={
+            "metavar": "PATH|bundled|MODULE:FUNCTION",
+            "help": "weights of a learned scheme (an exported actor .npz, a checkpoint, a "
+            "training output directory, or 'bundled'), or an outside policy: a callable "
+            "(obs, mask) -> actions named as module:function or file.py:function",
+        },
+    )
+    p.add_argument(
+        "--actions",
+        choices=sorted(ACTION_MODES),
+        help="the action mode an outside policy answers in (default: its `actions` attribute, "
+        "else hybrid)",
+    )
     p.add_argument(
         "--scheme",
         help=f"a scheme by name instead of a policy alone: one of {', '.join(scheme_names())} "
@@ -35,12 +53,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_options(p, "seed", seed={"help": "first episode seed (default: the scenario's)"})
 
 
-def evaluate(scheme, sc, seed: int, episodes: int, recorder=None) -> dict:
-    """Mean of `env.summary()` over `episodes` episodes (seeds seed, seed+1, …); a `recorder`
-    records them one after another on its one timeline."""
+def evaluate(
+    policy,
+    scenario="baseline",
+    seed: int | None = None,
+    episodes: int = 1,
+    recorder=None,
+    actions: str | None = None,
+) -> dict:
+    """Mean of `env.summary()` over `episodes` episodes (seeds seed, seed+1, …; default the
+    scenario's seed) of `scenario` (a `Scenario` or a shipped name or TOML path); a `recorder`
+    records them one after another on its one timeline. `policy` is a scheme (`reset`, `act`)
+    or an outside callable (obs, mask) -> actions in the mode `actions` (`CallableScheme`)."""
+    from skyfleet.brain.policy import CallableScheme
+    from skyfleet.config import Scenario, load_scenario
     from skyfleet.lacnet.env import LacnetEnv
     from skyfleet.lacnet.episode import run_episode
 
+    scheme = policy if hasattr(policy, "act") else CallableScheme(policy, actions)
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    seed = sc.seed if seed is None else int(seed)
     env = LacnetEnv(sc, seed=seed)
     per = []
     t0 = time.perf_counter()
@@ -71,14 +103,23 @@ def evaluate(scheme, sc, seed: int, episodes: int, recorder=None) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from skyfleet.brain.policy import check_actor, load_scheme_policy
+    from skyfleet.brain.policy import (
+        check_actor,
+        is_callable_spec,
+        load_callable,
+        load_scheme_policy,
+    )
     from skyfleet.lacnet.env import LacnetEnv
 
     if args.episodes < 1:
         raise UsageError(f"--episodes = {args.episodes}: expected a positive integer")
     if args.scheme is None and args.policy is None:
         raise UsageError("give --policy PATH (a trained policy) or --scheme NAME")
-    if args.scheme is None:
+    if args.actions is not None and (args.policy is None or not is_callable_spec(args.policy)):
+        raise UsageError("--actions: only an outside policy (--policy module:function) takes it")
+    if args.scheme is None and is_callable_spec(args.policy):
+        scheme = load_callable(args.policy, args.actions)
+    elif args.scheme is None:
         scheme = load_scheme_policy(args.policy)
     else:
         scheme = scheme_from_args(args)

@@ -1,7 +1,10 @@
 """The env's action modes: one table entry per form an agent's action may take (`ACTION_MODES`).
 
 Every mode declares one gymnasium space per agent and decodes the agents' actions into the slot's
-arrays, target (N,) in 0..K and control (N, 4) in physical units (`lacnet.controls`):
+arrays, target (N,) in 0..K and control (N, 4) in physical units (`lacnet.controls`): `decode`
+from the PettingZoo dict of the agents' actions, `from_arrays` from the fleet's actions as
+arrays, (N, …) for one env or (E, N, …) for a batched one — what an outside policy returns for
+`skyfleet eval` (`brain.policy.CallableScheme`):
 
 - ``"hybrid"`` (the default): ``Dict(target=Discrete(K + 1), control=Box(low_i, high_i))`` in
   physical units, per aircraft bounds (`slot.control_bounds`). A missing ``"control"`` holds
@@ -75,6 +78,11 @@ class HybridActions:
                 control[i] = np.asarray(act["control"], dtype=np.float64).reshape(4)
         return target, control
 
+    def from_arrays(self, env: ActionEnv, actions: Any):
+        """`actions`: (target (…, N), control (…, N, 4) physical)."""
+        target, control = actions
+        return np.asarray(target, dtype=np.int64), np.asarray(control, dtype=np.float64)
+
     def mask(self, row: np.ndarray) -> Any:
         return {"target": row, "control": None}
 
@@ -93,7 +101,11 @@ class DiscreteActions:
         target = np.zeros(env.n, dtype=np.int64)
         for i, act in _rows(env, actions):
             target[i] = int(np.asarray(act).reshape(-1)[0])
-        return target, hold_station(env.control_high)
+        return self.from_arrays(env, target)
+
+    def from_arrays(self, env: ActionEnv, actions: Any):
+        """`actions`: target (…, N)."""
+        return np.asarray(actions, dtype=np.int64), hold_station(env.control_high)
 
     def mask(self, row: np.ndarray) -> Any:
         return row
@@ -114,9 +126,16 @@ class ContinuousActions:
         a = np.zeros((env.n, k1 + 4))
         for i, act in _rows(env, actions):
             a[i] = np.asarray(act, dtype=np.float64).reshape(k1 + 4)
-        return decode_continuous(
-            a, env.observations, env.action_mask, ControlDecoding.from_env(env)
-        )
+        return self.from_arrays(env, a)
+
+    def from_arrays(self, env: ActionEnv, actions: Any):
+        """`actions`: (…, N, K + 1 + 4) in [−1, 1], decoded against the current slot."""
+        *lead, k1 = np.shape(env.action_mask)
+        want = (*lead, k1 + 4)
+        if np.shape(actions) != want:
+            raise ValueError(f"shape {np.shape(actions)}: expected {want}")
+        dec = ControlDecoding.from_env(env)
+        return decode_continuous(actions, env.observations, env.action_mask, dec)
 
     def mask(self, row: np.ndarray) -> Any:
         return row
