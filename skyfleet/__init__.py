@@ -50,6 +50,7 @@ def make_vec_env(
     num_envs: int = 8,
     seed: int | None = None,
     rng: str = "exact",
+    actions: str = "hybrid",
     **overrides: Any,
 ) -> Any:
     """E LACNet episodes stepped as (E, N, …) arrays (`skyfleet.lacnet.vec.VecLacnetEnv`).
@@ -57,8 +58,11 @@ def make_vec_env(
     Without the chain (``trust.enabled`` is set to false). ``rng="exact"``: env e is identical
     to ``make_env(name_or_path, seed=seed + e)`` reset with episode ``seed + e``;
     ``rng="batched"``: one random stream for the batch, statistically indistinguishable.
-    Overrides as for `make_env`.
+    `actions` as for `make_env`, each agent's action with a leading env axis. Overrides as for
+    `make_env`.
     """
     from skyfleet.lacnet.vec import make_vec_env as _make_vec_env
 
-    return _make_vec_env(name_or_path, num_envs=num_envs, seed=seed, rng=rng, **overrides)
+    return _make_vec_env(
+        name_or_path, num_envs=num_envs, seed=seed, rng=rng, actions=actions, **overrides
+    )

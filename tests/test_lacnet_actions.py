@@ -189,3 +189,32 @@ def test_state_with_neighbour_slots():
     np.testing.assert_array_equal(rows[:, :per].ravel(), st)
     np.testing.assert_array_equal(rows[:, per:], np.stack(list(obs.values()))[:, lay.nbr_start :])
     assert rows.shape[1] == per + lay.k * len(lay.nbr_names)
+
+
+@pytest.mark.parametrize("actions", sorted(ACTION_MODES))
+def test_the_batched_env_takes_every_mode_with_an_env_axis(actions):
+    e, s, over = 3, 9, {"trust.enabled": False, **SMALL}
+    vec = skyfleet.make_vec_env("train_baseline", num_envs=e, seed=s, actions=actions, **over)
+    singles = [
+        skyfleet.make_env("train_baseline", seed=s + i, actions=actions, **over) for i in range(e)
+    ]
+    _, vinfos = vec.reset(seed=s)
+    infos = [env.reset(seed=s + i)[1] for i, env in enumerate(singles)]
+    for _ in range(8):
+        per_env = [{a: singles[i].action_space(a).sample() for a in vec.agents} for i in range(e)]
+        if actions == "hybrid":
+            batch = {
+                a: {k: np.stack([p[a][k] for p in per_env]) for k in ("target", "control")}
+                for a in vec.agents
+            }
+        else:
+            batch = {a: np.stack([p[a] for p in per_env]) for a in vec.agents}
+        _, vrew, _, _, vinfos = vec.step(batch)
+        for i, env in enumerate(singles):
+            _, rew, _, _, infos[i] = env.step(per_env[i])
+            np.testing.assert_array_equal([vrew[a][i] for a in env.agents], list(rew.values()))
+            np.testing.assert_array_equal(vec.observations[i], env.observations)
+        key = vec.actions.mask_key
+        m = vinfos["uav_1"][key]
+        m = m["target"] if actions == "hybrid" else m
+        np.testing.assert_array_equal(m, vec.action_mask[:, 1])

@@ -1,10 +1,10 @@
 """The env's action modes: one table entry per form an agent's action may take (`ACTION_MODES`).
 
 Every mode declares one gymnasium space per agent and decodes the agents' actions into the slot's
-arrays, target (N,) in 0..K and control (N, 4) in physical units (`lacnet.controls`): `decode`
-from the PettingZoo dict of the agents' actions, `from_arrays` from the fleet's actions as
-arrays, (N, …) for one env or (E, N, …) for a batched one — what an outside policy returns for
-`skyfleet eval` (`brain.policy.CallableScheme`):
+arrays, target (…, N) in 0..K and control (…, N, 4) in physical units (`lacnet.controls`),
+with a leading env axis for the batched env (`vec.VecLacnetEnv`): `decode` from the PettingZoo
+dict of the agents' actions, `from_arrays` from the fleet's actions as arrays — what an outside
+policy returns for `skyfleet eval` (`brain.policy.CallableScheme`):
 
 - ``"hybrid"`` (the default): ``Dict(target=Discrete(K + 1), control=Box(low_i, high_i))`` in
   physical units, per aircraft bounds (`slot.control_bounds`). A missing ``"control"`` holds
@@ -27,12 +27,22 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
-from gymnasium import spaces
 
 from skyfleet.lacnet.controls import ControlDecoding, decode_controls, hold_station
+
+if TYPE_CHECKING:
+    from gymnasium import spaces
+
+
+def _spaces():
+    """gymnasium's spaces, imported when a space is asked for: the batched env, which declares
+    none, and the numpy runtime never load gymnasium."""
+    from gymnasium import spaces
+
+    return spaces
 
 
 class ActionEnv(Protocol):
@@ -52,9 +62,19 @@ class ActionEnv(Protocol):
     def action_mask(self) -> np.ndarray: ...
 
 
-def _rows(env: ActionEnv, actions: Mapping[str, Any]) -> list[tuple[int, Any]]:
-    """(agent index, action) of the agents that acted."""
-    return [(i, actions[a]) for i, a in enumerate(env.possible_agents) if a in actions]
+def _stack(
+    env: ActionEnv, actions: Mapping[str, Any], get: Any, tail: tuple[int, ...], fill: Any
+) -> np.ndarray:
+    """The agents' `get(action)` as one array (…, N, *tail), (E, N, …) for a batched env
+    (`num_envs`), each agent's entry (E, *tail); `fill` (…, N, *tail) where an agent did not
+    act or `get` gives None."""
+    lead = (env.num_envs,) if hasattr(env, "num_envs") else ()
+    out = np.array(fill, dtype=np.float64)
+    for i, a in enumerate(env.possible_agents):
+        value = get(actions[a]) if a in actions else None
+        if value is not None:
+            out[..., i, :] = np.asarray(value, dtype=np.float64).reshape(*lead, *tail)
+    return out
 
 
 @dataclass(frozen=True)
@@ -65,18 +85,17 @@ class HybridActions:
     mask_key: str = "action_mask"
 
     def space(self, env: ActionEnv, i: int) -> spaces.Space:
+        spaces = _spaces()
         low = env.control_low[i].astype(np.float32)
         high = env.control_high[i].astype(np.float32)
         return spaces.Dict({"target": spaces.Discrete(env.k + 1), "control": spaces.Box(low, high)})
 
     def decode(self, env: ActionEnv, actions: Mapping[str, Any]):
-        target = np.zeros(env.n, dtype=np.int64)
-        control = hold_station(env.control_high)
-        for i, act in _rows(env, actions):
-            target[i] = int(np.asarray(act["target"]).reshape(-1)[0])
-            if act.get("control") is not None:
-                control[i] = np.asarray(act["control"], dtype=np.float64).reshape(4)
-        return target, control
+        zero = np.zeros((*np.shape(env.action_mask)[:-1], 1))
+        target = _stack(env, actions, lambda a: a["target"], (1,), zero)[..., 0]
+        hold = hold_station(env.control_high)
+        control = _stack(env, actions, lambda a: a.get("control"), (4,), hold)
+        return self.from_arrays(env, (target, control))
 
     def from_arrays(self, env: ActionEnv, actions: Any):
         """`actions`: (target (…, N), control (…, N, 4) physical)."""
@@ -95,13 +114,11 @@ class DiscreteActions:
     mask_key: str = "action_mask"
 
     def space(self, env: ActionEnv, i: int) -> spaces.Space:
-        return spaces.Discrete(env.k + 1)
+        return _spaces().Discrete(env.k + 1)
 
     def decode(self, env: ActionEnv, actions: Mapping[str, Any]):
-        target = np.zeros(env.n, dtype=np.int64)
-        for i, act in _rows(env, actions):
-            target[i] = int(np.asarray(act).reshape(-1)[0])
-        return self.from_arrays(env, target)
+        zero = np.zeros((*np.shape(env.action_mask)[:-1], 1))
+        return self.from_arrays(env, _stack(env, actions, lambda a: a, (1,), zero)[..., 0])
 
     def from_arrays(self, env: ActionEnv, actions: Any):
         """`actions`: target (…, N)."""
@@ -119,14 +136,12 @@ class ContinuousActions:
     mask_key: str = "target_mask"
 
     def space(self, env: ActionEnv, i: int) -> spaces.Space:
-        return spaces.Box(-1.0, 1.0, (env.k + 1 + 4,), np.float32)
+        return _spaces().Box(-1.0, 1.0, (env.k + 1 + 4,), np.float32)
 
     def decode(self, env: ActionEnv, actions: Mapping[str, Any]):
-        k1 = env.k + 1
-        a = np.zeros((env.n, k1 + 4))
-        for i, act in _rows(env, actions):
-            a[i] = np.asarray(act, dtype=np.float64).reshape(k1 + 4)
-        return self.from_arrays(env, a)
+        *lead, k1 = np.shape(env.action_mask)
+        zero = np.zeros((*lead, k1 + 4))
+        return self.from_arrays(env, _stack(env, actions, lambda a: a, (k1 + 4,), zero))
 
     def from_arrays(self, env: ActionEnv, actions: Any):
         """`actions`: (…, N, K + 1 + 4) in [−1, 1], decoded against the current slot."""

@@ -38,6 +38,7 @@ from skyfleet.config import Scenario, load_scenario, replace
 from skyfleet.flight.guidance import orbit_radius_limit
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.lacnet import slot as ph
+from skyfleet.lacnet.actions import action_mode
 from skyfleet.lacnet.adversaries import BYZANTINE
 from skyfleet.lacnet.chain import ChainModel, make_chain
 from skyfleet.lacnet.draws import SlotDraws
@@ -73,11 +74,14 @@ class VecLacnetEnv:
         seed: int | None = None,
         rng: str = "exact",
         hardware_seed: int | None = None,
+        actions: str = "hybrid",
     ) -> None:
         """`seed`: env e is `LacnetEnv(scenario, seed=seed + e)` (its hardware drawn from seed
         + e); `hardware_seed`: every env's hardware drawn from that one seed instead (E
         episodes on one set of aircraft and devices, as one `LacnetEnv(seed=hardware_seed)`
-        runs them one after another: what the trainer's batched episodes are)."""
+        runs them one after another: what the trainer's batched episodes are); `actions`: the
+        form of `step`'s actions, as `LacnetEnv`'s (`skyfleet.lacnet.actions`), each agent's
+        with a leading env axis (`step_arrays` takes the physical arrays whatever the mode)."""
         sc = scenario
         if not supports(sc):
             raise ValueError(
@@ -90,6 +94,7 @@ class VecLacnetEnv:
         if rng not in RNG_MODES:
             raise ValueError(f"rng = {rng!r}: expected one of {', '.join(RNG_MODES)}")
         self.scenario = sc
+        self.actions = action_mode(actions)
         self.num_envs = e = int(num_envs)
         self.rng_mode = rng
         self.n = n = sc.n_uav
@@ -316,18 +321,11 @@ class VecLacnetEnv:
         return self._obs_dict(), self._info_dict()
 
     def step(self, actions: dict[str, Any]):
-        """`ParallelEnv.step` with a leading env axis: each agent's action is
-        {"target": (E,), "control": (E, 4)}; rewards, terminations and truncations are (E,)."""
-        e, n = self.num_envs, self.n
-        target = np.zeros((e, n), dtype=np.int64)
-        control = np.concatenate([np.zeros((e, n, 2)), self._ctrl_high[..., 2:]], axis=2)
-        for i, a in enumerate(self.possible_agents):
-            act = actions.get(a)
-            if act is None:
-                continue
-            target[:, i] = np.asarray(act["target"]).reshape(e)
-            control[:, i] = np.asarray(act["control"], dtype=np.float64).reshape(e, 4)
-        rewards = self.step_arrays(target, control)
+        """`ParallelEnv.step` with a leading env axis: each agent's action is its mode's with
+        a leading env axis (hybrid: {"target": (E,), "control": (E, 4)}; discrete: (E,);
+        continuous: (E, K+1+4)); rewards, terminations and truncations are (E,)."""
+        e = self.num_envs
+        rewards = self.step_arrays(*self.actions.decode(self, actions))
         done = self.slot >= self.scenario.sim.slots
         obs, infos = self._obs_dict(), self._info_dict()
         rew = {a: rewards[:, i] for i, a in enumerate(self.agents)}
@@ -341,10 +339,8 @@ class VecLacnetEnv:
         return {a: self._obs[:, i] for i, a in enumerate(self.agents)}
 
     def _info_dict(self) -> dict[str, dict]:
-        return {
-            a: {"action_mask": {"target": self._mask[:, i], "control": None}}
-            for i, a in enumerate(self.agents)
-        }
+        key, mode = self.actions.mask_key, self.actions
+        return {a: {key: mode.mask(self._mask[:, i])} for i, a in enumerate(self.agents)}
 
 
 def make_vec_env(
@@ -352,6 +348,7 @@ def make_vec_env(
     num_envs: int = 8,
     seed: int | None = None,
     rng: str = "exact",
+    actions: str = "hybrid",
     **overrides: Any,
 ) -> VecLacnetEnv:
     """E envs of a shipped scenario name, a TOML path or a `Scenario`, without the chain
@@ -360,7 +357,7 @@ def make_vec_env(
     sc = name_or_path if isinstance(name_or_path, Scenario) else load_scenario(name_or_path)
     overrides = {"trust.enabled": False, **overrides}
     sc = replace(sc, **overrides)
-    return VecLacnetEnv(sc, num_envs, seed=seed, rng=rng)
+    return VecLacnetEnv(sc, num_envs, seed=seed, rng=rng, actions=actions)
 
 
 __all__ = ["OBS_BOUND", "RNG_MODES", "VecLacnetEnv", "make_vec_env"]
