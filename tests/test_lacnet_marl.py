@@ -103,7 +103,7 @@ def _experiment(algorithm, continuous, tmp_path):
     cfg.prefer_continuous_actions = continuous
     cfg.render = False
     cfg.loggers = []
-    cfg.create_json = False
+    cfg.create_json = True  # BenchMARL evaluates only where something records the result
     cfg.save_folder = str(tmp_path)
     keep = Keep()
     ex = Experiment(
@@ -126,7 +126,9 @@ def test_benchmarl_trains_on_the_task_and_reads_its_metrics(algorithm, continuou
     ex, keep = _experiment(getattr(algorithms, algorithm), continuous, tmp_path)
     assert ex.continuous_actions is continuous
     assert ex.total_frames == 300 and len(keep.collected) == 3
-    for m in keep.collected:
+    # the evaluation rollouts are whole 25-slot episodes: before training and at its end
+    assert len(keep.evaluated) == 2
+    for m in keep.collected + keep.evaluated:
         assert 0.0 < m["tcr"] < 1.0 and m["delay_s"] > 0 and m["energy_system_j"] > 0
         assert 0.0 <= m["malicious_share"] <= 1.0
     assert LacnetTask.log_info(ex.test_env.rollout(5)).keys() == {
