@@ -97,6 +97,21 @@ def _add_clock_options(p: argparse.ArgumentParser) -> None:
         help="launcher: vehicles share one clock and run as fast as the CPUs allow",
     )
     p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a parameter's value at boot, e.g. WPNAV_SPEED=2500 (repeatable; ArduPilot "
+        "SITL's --defaults)",
+    )
+    p.add_argument(
+        "--stream-all",
+        action="store_true",
+        help="stream the default telemetry to every peer unasked (default: as a stock "
+        "ArduCopter, nothing but HEARTBEAT until asked; PX4-encoded vehicles stream PX4's "
+        "defaults either way)",
+    )
+    p.add_argument(
         "--signing-key",
         metavar="FILE",
         help="MAVLink 2 signing key (32 bytes, raw or 64 hex digits): sign everything sent and "
@@ -144,6 +159,17 @@ def _fence(args):
     return Fence(lat, lon, e, n)
 
 
+def _params(items: list[str]) -> tuple[tuple[str, float], ...]:
+    out = []
+    for item in items:
+        name, _, value = item.partition("=")
+        try:
+            out.append((name.strip(), float(value)))
+        except ValueError:
+            raise UsageError(f"--param {item!r}: expected NAME=VALUE, a number") from None
+    return tuple(out)
+
+
 def _signing_key(path: str | None) -> bytes | None:
     from sitl.signing import read_key
 
@@ -186,6 +212,8 @@ def _run_vehicle(args) -> int:
         extra_out=tuple(outs),
         autopilot=args.autopilot,
         signing_key=_signing_key(args.signing_key),
+        stream_all=args.stream_all,
+        params=_params(args.param),
     )
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -246,6 +274,9 @@ def _run_launcher(args) -> int:
     for o in args.out:
         _host_port(o)
     _signing_key(args.signing_key)  # one line now rather than N failed children
+    from sitl.params import default_params
+
+    default_params(1, 1.0, args.v_max, args.autopilot, _params(args.param))  # and these
     return launch(
         spawns,
         base_port=args.base_port,
@@ -258,4 +289,6 @@ def _run_launcher(args) -> int:
         outs=tuple(args.out),
         autopilot=args.autopilot,
         signing_key_file=args.signing_key,
+        stream_all=args.stream_all,
+        params=tuple(args.param),
     )

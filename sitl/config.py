@@ -9,6 +9,9 @@ TICK_HZ = 50.0
 LOCKSTEP_QUANTUM_S = 0.1
 """Under lockstep a vehicle may run this far (5 ticks) ahead of the slowest one."""
 AUTOPILOT_NAMES = ("ardupilot", "px4")
+READY_AFTER_S = 4.0
+"""Boot to ready on the ground (home set, 3D fix, pre-arm checks pass), sim s: a stock
+ArduCopter SITL refuses to arm for its first seconds ("AHRS: waiting for home")."""
 """`--autopilot` choices: whose mode encoding and mode rules the vehicle speaks."""
 
 
@@ -58,11 +61,23 @@ class VehicleConfig:
     """Extra destinations that always get telemetry (ArduPilot SITL's --out)."""
     autopilot: str = "ardupilot"
     """Whose mode encoding and mode rules: one of AUTOPILOT_NAMES."""
+    stream_all: bool = False
+    """Stream the default telemetry set to every peer unasked (the old, lenient behaviour).
+    False: as a stock ArduCopter, nothing but HEARTBEAT until a client asks (SET_MESSAGE_INTERVAL,
+    REQUEST_DATA_STREAM, MAV_CMD_REQUEST_MESSAGE); a PX4-encoded vehicle streams PX4's
+    defaults either way."""
+    ready_after_s: float = READY_AFTER_S
+    """Sim seconds after boot before a vehicle on the ground has its home and a 3D fix and may
+    arm (as ArduCopter's EKF and GPS settle); a vehicle spawned in the air is ready at once."""
+    params: tuple[tuple[str, float], ...] = ()
+    """Parameter values at boot (name, value), as ArduPilot SITL's ``--defaults`` file."""
     signing_key: bytes | None = None
     """MAVLink 2 signing key (32 bytes): sign what is sent, refuse what is not signed with it
     (`sitl.signing`); None: an unsigned link until a SETUP_SIGNING sets one."""
 
     def __post_init__(self) -> None:
+        if not (0.0 <= self.ready_after_s <= 600.0):
+            raise ValueError(f"ready_after_s = {self.ready_after_s}: must be in [0, 600] s")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError(f"signing key of {len(self.signing_key)} bytes: expected 32")
         if not (0 <= self.instance <= 254):

@@ -52,6 +52,8 @@ class Flight:
         self.mode = Mode.LOITER if self.armed else Mode.GUIDED
         self.guid = Guidance()
         self.armed_on_ground_s = 0.0
+        self.ready_at_s = 0.0 if self.armed else cfg.ready_after_s
+        """When home is set and the fix good (sim s): arming is refused before."""
         self.fence = FenceLimiter(cfg.fence, origin)
         self.gcs = GcsWatchdog()
         self.touchdown = TouchdownDetector()
@@ -97,6 +99,8 @@ class Flight:
         if self.armed:
             return ACCEPTED, ""
         if not force and self.params["ARMING_CHECK"]:
+            if not self.ready(sim_s):
+                return FAILED, "Arm: AHRS: waiting for home"
             if self.mode not in ARMABLE_MODES:
                 return FAILED, f"PreArm: Mode {self.mode_name(self.mode)} not armable"
             if not self.landed:
@@ -107,6 +111,10 @@ class Flight:
         self.ctl.reset()
         self.out.text(INFO, "Arming motors")
         return ACCEPTED, ""
+
+    def ready(self, sim_s: float) -> bool:
+        """Home set and a 3D fix: what a stock autopilot waits for after boot."""
+        return sim_s + 1e-9 >= self.ready_at_s
 
     def disarm(self, why: str) -> None:
         self.armed = False

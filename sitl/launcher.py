@@ -36,6 +36,8 @@ def vehicle_argv(
     outs: tuple[str, ...] = (),
     autopilot: str = "ardupilot",
     signing_key_file: str | None = None,
+    stream_all: bool = False,
+    params: tuple[str, ...] = (),
 ) -> list[str]:
     argv = [
         sys.executable,
@@ -68,6 +70,10 @@ def vehicle_argv(
         argv += ["--out", o]
     if signing_key_file:
         argv += ["--signing-key", signing_key_file]
+    if stream_all:
+        argv.append("--stream-all")
+    for p in params:
+        argv += ["--param", p]
     return argv
 
 
@@ -83,6 +89,8 @@ def launch(
     outs: tuple[str, ...] = (),
     autopilot: str = "ardupilot",
     signing_key_file: str | None = None,
+    stream_all: bool = False,
+    params: tuple[str, ...] = (),
     out=sys.stdout,
     ready_timeout_s: float = 60.0,
 ) -> int:
@@ -114,6 +122,8 @@ def launch(
                 outs,
                 autopilot,
                 signing_key_file,
+                stream_all,
+                params,
             )
             procs.append(_spawn(argv))
         if not _announce(procs, out, time.monotonic() + ready_timeout_s):

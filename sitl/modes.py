@@ -73,11 +73,19 @@ class Limits:
     guid_timeout_s: float
 
     @classmethod
-    def from_params(cls, p, v_max_mps: float, timeout_param: str | None = "GUID_TIMEOUT") -> Limits:
+    def from_params(
+        cls,
+        p,
+        v_max_mps: float,
+        timeout_param: str | None = "GUID_TIMEOUT",
+        v_xy_mps: float | None = None,
+    ) -> Limits:
         """`timeout_param` None: no velocity-setpoint timeout in guidance (PX4's offboard loss
-        is a failsafe instead)."""
+        is a failsafe instead). `v_xy_mps`: the horizontal speed limit of position targets and
+        guided velocities (default ArduCopter's WPNAV_SPEED), never above v_max."""
+        v_xy = p["WPNAV_SPEED"] / 100.0 if v_xy_mps is None else v_xy_mps
         return cls(
-            v_xy=min(p["WPNAV_SPEED"] / 100.0, v_max_mps),
+            v_xy=min(v_xy, v_max_mps),
             v_up=p["WPNAV_SPEED_UP"] / 100.0,
             v_dn=p["WPNAV_SPEED_DN"] / 100.0,
             accel=p["WPNAV_ACCEL"] / 100.0,
@@ -175,6 +183,9 @@ class Velocity:
             return Step(_to_target(s.pos_ned, g.target_ned_m, lim), g, text)
         dt = 1.0 / TICK_HZ
         vn, ve, vd = g.vel_ned_mps
+        sp = math.hypot(vn, ve)
+        if sp > lim.v_xy:  # as ArduCopter: a faster setpoint is flown at WPNAV_SPEED
+            vn, ve = vn * lim.v_xy / sp, ve * lim.v_xy / sp
         tn, te, td = g.target_ned_m
         tn, te, td = tn + vn * dt, te + ve * dt, td + vd * dt
         n, e, d = s.pos_ned

@@ -134,6 +134,7 @@ _PX4_OFFBOARD: tuple[tuple, ...] = (
     ("COM_OF_LOSS_T", 1.0, REAL32, 0.1, 60.0, "s without offboard setpoints: signal lost"),
     ("COM_OBL_RC_ACT", 5, INT32, 3, 5, "offboard-loss action: 3 Return, 4 Land, 5 Hold"),
     ("MIS_TAKEOFF_ALT", 2.5, REAL32, 1.0, 80.0, "takeoff height above home when none is given, m"),
+    ("MPC_XY_VEL_MAX", 12.0, REAL32, 0.0, 40.0, "horizontal speed limit of position control, m/s"),
 )
 """PX4's offboard and takeoff parameters; in a PX4 vehicle they stand where GUID_TIMEOUT is."""
 
@@ -148,14 +149,29 @@ def _rows(autopilot: str) -> tuple[tuple, ...]:
 
 
 def default_params(
-    sysid: int, speedup: float, v_max_mps: float, autopilot: str = "ardupilot"
+    sysid: int,
+    speedup: float,
+    v_max_mps: float,
+    autopilot: str = "ardupilot",
+    defaults: tuple[tuple[str, float], ...] = (),
 ) -> list[Param]:
-    """The table, in the order PARAM_REQUEST_LIST streams it (PX4: with its offboard rows)."""
+    """The table, in the order PARAM_REQUEST_LIST streams it (PX4: with its offboard rows);
+    `defaults` replace the table's values at boot (ArduPilot SITL's ``--defaults`` file),
+    checked as a PARAM_SET is (ValueError naming the parameter)."""
     given = {"SYSID_THISMAV": sysid, "SIM_SPEEDUP": speedup, "SIM_VEL_MAX": v_max_mps}
-    return [
+    params = [
         Param(name, given[name] if value is None else value, *rest)
         for name, value, *rest in _rows(autopilot)
     ]
+    table = ParamTable(params)
+    for name, value in defaults:
+        p = table.get(name)
+        if p is not None and p.readonly:
+            raise ValueError(f"parameter {name} is set by the vehicle, not by --param")
+        ok, why = table.set(name, value)
+        if not ok:
+            raise ValueError(f"--param {name}={value:g}: {why}")
+    return params
 
 
 class ParamTable:

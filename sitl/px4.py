@@ -51,7 +51,10 @@ class Px4Flight(Flight):
 
     def limits(self) -> Limits:
         # no setpoint timeout inside OFFBOARD's guidance: losing the stream leaves OFFBOARD
-        return Limits.from_params(self.params, self.cfg.v_max_mps, timeout_param=None)
+        p = self.params
+        return Limits.from_params(
+            p, self.cfg.v_max_mps, timeout_param=None, v_xy_mps=p["MPC_XY_VEL_MAX"]
+        )
 
     def offboard_signal(self, now: Now) -> bool:
         """A setpoint arrived within COM_OF_LOSS_T (on either clock), as PX4's offboard check."""

@@ -63,7 +63,6 @@ DEFAULT_INTERVALS_S: dict[int, float] = {
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
     C.MAV_DATA_STREAM_EXTENDED_STATUS: (
         C.MAVLINK_MSG_ID_SYS_STATUS,
-        C.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
         C.MAVLINK_MSG_ID_GPS_RAW_INT,
     ),
     C.MAV_DATA_STREAM_POSITION: (
@@ -77,7 +76,9 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
         C.MAVLINK_MSG_ID_SYSTEM_TIME,
     ),
 }
-"""REQUEST_DATA_STREAM groups (the older stream-rate API many scripts still use)."""
+"""REQUEST_DATA_STREAM groups (the older stream-rate API many scripts still use). As in
+ArduCopter, no group carries EXTENDED_SYS_STATE or HOME_POSITION: only SET_MESSAGE_INTERVAL
+(or MAV_CMD_REQUEST_MESSAGE) gets them."""
 
 
 @dataclass(frozen=True)
@@ -103,6 +104,8 @@ class Snapshot:
     batt_capacity_mah: float
     counters: object
     load_permille: int = 0
+    ready: bool = True
+    """Home set and a 3D fix (`Flight.ready`): before, no fix, no home, pre-arm unhealthy."""
 
 
 # --- encoders: Snapshot → message ---------------------------------------------------------
@@ -234,7 +237,7 @@ def gps_raw_int(s: Snapshot):
     gs = math.hypot(vn, ve)
     return ENC.gps_raw_int_encode(
         time_usec=int(s.sim_s * 1e6),
-        fix_type=C.GPS_FIX_TYPE_3D_FIX,
+        fix_type=C.GPS_FIX_TYPE_3D_FIX if s.ready else C.GPS_FIX_TYPE_NO_FIX,
         lat=int(round(s.state.lat_deg * 1e7)),
         lon=int(round(s.state.lon_deg * 1e7)),
         alt=_alt_mm(s),
@@ -251,7 +254,7 @@ def sys_status(s: Snapshot):
     health = SENSORS | GEOFENCE
     if s.fence_breached:
         health &= ~GEOFENCE
-    if (s.mode in ARMABLE_MODES and s.landed) or s.armed:
+    if (s.ready and s.mode in ARMABLE_MODES and s.landed) or s.armed:
         health |= PREARM
     volts, amps, rem = battery(s)
     total = c.frames + c.bad_frames
@@ -345,8 +348,10 @@ class LoadMeter:
 class Telemetry:
     """When each message is due (sim time) and what REQUEST_DATA_STREAM / intervals change."""
 
-    def __init__(self, load: LoadMeter) -> None:
-        self.intervals_s = dict(DEFAULT_INTERVALS_S)
+    def __init__(self, load: LoadMeter, stream_all: bool = True) -> None:
+        """`stream_all`: every message of `DEFAULT_INTERVALS_S` streamed from the start (PX4's
+        way, and the lenient mode); otherwise nothing until a client asks (ArduCopter's)."""
+        self.intervals_s = dict(DEFAULT_INTERVALS_S) if stream_all else {}
         self.next_due_s = {m: 0.0 for m in self.intervals_s}
         self.next_heartbeat_s = 0.0
         self.load = load
@@ -391,8 +396,15 @@ class Telemetry:
             self.intervals_s[msgid] = interval_us / 1e6
         else:
             return C.MAV_RESULT_DENIED, f"Interval {interval_us:g} us out of range"
-        self.next_due_s[msgid] = now
+        self._align(msgid, now)
         return C.MAV_RESULT_ACCEPTED, ""
+
+    def _align(self, msgid: int, now: float) -> None:
+        """The message is next due at the first multiple of its interval from now, so messages
+        at one rate go out on the same ticks (one instant), whenever each was asked for."""
+        interval = self.intervals_s.get(msgid)
+        if interval is not None:
+            self.next_due_s[msgid] = math.ceil(now / interval - 1e-9) * interval
 
     def request_data_stream(self, m, now: float) -> None:
         if m.req_stream_id == C.MAV_DATA_STREAM_ALL:
@@ -404,4 +416,4 @@ class Telemetry:
                 self.intervals_s.pop(msgid, None)
             else:
                 self.intervals_s[msgid] = 1.0 / min(max(m.req_message_rate, 1), 50)
-                self.next_due_s[msgid] = now
+                self._align(msgid, now)

@@ -117,7 +117,9 @@ class Vehicle:
         self.ctl = Controller(ControlConfig(physics_hz=config.physics_hz, vel_hz=TICK_HZ))
         lockstep = config.lockstep_file
         sim_speedup = config.speedup if not lockstep else 0.0  # SIM_SPEEDUP 0: lockstep
-        params = default_params(self.sysid, sim_speedup, config.v_max_mps, config.autopilot)
+        params = default_params(
+            self.sysid, sim_speedup, config.v_max_mps, config.autopilot, config.params
+        )
         self.params = ParamTable(params)
         if lockstep:
             self.clock: WallClock | LockstepClock = LockstepClock(
@@ -137,7 +139,8 @@ class Vehicle:
         self.start_unix_s = unix_s()
         self.running = True
         self.consumed_mah = 0.0
-        self.telemetry = Telemetry(LoadMeter(wall_s()))
+        streams = config.stream_all or config.autopilot == "px4"  # PX4 streams by default
+        self.telemetry = Telemetry(LoadMeter(wall_s()), stream_all=streams)
         self.param_protocol = ParamProtocol(self.params, self.out, MAX_PEERS)
         self.missions = Missions(self.out)
         state = VehicleState.read(self.airframe, self.origin)
@@ -225,7 +228,10 @@ class Vehicle:
         if not self.link.listened_to:
             return
         snap = None
+        ready = self.flight.ready(self.sim_s)
         for msgid in tm.due(self.sim_s):
+            if msgid == mavlink.MAVLINK_MSG_ID_HOME_POSITION and not ready:
+                continue  # no home yet
             snap = snap or self.snapshot()
             self.link.send(tm.encode(msgid, snap, self.wall_s()))
 
@@ -250,6 +256,7 @@ class Vehicle:
             batt_capacity_mah=self.params["BATT_CAPACITY"],
             counters=self.counters,
             load_permille=self.telemetry.load.permille,
+            ready=f.ready(self.sim_s),
         )
 
     # ======================================================================================

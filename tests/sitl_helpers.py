@@ -85,8 +85,25 @@ class VehicleProcess:
         return err
 
 
-def connect(port: int, source_system: int = 255, timeout_s: float = 10.0):
-    """A pymavlink GCS link to a vehicle: udpout, send a GCS heartbeat, wait for the vehicle's."""
+STREAMED = (
+    "SYS_STATUS", "EXTENDED_SYS_STATE", "HOME_POSITION", "GPS_RAW_INT", "GLOBAL_POSITION_INT",
+    "LOCAL_POSITION_NED", "ATTITUDE", "VFR_HUD", "BATTERY_STATUS", "SYSTEM_TIME",
+)  # fmt: skip
+"""The telemetry a vehicle streams once asked (sitl's default rates)."""
+
+
+def ask_for_telemetry(conn) -> None:
+    """What a GCS does on connect to a stock autopilot (which streams nothing unasked):
+    SET_MESSAGE_INTERVAL 0 — the default rate — for each message it reads."""
+    for name in STREAMED:
+        msgid = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
+        ack = command(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED, name
+
+
+def connect(port: int, source_system: int = 255, timeout_s: float = 10.0, ask: bool = True):
+    """A pymavlink GCS link to a vehicle: udpout, send a GCS heartbeat, wait for the vehicle's,
+    then (`ask`) ask for its telemetry as a GCS does."""
     conn = mavutil.mavlink_connection(
         f"udpout:127.0.0.1:{port}", source_system=source_system, source_component=190
     )
@@ -94,8 +111,22 @@ def connect(port: int, source_system: int = 255, timeout_s: float = 10.0):
     while time.monotonic() < deadline:
         gcs_heartbeat(conn)
         if conn.wait_heartbeat(timeout=0.5) is not None:
+            conn.target_system = conn.target_system or 1
+            if ask:
+                ask_for_telemetry(conn)
             return conn
     raise TimeoutError(f"no heartbeat from 127.0.0.1:{port}")
+
+
+def arm(conn, timeout_s: float = 15.0):
+    """Arm, retrying while the vehicle is not ready yet (home, fix: a few seconds after boot),
+    as a GCS operator would; returns the last COMMAND_ACK."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        ack = command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        if (ack is not None and ack.result == 0) or time.monotonic() > deadline:
+            return ack
+        time.sleep(0.25)
 
 
 def gcs_heartbeat(conn) -> None:

@@ -9,7 +9,16 @@ import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_helpers import VehicleProcess, command, connect, latest, recv, set_mode, velocity_setpoint
+from sitl_helpers import (
+    VehicleProcess,
+    arm,
+    command,
+    connect,
+    latest,
+    recv,
+    set_mode,
+    velocity_setpoint,
+)
 
 from sitl.geo import GeoOrigin
 
@@ -156,7 +165,7 @@ def test_velocity_setpoints_take_over_a_takeoff_in_progress():
     conn = connect(v.port)
     try:
         assert set_mode(conn, GUIDED).result == mavlink.MAV_RESULT_ACCEPTED
-        assert command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+        assert arm(conn).result == 0
         ack = command(conn, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 30.0)
         assert ack.result == mavlink.MAV_RESULT_ACCEPTED
         up = recv(conn, "LOCAL_POSITION_NED", 20.0, cond=lambda m: -m.z > 5.0)

@@ -14,7 +14,7 @@ import math
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_helpers import VehicleProcess, command, connect, recv, set_mode, velocity_setpoint
+from sitl_helpers import VehicleProcess, arm, command, connect, recv, set_mode, velocity_setpoint
 
 GUIDED, LAND = 4, 9
 HOME = (47.397742, 8.545594, 488.0)
@@ -63,7 +63,7 @@ def test_connect_params_guided_arm_takeoff_fly_north_land(vehicle):
 
     ack = set_mode(conn, GUIDED)
     assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
-    ack = command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    ack = arm(conn)  # retried until the vehicle is ready (home, fix)
     assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
     assert recv(
         conn, "HEARTBEAT", 3, cond=lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED

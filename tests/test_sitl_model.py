@@ -54,8 +54,19 @@ def test_hover_holds_altitude_and_position():
     assert math.hypot(*log[-1][2]) < 0.05
 
 
-def test_guided_velocity_tracks_holds_altitude_and_is_limited_to_v_max():
+def test_guided_velocity_is_flown_at_most_at_wpnav_speed_as_arducopter():
+    """A stock vehicle (WPNAV_SPEED 1000 cm/s) takes a 20 m/s setpoint and flies 10 m/s."""
     v = _vehicle(spawn_agl_m=50.0)
+    v._set_mode(GUIDED)
+    log = _run(v, 10.0, lambda v: _setpoint(v, 20.0, 0.0, 0.0) if v.ticks % 5 == 0 else None)
+    speeds = [math.hypot(vel[0], vel[1]) for _, _, vel in log]
+    assert max(speeds) <= 12.0  # the position leash overshoots briefly, as ArduCopter's
+    assert all(9.5 < x < 10.5 for x in speeds[-100:])
+    assert v.counters.refused == 0
+
+
+def test_guided_velocity_tracks_holds_altitude_and_is_limited_to_v_max():
+    v = _vehicle(spawn_agl_m=50.0, params=(("WPNAV_SPEED", 2500.0),))
     v._set_mode(GUIDED)
     log = _run(v, 16.0, lambda v: _setpoint(v, 25.0, 0.0, 0.0) if v.ticks % 5 == 0 else None)
     speeds = [math.hypot(vel[0], vel[1]) for _, _, vel in log]
@@ -81,7 +92,7 @@ def test_brake_then_hold_after_stop_command():
 
 
 def test_takeoff_land_disarm_in_process():
-    v = _vehicle()
+    v = _vehicle(ready_after_s=0.0)
     v._set_mode(GUIDED)
     assert v._arm(True, False)[0] == mavlink.MAV_RESULT_ACCEPTED
     assert v._takeoff(10.0)[0] == mavlink.MAV_RESULT_ACCEPTED
@@ -198,7 +209,7 @@ def test_fence_ceiling_stops_a_climb():
 
 
 def test_auto_disarm_on_the_ground_and_arming_refused_in_rtl():
-    v = _vehicle()
+    v = _vehicle(ready_after_s=0.0)
     v.params.set("DISARM_DELAY", 2)
     v._set_mode(GUIDED)
     assert v._arm(True, False)[0] == mavlink.MAV_RESULT_ACCEPTED

@@ -134,7 +134,7 @@ def _host():
     origin = GeoOrigin(cfg.lat_deg, cfg.lon_deg, cfg.ground_alt_m)
     state = _state(pos=(0.0, 0.0, 0.0), agl=0.0)
     h = SimpleNamespace(cfg=cfg, params=params, out=out, origin=origin, modes=ARDUCOPTER,
-                        counters=Counters(), sim_s=2.0, wall_s=lambda: 100.0,
+                        counters=Counters(), sim_s=5.0, wall_s=lambda: 100.0,
                         telemetry=Telemetry(LoadMeter(0.0)))  # fmt: skip
     h.flight = Flight(cfg, params, ctl, origin, out, state)
     h.snapshot = lambda: None
@@ -145,6 +145,21 @@ def _cmd(h, cmd, *p):
     p = list(p) + [0.0] * (7 - len(p))
     on_command_long(h, _wire(GCS.command_long_encode(1, 1, cmd, 0, *p)), ADDR)
     return [(m.get_type(), m, to) for m, to in h.out.drain()]
+
+
+def test_arming_waits_for_home_and_fix_as_a_stock_autopilot():
+    """READY_AFTER_S (4 s) after boot on the ground: before it arming is refused with
+    ArduCopter's text, the pre-arm bit is unhealthy and there is no 3D fix."""
+    h = _host()
+    h.sim_s = 3.9
+    sent = _cmd(h, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    ack = [m for t, m, _ in sent if t == "COMMAND_ACK"][0]
+    assert ack.result == M.MAV_RESULT_FAILED and not h.flight.armed
+    assert any(t == "STATUSTEXT" and "waiting for home" in m.text for t, m, _ in sent)
+    assert not h.flight.ready(3.9) and h.flight.ready(4.0)
+    h.sim_s = 4.0
+    sent = _cmd(h, M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    assert [m for t, m, _ in sent if t == "COMMAND_ACK"][0].result == 0 and h.flight.armed
 
 
 def test_command_table_arms_acks_and_counts_refusals():
@@ -166,7 +181,7 @@ def test_command_table_arms_acks_and_counts_refusals():
 def test_takeoff_needs_arming_and_sets_a_target_above_the_spot():
     h = _host()
     assert h.flight.takeoff(10.0) == (M.MAV_RESULT_FAILED, "Takeoff: not armed")
-    h.flight.arm(True, False, 0.0)
+    h.flight.arm(True, False, 5.0)
     assert h.flight.takeoff(10.0)[0] == M.MAV_RESULT_ACCEPTED
     assert h.flight.guid.kind == Sub.TAKEOFF and h.flight.guid.target_ned_m == (0.0, 0.0, -10.0)
 

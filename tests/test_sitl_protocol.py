@@ -6,7 +6,15 @@ import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_helpers import VehicleProcess, command, connect, gcs_heartbeat, recv, set_mode
+from sitl_helpers import (
+    STREAMED,
+    VehicleProcess,
+    command,
+    connect,
+    gcs_heartbeat,
+    recv,
+    set_mode,
+)
 
 GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
 
@@ -18,6 +26,42 @@ def link():
     yield v, conn
     conn.close()
     v.stop()
+
+
+def test_a_stock_vehicle_streams_nothing_unasked_and_is_not_ready_at_boot():
+    """As ArduCopter with its stream rates at 0: HEARTBEAT only until asked; its groups carry
+    neither EXTENDED_SYS_STATE nor HOME_POSITION; arming is refused until home and fix."""
+    v = VehicleProcess(speedup=1.0)
+    conn = connect(v.port, ask=False)
+    try:
+        got = set()
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            m = recv(conn, list(STREAMED) + ["HEARTBEAT"], 0.3)
+            if m is not None:
+                got.add(m.get_type())
+        assert got == {"HEARTBEAT"}
+        ack = command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack.result == mavlink.MAV_RESULT_FAILED
+        conn.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_ALL, 4, 1)
+        gps = recv(conn, "GPS_RAW_INT", 1.0)
+        assert gps.fix_type < mavlink.GPS_FIX_TYPE_3D_FIX  # not ready yet (4 s after boot)
+        st = recv(conn, "SYS_STATUS", 1.0)
+        assert not st.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        got = set()
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            m = recv(conn, list(STREAMED), 0.3)
+            if m is not None:
+                got.add(m.get_type())
+        assert "GLOBAL_POSITION_INT" in got and "SYS_STATUS" in got
+        assert not got & {"EXTENDED_SYS_STATE", "HOME_POSITION"}
+        gps = recv(conn, "GPS_RAW_INT", 6.0, cond=lambda m: m.fix_type >= 3)
+        assert gps is not None  # ready after a few seconds
+        assert command(conn, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+    finally:
+        conn.close()
+        v.stop()
 
 
 def _rate_hz(conn, mtype: str, wall_s: float = 1.5) -> float:
@@ -128,18 +172,7 @@ def test_modes_set_mode_and_do_set_mode(link):
 
 def test_telemetry_set_and_default_rates(link):
     v, conn = link
-    wanted = {
-        "SYS_STATUS",
-        "EXTENDED_SYS_STATE",
-        "HOME_POSITION",
-        "GPS_RAW_INT",
-        "GLOBAL_POSITION_INT",
-        "LOCAL_POSITION_NED",
-        "ATTITUDE",
-        "VFR_HUD",
-        "BATTERY_STATUS",
-        "SYSTEM_TIME",
-    }
+    wanted = set(STREAMED)
     seen = set()
     end = time.monotonic() + 3.0
     while time.monotonic() < end and seen != wanted:

@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import common as M
 from sitl_helpers import (
     REPO,
     VehicleProcess,
+    arm,
     command,
     connect,
     free_base_port,
@@ -113,8 +114,9 @@ def test_px4_parameters_replace_guid_timeout():
     ardu = {p.name for p in default_params(1, 1.0, 25.0)}
     assert px4["COM_OF_LOSS_T"] == 1.0 and px4["COM_OBL_RC_ACT"] == 5  # Hold
     assert px4["MIS_TAKEOFF_ALT"] == 2.5 and "GUID_TIMEOUT" not in px4
-    px4_only = {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MIS_TAKEOFF_ALT"}
-    assert set(px4) - px4_only == ardu - {"GUID_TIMEOUT"} and len(px4) == len(ardu) + 2
+    assert px4["MPC_XY_VEL_MAX"] == 12.0  # PX4's default horizontal speed limit
+    px4_only = {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MIS_TAKEOFF_ALT", "MPC_XY_VEL_MAX"}
+    assert set(px4) - px4_only == ardu - {"GUID_TIMEOUT"} and len(px4) == len(ardu) + 3
 
 
 # --- the rules, without UDP -------------------------------------------------------------------
@@ -205,7 +207,7 @@ def test_takeoff_altitude_is_amsl_and_at_least_mis_takeoff_alt():
     takeoff = M.MAV_CMD_NAV_TAKEOFF
     above_30 = HOME_AMSL_M + 30
     assert _cmd(h, takeoff, 0, 0, 0, 0, 0, 0, above_30)[0] == M.MAV_RESULT_FAILED  # disarmed
-    h.flight.arm(True, False, 2.0)
+    h.flight.arm(True, False, 5.0)  # after READY_AFTER_S
     h.out.drain()
     assert _cmd(h, takeoff, 0, 0, 0, 0, 0, 0, above_30) == [
         "Takeoff to 30.0 m",
@@ -281,7 +283,7 @@ def test_px4_flight_offboard_stream_loss_and_land(px4_vehicle):
 
     # on the ground, disarmed: no stream, no OFFBOARD
     assert _mode_ack(conn, "OFFBOARD") == TEMP_REJECTED
-    assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+    assert arm(conn).result == M.MAV_RESULT_ACCEPTED
     nan = math.nan
     ack = command(conn, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, HOME_AMSL_M + 10.0)
     assert ack.result == M.MAV_RESULT_ACCEPTED

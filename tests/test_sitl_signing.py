@@ -13,7 +13,7 @@ import time
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_helpers import VehicleProcess, gcs_heartbeat, latest, recv
+from sitl_helpers import VehicleProcess, ask_for_telemetry, gcs_heartbeat, latest, recv
 
 GUIDED, LAND = 4, 9
 
@@ -82,6 +82,8 @@ def test_pymavlink_flies_a_signed_vehicle_and_a_strangers_commands_are_refused(t
     try:
         assert v.ready_line.endswith("signed)"), v.ready_line
         assert _heard(owner, 10.0)
+        owner.target_system = 1
+        ask_for_telemetry(owner)
         angle_max = _param(owner, "ANGLE_MAX")
         assert _command(owner, mavlink.MAV_CMD_DO_SET_MODE, 1, GUIDED).result == 0
         for _ in range(40):  # until the vehicle is ready to arm (position, home)

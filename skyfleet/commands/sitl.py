@@ -65,6 +65,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="vehicles speak ArduCopter's modes (default) or PX4's (OFFBOARD, AUTO.*)",
     )
     p.add_argument(
+        "--stream-all",
+        action="store_true",
+        help="stream telemetry unasked (default: as a stock ArduCopter, HEARTBEAT only until "
+        "a client asks for messages)",
+    )
+    p.add_argument(
         "--signing-key",
         metavar="FILE",
         help="every vehicle's MAVLink 2 signing key (32 bytes, raw or 64 hex digits): they "
@@ -136,6 +142,8 @@ def sitl_argv(args: argparse.Namespace) -> list[str]:
             why = err.strerror if isinstance(err, OSError) else err
             raise UsageError(f"--signing-key = {args.signing_key!r}: {why}") from None
         argv += ["--signing-key", args.signing_key]
+    if args.stream_all:
+        argv.append("--stream-all")
     for east_m, north_m, up_m in enu:
         lat, lon, _ = enu_to_geodetic(
             float(east_m), float(north_m), 0.0, f.origin_lat_deg, f.origin_lon_deg, f.origin_alt_m
