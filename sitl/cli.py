@@ -97,6 +97,13 @@ def _add_clock_options(p: argparse.ArgumentParser) -> None:
         help="launcher: vehicles share one clock and run as fast as the CPUs allow",
     )
     p.add_argument(
+        "--tcp-port",
+        type=int,
+        metavar="PORT",
+        help="with --instance: also listen for MAVLink over TCP on PORT (as ArduPilot SITL's "
+        "serial0, tcp:5760)",
+    )
+    p.add_argument(
         "--param",
         action="append",
         default=[],
@@ -214,6 +221,7 @@ def _run_vehicle(args) -> int:
         signing_key=_signing_key(args.signing_key),
         stream_all=args.stream_all,
         params=_params(args.param),
+        tcp_port=args.tcp_port,
     )
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -223,10 +231,16 @@ def _run_vehicle(args) -> int:
         raise UsageError(
             f"cannot listen on udp {cfg.bind_host}:{cfg.port}: {err.strerror}"
         ) from None
-    vehicle = Vehicle(cfg, sock)
+    try:
+        vehicle = Vehicle(cfg, sock)
+    except OSError as err:
+        sock.close()
+        why = f"cannot listen on tcp {cfg.bind_host}:{cfg.tcp_port}: {err.strerror}"
+        raise UsageError(why) from None
+    tcp = f", tcp:{cfg.bind_host}:{cfg.tcp_port}" if cfg.tcp_port else ""
     vehicle.install_signal_handlers()
     print(
-        f"vehicle {cfg.sysid}: udpout:{cfg.bind_host}:{cfg.port} (sysid {cfg.sysid}, "
+        f"vehicle {cfg.sysid}: udpout:{cfg.bind_host}:{cfg.port}{tcp} (sysid {cfg.sysid}, "
         f"lat {lat:.7f} lon {lon:.7f}, {args.spawn_agl_m:g} m AGL, "
         f"{'signed' if cfg.signing_key else 'unsigned'})",
         flush=True,

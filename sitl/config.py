@@ -69,6 +69,8 @@ class VehicleConfig:
     ready_after_s: float = READY_AFTER_S
     """Sim seconds after boot before a vehicle on the ground has its home and a 3D fix and may
     arm (as ArduCopter's EKF and GPS settle); a vehicle spawned in the air is ready at once."""
+    tcp_port: int | None = None
+    """Also take MAVLink over TCP connections on this port (ArduPilot SITL's serial0, 5760)."""
     params: tuple[tuple[str, float], ...] = ()
     """Parameter values at boot (name, value), as ArduPilot SITL's ``--defaults`` file."""
     signing_key: bytes | None = None

@@ -36,7 +36,11 @@ class Counters:
 
 
 class Link:
-    """Answers whoever sends to it (as ArduPilot SITL's `udpin`); telemetry goes to the peers."""
+    """Answers whoever sends to it (as ArduPilot SITL's `udpin`); telemetry goes to the peers.
+
+    With a TCP listener (`listen_tcp`, as ArduPilot SITL's serial0 on tcp:5760) a client that
+    connects is a peer too: its bytes are a stream (a frame may be cut between two reads), so
+    each connection keeps its own parser; its address is ``("tcp", host, port)``."""
 
     def __init__(
         self,
@@ -59,6 +63,18 @@ class Link:
         self.counters = Counters()
         self.signing = signing or LinkSigning(None, wall_s)
         self.sign_outgoing()
+        self._tcp: socket.socket | None = None
+        self._clients: dict[tuple, tuple[socket.socket, object]] = {}
+        """("tcp", host, port) → (connection, its own stream parser)."""
+
+    def listen_tcp(self, host: str, port: int) -> None:
+        """Also take TCP connections on (host, port)."""
+        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind((host, port))
+        srv.listen(4)
+        srv.setblocking(False)
+        self._tcp = srv
 
     def sign_outgoing(self) -> None:
         """Sign what is sent with the signing key (or stop signing without one)."""
@@ -77,13 +93,49 @@ class Link:
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
-                return
+                break
             except OSError:  # e.g. ICMP port unreachable surfaced on a later recv
                 continue
             on_datagram(data, addr)
+        if self._tcp is not None:
+            self._poll_tcp(on_datagram)
 
-    def parse(self, data: bytes) -> list:
-        """The frames of one datagram (never joined across datagrams)."""
+    def _poll_tcp(self, on_data: Callable[[bytes, tuple], None]) -> None:
+        assert self._tcp is not None
+        while len(self._clients) < MAX_PEERS:
+            try:
+                conn, (host, port) = self._tcp.accept()
+            except (BlockingIOError, InterruptedError):
+                break
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            parser = mavlink.MAVLink(None)
+            parser.robust_parsing = True
+            self._clients[("tcp", host, port)] = (conn, parser)
+        for addr, (conn, _) in list(self._clients.items()):
+            try:
+                data = conn.recv(65535)
+            except (BlockingIOError, InterruptedError):
+                continue
+            except OSError:
+                data = b""
+            if not data:  # the client went away
+                conn.close()
+                del self._clients[addr]
+                self.peers.pop(addr, None)
+                continue
+            on_data(data, addr)
+
+    def parse(self, data: bytes, addr: tuple = ()) -> list:
+        """The frames of one datagram (never joined across datagrams), or of the next bytes of
+        a TCP client's stream (kept across reads)."""
+        client = self._clients.get(addr)
+        if client is not None:
+            try:
+                return client[1].parse_buffer(data) or []  # type: ignore[attr-defined]
+            except Exception:  # pymavlink raises on some corruptions even in robust mode
+                self.counters.bad_frames += 1
+                return []
         p = self.parser
         p.buf = bytearray()
         p.buf_index = 0
@@ -133,8 +185,12 @@ class Link:
         self.mav.seq = (self.mav.seq + 1) % 256
         dests = [addr] if addr is not None else list(self.peers) + list(self.extra_out)
         for d in dests:
+            client = self._clients.get(d)
             try:
-                self.sock.sendto(buf, d)
+                if client is not None:
+                    client[0].send(buf)  # a full buffer drops the frame, as a serial link
+                else:
+                    self.sock.sendto(buf, d)
             except OSError:
                 pass
 
@@ -143,8 +199,15 @@ class Link:
             self.send(msg, to)
 
     def wait(self, seconds: float) -> None:
-        """Sleep until a datagram arrives or `seconds` pass."""
-        select.select([self.sock], [], [], seconds)
+        """Sleep until a datagram (or a TCP client's bytes) arrives or `seconds` pass."""
+        socks = [self.sock, *(c for c, _ in self._clients.values())]
+        if self._tcp is not None:
+            socks.append(self._tcp)
+        select.select(socks, [], [], seconds)
 
     def close(self) -> None:
+        for conn, _ in self._clients.values():
+            conn.close()
+        if self._tcp is not None:
+            self._tcp.close()
         self.sock.close()

@@ -132,6 +132,8 @@ class Vehicle:
             sock.bind((config.bind_host, config.port))
         signing = LinkSigning(config.signing_key, unix_s)
         self.link = _Link(sock, self.sysid, config.extra_out, wall_s, signing)
+        if config.tcp_port is not None:
+            self.link.listen_tcp(config.bind_host, config.tcp_port)
         self.counters = self.link.counters
         self.out = Outbox()
         self.sim_s = 0.0
@@ -263,8 +265,9 @@ class Vehicle:
     # Input
     # ======================================================================================
     def handle_datagram(self, data: bytes, addr: tuple) -> None:
-        """Parse one UDP datagram (one or more frames) and act on each good message."""
-        for m in self.link.parse(data):
+        """Parse one UDP datagram (one or more frames, or a TCP client's next bytes) and act
+        on each good message."""
+        for m in self.link.parse(data, addr):
             try:
                 if self.link.accept(m, addr):
                     handler = self.handlers.get(m.get_type())

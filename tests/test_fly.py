@@ -253,9 +253,14 @@ def vehicle(agl_m: float, *extra: str) -> VehicleProcess:
     return VehicleProcess(*argv, speedup=SPEEDUP)
 
 
-def start_fly(port: int, policy: str, *extra: str) -> subprocess.Popen:
-    argv = [sys.executable, "-c", FLY_CODE, "fly", "--connect", f"udpout:127.0.0.1:{port}"]
-    argv += ["--policy", policy, "--json", *extra]
+VELOCITY = 'flight.trajectory="velocity"'
+"""The moving actor's trajectory: fly refuses a scenario whose trajectory is not the actor's."""
+
+
+def start_fly(port: int | str, policy: str, *extra: str) -> subprocess.Popen:
+    url = port if isinstance(port, str) else f"udpout:127.0.0.1:{port}"
+    argv = [sys.executable, "-c", FLY_CODE, "fly", "--connect", url]
+    argv += ["--policy", policy, "--json", "--set", VELOCITY, *extra]
     return subprocess.Popen(
         argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
@@ -290,6 +295,45 @@ def test_ardupilot_from_the_ground_flies_30_s_and_lands(moving_actor):
     assert out["faults"] == [] and out["landed"] is True and out["end"] == "done"
     assert_speed(out["max_speed_mps"])
     assert out["setpoint_hz"] >= 10.0 - 0.05
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("transport", ["udpout", "udpin", "tcp"])
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_a_stock_vehicle_just_started_is_flown_over_each_link(moving_actor, autopilot, transport):
+    """A default `python -m sitl` vehicle — streaming nothing unasked (ArduPilot encoding),
+    refusing to arm for its first seconds — started just before fly, reached over udpout
+    (fly sends first), udpin (fly listens, the vehicle sends to it: `--out`) or tcp (its
+    serial0-like listener): fly asks for its telemetry, waits until it is ready, takes off,
+    flies and lands it, disarmed."""
+    extra = ["--autopilot", autopilot]
+    if transport == "udpin":
+        port = _free_port(socket.SOCK_DGRAM)
+        extra += ["--out", f"127.0.0.1:{port}"]
+        url = f"udpin:127.0.0.1:{port}"
+    elif transport == "tcp":
+        port = _free_port(socket.SOCK_STREAM)
+        extra += ["--tcp-port", str(port)]
+        url = f"tcp:127.0.0.1:{port}"
+    v = vehicle(0.0, *extra)
+    try:
+        proc = start_fly(v.port if transport == "udpout" else url, moving_actor,
+                         "--duration", "8", "--altitude", "10")  # fmt: skip
+        out = finish_fly(proc)
+    finally:
+        v.stop()
+    assert out["autopilot"] == autopilot and out["took_off"] is True and out["end"] == "done"
+    assert out["landed"] is True and out["faults"] == []
+    assert out["decisions"] >= 3
+    # the autopilot's own cap read back: sitl's stock WPNAV_SPEED 10 m/s, MPC_XY_VEL_MAX 12
+    assert out["autopilot_v_max_mps"] == (10.0 if autopilot == "ardupilot" else 12.0)
+    assert out["v_max_mps"] == pytest.approx(out["autopilot_v_max_mps"], rel=1e-4)
+    assert out["vehicle_link_timeout_s"] == (3.0 if autopilot == "ardupilot" else 1.0)
 
 
 def test_px4_in_the_air_taken_over_in_offboard_flies_30_s_and_lands(moving_actor):

@@ -11,6 +11,8 @@ import sys
 import time
 
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
+from sitl_helpers import connect, recv
 
 from skyfleet.brain.schemes import make_scheme
 from skyfleet.config import load_scenario
@@ -116,7 +118,7 @@ def test_every_node_keeps_its_own_ledger_and_the_honest_ones_agree(tmp_path) -> 
         (["--ledger", "l", "--set", "trust.enabled=false"], "--ledger needs the chain on"),
         (
             ["--connect", "nowhere"],
-            "--connect: vehicle address 'nowhere': expected udpout:HOST:PORT",
+            "--connect: vehicle address 'nowhere': expected HOST:PORT with a port in 1..65535",
         ),
         (
             ["--connect", "127.0.0.1:1,127.0.0.1:2", "--vehicles", "4"],
@@ -282,6 +284,15 @@ def test_connect_flies_vehicles_that_are_already_running(tmp_path) -> None:
         urls = tuple(f"udpout:127.0.0.1:{base + 10 * i}" for i in range(4))
         sc = load_scenario("baseline", ["n_uav=4", "trust.enabled=false"])
         out = Swarm(SwarmSpec(sc, 1, 15.0, make_scheme("greedy"), connect=urls)).run()
+        # vehicles it did not start are left landed and disarmed, not hovering in GUIDED
+        assert out["vehicles_landed"] is True
+        for i in range(4):
+            conn = connect(base + 10 * i, source_system=200)
+            hb = recv(conn, "HEARTBEAT", 3.0, cond=lambda m: m.autopilot != 8)
+            ext = recv(conn, "EXTENDED_SYS_STATE", 3.0)
+            conn.close()
+            assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            assert ext.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
     finally:
         sitl.send_signal(signal.SIGTERM)
         sitl.wait(timeout=30)

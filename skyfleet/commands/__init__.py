@@ -86,6 +86,15 @@ OPTIONS: dict[str, tuple[str, dict[str, Any]]] = {
             "line, the run goes on)",
         },
     ),
+    "gcs-sysid": (
+        "--gcs-sysid",
+        {
+            "metavar": "ID",
+            "default": "255",
+            "help": "the MAVLink system id this program's GCS heartbeat and commands use "
+            "(default 255: ArduPilot's SYSID_MYGCS, whose heartbeats its GCS failsafe watches)",
+        },
+    ),
     "json": ("--json", {"action": "store_true", "help": "print one JSON object on stdout"}),
     "progress": (
         "--progress",
@@ -239,6 +248,14 @@ def record_spec_from_args(args: argparse.Namespace):
                     f"--serve = {port}: cannot listen there ({err.strerror})"
                 ) from None
     return RecordSpec(path=path or None, serve_port=port, viewer=bool(getattr(args, "viewer", 0)))
+
+
+def gcs_sysid_from_args(args: argparse.Namespace) -> int:
+    """``--gcs-sysid``: a MAVLink system id, 1..255, or one clear line."""
+    v = count("--gcs-sysid", getattr(args, "gcs_sysid", "255"), 1)
+    if v is None or v > 255:
+        raise UsageError(f"--gcs-sysid = {args.gcs_sysid!r}: expected a system id in 1..255")
+    return v
 
 
 def scheme_from_args(args: argparse.Namespace):

@@ -29,7 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from skyfleet.commands import add_options, number, scenario_from_args, vehicle_key_from_args
+from skyfleet.commands import (
+    add_options,
+    gcs_sysid_from_args,
+    number,
+    scenario_from_args,
+    vehicle_key_from_args,
+)
 from skyfleet.errors import UsageError
 
 FLY, HOLD, LAND = "fly", "hold", "land"
@@ -415,7 +421,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--connect",
         required=True,
         metavar="URL",
-        help="the autopilot: udpout:HOST:PORT or HOST:PORT (it is sent to first)",
+        help="the autopilot: udpout:HOST:PORT or HOST:PORT (sent to first), udpin:HOST:PORT "
+        "(listen: the autopilot sends first), tcp:HOST:PORT, serial:DEVICE[:BAUD]",
     )
     add_options(p, "policy", policy={"required": True, "help": "an actor .npz or 'bundled'"})
     add_options(p, "scenario", "set")
@@ -436,7 +443,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="HOST:PORT to hear the swarm's beacons on; none for 3 slots is a fault (default: "
         "no mesh: no neighbours, no tasks, no mesh checks)",
     )
-    add_options(p, "vehicle-key")
+    add_options(p, "vehicle-key", "gcs-sysid")
     p.add_argument(
         "--landing-timeout",
         metavar="S",
@@ -451,8 +458,9 @@ def _number(flag: str, text: str | None, default: float, low: float, high: float
     return default if v is None else v
 
 
-def _policy(path: str, agent_text: str, k: int) -> tuple[Any, int]:
+def _policy(path: str, agent_text: str, sc: Any) -> tuple[Any, int]:
     """The numpy actor (never torch: only 'bundled' or an .npz) and the agent index."""
+    k = sc.comms.neighbor_slots
     from skyfleet.brain.policy import load_policy
 
     if path != "bundled" and not path.endswith(".npz"):
@@ -466,24 +474,43 @@ def _policy(path: str, agent_text: str, k: int) -> tuple[Any, int]:
             f"--policy: observation {actor.obs_dim} for {actor.n_targets - 1} neighbour slots "
             f"does not match the scenario's ({ObsLayout(k).dim} for {k} slots)"
         )
+    _check_trajectory(actor, sc)
+    return actor, _agent_of(actor, agent_text)
+
+
+def _check_trajectory(actor: Any, sc: Any) -> None:
+    """The scenario's flight.trajectory must be the actor's own: its outputs mean (speed,
+    radius) under "orbit" and (v_x, v_y) under "velocity"."""
+    mine = actor.decoding.trajectory
+    if sc.flight.trajectory != mine:
+        raise UsageError(
+            f"flight.trajectory = {sc.flight.trajectory!r}: the actor was trained with "
+            f"{mine!r} (give --set 'flight.trajectory=\"{mine}\"' or leave it out)"
+        )
+
+
+def _agent_of(actor: Any, agent_text: str) -> int:
     # an actor without agent ids is the same for every agent index
     high = actor.n_agents - 1 if actor.fleet_size else 2**31 - 1
     agent = int(_number("--agent", agent_text, 0, -1, high))
     if agent != float(agent_text):
         raise UsageError(f"--agent = {agent_text!r}: expected an integer")
-    return actor, agent
+    return agent
 
 
-def _connect(url: str, sc: Any, key: bytes | None) -> tuple[Any, VehicleClock]:
+def _connect(url: str, sc: Any, key: bytes | None, gcs_sysid: int) -> tuple[Any, VehicleClock]:
     from skyfleet.flight.mavlink_fleet import FleetError, MavlinkFleet
 
     clock = VehicleClock()
     try:
         keys = None if key is None else [key]
-        fleet = MavlinkFleet([url], sc.flight, clock.now, signing_keys=keys)
+        fleet = MavlinkFleet(
+            [url], sc.flight, clock.now, source_system=gcs_sysid, signing_keys=keys
+        )
     except (ValueError, OSError) as err:
         raise UsageError(f"--connect = {url!r}: {err}") from None
     clock.source = lambda: float(fleet.state.vehicle_time_s[0])
+    fleet.state.on_text = lambda i, text: progress(f"autopilot: {text}")
     try:
         fleet.connect(timeout_s=10.0)
         fleet.wait_for(fleet.state.known, 10.0, "no position or landed state")
@@ -499,11 +526,12 @@ def main(args: argparse.Namespace) -> int:
     duration = _number("--duration", args.duration, episode_s, 0.0, 1e6)
     altitude = _number("--altitude", args.altitude, sc.flight.altitude_min_m, 0.0, 1e4)
     landing_timeout = _number("--landing-timeout", args.landing_timeout, 180.0, 0.0, 1e5)
-    actor, agent = _policy(args.policy, args.agent, sc.comms.neighbor_slots)
+    actor, agent = _policy(args.policy, args.agent, sc)
     obs = OwnObservation(sc, sc.comms.neighbor_slots, agent)
     mesh = MeshWatch(args.mesh) if args.mesh else None
     key = vehicle_key_from_args(args, args.connect)
-    fleet, clock = _connect(args.connect, sc, key)
+    gcs = gcs_sysid_from_args(args)
+    fleet, clock = _connect(args.connect, sc, key, gcs)
     try:
         return _fly(
             args,
@@ -536,10 +564,22 @@ def _fly(
     ap = fleet.autopilot[0]
     on_ground = bool(fleet.landed[0])
     progress(f"{args.connect}: {ap} autopilot, {'on the ground' if on_ground else 'in the air'}")
+    cap, v_max = float(fleet.autopilot_v_max_mps[0]), float(fleet.shaper.v_lim_mps[0])
+    progress(
+        f"flying within {sc.flight.v_max_mps:g} m/s (the scenario's v_max)"
+        if not math.isfinite(cap)
+        else f"flying within {min(cap, sc.flight.v_max_mps):g} m/s: min(scenario v_max "
+        f"{sc.flight.v_max_mps:g}, the autopilot's {cap:g})"
+    )
+    timeout = float(fleet.link_timeout_s[0])
+    if math.isfinite(timeout):
+        progress(f"the autopilot flies on {timeout:g} s without a setpoint before it brakes")
+    took_off = False
     with StopRequest() as stop:
         try:
             progress(f"taking off to {altitude:g} m" if on_ground else "taking over in the air")
             fleet.take_off([altitude], timeout_s=120.0)
+            took_off = on_ground  # the take-off height reached (take_off returned)
         except FleetError as err:
             progress(f"take-off failed: {err}")
             flight.end = "takeoff_failed"
@@ -551,7 +591,10 @@ def _fly(
     out = {
         "connect": args.connect,
         "autopilot": ap,
-        "took_off": on_ground,
+        "took_off": took_off,
+        "v_max_mps": round(v_max, 3),
+        "autopilot_v_max_mps": round(cap, 3) if math.isfinite(cap) else None,
+        "vehicle_link_timeout_s": round(timeout, 3) if math.isfinite(timeout) else None,
         "decisions": flight.decisions,
         "duration_s": round(flown, 3),
         "max_speed_mps": round(flight.max_speed_mps, 3),
@@ -566,7 +609,7 @@ def _fly(
     print(json.dumps(out) if args.json else format_summary(out), flush=True)
     if flight.end == "interrupted":
         return 130
-    return 0 if landed else 1
+    return 0 if landed and flight.end != "takeoff_failed" else 1
 
 
 def format_summary(out: dict[str, Any]) -> str:

@@ -20,6 +20,7 @@ from skyfleet.brain.schemes import scheme_names
 from skyfleet.commands import (
     add_options,
     count,
+    gcs_sysid_from_args,
     keys_from_args,
     number,
     progress_bar,
@@ -55,8 +56,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--connect",
         metavar="URL,...",
-        help="fly these running vehicles (udpout:HOST:PORT, one per aircraft, in node order) "
-        "instead of starting sitl ones; their clock is wall time x --speedup (default 1)",
+        help="fly these running vehicles (one URL per aircraft, in node order: udpout:HOST:PORT, "
+        "udpin:HOST:PORT, tcp:HOST:PORT, serial:DEVICE[:BAUD]) instead of starting sitl ones; "
+        "their clock is wall time x --speedup (default 1)",
     )
     add_options(p, "record", "serve", "viewer")
     p.add_argument(
@@ -70,7 +72,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="keep each node's ledger as DIR/node-NN.db (real chain engine; default: temporary)",
     )
-    add_options(p, "vehicle-key", "keys", "json", "progress")
+    p.add_argument(
+        "--on-exit",
+        choices=["land", "rtl"],
+        default="land",
+        help="with --connect: what every vehicle flown is told at the end (default land: where "
+        "it is); the swarm waits until each is landed and disarmed",
+    )
+    add_options(p, "vehicle-key", "gcs-sysid", "keys", "json", "progress")
 
 
 def _stop_on_sigterm() -> None:
@@ -83,16 +92,16 @@ def _stop_on_sigterm() -> None:
 
 
 def _urls(text: str) -> tuple[str, ...]:
-    """``udpout:HOST:PORT`` (or ``HOST:PORT``) per vehicle, comma-separated."""
-    from skyfleet.flight.mavlink_fleet import parse_address
+    """One vehicle URL per aircraft, comma-separated (`flight.transports`: udpout:HOST:PORT or
+    HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, serial:DEVICE[:BAUD])."""
+    from skyfleet.flight.transports import check_url
 
     out = []
     for part in text.split(","):
         try:
-            host, port = parse_address(part.strip())
-        except (ValueError, OSError) as err:
+            out.append(check_url(part.strip()))
+        except ValueError as err:
             raise UsageError(f"--connect: {err}") from None
-        out.append(f"udpout:{host}:{port}")
     return tuple(out)
 
 
@@ -154,6 +163,8 @@ def main(args: argparse.Namespace) -> int:
         autopilot=args.autopilot,
         connect=urls,
         vehicle_key=vehicle_key,
+        gcs_sysid=gcs_sysid_from_args(args),
+        on_exit=args.on_exit,
         processes=args.processes,
         on_progress=progress,
     )

@@ -57,6 +57,12 @@ class Autopilot:
     """The guided mode is refused unless setpoints are already streaming (PX4's OFFBOARD)."""
     takeoff_amsl: bool
     """NAV_TAKEOFF param7 is AMSL (PX4) rather than above home (ArduCopter)."""
+    speed_param: tuple[str, float] = ("WPNAV_SPEED", 0.01)
+    """The parameter that caps the guided horizontal speed, and its unit in m/s (ArduCopter's
+    WPNAV_SPEED in cm/s; PX4's MPC_XY_VEL_MAX in m/s)."""
+    link_timeout_param: str = "GUID_TIMEOUT"
+    """The parameter that says how long the guided mode flies on without a setpoint, s
+    (ArduCopter's GUID_TIMEOUT; PX4's COM_OF_LOSS_T)."""
     packed: bool = False
     """custom_mode is PX4's union: compare modes with the reserved bytes dropped."""
 
@@ -123,6 +129,8 @@ PX4 = Autopilot(
     },
     stream_before_guided=True,
     takeoff_amsl=True,
+    speed_param=("MPC_XY_VEL_MAX", 1.0),
+    link_timeout_param="COM_OF_LOSS_T",
     packed=True,
 )
 

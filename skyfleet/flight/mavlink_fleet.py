@@ -27,7 +27,6 @@ Blocking calls time out in wall seconds.
 from __future__ import annotations
 
 import math
-import select
 import socket
 import time
 from collections.abc import Callable, Sequence
@@ -47,6 +46,7 @@ from skyfleet.flight.autopilots import (
 from skyfleet.flight.geo import geodetic_to_enu
 from skyfleet.flight.separation import pairwise_distance_m
 from skyfleet.flight.smoothing import RuckigSmoother
+from skyfleet.flight.transports import Transport, UdpOut, open_transport, wait_readable
 
 FloatArray = NDArray[np.float64]
 Address = tuple[str, int]
@@ -55,6 +55,7 @@ Address = tuple[str, int]
 # its `flight.autopilots.Autopilot`.
 GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
 TAKING_OFF = mavlink2.MAV_LANDED_STATE_TAKEOFF
+_GPI = mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 VELOCITY_ONLY_MASK = 0x0DC7
 """SET_POSITION_TARGET type_mask: use vx, vy, vz; ignore position, acceleration, yaw, yaw rate."""
 VZ_MAX_MPS = 2.5
@@ -65,7 +66,30 @@ STREAM_BEFORE_GUIDED = 3
 V_MAX_SHRINK = 1e-5
 """Setpoints stay this fraction under v_max: the autopilot refuses one over v_max, and float32
 rounding on the wire must not push a clamped vector over it."""
+GCS_SYSID = 255
+"""The system id of the fleet's heartbeat and commands: ArduPilot's SYSID_MYGCS default, the
+only sender whose heartbeats its GCS failsafe counts."""
 COMMAND_RETRY_WALL_S = 1.0
+LANDED_BELOW_M = 0.3
+"""Without EXTENDED_SYS_STATE: an armed vehicle is on the ground below this height above home."""
+TELEMETRY_HZ = {
+    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+    mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+    mavlink2.MAVLINK_MSG_ID_HOME_POSITION: 1.0,
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+}
+"""What the fleet reads and asks every vehicle for on connect (SET_MESSAGE_INTERVAL), Hz: a
+stock ArduCopter streams nothing unasked (its SRn_ rates default to 0), and only a message
+interval gets EXTENDED_SYS_STATE and HOME_POSITION out of it. GLOBAL_POSITION_INT at the
+setpoint rate or faster."""
+DATA_STREAMS_HZ = {
+    mavlink2.MAV_DATA_STREAM_POSITION: 10,
+    mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS: 2,
+}
+"""REQUEST_DATA_STREAM, the fallback for an autopilot that refuses message intervals."""
+ASK_TIMEOUT_S = 3.0
+"""Wall seconds to wait for each COMMAND_ACK, and for asked-for telemetry to arrive."""
 SIGNING_KEY_BYTES = 32
 WALL_WAIT_S = 0.002
 """Without ``advance``, how long a blocking call waits on the socket per turn, wall s."""
@@ -106,7 +130,20 @@ class TelemetryState:
         """Home's altitude AMSL (HOME_POSITION, else GLOBAL_POSITION_INT alt − relative_alt), m."""
         self._home_reported = np.zeros(n, dtype=bool)
         self.last_heard_s: FloatArray = np.full(n, -np.inf)
-        self.heard = {k: np.zeros(n, dtype=bool) for k in ("HEARTBEAT", "POS", "EXT")}
+        self.heard = {
+            k: np.zeros(n, dtype=bool) for k in ("HEARTBEAT", "POS", "EXT", "HOME", "GPS", "SYS")
+        }
+        self.landed_from_height = np.zeros(n, dtype=bool)
+        """Vehicles that send no EXTENDED_SYS_STATE: landed is read from the armed bit and the
+        height above home instead (`LANDED_BELOW_M`)."""
+        self.fix_type = np.zeros(n, dtype=np.int64)
+        """GPS_RAW_INT.fix_type (0: none heard; 3: 3D fix)."""
+        self.prearm_ok = np.zeros(n, dtype=bool)
+        """SYS_STATUS says the pre-arm checks pass (or the autopilot reports no such check)."""
+        self.params: dict[tuple[int, str], float] = {}
+        """(vehicle, name) → value of each PARAM_VALUE heard."""
+        self.on_text: Callable[[int, str], None] | None = None
+        """Called with each STATUSTEXT (vehicle, text): an autopilot's refusals, for the user."""
         self.acks: dict[tuple[int, int], int] = {}
         """(vehicle, MAV_CMD) → MAV_RESULT of the last COMMAND_ACK."""
         self.last_text = [""] * n
@@ -118,6 +155,9 @@ class TelemetryState:
             "EXTENDED_SYS_STATE": self._ext_state,
             "COMMAND_ACK": self._ack,
             "STATUSTEXT": self._text,
+            "GPS_RAW_INT": self._gps,
+            "PARAM_VALUE": self._param,
+            "SYS_STATUS": self._sys_status,
             "HOME_POSITION": self._home,
         }
 
@@ -130,7 +170,14 @@ class TelemetryState:
 
     def known(self) -> NDArray[np.bool_]:
         """Vehicles whose heartbeat, position and landed state have all been heard."""
-        return self.heard["HEARTBEAT"] & self.heard["POS"] & self.heard["EXT"]
+        landed_known = self.heard["EXT"] | self.landed_from_height
+        return self.heard["HEARTBEAT"] & self.heard["POS"] & landed_known
+
+    def ready_to_arm(self) -> NDArray[np.bool_]:
+        """Home set, a 3D fix and the pre-arm checks passing: what a stock autopilot needs
+        before it arms (as a GCS waits for them)."""
+        fix = self.fix_type >= mavlink2.GPS_FIX_TYPE_3D_FIX
+        return self.heard["HOME"] & fix & self.prearm_ok
 
     def update_separation(self) -> float:
         """Fold the current positions into the running minimum separation (pairs with at least
@@ -162,6 +209,13 @@ class TelemetryState:
         self.vel_enu_mps[i] = (m.vy * 0.01, m.vx * 0.01, -m.vz * 0.01)
         self.alt_rel_m[i] = m.relative_alt * 1e-3
         self.vehicle_time_s[i] = m.time_boot_ms * 1e-3
+        if self.landed_from_height[i]:
+            self.landed[i] = not self.armed[i] or self.alt_rel_m[i] < LANDED_BELOW_M
+            self.landed_state[i] = (
+                mavlink2.MAV_LANDED_STATE_ON_GROUND
+                if self.landed[i]
+                else mavlink2.MAV_LANDED_STATE_IN_AIR
+            )
         if not self._home_reported[i]:
             self.home_amsl_m[i] = home_amsl_from_position(m.alt, m.relative_alt)
         self.heard["POS"][i] = True
@@ -175,7 +229,23 @@ class TelemetryState:
         if m.result != mavlink2.MAV_RESULT_IN_PROGRESS:
             self.acks[(i, m.command)] = m.result
 
+    def _param(self, i: int, m) -> None:
+        name = m.param_id
+        name = name.decode(errors="replace") if isinstance(name, bytes) else name
+        self.params[(i, name.rstrip("\x00"))] = float(m.param_value)
+
+    def _gps(self, i: int, m) -> None:
+        self.fix_type[i] = m.fix_type
+        self.heard["GPS"][i] = True
+
+    def _sys_status(self, i: int, m) -> None:
+        check = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+        present = bool(m.onboard_control_sensors_present & check)
+        self.prearm_ok[i] = not present or bool(m.onboard_control_sensors_health & check)
+        self.heard["SYS"][i] = True
+
     def _home(self, i: int, m) -> None:
+        self.heard["HOME"][i] = True
         self.home_amsl_m[i] = m.altitude * 1e-3
         self.home_geo[i] = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
         self._home_reported[i] = True
@@ -183,6 +253,8 @@ class TelemetryState:
     def _text(self, i: int, m) -> None:
         text = m.text
         self.last_text[i] = text.decode(errors="replace") if isinstance(text, bytes) else text
+        if self.on_text is not None:
+            self.on_text(i, self.last_text[i])
 
 
 # ===================================================================================== take-over
@@ -341,7 +413,8 @@ class SetpointShaper:
         self.period_s = period_s
         self.margin_m = margin_m
         self.lag_s = lag_s
-        self.v_lim_mps = cfg.v_max_mps * (1.0 - V_MAX_SHRINK)
+        self.v_lim_mps: FloatArray = np.full(n, cfg.v_max_mps * (1.0 - V_MAX_SHRINK))
+        """Each aircraft's speed limit (v_max, or the autopilot's own cap where lower)."""
         self._ruckig = RuckigSmoother(2 * n, period_s, cfg.a_max_mps2, cfg.j_max_mps3)
         self.vel_xy_mps: FloatArray = np.zeros((n, 2))
         """Horizontal velocity of the last setpoint (Ruckig's state)."""
@@ -352,12 +425,17 @@ class SetpointShaper:
     def reset(self, i: int, vel_xy_mps: ArrayLike) -> None:
         """Start aircraft ``i``'s smoothing from ``vel_xy_mps`` at zero acceleration."""
         v = np.nan_to_num(np.asarray(vel_xy_mps, dtype=float)[:2])
-        self.vel_xy_mps[i] = self._clamp(v[None, :])[0]
+        self.vel_xy_mps[i] = self._clamp(v[None, :], i)[0]
         self.acc_xy_mps2[i] = 0.0
 
-    def _clamp(self, xy: FloatArray) -> FloatArray:
+    def limit(self, i: int, v_max_mps: float) -> None:
+        """Aircraft ``i`` flies at most ``v_max_mps``."""
+        self.v_lim_mps[i] = v_max_mps * (1.0 - V_MAX_SHRINK)
+
+    def _clamp(self, xy: FloatArray, rows: slice | int = slice(None)) -> FloatArray:
         norm = np.hypot(xy[:, 0], xy[:, 1])
-        return xy * np.minimum(1.0, self.v_lim_mps / np.maximum(norm, 1e-300))[:, None]
+        lim = np.atleast_1d(self.v_lim_mps[rows])
+        return xy * np.minimum(1.0, lim / np.maximum(norm, 1e-300))[:, None]
 
     def shape(
         self,
@@ -426,7 +504,9 @@ def _unix_stamp() -> int:
 
 
 class VehicleLink:
-    """One UDP socket to N vehicles: send to vehicle i, receive (i, message) pairs.
+    """N vehicles, each over its own transport (`flight.transports`: udpout, udpin, tcp,
+    serial): send to vehicle i, receive (i, message) pairs. A datagram is parsed on its own; a
+    byte stream (tcp, serial) through a parser that keeps a frame cut between two reads.
 
     With ``signing_keys`` (one 32-byte key per vehicle) every frame to vehicle i is MAVLink 2
     signed with its key, stamped from the wall clock, and only frames from it signed with that
@@ -438,17 +518,25 @@ class VehicleLink:
         source_system: int,
         signing_keys: Sequence[bytes] | None = None,
     ) -> None:
-        self.addresses = [parse_address(a) for a in addresses]
-        self.index = {a: i for i, a in enumerate(self.addresses)}
-        if len(self.index) != len(self.addresses):
+        urls = [a if isinstance(a, str) else f"udpout:{a[0]}:{int(a[1])}" for a in addresses]
+        if len(set(urls)) != len(urls):
             raise ValueError("vehicle addresses must be distinct")
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-        self.sock.bind(("0.0.0.0", 0))
-        self.sock.setblocking(False)
-        if signing_keys is not None and len(signing_keys) != len(self.addresses):
-            raise ValueError(f"{len(signing_keys)} signing keys for {len(self.addresses)} vehicles")
-        keys = list(signing_keys) if signing_keys is not None else [None] * len(self.addresses)
+        if signing_keys is not None and len(signing_keys) != len(urls):
+            raise ValueError(f"{len(signing_keys)} signing keys for {len(urls)} vehicles")
+        self.transports: list[Transport] = []
+        try:
+            for url in urls:
+                self.transports.append(open_transport(url))
+        except ValueError:
+            self.close()
+            raise
+        self.names = [t.name for t in self.transports]
+        """Each vehicle's link as a URL (for messages)."""
+        self.addresses: list[Address | None] = [
+            t.peer if isinstance(t, UdpOut) else None for t in self.transports
+        ]
+        """udpout vehicles' (host, port); None for the other transports."""
+        keys = list(signing_keys) if signing_keys is not None else [None] * len(urls)
         self.signed = signing_keys is not None
         self._tx = [self._endpoint(source_system, k) for k in keys]
         """Each vehicle's packer (its own signing stream and sequence)."""
@@ -457,7 +545,7 @@ class VehicleLink:
             p.robust_parsing = True
         self.mav = self._tx[0]
         """Builds messages (``…_encode``); `send` packs them with the vehicle's own packer."""
-        self.sysid = [0] * len(self.addresses)
+        self.sysid = [0] * len(urls)
         """Each vehicle's system id, learnt from its first autopilot HEARTBEAT (0: not yet)."""
 
     @staticmethod
@@ -479,29 +567,22 @@ class VehicleLink:
             mav.signing.timestamp = max(mav.signing.timestamp, _unix_stamp())
         buf = msg.pack(mav)  # type: ignore[attr-defined]
         mav.seq = (mav.seq + 1) % 256
-        try:
-            self.sock.sendto(buf, self.addresses[i])
-        except OSError:  # e.g. a vehicle not up yet: ICMP unreachable; retried by the caller
-            pass
+        self.transports[i].send(bytes(buf))
 
     def receive(self, limit: int = 100_000) -> list[tuple[int, object]]:
-        """Every waiting message from a known vehicle (each datagram parsed on its own)."""
+        """Every waiting message from the vehicles."""
         out: list[tuple[int, object]] = []
-        for _ in range(limit):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                continue
-            i = self.index.get(addr)
-            if i is not None:
-                out.extend((i, m) for m in self._parse(i, data))
+        for i, t in enumerate(self.transports):
+            for data in t.receive():
+                out.extend((i, m) for m in self._parse(i, data, t.stream))
+                if len(out) >= limit:
+                    return out
         return out
 
-    def _parse(self, i: int, data: bytes) -> list[object]:
+    def _parse(self, i: int, data: bytes, stream: bool) -> list[object]:
         p = self._rx[i]
-        p.buf, p.buf_index = bytearray(), 0
+        if not stream:
+            p.buf, p.buf_index = bytearray(), 0
         try:
             msgs = p.parse_buffer(data) or []
         except mavlink2.MAVError:
@@ -518,10 +599,11 @@ class VehicleLink:
         return good
 
     def wait(self, seconds: float) -> None:
-        select.select([self.sock], [], [], seconds)
+        wait_readable(self.transports, seconds)
 
     def close(self) -> None:
-        self.sock.close()
+        for t in self.transports:
+            t.close()
 
 
 # ======================================================================================== fleet
@@ -545,7 +627,7 @@ class FleetStream:
         addresses: Sequence[Address | str],
         cfg: FlightConfig,
         now_s: Callable[[], float],
-        source_system: int = 250,
+        source_system: int = GCS_SYSID,
         *,
         advance: Callable[[float], object] | None = None,
         margin_m: float | None = None,
@@ -574,6 +656,11 @@ class FleetStream:
         self._hb_sim_s = -math.inf
         self.watch = ModeWatch(self.n)
         """Take-overs noticed since `take_off` (`ModeWatch`)."""
+        self.autopilot_v_max_mps: FloatArray = np.full(self.n, np.nan)
+        """Each vehicle's own guided speed cap (WPNAV_SPEED, MPC_XY_VEL_MAX), m/s (NaN: unread)."""
+        self.link_timeout_s: FloatArray = np.full(self.n, np.nan)
+        """How long each vehicle's guided mode flies on without a setpoint (GUID_TIMEOUT,
+        COM_OF_LOSS_T), s (NaN: unread)."""
 
     # --- telemetry, as arrays -------------------------------------------------------------
     pos_enu_m = property(lambda self: self.state.pos_enu_m)
@@ -728,19 +815,19 @@ class FleetStream:
         s = self.state
         parts = []
         for i in idx[:4]:
-            host, port = self.link.addresses[i]
             text = f"; last text {s.last_text[i]!r}" if s.last_text[i] else ""
             parts.append(
-                f"vehicle {i + 1} ({host}:{port}) mode {s.mode[i]} armed {bool(s.armed[i])} "
+                f"vehicle {i + 1} ({self.link.names[i]}) mode {s.mode[i]} armed {bool(s.armed[i])} "
                 f"landed {bool(s.landed[i])} alt {s.alt_rel_m[i]:.1f} m{text}"
             )
         more = f" and {len(idx) - 4} more" if len(idx) > 4 else ""
         return ", ".join(parts) + more
 
-    def send_command(self, idx: Sequence[int] | NDArray[np.intp], cmd: int, *params: float,
-                     timeout_s: float = 10.0) -> None:  # fmt: skip
-        """COMMAND_LONG ``cmd`` to the vehicles ``idx`` at once; waits for every COMMAND_ACK
-        (resending once a wall second) and raises FleetError on a refusal or a timeout."""
+    def try_command(self, idx: Sequence[int] | NDArray[np.intp], cmd: int, *params: float,
+                    timeout_s: float = 10.0) -> dict[int, int | None]:  # fmt: skip
+        """COMMAND_LONG ``cmd`` to the vehicles ``idx`` at once; waits (resending once a wall
+        second) until each has answered or ``timeout_s`` passed: vehicle → MAV_RESULT, None
+        for no COMMAND_ACK."""
         idx = [int(i) for i in idx]
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         acks = self.state.acks
@@ -758,8 +845,23 @@ class FleetStream:
                     self.link.send(i, msg)
             return ok
 
-        self.wait_for(acked, timeout_s, f"no COMMAND_ACK for MAV_CMD {cmd}")
-        refused = [i for i in idx if acks[(i, cmd)] != mavlink2.MAV_RESULT_ACCEPTED]
+        try:
+            self.wait_for(acked, timeout_s, "")
+        except FleetError:
+            pass
+        return {i: acks.get((i, cmd)) for i in idx}
+
+    def send_command(self, idx: Sequence[int] | NDArray[np.intp], cmd: int, *params: float,
+                     timeout_s: float = 10.0) -> None:  # fmt: skip
+        """`try_command`, raising FleetError on a refusal or a timeout."""
+        got = self.try_command(idx, cmd, *params, timeout_s=timeout_s)
+        silent = [i for i, r in got.items() if r is None]
+        if silent:
+            raise FleetError(
+                f"no COMMAND_ACK for MAV_CMD {cmd}: {self._describe(np.array(silent))}"
+            )
+        acks = self.state.acks
+        refused = [i for i, r in got.items() if r != mavlink2.MAV_RESULT_ACCEPTED]
         if refused:
             i = refused[0]
             raise FleetError(
@@ -823,10 +925,79 @@ class MavlinkFleet(FleetStream):
             self.wait_for(lambda: self.state.heard["HEARTBEAT"].copy(), timeout_s, "no HEARTBEAT")
         except FleetError:
             i = int(np.argmin(self.state.heard["HEARTBEAT"]))
-            host, port = self.link.addresses[i]
             raise FleetError(
-                f"vehicle {i + 1} at udpout:{host}:{port} sent no HEARTBEAT in {timeout_s:g} s"
+                f"vehicle {i + 1} at {self.link.names[i]} sent no HEARTBEAT in {timeout_s:g} s"
             ) from None
+        self.request_telemetry()
+        self.read_limits()
+
+    def request_telemetry(self, timeout_s: float = ASK_TIMEOUT_S) -> None:
+        """Ask every vehicle for what the fleet reads (`TELEMETRY_HZ`), as MAVProxy and QGC do
+        on connect: SET_MESSAGE_INTERVAL for each message; a vehicle that refuses or ignores it
+        gets REQUEST_DATA_STREAM instead. Then wait until each vehicle's position and landed
+        state arrive; a vehicle that sends no EXTENDED_SYS_STATE has its landed state read
+        from its armed bit and height (`LANDED_BELOW_M`); one without a position is a
+        FleetError naming the message."""
+        every = range(self.n)
+        refused: set[int] = set()
+        for msgid, hz in TELEMETRY_HZ.items():
+            if msgid == _GPI:
+                hz = max(hz, 1.0 / self.period_s)  # at least the setpoint rate
+            got = self.try_command(
+                every, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 1e6 / hz, timeout_s=timeout_s
+            )
+            refused |= {i for i, r in got.items() if r != mavlink2.MAV_RESULT_ACCEPTED}
+        for i in sorted(refused):
+            for stream, rate in DATA_STREAMS_HZ.items():
+                msg = self.link.mav.request_data_stream_encode(
+                    self.link.sysid[i], 1, stream, rate, 1
+                )
+                self.link.send(i, msg)
+        s = self.state
+        try:
+            self.wait_for(lambda: s.heard["POS"] & s.heard["EXT"], timeout_s, "")
+        except FleetError:
+            pass
+        no_pos = np.flatnonzero(~s.heard["POS"])
+        if no_pos.size:
+            i = int(no_pos[0])
+            raise FleetError(
+                f"vehicle {i + 1} ({self.link.names[i]}): no GLOBAL_POSITION_INT after asking for "
+                "it (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM)"
+            )
+        s.landed_from_height |= ~s.heard["EXT"]
+
+    def read_limits(self, timeout_s: float = ASK_TIMEOUT_S) -> None:
+        """Each vehicle's own guided speed cap and setpoint timeout (its encoding's parameters,
+        PARAM_REQUEST_READ): the setpoints stay within min(v_max, the cap)
+        (`autopilot_v_max_mps`; NaN where the parameter did not come)."""
+        names = {
+            i: (self.encoding(i).speed_param[0], self.encoding(i).link_timeout_param)
+            for i in range(self.n)
+        }
+        params = self.state.params
+        deadline = time.monotonic() + timeout_s
+        asked = -math.inf
+        while True:
+            missing = [(i, n) for i, ns in names.items() for n in ns if (i, n) not in params]
+            if not missing or time.monotonic() > deadline:
+                break
+            if time.monotonic() - asked >= COMMAND_RETRY_WALL_S:
+                asked = time.monotonic()
+                for i, name in missing:
+                    msg = self.link.mav.param_request_read_encode(
+                        self.link.sysid[i], 1, name.encode(), -1
+                    )
+                    self.link.send(i, msg)
+            self.poll()
+            self._pause()
+        for i, (speed, timeout) in names.items():
+            unit = self.encoding(i).speed_param[1]
+            cap = params.get((i, speed), math.nan) * unit
+            self.autopilot_v_max_mps[i] = cap
+            self.link_timeout_s[i] = params.get((i, timeout), math.nan)
+            if math.isfinite(cap) and cap > 0.0:
+                self.shaper.limit(i, min(cap, self.cfg.v_max_mps))
 
     def take_off(self, alt_m: ArrayLike, tol_m: float = 1.0, timeout_s: float = 120.0) -> None:
         """Bring every vehicle into its guided mode (ArduCopter's GUIDED, PX4's OFFBOARD), armed
@@ -844,7 +1015,7 @@ class MavlinkFleet(FleetStream):
         late = np.array([self.encoding(i).stream_before_guided for i in range(self.n)])
         self.set_mode(np.flatnonzero(~self.in_mode("guided") & ~late), "guided")
         if ground.size:
-            self.send_command(ground, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            self.arm_when_ready(ground, timeout_s)
             for k in map(int, ground):
                 p7 = self._takeoff_param7(k, float(alt[k]))
                 self.send_command([k], mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, p7)
@@ -869,6 +1040,34 @@ class MavlinkFleet(FleetStream):
             self.set_mode(rest, "guided")
             self.wait_for(lambda: self.in_mode("guided"), timeout_s, "not in the guided mode")
         self.watch.start(range(self.n), s.home_geo)
+
+    def arm_when_ready(self, idx: NDArray[np.intp], timeout_s: float) -> None:
+        """Arm the vehicles ``idx`` as a GCS operator would: wait until each reports its home,
+        a 3D fix and its pre-arm checks passing, then arm, and while the autopilot still
+        refuses (its STATUSTEXT says why: `TelemetryState.on_text`) try again once a second
+        until ``timeout_s`` (wall) has passed."""
+        s = self.state
+        want = np.zeros(self.n, dtype=bool)
+        want[idx] = True
+        self.wait_for(
+            lambda: s.ready_to_arm() | ~want,
+            timeout_s,
+            "not ready to arm (home, 3D fix, pre-arm checks)",
+        )
+        deadline = time.monotonic() + timeout_s
+        left = [int(i) for i in idx]
+        while left:
+            got = self.try_command(
+                left, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=ASK_TIMEOUT_S
+            )
+            left = [i for i, r in got.items() if r != mavlink2.MAV_RESULT_ACCEPTED]
+            if not left:
+                return
+            if time.monotonic() > deadline:
+                i = left[0]
+                text = f" ({s.last_text[i]!r})" if s.last_text[i] else ""
+                raise FleetError(f"vehicle {i + 1} refused to arm for {timeout_s:g} s{text}")
+            self.run_for(1.0)
 
     def _takeoff_param7(self, i: int, alt_m: float) -> float:
         try:

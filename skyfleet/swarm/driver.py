@@ -89,6 +89,11 @@ class SwarmSpec:
     them is signed (False: unsigned vehicles, as a stock autopilot out of the box)."""
     vehicle_key: bytes | None = None
     """With `connect`: the signing key of the running vehicles (None: an unsigned link)."""
+    gcs_sysid: int = 255
+    """The system id of the vehicle link's heartbeat and commands (ArduPilot's SYSID_MYGCS)."""
+    on_exit: str = "land"
+    """With `connect`: "land" (where each is) or "rtl" every vehicle flown at the end, then
+    wait until each is landed and disarmed (vehicles the swarm started are stopped)."""
     on_progress: Callable[[float], None] | None = None
 
 
@@ -578,13 +583,19 @@ class Swarm:
             try:
                 self._fly(addresses, spec_keys(self.run_spec.vehicle_key, len(addresses)))
             finally:
+                self._leave_safe()
                 self._close(None)
 
     def _fly(self, addresses: list, signing_keys: list[bytes] | None) -> None:
         """Take the vehicles over, then run the loop (and write the recording if asked)."""
         spec, sc = self.run_spec, self.sc
         self.fleet = MavlinkFleet(
-            addresses, sc.flight, self.drv.slowest, advance=self.drv.step, signing_keys=signing_keys
+            addresses,
+            sc.flight,
+            self.drv.slowest,
+            source_system=spec.gcs_sysid,
+            advance=self.drv.step,
+            signing_keys=signing_keys,
         )
         self.fleet.connect(timeout_s=30.0)
         self.fleet.take_off(self.world.pos_enu_m[:, 2])
@@ -603,6 +614,26 @@ class Swarm:
         self.wall_s = time.monotonic() - self._wall0
         if self.recorder is not None:
             self.recorder.close()  # only a finished run writes its file
+
+    def _leave_safe(self, timeout_s: float = 180.0) -> None:
+        """Vehicles the swarm did not start stay where it leaves them: land (or RTL) every one
+        it flew and wait until each is landed and disarmed (bounded), as `skyfleet fly` does.
+        A vehicle that does not confirm is named on stderr."""
+        import sys
+
+        from skyfleet.flight.mavlink_fleet import FleetError
+
+        fleet = getattr(self, "fleet", None)
+        if fleet is None or not fleet.state.heard["HEARTBEAT"].all():
+            return
+        try:
+            fleet.brake()
+            (fleet.rtl if self.run_spec.on_exit == "rtl" else fleet.land)(timeout_s=10.0)
+            fleet.wait_landed(timeout_s=timeout_s)
+            self.left_landed = True
+        except FleetError as err:
+            print(f"skyfleet swarm: vehicles not confirmed landed: {err}", file=sys.stderr)
+            self.left_landed = False
 
     def _close(self, vehicles) -> None:
         for h in self.hosts:
@@ -656,6 +687,8 @@ class Swarm:
         out["setpoint_hz_min"] = float(np.nanmin(hz)) if np.isfinite(hz).any() else 0.0
         out.update(self._ledgers())
         out["wall_s"] = self.wall_s
+        if self.run_spec.connect:
+            out["vehicles_landed"] = getattr(self, "left_landed", False)
         return out
 
     def _vehicle_faults(self) -> list[dict]:

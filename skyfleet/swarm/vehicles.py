@@ -63,6 +63,14 @@ def vehicle_argv(
     argv += ["--home", f"{lat!r},{lon!r},{alt!r}", "--spawn-agl-m", repr(up)]
     argv += ["--fence", f"{f.origin_lat_deg!r},{f.origin_lon_deg!r},{f.area_x_m!r},{f.area_y_m!r}"]
     argv += ["--v-max", repr(float(f.v_max_mps))]
+    # the vehicles are configured for the scenario, as a user sets up an autopilot: their guided
+    # speed cap is the scenario's v_max (the stock 10 m/s / 12 m/s would slow the fleet down)
+    cap = (
+        f"WPNAV_SPEED={f.v_max_mps * 100.0!r}"
+        if autopilot != "px4"
+        else f"MPC_XY_VEL_MAX={f.v_max_mps!r}"
+    )
+    argv += ["--param", cap]
     argv += ["--lockstep-file", str(clock_file), "--lockstep-index", str(i)]
     if autopilot != "ardupilot":
         argv += ["--autopilot", autopilot]
