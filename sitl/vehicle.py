@@ -173,13 +173,16 @@ class Vehicle:
         try:
             while self.running:
                 t0 = self.wall_s()
+                # input first: whatever was sent before the clock moved on is flown from the
+                # next tick, however the wall-clock race between the two went (so a lockstep
+                # run is the same run under any load)
+                self.link.poll(self.handle_datagram)
                 allowed = clock.allowed_s(self.sim_s)
                 done = 0
                 while self.sim_s + tick_s <= allowed + 1e-9 and done < 10:
                     self.tick(steps_per_tick)
                     done += 1
                     clock.publish(self.sim_s)
-                self.link.poll(self.handle_datagram)
                 self.telemetry.load.busy_s += self.wall_s() - t0
                 if done == 0:
                     wait = clock.wall_wait_s(self.sim_s, self.sim_s + tick_s)
