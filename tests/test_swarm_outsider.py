@@ -27,8 +27,8 @@ SEED, DURATION = 5, 7.5
 SAME = ("tasks", "tcr", "offloaded", "blocks", "consensus_msgs", "ledger_height")
 """What a flood must not move. The ledger heads are not among them: the position transactions
 carry each vehicle's telemetry position at a round's start, and two clean runs of one seed with
-the same keys do not always agree on it to the last bit (about one run in two differs in some
-block's hash, flood or none; the race was not found), so runs are compared on every block's
+the same keys do not always agree on it to the last bit (three clean runs of the CLI gave two
+distinct heads, no flood; the race was not found), so runs are compared on every block's
 height and count, and each run's honest ledgers on one head."""
 
 
