@@ -117,7 +117,9 @@ class Vehicle:
         self.ctl = Controller(ControlConfig(physics_hz=config.physics_hz, vel_hz=TICK_HZ))
         lockstep = config.lockstep_file
         sim_speedup = config.speedup if not lockstep else 0.0  # SIM_SPEEDUP 0: lockstep
-        params = default_params(self.sysid, sim_speedup, config.v_max_mps, config.autopilot)
+        params = default_params(
+            self.sysid, sim_speedup, config.v_max_mps, config.autopilot, config.params
+        )
         self.params = ParamTable(params)
         if lockstep:
             self.clock: WallClock | LockstepClock = LockstepClock(
@@ -130,6 +132,8 @@ class Vehicle:
             sock.bind((config.bind_host, config.port))
         signing = LinkSigning(config.signing_key, unix_s)
         self.link = _Link(sock, self.sysid, config.extra_out, wall_s, signing)
+        if config.tcp_port is not None:
+            self.link.listen_tcp(config.bind_host, config.tcp_port)
         self.counters = self.link.counters
         self.out = Outbox()
         self.sim_s = 0.0
@@ -137,7 +141,8 @@ class Vehicle:
         self.start_unix_s = unix_s()
         self.running = True
         self.consumed_mah = 0.0
-        self.telemetry = Telemetry(LoadMeter(wall_s()))
+        streams = config.stream_all or config.autopilot == "px4"  # PX4 streams by default
+        self.telemetry = Telemetry(LoadMeter(wall_s()), stream_all=streams)
         self.param_protocol = ParamProtocol(self.params, self.out, MAX_PEERS)
         self.missions = Missions(self.out)
         state = VehicleState.read(self.airframe, self.origin)
@@ -168,13 +173,16 @@ class Vehicle:
         try:
             while self.running:
                 t0 = self.wall_s()
+                # input first: whatever was sent before the clock moved on is flown from the
+                # next tick, however the wall-clock race between the two went (so a lockstep
+                # run is the same run under any load)
+                self.link.poll(self.handle_datagram)
                 allowed = clock.allowed_s(self.sim_s)
                 done = 0
                 while self.sim_s + tick_s <= allowed + 1e-9 and done < 10:
                     self.tick(steps_per_tick)
                     done += 1
                     clock.publish(self.sim_s)
-                self.link.poll(self.handle_datagram)
                 self.telemetry.load.busy_s += self.wall_s() - t0
                 if done == 0:
                     wait = clock.wall_wait_s(self.sim_s, self.sim_s + tick_s)
@@ -225,7 +233,10 @@ class Vehicle:
         if not self.link.listened_to:
             return
         snap = None
+        ready = self.flight.ready(self.sim_s)
         for msgid in tm.due(self.sim_s):
+            if msgid == mavlink.MAVLINK_MSG_ID_HOME_POSITION and not ready:
+                continue  # no home yet
             snap = snap or self.snapshot()
             self.link.send(tm.encode(msgid, snap, self.wall_s()))
 
@@ -250,14 +261,16 @@ class Vehicle:
             batt_capacity_mah=self.params["BATT_CAPACITY"],
             counters=self.counters,
             load_permille=self.telemetry.load.permille,
+            ready=f.ready(self.sim_s),
         )
 
     # ======================================================================================
     # Input
     # ======================================================================================
     def handle_datagram(self, data: bytes, addr: tuple) -> None:
-        """Parse one UDP datagram (one or more frames) and act on each good message."""
-        for m in self.link.parse(data):
+        """Parse one UDP datagram (one or more frames, or a TCP client's next bytes) and act
+        on each good message."""
+        for m in self.link.parse(data, addr):
             try:
                 if self.link.accept(m, addr):
                     handler = self.handlers.get(m.get_type())
