@@ -27,7 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import special, stats
+from scipy import special
 
 from skyfleet.config import CommsConfig
 
@@ -217,6 +217,8 @@ def snr_threshold(r_min_bps: ArrayLike, bw_hz: ArrayLike) -> FloatArray:
 
 def marcum_q1(a: ArrayLike, b: ArrayLike) -> FloatArray:
     """First-order Marcum Q-function Q1(a, b) = P(X > b²), X ~ ncx2(2 dof, nc = a²), exact."""
+    from scipy import stats  # here: importing scipy.stats costs every process ≈ 0.5 s of CPU
+
     a_ = np.asarray(a, float)
     b_ = np.asarray(b, float)
     return np.asarray(stats.ncx2.sf(b_ * b_, 2, a_ * a_), float)
