@@ -71,9 +71,9 @@ def test_checkpoint_round_trip_and_resume(tmp_path):
         np.testing.assert_array_equal(a_npz.arrays[k], a_ckpt.arrays[k])
 
 
-def test_cli_train_export_eval(tmp_path, cli):
+def test_cli_train_export_eval(tmp_path, cli_here):
     out = tmp_path / "t"
-    r = cli(
+    r = cli_here(
         "train",
         *CLI_SETS,
         "--episodes",
@@ -95,14 +95,14 @@ def test_cli_train_export_eval(tmp_path, cli):
     brain = load_scenario(str(out / "scenario.toml")).brain
     assert (brain.hover, brain.update_every, brain.warmup_steps) == (True, 2, 10)
     assert not brain.share_actor and not brain.share_critic and not brain.discrete_only
-    r = cli("train", "--resume", str(out), "--episodes", "3", "--hover", "--quiet")
+    r = cli_here("train", "--resume", str(out), "--episodes", "3", "--hover", "--quiet")
     assert r.returncode == 2 and "--resume keeps the run's own scenario" in r.stderr
-    r = cli("train", "--resume", str(out), "--episodes", "3", "--quiet")
+    r = cli_here("train", "--resume", str(out), "--episodes", "3", "--quiet")
     assert r.returncode == 0, r.stderr
     assert len(list(csv.DictReader(open(out / "train.csv")))) == 3
-    r = cli("export", "--policy", str(out), "--out", str(tmp_path / "a.npz"))
+    r = cli_here("export", "--policy", str(out), "--out", str(tmp_path / "a.npz"))
     assert r.returncode == 0, r.stderr
-    r = cli(
+    r = cli_here(
         "eval",
         "--policy",
         str(tmp_path / "a.npz"),
@@ -115,7 +115,7 @@ def test_cli_train_export_eval(tmp_path, cli):
     )
     assert r.returncode == 0, r.stderr
     ev = json.loads(r.stdout)
-    r = cli("run", "--scheme", "greedy", *CLI_SETS, "--slots", "8", "--json")
+    r = cli_here("run", "--scheme", "greedy", *CLI_SETS, "--slots", "8", "--json")
     run_keys = set(json.loads(r.stdout))
     assert run_keys - {"ledger"} <= set(ev)
     assert ev["episodes"] == 2 and len(ev["per_episode"]) == 2 and ev["slots"] == 8
@@ -125,7 +125,9 @@ def test_cli_train_export_eval(tmp_path, cli):
     assert [e["episode_seed"] for e in per] == [per[0]["episode_seed"], per[0]["episode_seed"] + 1]
     # a directory, a checkpoint file and the npz give the same actor
     ckpt = next((out / "checkpoints").glob("ep_*.pt"))
-    r2 = cli("eval", "--policy", str(ckpt), *CLI_SETS, "--slots", "8", "--episodes", "2", "--json")
+    r2 = cli_here(
+        "eval", "--policy", str(ckpt), *CLI_SETS, "--slots", "8", "--episodes", "2", "--json"
+    )
     assert json.loads(r2.stdout)["tcr"] == ev["tcr"]
 
 
@@ -136,27 +138,27 @@ def test_cli_train_export_eval(tmp_path, cli):
         (["--set", "comms.neighbor_slots=4"], "neighbour slots 6 (scenario has 4)"),
     ],
 )
-def test_policy_of_another_shape_fails_in_one_line(tmp_path, cli, other, word):
+def test_policy_of_another_shape_fails_in_one_line(tmp_path, cli_here, other, word):
     out = tmp_path / "t"
     _trainer(out, episodes=1).run()
-    r = cli("eval", "--policy", str(out), *CLI_SETS, *other, "--slots", "3")
+    r = cli_here("eval", "--policy", str(out), *CLI_SETS, *other, "--slots", "3")
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and word in lines[0], r.stderr
 
 
-def test_cli_usage_errors_are_one_line(tmp_path, cli):
-    r = cli("eval", "--policy", str(tmp_path / "missing.npz"))
+def test_cli_usage_errors_are_one_line(tmp_path, cli_here):
+    r = cli_here("eval", "--policy", str(tmp_path / "missing.npz"))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    r = cli("eval", "--policy", str(tmp_path / "junk.npz"))
+    r = cli_here("eval", "--policy", str(tmp_path / "junk.npz"))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     (tmp_path / "d").mkdir()
-    r = cli("eval", "--policy", str(tmp_path / "d"))
+    r = cli_here("eval", "--policy", str(tmp_path / "d"))
     assert r.returncode == 2 and "no checkpoint" in r.stderr
-    r = cli("train", "--episodes", "1")
+    r = cli_here("train", "--episodes", "1")
     assert r.returncode == 2 and "--out" in r.stderr
-    r = cli("export", "--policy", "bundled", "--out", str(tmp_path / "x.txt"))
+    r = cli_here("export", "--policy", "bundled", "--out", str(tmp_path / "x.txt"))
     assert r.returncode == 2 and ".npz" in r.stderr
 
 
@@ -212,11 +214,11 @@ def test_shrunk_training_run_beats_its_start_and_the_fixed_baselines():
     assert after > evaluate(make_scheme("local"))
 
 
-def test_train_no_chain_then_drl_nobc_runs_it(cli, tmp_path):
+def test_train_no_chain_then_drl_nobc_runs_it(cli_here, tmp_path):
     """`train --no-chain` writes a policy that knows it was trained without the chain; `run
     --scheme drl-nobc` flies it with the chain off."""
     out = tmp_path / "nobc"
-    r = cli(
+    r = cli_here(
         "train",
         *CLI_SETS,
         "--set",
@@ -233,24 +235,24 @@ def test_train_no_chain_then_drl_nobc_runs_it(cli, tmp_path):
     assert r.returncode == 0, r.stderr
     assert load_scenario(str(out / "scenario.toml")).trust.enabled is False
     assert load_policy(resolve_checkpoint(out)).meta["uses_chain"] is False
-    r = cli("run", "--scheme", "drl-nobc", "--policy", str(out), *CLI_SETS, "--no-chain",
+    r = cli_here("run", "--scheme", "drl-nobc", "--policy", str(out), *CLI_SETS, "--no-chain",
             "--slots", "6", "--json")  # fmt: skip
     assert r.returncode == 0, r.stderr
     ran = json.loads(r.stdout)
     assert ran["scheme"] == "drl-nobc" and ran["chain"] is False and ran["slots"] == 6
     # the scheme runs without the chain even when --no-chain is not given (run and eval)
-    r = cli("run", "--scheme", "drl-nobc", "--policy", str(out), *CLI_SETS, "--slots", "3",
+    r = cli_here("run", "--scheme", "drl-nobc", "--policy", str(out), *CLI_SETS, "--slots", "3",
             "--json")  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["chain"] is False
-    r = cli("eval", "--policy", str(out), *CLI_SETS, "--slots", "3", "--json")
+    r = cli_here("eval", "--policy", str(out), *CLI_SETS, "--slots", "3", "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["scheme"] == "drl-nobc" and json.loads(r.stdout)["chain"] is False
-    r = cli("eval", "--policy", str(out), *CLI_SETS, "--slots", "3", "--chain", "--json")
+    r = cli_here("eval", "--policy", str(out), *CLI_SETS, "--slots", "3", "--chain", "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["chain"] is True  # told otherwise
     # a scheme that runs with the chain refuses a policy trained without it
-    r = cli("run", "--scheme", "skychain", "--policy", str(out), *CLI_SETS, "--slots", "2")
+    r = cli_here("run", "--scheme", "skychain", "--policy", str(out), *CLI_SETS, "--slots", "2")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "trained without the chain" in r.stderr
 
@@ -285,7 +287,7 @@ def test_batched_episodes_refuse_the_real_chain_in_one_line():
         _trainer(sets=["brain.num_envs=2", "trust.engine=pbft"])
 
 
-def test_tensorboard_scalars_read_back_with_tensorboards_reader(tmp_path, cli):
+def test_tensorboard_scalars_read_back_with_tensorboards_reader(tmp_path, cli_here):
     """Three episodes with --tensorboard: tensorboard's own event reader finds every episode's
     reward, metrics, losses and exploration, equal to the CSV log's rows."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -293,7 +295,7 @@ def test_tensorboard_scalars_read_back_with_tensorboards_reader(tmp_path, cli):
     from skyfleet.brain.training import BOARD_TAGS
 
     out, board = tmp_path / "t", tmp_path / "tb"
-    r = cli(
+    r = cli_here(
         "train", *CLI_SETS, "--episodes", "3", "--episode-slots", "10", "--warmup", "10",
         "--update-every", "2", "--out", str(out), "--tensorboard", str(board), "--quiet",
     )  # fmt: skip
@@ -316,7 +318,7 @@ def test_tensorboard_scalars_read_back_with_tensorboards_reader(tmp_path, cli):
     assert [e.step for e in acc.Scalars("episode/reward")] == [1, 2, 3]
 
 
-def test_tensorboard_without_the_package_is_one_line(tmp_path, cli):
+def test_tensorboard_without_the_package_is_one_line(tmp_path):
     """Where tensorboard is not installed: one line naming what to install, nothing trained
     (the package is hidden from this run by a path entry that shadows it)."""
     shadow = tmp_path / "shadow" / "tensorboard"

@@ -69,15 +69,17 @@ def test_the_recipe_applies_to_any_scenario():
     assert high.sim.slots == 100 and high.trust.engine == "closed_form"
 
 
-def test_a_policy_trained_the_other_way_round_is_refused_in_one_line(cli, tmp_path):
+def test_a_policy_trained_the_other_way_round_is_refused_in_one_line(cli_here, tmp_path):
     nobc = tmp_path / "nobc"  # a (tiny) policy trained without the chain
-    r = cli("train", *TRAIN_TINY, "--no-chain", "--episodes", "1", "--out", str(nobc), "--quiet")
+    r = cli_here(
+        "train", *TRAIN_TINY, "--no-chain", "--episodes", "1", "--out", str(nobc), "--quiet"
+    )
     assert r.returncode == 0, r.stderr
     with pytest.raises(UsageError, match="trained without the chain; scheme 'skychain' runs with"):
         make_scheme("skychain", policy=str(nobc))
     with pytest.raises(UsageError, match="trained with the chain; scheme 'maddpg' runs without"):
         make_scheme("maddpg", policy=str(bundled_path()))
-    r = cli("run", "--scheme", "bc-madrl", "--policy", str(nobc), "--slots", "2")
+    r = cli_here("run", "--scheme", "bc-madrl", "--policy", str(nobc), "--slots", "2")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert make_scheme("drl-nobc", policy=str(nobc)).uses_chain is False
 
@@ -93,26 +95,26 @@ def test_a_policy_trained_the_other_way_round_is_refused_in_one_line(cli, tmp_pa
         ("no-hybrid", ["--no-chain"], False),
     ],
 )
-def test_run_honours_uses_chain_unless_told_otherwise(cli, scheme, extra, chain):
-    r = cli("run", "--scheme", scheme, *TINY, *extra, "--json")
+def test_run_honours_uses_chain_unless_told_otherwise(cli_here, scheme, extra, chain):
+    r = cli_here("run", "--scheme", scheme, *TINY, *extra, "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert (out["scheme"], out["chain"], out["slots"]) == (scheme, chain, 6)
 
 
-def test_run_chain_flags_and_the_ledger(cli, tmp_path):
-    r = cli("run", "--scheme", "greedy", "--chain", "--no-chain", "--slots", "2")
+def test_run_chain_flags_and_the_ledger(cli_here, tmp_path):
+    r = cli_here("run", "--scheme", "greedy", "--chain", "--no-chain", "--slots", "2")
     assert r.returncode == 2 and "--chain and --no-chain: give one" in r.stderr
     db = tmp_path / "l.db"  # asking for the ledger asks for the chain, for any scheme
-    r = cli("run", "--scheme", "local", "--slots", "2", "--ledger", str(db), "--json")
+    r = cli_here("run", "--scheme", "local", "--slots", "2", "--ledger", str(db), "--json")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["chain"] is True and db.is_file()
 
 
-def test_train_scheme_applies_its_recipe_changes(cli, tmp_path):
+def test_train_scheme_applies_its_recipe_changes(cli_here, tmp_path):
     for name in ("bc-madrl", "maddpg"):
         out = tmp_path / name
-        r = cli("train", "--scheme", name, *TRAIN_TINY, "--episodes", "1", "--out", str(out),
+        r = cli_here("train", "--scheme", name, *TRAIN_TINY, "--episodes", "1", "--out", str(out),
                 "--quiet")  # fmt: skip
         assert r.returncode == 0, r.stderr
         sc = load_scenario(str(out / "scenario.toml"))
@@ -127,9 +129,9 @@ def test_train_scheme_applies_its_recipe_changes(cli, tmp_path):
         )
         assert b.hidden == (16, 16, 8)  # --set comes after the scheme's changes
     assert load_scenario(str(tmp_path / "maddpg" / "scenario.toml")).brain.team_reward == 0.0
-    r = cli("train", "--resume", str(tmp_path / "maddpg"), "--scheme", "maddpg", "--quiet")
+    r = cli_here("train", "--resume", str(tmp_path / "maddpg"), "--scheme", "maddpg", "--quiet")
     assert r.returncode == 2 and "drop --set, --scheme" in r.stderr
-    r = cli("train", "--scheme", "gto", "--episodes", "1", "--out", str(tmp_path / "x"))
+    r = cli_here("train", "--scheme", "gto", "--episodes", "1", "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "--scheme = 'gto': expected one of skychain" in r.stderr
 
 
@@ -163,8 +165,8 @@ def test_plans_of_the_ablation_and_the_convergence():
         (["convergence", "--episodes", "0"], "--episodes = '0'"),
     ],
 )
-def test_bad_experiment_input_is_one_line(argv, needle, tmp_path, cli):
-    r = cli("experiment", *argv, "--out", str(tmp_path / "o"))
+def test_bad_experiment_input_is_one_line(argv, needle, tmp_path, cli_here):
+    r = cli_here("experiment", *argv, "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and needle in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
 
@@ -212,13 +214,13 @@ def test_convergence_summary_of_made_up_curves():
     assert len(s["curve"]["tcr"]["mean"]) == 30
 
 
-def test_tiny_convergence_and_ablation_runs_write_their_files(cli, tmp_path):
+def test_tiny_convergence_and_ablation_runs_write_their_files(cli_here, tmp_path):
     argv = ["experiment", "convergence", "--schemes", "skychain,maddpg", "--seeds", "2"]
     argv += ["--episodes", "2", *TRAIN_TINY, "--json"]
-    one = cli(
+    one = cli_here(
         *argv, "--workers", "1", "--out", str(tmp_path / "a"), "--cache", str(tmp_path / "ca")
     )
-    two = cli(
+    two = cli_here(
         *argv, "--workers", "2", "--out", str(tmp_path / "b"), "--cache", str(tmp_path / "cb")
     )
     assert one.returncode == 0 and two.returncode == 0, one.stderr + two.stderr
@@ -230,7 +232,7 @@ def test_tiny_convergence_and_ablation_runs_write_their_files(cli, tmp_path):
     assert (tmp_path / "a" / "convergence.png").read_bytes()[:4] == b"\x89PNG"
     bundled = [f"--policy={n}=bundled" for n in ABLATION_SCHEMES if n != "no-agentic"]
     argv = ["ablation", *TINY, *bundled, "--seeds", "2", "--json", "--out", str(tmp_path / "c")]
-    r = cli("experiment", *argv)
+    r = cli_here("experiment", *argv)
     assert r.returncode == 0, r.stderr
     summ = json.loads(r.stdout)
     assert set(summ["schemes"]) == set(ABLATION_SCHEMES)
@@ -240,7 +242,7 @@ def test_tiny_convergence_and_ablation_runs_write_their_files(cli, tmp_path):
     assert "The paper's order: no-chain > no-trust-reward > no-hybrid > no-agentic." in md
 
 
-def test_without_quick_each_seed_trains_once_and_the_cache_serves_the_rerun(cli, tmp_path):
+def test_without_quick_each_seed_trains_once_and_the_cache_serves_the_rerun(cli_here, tmp_path):
     """Without --quick a learned scheme flies the policy trained for its seed: trained once
     (the recipe, the user's --set), kept under --cache by recipe hash, reused by a rerun
     (equal results), trained again when the recipe changes; the cached actor is what
@@ -250,7 +252,7 @@ def test_without_quick_each_seed_trains_once_and_the_cache_serves_the_rerun(cli,
     cache = tmp_path / "cache"
     base = ["compare", "--schemes", "local,skychain", "--seeds", "2", *TRAIN_TINY]
     base += ["--set", 'trust.engine="closed_form"', "--episodes", "2", "--cache", str(cache)]
-    one = cli("experiment", *base, "--json", "--out", str(tmp_path / "a"))
+    one = cli_here("experiment", *base, "--json", "--out", str(tmp_path / "a"))
     assert one.returncode == 0, one.stderr
     assert "policies: 2 to train, 0 from" in one.stderr
     assert one.stderr.count("trained skychain seed") == 2
@@ -261,17 +263,19 @@ def test_without_quick_each_seed_trains_once_and_the_cache_serves_the_rerun(cli,
     ]
     rows = (tmp_path / "a" / "compare.csv").read_text()
     assert str(files[0]) in rows and str(files[1]) in rows
-    two = cli("experiment", *base, "--json", "--out", str(tmp_path / "b"))
+    two = cli_here("experiment", *base, "--json", "--out", str(tmp_path / "b"))
     assert two.returncode == 0, two.stderr
     assert "policies: 0 to train, 2 from" in two.stderr and "trained" not in two.stderr
     assert json.loads(one.stdout) == json.loads(two.stdout)
-    three = cli("experiment", *base, "--set", "brain.lr_actor=0.002", "--out", str(tmp_path / "c"))
+    three = cli_here(
+        "experiment", *base, "--set", "brain.lr_actor=0.002", "--out", str(tmp_path / "c")
+    )
     assert three.returncode == 0 and "policies: 2 to train, 0 from" in three.stderr
     assert len(list(cache.glob("*.npz"))) == 4 and not list(cache.glob("*.tmp"))
     # the cached seed-1 actor is `skyfleet train`'s for seed 1 on the same recipe
     train = ["--scenario", "train_baseline", "--scheme", "skychain", *TRAIN_TINY]
     train += ["--set", 'trust.engine="closed_form"', "--episodes", "2", "--seed", "1"]
-    t = cli("train", *train, "--out", str(tmp_path / "t"))
+    t = cli_here("train", *train, "--out", str(tmp_path / "t"))
     assert t.returncode == 0, t.stderr
     mine, theirs = load_actor(files[0]), load_actor(tmp_path / "t" / "actor.npz")
     assert mine.arrays.keys() == theirs.arrays.keys()
@@ -279,28 +283,32 @@ def test_without_quick_each_seed_trains_once_and_the_cache_serves_the_rerun(cli,
         np.testing.assert_array_equal(v, theirs.arrays[k], err_msg=k)
 
 
-def test_convergence_and_the_other_experiments_share_the_policy_cache(cli, tmp_path):
+def test_convergence_and_the_other_experiments_share_the_policy_cache(cli_here, tmp_path):
     """Without --quick a convergence run is the policy training of compare (same scenario,
     seed, recipe): whichever runs first trains it and caches the policy with its log; the
     other reads both. A convergence read from the cache equals one trained afresh."""
     cache = tmp_path / "cache"
     sets = [*TRAIN_TINY, "--set", 'trust.engine="closed_form"', "--episodes", "2"]
     conv = ["convergence", "--schemes", "skychain", "--seeds", "2", *sets, "--json"]
-    fresh = cli("experiment", *conv, "--cache", str(tmp_path / "c0"), "--out", str(tmp_path / "f"))
+    fresh = cli_here(
+        "experiment", *conv, "--cache", str(tmp_path / "c0"), "--out", str(tmp_path / "f")
+    )
     assert fresh.returncode == 0, fresh.stderr
     assert "policies: 2 to train, 0 from" in fresh.stderr
     cmp = ["compare", "--schemes", "skychain", "--seeds", "2", *sets, "--cache", str(cache)]
-    one = cli("experiment", *cmp, "--json", "--out", str(tmp_path / "a"))
+    one = cli_here("experiment", *cmp, "--json", "--out", str(tmp_path / "a"))
     assert one.returncode == 0 and "policies: 2 to train, 0 from" in one.stderr, one.stderr
     assert len(list(cache.glob("*.npz"))) == len(list(cache.glob("*.log.json"))) == 2
-    read = cli("experiment", *conv, "--cache", str(cache), "--out", str(tmp_path / "r"))
+    read = cli_here("experiment", *conv, "--cache", str(cache), "--out", str(tmp_path / "r"))
     assert read.returncode == 0, read.stderr
     assert "policies: 0 to train, 2 from" in read.stderr and "[1/" not in read.stderr
     assert json.loads(read.stdout) == json.loads(fresh.stdout)
     f_csv = (tmp_path / "f" / "convergence.csv").read_text()
     assert (tmp_path / "r" / "convergence.csv").read_text() == f_csv
     # and the other way round: convergence's cache serves compare
-    two = cli("experiment", *cmp[:-1], str(tmp_path / "c0"), "--json", "--out", str(tmp_path / "b"))
+    two = cli_here(
+        "experiment", *cmp[:-1], str(tmp_path / "c0"), "--json", "--out", str(tmp_path / "b")
+    )
     assert two.returncode == 0 and "policies: 0 to train, 2 from" in two.stderr, two.stderr
     assert json.loads(two.stdout) == json.loads(one.stdout)
 
