@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 
+from skyfleet.jit import JIT_ENV
 from skyfleet.lacnet import kernels, offloading
 from skyfleet.lacnet.offloading import ROUNDS_MIN_JOBS, _schedule_rounds, schedule_fifo
 
@@ -131,7 +132,7 @@ def test_schedule_fifo_runs_rounds_on_a_batch(monkeypatch):
 
 def test_skyfleet_jit_0_turns_the_compiled_loops_off():
     code = "from skyfleet.lacnet import kernels as k; print(k.fifo_walk is None, k.rate is None)"
-    env = {**os.environ, kernels.JIT_ENV: "0"}
+    env = {**os.environ, JIT_ENV: "0"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["True", "True"]

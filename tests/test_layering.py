@@ -73,9 +73,9 @@ def _skyfleet_imports(path: Path) -> set[str]:
 @pytest.mark.parametrize(
     "layer,below",
     [
-        ("comms", {"config", "comms"}),
-        ("flight", {"config", "flight"}),
-        ("trust", {"config", "comms", "trust"}),
+        ("comms", {"config", "jit", "comms"}),
+        ("flight", {"config", "jit", "flight"}),
+        ("trust", {"config", "jit", "comms", "trust"}),
     ],
 )
 def test_core_layers_import_only_what_lies_below(layer, below):

@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import special
 
 from skyfleet.config import CommsConfig
+from skyfleet.jit import compiled
 
 SPEED_OF_LIGHT_MPS = 299_792_458.0
 """Speed of light c, m/s."""
@@ -274,6 +275,45 @@ def consensus_tx_energy_j(
 # --------------------------------------------------------------------------- A2G channel
 
 
+def _a2g_links(
+    dist: FloatArray,
+    elev: FloatArray,
+    u_los: FloatArray,
+    u_phase: FloatArray,
+    e: FloatArray,
+    z: FloatArray,
+    model: FloatArray,
+    out: FloatArray,
+) -> None:
+    """Eqs. 2-8 link by link (L,): the LoS state drawn from `u_los` < P_LoS(θ), that state's
+    excess loss and shadowing (`z` N(0, 1) scaled by σ, dB), Rician fading of K(θ) in LoS
+    (Rayleigh in NLoS) from `e` ~ Exp(1) and the phase 2π·`u_phase` (`rician_from_polar`);
+    `out` (4, L): instantaneous gain, LoS (1.0 / 0.0), P_LoS, mean gain (Eq. 3).
+    `model`: `A2GChannel._model`. The same formulas as `a2g_los_probability`,
+    `a2g_k_factor_lin` and `rician_from_polar`, written per link so that numba makes one loop
+    of them (`a2g_links`)."""
+    a, b, fs, eta_n, d_eta = model[0], model[1], model[2], model[3], model[4]
+    sh_n, d_sig, k0, k2 = model[5], model[6], model[7], model[8]
+    for i in range(dist.size):
+        th = elev[i]
+        p_los = 1.0 / (1.0 + a * math.exp(-b * (th - a)))
+        fs_gain = fs / max(dist[i] * dist[i], 1e-6)
+        losf = 1.0 if u_los[i] < p_los else 0.0
+        excess_db = (eta_n + d_eta * losf) + (sh_n + d_sig * losf) * z[i]
+        k = losf * (k0 * math.exp(k2 * min(max(th, 0.0), 90.0)))
+        ei = e[i]
+        cos_phi = math.cos((2.0 * math.pi) * u_phase[i])
+        fading = (k + ei + 2.0 * math.sqrt(k * ei) * cos_phi) / (k + 1.0)
+        out[0, i] = fs_gain * math.exp(_NEG_DB_TO_LN * excess_db) * fading
+        out[1, i] = losf
+        out[2, i] = p_los
+        out[3, i] = fs_gain * math.exp(_NEG_DB_TO_LN * (eta_n + d_eta * p_los))
+
+
+a2g_links = compiled(_a2g_links)
+"""`_a2g_links` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
+
+
 class A2GSample(NamedTuple):
     """One slot's A2G channel between N aircraft and M ground devices (all arrays (N, M))."""
 
@@ -303,6 +343,16 @@ class A2GChannel:
         self._fs_gain = 10.0 ** (-(20.0 * math.log10(cfg.carrier_hz) + _FSPL_CONST_DB) / 10.0)
         self._d_eta = cfg.eta_los_db - cfg.eta_nlos_db
         self._d_sigma = cfg.shadow_los_db - cfg.shadow_nlos_db
+        k0 = 10.0 ** (cfg.k_a2g_0deg_db / 10.0)
+        k2 = math.log(10.0 ** ((cfg.k_a2g_90deg_db - cfg.k_a2g_0deg_db) / 10.0)) / 90.0
+        self._model = np.array(
+            [
+                *(cfg.los_a, cfg.los_b, self._fs_gain, cfg.eta_nlos_db, self._d_eta),
+                *(cfg.shadow_nlos_db, self._d_sigma, k0, k2),
+            ]
+        )
+        """`a2g_links`' constants: Eq. 2's a, b; the free-space gain at 1 m; η_NLoS, η_LoS −
+        η_NLoS, σ_NLoS, σ_LoS − σ_NLoS (dB); K(θ) = k0·exp(k2·θ) (`a2g_k_factor_lin`)."""
 
     def geometry(
         self, uav_pos_enu_m: ArrayLike, dev_pos_enu_m: ArrayLike
@@ -390,23 +440,17 @@ class A2GChannel:
         """The links at 3-D distances `dist` and elevations `elev` (any shape S) from given
         draws: uniforms (2, *S) (LoS state, fading phase), Exp(1) and N(0, 1) (S) — what
         `sample` draws from its generator, in that order; for callers that draw them
-        elsewhere (several episodes' streams at once)."""
-        cfg = self.cfg
-        p_los = a2g_los_probability(elev, cfg.los_a, cfg.los_b)
-        # Free-space gain (c / (4π f d))², the linear form of the FSPL term of Eq. 4.
-        fs_gain = self._fs_gain / np.maximum(dist * dist, 1e-6)
-        los = uni[0] < p_los
-        losf = los.astype(float)
-        # Excess loss η + shadowing ξ of the drawn state (Eqs. 4, 6), dB.
-        excess_db = (cfg.eta_nlos_db + self._d_eta * losf) + (
-            cfg.shadow_nlos_db + self._d_sigma * losf
-        ) * z
-        k = losf * a2g_k_factor_lin(elev, cfg.k_a2g_0deg_db, cfg.k_a2g_90deg_db)
-        fading = rician_from_polar(k, e, np.cos((2.0 * math.pi) * uni[1]))
-        gain = fs_gain * np.exp(_NEG_DB_TO_LN * excess_db) * fading
-        mean_excess_db = cfg.eta_nlos_db + self._d_eta * p_los
-        mean_gain = fs_gain * np.exp(_NEG_DB_TO_LN * mean_excess_db)
-        return A2GSample(gain, los, elev, p_los, dist, mean_gain)
+        elsewhere (several episodes' streams at once). One compiled loop over the links
+        (`a2g_links`)."""
+        shape = dist.shape
+        out = np.empty((4, dist.size))
+        a2g_links(
+            dist.ravel(), elev.ravel(), uni[0].ravel(), uni[1].ravel(), e.ravel(), z.ravel(),
+            self._model, out,
+        )  # fmt: skip
+        if len(shape) != 1:
+            out = out.reshape(4, *shape)
+        return A2GSample(out[0], out[1] > 0.5, elev, out[2], dist, out[3])
 
     def rate_bps(self, sample: A2GSample, p_tx_w: ArrayLike | None = None) -> FloatArray:
         """Shannon rate (Eq. 7) of every link, bit/s, (N, M).

@@ -26,24 +26,12 @@ numbers); without numba installed they are off too.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-JIT_ENV = "SKYFLEET_JIT"
-
-
-def _njit() -> Callable[[Callable], Any] | None:
-    if os.environ.get(JIT_ENV, "1").strip() == "0":
-        return None
-    try:
-        import numba
-    except ImportError:
-        return None
-    return numba.njit(cache=True, nogil=True)
-
+from skyfleet.jit import compiler
 
 # -- the FIFO CPUs -------------------------------------------------------------------------
 
@@ -219,7 +207,7 @@ def _draw_a2g(gens: Any, sizes: np.ndarray, uni: np.ndarray, ex: np.ndarray, z: 
         o += n
 
 
-_jit = _njit()
+_jit = compiler()
 fifo_walk: Callable[..., None] | None = None if _jit is None else _jit(walk)
 """The compiled FIFO walk, or None (kernels off)."""
 rate: Callable[..., None] | None = None if _jit is None else _jit(_rate)
