@@ -465,6 +465,46 @@ class A2GChannel:
 # --------------------------------------------------------------------------- A2A channel
 
 
+def _a2a_links(
+    pos: FloatArray,
+    iu: NDArray[np.intp],
+    ju: NDArray[np.intp],
+    e: FloatArray,
+    cos_phi: FloatArray,
+    k: float,
+    mean_gain_1m: float,
+    range_m: float,
+    sq: FloatArray,
+    out: FloatArray,
+) -> None:
+    """`A2AChannel.pair_links` pair by pair: squared distance, mean gain (free space + η_LoS
+    at 1 m over d², `A2AChannel.mean_gain_lin`), Rician(K) fading from (`e`, `cos_phi`)
+    (`rician_from_polar`), the distance within `range_m`; written per pair so that numba makes
+    one loop of them (`a2a_links`)."""
+    for f in range(pos.shape[0]):
+        out[0, f, 0] = 0.0
+        out[1, f, 0] = 0.0
+        out[2, f, 0] = math.inf
+        for p in range(iu.size):
+            i, j = iu[p], ju[p]
+            dx = pos[f, i, 0] - pos[f, j, 0]
+            dy = pos[f, i, 1] - pos[f, j, 1]
+            dz = pos[f, i, 2] - pos[f, j, 2]
+            s = dx * dx + dy * dy + dz * dz
+            d = math.sqrt(s)
+            mean = mean_gain_1m / max(d * d, 1e-6)
+            ep = e[f, p]
+            fading = (k + ep + 2.0 * math.sqrt(k * ep) * cos_phi[f, p]) / (k + 1.0)
+            sq[f, p] = s
+            out[0, f, p + 1] = mean * fading
+            out[1, f, p + 1] = mean
+            out[2, f, p + 1] = math.inf if d > range_m else d
+
+
+a2a_links = compiled(_a2a_links)
+"""`_a2a_links` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
+
+
 class A2ASample(NamedTuple):
     """One slot's A2A channel between N aircraft (all arrays (N, N), symmetric, diagonal 0)."""
 
@@ -510,34 +550,32 @@ class A2AChannel:
         pos = np.asarray(pos_enu_m, float)
         if pos.ndim != 2 or pos.shape[1] != 3:
             raise ValueError(f"pos_enu_m must be (N, 3), got {pos.shape}")
-        n = pos.shape[0]
-        iu, ju = self._upper(n)
-        dist_u = np.sqrt(self.pair_sq_m2(pos[None])[0])
+        iu, _ = self._upper(pos.shape[0])
         e = rng.standard_exponential(iu.size)
         cos_phi = np.cos((2.0 * math.pi) * rng.random(iu.size))
-        gain_u, mean_u = self.pair_gains(dist_u, e, cos_phi)
-        per_pair = np.zeros((3, iu.size + 1))
-        per_pair[0, 1:] = gain_u
-        per_pair[1, 1:] = mean_u
-        per_pair[2, 1:] = dist_u
-        gain, mean, dist = np.take(per_pair, self._gather, axis=1)
+        _, per_pair = self.pair_links(pos[None], e[None], cos_phi[None], math.inf)
+        per_pair[2, :, 0] = 0.0  # an aircraft's distance to itself
+        gain, mean, dist = np.take(per_pair[:, 0], self._gather, axis=1)
         return A2ASample(gain, mean, dist)
 
-    def pair_sq_m2(self, pos_enu_m: FloatArray) -> FloatArray:
-        """(E, P) squared distances of the unordered pairs i < j (`np.triu_indices` order) of
-        E fleets (E, N, 3)."""
-        e, n = pos_enu_m.shape[:2]
-        iu, ju = self._upper(n)
-        d = (np.take(pos_enu_m, iu, axis=1) - np.take(pos_enu_m, ju, axis=1)).reshape(-1, 3)
-        return np.einsum("ij,ij->i", d, d).reshape(e, iu.size)  # (take: faster row gathers)
-
-    def pair_gains(
-        self, dist_m: FloatArray, e: FloatArray, cos_phi: FloatArray
+    def pair_links(
+        self, pos_enu_m: FloatArray, e: FloatArray, cos_phi: FloatArray, range_m: float
     ) -> tuple[FloatArray, FloatArray]:
-        """(instantaneous, mean) power gains of links at distances `dist_m` (any shape) from
-        Exp(1) draws `e` and the cosines of U(0, 2π) phases `cos_phi` (Rician K_A2A)."""
-        mean = self.mean_gain_lin(dist_m)
-        return mean * rician_from_polar(self.k_lin, e, cos_phi), mean
+        """The A2A links of the unordered pairs i < j (`np.triu_indices` order, P of them) of E
+        fleets (E, N, 3), from Exp(1) draws `e` and the cosines of U(0, 2π) phases `cos_phi`
+        (E, P): the squared distances (E, P) and (3, E, P+1) [instantaneous gain, mean gain,
+        distance cut at `range_m` (inf beyond)], column 0 the diagonal's (0, 0, inf), so that
+        `upper`'s gather index reads them as (N, N) matrices. One compiled loop (`a2a_links`)."""
+        e_, n = pos_enu_m.shape[:2]
+        iu, ju = self._upper(n)
+        sq = np.empty((e_, iu.size))
+        out = np.empty((3, e_, iu.size + 1))
+        a2a_links(
+            np.ascontiguousarray(pos_enu_m, float), iu, ju, np.ascontiguousarray(e, float),
+            np.ascontiguousarray(cos_phi, float), self.k_lin, self._mean_gain_1m, range_m,
+            sq, out,
+        )  # fmt: skip
+        return sq, out
 
     def upper(self, n: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
         """The unordered pairs of n aircraft (i < j, `np.triu_indices`) and the (N, N) index of

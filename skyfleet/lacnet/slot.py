@@ -147,18 +147,9 @@ def draw_links(
     a2a: channel.A2AChannel, pos_enu_m: np.ndarray, range_m: float, draws: SlotDraws
 ) -> Links:
     """`A2AChannel.sample` of every env's pairs at the fleets' positions (E, N, 3)."""
-    sq = a2a.pair_sq_m2(pos_enu_m)
-    e, p = sq.shape
-    dist_u = np.sqrt(sq)
-    gain_u, mean_u = a2a.pair_gains(dist_u, *draws.a2a(e, p))
-    zero = np.zeros((e, 1))
-    far = np.where(dist_u > range_m, np.inf, dist_u)
-    return Links(
-        sq,
-        np.concatenate([zero, gain_u], axis=1),
-        np.concatenate([zero, mean_u], axis=1),
-        np.concatenate([np.full((e, 1), np.inf), far], axis=1),
-    )
+    e, n = pos_enu_m.shape[:2]
+    sq, (gain, mean, dist) = a2a.pair_links(pos_enu_m, *draws.a2a(e, n * (n - 1) // 2), range_m)
+    return Links(sq, gain, mean, dist)
 
 
 class Arrivals(NamedTuple):
