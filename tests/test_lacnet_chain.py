@@ -211,7 +211,7 @@ def test_model_feed_rates_as_the_contract_does_on_the_same_records(compiled, mon
     no-chain feed end with the same reputations, bit for bit, and the same lie count — with
     the ratings compiled (where numba is there) and run in Python."""
     from skyfleet.lacnet import kernels
-    from skyfleet.lacnet.chain import NoChain, _commitment_tx, _offload_record
+    from skyfleet.lacnet.chain import NoChain, commitment_tx, offload_record
     from skyfleet.trust.contract import ReputationContract
 
     if compiled and kernels.rate is None:
@@ -252,11 +252,11 @@ def test_model_feed_rates_as_the_contract_does_on_the_same_records(compiled, mon
         feed.commit(slot, off)
         feed.submit(slot, off, out)
         feed.advance((slot + 1) * 2.5, None, None)
-        txs = [_commitment_tx(slot, off, j, bytes(16)) for j in range(k)]
+        txs = [commitment_tx(slot, off, j, bytes(16)) for j in range(k)]
         order = np.argsort(out.time_s, kind="stable")
         for j in order.tolist():
             result = bytes(32) if out.hash_ok[j] else b"\xff" * 32
-            txs.append(_offload_record(slot, off, out, j, result, bytes(16)))
+            txs.append(offload_record(slot, off, out, j, result, bytes(16)))
         contract.execute(txs)
     assert contract.totals.lies > 0
     np.testing.assert_array_equal(feed.score, contract.score)

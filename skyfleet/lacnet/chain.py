@@ -180,7 +180,7 @@ def _params(offloads: Offloads, k: int) -> CommittedParams:
     return CommittedParams(float(offloads.f_commit_hz[k]), float(offloads.p_tx_w[k]))
 
 
-def _commitment_tx(slot: int, offloads: Offloads, k: int, salt: bytes) -> CommitmentTx:
+def commitment_tx(slot: int, offloads: Offloads, k: int, salt: bytes) -> CommitmentTx:
     """Offload `k`'s provider commitment (unsigned), as every engine records it."""
     return CommitmentTx(
         slot,
@@ -192,7 +192,7 @@ def _commitment_tx(slot: int, offloads: Offloads, k: int, salt: bytes) -> Commit
     )
 
 
-def _offload_record(
+def offload_record(
     slot: int, offloads: Offloads, outcomes: Outcomes, k: int, result_hash: bytes, salt: bytes
 ) -> OffloadRecord:
     """Offload `k`'s requester record (unsigned) with its outcome and audit opening."""
@@ -420,7 +420,7 @@ class PbftChain:
             if prov >= self.n_uav:  # a forged identity cannot sign as a member
                 continue
             tid = int(offloads.task_id[k])
-            self.layer.sign_and_submit(_commitment_tx(slot, offloads, k, self._salt(tid)))
+            self.layer.sign_and_submit(commitment_tx(slot, offloads, k, self._salt(tid)))
 
     def task_overhead(self, snr_mean_lin, p_tx_w, rate_bps):
         """Latency: the chain's last measured T_BC (closed form until a block has run); the
@@ -441,7 +441,7 @@ class PbftChain:
             tid = int(offloads.task_id[k])
             hash_ok = int(bool(outcomes.hash_ok[k]))
             digest = hashlib.sha256(f"result:{self.seed}:{tid}:{hash_ok}".encode()).digest()
-            record = _offload_record(slot, offloads, outcomes, k, digest, self._salt(tid))
+            record = offload_record(slot, offloads, outcomes, k, digest, self._salt(tid))
             self._pending.append(_Pending(after, float(outcomes.time_s[k]), record))
 
     def forge_identities(self, slot: int, attackers: np.ndarray) -> None:

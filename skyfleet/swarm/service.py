@@ -26,9 +26,9 @@ from skyfleet.lacnet.chain import (
     ClosedFormChain,
     Offloads,
     Outcomes,
-    _commitment_tx,
-    _offload_record,
+    commitment_tx,
     make_chain,
+    offload_record,
 )
 from skyfleet.lacnet.world import World
 from skyfleet.swarm.agent import Agent
@@ -147,7 +147,7 @@ class AgentChain:
         offl = _offloads(gid, t.requester, c.provider, t.cycles, c.f_commit_hz, p_tx_w)
         slot = self._slot_of(t.slot_start_s)
         self._open[(t.requester, t.task)] = (offl, slot)
-        self.nodes[c.provider].sign(_commitment_tx(slot, offl, 0, self._salt(gid)))
+        self.nodes[c.provider].sign(commitment_tx(slot, offl, 0, self._salt(gid)))
 
     def record(self, r: Record, now_s: float) -> None:
         got = self._open.pop((r.task.requester, r.task.task), None)
@@ -157,7 +157,7 @@ class AgentChain:
         gid = int(offl.task_id[0])
         out = _outcomes(r, now_s)
         digest = hashlib.sha256(f"result:{self.seed}:{gid}:{int(r.hash_ok)}".encode()).digest()
-        tx = _offload_record(slot, offl, out, 0, digest, self._salt(gid))
+        tx = offload_record(slot, offl, out, 0, digest, self._salt(gid))
         self.nodes[r.task.requester].sign(tx)
 
     def _salt(self, gid: int) -> bytes:
