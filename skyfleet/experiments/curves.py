@@ -1,5 +1,5 @@
-"""What `skyfleet experiment convergence` writes: the training logs of every (scheme, seed) as
-one CSV, per scheme the curve's mean and 95 % band over seeds and the convergence figures
+"""What `skyfleet experiment convergence` writes (`outputs.write_all` writes the files): the
+training logs of every (scheme, seed) as one CSV, per scheme the curve's mean and 95 % band over seeds and the convergence figures
 (episode at 95 % of the plateau, start and plateau reward, plateau TCR and malicious share) as
 mean ± 95 % CI, a markdown table, a PNG plot (matplotlib, imported here only) and the JSON
 summary that `--json` prints.
@@ -11,7 +11,6 @@ tail scale with the run's length (`windows`): 20 and 50 episodes for the recipe'
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -147,15 +146,14 @@ def markdown(plan: Plan, summ: dict[str, Any], command: str, rows: list[dict[str
     return "\n".join(lines)
 
 
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    """One line per (scheme, seed, episode): the job's columns and the training log's."""
-    from skyfleet.experiments.outputs import write_csv as write_rows
-
+def csv_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The CSV's lines: one per (scheme, seed, episode), the job's columns and the training
+    log's."""
     flat = []
     for r in rows:
         head = {k: r[k] for k in ("scheme", "scenario", "seed", "engine")}
         flat += [{**head, **e} for e in r.get("curve", [])]
-    write_rows(path, flat)
+    return flat
 
 
 def plot(plan: Plan, summ: dict[str, Any], out: Path) -> Path:
@@ -185,13 +183,3 @@ def plot(plan: Plan, summ: dict[str, Any], out: Path) -> Path:
     fig.savefig(p, dpi=120)
     plt.close(fig)
     return p
-
-
-def write_all(plan: Plan, rows: list[dict[str, Any]], out: Path, command: str) -> dict[str, Any]:
-    """Write the CSV, markdown, JSON and PNG into `out`; return the JSON summary."""
-    summ = summary(plan, rows)
-    write_csv(out / f"{plan.experiment}.csv", rows)
-    (out / f"{plan.experiment}.md").write_text(markdown(plan, summ, command, rows), "utf-8")
-    (out / f"{plan.experiment}.json").write_text(json.dumps(summ, indent=1) + "\n", "utf-8")
-    plot(plan, summ, out)
-    return summ

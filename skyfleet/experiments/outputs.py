@@ -9,6 +9,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from skyfleet.experiments import curves
 from skyfleet.experiments.jobs import EXPERIMENTS, PAPER_SEVERITY, Plan
 from skyfleet.experiments.stats import summarise
 
@@ -263,14 +264,19 @@ def plot(plan: Plan, summ: dict[str, Any], out: Path) -> list[Path]:
 def write_all(
     plan: Plan, rows: list[dict[str, Any]], metrics: list[str], out: Path, command: str
 ) -> dict[str, Any]:
-    """Write every file of `file_names(plan)` into `out` and return the JSON summary."""
-    if EXPERIMENTS[plan.experiment].trains:
-        from skyfleet.experiments import curves
-
-        return curves.write_all(plan, rows, out, command)
-    summ = summary(plan, rows, metrics)
-    write_csv(out / f"{plan.experiment}.csv", rows)
-    (out / f"{plan.experiment}.md").write_text(markdown(plan, summ, command, rows), "utf-8")
-    (out / f"{plan.experiment}.json").write_text(json.dumps(summ, indent=1) + "\n", "utf-8")
-    plot(plan, summ, out)
+    """Write every file of `file_names(plan)` into `out` and return the JSON summary: an
+    evaluation's (this module's summary, table and plots) or, for an experiment that trains,
+    the training curves' (`curves`)."""
+    name = plan.experiment
+    if EXPERIMENTS[name].trains:
+        summ = curves.summary(plan, rows)
+        table, md = curves.csv_rows(rows), curves.markdown(plan, summ, command, rows)
+        draw = curves.plot
+    else:
+        summ = summary(plan, rows, metrics)
+        table, md, draw = rows, markdown(plan, summ, command, rows), plot
+    write_csv(out / f"{name}.csv", table)
+    (out / f"{name}.md").write_text(md, "utf-8")
+    (out / f"{name}.json").write_text(json.dumps(summ, indent=1) + "\n", "utf-8")
+    draw(plan, summ, out)
     return summ
