@@ -1,8 +1,8 @@
 """What `skyfleet experiment convergence` writes (`outputs.write_all` writes the files): the
-training logs of every (scheme, seed) as one CSV, per scheme the curve's mean and 95 % band over seeds and the convergence figures
-(episode at 95 % of the plateau, start and plateau reward, plateau TCR and malicious share) as
-mean ± 95 % CI, a markdown table, a PNG plot (matplotlib, imported here only) and the JSON
-summary that `--json` prints.
+training logs of every (scheme, seed) as one CSV, per scheme the curve's mean and 95 % band
+over seeds and the convergence figures (episode at 95 % of the plateau, start and plateau
+reward, plateau TCR and malicious share) as mean ± 95 % CI, a markdown table, a PNG plot
+(matplotlib, imported here only) and the JSON summary that `--json` prints.
 
 A run's curve is the moving average of its episode rewards (`brain.convergence`); the band is
 the t-interval of the seeds' moving averages at each episode. The window and the plateau's
