@@ -95,3 +95,37 @@ def test_the_swarm_loads_no_learner_and_fly_no_framework():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == ""
+
+
+DRAWN = {
+    "commands": {"brain", "cli", "comms", "config", "errors", "experiments", "flight", "lacnet",
+                 "record", "swarm", "trust"},
+    "experiments": {"brain", "config", "errors", "lacnet"},
+    "brain": {"config", "errors", "lacnet"},
+    "swarm": {"comms", "config", "flight", "lacnet", "record", "trust"},
+    "lacnet": {"comms", "config", "flight", "jit", "trust"},
+    "trust": {"comms", "config"},
+    "comms": {"config", "jit"},
+    "flight": {"config"},
+    "errors": {"config"},
+    "cli": {"errors"},
+    "record": set(),
+    "config": set(),
+    "jit": set(),
+}  # fmt: skip
+"""docs/architecture.md's layer diagram: the packages each package imports."""
+
+
+def test_the_diagram_draws_the_imports_between_packages():
+    got: dict[str, set[str]] = {}
+    for f in sorted((ROOT / "skyfleet").rglob("*.py")):
+        parts = f.relative_to(ROOT / "skyfleet").parts
+        pkg = parts[0].removesuffix(".py")
+        if pkg in ("__init__", "__main__"):
+            continue
+        got.setdefault(pkg, set()).update(_skyfleet_imports(f) - {pkg})
+    assert got == DRAWN
+    text = " ".join((ROOT / "docs" / "architecture.md").read_text(encoding="utf-8").split())
+    for pkg, below in DRAWN.items():
+        if below:
+            assert f"{pkg} → {', '.join(sorted(below))}" in text, pkg
