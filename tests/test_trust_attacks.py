@@ -274,10 +274,10 @@ def test_a_key_store_round_trips_and_test_keys_are_refused_by_it(tmp_path):
         Consortium.deterministic_for_tests(4, 0).save(tmp_path / "nope")
 
 
-def test_two_ledger_runs_with_one_seed_have_other_keys_and_the_same_metrics(cli, tmp_path):
+def test_two_ledger_runs_with_one_seed_have_other_keys_and_the_same_metrics(cli_here, tmp_path):
     outs = []
     for k in range(2):
-        r = cli(
+        r = cli_here(
             "run", "--slots", "8", "--seed", "4", "--json", "--ledger", str(tmp_path / f"{k}.db")
         )
         assert r.returncode == 0, r.stderr
@@ -293,17 +293,17 @@ def test_two_ledger_runs_with_one_seed_have_other_keys_and_the_same_metrics(cli,
 
 
 def test_a_ledger_cut_back_past_its_checkpoint_verifies_alone_but_not_against_its_head(
-    cli, tmp_path
+    cli_here, tmp_path
 ):
     """Every prefix of a ledger verifies; the head a run reports pins where it ended."""
     db, other = tmp_path / "a.db", tmp_path / "b.db"
     heads = []
     for path in (db, other):
-        r = cli("run", "--slots", "30", "--seed", "2", "--ledger", str(path), "--json")
+        r = cli_here("run", "--slots", "30", "--seed", "2", "--ledger", str(path), "--json")
         assert r.returncode == 0, r.stderr
         heads.append(json.loads(r.stdout)["ledger_head"])
     head = f"{heads[0]['height']}:{heads[0]['hash']}"
-    r = cli("ledger", "verify", str(db), "--head", head)
+    r = cli_here("ledger", "verify", str(db), "--head", head)
     assert r.returncode == 0 and "as pinned" in r.stdout, r.stdout
     led = Ledger.open(str(db))
     assert (led.head_height, led.head_hash.hex()) == (heads[0]["height"], heads[0]["hash"])
@@ -314,15 +314,15 @@ def test_a_ledger_cut_back_past_its_checkpoint_verifies_alone_but_not_against_it
     with sqlite3.connect(db) as c:
         for table in ("blocks", "txs", "checkpoints"):
             c.execute(f"DELETE FROM {table} WHERE height > ?", (cut,))
-    alone = cli("ledger", "verify", str(db))
+    alone = cli_here("ledger", "verify", str(db))
     assert alone.returncode == 0, alone.stdout  # the prefix is a valid chain on its own
-    r = cli("ledger", "verify", str(db), "--head", head)
+    r = cli_here("ledger", "verify", str(db), "--head", head)
     assert r.returncode == 1 and len(r.stdout.strip().splitlines()) == 1
     assert f"ends at height {cut}:" in r.stdout and "short of the pinned head" in r.stdout
-    r = cli("ledger", "verify", str(other), "--head", f"{cut}:{heads[0]['hash']}")
+    r = cli_here("ledger", "verify", str(other), "--head", f"{cut}:{heads[0]['hash']}")
     assert r.returncode == 1 and f"block {cut} is" in r.stdout  # another chain
     for bad in ("12", "x:ab", f"3:{'0' * 62}"):
-        r = cli("ledger", "verify", str(db), "--head", bad)
+        r = cli_here("ledger", "verify", str(db), "--head", bad)
         assert r.returncode == 2 and "--head" in r.stderr and "Traceback" not in r.stderr
 
 
@@ -384,22 +384,22 @@ def test_a_whitewash_is_on_the_ledger_and_replay_equals_the_live_state(tmp_path)
     assert [c.old_id for c in again.changes] == [4] and again.changes[0].new_id == new
 
 
-def test_run_keys_reuses_a_key_store_and_refuses_a_bad_one(cli, tmp_path):
+def test_run_keys_reuses_a_key_store_and_refuses_a_bad_one(cli_here, tmp_path):
     keys = tmp_path / "keys"
     cas = []
     for k in range(2):
         db = str(tmp_path / f"k{k}.db")
-        r = cli("run", "--slots", "3", "--ledger", db, "--keys", str(keys), "--json")
+        r = cli_here("run", "--slots", "3", "--ledger", db, "--keys", str(keys), "--json")
         assert r.returncode == 0, r.stderr
         cas.append(Ledger.open(db).ca_public)
     assert cas[0] == cas[1] and (keys / "ca.key").is_file()
     junk = tmp_path / "junk"
     junk.mkdir()
     (junk / "notes.txt").write_text("x")
-    r = cli("run", "--slots", "3", "--keys", str(junk))
+    r = cli_here("run", "--slots", "3", "--keys", str(junk))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "not a skyfleet key store" in r.stderr
-    r = cli("run", "--slots", "3", "--no-chain", "--keys", str(keys))
+    r = cli_here("run", "--slots", "3", "--no-chain", "--keys", str(keys))
     assert r.returncode == 2 and "--keys needs the chain on" in r.stderr
 
 
