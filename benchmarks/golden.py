@@ -3,11 +3,12 @@
     python benchmarks/golden.py record [--out benchmarks/golden.json]   # before a change
     python benchmarks/golden.py check  [--out benchmarks/golden.json]   # after it
 
-It runs `skyfleet run --json` (wall time, file paths removed) for the baseline, high_load and
-high_threat scenarios × the local, greedy and bundled skychain schemes × seeds 1 and 2 × both
-chain engines (closed form and the real SS-PBFT chain), at `--slots` slots (default 200),
-and `skyfleet eval --policy bundled` on the closed form, and it trains the first
-`--train-episodes` episodes (default 30) of `skyfleet train --scenario train_baseline --seed 0`
+It runs `skyfleet run --json` (wall time, file paths and the ledger head's hash, which is of
+the run's fresh signing keys, removed) for the baseline, high_load and high_threat scenarios ×
+the local, greedy and bundled skychain schemes × seeds 1 and 2 × both chain engines (closed
+form and the real SS-PBFT chain), at `--slots` slots (default 200), and `skyfleet eval
+--policy bundled` on the closed form, and it trains the first `--train-episodes` episodes
+(default 30) of `skyfleet train --scenario train_baseline --seed 0`
 and keeps its log (wall time removed; `record --train-only` re-records just that, keeping the
 runs). `check` compares both row for row. `check` exits 1 and lists every run
 whose output differs from the recorded one (key by key), 0 when all are identical. The file
@@ -77,6 +78,8 @@ def _skyfleet(*args: str) -> dict:
     out = json.loads(r.stdout)
     for k in DROP:
         out.pop(k, None)
+    if isinstance(out.get("ledger_head"), dict):  # its height is the run's; its hash is of the
+        out["ledger_head"].pop("hash", None)  # run's fresh signing keys, another every run
     for p in out.get("per_episode", []):
         for k in DROP:
             p.pop(k, None)
