@@ -88,21 +88,22 @@ class SlotDraws:
         stream, scaled as `uniform` does (lo + (hi - lo)·u: the same numbers)."""
         sizes = np.asarray(sizes, dtype=np.int64)
         tot = int(sizes.sum())
-        sz: int | np.ndarray  # each task's env's count (one count for the batch's stream)
-        if self.batched:
-            u = gens[0].random(3 * tot)
-            base, sz = np.arange(tot), tot
-        else:
-            u = self.random(gens, 3 * sizes)
-            env = np.repeat(np.arange(sizes.size), sizes)
-            off = (np.cumsum(sizes) - sizes)[env]
-            base = 2 * off + np.arange(tot)  # 3·(env's offset) + the task's index in its env
-            sz = sizes[env]
         ranges = (
             (tc.data_min_bits, tc.data_max_bits),
             (tc.density_min_cycles_per_bit, tc.density_max_cycles_per_bit),
             (tc.deadline_min_s, tc.deadline_max_s),
         )
+        if len(gens) == 1:  # batched, or one env: three blocks of `tot` uniforms in a row
+            u = gens[0].random(3 * tot)
+            bits, dens, dl = (
+                lo + (hi - lo) * u[i * tot : (i + 1) * tot] for i, (lo, hi) in enumerate(ranges)
+            )
+            return bits, dens, dl
+        u = self.random(gens, 3 * sizes)
+        env = np.repeat(np.arange(sizes.size), sizes)
+        off = (np.cumsum(sizes) - sizes)[env]
+        base = 2 * off + np.arange(tot)  # 3·(env's offset) + the task's index in its env
+        sz = sizes[env]
         bits, dens, dl = (lo + (hi - lo) * u[base + i * sz] for i, (lo, hi) in enumerate(ranges))
         return bits, dens, dl
 
