@@ -1,6 +1,8 @@
 """A2G and A2A channel models of the paper's Sec. III-B and the outage/consensus energy of III-D.
 
-Everything here is plain broadcasting numpy (plus `scipy.stats.ncx2` for the Marcum Q-function).
+Everything here is plain broadcasting numpy (plus scipy's ncx2 for the Marcum Q-function),
+except the per-slot link draws of the A2G and A2A channels, each one loop over the links
+compiled by numba (`a2g_links`, `a2a_links`; `SKYFLEET_JIT=0` runs them as Python).
 Angles are in degrees where the name says ``_deg``; powers are linear watts (``_w``) unless the
 name says ``_db``/``_dbm``; gains ``_lin`` are linear power ratios (|h|², not amplitudes).
 Positions are ENU metres (x east, y north, z up). Random numbers come only from the
