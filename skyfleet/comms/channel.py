@@ -1,6 +1,8 @@
 """A2G and A2A channel models of the paper's Sec. III-B and the outage/consensus energy of III-D.
 
-Everything here is plain broadcasting numpy (plus `scipy.stats.ncx2` for the Marcum Q-function).
+Everything here is plain broadcasting numpy (plus scipy's ncx2 for the Marcum Q-function),
+except the per-slot link draws of the A2G and A2A channels, each one loop over the links
+compiled by numba (`a2g_links`, `a2a_links`; `SKYFLEET_JIT=0` runs them as Python).
 Angles are in degrees where the name says ``_deg``; powers are linear watts (``_w``) unless the
 name says ``_db``/``_dbm``; gains ``_lin`` are linear power ratios (|h|², not amplitudes).
 Positions are ENU metres (x east, y north, z up). Random numbers come only from the
@@ -27,9 +29,10 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import special, stats
+from scipy import special
 
 from skyfleet.config import CommsConfig
+from skyfleet.jit import compiled
 
 SPEED_OF_LIGHT_MPS = 299_792_458.0
 """Speed of light c, m/s."""
@@ -217,6 +220,8 @@ def snr_threshold(r_min_bps: ArrayLike, bw_hz: ArrayLike) -> FloatArray:
 
 def marcum_q1(a: ArrayLike, b: ArrayLike) -> FloatArray:
     """First-order Marcum Q-function Q1(a, b) = P(X > b²), X ~ ncx2(2 dof, nc = a²), exact."""
+    from scipy import stats  # here: importing scipy.stats costs every process ≈ 0.5 s of CPU
+
     a_ = np.asarray(a, float)
     b_ = np.asarray(b, float)
     return np.asarray(stats.ncx2.sf(b_ * b_, 2, a_ * a_), float)
@@ -272,6 +277,45 @@ def consensus_tx_energy_j(
 # --------------------------------------------------------------------------- A2G channel
 
 
+def _a2g_links(
+    dist: FloatArray,
+    elev: FloatArray,
+    u_los: FloatArray,
+    u_phase: FloatArray,
+    e: FloatArray,
+    z: FloatArray,
+    model: FloatArray,
+    out: FloatArray,
+) -> None:
+    """Eqs. 2-8 link by link (L,): the LoS state drawn from `u_los` < P_LoS(θ), that state's
+    excess loss and shadowing (`z` N(0, 1) scaled by σ, dB), Rician fading of K(θ) in LoS
+    (Rayleigh in NLoS) from `e` ~ Exp(1) and the phase 2π·`u_phase` (`rician_from_polar`);
+    `out` (4, L): instantaneous gain, LoS (1.0 / 0.0), P_LoS, mean gain (Eq. 3).
+    `model`: `A2GChannel._model`. The same formulas as `a2g_los_probability`,
+    `a2g_k_factor_lin` and `rician_from_polar`, written per link so that numba makes one loop
+    of them (`a2g_links`)."""
+    a, b, fs, eta_n, d_eta = model[0], model[1], model[2], model[3], model[4]
+    sh_n, d_sig, k0, k2 = model[5], model[6], model[7], model[8]
+    for i in range(dist.size):
+        th = elev[i]
+        p_los = 1.0 / (1.0 + a * math.exp(-b * (th - a)))
+        fs_gain = fs / max(dist[i] * dist[i], 1e-6)
+        losf = 1.0 if u_los[i] < p_los else 0.0
+        excess_db = (eta_n + d_eta * losf) + (sh_n + d_sig * losf) * z[i]
+        k = losf * (k0 * math.exp(k2 * min(max(th, 0.0), 90.0)))
+        ei = e[i]
+        cos_phi = math.cos((2.0 * math.pi) * u_phase[i])
+        fading = (k + ei + 2.0 * math.sqrt(k * ei) * cos_phi) / (k + 1.0)
+        out[0, i] = fs_gain * math.exp(_NEG_DB_TO_LN * excess_db) * fading
+        out[1, i] = losf
+        out[2, i] = p_los
+        out[3, i] = fs_gain * math.exp(_NEG_DB_TO_LN * (eta_n + d_eta * p_los))
+
+
+a2g_links = compiled(_a2g_links)
+"""`_a2g_links` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
+
+
 class A2GSample(NamedTuple):
     """One slot's A2G channel between N aircraft and M ground devices (all arrays (N, M))."""
 
@@ -301,6 +345,16 @@ class A2GChannel:
         self._fs_gain = 10.0 ** (-(20.0 * math.log10(cfg.carrier_hz) + _FSPL_CONST_DB) / 10.0)
         self._d_eta = cfg.eta_los_db - cfg.eta_nlos_db
         self._d_sigma = cfg.shadow_los_db - cfg.shadow_nlos_db
+        k0 = 10.0 ** (cfg.k_a2g_0deg_db / 10.0)
+        k2 = math.log(10.0 ** ((cfg.k_a2g_90deg_db - cfg.k_a2g_0deg_db) / 10.0)) / 90.0
+        self._model = np.array(
+            [
+                *(cfg.los_a, cfg.los_b, self._fs_gain, cfg.eta_nlos_db, self._d_eta),
+                *(cfg.shadow_nlos_db, self._d_sigma, k0, k2),
+            ]
+        )
+        """`a2g_links`' constants: Eq. 2's a, b; the free-space gain at 1 m; η_NLoS, η_LoS −
+        η_NLoS, σ_NLoS, σ_LoS − σ_NLoS (dB); K(θ) = k0·exp(k2·θ) (`a2g_k_factor_lin`)."""
 
     def geometry(
         self, uav_pos_enu_m: ArrayLike, dev_pos_enu_m: ArrayLike
@@ -388,23 +442,17 @@ class A2GChannel:
         """The links at 3-D distances `dist` and elevations `elev` (any shape S) from given
         draws: uniforms (2, *S) (LoS state, fading phase), Exp(1) and N(0, 1) (S) — what
         `sample` draws from its generator, in that order; for callers that draw them
-        elsewhere (several episodes' streams at once)."""
-        cfg = self.cfg
-        p_los = a2g_los_probability(elev, cfg.los_a, cfg.los_b)
-        # Free-space gain (c / (4π f d))², the linear form of the FSPL term of Eq. 4.
-        fs_gain = self._fs_gain / np.maximum(dist * dist, 1e-6)
-        los = uni[0] < p_los
-        losf = los.astype(float)
-        # Excess loss η + shadowing ξ of the drawn state (Eqs. 4, 6), dB.
-        excess_db = (cfg.eta_nlos_db + self._d_eta * losf) + (
-            cfg.shadow_nlos_db + self._d_sigma * losf
-        ) * z
-        k = losf * a2g_k_factor_lin(elev, cfg.k_a2g_0deg_db, cfg.k_a2g_90deg_db)
-        fading = rician_from_polar(k, e, np.cos((2.0 * math.pi) * uni[1]))
-        gain = fs_gain * np.exp(_NEG_DB_TO_LN * excess_db) * fading
-        mean_excess_db = cfg.eta_nlos_db + self._d_eta * p_los
-        mean_gain = fs_gain * np.exp(_NEG_DB_TO_LN * mean_excess_db)
-        return A2GSample(gain, los, elev, p_los, dist, mean_gain)
+        elsewhere (several episodes' streams at once). One compiled loop over the links
+        (`a2g_links`)."""
+        shape = dist.shape
+        out = np.empty((4, dist.size))
+        a2g_links(
+            dist.ravel(), elev.ravel(), uni[0].ravel(), uni[1].ravel(), e.ravel(), z.ravel(),
+            self._model, out,
+        )  # fmt: skip
+        if len(shape) != 1:
+            out = out.reshape(4, *shape)
+        return A2GSample(out[0], out[1] > 0.5, elev, out[2], dist, out[3])
 
     def rate_bps(self, sample: A2GSample, p_tx_w: ArrayLike | None = None) -> FloatArray:
         """Shannon rate (Eq. 7) of every link, bit/s, (N, M).
@@ -417,6 +465,46 @@ class A2GChannel:
 
 
 # --------------------------------------------------------------------------- A2A channel
+
+
+def _a2a_links(
+    pos: FloatArray,
+    iu: NDArray[np.intp],
+    ju: NDArray[np.intp],
+    e: FloatArray,
+    cos_phi: FloatArray,
+    k: float,
+    mean_gain_1m: float,
+    range_m: float,
+    sq: FloatArray,
+    out: FloatArray,
+) -> None:
+    """`A2AChannel.pair_links` pair by pair: squared distance, mean gain (free space + η_LoS
+    at 1 m over d², `A2AChannel.mean_gain_lin`), Rician(K) fading from (`e`, `cos_phi`)
+    (`rician_from_polar`), the distance within `range_m`; written per pair so that numba makes
+    one loop of them (`a2a_links`)."""
+    for f in range(pos.shape[0]):
+        out[0, f, 0] = 0.0
+        out[1, f, 0] = 0.0
+        out[2, f, 0] = math.inf
+        for p in range(iu.size):
+            i, j = iu[p], ju[p]
+            dx = pos[f, i, 0] - pos[f, j, 0]
+            dy = pos[f, i, 1] - pos[f, j, 1]
+            dz = pos[f, i, 2] - pos[f, j, 2]
+            s = dx * dx + dy * dy + dz * dz
+            d = math.sqrt(s)
+            mean = mean_gain_1m / max(d * d, 1e-6)
+            ep = e[f, p]
+            fading = (k + ep + 2.0 * math.sqrt(k * ep) * cos_phi[f, p]) / (k + 1.0)
+            sq[f, p] = s
+            out[0, f, p + 1] = mean * fading
+            out[1, f, p + 1] = mean
+            out[2, f, p + 1] = math.inf if d > range_m else d
+
+
+a2a_links = compiled(_a2a_links)
+"""`_a2a_links` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
 
 
 class A2ASample(NamedTuple):
@@ -464,34 +552,32 @@ class A2AChannel:
         pos = np.asarray(pos_enu_m, float)
         if pos.ndim != 2 or pos.shape[1] != 3:
             raise ValueError(f"pos_enu_m must be (N, 3), got {pos.shape}")
-        n = pos.shape[0]
-        iu, ju = self._upper(n)
-        dist_u = np.sqrt(self.pair_sq_m2(pos[None])[0])
+        iu, _ = self._upper(pos.shape[0])
         e = rng.standard_exponential(iu.size)
         cos_phi = np.cos((2.0 * math.pi) * rng.random(iu.size))
-        gain_u, mean_u = self.pair_gains(dist_u, e, cos_phi)
-        per_pair = np.zeros((3, iu.size + 1))
-        per_pair[0, 1:] = gain_u
-        per_pair[1, 1:] = mean_u
-        per_pair[2, 1:] = dist_u
-        gain, mean, dist = np.take(per_pair, self._gather, axis=1)
+        _, per_pair = self.pair_links(pos[None], e[None], cos_phi[None], math.inf)
+        per_pair[2, :, 0] = 0.0  # an aircraft's distance to itself
+        gain, mean, dist = np.take(per_pair[:, 0], self._gather, axis=1)
         return A2ASample(gain, mean, dist)
 
-    def pair_sq_m2(self, pos_enu_m: FloatArray) -> FloatArray:
-        """(E, P) squared distances of the unordered pairs i < j (`np.triu_indices` order) of
-        E fleets (E, N, 3)."""
-        e, n = pos_enu_m.shape[:2]
-        iu, ju = self._upper(n)
-        d = (np.take(pos_enu_m, iu, axis=1) - np.take(pos_enu_m, ju, axis=1)).reshape(-1, 3)
-        return np.einsum("ij,ij->i", d, d).reshape(e, iu.size)  # (take: faster row gathers)
-
-    def pair_gains(
-        self, dist_m: FloatArray, e: FloatArray, cos_phi: FloatArray
+    def pair_links(
+        self, pos_enu_m: FloatArray, e: FloatArray, cos_phi: FloatArray, range_m: float
     ) -> tuple[FloatArray, FloatArray]:
-        """(instantaneous, mean) power gains of links at distances `dist_m` (any shape) from
-        Exp(1) draws `e` and the cosines of U(0, 2π) phases `cos_phi` (Rician K_A2A)."""
-        mean = self.mean_gain_lin(dist_m)
-        return mean * rician_from_polar(self.k_lin, e, cos_phi), mean
+        """The A2A links of the unordered pairs i < j (`np.triu_indices` order, P of them) of E
+        fleets (E, N, 3), from Exp(1) draws `e` and the cosines of U(0, 2π) phases `cos_phi`
+        (E, P): the squared distances (E, P) and (3, E, P+1) [instantaneous gain, mean gain,
+        distance cut at `range_m` (inf beyond)], column 0 the diagonal's (0, 0, inf), so that
+        `upper`'s gather index reads them as (N, N) matrices. One compiled loop (`a2a_links`)."""
+        e_, n = pos_enu_m.shape[:2]
+        iu, ju = self._upper(n)
+        sq = np.empty((e_, iu.size))
+        out = np.empty((3, e_, iu.size + 1))
+        a2a_links(
+            np.ascontiguousarray(pos_enu_m, float), iu, ju, np.ascontiguousarray(e, float),
+            np.ascontiguousarray(cos_phi, float), self.k_lin, self._mean_gain_1m, range_m,
+            sq, out,
+        )  # fmt: skip
+        return sq, out
 
     def upper(self, n: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
         """The unordered pairs of n aircraft (i < j, `np.triu_indices`) and the (N, N) index of
