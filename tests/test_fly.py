@@ -323,7 +323,7 @@ def test_a_stock_vehicle_just_started_is_flown_over_each_link(moving_actor, auto
     v = vehicle(0.0, *extra)
     try:
         proc = start_fly(v.port if transport == "udpout" else url, moving_actor,
-                         "--duration", "8", "--altitude", "10")  # fmt: skip
+                         "--duration", "8", "--altitude", "4")  # fmt: skip
         out = finish_fly(proc)
     finally:
         v.stop()

@@ -269,12 +269,13 @@ def test_a_ledger_directory_is_never_overwritten(cli, tmp_path) -> None:
 
 
 def test_connect_flies_vehicles_that_are_already_running(tmp_path) -> None:
-    """`--connect`: the swarm takes over four running sitl vehicles (real time, their own
-    clocks) instead of starting its own, and runs its slots on wall time."""
+    """`--connect`: the swarm takes over four running sitl vehicles (at 5 x wall time, their
+    own clocks) instead of starting its own, runs its slots on wall time x 5, and at the end
+    lands every one of them and waits for the disarm."""
     base = 23650
     sitl = subprocess.Popen(
         [sys.executable, "-m", "skyfleet", "sitl", "--vehicles", "4", "--seed", "1",
-         "--base-port", str(base)],
+         "--base-port", str(base), "--speedup", "5"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
@@ -283,7 +284,8 @@ def test_connect_flies_vehicles_that_are_already_running(tmp_path) -> None:
         assert all(x.startswith("vehicle ") for x in lines), lines
         urls = tuple(f"udpout:127.0.0.1:{base + 10 * i}" for i in range(4))
         sc = load_scenario("baseline", ["n_uav=4", "trust.enabled=false"])
-        out = Swarm(SwarmSpec(sc, 1, 15.0, make_scheme("greedy"), connect=urls)).run()
+        spec = SwarmSpec(sc, 1, 15.0, make_scheme("greedy"), connect=urls, speedup=5.0)
+        out = Swarm(spec).run()
         # vehicles it did not start are left landed and disarmed, not hovering in GUIDED
         assert out["vehicles_landed"] is True
         for i in range(4):
@@ -301,4 +303,4 @@ def test_connect_flies_vehicles_that_are_already_running(tmp_path) -> None:
     # on wall time the stream is what the loop sustains (10 Hz on a machine that keeps up;
     # docs/swarm.md), so only that it reached every vehicle is checked here
     assert out["setpoint_hz_min"] > 0
-    assert out["wall_s"] >= 15.0 - 0.5  # sim time ran at the vehicles' rate, 1 x wall
+    assert out["wall_s"] >= 15.0 / 5.0 - 0.5  # sim time ran at the vehicles' rate, 5 x wall
