@@ -197,8 +197,10 @@ def env_without_mavlink20() -> dict:
 
 
 class SwarmProbe:
-    """One UDP socket that pokes N vehicles with a GCS heartbeat every second and tallies what
-    each sends back: heartbeats, position messages, and the vehicle clock (time_boot_ms)."""
+    """One UDP socket that pokes N vehicles with a GCS heartbeat every second — asking each, as
+    a GCS does, for GLOBAL_POSITION_INT at 10 Hz (a stock vehicle streams nothing unasked) —
+    and tallies what each sends back: heartbeats, position messages, and the vehicle clock
+    (time_boot_ms)."""
 
     def __init__(self, base_port: int, n: int) -> None:
         self.ports = [base_port + 10 * i for i in range(n)]
@@ -222,8 +224,13 @@ class SwarmProbe:
         hb = self.mav.heartbeat_encode(
             mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
         ).pack(self.mav)
+        ask = self.mav.command_long_encode(
+            0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 100_000, 0, 0, 0, 0, 0,
+        ).pack(self.mav)  # fmt: skip
         for p in self.ports:
             self.sock.sendto(hb, ("127.0.0.1", p))
+            self.sock.sendto(ask, ("127.0.0.1", p))
 
     def run(self, wall_s: float) -> None:
         end = time.monotonic() + wall_s
