@@ -749,7 +749,7 @@ class FleetStream:
         leaves the stream, and is told to land where it is (not waited for)."""
         s = self.state
         before = self.watch.held.copy()
-        land = self.watch.update(now, self.guided_now(), s.armed, s.home_geo, s.mode)
+        land = self.watch.update(now, self.in_mode("guided"), s.armed, s.home_geo, s.mode)
         for i in map(int, np.flatnonzero(self.watch.held & ~before)):
             self.shaper.reset(i, (0.0, 0.0))
         for i in land:
@@ -761,9 +761,24 @@ class FleetStream:
             )
         self.engaged &= ~self.watch.given_up
 
-    def guided_now(self) -> NDArray[np.bool_]:
-        """Vehicles whose reported mode is their guided one (overridden by `MavlinkFleet`)."""
-        return np.ones(self.n, dtype=bool)
+    @property
+    def autopilot(self) -> list[str | None]:
+        """Each vehicle's autopilot encoding, "ardupilot" or "px4" (None: no HEARTBEAT yet)."""
+        return [None if ap is None else ap.name for ap in self.state.autopilot]
+
+    def encoding(self, i: int) -> Autopilot:
+        """Vehicle ``i``'s encoding (ArduCopter's until its HEARTBEAT says otherwise)."""
+        return self.state.autopilot[i] or ARDUPILOT
+
+    def in_mode(self, which: str) -> NDArray[np.bool_]:
+        """Vehicles whose reported mode is their encoding's ``which`` ("guided", "hold",
+        "land", "rtl", "takeoff")."""
+        out = np.zeros(self.n, dtype=bool)
+        for i in range(self.n):
+            ap = self.encoding(i)
+            mode = getattr(ap, which)
+            out[i] = mode is not None and ap.is_mode(int(self.state.mode[i]), mode)
+        return out
 
     def restart_setpoint_count(self) -> None:
         """Measure `setpoint_hz` from now on (e.g. after a take-off's own setpoints)."""
@@ -883,28 +898,6 @@ class MavlinkFleet(FleetStream):
     Each vehicle is flown in its own autopilot's encoding (`autopilot`), detected from its
     HEARTBEAT: ArduCopter's GUIDED or PX4's OFFBOARD.
     """
-
-    @property
-    def autopilot(self) -> list[str | None]:
-        """Each vehicle's autopilot encoding, "ardupilot" or "px4" (None: no HEARTBEAT yet)."""
-        return [None if ap is None else ap.name for ap in self.state.autopilot]
-
-    def encoding(self, i: int) -> Autopilot:
-        """Vehicle ``i``'s encoding (ArduCopter's until its HEARTBEAT says otherwise)."""
-        return self.state.autopilot[i] or ARDUPILOT
-
-    def guided_now(self) -> NDArray[np.bool_]:
-        return self.in_mode("guided")
-
-    def in_mode(self, which: str) -> NDArray[np.bool_]:
-        """Vehicles whose reported mode is their encoding's ``which`` ("guided", "hold",
-        "land", "rtl", "takeoff")."""
-        out = np.zeros(self.n, dtype=bool)
-        for i in range(self.n):
-            ap = self.encoding(i)
-            mode = getattr(ap, which)
-            out[i] = mode is not None and ap.is_mode(int(self.state.mode[i]), mode)
-        return out
 
     def set_mode(self, idx: Sequence[int] | NDArray[np.intp], which: str) -> None:
         """DO_SET_MODE each vehicle of ``idx`` into its encoding's ``which`` mode ("guided",
