@@ -32,7 +32,7 @@ distinct heads, no flood; the race was not found), so runs are compared on every
 height and count, and each run's honest ledgers on one head."""
 
 
-def _outsider(rate: float = 400.0) -> subprocess.Popen:
+def _outsider(rate: float = 3000.0) -> subprocess.Popen:
     p = subprocess.Popen(
         [sys.executable, str(OUTSIDER), "--seconds", "600", "--rate", str(rate)],
         stdout=subprocess.PIPE,
