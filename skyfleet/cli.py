@@ -28,6 +28,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sitl": ("skyfleet.commands.sitl", "start N simulated MAVLink vehicles (JSBSim)"),
     "swarm": ("skyfleet.commands.swarm", "run the SIL swarm: N agents flying N sitl vehicles"),
     "fly": ("skyfleet.commands.fly", "fly one agent on one MAVLink autopilot (numpy actor)"),
+    "node": ("skyfleet.commands.node", "run one aircraft's whole agent: its vehicle, chain, radio"),
+    "medium": ("skyfleet.commands.medium", "run the radio between nodes (the A2A medium emulator)"),
+    "ground": ("skyfleet.commands.ground", "run the ground gateway: devices upload tasks to nodes"),
+    "keys": ("skyfleet.commands.keys", "issue the kits (keys, genesis) of a swarm of nodes"),
 }
 
 

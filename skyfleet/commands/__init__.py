@@ -96,6 +96,46 @@ OPTIONS: dict[str, tuple[str, dict[str, Any]]] = {
         },
     ),
     "json": ("--json", {"action": "store_true", "help": "print one JSON object on stdout"}),
+    "start": (
+        "--start",
+        {
+            "metavar": "UNIX",
+            "required": True,
+            "help": "when the swarm's clock reads 0 (Unix seconds, e.g. $(( $(date +%%s) + 30 ))):"
+            " the same for every node, the medium and the ground",
+        },
+    ),
+    "clock-speedup": (
+        "--speedup",
+        {
+            "metavar": "X",
+            "default": "1",
+            "help": "sim seconds per wall second: the rate the vehicles run at (default 1: real "
+            "time; the same for every program of the swarm)",
+        },
+    ),
+    "mesh": (
+        "--mesh",
+        {
+            "metavar": "HOST:PORT",
+            "default": "127.0.0.1:14600",
+            "help": "the medium (`skyfleet medium --listen`): its own port; frames for node j go "
+            "to PORT + 1 + j (default 127.0.0.1:14600)",
+        },
+    ),
+    "duration": (
+        "--duration",
+        {"metavar": "S", "default": "60", "help": "simulated seconds of slots (default 60)"},
+    ),
+    "kit": (
+        "--keys",
+        {
+            "metavar": "DIR",
+            "required": True,
+            "help": "this program's kit, as `skyfleet keys issue` wrote it (a node's: "
+            "OUT/node-NN; the ground's: OUT/ground; the medium's: OUT/medium)",
+        },
+    ),
     "progress": (
         "--progress",
         {"action": "store_true", "help": "progress bar on stderr even if it is not a terminal"},
@@ -248,6 +288,36 @@ def record_spec_from_args(args: argparse.Namespace):
                     f"--serve = {port}: cannot listen there ({err.strerror})"
                 ) from None
     return RecordSpec(path=path or None, serve_port=port, viewer=bool(getattr(args, "viewer", 0)))
+
+
+def address(flag: str, text: str) -> tuple[str, int]:
+    """HOST:PORT, or one clear line."""
+    host, sep, port = str(text).rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise UsageError(f"{flag} = {text!r}: expected HOST:PORT (a port 1-65535)")
+    return host, int(port)
+
+
+def swarm_clock_from_args(args: argparse.Namespace):
+    """The `SwarmClock` of ``--start`` and ``--speedup``, or one clear line."""
+    from skyfleet.swarm.radio import SwarmClock
+
+    start = number("--start", args.start)
+    speedup = number("--speedup", args.speedup)
+    if speedup is None or not speedup > 0:
+        raise UsageError(f"--speedup = {args.speedup!r}: expected a number > 0")
+    assert start is not None
+    return SwarmClock(start, speedup)
+
+
+def kit_from_args(args: argparse.Namespace, node: int | None = None):
+    """The program's kit (`swarm.kit.load`) from ``--keys``, or one clear line."""
+    from skyfleet.swarm.kit import load
+
+    try:
+        return load(args.keys, node)
+    except ValueError as err:
+        raise UsageError(f"--keys: {err}") from None
 
 
 def gcs_sysid_from_args(args: argparse.Namespace) -> int:

@@ -13,6 +13,16 @@ Positions come from `positions()` (the vehicles' own telemetry, in the swarm), r
 delivers a frame from outside the A2A medium at a given time (the ground devices' uplink).
 The socket work is in `poll` (take datagrams in) and `flush` (send what is due); the caller's
 loop calls them in simulation time.
+
+A medium that runs as a program of its own (`skyfleet medium`) does not know the nodes'
+addresses up front: its endpoints start unknown (None), `identify(addr, datagram)` names the
+node a datagram from an unknown address comes from (by its MAVLink 2 signature, or None), and
+the router binds that address to the node from then on (a node restarted elsewhere is bound
+anew by its first genuine frame). Its ports are then fixed — `base_port` for the one source of
+every delivered frame, which also takes "hello" datagrams that only bind an address, and
+`base_port + 1 + j` for frames meant for node j — so a node needs only the medium's address.
+Senders in `direct` (the ground gateway, whose uplink the gateway itself models) skip the A2A
+model; `tap(src, datagram, now)` sees every frame of a bound sender (e.g. to read its beacons).
 """
 
 from __future__ import annotations
@@ -44,30 +54,31 @@ class Router:
     def __init__(
         self,
         medium: Medium,
-        endpoints: dict[int, tuple[str, int]],
+        endpoints: dict[int, tuple[str, int] | None],
         now_s: Callable[[], float],
         *,
         positions: Callable[[], np.ndarray | None] | None = None,
         refresh_s: float = 0.5,
         host: str = "127.0.0.1",
+        base_port: int = 0,
+        identify: Callable[[tuple[str, int], bytes], int | None] | None = None,
+        direct: frozenset[int] = frozenset(),
+        tap: Callable[[int, bytes, float], None] | None = None,
     ) -> None:
         self.medium = medium
         self._now_s = now_s
         self._positions = positions
         self.refresh_s = refresh_s
         self._refreshed_at = -np.inf
-        self._node_of = {tuple(a): n for n, a in endpoints.items()}
-        self._endpoint = dict(endpoints)
+        self._identify, self._direct, self._tap = identify, direct, tap
+        self._node_of = {tuple(a): n for n, a in endpoints.items() if a is not None}
+        self._endpoint = {n: a for n, a in endpoints.items() if a is not None}
         self._inbox: dict[int, socket.socket] = {}
         for n in sorted(endpoints):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
-            s.bind((host, 0))
-            s.setblocking(False)
-            self._inbox[n] = s
+            self._inbox[n] = _bound(host, base_port + 1 + n if base_port else 0)
+        self._out = _bound(host, base_port)
         self._by_sock = {s.fileno(): n for n, s in self._inbox.items()}
-        self._out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._out.bind((host, 0))
+        self._by_sock[self._out.fileno()] = -1  # hellos: bind an address, forward nothing
         self.source: tuple[str, int] = self._out.getsockname()
         """The address every delivered frame comes from: the one source an agent reads."""
         self._queue: list[tuple[float, int, int, bytes]] = []
@@ -76,6 +87,27 @@ class Router:
         self.sent_to: Counter[int] = Counter()
         """Frames sent to each node since the caller last cleared it."""
         self.dropped = {"unknown_endpoint": 0, "range": 0, "outage": 0}
+        self.bound = 0
+        """Addresses bound to a node by `identify` so far."""
+
+    def bind(self, node: int, addr: tuple[str, int]) -> None:
+        """From now on datagrams from `addr` are `node`'s, and frames for it go there."""
+        old = self._endpoint.get(node)
+        if old is not None:
+            self._node_of.pop(old, None)
+        self._node_of[addr] = node
+        self._endpoint[node] = addr
+        self.bound += 1
+
+    def address_of(self, node: int) -> tuple[str, int] | None:
+        return self._endpoint.get(node)
+
+    def send_now(self, node: int, frame: bytes) -> bool:
+        """Hand `frame` to `node` at once, outside the medium (False: its address is unknown)."""
+        addr = self._endpoint.get(node)
+        if addr is not None:
+            self._out.sendto(frame, addr)
+        return addr is not None
 
     def port_for(self, node: int) -> tuple[str, int]:
         """The address an agent sends a frame meant for `node` to."""
@@ -107,16 +139,25 @@ class Router:
         (agents that run in processes of their own send at the same time)."""
         now = self._now_s()
         self.refresh(now)
-        ready, _, _ = select.select(list(self._inbox.values()), [], [], timeout_s)
+        socks = list(self._inbox.values())
+        if self._identify is not None:
+            socks.append(self._out)
+        ready, _, _ = select.select(socks, [], [], timeout_s)
         batch: list[tuple[int, int, int, int | None, int, bytes]] = []
         for sock in ready:
             dst = self._by_sock[sock.fileno()]
             while True:
                 try:
                     data, addr = sock.recvfrom(MAX_DATAGRAM)
-                except BlockingIOError:
+                except (BlockingIOError, ConnectionRefusedError):
                     break
                 src = self._node_of.get(addr)
+                if src is None and self._identify is not None:
+                    src = self._identify(addr, data)
+                    if src is not None:
+                        self.bind(src, addr)
+                if dst < 0:
+                    continue
                 batch.append((-1 if src is None else src, _stamp(data), len(batch), src, dst, data))
         batch.sort(key=lambda b: b[:3])
         for *_, src, dst, data in batch:
@@ -126,6 +167,11 @@ class Router:
     def _route(self, src: int | None, dst: int, data: bytes, now: float) -> None:
         if src is None:
             self.dropped["unknown_endpoint"] += 1
+            return
+        if self._tap is not None:
+            self._tap(src, data, now)
+        if src in self._direct:
+            self._push(now, dst, data)
             return
         lost = dict(self.medium.stats.lost)
         at = self.medium.transmit(src, dst, len(data), now)
@@ -144,7 +190,15 @@ class Router:
         now = self._now_s()
         while self._queue and self._queue[0][0] <= now:
             _, _, dst, frame = heapq.heappop(self._queue)
-            self._out.sendto(frame, self._endpoint[dst])
+            addr = self._endpoint.get(dst)
+            if addr is None:  # not heard from yet (a medium of its own)
+                self.dropped["unbound"] = self.dropped.get("unbound", 0) + 1
+                continue
+            try:
+                self._out.sendto(frame, addr)
+            except OSError:  # the node is gone (its port refuses): as a frame lost
+                self.dropped["unbound"] = self.dropped.get("unbound", 0) + 1
+                continue
             self.forwarded += 1
             self.sent_to[dst] += 1
         return self.next_due()
@@ -153,6 +207,14 @@ class Router:
         for s in self._inbox.values():
             s.close()
         self._out.close()
+
+
+def _bound(host: str, port: int) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+    s.bind((host, port))
+    s.setblocking(False)
+    return s
 
 
 __all__ = ["Router"]

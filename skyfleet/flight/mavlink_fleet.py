@@ -443,9 +443,12 @@ class SetpointShaper:
         pos_enu_m: FloatArray,
         active: NDArray[np.bool_],
         measured_enu_mps: FloatArray | None = None,
+        traffic: tuple[FloatArray, FloatArray] | None = None,
     ) -> FloatArray:
         """This period's setpoints (N, 3), ENU m/s, from the desired velocities and the reported
-        positions (and velocities); updates the smoothing state of ``active``."""
+        positions (and velocities); updates the smoothing state of ``active``. ``traffic``:
+        (positions, velocities) of other aircraft that are not flown here (what a node hears
+        of its neighbours), kept d_min from as the fleet's own are."""
         want = np.asarray(desired_enu_mps, dtype=float)
         if want.shape != (self.n, 3) or not np.all(np.isfinite(want)):
             raise ValueError(f"desired velocities must be finite, shape ({self.n}, 3)")
@@ -457,10 +460,17 @@ class SetpointShaper:
         acc = a.reshape(self.n, 2)
         out = np.column_stack([xy, np.clip(want[:, 2], -VZ_MAX_MPS, VZ_MAX_MPS)])
         cfg = self.cfg
+        pos, meas, act = pos_enu_m, measured_enu_mps, active
+        if traffic is not None and len(traffic[0]):
+            t_pos, t_vel = (np.asarray(x, dtype=float).reshape(-1, 3) for x in traffic)
+            own = np.zeros_like(out) if meas is None else meas
+            out, pos = np.vstack([out, t_vel]), np.vstack([pos, t_pos])
+            meas = np.vstack([own, t_vel])
+            act = np.concatenate([active, np.zeros(len(t_pos), dtype=bool)])
         out, limited = separation_limit(
-            out, pos_enu_m, cfg.d_min_m, self.margin_m, cfg.a_max_mps2, active,
-            measured_enu_mps, self.lag_s,
+            out, pos, cfg.d_min_m, self.margin_m, cfg.a_max_mps2, act, meas, self.lag_s,
         )  # fmt: skip
+        out, limited = out[: self.n], limited[: self.n]
         acc[limited] = 0.0
         self.vel_xy_mps[active] = out[active, :2]
         self.acc_xy_mps2[active] = acc[active]
@@ -656,6 +666,8 @@ class FleetStream:
         self._hb_sim_s = -math.inf
         self.watch = ModeWatch(self.n)
         """Take-overs noticed since `take_off` (`ModeWatch`)."""
+        self.traffic: Callable[[], tuple[FloatArray, FloatArray]] | None = None
+        """Other aircraft not flown here, (positions, velocities) ENU: kept d_min from too."""
         self.autopilot_v_max_mps: FloatArray = np.full(self.n, np.nan)
         """Each vehicle's own guided speed cap (WPNAV_SPEED, MPC_XY_VEL_MAX), m/s (NaN: unread)."""
         self.link_timeout_s: FloatArray = np.full(self.n, np.nan)
@@ -726,7 +738,8 @@ class FleetStream:
         s = self.state
         self._guard(now)
         desired = np.where(self.watch.held[:, None], 0.0, self.desired_enu_mps)
-        out = self.shaper.shape(desired, s.pos_enu_m, self.engaged, s.vel_enu_mps)
+        traffic = None if self.traffic is None else self.traffic()
+        out = self.shaper.shape(desired, s.pos_enu_m, self.engaged, s.vel_enu_mps, traffic)
         for i in map(int, np.flatnonzero(self.engaged)):
             ve, vn, vu = out[i]
             self.link.send(

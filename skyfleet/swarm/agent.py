@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -113,7 +114,7 @@ class Agent:
         self.uploads: list[TaskUpload] = []
         self.upload_s: list[float] = []
         self.provider: int | None = None
-        self.p_tx_w = scenario.comms.p_tx_max_w
+        self.p_tx_w = self.offload.p_tx_w = scenario.comms.p_tx_max_w
         self.velocity = np.zeros(2)
         self.view: View | None = None
         self.invalid_actions = 0
@@ -127,9 +128,13 @@ class Agent:
     # ------------------------------------------------------------- per slot
 
     def start_slot(self, k: int, now_s: float, pos, vel) -> list[Send]:
-        """Slot k begins: forget the last decision and beacon the own state to everyone."""
+        """Slot k begins: forget the last decision and beacon the own state to everyone.
+        Tasks that arrived while no decision was in force (before this agent's first slot)
+        wait for this slot's decision."""
         self.slot, self.slot_start_s = k, now_s
-        self.provider, self.uploads, self.upload_s = None, [], []
+        if self.provider is not None:
+            self.uploads, self.upload_s = [], []
+        self.provider = None
         return self.beacon(now_s, pos, vel)
 
     def beacon(self, now_s: float, pos, vel) -> list[Send]:
@@ -150,7 +155,10 @@ class Agent:
         """The observation row of this slot from the beacons and uploads received so far."""
         k, own = self.layout.k, np.asarray(pos, float)
         rep = self.reputation() if self.reputation is not None else None
-        fresh = [b for b in self.beacons.values() if b.time_s >= self.slot_start_s - 1e-9]
+        t0 = self.slot * self.sc.sim.slot_s  # the slot's own start: every node's clock reads
+        # it a little differently, so a beacon of this slot may be stamped before this node
+        # began it
+        fresh = [b for b in self.beacons.values() if b.time_s >= t0 - 1e-9]
         dist = [float(np.linalg.norm(np.subtract(b.pos_enu_m, own))) for b in fresh]
         near = sorted(
             (d, b.node, b)
@@ -217,7 +225,7 @@ class Agent:
         )  # the fast path's own decoding of the hybrid action, on one row
         self.invalid_actions += int(d.n_invalid.sum())
         self.velocity = d.v_xy_mps[0].copy()
-        self.p_tx_w = float(d.p_tx_w[0])
+        self.p_tx_w = self.offload.p_tx_w = float(d.p_tx_w[0])
         self.offload.f_alloc_hz = float(d.f_alloc_hz[0])
         self.provider = int(d.provider[0])
         self._distance = dict(zip(view.neighbours, view.distances_m, strict=True)).get(
@@ -305,6 +313,32 @@ class Agent:
         return self.offload.on_timer(key, now_s)
 
 
+@dataclass
+class SchemeView:
+    """What a scheme's `reset` reads of an env, for the swarm's N agents."""
+
+    n: int
+    k: int
+    layout: Any
+    scales: Any
+    control_low: np.ndarray
+    control_high: np.ndarray
+    scenario: Scenario
+
+    @classmethod
+    def of(cls, agents: list[Agent], sc: Scenario) -> SchemeView:
+        a = agents[0]
+        return cls(
+            n=len(agents),
+            k=a.layout.k,
+            layout=a.layout,
+            scales=a.scales,
+            control_low=np.stack([x.ctrl_low for x in agents]),
+            control_high=np.stack([x.ctrl_high for x in agents]),
+            scenario=sc,
+        )
+
+
 def make_agent(
     world: World, sc: Scenario, seed: int, i: int, reputation: Callable[[], np.ndarray] | None
 ) -> Agent:
@@ -336,4 +370,12 @@ def make_agents(
     return [make_agent(world, sc, seed, i, reputation) for i in range(sc.n_uav)]
 
 
-__all__ = ["DECISION_LAG_S", "Agent", "NodeSpec", "View", "make_agent", "make_agents"]
+__all__ = [
+    "DECISION_LAG_S",
+    "Agent",
+    "NodeSpec",
+    "SchemeView",
+    "View",
+    "make_agent",
+    "make_agents",
+]

@@ -29,12 +29,11 @@ over the medium.
 from __future__ import annotations
 
 import dataclasses
-import heapq
 import tempfile
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +48,8 @@ from skyfleet.lacnet.adversaries import BYZANTINE
 from skyfleet.lacnet.slot import SlotView
 from skyfleet.lacnet.world import World
 from skyfleet.record import RecordSpec, open_recorder
-from skyfleet.swarm.agent import DECISION_LAG_S, Agent, make_agents
+from skyfleet.swarm.agent import DECISION_LAG_S, SchemeView, make_agents
+from skyfleet.swarm.events import Event, EventQueue
 from skyfleet.swarm.ground import GroundDevices
 from skyfleet.swarm.host import HostSpec, RemoteAgent, spawn
 from skyfleet.swarm.links import build_links, link_table
@@ -97,41 +97,6 @@ class SwarmSpec:
     on_progress: Callable[[float], None] | None = None
 
 
-@dataclass
-class SchemeView:
-    """What a scheme's `reset` reads of an env, for the swarm's N agents."""
-
-    n: int
-    k: int
-    layout: Any
-    scales: Any
-    control_low: np.ndarray
-    control_high: np.ndarray
-    scenario: Scenario
-
-    @classmethod
-    def of(cls, agents: list[Agent], sc: Scenario) -> SchemeView:
-        a = agents[0]
-        return cls(
-            n=len(agents),
-            k=a.layout.k,
-            layout=a.layout,
-            scales=a.scales,
-            control_low=np.stack([x.ctrl_low for x in agents]),
-            control_high=np.stack([x.ctrl_high for x in agents]),
-            scenario=sc,
-        )
-
-
-@dataclass(order=True)
-class _Event:
-    at_s: float
-    seq: int
-    kind: str = field(compare=False)
-    node: int = field(compare=False)
-    item: Any = field(compare=False)
-
-
 def spec_keys(key: bytes | None, n: int) -> list[bytes] | None:
     """One signing key for each of `n` running vehicles (None: unsigned)."""
     return None if key is None else [key] * n
@@ -150,8 +115,7 @@ class Swarm:
         """Where the aircraft were launched: the centres of orbits (`flight.guidance`)."""
         self._orbit_limit = orbit_radius_limit(self._stations, sc.flight.d_min_m)
         self.now = 0.0
-        self._events: list[_Event] = []
-        self._seq = 0
+        self._events = EventQueue()
         self.mod = dialect.load()
         adv = self.world.adversaries
         self.tally = Tally(sc, adv.malicious, self.world.hardware.cpu_max_hz)
@@ -313,8 +277,7 @@ class Swarm:
     # ------------------------------------------------------------- the event queue
 
     def _push(self, at_s: float, kind: str, node: int, item: Any) -> None:
-        self._seq += 1
-        heapq.heappush(self._events, _Event(at_s, self._seq, kind, node, item))
+        self._events.push(at_s, kind, node, item)
 
     def _take(self, node: int, outs: list) -> None:
         """Route an agent's outputs: frames, timers, and what the driver measures."""
@@ -332,7 +295,7 @@ class Swarm:
             elif isinstance(o, Record):
                 self.chain.record(o, self.now)
             elif isinstance(o, Commit):
-                self.chain.commit(o, self.agents[o.provider].p_tx_w)
+                self.chain.commit(o)
             elif isinstance(o, Spent):
                 self.tally.spent(node, o.energy_j, o.cycles, o.task)
 
@@ -467,7 +430,7 @@ class Swarm:
                     self._take(i, self.agents[i].on_message(msg, self.now))
         self.router.poll(0.0)
 
-    def _handle(self, ev: _Event) -> None:
+    def _handle(self, ev: Event) -> None:
         if ev.kind == "send" and self.hosts:
             self._take(ev.node, self.hosts[ev.node].call("send", ev.item, self.now))
         elif ev.kind == "send":
@@ -493,8 +456,9 @@ class Swarm:
 
     def _next_time(self, tick_s: float) -> float:
         t = tick_s
-        if self._events:
-            t = min(t, self._events[0].at_s)
+        at = self._events.next_at()
+        if at is not None:
+            t = min(t, at)
         due = self.router.next_due()
         if due is not None:
             t = min(t, due)
@@ -538,8 +502,8 @@ class Swarm:
             else:
                 self.now = t
             self._deliver()
-            while self._events and self._events[0].at_s <= self.now + 1e-12:
-                self._handle(heapq.heappop(self._events))
+            while (ev := self._events.pop_due(self.now + 1e-12)) is not None:
+                self._handle(ev)
                 self._deliver()
 
     # ------------------------------------------------------------- run
@@ -712,7 +676,10 @@ class Swarm:
             for key, v in (r.stats + r.refused).items():
                 sync[key] = sync.get(key, 0) + v
         return {
-            "ledger_heads": {str(a.node): Head(r.height, r.head_hash).as_dict() for a, r in reps},
+            # the last block's height, as `run --json` and `ledger verify --head` give it
+            "ledger_heads": {
+                str(a.node): Head(r.height - 1, r.head_hash).as_dict() for a, r in reps
+            },
             "ledger_height": max(self._chain_height(), 0),
             "ledgers_agree": len(honest) <= 1
             and all(r.height == self._chain_height() for _, r in reps if not r.forge),

@@ -67,6 +67,10 @@ class Accept:
     requester: int
     provider: int
     finish_s: float
+    f_commit_hz: float = 0.0
+    p_tx_w: float = 0.0
+    """The opening of the provider's commitment (f_commit, P_tx): the requester's record of
+    the offload carries it, so the contract can check it against the CommitmentTx."""
 
 
 @dataclass(frozen=True)
@@ -128,15 +132,20 @@ class Record:
     deadline_met: bool
     hash_ok: bool
     t_compute_s: float
+    f_commit_hz: float = 0.0
+    p_tx_w: float = 0.0
+    """The opening of the provider's commitment, as its `Accept` gave it."""
 
 
 @dataclass(frozen=True)
 class Commit:
-    """The provider commits to serving `task` at `f_commit_hz` (its CommitmentTx)."""
+    """The provider commits to serving `task` at `f_commit_hz` with `p_tx_w` (its
+    CommitmentTx)."""
 
     task: Task
     provider: int
     f_commit_hz: float
+    p_tx_w: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -177,6 +186,9 @@ class _Pending:
     target: int = -1
     t_bc_s: float = 0.0
     """The chain's recording latency charged to this offload (none once declined)."""
+    f_commit_hz: float = 0.0
+    p_tx_w: float = 0.0
+    """The provider's commitment opening, from its `Accept`."""
 
 
 ChainOverhead = Callable[[float, float], tuple[float, float]]
@@ -206,6 +218,8 @@ class OffloadNode:
     busy_until_s: float = 0.0
     pending: dict[int, _Pending] = field(default_factory=dict)
     jobs: dict[tuple[int, int], _Job] = field(default_factory=dict)
+    p_tx_w: float = 0.0
+    """The aircraft's transmit power of its current decision (its commitments carry it), W."""
     chain_overhead: ChainOverhead | None = None
     """With the chain on: what recording an offload costs, charged as the fast path does —
     T_BC added to the delay of every offload not declined (so to the deadline check), E_BC
@@ -234,6 +248,7 @@ class OffloadNode:
         p = self.pending.get(m.task)
         if p is not None and p.provider == m.provider:
             p.accepted = True
+            p.f_commit_hz, p.p_tx_w = m.f_commit_hz, m.p_tx_w
         return []
 
     def _on_decline(self, m: Decline, now_s: float) -> list:
@@ -266,7 +281,13 @@ class OffloadNode:
         delay = done_s - p.task.slot_start_s + p.t_bc_s
         out: list = [Outcome(p.task, p.provider, ok, delay, p.energy_j, p.target)]
         if p.accepted and p.provider != self.node:
-            out.append(Record(p.task, p.provider, ok, ok or not hash_ok, hash_ok, t_compute_s))
+            deadline_met = ok or not hash_ok
+            out.append(
+                Record(
+                    p.task, p.provider, ok, deadline_met, hash_ok, t_compute_s,
+                    p.f_commit_hz, p.p_tx_w,
+                )
+            )  # fmt: skip
         return out
 
     # ------------------------------------------------------------- provider side
@@ -277,19 +298,26 @@ class OffloadNode:
             return []
         attacking = b.attacking(now_s)
         u = self.rng.random() if attacking and (b.p_drop or b.p_tamper) else 1.0
-        commit = Commit(t, self.node, self.f_alloc_hz)
+        commit = self._commit(t)
         if u < b.p_drop:
-            accept = Accept(t.task, t.requester, self.node, t.deadline_s)
+            accept = self._accept(t, t.deadline_s)
             return [commit, Send(t.requester, accept, now_s)]
         if u < b.p_drop + b.p_tamper:
             bad = bytes(x ^ 0xFF for x in result_hash(t.requester, t.task))
             return [
                 commit,
-                Send(t.requester, Accept(t.task, t.requester, self.node, now_s), now_s),
+                Send(t.requester, self._accept(t, now_s), now_s),
                 Send(t.requester, Result(t.task, t.requester, self.node, bad), now_s),
             ]
         f = self.f_alloc_hz * (b.cpu_fraction if attacking else 1.0)
         return self._enqueue(t, now_s, f, t.requester, admission=b.admission)
+
+    def _commit(self, t: Task) -> Commit:
+        return Commit(t, self.node, self.f_alloc_hz, self.p_tx_w)
+
+    def _accept(self, t: Task, finish_s: float) -> Accept:
+        """The acceptance, with the opening of the commitment `_commit` makes."""
+        return Accept(t.task, t.requester, self.node, finish_s, self.f_alloc_hz, self.p_tx_w)
 
     def _enqueue(self, task: Task, now_s: float, f_hz: float, for_node: int, admission: bool):
         start = max(now_s, self.busy_until_s)
@@ -303,8 +331,8 @@ class OffloadNode:
             return out if for_node != self.node else self._abandon(task, now_s)
         self.busy_until_s = min(full, task.deadline_s)  # a late job is cut at its deadline
         if for_node != self.node:
-            out.append(Commit(task, self.node, self.f_alloc_hz))
-            out.append(Send(for_node, Accept(task.task, for_node, self.node, full), now_s))
+            out.append(self._commit(task))
+            out.append(Send(for_node, self._accept(task, full), now_s))
         if full <= task.deadline_s:
             self.jobs[(for_node, task.task)] = _Job(task, start, full, f_hz, for_node)
             out.append(Timer(full, ("done", for_node, task.task)))

@@ -35,7 +35,7 @@ from skyfleet.swarm.offload import Send
 from skyfleet.trust.blocks import HEADER_BYTES
 from skyfleet.trust.entry import LedgerEntry, decode_entry, encode_entry
 from skyfleet.trust.genesis import Genesis
-from skyfleet.trust.ledger import Ledger
+from skyfleet.trust.ledger import Head, Ledger
 from skyfleet.trust.replay import ChainReplay
 
 
@@ -112,6 +112,12 @@ class LedgerReplica:
     @property
     def head_hash(self) -> bytes:
         return self.replay.head_hash
+
+    @property
+    def head(self) -> Head:
+        """Where the ledger ends (its last block's height: `height` − 1), as `ledger verify
+        --head` pins it."""
+        return Head(self.height - 1, self.head_hash)
 
     @property
     def score(self) -> np.ndarray:

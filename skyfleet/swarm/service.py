@@ -39,6 +39,7 @@ from skyfleet.trust.chain import VIEW_TIMEOUT_S
 from skyfleet.trust.genesis import Genesis, make_genesis
 from skyfleet.trust.identity import Identity
 from skyfleet.trust.keys import genesis_nonce, make_consortium
+from skyfleet.trust.tx import CommitmentTx, OffloadRecord
 
 
 class ChainService:
@@ -72,10 +73,10 @@ class ChainService:
         """A chain-wide task id for a requester's task."""
         return self._ids.setdefault((requester, task), len(self._ids))
 
-    def commit(self, c: Commit, p_tx_w: float) -> None:
+    def commit(self, c: Commit) -> None:
         t = c.task
         gid = self._id(t.requester, t.task)
-        offl = _offloads(gid, t.requester, c.provider, t.cycles, c.f_commit_hz, p_tx_w)
+        offl = _offloads(gid, t.requester, c.provider, t.cycles, c.f_commit_hz, c.p_tx_w)
         slot = self._slot_of(t.slot_start_s)
         self._open[gid] = (offl, slot)
         self.chain.commit(slot, offl)
@@ -115,7 +116,6 @@ class AgentChain:
             self.consortium, sc.trust, sc.n_uav, genesis_nonce(self.consortium, seed)
         )
         self._slot_of = slot_of
-        self._open: dict[tuple[int, int], tuple[Offloads, int]] = {}
         self.nodes: list = []
         """Each node's `ConsensusNode` (or a stand-in for one in its own process)."""
         self._spent = np.zeros(sc.n_uav)
@@ -138,30 +138,11 @@ class AgentChain:
             return np.full(self.sc.n_uav, self.cfg.r_init)
         return self.head.replica.score
 
-    def _gid(self, requester: int, task: int) -> int:
-        return (requester << 32) | task
-
-    def commit(self, c: Commit, p_tx_w: float) -> None:
-        t = c.task
-        gid = self._gid(t.requester, t.task)
-        offl = _offloads(gid, t.requester, c.provider, t.cycles, c.f_commit_hz, p_tx_w)
-        slot = self._slot_of(t.slot_start_s)
-        self._open[(t.requester, t.task)] = (offl, slot)
-        self.nodes[c.provider].sign(commitment_tx(slot, offl, 0, self._salt(gid)))
+    def commit(self, c: Commit) -> None:
+        self.nodes[c.provider].sign(commitment_of(self.seed, c, self._slot_of))
 
     def record(self, r: Record, now_s: float) -> None:
-        got = self._open.pop((r.task.requester, r.task.task), None)
-        if got is None:
-            return
-        offl, slot = got
-        gid = int(offl.task_id[0])
-        out = _outcomes(r, now_s)
-        digest = hashlib.sha256(f"result:{self.seed}:{gid}:{int(r.hash_ok)}".encode()).digest()
-        tx = offload_record(slot, offl, out, 0, digest, self._salt(gid))
-        self.nodes[r.task.requester].sign(tx)
-
-    def _salt(self, gid: int) -> bytes:
-        return hashlib.sha256(f"salt:{self.seed}:{gid}".encode()).digest()[:SALT_BYTES]
+        self.nodes[r.task.requester].sign(record_of(self.seed, r, now_s, self._slot_of))
 
     def advance(self, t_end_s: float, pos_enu_m: np.ndarray, speed_mps: np.ndarray) -> ChainTick:
         """What the nodes spent on consensus since the last call: E_comp^BC per transaction
@@ -205,6 +186,35 @@ class AgentChain:
             "t_bc_s_last": float(np.mean(t_bc)) if t_bc else None,
             "audit_lies": int(self.head.replica.replay.contract.totals.lies) if self.nodes else 0,
         }
+
+
+def _gid(requester: int, task: int) -> int:
+    """A chain-wide task id: the requester's id and its own task number."""
+    return (requester << 32) | task
+
+
+def _salt(seed: int, gid: int) -> bytes:
+    return hashlib.sha256(f"salt:{seed}:{gid}".encode()).digest()[:SALT_BYTES]
+
+
+def commitment_of(seed: int, c: Commit, slot_of: Callable[[float], int]) -> CommitmentTx:
+    """The provider's CommitmentTx (unsigned) for its `Commit`: what its own node signs."""
+    t = c.task
+    gid = _gid(t.requester, t.task)
+    offl = _offloads(gid, t.requester, c.provider, t.cycles, c.f_commit_hz, c.p_tx_w)
+    return commitment_tx(slot_of(t.slot_start_s), offl, 0, _salt(seed, gid))
+
+
+def record_of(seed: int, r: Record, now_s: float, slot_of: Callable[[float], int]) -> OffloadRecord:
+    """The requester's OffloadRecord (unsigned) for its `Record`, opening the provider's
+    commitment with what the provider's `Accept` said."""
+    t = r.task
+    gid = _gid(t.requester, t.task)
+    offl = _offloads(gid, t.requester, r.provider, t.cycles, r.f_commit_hz, r.p_tx_w)
+    digest = hashlib.sha256(f"result:{seed}:{gid}:{int(r.hash_ok)}".encode()).digest()
+    return offload_record(
+        slot_of(t.slot_start_s), offl, _outcomes(r, now_s), 0, digest, _salt(seed, gid)
+    )
 
 
 def equip(

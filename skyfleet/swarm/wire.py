@@ -163,7 +163,12 @@ ENCODERS: dict[type, Callable[[Any, Any], Any]] = {
     ),
     Request: _request,
     Accept: lambda d, m: d.MAVLink_sky_offload_accept_message(
-        task=m.task, requester=m.requester, provider=m.provider, finish=m.finish_s
+        task=m.task,
+        requester=m.requester,
+        provider=m.provider,
+        finish=m.finish_s,
+        f_commit=m.f_commit_hz,
+        p_tx=m.p_tx_w,
     ),
     Decline: lambda d, m: d.MAVLink_sky_offload_decline_message(
         task=m.task, requester=m.requester, provider=m.provider, reason=m.reason
@@ -204,7 +209,9 @@ DECODERS: dict[str, Callable[[Any], Any]] = {
     ),
     "SKY_TX": lambda m: TxOffer(m.sender, bytes(m.data)[: m.len]) if m.len <= 240 else None,
     "SKY_OFFLOAD_REQUEST": lambda m: Request(_task_of(m), m.provider),
-    "SKY_OFFLOAD_ACCEPT": lambda m: Accept(m.task, m.requester, m.provider, float(m.finish)),
+    "SKY_OFFLOAD_ACCEPT": lambda m: Accept(
+        m.task, m.requester, m.provider, float(m.finish), float(m.f_commit), float(m.p_tx)
+    ),
     "SKY_OFFLOAD_DECLINE": lambda m: Decline(m.task, m.requester, m.provider, m.reason),
     "SKY_OFFLOAD_RESULT": lambda m: Result(
         m.task, m.requester, m.provider, bytes(m.result_hash).ljust(32, b"\x00"), m.t_compute

@@ -86,6 +86,9 @@
       <field type="uint16_t" name="requester">Requester's node id.</field>
       <field type="uint16_t" name="provider">Provider's node id.</field>
       <field type="double" name="finish" units="s">Simulation time at which the result is expected.</field>
+      <extensions/>
+      <field type="double" name="f_commit" units="Hz">CPU frequency the provider commits to (its CommitmentTx's opening).</field>
+      <field type="double" name="p_tx" units="W">The provider's transmit power at the commitment (its CommitmentTx's opening).</field>
     </message>
     <message id="44003" name="SKY_OFFLOAD_DECLINE">
       <description>The provider does not take the task.</description>

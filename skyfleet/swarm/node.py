@@ -1,0 +1,432 @@
+"""One aircraft's whole agent as a program of its own (`skyfleet node`), as on a companion
+computer: nothing in it assumes the other aircraft share its machine.
+
+A `Node` holds
+
+* **its vehicle**: a MAVLink link to its own autopilot (`flight.MavlinkFleet` of one: udpout /
+  udp / tcp / serial, signed where a key is given), taken over in its guided mode at its
+  altitude, its Ruckig-shaped velocity stream at the setpoint rate (v_max-limited, kept d_min
+  from the neighbours it hears: their beacons' positions and velocities, extrapolated), and the
+  take-over rule (`ModeWatch`);
+* **its agent** (`swarm.agent.Agent`, the same sans-IO object the lockstep swarm runs): beacons,
+  neighbour table, observation, the offload protocol;
+* **its own decision** each slot: the scheme acts on its row alone (a scheme that needs the
+  whole fleet at once — `gto`, `flao` — is refused by the command);
+* **its chain**: its own SS-PBFT replica and SQLite ledger (with `trust.enabled`); the
+  transactions its offloads produce (a provider's commitment, a requester's record) are signed
+  by it and go to its shard like any other;
+* **its keys** (`swarm.kit`): its Ed25519 identity, the genesis and the link-key table;
+* **its radio**: one signed UDP endpoint that talks only to the medium (`skyfleet medium`, or a
+  real network's relay) — frames for node j go to the medium's port for j;
+* **its tasks**: the SKY_TASKs the ground gateway uploads to it;
+* **its clock**: the swarm clock (`radio.SwarmClock`: an agreed start, the vehicles' rate).
+
+Time runs in simulation seconds on that clock; the event loop sleeps on the endpoint's socket
+until the next event, timer or setpoint is due. It stops `drain_s` after the last slot (tasks
+settle, ledgers catch up), lands or hands back its vehicle as asked, and reports what it
+measured (`report`): its own tasks' outcomes, the energy it spent, its ledger's head, the
+frames it refused, its setpoint rate and the closest neighbour it heard.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from skyfleet.comms import dialect
+from skyfleet.comms.endpoint import UdpEndpoint
+from skyfleet.comms.signing import FrameGate, FrameSigner
+from skyfleet.flight.guidance import orbit_radius_limit, velocity_command
+from skyfleet.flight.mavlink_fleet import FleetError, MavlinkFleet
+from skyfleet.lacnet.adversaries import BYZANTINE
+from skyfleet.lacnet.world import World
+from skyfleet.swarm.agent import DECISION_LAG_S, Agent, SchemeView, make_agent
+from skyfleet.swarm.events import Event, EventQueue
+from skyfleet.swarm.kit import Kit
+from skyfleet.swarm.offload import Commit, Outcome, Record, Send, Spent, Timer
+from skyfleet.swarm.radio import HELLO_S, SwarmClock, hello
+from skyfleet.swarm.service import commitment_of, equip, record_of
+from skyfleet.swarm.wire import Inbox, TaskUpload, frames
+
+TRAFFIC_S = 5.0
+"""A neighbour's beacon older than this (sim s) is no longer flown around (it is gone)."""
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    scenario: Any
+    seed: int
+    node: int
+    kit: Kit
+    vehicle: str
+    """The autopilot's MAVLink URL (`flight.transports`)."""
+    mesh: tuple[str, int]
+    """The medium's address: its own port (hellos; the one source of every frame it delivers);
+    frames for node j go to port + 1 + j."""
+    clock: SwarmClock
+    duration_s: float
+    scheme: Any
+    drain_s: float = 15.0
+    ledger_path: str | None = None
+    vehicle_key: bytes | None = None
+    gcs_sysid: int = 255
+    bind: tuple[str, int] = ("127.0.0.1", 0)
+    on_exit: str = "land"
+    """"land" where it is, "rtl", or "hold" (leave it hovering in guided mode)."""
+
+
+class OneRow:
+    """A fleet scheme deciding for one aircraft: the node's row at its own index of an
+    N-row observation (the other rows masked to "compute locally"), as the fast path would
+    call it; the schemes that may do this decide each row from that row alone."""
+
+    def __init__(self, scheme: Any, agent: Agent, sc, seed: int) -> None:
+        self.scheme, self.i, self.n = scheme, agent.node, sc.n_uav
+        view = SchemeView(
+            n=self.n,
+            k=agent.layout.k,
+            layout=agent.layout,
+            scales=agent.scales,
+            control_low=np.tile(agent.ctrl_low, (self.n, 1)),
+            control_high=np.tile(agent.ctrl_high, (self.n, 1)),
+            scenario=sc,
+        )
+        scheme.reset(view, seed)
+
+    def act(self, obs: np.ndarray, mask: np.ndarray) -> tuple[int, np.ndarray]:
+        all_obs = np.zeros((self.n, len(obs)), dtype=obs.dtype)
+        all_mask = np.zeros((self.n, len(mask)), dtype=mask.dtype)
+        all_mask[:, 0] = 1
+        all_obs[self.i], all_mask[self.i] = obs, mask
+        target, control = self.scheme.act(all_obs, all_mask)
+        return int(target[self.i]), np.asarray(control[self.i], dtype=float)
+
+
+class Node:
+    """One aircraft's agent program (see the module docstring)."""
+
+    def __init__(self, cfg: NodeConfig) -> None:
+        self.cfg = cfg
+        sc = self.sc = cfg.scenario
+        self.i = i = cfg.node
+        self.dt = sc.sim.slot_s
+        self.clock = cfg.clock
+        self.world = World.draw(sc, cfg.seed)
+        self.agent = make_agent(self.world, sc, cfg.seed, i, None)
+        self.consensus = None
+        if sc.trust.enabled:
+            kit = cfg.kit
+            assert kit.identity is not None and kit.genesis is not None
+            self.consensus = equip(
+                self.agent, sc, self.world, kit.identity, kit.genesis, str(cfg.ledger_path)
+            )
+        self.decider = OneRow(cfg.scheme, self.agent, sc, cfg.seed)
+        self.mod = dialect.load()
+        links = cfg.kit.links
+        signer = FrameSigner(self.mod, i, links[i], self.clock.unix)
+        self.endpoint = UdpEndpoint(signer, FrameGate(self.mod, links, self.clock.unix), cfg.bind)
+        self.endpoint.accept_from = cfg.mesh
+        self.inbox = Inbox(i)
+        stations = self.world.pos_enu_m[:, :2]
+        self.station = stations[i : i + 1].copy()
+        self.orbit_limit = orbit_radius_limit(stations, sc.flight.d_min_m)[i : i + 1]
+        self.slots = max(1, int(round(cfg.duration_s / self.dt)))
+        self._events = EventQueue()
+        self.outcomes: list[Outcome] = []
+        self.spent: list[Spent] = []
+        self.prop_speed: dict[int, float] = {}
+        """Per slot: the vehicle's horizontal speed at the slot's end (for propulsion)."""
+        self.seen_rep: dict[int, list[float]] = {}
+        """Per slot: the reputations this node observed when it decided."""
+        self.min_sep_m = math.inf
+        self.sent = 0
+        self.uploads = 0
+        self.rounds = 0
+        """Consensus rounds started; the chain then holds `consensus.first[rounds]` blocks."""
+        self.first_slot: int | None = None
+        self.fleet: MavlinkFleet | None = None
+        self.faults: list[dict] = []
+
+    # ------------------------------------------------------------- the vehicle
+
+    def take_off(self, timeout_s: float = 30.0) -> None:
+        """Connect to the own autopilot and take it over in guided mode at the launch altitude
+        (as `skyfleet fly` does: from the ground, or in the air)."""
+        cfg, sc = self.cfg, self.sc
+        keys = None if cfg.vehicle_key is None else [cfg.vehicle_key]
+        self.fleet = f = MavlinkFleet(
+            [cfg.vehicle],
+            sc.flight,
+            self.clock.now,
+            source_system=cfg.gcs_sysid,
+            advance=lambda dt: time.sleep(self.clock.wall_s(dt)),
+            signing_keys=keys,
+        )
+        f.connect(timeout_s=timeout_s)
+        f.take_off(self.world.pos_enu_m[self.i : self.i + 1, 2])
+        f.restart_setpoint_count()
+        f.traffic = self._traffic
+
+    def _traffic(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where the neighbours heard lately are now (their beacons, extrapolated)."""
+        now = self.clock.now()
+        fresh = [b for b in self.agent.beacons.values() if now - b.time_s <= TRAFFIC_S]
+        if not fresh:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        pos = np.array([b.pos_enu_m for b in fresh], dtype=float)
+        vel = np.array([b.vel_enu_mps for b in fresh], dtype=float)
+        age = np.array([max(now - b.time_s, 0.0) for b in fresh])
+        return pos + vel * age[:, None], vel
+
+    def _own(self) -> tuple[np.ndarray, np.ndarray]:
+        assert self.fleet is not None
+        return self.fleet.pos_enu_m[0].copy(), self.fleet.vel_enu_mps[0].copy()
+
+    # ------------------------------------------------------------- events
+
+    def _push(self, at_s: float, kind: str, item: Any = None) -> None:
+        self._events.push(at_s, kind, item=item)
+
+    def _take(self, outs: list) -> None:
+        """Route the agent's outputs: frames, timers, transactions and what it measures."""
+        now = self.clock.now()
+        for o in outs:
+            if isinstance(o, Send):
+                if o.at_s <= now:
+                    self._send(o)
+                else:
+                    self._push(o.at_s, "send", o)
+            elif isinstance(o, Timer):
+                self._push(o.at_s, "timer", o.key)
+            elif isinstance(o, Outcome):
+                self.outcomes.append(o)
+            elif isinstance(o, Commit) and self.consensus is not None:
+                self.consensus.sign(commitment_of(self.cfg.seed, o, self._slot_of))
+            elif isinstance(o, Record) and self.consensus is not None:
+                self.consensus.sign(record_of(self.cfg.seed, o, now, self._slot_of))
+            elif isinstance(o, Spent):
+                self.spent.append(o)
+
+    def _slot_of(self, t_s: float) -> int:
+        return int(t_s // self.dt + 1e-9)
+
+    def _send(self, o: Send) -> None:
+        host, port = self.cfg.mesh
+        for m in frames(self.mod, o.msg):
+            self.endpoint.send(m, (host, port + 1 + o.to))
+            self.sent += 1
+
+    def _handle(self, ev: Event, now: float) -> None:
+        a = self.agent
+        if ev.kind == "send":
+            self._send(Send(ev.item.to, ev.item.msg, now))
+        elif ev.kind == "timer":
+            self._take(a.on_timer(ev.item, now))
+        elif ev.kind == "slot":
+            self._slot(ev.item, now)
+        elif ev.kind == "decide":
+            self._decide(ev.item, now)
+        elif ev.kind == "round":
+            self._round(ev.item, now)
+        elif ev.kind == "beacon":
+            pos, vel = self._own()
+            self._take(a.beacon(now, pos, vel))
+            self._push(now + self.dt, "beacon")
+
+    def _slot(self, k: int, now: float) -> None:
+        pos, vel = self._own()
+        if self.first_slot is None:
+            self.first_slot = k
+            self.fleet.restart_setpoint_count()  # the rate counts from the first slot
+        if k > 0:
+            self.prop_speed[k - 1] = float(np.hypot(vel[0], vel[1]))
+        self._take(self.agent.start_slot(k, now, pos, vel))
+        self._push(k * self.dt + DECISION_LAG_S, "decide", k)
+        if k + 1 < self.slots:
+            self._push((k + 1) * self.dt, "slot", k + 1)
+        else:  # after the last slot: beacons only, while tasks settle and ledgers catch up
+            self._push((k + 1) * self.dt, "beacon")
+
+    def _decide(self, k: int, now: float) -> None:
+        a = self.agent
+        pos, vel = self._own()
+        if a.reputation is not None:
+            self.seen_rep[k] = [round(float(x), 6) for x in a.reputation()]
+        view = a.observe(now, pos, vel)
+        target, control = self.decider.act(view.obs, view.mask)
+        self._take(a.act(target, control, now))
+        cmd = np.zeros((1, 3))
+        fc = self.sc.flight
+        cmd[:, :2] = velocity_command(
+            fc.trajectory,
+            a.velocity[None, :],
+            pos[None, :2],
+            self.station,
+            fc.v_max_mps,
+            self.orbit_limit,
+            self.dt,
+        )
+        assert self.fleet is not None
+        self.fleet.command(cmd)
+
+    def _round(self, r: int, now: float) -> None:
+        """Consensus round r begins (every block interval, on the swarm clock)."""
+        assert self.consensus is not None
+        self.rounds = r + 1
+        pos, vel = self._own()
+        self._take(self.consensus.start_round(r, now, pos, float(np.hypot(vel[0], vel[1]))))
+        nxt = (r + 2) * self.sc.trust.block_interval_s
+        if nxt <= self.slots * self.dt + 1e-9:
+            self._push(nxt, "round", r + 1)
+
+    def _schedule(self, now: float) -> None:
+        """The first events: slot 0 and round 0 (a node that starts late joins at the next
+        slot and the next round)."""
+        k = max(0, math.ceil(now / self.dt - 1e-9))
+        if k < self.slots:
+            self._push(k * self.dt, "slot", k)
+        bi = self.sc.trust.block_interval_s
+        r = max(0, math.ceil(now / bi - 1e-9) - 1)
+        if self.consensus is not None and (r + 1) * bi <= self.slots * self.dt + 1e-9:
+            self._push((r + 1) * bi, "round", r)
+
+    # ------------------------------------------------------------- the loop
+
+    def run(self, stop=lambda: False) -> None:
+        """From the swarm clock's start (waiting for it) to `drain_s` after the last slot."""
+        f = self.fleet
+        assert f is not None, "take_off() first"
+        end = self.slots * self.dt + self.cfg.drain_s
+        last_hello = -math.inf
+        self._schedule(max(self.clock.now(), 0.0))
+        self.wall0 = time.monotonic()
+        while not stop():
+            now = self.clock.now()
+            if now >= end:
+                break
+            if time.monotonic() - last_hello >= HELLO_S:
+                hello(self.mod, self.endpoint, self.cfg.mesh)
+                last_hello = time.monotonic()
+            f.poll()
+            f.tick()
+            self._separation()
+            for m, _ in self.endpoint.receive(self._wait_s(now)):
+                msg = self.inbox.take(m, self.clock.now())
+                self.uploads += isinstance(msg, TaskUpload)
+                if msg is not None:
+                    self._take(self.agent.on_message(msg, self.clock.now()))
+            now = self.clock.now()
+            while (ev := self._events.pop_due(now)) is not None:
+                self._handle(ev, now)
+        self.wall_s = time.monotonic() - self.wall0
+
+    def _wait_s(self, now: float) -> float:
+        """Wall seconds the loop may sleep on its socket: until the next event or setpoint."""
+        assert self.fleet is not None
+        nxt = now + self.fleet.period_s
+        at = self._events.next_at()
+        if at is not None:
+            nxt = min(nxt, at)
+        return min(max(self.clock.wall_s(nxt - now), 0.0), 0.02)
+
+    def _separation(self) -> None:
+        own, _ = self._own()
+        pos, _ = self._traffic()
+        if len(pos) and np.all(np.isfinite(own)):
+            self.min_sep_m = min(self.min_sep_m, float(np.min(np.linalg.norm(pos - own, axis=1))))
+
+    def leave(self, timeout_s: float = 120.0) -> bool:
+        """Land (or RTL) the vehicle and wait until it is down and disarmed; "hold" leaves it
+        hovering. False where it did not confirm."""
+        f, how = self.fleet, self.cfg.on_exit
+        if f is None or how == "hold":
+            return True
+        try:
+            f.brake()
+            (f.rtl if how == "rtl" else f.land)(timeout_s=10.0)
+            f.wait_landed(timeout_s=timeout_s)
+            return True
+        except FleetError:
+            return False
+
+    def close(self) -> None:
+        if self.agent.replica is not None:
+            self.agent.replica.close()
+        self.endpoint.close()
+        if self.fleet is not None:
+            self.fleet.close()
+
+    # ------------------------------------------------------------- what it measured
+
+    def report(self) -> dict:
+        a, adv = self.agent, self.world.adversaries
+        f = self.fleet
+        out: dict[str, Any] = {
+            "node": self.i,
+            "role": ["honest", "byzantine", "selfish"][int(adv.role[self.i])],
+            "slots": self.slots,
+            "slot_s": self.dt,
+            "tasks": len(self.outcomes),
+            "uploads": self.uploads,
+            "unsettled": len(a.offload.pending),
+            "first_slot": self.first_slot,
+            "completed": sum(o.ok for o in self.outcomes),
+            "outcomes": [
+                [
+                    o.task.task,
+                    o.task.slot_start_s,
+                    o.task.cycles,
+                    o.provider,
+                    o.target,
+                    bool(o.ok),
+                    o.delay_s,
+                    o.energy_j,
+                ]
+                for o in self.outcomes
+            ],  # fmt: skip
+            "spent": [
+                [s.energy_j, s.cycles, *(s.task if s.task is not None else (-1, -1))]
+                for s in self.spent
+            ],
+            "speed_mps": {str(k): v for k, v in sorted(self.prop_speed.items())},
+            "reputation_seen": {str(k): v for k, v in sorted(self.seen_rep.items())},
+            "invalid_actions": a.invalid_actions,
+            "fake_jobs": a.fake_jobs,
+            "frames_sent": self.sent,
+            "dropped_frames": {
+                k: v
+                for k, v in (
+                    self.endpoint.gate.dropped | self.endpoint.dropped | self.inbox.refused
+                ).items()
+                if v
+            },
+            "min_separation_m": None if math.isinf(self.min_sep_m) else round(self.min_sep_m, 2),
+            "setpoint_hz": None if f is None else float(f.setpoint_hz()[0]),
+            "vehicle_faults": [] if f is None else list(f.watch.faults),
+            "wall_s": getattr(self, "wall_s", 0.0),
+        }
+        r, c = a.replica, self.consensus
+        if r is not None and c is not None:
+            out["ledger_head"] = r.head.as_dict()
+            out["ledger_blocks"] = r.height
+            out["ledger_sync"] = dict(r.stats + r.refused)
+            out["forges"] = bool(adv.role[self.i] == BYZANTINE)
+            st = c.stats
+            out["consensus"] = {
+                "msgs": st.msgs,
+                "bytes": st.bytes,
+                "view_changes": st.view_changes,
+                "validated": st.validated,
+                "energy_j": st.energy_j,
+                "t_bc_s_last": c.t_bc_s,
+                "rounds": self.rounds,
+                "chain_height": c.first.get(self.rounds, -1),
+            }
+        return out
+
+
+__all__ = ["Node", "NodeConfig", "OneRow"]

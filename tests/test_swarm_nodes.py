@@ -1,0 +1,183 @@
+"""Every aircraft a node of its own, started by hand as docs/swarm.md shows: `skyfleet keys
+issue`, `skyfleet sitl`, `skyfleet medium`, `skyfleet ground` and four `skyfleet node`s (n =
+3f + 1 with f = 1), each a separate program that shares nothing with the others but the
+network, the kits and the agreed start. No driver: what the run did is read from the
+programs' own reports and ledger files."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from skyfleet.config import load_scenario
+
+N, SEED, SPEEDUP, DURATION_S, DRAIN_S = 4, 5, 4, 15, 10
+SET = ["--set", f"n_uav={N}"]
+
+
+def _free_block(n: int) -> int:
+    """A port P with P..P+n-1 free for UDP on 127.0.0.1."""
+    for _ in range(200):
+        p = 20000 + int.from_bytes(os.urandom(2), "big") % 30000
+        socks = []
+        try:
+            for q in range(p, p + n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", q))
+            return p
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port block")
+
+
+def _cli(*args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "skyfleet", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
+
+
+@pytest.fixture(scope="module")
+def by_hand(tmp_path_factory):
+    """One run of the programs, as a user starts them (in the order docs/swarm.md gives)."""
+    d = tmp_path_factory.mktemp("nodes")
+    kits = d / "kits"
+    issued = subprocess.run(
+        [sys.executable, "-m", "skyfleet", "keys", "issue", "--out", str(kits), *SET,
+         "--seed", str(SEED)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert issued.returncode == 0, issued.stderr
+    key = d / "vehicle.key"
+    key.write_bytes(os.urandom(32))
+    base = 20000 + int.from_bytes(os.urandom(2), "big") % 20000 // 10 * 10
+    mesh = _free_block(N + 2)
+    sitl = _cli(
+        "sitl", "--vehicles", str(N), *SET, "--seed", str(SEED), "--speedup", str(SPEEDUP),
+        "--base-port", str(base), "--signing-key", str(key),
+    )  # fmt: skip
+    start = str(int(time.time()) + 25)
+    clock = ["--start", start, "--speedup", str(SPEEDUP), "--duration", str(DURATION_S)]
+    common = [*SET, "--seed", str(SEED), *clock]
+    medium = _cli(
+        "medium", "--keys", str(kits / "medium"), "--listen", f"127.0.0.1:{mesh}",
+        *common, "--drain", str(DRAIN_S), "--json",
+    )  # fmt: skip
+    ground = _cli(
+        "ground", "--keys", str(kits / "ground"), "--mesh", f"127.0.0.1:{mesh}", *common,
+        "--drain", str(DRAIN_S), "--json",
+    )  # fmt: skip
+    nodes = [
+        _cli(
+            "node",
+            "--id",
+            str(i),
+            "--keys",
+            str(kits / f"node-{i:02d}"),
+            "--vehicle",
+            f"udpout:127.0.0.1:{base + 10 * i}",
+            "--vehicle-key",
+            str(key),
+            "--mesh",
+            f"127.0.0.1:{mesh}",
+            *common,
+            "--drain",
+            str(DRAIN_S),
+            "--ledger",
+            str(d / f"node-{i:02d}.db"),
+            "--scheme",
+            "greedy",
+            "--json",
+        )  # fmt: skip
+        for i in range(N)
+    ]
+    try:
+        outs = [p.communicate(timeout=180) for p in [*nodes, medium, ground]]
+    finally:
+        for p in [*nodes, medium, ground]:
+            p.kill()
+        sitl.terminate()
+        sitl.wait(20)
+    codes = [p.returncode for p in [*nodes, medium, ground]]
+    assert codes == [0] * (N + 2), [o[1][-2000:] for o in outs]
+    reports = [json.loads(o[0]) for o in outs[:N]]
+    return {
+        "dir": d,
+        "nodes": reports,
+        "medium": json.loads(outs[N][0]),
+        "ground": json.loads(outs[N + 1][0]),
+        "stderr": [o[1] for o in outs],
+        "start": float(start),
+    }
+
+
+def test_every_node_flies_its_own_vehicle_from_the_first_slot_at_the_setpoint_rate(by_hand):
+    sc = load_scenario("baseline", [f"n_uav={N}"])
+    for r in by_hand["nodes"]:
+        assert r["first_slot"] == 0, r["node"]  # taken over before the agreed start
+        assert r["slots"] == round(DURATION_S / sc.sim.slot_s)
+        assert r["setpoint_hz"] >= 0.95 * sc.flight.setpoint_hz  # ≥ 10 Hz, in sim time
+        assert r["vehicle_landed"] is True
+        assert r["vehicle_faults"] == []
+        assert r["dropped_frames"] == {}  # nothing forged on a clean run
+        # the layout of seed 5 keeps the four farther apart than d_min; the closest neighbour
+        # each heard says so (beacons, extrapolated)
+        assert r["min_separation_m"] >= sc.flight.d_min_m
+
+
+def test_the_ground_reaches_every_node_and_every_task_ends_in_an_outcome(by_hand):
+    g, nodes = by_hand["ground"], by_hand["nodes"]
+    assert g["tasks"] == sum(r["uploads"] for r in nodes) > 0
+    assert g["unsent"] == g["unsent_past_deadline"]  # only tasks already lost go unsent
+    for r in nodes:
+        assert r["uploads"] == g["tasks_per_node"].get(str(r["node"]), 0)
+        assert r["tasks"] == r["uploads"] and r["unsettled"] == 0
+    m = by_hand["medium"]
+    assert m["bound"] == N + 1  # every node and the ground, each by its first signed frame
+    assert m["nodes_heard"] == N and m["refused"] == {}
+
+
+def test_nodes_offload_to_and_serve_each_other(by_hand):
+    nodes = by_hand["nodes"]
+    offloaded = [(r["node"], o) for r in nodes for o in r["outcomes"] if o[4] != r["node"]]
+    assert any(o[5] for _, o in offloaded)  # a peer's result came back correct
+    served = {s[2] for r in nodes for s in r["spent"] if s[2] >= 0 and s[2] != r["node"]}
+    assert len(served) >= 2  # at least two aircraft had a task computed by a peer
+    spent = {(r["node"], s[2], s[3]) for r in nodes for s in r["spent"]}
+    for node, o in offloaded:  # a correct result was computed by its provider, for it
+        if o[5] and o[3] == o[4]:
+            assert (o[4], node, o[0]) in spent
+
+
+def test_every_ledger_verifies_and_all_end_on_one_head(by_hand):
+    nodes = by_hand["nodes"]
+    heads = {(r["ledger_head"]["height"], r["ledger_head"]["hash"]) for r in nodes}
+    assert len(heads) == 1
+    ((height, digest),) = heads
+    sc = load_scenario("baseline", [f"n_uav={N}"])
+    rounds = int(DURATION_S // sc.trust.block_interval_s)
+    # one shard (4 nodes = 3f + 1 in range of each other): a block per round started, the
+    # rounds at (r + 1) x block interval within the slots
+    assert height + 1 == rounds == nodes[0]["consensus"]["chain_height"]
+    assert all(r["ledger_blocks"] == rounds for r in nodes)
+    for r in nodes:
+        path = by_hand["dir"] / f"node-{r['node']:02d}.db"
+        v = subprocess.run(
+            [sys.executable, "-m", "skyfleet", "ledger", "verify", str(path), "--head",
+             f"{height}:{digest}"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert v.returncode == 0, v.stdout + v.stderr
