@@ -62,6 +62,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     add_options(p, "record", "serve", "viewer")
     p.add_argument(
+        "--nodes",
+        choices=["lockstep", "processes"],
+        default="lockstep",
+        help="lockstep (default): every agent driven on one sim clock, bit-reproducible; "
+        "processes: every aircraft a `skyfleet node` program of its own, with the medium and "
+        "the ground as programs too, on the vehicles' wall clock x --speedup (default 1)",
+    )
+    p.add_argument(
         "--processes",
         action="store_true",
         help="run every agent in a process of its own, with only its own keys and ledger "
@@ -120,10 +128,56 @@ def _check_ledger_dir(where: str, sc) -> None:
         )
 
 
+def _composed(args: argparse.Namespace, scheme) -> int:
+    """`--nodes processes`: the swarm as programs (`swarm.composed.NodeSwarm`)."""
+    from skyfleet.commands.node import FLEET_SCHEMES
+    from skyfleet.config import replace, scenario_to_toml
+    from skyfleet.swarm.composed import NodeSwarm
+
+    if args.scheme in FLEET_SCHEMES:
+        raise UsageError(f"--scheme = {args.scheme!r}: not with --nodes processes: "
+                         f"{FLEET_SCHEMES[args.scheme]}")  # fmt: skip
+    lockstep_only = {
+        "--connect": args.connect,
+        "--processes": args.processes,
+        "--record": args.record,
+        "--serve": args.serve,
+        "--viewer": args.viewer,
+        "--vehicle-key": args.vehicle_key,
+    }
+    for flag, given in lockstep_only.items():
+        if given:
+            raise UsageError(f"{flag}: not with --nodes processes")
+    n = count("--vehicles", args.vehicles, 1)
+    if n is not None:
+        args.overrides = [*args.overrides, f"n_uav={n}"]
+    duration = number("--duration", args.duration)
+    speedup = number("--speedup", args.speedup) or 1.0
+    sc, seed = scenario_from_args(args, scheme)
+    if sc.trust.enabled and sc.trust.engine != "pbft":
+        sc = replace(sc, **{"trust.engine": "pbft"})  # a node runs the real chain
+    if args.ledger:
+        _check_ledger_dir(args.ledger, sc)
+    keys = keys_from_args(args, sc)
+    assert duration is not None
+    swarm = NodeSwarm(
+        sc, scenario_to_toml(sc), seed, duration, args.scheme, args.policy, speedup, keys,
+        args.ledger,
+    )  # fmt: skip
+    out = swarm.run()
+    out.update(
+        {"scenario": sc.name, "scheme": args.scheme, "seed": seed, "nodes_mode": "processes"}
+    )
+    _print(args, out)
+    return 0
+
+
 def main(args: argparse.Namespace) -> int:
     from skyfleet.swarm.driver import Swarm, SwarmSpec
 
     scheme = scheme_from_args(args)
+    if args.nodes == "processes":
+        return _composed(args, scheme)
     n = count("--vehicles", args.vehicles, 1)
     urls = _urls(args.connect) if args.connect else ()
     if urls and n is not None and n != len(urls):
@@ -173,6 +227,13 @@ def main(args: argparse.Namespace) -> int:
     out = swarm.run()
     bar.close()
     out.update({"scenario": sc.name, "scheme": args.scheme, "seed": seed, "record": args.record})
+    _print(args, out)
+    if swarm.recorder is not None:
+        swarm.recorder.linger()
+    return 0
+
+
+def _print(args: argparse.Namespace, out: dict) -> None:
     if args.json:
         print(json.dumps(out))
     else:
@@ -189,6 +250,3 @@ def main(args: argparse.Namespace) -> int:
             n, h = len(out["ledger_heads"]), out["ledger_height"]
             print(f"  node ledgers     {n} at height {h}, {len(heads)} distinct heads, {agree}")
     sys.stdout.flush()
-    if swarm.recorder is not None:
-        swarm.recorder.linger()
-    return 0

@@ -102,6 +102,10 @@ class GroundGateway:
             "tasks": self.tasks,
             "tasks_per_node": {str(k): v for k, v in sorted(self.sent.items())},
             "unsent": len(self.unsent),
+            "unsent_tasks": [
+                [t.task.requester, t.task.task, t.task.slot_start_s, t.task.cycles]
+                for t in self.unsent
+            ],
             "unsent_past_deadline": sum(t.task.deadline_s < self.until_s for t in self.unsent),
             "beacons": self.beacons,
             "refused": {k: v for k, v in self.endpoint.gate.dropped.items() if v},

@@ -408,11 +408,13 @@ class Node:
             "setpoint_hz": None if f is None else float(f.setpoint_hz()[0]),
             "vehicle_faults": [] if f is None else list(f.watch.faults),
             "wall_s": getattr(self, "wall_s", 0.0),
+            "cpu_s": round(time.process_time(), 2),
         }
         r, c = a.replica, self.consensus
         if r is not None and c is not None:
             out["ledger_head"] = r.head.as_dict()
             out["ledger_blocks"] = r.height
+            out["reputation"] = [round(float(x), 6) for x in r.score]
             out["ledger_sync"] = dict(r.stats + r.refused)
             out["forges"] = bool(adv.role[self.i] == BYZANTINE)
             st = c.stats

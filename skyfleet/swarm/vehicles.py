@@ -50,10 +50,12 @@ def vehicle_argv(
     i: int,
     pos_enu_m: np.ndarray,
     base_port: int,
-    clock_file: Path,
+    clock: Path | float,
     autopilot: str,
     key_file: Path | None = None,
 ) -> list[str]:
+    """Vehicle i's command line; its clock is the lockstep file `clock` (a path), or its own
+    wall clock at `clock` × real time (a number)."""
     f = sc.flight
     east, north, up = (float(x) for x in pos_enu_m)
     lat, lon, alt = enu_to_geodetic(
@@ -71,12 +73,24 @@ def vehicle_argv(
         else f"MPC_XY_VEL_MAX={f.v_max_mps!r}"
     )
     argv += ["--param", cap]
-    argv += ["--lockstep-file", str(clock_file), "--lockstep-index", str(i)]
+    if isinstance(clock, Path):
+        argv += ["--lockstep-file", str(clock), "--lockstep-index", str(i)]
+    else:
+        argv += ["--speedup", repr(float(clock))]
     if autopilot != "ardupilot":
         argv += ["--autopilot", autopilot]
     if key_file is not None:
         argv += ["--signing-key", str(key_file)]
     return argv
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a running process (NaN where /proc cannot say)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
 
 
 def _die_with_parent() -> None:
@@ -96,13 +110,17 @@ class VehicleProcesses:
         self,
         sc: Scenario,
         pos_enu_m: np.ndarray,
-        clock_file: Path,
+        clock: Path | float,
         *,
         base_port: int | None = None,
         autopilot: str = "ardupilot",
         ready_timeout_s: float = 60.0,
         signed: bool = True,
+        run_dir: Path | None = None,
     ) -> None:
+        """`clock`: the lockstep file (the driver caps their time), or a speed-up (their own
+        clocks at that multiple of real time). Keys and logs go to `run_dir` (default: the
+        lockstep file's directory)."""
         self.n = int(pos_enu_m.shape[0])
         self.base_port = free_base_port(self.n) if base_port is None else base_port
         self.signing_keys: list[bytes] | None = (
@@ -110,25 +128,25 @@ class VehicleProcesses:
         )
         """Each vehicle's own MAVLink 2 signing key, fresh from the OS CSPRNG (None: the
         vehicles are unsigned)."""
-        key_files = [self._key_file(clock_file, i) for i in range(self.n)] if signed else None
+        self.log_dir = Path(run_dir) if run_dir is not None else Path(clock).parent  # type: ignore[arg-type]
+        """Each vehicle's stderr goes to vehicleN.log here (its key file too)."""
+        key_files = [self._key_file(i) for i in range(self.n)] if signed else None
         self.argv = [
             vehicle_argv(
-                sc, i, pos_enu_m[i], self.base_port, clock_file, autopilot,
+                sc, i, pos_enu_m[i], self.base_port, clock, autopilot,
                 None if key_files is None else key_files[i],
             )
             for i in range(self.n)
         ]  # fmt: skip
         self.ready_timeout_s = ready_timeout_s
-        self.log_dir = Path(clock_file).parent
-        """Each vehicle's stderr goes to vehicleN.log here."""
         self.procs: list[subprocess.Popen] = []
         self._logs: list = []
 
-    def _key_file(self, clock_file: Path, i: int) -> Path:
-        """Vehicle i's key, written beside the lockstep clock (the run's private temporary
-        directory), readable by the owner only."""
+    def _key_file(self, i: int) -> Path:
+        """Vehicle i's key, written in the run's private temporary directory, readable by the
+        owner only."""
         assert self.signing_keys is not None
-        path = Path(clock_file).parent / f"vehicle{i + 1}.key"
+        path = self.log_dir / f"vehicle{i + 1}.key"
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "wb") as f:
             f.write(self.signing_keys[i])
@@ -162,6 +180,10 @@ class VehicleProcesses:
                 self.stop()
                 log = (Path(self.log_dir) / f"vehicle{i + 1}.log").read_text()[-500:]
                 raise RuntimeError(f"vehicle {i + 1} did not start: {(line + log).strip()}")
+
+    def cpu_s(self) -> list[float]:
+        """CPU seconds (user + system) each vehicle process has used so far (Linux /proc)."""
+        return [cpu_seconds(p.pid) for p in self.procs]
 
     def dead(self) -> list[int]:
         """Indices of vehicles whose process has exited."""

@@ -1,0 +1,289 @@
+"""`skyfleet swarm --nodes processes`: the swarm composed of programs, none of which pulls the
+others' strings.
+
+`NodeSwarm(...).run()` does what a user does by hand (docs/swarm.md): the CA issues the kits
+(`skyfleet keys issue`), N sitl vehicles run on their own clocks at the speed-up, and the
+medium (`skyfleet medium`), the ground gateway (`skyfleet ground`) and one `skyfleet node` per
+aircraft start as processes of their own, agreeing on nothing but the start time, the scenario
+and the seed. It then waits for them and gathers the same JSON as the lockstep swarm from the
+nodes' own reports (`merge`): the tasks are those the nodes settled, the energies those they
+spent, the chain what their ledgers hold.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from skyfleet.config import Scenario
+from skyfleet.lacnet.chain import ChainTick
+from skyfleet.lacnet.world import World
+from skyfleet.swarm.kit import issue, node_dir
+from skyfleet.swarm.offload import Outcome, Task
+from skyfleet.swarm.tally import Tally
+from skyfleet.swarm.vehicles import VehicleProcesses
+
+LEAD_S = 20.0
+"""Wall seconds from launching the programs to the swarm's start, plus `LEAD_PER_NODE_S` a
+node: every node takes its vehicle over before the start (a late one joins at the next slot)."""
+LEAD_PER_NODE_S = 1.5
+
+
+def free_port_block(n: int) -> int:
+    """A port P with P..P+n-1 free for UDP on 127.0.0.1 (the medium's ports)."""
+    for _ in range(500):
+        p = 20000 + int.from_bytes(os.urandom(2), "big") % 40000
+        socks: list[socket.socket] = []
+        try:
+            for q in range(p, p + n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", q))
+            return p
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError(f"no free range of {n} UDP ports on 127.0.0.1")
+
+
+class NodeSwarm:
+    def __init__(
+        self,
+        sc: Scenario,
+        scenario_toml: str,
+        seed: int,
+        duration_s: float,
+        scheme: str,
+        policy: str | None = None,
+        speedup: float = 1.0,
+        keys: str | None = None,
+        ledger_dir: str | None = None,
+        drain_s: float = 15.0,
+    ) -> None:
+        self.sc, self.toml, self.seed = sc, scenario_toml, seed
+        self.duration_s, self.scheme, self.policy = duration_s, scheme, policy
+        self.speedup, self.keys, self.ledger_dir, self.drain_s = speedup, keys, ledger_dir, drain_s
+        self.n = sc.n_uav
+
+    def _cli(self, *args: str, log: Path) -> subprocess.Popen:
+        return subprocess.Popen(
+            [sys.executable, "-m", "skyfleet", *args],
+            stdout=subprocess.PIPE,
+            stderr=log.open("w"),
+            stdin=subprocess.DEVNULL,
+            text=True,
+        )
+
+    def run(self) -> dict:
+        with tempfile.TemporaryDirectory(prefix="skyfleet-nodes-") as tmp:
+            d = Path(tmp)
+            (d / "scenario.toml").write_text(self.toml)
+            issue(self.sc, self.n, self.seed, self.keys, d / "kits")
+            world = World.draw(self.sc, self.seed)
+            vehicles = VehicleProcesses(
+                self.sc, world.pos_enu_m, float(self.speedup), signed=True, run_dir=d
+            )
+            ledgers = Path(self.ledger_dir or d)
+            ledgers.mkdir(parents=True, exist_ok=True)
+            with vehicles:
+                reports, medium, ground, cpu = self._programs(d, vehicles, ledgers)
+                vehicle_cpu = vehicles.cpu_s()
+        out = merge(self.sc, self.seed, reports, ground, medium)
+        out["cpu_s_per_node"] = cpu
+        out["cpu_s_per_vehicle"] = [round(x, 2) for x in vehicle_cpu]
+        return out
+
+    def _programs(self, d: Path, vehicles: VehicleProcesses, ledgers: Path):
+        mesh = free_port_block(self.n + 2)
+        start = time.time() + LEAD_S + LEAD_PER_NODE_S * self.n
+        common = ["--scenario", str(d / "scenario.toml"), "--seed", str(self.seed)]
+        common += ["--start", repr(start), "--speedup", repr(float(self.speedup))]
+        common += ["--duration", repr(float(self.duration_s))]
+        drain = ["--drain", repr(float(self.drain_s))]
+        kits = d / "kits"
+        medium = self._cli(
+            "medium", "--keys", str(kits / "medium"), "--listen", f"127.0.0.1:{mesh}",
+            *common, *drain, "--json", log=d / "medium.log",
+        )  # fmt: skip
+        ground = self._cli(
+            "ground", "--keys", str(kits / "ground"), "--mesh", f"127.0.0.1:{mesh}",
+            *common, *drain, "--json", log=d / "ground.log",
+        )  # fmt: skip
+        policy = ["--policy", self.policy] if self.policy else []
+        nodes = []
+        for i, (host, port) in enumerate(vehicles.addresses):
+            key = vehicles.log_dir / f"vehicle{i + 1}.key"
+            nodes.append(
+                self._cli(
+                    "node",
+                    "--id",
+                    str(i),
+                    "--keys",
+                    str(kits / node_dir(i)),
+                    "--vehicle",
+                    f"udpout:{host}:{port}",
+                    "--vehicle-key",
+                    str(key),
+                    "--mesh",
+                    f"127.0.0.1:{mesh}",
+                    *common,
+                    *drain,
+                    "--ledger",
+                    str(ledgers / f"node-{i:02d}.db"),
+                    "--scheme",
+                    self.scheme,
+                    *policy,
+                    "--on-exit",
+                    "hold",
+                    "--json",
+                    log=d / f"node{i}.log",
+                )  # fmt: skip
+            )
+        procs = [*nodes, medium, ground]
+        wait_s = LEAD_S + LEAD_PER_NODE_S * self.n + (self.duration_s + self.drain_s) / self.speedup
+        try:
+            outs = [p.communicate(timeout=wait_s + 120.0)[0] for p in procs]
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+        bad = [i for i, p in enumerate(procs) if p.returncode != 0]
+        if bad:
+            names = [f"node {i}" if i < self.n else ("medium", "ground")[i - self.n] for i in bad]
+            logs = [d / (f"node{i}.log" if i < self.n else ("medium.log", "ground.log")[i - self.n])
+                    for i in bad]  # fmt: skip
+            tail = logs[0].read_text()[-1500:]
+            raise RuntimeError(f"{', '.join(names)} failed:\n{tail}")
+        reports = [json.loads(o) for o in outs[: self.n]]
+        cpu = [r.get("cpu_s", math.nan) for r in reports]
+        return reports, json.loads(outs[self.n]), json.loads(outs[self.n + 1]), cpu
+
+
+def merge(sc: Scenario, seed: int, reports: list[dict], ground: dict, medium: dict) -> dict:
+    """The swarm's JSON (the lockstep swarm's keys) from the nodes' own reports: their tasks'
+    outcomes, the energy they spent, their flight, their ledgers and the frames they refused.
+    Uploads the gateway did not send (past their deadline by the end) count as failed."""
+    world = World.draw(sc, seed)
+    adv = world.adversaries
+    n, dt = sc.n_uav, sc.sim.slot_s
+    slots = reports[0]["slots"]
+    tally = Tally(sc, adv.malicious, world.hardware.cpu_max_hz)
+    for r in reports:
+        i = r["node"]
+        for tid, t0, cycles, provider, target, ok, delay, energy in r["outcomes"]:
+            task = Task(
+                int(tid), i, 0.0, float(cycles), float(t0), float(t0) + sc.tasks.deadline_max_s
+            )
+            tally.outcome(
+                Outcome(task, int(provider), bool(ok), float(delay), float(energy), int(target))
+            )
+        for energy, cycles, req, tid in r["spent"]:
+            tally.spent(i, float(energy), float(cycles), None if req < 0 else (int(req), int(tid)))
+    for req, tid, t0, cycles in ground.get("unsent_tasks", []):
+        task = Task(
+            int(tid), int(req), 0.0, float(cycles), float(t0), float(t0) + sc.tasks.deadline_max_s
+        )
+        tally.outcome(Outcome(task, int(req), False, sc.tasks.deadline_max_s, 0.0, int(req)))
+    speeds = np.zeros((slots, n))
+    for r in reports:
+        for k, v in r["speed_mps"].items():
+            if int(k) < slots:
+                speeds[int(k), r["node"]] = v
+    for k in range(slots):
+        tally.flight(k, speeds[k], dt)
+    honest = [r for r in reports if r["role"] != "byzantine" and "ledger_head" in r]
+    view = min(honest, key=lambda r: r["node"]) if honest else None
+    if view is not None:
+        for k, rep in view["reputation_seen"].items():
+            tally.reputation[int(k)] = np.array(rep)
+    chained = [r for r in reports if "consensus" in r]
+    if chained:
+        e = np.zeros(n)
+        for r in chained:
+            c = r["consensus"]
+            e[r["node"]] = sc.trust.e_validation_j * c["validated"] + c["energy_j"]
+        blocks = max((r["ledger_blocks"] for r in honest), default=0)
+        tally.chain(
+            ChainTick(
+                e,
+                blocks=blocks,
+                msgs=sum(r["consensus"]["msgs"] for r in chained),
+                bytes=sum(r["consensus"]["bytes"] for r in chained),
+                view_changes=sum(r["consensus"]["view_changes"] for r in chained),
+            )
+        )
+    m = tally.metrics(slots)
+    m.invalid_actions = int(sum(r["invalid_actions"] for r in reports))
+    m.fake_jobs = int(sum(r["fake_jobs"] for r in reports))
+    out = m.summary(dt)
+    out["tasks_unsent"] = ground.get("unsent", 0)
+    score = view["reputation"] if view is not None else [sc.trust.r_init] * n
+    out["nodes"] = [
+        {
+            "id": i,
+            "malicious": bool(adv.malicious[i]),
+            "role": ["honest", "byzantine", "selfish"][int(adv.role[i])],
+            "reputation": round(float(score[i]), 6),
+        }
+        for i in range(n)
+    ]
+    out["chain"] = bool(chained)
+    dropped: dict[str, int] = {}
+    for r in reports:
+        for k, v in r["dropped_frames"].items():
+            dropped[k] = dropped.get(k, 0) + v
+    for k, v in medium.get("dropped", {}).items():
+        dropped[f"medium_{k}"] = v
+    out["dropped_frames"] = dropped
+    seps = [r["min_separation_m"] for r in reports if r["min_separation_m"] is not None]
+    out["min_separation_m"] = min(seps) if seps else None
+    out["vehicle_faults"] = [
+        dict(f, vehicle=r["node"]) for r in reports for f in r["vehicle_faults"]
+    ]
+    hz = [r["setpoint_hz"] for r in reports if r["setpoint_hz"] is not None]
+    out["setpoint_hz_min"] = min(hz) if hz else 0.0
+    if chained:
+        t_bc = [r["consensus"]["t_bc_s_last"] for r in chained if r["consensus"]["t_bc_s_last"]]
+        heads = {str(r["node"]): r["ledger_head"] for r in chained}
+        honest_heads = {(h["height"], h["hash"]) for r in honest for h in [r["ledger_head"]]}
+        want = max((r["consensus"]["chain_height"] for r in honest), default=0)
+        out.update(
+            engine="pbft",
+            consensus="nodes",
+            blocks=max((r["ledger_blocks"] for r in honest), default=0),
+            consensus_msgs=sum(r["consensus"]["msgs"] for r in chained),
+            consensus_bytes=sum(r["consensus"]["bytes"] for r in chained),
+            view_changes=sum(r["consensus"]["view_changes"] for r in chained),
+            t_bc_s_last=float(np.mean(t_bc)) if t_bc else None,
+            ledger_heads=heads,
+            ledger_height=want,
+            ledgers_agree=len(honest_heads) == 1
+            and all(r["ledger_blocks"] == want for r in honest),
+            ledger_sync=_sum_dicts(r["ledger_sync"] for r in chained),
+        )
+    out["wall_s"] = max(r["wall_s"] for r in reports)
+    out["medium"] = medium
+    out["ground"] = {k: v for k, v in ground.items() if k != "tasks_per_node"}
+    return out
+
+
+def _sum_dicts(dicts) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for d in dicts:
+        for k, v in d.items():
+            out[k] = out.get(k, 0) + v
+    return out
+
+
+__all__ = ["NodeSwarm", "merge"]
