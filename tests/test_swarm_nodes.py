@@ -181,3 +181,22 @@ def test_every_ledger_verifies_and_all_end_on_one_head(by_hand):
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
         assert v.returncode == 0, v.stdout + v.stderr
+
+
+def test_the_swarm_json_gathered_from_the_reports_counts_what_the_nodes_did(by_hand):
+    """`swarm --nodes processes` prints `merge` of exactly these reports."""
+    from skyfleet.swarm.composed import merge
+
+    sc = load_scenario("baseline", [f"n_uav={N}"])
+    nodes, g = by_hand["nodes"], by_hand["ground"]
+    out = merge(sc, SEED, nodes, g, by_hand["medium"])
+    assert out["tasks"] == g["tasks"] + g["unsent"]
+    assert out["completed"] == sum(r["completed"] for r in nodes)
+    assert out["tcr"] == out["completed"] / out["tasks"]
+    assert (
+        out["ledgers_agree"] and out["ledger_height"] == out["blocks"] == nodes[0]["ledger_blocks"]
+    )
+    assert out["setpoint_hz_min"] == min(r["setpoint_hz"] for r in nodes)
+    assert out["min_separation_m"] == min(r["min_separation_m"] for r in nodes)
+    offloaded = sum(o[4] != r["node"] for r in nodes for o in r["outcomes"])
+    assert out["offloaded"] == offloaded

@@ -137,8 +137,8 @@ class Agent:
         self.provider = None
         return self.beacon(now_s, pos, vel)
 
-    def beacon(self, now_s: float, pos, vel) -> list[Send]:
-        """The own state (and ledger height) to every other aircraft."""
+    def beacon(self, now_s: float, pos, vel, to: tuple[int, ...] | None = None) -> list[Send]:
+        """The own state (and ledger height) to every other aircraft (or to those of `to`)."""
         b = Beacon(
             node=self.node,
             time_s=now_s,
@@ -149,7 +149,7 @@ class Agent:
             f_alloc_hz=self.offload.f_alloc_hz,
             height=0 if self.replica is None else self.replica.height,
         )
-        return [Send(n, b, now_s) for n in self.others]
+        return [Send(n, b, now_s) for n in (self.others if to is None else to)]
 
     def observe(self, now_s: float, pos, vel) -> View:
         """The observation row of this slot from the beacons and uploads received so far."""

@@ -272,6 +272,16 @@ def merge(sc: Scenario, seed: int, reports: list[dict], ground: dict, medium: di
             and all(r["ledger_blocks"] == want for r in honest),
             ledger_sync=_sum_dicts(r["ledger_sync"] for r in chained),
         )
+    out["timing"] = {
+        k: {
+            "mean": float(np.mean([r["timing"][k]["mean"] for r in reports if r["timing"][k]])),
+            "max": float(max(r["timing"][k]["max"] for r in reports if r["timing"][k])),
+        }
+        for k in ("decide", "beacon", "neighbours")
+        if any(r["timing"][k] for r in reports)
+    }
+    """How late the nodes' decisions ran and their slot beacons arrived (sim s), and how many
+    neighbours their decisions had."""
     out["wall_s"] = max(r["wall_s"] for r in reports)
     out["medium"] = medium
     out["ground"] = {k: v for k, v in ground.items() if k != "tasks_per_node"}

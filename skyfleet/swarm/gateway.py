@@ -18,6 +18,7 @@ as the fast path counts an upload that outlasts the deadline.
 from __future__ import annotations
 
 import heapq
+import time
 from collections import Counter
 
 import numpy as np
@@ -64,8 +65,6 @@ class GroundGateway:
 
     def run(self, slots: int, until_s: float, stop=lambda: False) -> None:
         """Slots 0..slots-1's tasks, each sent when its upload completes (until `until_s`)."""
-        import time
-
         dt = self.sc.sim.slot_s
         k, last_hello = 0, -np.inf
         self.until_s = until_s
@@ -109,6 +108,7 @@ class GroundGateway:
             "unsent_past_deadline": sum(t.task.deadline_s < self.until_s for t in self.unsent),
             "beacons": self.beacons,
             "refused": {k: v for k, v in self.endpoint.gate.dropped.items() if v},
+            "cpu_s": round(time.process_time(), 2),
         }
 
     def close(self) -> None:

@@ -50,10 +50,14 @@ from skyfleet.swarm.kit import Kit
 from skyfleet.swarm.offload import Commit, Outcome, Record, Send, Spent, Timer
 from skyfleet.swarm.radio import HELLO_S, SwarmClock, hello
 from skyfleet.swarm.service import commitment_of, equip, record_of
-from skyfleet.swarm.wire import Inbox, TaskUpload, frames
+from skyfleet.swarm.wire import Beacon, Inbox, TaskUpload, frames
 
 TRAFFIC_S = 5.0
 """A neighbour's beacon older than this (sim s) is no longer flown around (it is gone)."""
+TRAFFIC_BEACON_S = 0.5
+"""Between slot beacons, a node beacons this often (sim s) to the neighbours near enough to
+matter for separation: at v_max a slot-old position is a slot of flight away (62 m at 25 m/s
+and 2.5 s), too far to keep d_min on."""
 
 
 @dataclass(frozen=True)
@@ -145,6 +149,9 @@ class Node:
         self.min_sep_m = math.inf
         self.sent = 0
         self.uploads = 0
+        self.lateness: dict[str, list[float]] = {"decide": [], "beacon": [], "neighbours": []}
+        """How late each decision ran, how late each slot beacon heard arrived after its
+        slot's start (sim s), and how many neighbours each decision had."""
         self.rounds = 0
         """Consensus rounds started; the chain then holds `consensus.first[rounds]` blocks."""
         self.first_slot: int | None = None
@@ -171,16 +178,29 @@ class Node:
         f.restart_setpoint_count()
         f.traffic = self._traffic
 
-    def _traffic(self) -> tuple[np.ndarray, np.ndarray]:
-        """Where the neighbours heard lately are now (their beacons, extrapolated)."""
+    def _heard(self) -> tuple[list[int], np.ndarray, np.ndarray]:
+        """The neighbours heard lately, and where they are now (their beacons, extrapolated)."""
         now = self.clock.now()
         fresh = [b for b in self.agent.beacons.values() if now - b.time_s <= TRAFFIC_S]
         if not fresh:
-            return np.zeros((0, 3)), np.zeros((0, 3))
+            return [], np.zeros((0, 3)), np.zeros((0, 3))
         pos = np.array([b.pos_enu_m for b in fresh], dtype=float)
         vel = np.array([b.vel_enu_mps for b in fresh], dtype=float)
         age = np.array([max(now - b.time_s, 0.0) for b in fresh])
-        return pos + vel * age[:, None], vel
+        return [b.node for b in fresh], pos + vel * age[:, None], vel
+
+    def _traffic(self) -> tuple[np.ndarray, np.ndarray]:
+        _, pos, vel = self._heard()
+        return pos, vel
+
+    def _near(self, pos: np.ndarray) -> tuple[int, ...]:
+        """Neighbours that could come within d_min before the next slot beacon: heard within
+        d_min + 2 v_max Δt (both closing at v_max for a slot)."""
+        fc = self.sc.flight
+        reach = fc.d_min_m + 2.0 * fc.v_max_mps * self.dt
+        nodes, t_pos, _ = self._heard()
+        d = np.linalg.norm(t_pos - pos, axis=1)
+        return tuple(n for n, x in zip(nodes, d, strict=True) if x <= reach)
 
     def _own(self) -> tuple[np.ndarray, np.ndarray]:
         assert self.fleet is not None
@@ -236,6 +256,13 @@ class Node:
             pos, vel = self._own()
             self._take(a.beacon(now, pos, vel))
             self._push(now + self.dt, "beacon")
+        elif ev.kind == "traffic":
+            pos, vel = self._own()
+            near = self._near(pos)
+            on_slot = abs(ev.item / self.dt - round(ev.item / self.dt)) < 1e-6
+            if near and not on_slot:  # a slot's own beacon goes to everyone
+                self._take(a.beacon(now, pos, vel, near))
+            self._push(ev.item + TRAFFIC_BEACON_S, "traffic", ev.item + TRAFFIC_BEACON_S)
 
     def _slot(self, k: int, now: float) -> None:
         pos, vel = self._own()
@@ -257,6 +284,8 @@ class Node:
         if a.reputation is not None:
             self.seen_rep[k] = [round(float(x), 6) for x in a.reputation()]
         view = a.observe(now, pos, vel)
+        self.lateness["decide"].append(now - (k * self.dt + DECISION_LAG_S))
+        self.lateness["neighbours"].append(len(view.neighbours))
         target, control = self.decider.act(view.obs, view.mask)
         self._take(a.act(target, control, now))
         cmd = np.zeros((1, 3))
@@ -289,6 +318,8 @@ class Node:
         k = max(0, math.ceil(now / self.dt - 1e-9))
         if k < self.slots:
             self._push(k * self.dt, "slot", k)
+            t = k * self.dt + TRAFFIC_BEACON_S
+            self._push(t, "traffic", t)
         bi = self.sc.trust.block_interval_s
         r = max(0, math.ceil(now / bi - 1e-9) - 1)
         if self.consensus is not None and (r + 1) * bi <= self.slots * self.dt + 1e-9:
@@ -317,6 +348,8 @@ class Node:
             for m, _ in self.endpoint.receive(self._wait_s(now)):
                 msg = self.inbox.take(m, self.clock.now())
                 self.uploads += isinstance(msg, TaskUpload)
+                if isinstance(msg, Beacon) and msg.time_s <= self.agent.slot * self.dt + 0.25:
+                    self.lateness["beacon"].append(self.clock.now() - self.agent.slot * self.dt)
                 if msg is not None:
                     self._take(self.agent.on_message(msg, self.clock.now()))
             now = self.clock.now()
@@ -409,6 +442,10 @@ class Node:
             "vehicle_faults": [] if f is None else list(f.watch.faults),
             "wall_s": getattr(self, "wall_s", 0.0),
             "cpu_s": round(time.process_time(), 2),
+            "timing": {
+                k: {"mean": float(np.mean(v)), "max": float(np.max(v))} if v else None
+                for k, v in self.lateness.items()
+            },
         }
         r, c = a.replica, self.consensus
         if r is not None and c is not None:

@@ -174,6 +174,7 @@ class MediumServer:
             "beacons": self.beacons,
             "nodes_heard": int(np.isfinite(self.heard.at_s).sum()),
             "refused": {k: v for k, v in self.gate.dropped.items() if v},
+            "cpu_s": round(time.process_time(), 2),
         }
 
     def close(self) -> None:
