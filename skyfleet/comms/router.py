@@ -22,7 +22,8 @@ anew by its first genuine frame). Its ports are then fixed — `base_port` for t
 every delivered frame, which also takes "hello" datagrams that only bind an address, and
 `base_port + 1 + j` for frames meant for node j — so a node needs only the medium's address.
 Senders in `direct` (the ground gateway, whose uplink the gateway itself models) skip the A2A
-model; `tap(src, datagram, now)` sees every frame of a bound sender (e.g. to read its beacons).
+model; `tap(src, dst, datagram, now)` sees every frame of a bound sender (e.g. to read its
+beacons).
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ class Router:
         base_port: int = 0,
         identify: Callable[[tuple[str, int], bytes], int | None] | None = None,
         direct: frozenset[int] = frozenset(),
-        tap: Callable[[int, bytes, float], None] | None = None,
+        tap: Callable[[int, int, bytes, float], None] | None = None,
     ) -> None:
         self.medium = medium
         self._now_s = now_s
@@ -169,7 +170,7 @@ class Router:
             self.dropped["unknown_endpoint"] += 1
             return
         if self._tap is not None:
-            self._tap(src, data, now)
+            self._tap(src, dst, data, now)
         if src in self._direct:
             self._push(now, dst, data)
             return

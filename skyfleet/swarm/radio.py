@@ -21,6 +21,7 @@ agree (NTP or GPS time); the signed frames' timestamps are the same time (`unix`
 from __future__ import annotations
 
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -124,6 +125,8 @@ class MediumServer:
         )
         self.beacons = 0
         self._identified = b""
+        self.links = links
+        self._taps: dict[int, FrameGate] = {}
 
     @property
     def address(self) -> tuple[str, int]:
@@ -140,12 +143,18 @@ class MediumServer:
                 return node
         return None
 
-    def _tap(self, src: int, data: bytes, now_s: float) -> None:
+    def _tap(self, src: int, dst: int, data: bytes, now_s: float) -> None:
+        """Read a beacon's position (and hand the beacon to the ground). Each destination port
+        has a gate of its own: a sender's frames to one port arrive in its send order, those
+        to different ports need not."""
         if src == GROUND_NODE or len(data) < 10 or data[0] != 0xFD or data is self._identified:
             return
         if int.from_bytes(data[7:10], "little") != self.mod.MAVLINK_MSG_ID_SKY_BEACON:
             return
-        for m in self.gate.feed(data):
+        gate = self._taps.get(dst)
+        if gate is None:
+            gate = self._taps[dst] = FrameGate(self.mod, self.links, self.clock.unix)
+        for m in gate.feed(data):
             if m.get_srcSystem() - 1 == src and self._beacon(m):
                 self.router.send_now(GROUND_NODE, data)
 
@@ -173,7 +182,9 @@ class MediumServer:
             "bound": r.bound,
             "beacons": self.beacons,
             "nodes_heard": int(np.isfinite(self.heard.at_s).sum()),
-            "refused": {k: v for k, v in self.gate.dropped.items() if v},
+            "refused": dict(
+                sum((Counter(g.dropped) for g in [self.gate, *self._taps.values()]), Counter())
+            ),
             "cpu_s": round(time.process_time(), 2),
         }
 
