@@ -50,10 +50,10 @@ def _cli(*args: str, **kw) -> subprocess.Popen:
     )
 
 
-@pytest.fixture(scope="module")
-def by_hand(tmp_path_factory):
-    """One run of the programs, as a user starts them (in the order docs/swarm.md gives)."""
-    d = tmp_path_factory.mktemp("nodes")
+def run_by_hand(d, kill: int | None = None, kill_after_s: float = 0.0) -> dict:
+    """One run of the programs, as a user starts them (in the order docs/swarm.md gives).
+    `kill`: that node is killed (SIGKILL) `kill_after_s` of sim time after the start, and
+    whatever its vehicle does then is watched over its signed link."""
     kits = d / "kits"
     issued = subprocess.run(
         [sys.executable, "-m", "skyfleet", "keys", "issue", "--out", str(kits), *SET,
@@ -69,59 +69,93 @@ def by_hand(tmp_path_factory):
         "sitl", "--vehicles", str(N), *SET, "--seed", str(SEED), "--speedup", str(SPEEDUP),
         "--base-port", str(base), "--signing-key", str(key),
     )  # fmt: skip
-    start = str(int(time.time()) + 25)
-    clock = ["--start", start, "--speedup", str(SPEEDUP), "--duration", str(DURATION_S)]
-    common = [*SET, "--seed", str(SEED), *clock]
+    start = int(time.time()) + 25
+    clock = ["--start", str(start), "--speedup", str(SPEEDUP), "--duration", str(DURATION_S)]
+    common = [*SET, "--seed", str(SEED), *clock, "--drain", str(DRAIN_S), "--json"]
     medium = _cli(
-        "medium", "--keys", str(kits / "medium"), "--listen", f"127.0.0.1:{mesh}",
-        *common, "--drain", str(DRAIN_S), "--json",
-    )  # fmt: skip
-    ground = _cli(
-        "ground", "--keys", str(kits / "ground"), "--mesh", f"127.0.0.1:{mesh}", *common,
-        "--drain", str(DRAIN_S), "--json",
-    )  # fmt: skip
+        "medium", "--keys", str(kits / "medium"), "--listen", f"127.0.0.1:{mesh}", *common
+    )
+    ground = _cli("ground", "--keys", str(kits / "ground"), "--mesh", f"127.0.0.1:{mesh}", *common)
     nodes = [
         _cli(
-            "node",
-            "--id",
-            str(i),
-            "--keys",
-            str(kits / f"node-{i:02d}"),
-            "--vehicle",
-            f"udpout:127.0.0.1:{base + 10 * i}",
-            "--vehicle-key",
-            str(key),
-            "--mesh",
-            f"127.0.0.1:{mesh}",
-            *common,
-            "--drain",
-            str(DRAIN_S),
-            "--ledger",
-            str(d / f"node-{i:02d}.db"),
-            "--scheme",
-            "greedy",
-            "--json",
+            *[
+                "node",
+                "--id",
+                str(i),
+                "--keys",
+                str(kits / f"node-{i:02d}"),
+                "--vehicle",
+                f"udpout:127.0.0.1:{base + 10 * i}",
+                "--vehicle-key",
+                str(key),
+                "--mesh",
+                f"127.0.0.1:{mesh}",
+                *common,
+                "--ledger",
+                str(d / f"node-{i:02d}.db"),
+                "--scheme",
+                "greedy",
+            ]
         )  # fmt: skip
         for i in range(N)
     ]
+    watched: list[str] = []
     try:
+        if kill is not None:
+            time.sleep(max(start + kill_after_s / SPEEDUP - time.time(), 0.0))
+            nodes[kill].kill()
+            watched = _watch_modes(f"udpout:127.0.0.1:{base + 10 * kill}", key.read_bytes())
         outs = [p.communicate(timeout=180) for p in [*nodes, medium, ground]]
     finally:
         for p in [*nodes, medium, ground]:
             p.kill()
         sitl.terminate()
         sitl.wait(20)
-    codes = [p.returncode for p in [*nodes, medium, ground]]
-    assert codes == [0] * (N + 2), [o[1][-2000:] for o in outs]
-    reports = [json.loads(o[0]) for o in outs[:N]]
+    alive = [i for i in range(N) if i != kill]
+    codes = [p.returncode for i, p in enumerate([*nodes, medium, ground]) if i != kill]
+    assert codes == [0] * len(codes), [o[1][-2000:] for o in outs]
     return {
         "dir": d,
-        "nodes": reports,
+        "nodes": [json.loads(outs[i][0]) for i in alive],
         "medium": json.loads(outs[N][0]),
         "ground": json.loads(outs[N + 1][0]),
-        "stderr": [o[1] for o in outs],
-        "start": float(start),
+        "modes": watched,
     }
+
+
+COPTER_MODES = {4: "guided", 5: "loiter", 6: "rtl", 9: "land"}
+"""ArduCopter's custom_mode numbers of the modes a vehicle may be found in."""
+
+
+def _watch_modes(url: str, key: bytes, seconds: float = 20.0) -> list[str]:
+    """The flight modes a vehicle reports over its signed link for `seconds` of its time. The
+    watcher sends no heartbeat (that would feed the vehicle's GCS watchdog): signed SYSTEM_TIMEs
+    make it a peer, and the vehicle's own heartbeats say its mode."""
+    from skyfleet.flight.mavlink_fleet import VehicleLink
+
+    link = VehicleLink([url], 250, [key])
+    seen: list[str] = []
+    end = time.monotonic() + seconds / SPEEDUP
+    last = 0.0
+    try:
+        while time.monotonic() < end:
+            if time.monotonic() - last > 1.0:
+                link.send(0, link.mav.system_time_encode(int(time.time() * 1e6), 0))
+                last = time.monotonic()
+            for _, m in link.receive():
+                if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                    mode = COPTER_MODES.get(m.custom_mode, str(m.custom_mode))
+                    if not seen or seen[-1] != mode:
+                        seen.append(mode)
+            time.sleep(0.02)
+    finally:
+        link.close()
+    return seen
+
+
+@pytest.fixture(scope="module")
+def by_hand(tmp_path_factory):
+    return run_by_hand(tmp_path_factory.mktemp("nodes"))
 
 
 def test_every_node_flies_its_own_vehicle_from_the_first_slot_at_the_setpoint_rate(by_hand):
@@ -200,3 +234,21 @@ def test_the_swarm_json_gathered_from_the_reports_counts_what_the_nodes_did(by_h
     assert out["min_separation_m"] == min(r["min_separation_m"] for r in nodes)
     offloaded = sum(o[4] != r["node"] for r in nodes for o in r["outcomes"])
     assert out["offloaded"] == offloaded
+
+
+@pytest.mark.slow
+def test_a_node_killed_mid_run_leaves_its_vehicle_to_its_failsafe_and_the_others_carry_on(
+    tmp_path,
+):
+    """kill -9 of node 3 six seconds into the run: its vehicle, no longer hearing its GCS,
+    returns home by its own failsafe (FS_GCS_ENABLE = 1, after FS_GCS_TIMEOUT); the three
+    others — still 2f + 1 of n = 4 — keep placing blocks and end on one head."""
+    run = run_by_hand(tmp_path, kill=3, kill_after_s=6.0)
+    assert "rtl" in run["modes"], run["modes"]
+    nodes = run["nodes"]
+    heads = {(r["ledger_head"]["height"], r["ledger_head"]["hash"]) for r in nodes}
+    assert len(heads) == 1
+    sc = load_scenario("baseline", [f"n_uav={N}"])
+    assert next(iter(heads))[0] + 1 > 6.0 / sc.trust.block_interval_s  # blocks after the kill
+    for r in nodes:
+        assert r["vehicle_landed"] and r["tasks"] == r["uploads"]
