@@ -117,6 +117,10 @@ class Agent:
         self.p_tx_w = self.offload.p_tx_w = scenario.comms.p_tx_max_w
         self.velocity = np.zeros(2)
         self.view: View | None = None
+        self.beacon_window_s = 0.0
+        """How much older than the slot's start a neighbour's last beacon may be and still
+        fill a neighbour slot (0: only this slot's, as in the fast path; a node on a real
+        network, whose peers' beacons can arrive after its decision, takes the last slot's)."""
         self.invalid_actions = 0
         self.fake_jobs = 0
         self._fake_id = 0
@@ -158,7 +162,7 @@ class Agent:
         t0 = self.slot * self.sc.sim.slot_s  # the slot's own start: every node's clock reads
         # it a little differently, so a beacon of this slot may be stamped before this node
         # began it
-        fresh = [b for b in self.beacons.values() if b.time_s >= t0 - 1e-9]
+        fresh = [b for b in self.beacons.values() if b.time_s >= t0 - self.beacon_window_s - 1e-9]
         dist = [float(np.linalg.norm(np.subtract(b.pos_enu_m, own))) for b in fresh]
         near = sorted(
             (d, b.node, b)

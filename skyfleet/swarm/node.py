@@ -85,8 +85,8 @@ class NodeConfig:
 
 class OneRow:
     """A fleet scheme deciding for one aircraft: the node's row at its own index of an
-    N-row observation (the other rows masked to "compute locally"), as the fast path would
-    call it; the schemes that may do this decide each row from that row alone."""
+    N-row observation, as the fast path would call it (a learned actor reads the row's index
+    as the agent's id); the schemes that may do this decide each row from that row alone."""
 
     def __init__(self, scheme: Any, agent: Agent, sc, seed: int) -> None:
         self.scheme, self.i, self.n = scheme, agent.node, sc.n_uav
@@ -102,10 +102,10 @@ class OneRow:
         scheme.reset(view, seed)
 
     def act(self, obs: np.ndarray, mask: np.ndarray) -> tuple[int, np.ndarray]:
-        all_obs = np.zeros((self.n, len(obs)), dtype=obs.dtype)
-        all_mask = np.zeros((self.n, len(mask)), dtype=mask.dtype)
-        all_mask[:, 0] = 1
-        all_obs[self.i], all_mask[self.i] = obs, mask
+        """The scheme's decision for this aircraft (every row holds its observation, so that
+        no row is a degenerate one; the schemes run here decide each row from itself)."""
+        all_obs = np.broadcast_to(obs, (self.n, len(obs))).copy()
+        all_mask = np.broadcast_to(mask, (self.n, len(mask))).copy()
         target, control = self.scheme.act(all_obs, all_mask)
         return int(target[self.i]), np.asarray(control[self.i], dtype=float)
 
@@ -121,6 +121,7 @@ class Node:
         self.clock = cfg.clock
         self.world = World.draw(sc, cfg.seed)
         self.agent = make_agent(self.world, sc, cfg.seed, i, None)
+        self.agent.beacon_window_s = self.dt  # a peer's beacon may reach it after it decides
         self.consensus = None
         if sc.trust.enabled:
             kit = cfg.kit
@@ -156,7 +157,6 @@ class Node:
         """Consensus rounds started; the chain then holds `consensus.first[rounds]` blocks."""
         self.first_slot: int | None = None
         self.fleet: MavlinkFleet | None = None
-        self.faults: list[dict] = []
 
     # ------------------------------------------------------------- the vehicle
 
