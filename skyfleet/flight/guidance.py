@@ -20,12 +20,95 @@ import math
 
 import numpy as np
 
+from skyfleet.jit import compiled
+
 TRAJECTORIES = ("velocity", "orbit")
 
 ORBIT_GAIN_PER_S = 0.5
 """Radial closing rate: the radial speed is this times the distance to the circle (1/s),
 clamped to v_max. At 0.5/s a 2.5 s slot closes 125 % of the gap, so the error shrinks by a
 factor of 4 a slot, alternating in sign; the SIL stream at 10 Hz closes it smoothly."""
+
+
+def _orbit_rows(
+    pos_xy: np.ndarray,
+    station_xy: np.ndarray,
+    speed_mps: np.ndarray,
+    radius_m: np.ndarray,
+    radius_cap_m: np.ndarray,
+    period_s: float,
+    v_max_mps: float,
+    gain_per_s: float,
+    out: np.ndarray,
+) -> None:
+    """`orbit_velocity` of R rows ((R, 2) positions and stations, (R,) speeds, radii and radius
+    caps) into `out` (R, 2): the radius cut to [0, cap] and, for `period_s` > 0, the speed to
+    ±radius/period (`velocity_command`), then the circle's command. One loop, compiled."""
+    for i in range(pos_xy.shape[0]):
+        radius = radius_m[i]
+        radius = radius if radius > 0.0 else 0.0
+        cap = radius_cap_m[i]
+        radius = radius if radius < cap else cap
+        speed = speed_mps[i]
+        if period_s > 0:
+            s_cap = radius / period_s
+            speed = speed if speed > -s_cap else -s_cap
+            speed = speed if speed < s_cap else s_cap
+        dx = pos_xy[i, 0] - station_xy[i, 0]
+        dy = pos_xy[i, 1] - station_xy[i, 1]
+        r = math.hypot(dx, dy)
+        if r > 1e-9:  # at the station the outward direction is +x
+            out_x, out_y = dx / r, dy / r
+        else:
+            out_x, out_y = 1.0, 0.0
+        reach = 0.0
+        if radius > 0:
+            reach = r / radius
+            reach = reach if reach < 1.0 else 1.0
+        tangential = speed * reach
+        radial = gain_per_s * (radius - r)
+        radial = radial if radial > -v_max_mps else -v_max_mps
+        radial = radial if radial < v_max_mps else v_max_mps
+        vx = radial * out_x - tangential * out_y
+        vy = radial * out_y + tangential * out_x
+        norm = math.hypot(vx, vy)
+        scale = v_max_mps / (norm if norm > 1e-300 else 1e-300)
+        scale = scale if scale < 1.0 else 1.0
+        out[i, 0] = vx * scale
+        out[i, 1] = vy * scale
+
+
+orbit_rows = compiled(_orbit_rows)
+"""`_orbit_rows` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
+
+
+def _orbit(
+    pos_xy: np.ndarray,
+    station_xy: np.ndarray,
+    speed_mps: np.ndarray | float,
+    radius_m: np.ndarray | float,
+    radius_cap_m: np.ndarray | float,
+    period_s: float,
+    v_max_mps: float,
+    gain_per_s: float,
+) -> np.ndarray:
+    """`orbit_rows` over the arguments broadcast together, (…, 2)."""
+    pos = np.asarray(pos_xy, np.float64)
+    st = np.asarray(station_xy, np.float64)
+    per = [np.asarray(x, np.float64) for x in (speed_mps, radius_m, radius_cap_m)]
+    shape = np.broadcast_shapes(pos.shape[:-1], st.shape[:-1], *(x.shape for x in per))
+
+    def rows(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
+        if x.shape != (*shape, *tail):
+            x = np.broadcast_to(x, (*shape, *tail))
+        return np.ascontiguousarray(x).reshape(-1, *tail)
+
+    out = np.empty((*shape, 2))
+    orbit_rows(
+        rows(pos, (2,)), rows(st, (2,)), *(rows(x, ()) for x in per), float(period_s),
+        float(v_max_mps), float(gain_per_s), out.reshape(-1, 2),
+    )  # fmt: skip
+    return out
 
 
 def orbit_velocity(
@@ -42,22 +125,7 @@ def orbit_velocity(
     (an aircraft at its station first moves out, along +x); the radial part is
     `gain_per_s` × (radius − distance). The result is clamped to ‖v‖ ≤ v_max. Speed 0 holds
     the aircraft on its circle (radius 0: at its station)."""
-    d = np.asarray(pos_xy, np.float64) - np.asarray(station_xy, np.float64)
-    r = np.hypot(d[..., 0], d[..., 1])
-    radius = np.maximum(np.asarray(radius_m, np.float64), 0.0)
-    away = r > 1e-9  # at the station the outward direction is +x
-    out_x = np.where(away, d[..., 0] / np.maximum(r, 1e-9), 1.0)
-    out_y = np.where(away, d[..., 1] / np.maximum(r, 1e-9), 0.0)
-    circle = radius > 0
-    reach = np.where(circle, np.minimum(r / np.where(circle, radius, 1.0), 1.0), 0.0)
-    tangential = np.asarray(speed_mps, np.float64) * reach
-    radial = np.minimum(np.maximum(gain_per_s * (radius - r), -v_max_mps), v_max_mps)
-    v = np.empty((*np.broadcast_shapes(radial.shape, tangential.shape, out_x.shape), 2))
-    v[..., 0] = radial * out_x - tangential * out_y
-    v[..., 1] = radial * out_y + tangential * out_x
-    norm = np.hypot(v[..., 0], v[..., 1])
-    scale = np.minimum(1.0, v_max_mps / np.maximum(norm, 1e-300))
-    return v * scale[..., None]
+    return _orbit(pos_xy, station_xy, speed_mps, radius_m, np.inf, 0.0, v_max_mps, gain_per_s)
 
 
 def orbit_radius_limit(station_xy: np.ndarray, d_min_m: float) -> np.ndarray:
@@ -95,13 +163,10 @@ def velocity_command(
     if trajectory == "velocity":
         return np.asarray(action_xy, np.float64)
     a = np.asarray(action_xy, np.float64)
-    limit = np.asarray(radius_limit_m, np.float64)
-    radius = np.minimum(np.maximum(a[..., 1], 0.0), limit / math.sqrt(2.0))
-    speed = a[..., 0]
-    if period_s > 0:
-        cap = radius / period_s
-        speed = np.minimum(np.maximum(speed, -cap), cap)
-    return orbit_velocity(pos_xy, station_xy, speed, radius, v_max_mps)
+    cap = np.asarray(radius_limit_m, np.float64) / math.sqrt(2.0)
+    return _orbit(
+        pos_xy, station_xy, a[..., 0], a[..., 1], cap, period_s, v_max_mps, ORBIT_GAIN_PER_S
+    )
 
 
 __all__ = [

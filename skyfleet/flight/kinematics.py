@@ -27,24 +27,9 @@ from skyfleet.config import FlightConfig
 from skyfleet.flight.propulsion import propulsion_power_w
 from skyfleet.flight.separation import enforce_separation, min_separation_m
 from skyfleet.flight.smoothing import RuckigSmoother
+from skyfleet.jit import compiled
 
 FloatArray = NDArray[np.float64]
-
-
-def stop_at_area(
-    xy: FloatArray, vel: FloatArray, acc: FloatArray, hi_xy: FloatArray
-) -> NDArray[np.bool_]:
-    """Clip positions (…, 2) to [0, hi_xy] in place, stop the outward velocity and reset the
-    acceleration of every axis that left the area; returns the axes that did (…, 2)."""
-    low = xy < 0.0
-    high = xy > hi_xy
-    hit = low | high
-    if hit.any():
-        np.clip(xy, 0.0, hi_xy, out=xy)
-        vel[low & (vel < 0.0)] = 0.0
-        vel[high & (vel > 0.0)] = 0.0
-        acc[hit] = 0.0
-    return hit
 
 
 def halt(held: NDArray[np.bool_], vel: FloatArray, acc: FloatArray, speed: FloatArray) -> None:
@@ -54,6 +39,121 @@ def halt(held: NDArray[np.bool_], vel: FloatArray, acc: FloatArray, speed: Float
         vel[held] = 0.0
         acc[held] = 0.0
         speed[held] = 0.0
+
+
+def _clamp_command(
+    cmd: FloatArray, vel: FloatArray, acc: FloatArray, v_max_mps: float, out: FloatArray
+) -> int:
+    """Step 1 over the (R, 2) rows: each commanded vector clamped to v_max into `out` (a factor
+    of exactly 1 where ‖v‖ ≤ v_max). Returns −1 for a non-finite command, 0 where every axis
+    is at rest (velocity, acceleration and command all 0: Ruckig would leave it), else 1."""
+    moving = 0
+    for i in range(cmd.shape[0]):
+        norm = math.hypot(cmd[i, 0], cmd[i, 1])
+        if not math.isfinite(norm):
+            return -1
+        s = v_max_mps / (norm if norm > 1e-300 else 1e-300)
+        s = 1.0 if 1.0 < s else s
+        for k in range(2):
+            out[i, k] = cmd[i, k] * s
+            if out[i, k] != 0.0 or vel[i, k] != 0.0 or acc[i, k] != 0.0:
+                moving = 1
+    return moving
+
+
+def _after_smoothing(
+    prev: FloatArray,
+    xy: FloatArray,
+    vel: FloatArray,
+    acc: FloatArray,
+    speed: FloatArray,
+    cand: FloatArray,
+    pair_sq_m2: FloatArray,
+    near: NDArray[np.bool_],
+    v_max_mps: float,
+    budget_m: float,
+    hi_x_m: float,
+    hi_y_m: float,
+    d_min_m: float,
+) -> None:
+    """Steps 3-4 and the near test of each of the E fleets, in place: `xy`, `vel`, `acc`
+    (E, N, 2) from the smoother become the clamped state, `speed` (E, N) its speeds, `cand`
+    (E, N, 3) the candidate positions (the altitudes of `prev`), and `near` (E,) says whether
+    some pair can come within d_min on the way from `prev` to `cand` (`pair_sq_m2` (E, P):
+    the pairs' squared distances at `prev`, pairs i < j in row order). A pair's relative step
+    is at most twice the fleet's longest step, so a fleet whose closest pair is farther apart
+    than that bound (inflated by 1e-9, far beyond any rounding) plus d_min has no near pair;
+    the exact pair test runs on the others only."""
+    e_n, n = xy.shape[0], xy.shape[1]
+    hi = (hi_x_m, hi_y_m)
+    for e in range(e_n):
+        # 3. Speed and C1 clamps (independent axes can briefly exceed the norm).
+        over = False
+        for i in range(n):
+            sp = math.hypot(vel[e, i, 0], vel[e, i, 1])
+            s = v_max_mps / (sp if sp > 1e-300 else 1e-300)
+            s = 1.0 if 1.0 < s else s
+            for k in range(2):
+                vel[e, i, k] *= s
+                acc[e, i, k] *= s
+            speed[e, i] = sp * s
+            step_m = math.hypot(xy[e, i, 0] - prev[e, i, 0], xy[e, i, 1] - prev[e, i, 1])
+            over = over or step_m > budget_m
+        if over:
+            for i in range(n):
+                dx, dy = xy[e, i, 0] - prev[e, i, 0], xy[e, i, 1] - prev[e, i, 1]
+                step_m = math.hypot(dx, dy)
+                s = budget_m / (step_m if step_m > 1e-300 else 1e-300)
+                s = 1.0 if 1.0 < s else s
+                xy[e, i, 0] = prev[e, i, 0] + dx * s
+                xy[e, i, 1] = prev[e, i, 1] + dy * s
+        # 4. Area boundary: clip, stop outward motion, reset that axis's acceleration.
+        edge = False
+        for i in range(n):
+            for k in range(2):
+                if xy[e, i, k] < 0.0:
+                    xy[e, i, k] = 0.0
+                    if vel[e, i, k] < 0.0:
+                        vel[e, i, k] = 0.0
+                    acc[e, i, k] = 0.0
+                    edge = True
+                elif xy[e, i, k] > hi[k]:
+                    xy[e, i, k] = hi[k]
+                    if vel[e, i, k] > 0.0:
+                        vel[e, i, k] = 0.0
+                    acc[e, i, k] = 0.0
+                    edge = True
+        longest2 = 0.0
+        for i in range(n):
+            if edge:
+                speed[e, i] = math.hypot(vel[e, i, 0], vel[e, i, 1])
+            cand[e, i, 0], cand[e, i, 1], cand[e, i, 2] = xy[e, i, 0], xy[e, i, 1], prev[e, i, 2]
+            sx, sy = xy[e, i, 0] - prev[e, i, 0], xy[e, i, 1] - prev[e, i, 1]
+            sq = sx * sx + sy * sy
+            longest2 = sq if sq > longest2 else longest2
+        # 5. The near test (the separation guard runs on the near fleets only).
+        bound = 2.0 * math.sqrt(longest2) * (1.0 + 1e-9) + d_min_m
+        b = bound * 1.001 + 1e-6
+        c_min = math.inf
+        for p in range(pair_sq_m2.shape[1]):
+            c_min = pair_sq_m2[e, p] if pair_sq_m2[e, p] < c_min else c_min
+        near[e] = c_min < b * b
+        if near[e]:
+            near[e] = False
+            p = 0
+            for i in range(n):
+                for j in range(i + 1, n):
+                    dx = (xy[e, i, 0] - prev[e, i, 0]) - (xy[e, j, 0] - prev[e, j, 0])
+                    dy = (xy[e, i, 1] - prev[e, i, 1]) - (xy[e, j, 1] - prev[e, j, 1])
+                    r = (math.sqrt(dx * dx + dy * dy) + d_min_m) * 1.001 + 1e-6
+                    if pair_sq_m2[e, p] < r * r:
+                        near[e] = True
+                    p += 1
+
+
+clamp_command = compiled(_clamp_command)
+after_smoothing = compiled(_after_smoothing)
+"""The fleet step's loops compiled (numba), or the Python loops themselves (`SKYFLEET_JIT=0`)."""
 
 
 class KinematicFleet:
@@ -167,46 +267,36 @@ class KinematicFleet:
             raise ValueError(
                 f"cmd_vel_enu_mps has shape {cmd.shape}: expected {(*self._lead, n, 2)}"
             )
-        cmd = cmd.reshape(e, n, 2)
-        norm = np.hypot(cmd[..., 0], cmd[..., 1])
-        if not np.all(np.isfinite(norm)):
-            raise ValueError("cmd_vel_enu_mps contains a non-finite value")
-        # 1. Clamp each commanded vector to v_max (Ruckig ignores max_velocity here); a factor
-        # of exactly 1 where ‖v‖ ≤ v_max.
-        cmd = cmd * np.minimum(1.0, v_max / np.maximum(norm, 1e-300))[..., None]
+        cmd = np.ascontiguousarray(cmd).reshape(e * n, 2)
         prev = self.pos_enu_m.reshape(e, n, 3)
-        prev_xy = prev[..., :2]
-        vel0 = self.vel_enu_mps.reshape(e, n, 2)
-        acc0 = self.acc_enu_mps2.reshape(e, n, 2)
+        vel0 = self.vel_enu_mps.reshape(e * n, 2)
+        acc0 = self.acc_enu_mps2.reshape(e * n, 2)
+        clamped = np.empty((e * n, 2))
+        moving = clamp_command(cmd, vel0, acc0, v_max, clamped)
+        if moving < 0:
+            raise ValueError("cmd_vel_enu_mps contains a non-finite value")
         # 2. One Ruckig call for all 2·E·N axes, flattened [x0, y0, x1, y1, ...].
-        if (vel0 != 0.0).any() or (acc0 != 0.0).any() or (cmd != 0.0).any():
-            p, v, a = self._smoother.step(prev_xy.ravel(), vel0.ravel(), acc0.ravel(), cmd.ravel())
+        if moving:
+            p, v, a = self._smoother.step(prev[..., :2].ravel(), vel0.ravel(), acc0.ravel(),
+                                          clamped.ravel())  # fmt: skip
             xy, vel, acc = p.reshape(e, n, 2), v.reshape(e, n, 2), a.reshape(e, n, 2)
         else:  # every axis at rest with a zero target: Ruckig leaves it where it is
-            xy, vel, acc = prev_xy.copy(), np.zeros((e, n, 2)), np.zeros((e, n, 2))
-        # 3. Speed and C1 clamps (independent axes can briefly exceed the norm).
-        speed = np.hypot(vel[..., 0], vel[..., 1])
-        s = np.minimum(1.0, v_max / np.maximum(speed, 1e-300))
-        vel = vel * s[..., None]
-        acc = acc * s[..., None]
-        speed = speed * s
-        disp = xy - prev_xy
-        step_m = np.hypot(disp[..., 0], disp[..., 1])
-        over = step_m.max(axis=1) > budget
-        if over.any():
-            s = np.minimum(1.0, budget / np.maximum(step_m, 1e-300))
-            xy = np.where(over[:, None, None], prev_xy + disp * s[..., None], xy)
-        # 4. Area boundary: clip, stop outward motion, reset that axis's acceleration.
-        xy = np.array(xy)  # owned: clipped in place
-        edge = np.asarray(stop_at_area(xy, vel, acc, self._hi_xy).any(axis=(1, 2)))
-        if edge.any():
-            speed = np.where(edge[:, None], np.hypot(vel[..., 0], vel[..., 1]), speed)
-        cand = prev.copy()
-        cand[..., :2] = xy
+            xy, vel, acc = prev[..., :2].copy(), np.zeros((e, n, 2)), np.zeros((e, n, 2))
+        # 3-4. Speed and C1 clamps, the area boundary; which fleets have a near pair.
+        c = pair_sq_m2
+        if c is None:
+            d = np.take(prev, self._iu, axis=1) - np.take(prev, self._ju, axis=1)
+            c = np.einsum("epk,epk->ep", d, d)
+        speed = np.empty((e, n))
+        cand = np.empty((e, n, 3))
+        near = np.empty(e, dtype=bool)
+        after_smoothing(
+            prev, xy, vel, acc, speed, cand, np.ascontiguousarray(c, dtype=np.float64), near,
+            v_max, budget, *self._area, cfg.d_min_m,
+        )  # fmt: skip
         # 5. Separation (C2), run per fleet only where some pair can come within d_min.
         held = np.zeros((e, n), dtype=bool)
         pushed = np.zeros((e, n), dtype=bool)
-        near = self._near(prev, cand, pair_sq_m2)
         pos = cand
         if near.any():
             pos = cand.copy()
@@ -222,33 +312,6 @@ class KinematicFleet:
         self.speed_mps = speed.reshape(*shape, n)
         self.held = held.reshape(*shape, n)
         self.pushed = pushed.reshape(*shape, n)
-
-    def _near(self, prev: FloatArray, cand: FloatArray, c: FloatArray | None) -> NDArray[np.bool_]:
-        """(E,) the fleets where some pair can come within d_min on the way from `prev` to
-        `cand` (each (E, N, 3)); the others need no separation guard. A pair's relative step
-        is at most twice the fleet's longest step, so a fleet whose closest pair is farther
-        apart than that bound (inflated by 1e-9, far beyond any rounding) plus d_min has no
-        near pair; the exact pair test runs on the others only."""
-        d_min = self.cfg.d_min_m
-        iu, ju = self._iu, self._ju
-        if c is None:
-            d = np.take(prev, iu, axis=1) - np.take(prev, ju, axis=1)
-            c = np.einsum("epk,epk->ep", d, d)
-        step = cand - prev
-        longest = np.sqrt(np.einsum("enk,enk->en", step, step).max(axis=1))
-        bound = 2.0 * longest * (1.0 + 1e-9) + d_min
-        near = c.min(axis=1, initial=np.inf) < (bound * 1.001 + 1e-6) ** 2
-        if near.any():
-            some = None if near.all() else np.flatnonzero(near)
-            st, c_s = (step, c) if some is None else (step[some], c[some])
-            dr = np.take(st, iu, axis=1) - np.take(st, ju, axis=1)
-            reach = np.sqrt(np.einsum("epk,epk->ep", dr, dr)) + d_min
-            exact = (c_s < (reach * 1.001 + 1e-6) ** 2).any(axis=1)
-            if some is None:
-                near = exact
-            else:
-                near[some] = exact
-        return near
 
     def propulsion_power_w(self) -> FloatArray:
         """Eq. 13 at each aircraft's current horizontal speed, (N,) (E fleets: (E, N)), W."""
