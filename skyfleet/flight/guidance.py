@@ -56,7 +56,7 @@ def _orbit_rows(
             speed = speed if speed < s_cap else s_cap
         dx = pos_xy[i, 0] - station_xy[i, 0]
         dy = pos_xy[i, 1] - station_xy[i, 1]
-        r = math.hypot(dx, dy)
+        r = np.hypot(dx, dy)
         if r > 1e-9:  # at the station the outward direction is +x
             out_x, out_y = dx / r, dy / r
         else:
@@ -71,7 +71,7 @@ def _orbit_rows(
         radial = radial if radial < v_max_mps else v_max_mps
         vx = radial * out_x - tangential * out_y
         vy = radial * out_y + tangential * out_x
-        norm = math.hypot(vx, vy)
+        norm = np.hypot(vx, vy)
         scale = v_max_mps / (norm if norm > 1e-300 else 1e-300)
         scale = scale if scale < 1.0 else 1.0
         out[i, 0] = vx * scale

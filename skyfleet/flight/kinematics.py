@@ -49,7 +49,7 @@ def _clamp_command(
     is at rest (velocity, acceleration and command all 0: Ruckig would leave it), else 1."""
     moving = 0
     for i in range(cmd.shape[0]):
-        norm = math.hypot(cmd[i, 0], cmd[i, 1])
+        norm = np.hypot(cmd[i, 0], cmd[i, 1])
         if not math.isfinite(norm):
             return -1
         s = v_max_mps / (norm if norm > 1e-300 else 1e-300)
@@ -90,19 +90,19 @@ def _after_smoothing(
         # 3. Speed and C1 clamps (independent axes can briefly exceed the norm).
         over = False
         for i in range(n):
-            sp = math.hypot(vel[e, i, 0], vel[e, i, 1])
+            sp = np.hypot(vel[e, i, 0], vel[e, i, 1])
             s = v_max_mps / (sp if sp > 1e-300 else 1e-300)
             s = 1.0 if 1.0 < s else s
             for k in range(2):
                 vel[e, i, k] *= s
                 acc[e, i, k] *= s
             speed[e, i] = sp * s
-            step_m = math.hypot(xy[e, i, 0] - prev[e, i, 0], xy[e, i, 1] - prev[e, i, 1])
+            step_m = np.hypot(xy[e, i, 0] - prev[e, i, 0], xy[e, i, 1] - prev[e, i, 1])
             over = over or step_m > budget_m
         if over:
             for i in range(n):
                 dx, dy = xy[e, i, 0] - prev[e, i, 0], xy[e, i, 1] - prev[e, i, 1]
-                step_m = math.hypot(dx, dy)
+                step_m = np.hypot(dx, dy)
                 s = budget_m / (step_m if step_m > 1e-300 else 1e-300)
                 s = 1.0 if 1.0 < s else s
                 xy[e, i, 0] = prev[e, i, 0] + dx * s
@@ -126,7 +126,7 @@ def _after_smoothing(
         longest2 = 0.0
         for i in range(n):
             if edge:
-                speed[e, i] = math.hypot(vel[e, i, 0], vel[e, i, 1])
+                speed[e, i] = np.hypot(vel[e, i, 0], vel[e, i, 1])
             cand[e, i, 0], cand[e, i, 1], cand[e, i, 2] = xy[e, i, 0], xy[e, i, 1], prev[e, i, 2]
             sx, sy = xy[e, i, 0] - prev[e, i, 0], xy[e, i, 1] - prev[e, i, 1]
             sq = sx * sx + sy * sy
