@@ -6,8 +6,7 @@ import pytest
 
 from skyfleet.brain.schemes import make_scheme
 from skyfleet.config import load_scenario, replace
-from skyfleet.lacnet import kernels, offloading
-from skyfleet.lacnet import slot as slot_module
+from skyfleet.lacnet import kernels
 from skyfleet.lacnet.env import LacnetEnv, make_env
 from skyfleet.lacnet.vec import VecLacnetEnv, make_vec_env
 
@@ -66,13 +65,11 @@ def test_exact_mode_with_the_closed_form_chain_is_e_single_envs_bit_for_bit(name
     ],
 )
 def test_exact_mode_on_the_numpy_paths_is_the_walk_of_single_envs(name, scheme, extra, monkeypatch):
-    # the compiled loops off (as without numba): the batch's FIFO runs in numpy rounds from its
-    # first job, the single envs' as the Python walk, the ratings in numpy rounds, and each
-    # env's draws are Generator calls from Python
+    # the ratings' and draws' numpy paths (as without numba): the ratings in numpy rounds, and
+    # each env's draws are Generator calls from Python (the FIFO CPUs are the walk in every
+    # mode, inside the compiled serve)
     for kernel in ("fifo_walk", "rate", "draw_poisson", "draw_random", "draw_a2a", "draw_a2g"):
         monkeypatch.setattr(kernels, kernel, None)
-    monkeypatch.setattr(slot_module, "schedule_fifo", offloading._schedule_rounds)
-    assert 3 * 25 < offloading.ROUNDS_MIN_JOBS  # a single env's slot: about 25 tasks
     _exact_mode_against_single_envs(name, scheme, extra)
 
 

@@ -12,9 +12,11 @@ over (queues, allocations, the fleet, the chain) and call the phases in order:
 Shapes: per aircraft (E, N, …) arrays, or their flat (E·N, …) rows (row = env·N + aircraft);
 the slot's tasks (T,) flat over all envs, env-major, each env's in the single env's order, with
 their env and row; per job (J,), the tasks that reach a CPU and then each env's DoS fakes. The
-few sequential recursions run on the whole batch: the FIFO CPUs of all envs are one
-`schedule_fifo` call over E·(N+1) CPUs (envs share no CPU, so one walk serves them all in each
-env's own order), the fleets one `KinematicFleet` step, the ratings one `lacnet.ratings` walk.
+few sequential recursions run on the whole batch: the FIFO CPUs of all envs are one walk
+(`schedule_fifo`'s, inside `loops.serve`) over E·(N+1) CPUs (envs share no CPU, so one walk
+serves them all in each env's own order), the fleets one `KinematicFleet` step, the ratings one
+`lacnet.ratings` walk. A phase's arithmetic over the flat arrays is a loop of `lacnet.loops`
+where numpy would spend more on its calls than on the numbers.
 The random draws come from `lacnet.draws.SlotDraws`: in exact mode each env's from its own
 streams, so env e of a batch is the single env of the same seed, bit for bit.
 """
@@ -38,6 +40,7 @@ from skyfleet.config import (
 from skyfleet.flight.guidance import velocity_command
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.flight.propulsion import propulsion_power_w
+from skyfleet.lacnet import loops
 from skyfleet.lacnet.adversaries import BYZANTINE, HONEST, SELFISH, Adversaries
 from skyfleet.lacnet.chain import ChainModel, ChainTick, Offloads, Outcomes
 from skyfleet.lacnet.draws import SlotDraws
@@ -54,7 +57,6 @@ from skyfleet.lacnet.observe import (
 from skyfleet.lacnet.offloading import (
     Schedule,
     computation_energy_j,
-    schedule_fifo,
     transmission_energy_j,
 )
 from skyfleet.lacnet.tasks import TaskBatch
@@ -574,70 +576,31 @@ def serve(
     requester then computes itself; DoS fake jobs a victim declines are discarded (virtual CPU
     N)."""
     e, n = fr.e, fr.n
-    te, home, row = arr.env, arr.home, arr.row
-    n_t = home.size
-    prov, prow = off.provider, off.provider_row
-    q_idx = np.flatnonzero(off.queued)
-    cpus = n + 1
-    q_env = te[q_idx]
-    j_prov = q_env * cpus + prov[q_idx]
-    j_arr = off.arrival_s[q_idx]
-    j_cyc = arr.cycles[q_idx]
-    j_f = f_alloc_hz[prow[q_idx]] * off.cpu_fraction[q_idx]
-    j_dl = off.deadline_abs_s[q_idx]
-    j_adm = off.offloaded[q_idx] & admission[j_prov]
-    j_fb = q_env * cpus + home[q_idx]
-    j_fb_f = f_alloc_hz[row[q_idx]]
-    nq = q_idx.size
-    if fl.env.size:
-        fp = fl.env * cpus + fl.provider
-        order = np.argsort(np.concatenate([q_env, fl.env]), kind="stable")
-        j_env = np.concatenate([q_env, fl.env])[order]
-        j_prov = np.concatenate([j_prov, fp])[order]
-        j_arr = np.concatenate([j_arr, np.full(fp.size, t0_s)])[order]
-        j_cyc = np.concatenate([j_cyc, fl.cycles])[order]
-        j_f = np.concatenate([j_f, f_alloc_hz[fl.env * n + fl.provider]])[order]
-        j_dl = np.concatenate([j_dl, t0_s + fl.deadline_s])[order]
-        j_adm = np.concatenate([j_adm, admission[fp]])[order]
-        j_fb = np.concatenate([j_fb, fl.env * cpus + n])[order]
-        j_fb_f = np.concatenate([j_fb_f, np.full(fp.size, 1e30)])[order]
-        pos_of = np.empty(order.size, dtype=np.int64)
-        pos_of[order] = np.arange(order.size)
-        q_job = pos_of[:nq]  # job index of each queued task
-    else:
-        j_env = q_env
-        q_job = np.arange(nq)
     busy = np.concatenate([busy_until_s, np.full((e, 1), t0_s)], axis=1).ravel()
-    sched = schedule_fifo(
-        j_prov, j_arr, j_cyc, j_f, j_dl, busy, j_adm, j_fb, j_fb_f, DECLINE_NOTICE_S
-    )
-    cpu_local = sched.cpu % cpus
-    on_fleet = cpu_local < n
-    e_comp_jobs = np.where(
-        on_fleet, computation_energy_j(kappa, sched.f_hz, sched.cycles_done), 0.0
-    )
-    e_comp = np.zeros(n_t)
-    e_comp[q_idx] = e_comp_jobs[q_job]
-    finish = np.full(n_t, np.inf)
-    finish[q_idx] = sched.finish_s[q_job]
-    declined = np.zeros(n_t, dtype=bool)
-    declined[q_idx] = sched.declined[q_job]
-    latency = finish - t0_s + np.where(declined, 0.0, off.t_bc_s)
-    ok = off.queued & (latency <= arr.tasks.deadline_s + 1e-9)
+    b = arr.tasks
+    j_env, q_idx, q_job, *sch, cpu_local, on_fleet, e_job, e_comp, declined, lat, ok, acc = (
+        loops.serve(
+            arr.env, arr.home, arr.row, arr.cycles, b.deadline_s, off.queued, off.offloaded,
+            off.provider, off.provider_row, off.arrival_s, off.cpu_fraction, off.deadline_abs_s,
+            off.t_bc_s, fl.env, fl.provider, fl.cycles, fl.deadline_s, f_alloc_hz, admission,
+            busy, t0_s, kappa, n, DECLINE_NOTICE_S,
+        )
+    )  # fmt: skip
+    sched = Schedule(*sch)
     return Served(
         schedule=sched,
         queued_idx=q_idx,
         queued_job=q_job,
         job_env=j_env,
         cpu_local=cpu_local,
-        busy_until_s=busy.reshape(e, cpus)[:, :n].copy(),
+        busy_until_s=busy.reshape(e, n + 1)[:, :n].copy(),
         on_fleet=on_fleet,
-        e_comp_job_j=e_comp_jobs,
+        e_comp_job_j=e_job,
         e_comp_j=e_comp,
         declined=declined,
-        latency_s=latency,
+        latency_s=lat,
         ok=ok,
-        accepted=off.offloaded & ~declined,
+        accepted=acc,
     )
 
 
