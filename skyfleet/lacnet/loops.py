@@ -199,6 +199,280 @@ def _serve(
     return (j_env, q_idx, q_job, start, finish, done, on_time, cpu, f, sched_declined, *out)
 
 
+def _decide(
+    target: np.ndarray,
+    control: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    mask: np.ndarray,
+    nbr: np.ndarray,
+    k: int,
+    owner: np.ndarray,
+    n_id: int,
+    own_id: np.ndarray,
+    ctrl: np.ndarray,
+    slot: np.ndarray,
+    chosen: np.ndarray,
+    provider: np.ndarray,
+    n_invalid: np.ndarray,
+) -> None:
+    """`slot.decide` of the rows (target (E, N), control (E, N, 4), bounds (1 or E, N, 4),
+    mask (E·N·(K+1),), nbr (E·N·K,), owner (E·I,), own_id (1 or E, N)) into `ctrl` (E·N, 4),
+    `slot`, `chosen`, `provider` (E·N,) and `n_invalid` (E,)."""
+    e_n, n = target.shape
+    for e in range(e_n):
+        b = e if low.shape[0] > 1 else 0
+        o = e if own_id.shape[0] > 1 else 0
+        bad = 0
+        for i in range(n):
+            r = e * n + i
+            for c in range(4):
+                x = control[e, i, c]
+                x = x if np.isfinite(x) else 0.0
+                x = x if x > low[b, i, c] else low[b, i, c]
+                ctrl[r, c] = x if x < high[b, i, c] else high[b, i, c]
+            t = target[e, i]
+            s = min(max(t, 0), k)
+            if not (0 <= t <= k and mask[r * (k + 1) + s] == 1):
+                s = 0
+                bad += 1
+            slot[r] = s
+            ch = nbr[r * k + max(s - 1, 0)] if s > 0 else own_id[o, i]
+            chosen[r] = ch
+            provider[r] = owner[e * n_id + ch]
+        n_invalid[e] = bad
+
+
+decide = compiled(_decide)
+
+
+def _offload_links(
+    t_env: np.ndarray,
+    home: np.ndarray,
+    row: np.ndarray,
+    p_tx_w: np.ndarray,
+    provider_id: np.ndarray,
+    provider: np.ndarray,
+    pair: np.ndarray,
+    gain_pad: np.ndarray,
+    n: int,
+) -> tuple:
+    """`slot.offload`'s gathers per task (T,): its home's power, chosen identity and provider
+    (and its row), whether offloaded, the pair (home, provider) and its power gain."""
+    n_t = home.shape[0]
+    p_tx = np.empty(n_t)
+    prov_id = np.empty(n_t, dtype=np.int64)
+    prov = np.empty(n_t, dtype=np.int64)
+    prow = np.empty(n_t, dtype=np.int64)
+    off = np.empty(n_t, dtype=np.bool_)
+    t_pair = np.empty(n_t, dtype=np.int64)
+    gain = np.empty(n_t)
+    for t in range(n_t):
+        r = row[t]
+        p_tx[t] = p_tx_w[r]
+        prov_id[t] = provider_id[r]
+        p = provider[r]
+        prov[t] = p
+        prow[t] = t_env[t] * n + p
+        off[t] = p != home[t]
+        t_pair[t] = pair[home[t], p]
+        gain[t] = gain_pad[t_env[t], t_pair[t]]
+    return p_tx, prov_id, prov, prow, off, t_pair, gain
+
+
+def _offload_fate(
+    off: np.ndarray,
+    role: np.ndarray,
+    u: np.ndarray,
+    p_tx_w: np.ndarray,
+    tx_rate_bps: np.ndarray,
+    data_bits: np.ndarray,
+    upload_s: np.ndarray,
+    deadline_s: np.ndarray,
+    t_bc_s: np.ndarray,
+    attacking: bool,
+    byzantine: int,
+    selfish: int,
+    p_drop: float,
+    p_tamper: float,
+    selfish_cpu_fraction: float,
+    t0_s: float,
+) -> tuple:
+    """`slot.offload` per task (T,) from its provider's role (`role` per task) and its
+    uniform `u`: transmission time and energy, dropped, tampered, CPU share, queued, arrival
+    and absolute deadline less the chain's overhead `t_bc_s`."""
+    n_t = off.shape[0]
+    tx_s = np.empty(n_t)
+    e_tx = np.empty(n_t)
+    dropped = np.empty(n_t, dtype=np.bool_)
+    tampered = np.empty(n_t, dtype=np.bool_)
+    cpu_frac = np.empty(n_t)
+    queued = np.empty(n_t, dtype=np.bool_)
+    arrival = np.empty(n_t)
+    deadline_abs = np.empty(n_t)
+    for t in range(n_t):
+        if off[t]:
+            r = tx_rate_bps[t]
+            tx_s[t] = data_bits[t] / (r if r > 1.0 else 1.0)
+        else:
+            tx_s[t] = 0.0
+        byz = role[t] == byzantine and attacking
+        drop = byz and u[t] < p_drop
+        tamper = byz and not drop and u[t] < p_drop + p_tamper
+        dropped[t] = off[t] and drop
+        tampered[t] = off[t] and tamper
+        free_rider = role[t] == selfish and attacking
+        cpu_frac[t] = selfish_cpu_fraction if off[t] and free_rider else 1.0
+        queued[t] = not (dropped[t] or tampered[t])
+        e_tx[t] = p_tx_w[t] * tx_s[t]
+        arrival[t] = t0_s + upload_s[t] + tx_s[t]
+        deadline_abs[t] = t0_s + deadline_s[t] - t_bc_s[t]
+    return tx_s, e_tx, dropped, tampered, cpu_frac, queued, arrival, deadline_abs
+
+
+offload_links = compiled(_offload_links)
+offload_fate = compiled(_offload_fate)
+
+
+def _flood_targets(
+    cnt: np.ndarray, byzantine: np.ndarray, nbr: np.ndarray, rep: np.ndarray, owner: np.ndarray
+) -> tuple:
+    """`slot.flood`'s fakes: Byzantine aircraft b of env e (`byzantine` (E, B)) sends `cnt[e, b]`
+    fakes to its highest-reputation neighbour (nbr (E, N, K), rep and owner (E, I); the first
+    of a tie), if it has one. Returns each fake's env and provider (env-major, the Byzantine
+    aircraft in aircraft order) and the fakes per env (E,)."""
+    e_n, nb = byzantine.shape
+    k = nbr.shape[2]
+    n = nbr.shape[1]
+    dos = np.zeros((e_n, n), dtype=np.int64)
+    for e in range(e_n):
+        for b in range(nb):
+            dos[e, byzantine[e, b]] = cnt[e, b]
+    total = 0
+    best = np.full((e_n, n), -1, dtype=np.int64)
+    for e in range(e_n):
+        for i in range(n):
+            if dos[e, i] <= 0:
+                continue
+            top = -np.inf
+            for s in range(k):
+                j = nbr[e, i, s]
+                if j >= 0 and (best[e, i] < 0 or rep[e, j] > top):
+                    top = rep[e, j]
+                    best[e, i] = s
+            if best[e, i] >= 0:
+                total += dos[e, i]
+    f_env = np.empty(total, dtype=np.int64)
+    f_prov = np.empty(total, dtype=np.int64)
+    per_env = np.zeros(e_n, dtype=np.int64)
+    f = 0
+    for e in range(e_n):
+        for i in range(n):
+            if dos[e, i] > 0 and best[e, i] >= 0:
+                p = owner[e, nbr[e, i, best[e, i]]]
+                for _ in range(dos[e, i]):
+                    f_env[f] = e
+                    f_prov[f] = p
+                    f += 1
+                per_env[e] += dos[e, i]
+    return f_env, f_prov, per_env
+
+
+flood_targets = compiled(_flood_targets)
+
+
+def _settle(
+    row: np.ndarray,
+    cycles: np.ndarray,
+    deadline_s: np.ndarray,
+    tampered: np.ndarray,
+    arrival_s: np.ndarray,
+    ok: np.ndarray,
+    latency_s: np.ndarray,
+    cpu_max_hz: np.ndarray,
+    t0_s: float,
+    kappa: float,
+) -> tuple:
+    """`slot.settle` per task (T,): when the requester learns of a failure, the delay and the
+    retry's energy κ f² × cycles at its home's full speed."""
+    n_t = row.shape[0]
+    detect = np.empty(n_t)
+    delay = np.empty(n_t)
+    e_retry = np.empty(n_t)
+    for t in range(n_t):
+        f = cpu_max_hz[row[t]]
+        detect[t] = arrival_s[t] - t0_s if tampered[t] else deadline_s[t]
+        delay[t] = latency_s[t] if ok[t] else detect[t] + cycles[t] / f
+        e_retry[t] = 0.0 if ok[t] else kappa * (f * f) * cycles[t]
+    return detect, delay, e_retry
+
+
+def _energy(
+    row: np.ndarray,
+    e_tx_j: np.ndarray,
+    e_comp_j: np.ndarray,
+    e_bc_j: np.ndarray,
+    e_retry_j: np.ndarray,
+    job_env: np.ndarray,
+    cpu_local: np.ndarray,
+    e_comp_job_j: np.ndarray,
+    e_prop_j: np.ndarray,
+    n: int,
+) -> tuple:
+    """`slot.energy`: each task's energy (T,) and each aircraft's (E·N,): its propulsion, then
+    what its tasks sent and retried, then what its CPU computed (sums in task and job order)."""
+    rows = e_prop_j.shape[0]
+    task_e = np.empty(row.shape[0])
+    own = np.zeros(rows)
+    cpu = np.zeros(rows)
+    for t in range(row.shape[0]):
+        task_e[t] = e_tx_j[t] + e_comp_j[t] + e_bc_j[t] + e_retry_j[t]
+        own[row[t]] += e_tx_j[t] + e_bc_j[t] + e_retry_j[t]
+    for k in range(job_env.shape[0]):
+        c = cpu_local[k] if cpu_local[k] < n - 1 else n - 1
+        cpu[job_env[k] * n + c] += e_comp_job_j[k]
+    uav = np.empty(rows)
+    for r in range(rows):
+        uav[r] = e_prop_j[r] + own[r] + cpu[r]
+    return task_e, uav
+
+
+def _reward(
+    row: np.ndarray,
+    ok: np.ndarray,
+    latency_s: np.ndarray,
+    deadline_s: np.ndarray,
+    r_prov: np.ndarray,
+    offloaded: np.ndarray,
+    e_uav_j: np.ndarray,
+    fail_delay_factor: float,
+    w_d: float,
+    delay_ref_s: float,
+    w_e: float,
+    energy_ref_j: float,
+    w_r: float,
+) -> tuple:
+    """`slot.reward` per aircraft (E·N,): delay cost, trust term (Σ of `r_prov` over the
+    offloaded tasks; `r_prov` empty: none) and reward."""
+    rows = e_uav_j.shape[0]
+    d_cost = np.zeros(rows)
+    trust = np.zeros(rows)
+    for t in range(row.shape[0]):
+        d_cost[row[t]] += latency_s[t] if ok[t] else fail_delay_factor * deadline_s[t]
+        if r_prov.shape[0] and offloaded[t]:
+            trust[row[t]] += r_prov[t]
+    reward = np.empty(rows)
+    for r in range(rows):
+        reward[r] = -(w_d * d_cost[r] / delay_ref_s + w_e * e_uav_j[r] / energy_ref_j)
+        reward[r] += w_r * trust[r]
+    return d_cost, trust, reward
+
+
+settle = compiled(_settle)
+energy = compiled(_energy)
+reward = compiled(_reward)
+
+
 _walk = walk if fifo_walk is None else fifo_walk
 fifo = compiled(_fifo)
 outcome = compiled(_outcome)

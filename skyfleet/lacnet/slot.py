@@ -56,8 +56,6 @@ from skyfleet.lacnet.observe import (
 )
 from skyfleet.lacnet.offloading import (
     Schedule,
-    computation_energy_j,
-    transmission_energy_j,
 )
 from skyfleet.lacnet.tasks import TaskBatch
 
@@ -376,26 +374,21 @@ def decide(
     target = np.asarray(target, dtype=np.int64).reshape(e, -1)
     n = target.shape[1]
     control = np.asarray(control, dtype=np.float64).reshape(e, n, 4)
-    if not np.all(np.isfinite(control)):
-        control = np.where(np.isfinite(control), control, 0.0)
-    ctrl = np.minimum(np.maximum(control, ctrl_low.reshape(-1, n, 4)), ctrl_high.reshape(-1, n, 4))
-    t_ok = (target >= 0) & (target <= k)
-    slot_idx = np.minimum(np.maximum(target, 0), k)
-    r_ar = np.arange(e * n)
-    valid = t_ok & (mask.ravel()[r_ar * (k + 1) + slot_idx.ravel()] == 1).reshape(e, n)
-    slot_idx = np.where(valid, slot_idx, 0)
-    nb = nbr.ravel()[r_ar * k + np.maximum(slot_idx - 1, 0).ravel()].reshape(e, n)
-    own = np.arange(n) if own_id is None else np.asarray(own_id).reshape(e, n)
-    chosen = np.where(slot_idx > 0, nb, own).ravel()
+    own = np.arange(n)[None] if own_id is None else np.asarray(own_id).reshape(e, n)
+    ctrl = np.empty((e * n, 4))
+    slot_idx = np.empty(e * n, dtype=np.int64)
+    chosen = np.empty(e * n, dtype=np.int64)
+    provider = np.empty(e * n, dtype=np.int64)
+    n_invalid = np.empty(e, dtype=np.int64)
+    loops.decide(
+        target, control, ctrl_low.reshape(-1, n, 4), ctrl_high.reshape(-1, n, 4), mask.ravel(),
+        nbr.ravel(), k, owner.ravel(), owner.shape[1], own, ctrl, slot_idx, chosen, provider,
+        n_invalid,
+    )  # fmt: skip
     return Decision(
-        ctrl[..., :2].reshape(e * n, 2),
-        ctrl[..., 2].ravel(),
-        np.ascontiguousarray(ctrl[..., 3]).ravel(),
-        chosen,
-        owner.ravel()[(r_ar // n) * owner.shape[1] + chosen],
-        np.count_nonzero(~valid, axis=1),
-        slot_idx.ravel(),
-    )
+        ctrl[:, :2].copy(), ctrl[:, 2].copy(), ctrl[:, 3].copy(), chosen, provider, n_invalid,
+        slot_idx,
+    )  # fmt: skip
 
 
 class Offload(NamedTuple):
@@ -441,16 +434,13 @@ def offload(
 ) -> Offload:
     """Send every task over the A2A link at its home's power; providers behave (Byzantine ones
     drop or tamper, selfish ones free-ride while attacking: `Adversaries.provider_behaviour`)."""
-    n = fr.n
-    te, home, row = arr.env, arr.home, arr.row
+    te, home = arr.env, arr.home
     n_t = home.size
-    p_tx = dec.p_tx_w[row]
-    prov_id = dec.provider_id[row]
-    prov = dec.provider[row]
-    off = prov != home
-    pair = fr.pair[home, prov]
-    tx_rate = channel.shannon_rate_bps(comms.bandwidth_hz, p_tx, links.gain_pad[te, pair], noise_w)
-    tx_s = np.where(off, arr.tasks.data_bits / np.maximum(tx_rate, 1.0), 0.0)
+    p_tx, prov_id, prov, prow, off, pair, gain = loops.offload_links(
+        te, home, arr.row, dec.p_tx_w, dec.provider_id, dec.provider, fr.pair, links.gain_pad,
+        fr.n,
+    )  # fmt: skip
+    tx_rate = channel.shannon_rate_bps(comms.bandwidth_hz, p_tx, gain, noise_w)
     t_bc = np.zeros(n_t)
     e_bc = np.zeros(n_t)
     if chain.enabled and off.any():
@@ -458,16 +448,11 @@ def offload(
         snr = p_off * links.mean_pad[te[off], pair[off]] / noise_w
         t_bc[off], e_bc[off] = chain.task_overhead(snr, p_off, tx_rate[off])
     u = draws.random(draws.beh, arr.per_env)
-    attacking = rl.first.attacking(slot)
-    prow = te * n + prov
-    role = rl.role.ravel()[prow]
-    byz = (role == BYZANTINE) & attacking
-    b_drop = byz & (u < acfg.p_drop)
-    b_tamper = byz & ~b_drop & (u < acfg.p_drop + acfg.p_tamper)
-    selfish = (role == SELFISH) & attacking
-    cpu_frac = np.where(selfish, acfg.selfish_cpu_fraction, 1.0)
-    dropped = off & b_drop
-    tampered = off & b_tamper
+    tx_s, e_tx, dropped, tampered, cpu_frac, queued, arrival, deadline_abs = loops.offload_fate(
+        off, rl.role.ravel()[prow], u, p_tx, tx_rate, arr.tasks.data_bits, arr.upload_s,
+        arr.tasks.deadline_s, t_bc, rl.first.attacking(slot), BYZANTINE, SELFISH, acfg.p_drop,
+        acfg.p_tamper, acfg.selfish_cpu_fraction, t0_s,
+    )  # fmt: skip
     return Offload(
         provider_id=prov_id,
         provider=prov,
@@ -475,15 +460,15 @@ def offload(
         offloaded=off,
         tx_rate_bps=tx_rate,
         tx_s=tx_s,
-        e_tx_j=transmission_energy_j(p_tx, tx_s),
+        e_tx_j=e_tx,
         t_bc_s=t_bc,
         e_bc_j=e_bc,
         dropped=dropped,
         tampered=tampered,
-        cpu_fraction=np.where(off, cpu_frac, 1.0),
-        queued=~(dropped | tampered),
-        arrival_s=t0_s + arr.upload_s + tx_s,
-        deadline_abs_s=t0_s + arr.tasks.deadline_s - t_bc,
+        cpu_fraction=cpu_frac,
+        queued=queued,
+        arrival_s=arrival,
+        deadline_abs_s=deadline_abs,
     )
 
 
@@ -508,26 +493,17 @@ def flood(
 ) -> Flood:
     """Fake requests flooded by each attacking Byzantine aircraft (Poisson counts) at its
     highest-reputation neighbour (`rep` (E, I)); the fake tasks drawn as real ones."""
-    e, n, k = fr.e, fr.n, fr.k
+    e = fr.e
     byz = rl.byzantine
     nb = byz.shape[1]
     empty = Flood(*(np.zeros(0, dtype=np.int64),) * 2, *(np.zeros(0),) * 2)
     if not (rl.first.attacking(slot) and acfg.dos_tasks_per_slot > 0 and nb):
         return empty
     cnt = draws.poisson(draws.dos, np.full((e, nb), float(acfg.dos_tasks_per_slot)))
-    dos = np.zeros((e, n), dtype=np.int64)
-    dos[np.arange(e)[:, None], byz] = cnt
-    nbr_ok = nbr >= 0
-    nb_rep = np.where(nbr_ok, rep.ravel()[fr.off_id + np.maximum(nbr, 0)], -np.inf)
-    best = nbr.reshape(-1, k)[fr.row_ar, np.argmax(nb_rep, axis=2).ravel()].reshape(e, n)
-    att = (dos > 0) & nbr_ok.any(axis=2)
-    if not att.any():
+    f_env, f_prov, per_env = loops.flood_targets(cnt, byz, nbr, rep, fr.identity_owner)
+    if not f_env.size:
         return empty
-    ae, ai = np.nonzero(att)
-    reps = dos[ae, ai]
-    f_env = np.repeat(ae, reps)
-    f_prov = np.repeat(fr.identity_owner[ae, best[ae, ai]], reps)
-    bits, dens, dl = draws.tasks(draws.dos, np.bincount(f_env, minlength=e), cfg)
+    bits, dens, dl = draws.tasks(draws.dos, per_env, cfg)
     return Flood(f_env, f_prov, bits * dens, dl)
 
 
@@ -619,12 +595,12 @@ def settle(
     """The failure rule: the requester learns of a failure at T^max (at once for a detected
     tamper) and recomputes the task itself at full speed — charged, not queued
     (`cpu_max_hz` (E·N,))."""
-    cycles = arr.cycles
-    cpu_home = cpu_max_hz[arr.row]
-    detect = np.where(off.tampered, off.arrival_s - t0_s, arr.tasks.deadline_s)
-    retry_s = cycles / cpu_home
-    e_retry = np.where(sv.ok, 0.0, computation_energy_j(kappa, cpu_home, cycles))
-    return Settled(detect, np.where(sv.ok, sv.latency_s, detect + retry_s), e_retry)
+    return Settled(
+        *loops.settle(
+            arr.row, arr.cycles, arr.tasks.deadline_s, off.tampered, off.arrival_s, sv.ok,
+            sv.latency_s, cpu_max_hz, t0_s, kappa,
+        )
+    )  # fmt: skip
 
 
 def record(
@@ -730,13 +706,10 @@ def energy(
     fr: Frame, e_prop_j: np.ndarray, arr: Arrivals, off: Offload, sv: Served, st: Settled
 ) -> Energy:
     """Per task and per aircraft; a job on the virtual CPU costs nothing."""
-    n, rows = fr.n, fr.rows
-    task_e = off.e_tx_j + sv.e_comp_j + off.e_bc_j + st.e_retry_j
-    e_uav = (
-        e_prop_j.ravel()
-        + np.bincount(arr.row, off.e_tx_j + off.e_bc_j + st.e_retry_j, rows)
-        + np.bincount(sv.job_env * n + np.minimum(sv.cpu_local, n - 1), sv.e_comp_job_j, rows)
-    )
+    task_e, e_uav = loops.energy(
+        arr.row, off.e_tx_j, sv.e_comp_j, off.e_bc_j, st.e_retry_j, sv.job_env, sv.cpu_local,
+        sv.e_comp_job_j, e_prop_j.ravel(), fr.n,
+    )  # fmt: skip
     return Energy(task_e, e_uav, e_prop_j)
 
 
@@ -760,17 +733,16 @@ def reward(
     chain_enabled: bool,
 ) -> Reward:
     """`rep` (E, I): the reputations at decision time."""
-    rows, row, o = fr.rows, arr.row, off.offloaded
-    d_cost = np.bincount(
-        row, np.where(sv.ok, sv.latency_s, rw.fail_delay_factor * arr.tasks.deadline_s), rows
-    )
-    trust_term = np.zeros(rows)
+    o = off.offloaded
+    r_prov = np.zeros(0)
     if chain_enabled and o.any():
         r_prov = rep.ravel()[arr.env * fr.n_id + off.provider_id]
-        trust_term = np.bincount(row[o], r_prov[o], rows)
-    rewards = -(rw.w_d * d_cost / rw.delay_ref_s + rw.w_e * e_uav_j / rw.energy_ref_j)
-    rewards += rw.w_r * trust_term
-    return Reward(d_cost, trust_term, rewards)
+    return Reward(
+        *loops.reward(
+            arr.row, sv.ok, sv.latency_s, arr.tasks.deadline_s, r_prov, o, e_uav_j,
+            rw.fail_delay_factor, rw.w_d, rw.delay_ref_s, rw.w_e, rw.energy_ref_j, rw.w_r,
+        )
+    )  # fmt: skip
 
 
 def count(
