@@ -473,6 +473,131 @@ energy = compiled(_energy)
 reward = compiled(_reward)
 
 
+def _record(
+    accepted: np.ndarray,
+    t_env: np.ndarray,
+    home: np.ndarray,
+    cycles: np.ndarray,
+    provider_id: np.ndarray,
+    provider_row: np.ndarray,
+    f_alloc_hz: np.ndarray,
+    p_tx_w: np.ndarray,
+    ok: np.ndarray,
+    tampered: np.ndarray,
+    latency_s: np.ndarray,
+    detect_s: np.ndarray,
+    q_idx: np.ndarray,
+    q_job: np.ndarray,
+    on_time: np.ndarray,
+    start_s: np.ndarray,
+    finish_s: np.ndarray,
+    t0_s: float,
+) -> tuple:
+    """`slot.record`'s fields of the accepted tasks (A,), in task order: the offloads'
+    (requester, provider identity, cycles, committed frequency and power, env) and the
+    outcomes' (when learnt, ok, deadline met, hash ok, reported service time: 0 where no
+    result came back in time)."""
+    n_t = accepted.shape[0]
+    t_compute = np.zeros(n_t)
+    for q in range(q_idx.shape[0]):
+        k = q_job[q]
+        if on_time[k]:
+            t_compute[q_idx[q]] = finish_s[k] - start_s[k]
+    m = 0
+    for t in range(n_t):
+        if accepted[t]:
+            m += 1
+    req = np.empty(m, dtype=np.int64)
+    prov = np.empty(m, dtype=np.int64)
+    cyc = np.empty(m)
+    f_commit = np.empty(m)
+    p_tx = np.empty(m)
+    env = np.empty(m, dtype=np.int64)
+    time_s = np.empty(m)
+    a_ok = np.empty(m, dtype=np.bool_)
+    met = np.empty(m, dtype=np.bool_)
+    hash_ok = np.empty(m, dtype=np.bool_)
+    t_comp = np.empty(m)
+    a = 0
+    for t in range(n_t):
+        if not accepted[t]:
+            continue
+        r = provider_row[t]
+        req[a], prov[a], cyc[a], env[a] = home[t], provider_id[t], cycles[t], t_env[t]
+        f_commit[a], p_tx[a] = f_alloc_hz[r], p_tx_w[r]
+        time_s[a] = t0_s + latency_s[t] if ok[t] else t0_s + detect_s[t]
+        a_ok[a], met[a], hash_ok[a] = ok[t], ok[t] or tampered[t], not tampered[t]
+        t_comp[a] = t_compute[t]
+        a += 1
+    return req, prov, cyc, f_commit, p_tx, env, time_s, a_ok, met, hash_ok, t_comp
+
+
+record = compiled(_record)
+
+
+COUNTS = ("tasks", "ok", "offloaded", "to_malicious", "fake_jobs", "held")
+"""The per-episode counts of `count`, in its columns' order."""
+SUMS = ("delay_sum", "task_energy_sum", "trust_sum", "cycles_done", "offered_cycles")
+"""The per-episode sums of `count`, in its columns' order."""
+
+
+def _count(
+    t_env: np.ndarray,
+    row: np.ndarray,
+    ok: np.ndarray,
+    delay_s: np.ndarray,
+    task_energy_j: np.ndarray,
+    offloaded: np.ndarray,
+    provider_row: np.ndarray,
+    provider_id: np.ndarray,
+    cycles: np.ndarray,
+    malicious: np.ndarray,
+    rep: np.ndarray,
+    n_id: int,
+    job_env: np.ndarray,
+    on_fleet: np.ndarray,
+    cycles_done: np.ndarray,
+    fl_env: np.ndarray,
+    held: np.ndarray,
+) -> tuple:
+    """`slot.count`'s figures of the slot per episode: the `COUNTS` (E, 6) and `SUMS` (E, 5)
+    (each sum in task or job order from 0, as `np.bincount` adds), and the tasks and completed
+    tasks of each requester row (E·N,). `malicious` (E·N,), `rep` (E·I,), `held` (E, N)."""
+    e_n, n = held.shape
+    counts = np.zeros((e_n, 6), dtype=np.int64)
+    sums = np.zeros((e_n, 5))
+    by_req = np.zeros(e_n * n, dtype=np.int64)
+    ok_by_req = np.zeros(e_n * n, dtype=np.int64)
+    for t in range(row.shape[0]):
+        e = t_env[t]
+        by_req[row[t]] += 1
+        counts[e, 0] += 1
+        sums[e, 0] += delay_s[t]
+        sums[e, 1] += task_energy_j[t]
+        sums[e, 4] += cycles[t]
+        if ok[t]:
+            ok_by_req[row[t]] += 1
+            counts[e, 1] += 1
+        if offloaded[t]:
+            counts[e, 2] += 1
+            sums[e, 2] += rep[e * n_id + provider_id[t]]
+            if malicious[provider_row[t]]:
+                counts[e, 3] += 1
+    for f in range(fl_env.shape[0]):
+        counts[fl_env[f], 4] += 1
+    for k in range(job_env.shape[0]):
+        if on_fleet[k]:
+            sums[job_env[k], 3] += cycles_done[k]
+    for e in range(e_n):
+        for i in range(n):
+            if held[e, i]:
+                counts[e, 5] += 1
+    return counts, sums, by_req, ok_by_req
+
+
+count = compiled(_count)
+
+
 _walk = walk if fifo_walk is None else fifo_walk
 fifo = compiled(_fifo)
 outcome = compiled(_outcome)

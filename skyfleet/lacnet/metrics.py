@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from skyfleet.lacnet.loops import COUNTS, SUMS
+
 
 @dataclass(frozen=True)
 class SoFar:
@@ -167,7 +169,7 @@ class EpisodeMetrics:
 
 class BatchMetrics:
     """`EpisodeMetrics` of E episodes as (E,) accumulators (E = 1: the single env's), each
-    slot's figures added per episode in one pass (`np.bincount`)."""
+    slot's figures added per episode in one pass (`loops.count`)."""
 
     INT = ("slots", "tasks", "ok", "offloaded", "to_malicious", "held", "fake_jobs", "blocks")
     FLOAT = (
@@ -191,29 +193,29 @@ class BatchMetrics:
         self.ok_by_requester = np.zeros((e, n), dtype=np.int64)
 
     def add(
-        self, env, row, ok, delay_s, task_energy_j, offloaded, to_malicious, trust,
-        uav_energy_j, propulsion_j, held, fake_jobs, cycles_done, capacity_cycles, offered_cycles,
-    ) -> None:  # fmt: skip
-        """One slot: per task (T,) its episode `env` and requester row (episode·N +
-        aircraft); per aircraft (E, N); per episode (E,)."""
+        self,
+        counts: np.ndarray,
+        sums: np.ndarray,
+        tasks_by_requester: np.ndarray,
+        ok_by_requester: np.ndarray,
+        uav_energy_j: np.ndarray,
+        propulsion_j: np.ndarray,
+        capacity_cycles: np.ndarray,
+    ) -> None:
+        """One slot: per episode the `loops.COUNTS` (E, 6) and `loops.SUMS` (E, 5) of its
+        tasks (`loops.count`) and its capacity (E,); per requester row (E·N,) its tasks and
+        completed tasks; per aircraft (E, N) its energy and propulsion energy."""
         e, n, a = self.e, self.n, self.acc
         a["slots"] += 1
-        self.tasks_by_requester += np.bincount(row, minlength=e * n).reshape(e, n)
-        self.ok_by_requester += np.bincount(row[ok], minlength=e * n).reshape(e, n)
-        a["cycles_done"] += cycles_done
+        self.tasks_by_requester += tasks_by_requester.reshape(e, n)
+        self.ok_by_requester += ok_by_requester.reshape(e, n)
+        for i, k in enumerate(COUNTS):
+            a[k] += counts[:, i]
+        for i, k in enumerate(SUMS):
+            a[k] += sums[:, i]
         a["capacity_cycles"] += capacity_cycles
-        a["offered_cycles"] += offered_cycles
-        a["tasks"] += np.bincount(env, minlength=e)
-        a["ok"] += np.bincount(env[ok], minlength=e)
-        a["delay_sum"] += np.bincount(env, delay_s, e)
-        a["task_energy_sum"] += np.bincount(env, task_energy_j, e)
-        a["offloaded"] += np.bincount(env[offloaded], minlength=e)
-        a["to_malicious"] += np.bincount(env[to_malicious], minlength=e)
-        a["trust_sum"] += np.bincount(env[offloaded], trust[offloaded], e)
         a["system_energy_sum"] += uav_energy_j.sum(axis=1)
         a["propulsion_sum"] += propulsion_j.sum(axis=1)
-        a["held"] += held
-        a["fake_jobs"] += fake_jobs
 
     def add_chain(self, tick: Any) -> None:
         """Energy the chain's blocks cost (pbft engine): shared by the tasks, spent by the

@@ -619,38 +619,17 @@ def record(
     accepted = sv.accepted
     if not accepted.any():
         return task_seq
-    ok, tampered = sv.ok, off.tampered
-    n_t, q_idx, q_job, sched = arr.home.size, sv.queued_idx, sv.queued_job, sv.schedule
-    a = np.flatnonzero(accepted)
-    prow = off.provider_row[a]
-    cycles = arr.cycles[a]
-    offl = Offloads(
-        task_id=task_seq + np.arange(a.size),
-        requester=arr.home[a],
-        provider=off.provider_id[a],
-        cycles=cycles,
-        price=cycles / 1e9,
-        f_commit_hz=dec.f_alloc_hz[prow],
-        p_tx_w=dec.p_tx_w[prow],
-        env=arr.env[a],
-    )
+    sched = sv.schedule
+    req, prov, cycles, f_commit, p_tx, env, time_s, ok, met, hash_ok, t_comp = loops.record(
+        accepted, arr.env, arr.home, arr.cycles, off.provider_id, off.provider_row,
+        dec.f_alloc_hz, dec.p_tx_w, sv.ok, off.tampered, sv.latency_s, st.detect_s,
+        sv.queued_idx, sv.queued_job, sched.on_time, sched.start_s, sched.finish_s, t0_s,
+    )  # fmt: skip
+    m = req.size
+    offl = Offloads(task_seq + np.arange(m), req, prov, cycles, cycles / 1e9, f_commit, p_tx, env)
     chain.commit(slot, offl)
-    returned = np.zeros(n_t, dtype=bool)
-    returned[q_idx] = sched.on_time[q_job]
-    t_service = np.zeros(n_t)
-    t_service[q_idx] = sched.finish_s[q_job] - sched.start_s[q_job]
-    chain.submit(
-        slot,
-        offl,
-        Outcomes(
-            time_s=np.where(ok, t0_s + sv.latency_s, t0_s + st.detect_s)[a],
-            ok=ok[a],
-            deadline_met=(ok | tampered)[a],
-            hash_ok=~tampered[a],
-            t_compute_s=np.where(returned, t_service, 0.0)[a],
-        ),
-    )
-    return task_seq + a.size
+    chain.submit(slot, offl, Outcomes(time_s, ok, met, hash_ok, t_comp))
+    return task_seq + m
 
 
 def forge(chain: ChainModel, rl: Roles, slot: int, sybil_identities: int) -> None:
@@ -760,24 +739,15 @@ def count(
     capacity_cycles: np.ndarray,
 ) -> None:
     """Add the slot to the episode metrics (`held` (E, N), `capacity_cycles` (E,))."""
-    e, te, o = fr.e, arr.env, off.offloaded
+    counts, sums, by_req, ok_by_req = loops.count(
+        arr.env, arr.row, sv.ok, st.delay_s, en.task_j, off.offloaded, off.provider_row,
+        off.provider_id, arr.cycles, rl.malicious.ravel(), rep.ravel(), fr.n_id, sv.job_env,
+        sv.on_fleet, sv.schedule.cycles_done, fl.env, held.reshape(fr.e, fr.n),
+    )  # fmt: skip
     metrics.add(
-        te,
-        arr.row,
-        sv.ok,
-        st.delay_s,
-        en.task_j,
-        o,
-        o & rl.malicious.ravel()[off.provider_row],
-        rep.ravel()[te * fr.n_id + off.provider_id],
-        en.uav_j.reshape(e, fr.n),
-        en.propulsion_j,
-        np.count_nonzero(held.reshape(e, fr.n), axis=1),
-        np.bincount(fl.env, minlength=e),
-        np.bincount(sv.job_env[sv.on_fleet], sv.schedule.cycles_done[sv.on_fleet], e),
+        counts, sums, by_req, ok_by_req, en.uav_j.reshape(fr.e, fr.n), en.propulsion_j,
         capacity_cycles,
-        np.bincount(te, arr.cycles, e),
-    )
+    )  # fmt: skip
 
 
 def chain_tick(
