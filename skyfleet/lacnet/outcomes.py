@@ -85,23 +85,47 @@ def _take(o: TaskOutcomes, keep: np.ndarray) -> TaskOutcomes:
     return TaskOutcomes(*(a[keep] for a in o))
 
 
+def _joined(parts: list[TaskOutcomes]) -> TaskOutcomes:
+    """The outcomes of `parts` one after the other."""
+    if len(parts) == 1:
+        return parts[0]
+    if not parts:
+        return no_outcomes()
+    return TaskOutcomes(*(np.concatenate(f) for f in zip(*parts, strict=True)))
+
+
 class OutcomeMailbox:
-    """Holds posted outcomes until their requesters learn them (`known_s`)."""
+    """Holds posted outcomes until their requesters learn them (`known_s`); each slot's post
+    is kept whole until some of it is due, so a slot whose outcomes all come due together is
+    delivered as it was posted."""
 
     def __init__(self) -> None:
-        self.pending = no_outcomes()
+        self._posts: list[TaskOutcomes] = []
+
+    @property
+    def pending(self) -> TaskOutcomes:
+        """The outcomes not yet delivered, in the order posted."""
+        return _joined(self._posts)
 
     def post(self, new: TaskOutcomes) -> None:
-        self.pending = TaskOutcomes(
-            *(np.concatenate([a, b]) for a, b in zip(self.pending, new, strict=True))
-        )
+        if new.size:
+            self._posts.append(new)
 
     def deliver(self, until_s: float) -> TaskOutcomes:
         """The outcomes known by `until_s` (in the order posted), removed from the box."""
-        due = self.pending.known_s <= until_s
-        out = _take(self.pending, due)
-        self.pending = _take(self.pending, ~due)
-        return out
+        out: list[TaskOutcomes] = []
+        keep: list[TaskOutcomes] = []
+        for o in self._posts:
+            due = o.known_s <= until_s
+            if due.all():
+                out.append(o)
+            elif due.any():
+                out.append(_take(o, due))
+                keep.append(_take(o, ~due))
+            else:
+                keep.append(o)
+        self._posts = keep
+        return _joined(out)
 
 
 __all__ = ["OutcomeMailbox", "TaskOutcomes", "no_outcomes", "slot_outcomes"]
