@@ -186,8 +186,14 @@ class BatchMetrics:
 
     def __init__(self, e: int, n: int, slots: int, reliability: float) -> None:
         self.e, self.n, self.slots_planned, self.reliability = e, n, slots, reliability
+        self._counts = np.zeros((e, len(COUNTS)), dtype=np.int64)
+        self._sums = np.zeros((e, len(SUMS)))
+        # the slot's `loops.count` figures add to these two in one step each; `acc` names
+        # their columns (views) and holds the other accumulators
         self.acc: dict[str, np.ndarray] = {k: np.zeros(e, dtype=np.int64) for k in self.INT}
         self.acc.update({k: np.zeros(e) for k in self.FLOAT})
+        self.acc.update({k: self._counts[:, i] for i, k in enumerate(COUNTS)})
+        self.acc.update({k: self._sums[:, i] for i, k in enumerate(SUMS)})
         self.invalid_actions = np.zeros(e, dtype=np.int64)
         self.tasks_by_requester = np.zeros((e, n), dtype=np.int64)
         self.ok_by_requester = np.zeros((e, n), dtype=np.int64)
@@ -209,10 +215,8 @@ class BatchMetrics:
         a["slots"] += 1
         self.tasks_by_requester += tasks_by_requester.reshape(e, n)
         self.ok_by_requester += ok_by_requester.reshape(e, n)
-        for i, k in enumerate(COUNTS):
-            a[k] += counts[:, i]
-        for i, k in enumerate(SUMS):
-            a[k] += sums[:, i]
+        self._counts += counts
+        self._sums += sums
         a["capacity_cycles"] += capacity_cycles
         a["system_energy_sum"] += uav_energy_j.sum(axis=1)
         a["propulsion_sum"] += propulsion_j.sum(axis=1)
