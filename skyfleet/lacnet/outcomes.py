@@ -81,51 +81,41 @@ def slot_outcomes(
     )
 
 
-def _take(o: TaskOutcomes, keep: np.ndarray) -> TaskOutcomes:
-    return TaskOutcomes(*(a[keep] for a in o))
+_INT_FIELDS = ("requester", "slot", "target")
+_KNOWN = TaskOutcomes._fields.index("known_s")
 
 
-def _joined(parts: list[TaskOutcomes]) -> TaskOutcomes:
-    """The outcomes of `parts` one after the other."""
-    if len(parts) == 1:
-        return parts[0]
-    if not parts:
-        return no_outcomes()
-    return TaskOutcomes(*(np.concatenate(f) for f in zip(*parts, strict=True)))
+def _unpacked(rows: np.ndarray) -> TaskOutcomes:
+    """The outcomes of the columns of `rows` (one float64 row per field; the integers and the
+    flags are exact in float64)."""
+    cols = dict(zip(TaskOutcomes._fields, rows, strict=True))
+    for name in _INT_FIELDS:
+        cols[name] = cols[name].astype(np.int64)
+    cols["ok"] = cols["ok"].astype(bool)
+    return TaskOutcomes(**cols)
 
 
 class OutcomeMailbox:
-    """Holds posted outcomes until their requesters learn them (`known_s`); each slot's post
-    is kept whole until some of it is due, so a slot whose outcomes all come due together is
-    delivered as it was posted."""
+    """Holds posted outcomes until their requesters learn them (`known_s`), one float64 row per
+    field, so that posting and delivering take a few numpy calls whatever the fields."""
 
     def __init__(self) -> None:
-        self._posts: list[TaskOutcomes] = []
+        self._rows = np.zeros((len(TaskOutcomes._fields), 0))
 
     @property
     def pending(self) -> TaskOutcomes:
         """The outcomes not yet delivered, in the order posted."""
-        return _joined(self._posts)
+        return _unpacked(self._rows)
 
     def post(self, new: TaskOutcomes) -> None:
-        if new.size:
-            self._posts.append(new)
+        self._rows = np.concatenate([self._rows, np.array(new, dtype=np.float64)], axis=1)
 
     def deliver(self, until_s: float) -> TaskOutcomes:
         """The outcomes known by `until_s` (in the order posted), removed from the box."""
-        out: list[TaskOutcomes] = []
-        keep: list[TaskOutcomes] = []
-        for o in self._posts:
-            due = o.known_s <= until_s
-            if due.all():
-                out.append(o)
-            elif due.any():
-                out.append(_take(o, due))
-                keep.append(_take(o, ~due))
-            else:
-                keep.append(o)
-        self._posts = keep
-        return _joined(out)
+        due = self._rows[_KNOWN] <= until_s
+        out = self._rows[:, due]
+        self._rows = self._rows[:, ~due]
+        return _unpacked(out)
 
 
 __all__ = ["OutcomeMailbox", "TaskOutcomes", "no_outcomes", "slot_outcomes"]
