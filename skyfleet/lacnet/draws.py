@@ -8,7 +8,7 @@ modes:
   same episode draws alone (E = 1 is the single env). Each kind of draw runs in one compiled
   loop over the envs' generators (`kernels.draw_*`: numba runs numpy's own algorithms on each
   generator's bit generator and advances it, so the same numbers as the Python calls, which
-  run with the kernels off).
+  run with the kernels off, and for one env, where a call from Python costs less).
 - batched (`SlotDraws.batched`): one generator per kind for the whole batch, one call per draw.
   Each env sees a different but equally distributed draw; the A2A fading's uniform phase is
   drawn and its cosine taken in float32 (a 2^-24 grid, below anything a fading statistic can
@@ -60,7 +60,7 @@ class SlotDraws:
         """One flat array of `sizes[e]` uniforms per env, env-major."""
         sizes = np.asarray(sizes, dtype=np.int64)
         tot = int(sizes.sum())
-        if self.batched:
+        if len(gens) == 1:  # batched, or one env (whose own generator it is)
             return gens[0].random(tot)
         typed, draw = self._typed_of(gens), kernels.draw_random
         if typed is not None and draw is not None:
@@ -117,7 +117,7 @@ class SlotDraws:
         ex = np.empty((e, p))
         u = np.empty((e, p))
         typed, draw = self._typed_of(g), kernels.draw_a2a
-        if typed is not None and draw is not None:
+        if typed is not None and draw is not None and e > 1:
             draw(typed, ex, u)
         else:
             for i, gi in enumerate(g):
@@ -130,7 +130,7 @@ class SlotDraws:
         `A2GChannel.sample_pairs` draws), env-major."""
         g = self.chan
         lt = int(np.sum(sizes))
-        if self.batched:
+        if len(g) == 1:  # batched, or one env
             return g[0].random((2, lt)), g[0].standard_exponential(lt), g[0].standard_normal(lt)
         typed, draw = self._typed_of(g), kernels.draw_a2g
         if typed is not None and draw is not None:
