@@ -7,7 +7,8 @@ rows, built by `fleet_table` from its arrays) and a software-in-the-loop agent (
 `table_for_one` from its own beacon table) produce the same vector from the same data.
 `global_state` is the centralised critic's state from the same named parts.
 
-It imports numpy and the scenario config only (no gymnasium, no PettingZoo).
+It imports numpy, the scenario config and the package's compiler switch only (no gymnasium,
+no PettingZoo); its loops over rows are compiled where numba is (`skyfleet.jit`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from skyfleet.config import Scenario
+from skyfleet.jit import compiled
 
 OBS_BOUND = 1.0e3
 """Every observation and state feature is clipped to ±OBS_BOUND."""
@@ -298,25 +300,40 @@ def select_neighbours(
 _INF_KEY = int(np.array(np.inf).view(np.int64))
 
 
+def _nearest_rows(bits: np.ndarray, k: int, low: int, inf_key: int, out: np.ndarray) -> None:
+    """`nearest` of each row of `bits` (rows, I), the distances' float64 bits, into `out`
+    (rows, K)."""
+    i_n = bits.shape[1]
+    key = np.empty(i_n, dtype=np.int64)
+    for r in range(bits.shape[0]):
+        for i in range(i_n):
+            key[i] = (bits[r, i] & ~low) | i
+        key.sort()
+        for s in range(k):
+            out[r, s] = key[s] & low if s < i_n and key[s] < inf_key else -1
+
+
+nearest_rows = compiled(_nearest_rows)
+"""`_nearest_rows` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
+
+
 def nearest(dist_m: np.ndarray, k: int) -> np.ndarray:
     """(…, K) indices of the K smallest entries of each row of `dist_m` (…, I), non-negative
     float64 distances (inf: not eligible), nearest first, ties in index order; −1 where a row
     has fewer than K finite entries.
 
-    One sort of int64 keys: a non-negative float64's bits order like its value, so each key is
-    the distance's bits with its lowest ⌈log2 I⌉ mantissa bits replaced by the index. Two
-    distances that agree but for those bits (a relative difference below 2^(⌈log2 I⌉ − 52),
-    ≈ 1e-14 at I = 24) count as equal and keep index order, as exactly equal ones do.
+    One sort of int64 keys per row: a non-negative float64's bits order like its value, so each
+    key is the distance's bits with its lowest ⌈log2 I⌉ mantissa bits replaced by the index.
+    Two distances that agree but for those bits (a relative difference below
+    2^(⌈log2 I⌉ − 52), ≈ 1e-14 at I = 24) count as equal and keep index order, as exactly
+    equal ones do.
     """
     i = dist_m.shape[-1]
     low = (1 << max(1, (i - 1).bit_length())) - 1
-    key = (dist_m.view(np.int64) & ~low) | np.arange(i)
-    key.sort(axis=-1)
-    top = key[..., :k]
-    nbr = np.where(top < _INF_KEY, top & low, -1)
-    if i < k:
-        nbr = np.concatenate([nbr, np.full((*nbr.shape[:-1], k - i), -1)], axis=-1)
-    return nbr
+    bits = np.ascontiguousarray(dist_m, dtype=np.float64).view(np.int64).reshape(-1, i)
+    out = np.empty((bits.shape[0], k), dtype=np.int64)
+    nearest_rows(bits, k, low, _INF_KEY, out)
+    return out.reshape(*dist_m.shape[:-1], k)
 
 
 class BatchSummary(NamedTuple):
@@ -340,17 +357,86 @@ def batch_summary(
 ) -> BatchSummary:
     """Sum up a slot's tasks (T,) by the row `home` (T,) they sit on; a row without tasks has
     min deadline `deadline_max_s` and max upload 0."""
-    min_dl = np.full(rows, deadline_max_s)
-    np.minimum.at(min_dl, home, deadline_s)
-    max_up = np.zeros(rows)
-    np.maximum.at(max_up, home, upload_s)
     return BatchSummary(
-        np.bincount(home, minlength=rows),
-        np.bincount(home, data_bits, rows),
-        np.bincount(home, cycles, rows),
-        min_dl,
-        max_up,
+        *summary_rows(home, data_bits, cycles, deadline_s, upload_s, rows, deadline_max_s)
     )
+
+
+def _summary_rows(
+    home: np.ndarray,
+    data_bits: np.ndarray,
+    cycles: np.ndarray,
+    deadline_s: np.ndarray,
+    upload_s: np.ndarray,
+    rows: int,
+    deadline_max_s: float,
+) -> tuple:
+    """`batch_summary`'s five arrays, the sums in task order (as `np.bincount` adds)."""
+    count = np.zeros(rows, dtype=np.int64)
+    bits = np.zeros(rows)
+    cyc = np.zeros(rows)
+    min_dl = np.full(rows, deadline_max_s)
+    max_up = np.zeros(rows)
+    for t in range(home.shape[0]):
+        h = home[t]
+        count[h] += 1
+        bits[h] += data_bits[t]
+        cyc[h] += cycles[t]
+        min_dl[h] = min_dl[h] if min_dl[h] < deadline_s[t] else deadline_s[t]
+        max_up[h] = max_up[h] if max_up[h] > upload_s[t] else upload_s[t]
+    return count, bits, cyc, min_dl, max_up
+
+
+summary_rows = compiled(_summary_rows)
+"""`_summary_rows` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
+
+
+def _gather_neighbours(
+    nbr: np.ndarray,
+    owner: np.ndarray,
+    pair: np.ndarray,
+    pos: np.ndarray,
+    backlog: np.ndarray,
+    cpu: np.ndarray,
+    f_alloc: np.ndarray,
+    reputation: np.ndarray,
+    rate_pad: np.ndarray,
+) -> tuple:
+    """`fleet_table`'s neighbour slots (E·N, K, …): valid, position, rate at P_max, backlog,
+    f^max, reputation (0 where `reputation` (E, I) has no columns) and allocated frequency of
+    each slot's identity (identity 0's in an empty slot)."""
+    e_n, n, k = nbr.shape
+    rows = e_n * n
+    valid = np.empty((rows, k), dtype=np.bool_)
+    n_pos = np.empty((rows, k, 3))
+    rate = np.empty((rows, k))
+    n_bl = np.empty((rows, k))
+    n_cpu = np.empty((rows, k))
+    n_rep = np.zeros((rows, k))
+    n_f = np.empty((rows, k))
+    has_rep = reputation.shape[1] > 0
+    for e in range(e_n):
+        for i in range(n):
+            r = e * n + i
+            for s in range(k):
+                j = nbr[e, i, s]
+                valid[r, s] = j >= 0
+                j = j if j >= 0 else 0
+                phys = owner[e, j]
+                g = e * n + phys
+                for c in range(3):
+                    n_pos[r, s, c] = pos[g, c]
+                rate[r, s] = rate_pad[e, pair[i, phys]]
+                n_bl[r, s] = backlog[g]
+                n_cpu[r, s] = cpu[g]
+                n_f[r, s] = f_alloc[g]
+                if has_rep:
+                    n_rep[r, s] = reputation[e, j]
+    return valid, n_pos, rate, n_bl, n_cpu, n_rep, n_f
+
+
+gather_neighbours = compiled(_gather_neighbours)
+"""`_gather_neighbours` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
 
 
 def fleet_table(
@@ -374,26 +460,19 @@ def fleet_table(
     Arrays are gathered, not copied where avoidable: the table describes the slot it was built
     in."""
     e, n, k = nbr.shape
-    n_id = identity_owner.shape[1]
     rows = e * n
-    env = np.arange(e)[:, None, None]
-    valid = nbr >= 0
-    nb_id = np.where(valid, nbr, 0)
-    # flat 1-D gathers (faster than take_along_axis or two index arrays)
-    nb_flat = env * n_id + nb_id  # env·I + identity
-    nb_phys = identity_owner.ravel()[nb_flat]
-    nb_g = (env * n + nb_phys).reshape(rows, k)
     flat_pos = pos_enu_m.reshape(rows, 3)
     flat_backlog = backlog_s.reshape(rows)
     flat_cpu = cpu_max_hz.reshape(rows)
     flat_f = f_alloc_hz.reshape(rows)
     if reputation is None:
-        rep, nb_rep = np.zeros(rows), np.zeros((rows, k))
+        rep, reputation = np.zeros(rows), np.zeros((e, 0))
     else:
         rep = reputation[:, :n].ravel()
-        nb_rep = reputation.ravel()[nb_flat].reshape(rows, k)
-    pairs = rate_pmax_pad_bps.shape[1]
-    pair_of = pair.ravel()[(np.arange(n) * n)[None, :, None] + nb_phys]
+    valid, n_pos, n_rate, n_backlog, n_cpu, n_rep, n_f = gather_neighbours(
+        nbr, identity_owner, pair, flat_pos, flat_backlog, flat_cpu, flat_f, reputation,
+        rate_pmax_pad_bps,
+    )  # fmt: skip
     return NeighbourTable(
         pos_enu_m=flat_pos,
         vel_enu_mps=vel_enu_mps.reshape(rows, 2),
@@ -406,13 +485,13 @@ def fleet_table(
         task_cycles=batch.cycles,
         task_min_deadline_s=batch.min_deadline_s,
         task_max_upload_s=batch.max_upload_s,
-        nbr_valid=valid.reshape(rows, k),
-        nbr_pos_enu_m=np.take(flat_pos, nb_g, axis=0),  # (take: ~6x fancy indexing)
-        nbr_rate_bps=rate_pmax_pad_bps.ravel()[env * pairs + pair_of].reshape(rows, k),
-        nbr_backlog_s=flat_backlog[nb_g],
-        nbr_cpu_max_hz=flat_cpu[nb_g],
-        nbr_reputation=nb_rep,
-        nbr_f_alloc_hz=flat_f[nb_g],
+        nbr_valid=valid,
+        nbr_pos_enu_m=n_pos,
+        nbr_rate_bps=n_rate,
+        nbr_backlog_s=n_backlog,
+        nbr_cpu_max_hz=n_cpu,
+        nbr_reputation=n_rep,
+        nbr_f_alloc_hz=n_f,
     )
 
 
