@@ -346,7 +346,7 @@ class BatchSummary(NamedTuple):
     max_upload_s: np.ndarray
 
 
-def batch_summary(
+def _batch_summary(
     home: np.ndarray,
     data_bits: np.ndarray,
     cycles: np.ndarray,
@@ -355,23 +355,9 @@ def batch_summary(
     rows: int,
     deadline_max_s: float,
 ) -> BatchSummary:
-    """Sum up a slot's tasks (T,) by the row `home` (T,) they sit on; a row without tasks has
-    min deadline `deadline_max_s` and max upload 0."""
-    return BatchSummary(
-        *summary_rows(home, data_bits, cycles, deadline_s, upload_s, rows, deadline_max_s)
-    )
-
-
-def _summary_rows(
-    home: np.ndarray,
-    data_bits: np.ndarray,
-    cycles: np.ndarray,
-    deadline_s: np.ndarray,
-    upload_s: np.ndarray,
-    rows: int,
-    deadline_max_s: float,
-) -> tuple:
-    """`batch_summary`'s five arrays, the sums in task order (as `np.bincount` adds)."""
+    """Sum up a slot's tasks (T,) by the row `home` (T,) they sit on (in task order, as
+    `np.bincount` adds); a row without tasks has min deadline `deadline_max_s` and max
+    upload 0."""
     count = np.zeros(rows, dtype=np.int64)
     bits = np.zeros(rows)
     cyc = np.zeros(rows)
@@ -384,11 +370,11 @@ def _summary_rows(
         cyc[h] += cycles[t]
         min_dl[h] = min_dl[h] if min_dl[h] < deadline_s[t] else deadline_s[t]
         max_up[h] = max_up[h] if max_up[h] > upload_s[t] else upload_s[t]
-    return count, bits, cyc, min_dl, max_up
+    return BatchSummary(count, bits, cyc, min_dl, max_up)
 
 
-summary_rows = compiled(_summary_rows)
-"""`_summary_rows` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
+batch_summary = compiled(_batch_summary)
+"""`_batch_summary` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
 
 
 def _gather_neighbours(
