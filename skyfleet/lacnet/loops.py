@@ -598,6 +598,58 @@ def _count(
 count = compiled(_count)
 
 
+def _task_index(counts: np.ndarray) -> tuple:
+    """`slot.arrive`'s bookkeeping of the slot's Poisson counts (E, M): per task (T,, env-major,
+    each device's tasks in a row) its device and env, and the column of its device among the
+    active ones; per active device (A,) its index env·M + device and env; the tasks and the
+    active devices per env (E,)."""
+    e_n, m = counts.shape
+    per_env = np.zeros(e_n, dtype=np.int64)
+    act_per_env = np.zeros(e_n, dtype=np.int64)
+    for e in range(e_n):
+        for d in range(m):
+            per_env[e] += counts[e, d]
+            if counts[e, d] > 0:
+                act_per_env[e] += 1
+    n_t, n_a = per_env.sum(), act_per_env.sum()
+    device = np.empty(n_t, dtype=np.int64)
+    t_env = np.empty(n_t, dtype=np.int64)
+    col = np.empty(n_t, dtype=np.int64)
+    active = np.empty(n_a, dtype=np.int64)
+    act_env = np.empty(n_a, dtype=np.int64)
+    t = a = 0
+    for e in range(e_n):
+        for d in range(m):
+            c = counts[e, d]
+            if c <= 0:
+                continue
+            active[a], act_env[a] = e * m + d, e
+            for _ in range(c):
+                device[t], t_env[t], col[t] = d, e, a
+                t += 1
+            a += 1
+    return device, t_env, col, active, act_env, per_env, act_per_env
+
+
+def _task_links(
+    col: np.ndarray, home_a: np.ndarray, gain_a: np.ndarray, t_env: np.ndarray, n: int
+) -> tuple:
+    """Each task's home aircraft, row env·N + home and A2G gain (T,), from its active device's
+    column `col` into the devices' homes and gains (A,)."""
+    n_t = col.shape[0]
+    home = np.empty(n_t, dtype=np.int64)
+    row = np.empty(n_t, dtype=np.int64)
+    gain = np.empty(n_t)
+    for t in range(n_t):
+        h = home_a[col[t]]
+        home[t], row[t], gain[t] = h, t_env[t] * n + h, gain_a[col[t]]
+    return home, row, gain
+
+
+task_index = compiled(_task_index)
+task_links = compiled(_task_links)
+
+
 _walk = walk if fifo_walk is None else fifo_walk
 fifo = compiled(_fifo)
 outcome = compiled(_outcome)

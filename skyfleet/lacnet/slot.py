@@ -217,33 +217,18 @@ def arrive(
     e, n = pos_enu_m.shape[:2]
     m = cfg.n_devices
     counts = draws.poisson(draws.task, dev_rate)
-    per_env = counts.sum(axis=1)
+    device, t_env, col, active, act_env, per_env, act_per_env = loops.task_index(counts)
     bits, dens, dl = draws.tasks(draws.task, per_env, cfg)
-    flat_counts = counts.ravel()
-    dev_g = np.repeat(np.arange(e * m), flat_counts)  # env·M + device of each task
-    t_env = dev_g // m
-    seen = flat_counts > 0
-    active = np.flatnonzero(seen)  # env·M + device of each active device, env-major
-    col = (np.cumsum(seen) - 1)[dev_g]
     dev_flat = dev_pos_enu_m.reshape(e * m, 3)
     dev_a = np.take(dev_flat, active, axis=0)  # (take: rows faster than fancy indexing)
     home_a = assoc.of(a2g, pos_enu_m, dev_flat, active)
-    act_env = active // m
     uav_a = np.take(pos_enu_m.reshape(e * n, 3), act_env * n + home_a, axis=0)
     dist, elev = a2g.pair_geometry(uav_a, dev_a)
-    link = a2g.sample_from_draws(dist, elev, *draws.a2g(np.bincount(act_env, minlength=e)))
-    up_rate = channel.shannon_rate_bps(
-        comms.bandwidth_hz, comms.p_device_w, link.gain_lin[col], noise_w
-    )
-    home = home_a[col]
+    link = a2g.sample_from_draws(dist, elev, *draws.a2g(act_per_env))
+    home, row, gain = loops.task_links(col, home_a, link.gain_lin, t_env, n)
+    up_rate = channel.shannon_rate_bps(comms.bandwidth_hz, comms.p_device_w, gain, noise_w)
     return Arrivals(
-        TaskBatch(dev_g - t_env * m, bits, dens, dl),
-        t_env,
-        home,
-        t_env * n + home,
-        bits * dens,
-        bits / up_rate,
-        per_env,
+        TaskBatch(device, bits, dens, dl), t_env, home, row, bits * dens, bits / up_rate, per_env
     )
 
 
