@@ -13,6 +13,8 @@ no PettingZoo); its loops over rows are compiled where numba is (`skyfleet.jit`)
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -181,48 +183,112 @@ class Neighbour(NamedTuple):
 # ---------------------------------------------------------------------- the observation
 
 
-def own_features(s: Scales, t: NeighbourTable) -> dict[str, np.ndarray]:
-    """The own features of `ObsLayout`, normalised, by name (R,) each."""
-    pos, vel = t.pos_enu_m, t.vel_enu_mps
-    return {
-        "x": pos[:, 0] / s.length_m,
-        "y": pos[:, 1] / s.length_m,
-        "altitude": pos[:, 2] / s.altitude_m,
-        "vx": vel[:, 0] / s.speed_mps,
-        "vy": vel[:, 1] / s.speed_mps,
-        "cpu_max": t.cpu_max_hz / s.cpu_hz,
-        "backlog": t.backlog_s / s.time_s,
-        "f_alloc": t.f_alloc_hz / s.cpu_hz,
-        "reputation": t.reputation,
-    }
+OWN_FEATURES = ("x", "y", "altitude", "vx", "vy", "cpu_max", "backlog", "f_alloc", "reputation")
+"""The own features an `ObsLayout` may name, in `_observe_rows`' order."""
+BATCH_FEATURES = ("count", "bits", "cycles", "min_deadline", "upload")
+"""The batch features an `ObsLayout` may name, in `_observe_rows`' order."""
+NBR_FEATURES = ("mask", "dx", "dy", "rate", "backlog", "cpu_max", "reputation", "f_alloc")
+"""The neighbour features an `ObsLayout` may name, in `_observe_rows`' order."""
 
 
-def batch_features(s: Scales, t: NeighbourTable) -> dict[str, np.ndarray]:
-    """The batch features of `ObsLayout`, normalised, by name (R,) each."""
-    cnt = t.task_count
-    return {
-        "count": cnt / s.count,
-        "bits": t.task_bits / s.bits,
-        "cycles": t.task_cycles / s.cycles,
-        "min_deadline": np.where(cnt > 0, t.task_min_deadline_s, 0.0) / s.time_s,
-        "upload": t.task_max_upload_s / s.time_s,
-    }
+def _clipped32(x: float, lo: np.float32, hi: np.float32) -> np.float32:
+    """x rounded to float32, then clipped to [lo, hi] (NaN stays NaN, as `np.clip` keeps it)."""
+    v = np.float32(x)
+    return lo if v < lo else (hi if v > hi else v)
 
 
-def neighbour_features(s: Scales, t: NeighbourTable) -> dict[str, np.ndarray]:
-    """The neighbour features of `ObsLayout`, normalised, by name (R, K) each (empty slots not
-    yet zeroed). Offsets are each position over the A2A range, then their difference."""
-    nbr_pos, pos = t.nbr_pos_enu_m, t.pos_enu_m
-    return {
-        "mask": t.nbr_valid,
-        "dx": nbr_pos[..., 0] / s.range_m - (pos[:, 0] / s.range_m)[:, None],
-        "dy": nbr_pos[..., 1] / s.range_m - (pos[:, 1] / s.range_m)[:, None],
-        "rate": t.nbr_rate_bps / s.rate_bps,
-        "backlog": t.nbr_backlog_s / s.time_s,
-        "cpu_max": t.nbr_cpu_max_hz / s.cpu_hz,
-        "reputation": t.nbr_reputation,
-        "f_alloc": t.nbr_f_alloc_hz / s.cpu_hz,
-    }
+clipped32 = compiled(_clipped32)
+
+
+def _observe_rows(
+    own_idx: np.ndarray,
+    batch_idx: np.ndarray,
+    nbr_idx: np.ndarray,
+    k: int,
+    scale: np.ndarray,
+    bound: float,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    cpu: np.ndarray,
+    backlog: np.ndarray,
+    f_alloc: np.ndarray,
+    rep: np.ndarray,
+    count: np.ndarray,
+    bits: np.ndarray,
+    cycles: np.ndarray,
+    min_dl: np.ndarray,
+    upload: np.ndarray,
+    valid: np.ndarray,
+    n_pos: np.ndarray,
+    n_rate: np.ndarray,
+    n_backlog: np.ndarray,
+    n_cpu: np.ndarray,
+    n_rep: np.ndarray,
+    n_f: np.ndarray,
+    obs: np.ndarray,
+    mask: np.ndarray,
+) -> None:
+    """Each row's features into `obs` (R, dim) float32 and its mask into `mask` (R, K+1):
+    every feature is its physical value over its scale (`scale`: the `Scales` fields in order),
+    rounded to float32 once and clipped to ±`bound`; the layout's columns take the features
+    `own_idx`, `batch_idx` (into `OWN_FEATURES`, `BATCH_FEATURES`) and, per slot, `nbr_idx`
+    (into `NBR_FEATURES`), zero in an empty slot. Offsets are each position over the A2A
+    range, then their difference."""
+    length, alt, speed, cpu_hz, time_s, bits_s, cycles_s, rate_s, range_m, count_s = scale
+    n_own, n_batch, n_nbr = own_idx.shape[0], batch_idx.shape[0], nbr_idx.shape[0]
+    lo, hi = np.float32(-bound), np.float32(bound)
+    for r in range(obs.shape[0]):
+        own = (
+            pos[r, 0] / length, pos[r, 1] / length, pos[r, 2] / alt, vel[r, 0] / speed,
+            vel[r, 1] / speed, cpu[r] / cpu_hz, backlog[r] / time_s, f_alloc[r] / cpu_hz, rep[r],
+        )  # fmt: skip
+        for j in range(n_own):
+            obs[r, j] = clipped32(own[own_idx[j]], lo, hi)
+        dl = min_dl[r] if count[r] > 0 else 0.0
+        per_batch = (
+            count[r] / count_s, bits[r] / bits_s, cycles[r] / cycles_s, dl / time_s,
+            upload[r] / time_s,
+        )  # fmt: skip
+        for j in range(n_batch):
+            obs[r, n_own + j] = clipped32(per_batch[batch_idx[j]], lo, hi)
+        x, y = pos[r, 0] / range_m, pos[r, 1] / range_m
+        mask[r, 0] = 1
+        for s in range(k):
+            c0 = n_own + n_batch + s * n_nbr
+            mask[r, 1 + s] = 1 if valid[r, s] else 0
+            if not valid[r, s]:
+                for j in range(n_nbr):
+                    obs[r, c0 + j] = 0.0
+                continue
+            nb = (
+                1.0, n_pos[r, s, 0] / range_m - x, n_pos[r, s, 1] / range_m - y,
+                n_rate[r, s] / rate_s, n_backlog[r, s] / time_s, n_cpu[r, s] / cpu_hz,
+                n_rep[r, s], n_f[r, s] / cpu_hz,
+            )  # fmt: skip
+            for j in range(n_nbr):
+                obs[r, c0 + j] = clipped32(nb[nbr_idx[j]], lo, hi)
+
+
+observe_rows = compiled(_observe_rows)
+"""`_observe_rows` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
+
+
+@functools.lru_cache(maxsize=16)
+def _columns(layout: ObsLayout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The feature behind each of the layout's own, batch and neighbour columns."""
+    return tuple(
+        np.array([known.index(name) for name in names], dtype=np.int64)
+        for names, known in (
+            (layout.own_names, OWN_FEATURES),
+            (layout.batch_names, BATCH_FEATURES),
+            (layout.nbr_names, NBR_FEATURES),
+        )
+    )
+
+
+@functools.lru_cache(maxsize=16)
+def _scale_row(s: Scales) -> np.ndarray:
+    return np.array([getattr(s, f.name) for f in dataclasses.fields(s)], dtype=np.float64)
 
 
 def observe(
@@ -232,28 +298,21 @@ def observe(
 
     Every feature is its physical value over its scale, clipped to ±OBS_BOUND; empty neighbour
     slots are zero; mask column 0 (compute locally) is always 1, column 1 + j is slot j's
-    `nbr_valid`.
+    `nbr_valid`. The clip on the float32 values gives what clipping the float64 ones and then
+    rounding gives (rounding is monotonic and ±OBS_BOUND is a float32).
     """
-    lay, valid = layout, table.nbr_valid
-    r, k = valid.shape
-    # float32 from the start: each float64 feature is rounded once as it is written, and the
-    # clip on the float32 values gives what clipping the float64 ones and then rounding gives
-    # (rounding is monotonic and ±OBS_BOUND is a float32)
-    obs = np.empty((r, lay.dim), dtype=np.float32)  # every column is written below
-    own = own_features(scales, table)
-    for name in lay.own_names:
-        obs[:, lay.own_index(name)] = own[name]
-    per_batch = batch_features(scales, table)
-    for name in lay.batch_names:
-        obs[:, lay.batch_index(name)] = per_batch[name]
-    per_nbr = neighbour_features(scales, table)
-    f = obs[:, lay.nbr_start :].reshape(r, k, len(lay.nbr_names), copy=False)  # a view
-    for j, name in enumerate(lay.nbr_names):
-        f[..., j] = per_nbr[name]
-    f[~valid] = 0.0
-    np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)  # one pass: 3x two in place at E·N = 1280
-    mask = np.ones((r, k + 1), dtype=np.int8)
-    mask[:, 1:] = valid
+    r = table.cpu_max_hz.shape[0]
+    k = layout.k
+    obs = np.empty((r, layout.dim), dtype=np.float32)
+    mask = np.empty((r, k + 1), dtype=np.int8)
+    t = table
+    observe_rows(
+        *_columns(layout), k, _scale_row(scales), OBS_BOUND, t.pos_enu_m, t.vel_enu_mps,
+        t.cpu_max_hz, t.backlog_s, t.f_alloc_hz, t.reputation, t.task_count, t.task_bits,
+        t.task_cycles, t.task_min_deadline_s, t.task_max_upload_s, t.nbr_valid,
+        t.nbr_pos_enu_m, t.nbr_rate_bps, t.nbr_backlog_s, t.nbr_cpu_max_hz, t.nbr_reputation,
+        t.nbr_f_alloc_hz, obs, mask,
+    )  # fmt: skip
     return obs, mask
 
 
@@ -264,12 +323,9 @@ def global_state(
     own features of `layout` (with `reputation` (R,) in place of the observed one, so the
     critic sees it even where the actors do not) and the batch's `STATE_BATCH_FEATURES`,
     normalised like the observations and clipped to ±OBS_BOUND."""
-    own = own_features(scales, table)
-    per_batch = batch_features(scales, table)
-    cols = [reputation if name == "reputation" else own[name] for name in layout.own_names]
-    cols += [per_batch[name] for name in STATE_BATCH_FEATURES]
-    st = np.column_stack(cols)
-    return np.clip(st, -OBS_BOUND, OBS_BOUND).astype(np.float32).ravel()
+    state = ObsLayout(0, layout.own_names, STATE_BATCH_FEATURES, ())
+    rep = np.asarray(reputation, dtype=np.float64)
+    return observe(state, scales, table._replace(reputation=rep))[0].ravel()
 
 
 # ---------------------------------------------------------------------- building the table
