@@ -358,15 +358,22 @@ _INF_KEY = int(np.array(np.inf).view(np.int64))
 
 def _nearest_rows(bits: np.ndarray, k: int, low: int, inf_key: int, out: np.ndarray) -> None:
     """`nearest` of each row of `bits` (rows, I), the distances' float64 bits, into `out`
-    (rows, K)."""
-    i_n = bits.shape[1]
-    key = np.empty(i_n, dtype=np.int64)
+    (rows, K): the K smallest keys of a row kept sorted as they come (the keys are distinct,
+    so this is the order a full sort gives)."""
+    top = np.empty(k, dtype=np.int64)
     for r in range(bits.shape[0]):
-        for i in range(i_n):
-            key[i] = (bits[r, i] & ~low) | i
-        key.sort()
+        top[:] = np.iinfo(np.int64).max
+        for i in range(bits.shape[1]):
+            key = (bits[r, i] & ~low) | i
+            if k == 0 or key >= top[k - 1]:
+                continue
+            s = k - 1
+            while s > 0 and top[s - 1] > key:
+                top[s] = top[s - 1]
+                s -= 1
+            top[s] = key
         for s in range(k):
-            out[r, s] = key[s] & low if s < i_n and key[s] < inf_key else -1
+            out[r, s] = top[s] & low if top[s] < inf_key else -1
 
 
 nearest_rows = compiled(_nearest_rows)
