@@ -20,6 +20,7 @@ from skyfleet.lacnet.kernels import fifo_walk, walk
 
 
 def _fifo(
+    j_env: np.ndarray,
     j_prov: np.ndarray,
     j_arr: np.ndarray,
     j_cyc: np.ndarray,
@@ -31,19 +32,34 @@ def _fifo(
     j_fb_f: np.ndarray,
     fb_delay_s: float,
 ) -> tuple:
-    """`offloading.schedule_fifo` of the jobs (busy (CPUs,) updated in place): the jobs walked
-    in (arrival, CPU, index) order (`kernels.walk`). Returns (start, finish, cycles done,
-    on time, CPU, frequency, declined) per job."""
+    """`offloading.schedule_fifo` of the jobs, env-major (`j_env`; busy (CPUs,) updated in
+    place): each env's jobs walked in (arrival, CPU, index) order (`kernels.walk`). Envs share
+    no CPU, so walking them one after the other gives what one walk of all the jobs gives, and
+    each env's few jobs sort by insertion. Returns (start, finish, cycles done, on time, CPU,
+    frequency, declined) per job."""
     j = j_prov.shape[0]
-    by_cpu = np.argsort(j_prov, kind="mergesort")
-    queue = by_cpu[np.argsort(j_arr[by_cpu], kind="mergesort")]  # lexsort((cpu, arrival))
+    queue = np.arange(j)
     cpu = j_prov.copy()
     f = j_f.copy()
     start, finish, done = np.zeros(j), np.zeros(j), np.zeros(j)
     declined = np.zeros(j, dtype=np.bool_)
     ha, hp, hk = np.zeros(j), np.zeros(j, dtype=np.int64), np.zeros(j, dtype=np.int64)
-    _walk(queue, cpu, j_arr, j_cyc, f, j_dl, j_adm, j_fb, j_fb_f, fb_delay_s, busy, start,
-          finish, done, declined, ha, hp, hk)  # fmt: skip
+    lo = 0
+    while lo < j:
+        hi = lo + 1
+        while hi < j and j_env[hi] == j_env[lo]:
+            hi += 1
+        for a in range(lo + 1, hi):  # queue[lo:hi] sorted by (arrival, CPU, index)
+            q = queue[a]
+            key = (j_arr[q], j_prov[q], q)
+            b = a
+            while b > lo and (j_arr[queue[b - 1]], j_prov[queue[b - 1]], queue[b - 1]) > key:
+                queue[b] = queue[b - 1]
+                b -= 1
+            queue[b] = q
+        _walk(queue[lo:hi], cpu, j_arr, j_cyc, f, j_dl, j_adm, j_fb, j_fb_f, fb_delay_s, busy,
+              start, finish, done, declined, ha, hp, hk)  # fmt: skip
+        lo = hi
     on_time = np.empty(j, dtype=np.bool_)
     for k in range(j):
         done[k] = done[k] if done[k] < j_cyc[k] else j_cyc[k]  # a completed job did its cycles
@@ -192,7 +208,7 @@ def _serve(
         j_fb[k] = e * cpus + n
         j_fb_f[k] = 1e30
     start, finish, done, on_time, cpu, f, sched_declined = fifo(
-        j_prov, j_arr, j_cyc, j_f, j_dl, busy, j_adm, j_fb, j_fb_f, fb_delay_s
+        j_env, j_prov, j_arr, j_cyc, j_f, j_dl, busy, j_adm, j_fb, j_fb_f, fb_delay_s
     )
     out = outcome(cpu, f, done, finish, sched_declined, q_idx, q_job, queued, offloaded,
                   t_bc_s, deadline_s, t0_s, kappa, n)  # fmt: skip
