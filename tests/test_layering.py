@@ -106,7 +106,7 @@ DRAWN = {
     "lacnet": {"comms", "config", "flight", "jit", "trust"},
     "trust": {"comms", "config"},
     "comms": {"config", "jit"},
-    "flight": {"config"},
+    "flight": {"config", "jit"},
     "errors": {"config"},
     "cli": {"errors"},
     "record": set(),
