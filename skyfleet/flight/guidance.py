@@ -96,12 +96,14 @@ def _orbit(
     pos = np.asarray(pos_xy, np.float64)
     st = np.asarray(station_xy, np.float64)
     per = [np.asarray(x, np.float64) for x in (speed_mps, radius_m, radius_cap_m)]
-    shape = np.broadcast_shapes(pos.shape[:-1], st.shape[:-1], *(x.shape for x in per))
+    shape = pos.shape[:-1]
+    if st.shape[:-1] != shape or any(x.shape != shape for x in per):
+        shape = np.broadcast_shapes(shape, st.shape[:-1], *(x.shape for x in per))
 
     def rows(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
         if x.shape != (*shape, *tail):
             x = np.broadcast_to(x, (*shape, *tail))
-        return np.ascontiguousarray(x).reshape(-1, *tail)
+        return x.reshape(-1, *tail)  # a copy only where x is not contiguous (the loop reads any)
 
     out = np.empty((*shape, 2))
     orbit_rows(

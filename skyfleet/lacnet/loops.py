@@ -666,6 +666,51 @@ task_index = compiled(_task_index)
 task_links = compiled(_task_links)
 
 
+def _outcome_fields(
+    home: np.ndarray,
+    row: np.ndarray,
+    target: np.ndarray,
+    data_bits: np.ndarray,
+    density_cpb: np.ndarray,
+    deadline_s: np.ndarray,
+    q_idx: np.ndarray,
+    q_job: np.ndarray,
+    cpu_local: np.ndarray,
+    e_tx_j: np.ndarray,
+    e_bc_j: np.ndarray,
+    e_retry_j: np.ndarray,
+    e_comp_j: np.ndarray,
+    ok: np.ndarray,
+    delay_s: np.ndarray,
+    slot: int,
+    t0_s: float,
+) -> tuple:
+    """`outcomes.slot_outcomes`' fields, in `TaskOutcomes`' order, of the slot's tasks (T,):
+    the requester's own energy counts the computation only where its own CPU ran the task."""
+    n_t = home.shape[0]
+    on_home = np.zeros(n_t, dtype=np.bool_)
+    for q in range(q_idx.shape[0]):
+        t = q_idx[q]
+        on_home[t] = cpu_local[q_job[q]] == home[t]
+    slots = np.full(n_t, slot, dtype=np.int64)
+    targets = np.empty(n_t, dtype=np.int64)
+    cycles = np.empty(n_t)
+    energy = np.empty(n_t)
+    known = np.empty(n_t)
+    for t in range(n_t):
+        targets[t] = target[row[t]]
+        cycles[t] = data_bits[t] * density_cpb[t]
+        energy[t] = e_tx_j[t] + e_bc_j[t] + e_retry_j[t] + (e_comp_j[t] if on_home[t] else 0.0)
+        known[t] = t0_s + delay_s[t]
+    return (
+        home.astype(np.int64), slots, targets, data_bits.astype(np.float64), cycles,
+        deadline_s.astype(np.float64), ok.copy(), delay_s.copy(), energy, known,
+    )  # fmt: skip
+
+
+outcome_fields = compiled(_outcome_fields)
+
+
 _walk = walk if fifo_walk is None else fifo_walk
 fifo = compiled(_fifo)
 outcome = compiled(_outcome)

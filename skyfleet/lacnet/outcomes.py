@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from skyfleet.lacnet import loops
 from skyfleet.lacnet.slot import Arrivals, Decision, Offload, Served, Settled
 
 
@@ -61,24 +62,14 @@ def slot_outcomes(
     slot: int, t0_s: float, dec: Decision, arr: Arrivals, off: Offload, sv: Served, st: Settled
 ) -> TaskOutcomes:
     """The outcomes of a slot's tasks, each as its requester will learn it."""
-    b, home = arr.tasks, arr.home
-    n_t = len(b)
-    on_home = np.zeros(n_t, dtype=bool)
-    q = sv.queued_idx
-    on_home[q] = sv.cpu_local[sv.queued_job] == home[q]
-    own_e = off.e_tx_j + off.e_bc_j + st.e_retry_j + np.where(on_home, sv.e_comp_j, 0.0)
+    b = arr.tasks
     return TaskOutcomes(
-        requester=home.astype(np.int64),
-        slot=np.full(n_t, slot, dtype=np.int64),
-        target=dec.target[arr.row],
-        data_bits=b.data_bits.astype(np.float64),
-        cycles=b.cycles.astype(np.float64),
-        deadline_s=b.deadline_s.astype(np.float64),
-        ok=sv.ok.copy(),
-        delay_s=st.delay_s.copy(),
-        energy_j=own_e,
-        known_s=t0_s + st.delay_s,
-    )
+        *loops.outcome_fields(
+            arr.home, arr.row, dec.target, b.data_bits, b.density_cpb, b.deadline_s,
+            sv.queued_idx, sv.queued_job, sv.cpu_local, off.e_tx_j, off.e_bc_j, st.e_retry_j,
+            sv.e_comp_j, sv.ok, st.delay_s, slot, t0_s,
+        )
+    )  # fmt: skip
 
 
 _INT_FIELDS = ("requester", "slot", "target")
