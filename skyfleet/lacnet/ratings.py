@@ -27,6 +27,7 @@ import math
 import numpy as np
 
 from skyfleet.config import TrustConfig
+from skyfleet.jit import compiled
 from skyfleet.lacnet import kernels
 from skyfleet.lacnet.offloading import round_order
 from skyfleet.trust.audit import AUDIT_TOLERANCE
@@ -49,6 +50,68 @@ def audited_lie(cycles: np.ndarray, t_comp: np.ndarray, f_commit: np.ndarray) ->
     with np.errstate(divide="ignore"):
         f_obs = np.where(t_comp > 0, cycles / np.where(t_comp > 0, t_comp, 1.0), np.inf)
     return f_obs < (1.0 - AUDIT_TOLERANCE) * f_commit
+
+
+def _appended(
+    pending: np.ndarray,
+    env: np.ndarray,
+    time_s: np.ndarray,
+    requester: np.ndarray,
+    provider: np.ndarray,
+    feedback: np.ndarray,
+    cycles: np.ndarray,
+    t_comp_s: np.ndarray,
+    f_commit_hz: np.ndarray,
+    after: float,
+) -> tuple:
+    """`pending` (`RECORD` rows) with the J new records after its columns, and the earliest
+    release among the new ones."""
+    old, j = pending.shape[1], time_s.shape[0]
+    out = np.empty((pending.shape[0], old + j))
+    out[:, :old] = pending
+    earliest = math.inf
+    for k in range(j):  # the rows of `RECORD`
+        c = old + k
+        out[0, c] = env[k]
+        out[1, c] = time_s[k]
+        out[2, c] = requester[k]
+        out[3, c] = provider[k]
+        out[4, c] = feedback[k]
+        out[5, c] = cycles[k]
+        out[6, c] = t_comp_s[k]
+        out[7, c] = f_commit_hz[k]
+        out[8, c] = after
+        earliest = time_s[k] if time_s[k] < earliest else earliest
+    return out, earliest
+
+
+def _split_due(pending: np.ndarray, t: float, block: float) -> tuple:
+    """The records released by `t` whose commitment's block is before `block` (columns in
+    submission order), the rest, and the earliest release among the rest (inf: none)."""
+    p = pending.shape[1]
+    due = np.empty(p, dtype=np.bool_)
+    n_due = 0
+    for c in range(p):
+        due[c] = pending[1, c] <= t and pending[8, c] < block
+        n_due += due[c]
+    d = np.empty((pending.shape[0], n_due))
+    rest = np.empty((pending.shape[0], p - n_due))
+    earliest = math.inf
+    i = r = 0
+    for c in range(p):
+        if due[c]:
+            d[:, i] = pending[:, c]
+            i += 1
+        else:
+            rest[:, r] = pending[:, c]
+            r += 1
+            earliest = pending[1, c] if pending[1, c] < earliest else earliest
+    return d, rest, earliest
+
+
+appended = compiled(_appended)
+split_due = compiled(_split_due)
+"""The pending records' loops compiled (numba), or the Python loops (`SKYFLEET_JIT=0`)."""
 
 
 class Ratings:
@@ -91,18 +154,10 @@ class Ratings:
         j = np.shape(time_s)[0]
         if not j:
             return
-        rec = np.empty((len(RECORD), j))
-        rec[0] = env
-        rec[1] = time_s
-        rec[2] = requester
-        rec[3] = provider
-        rec[4] = feedback
-        rec[5] = cycles
-        rec[6] = t_compute_s
-        rec[7] = f_commit_hz
-        rec[8] = after
-        self.pending = np.concatenate([self.pending, rec], axis=1)
-        self._earliest = min(self._earliest, float(rec[1].min()))
+        env = np.broadcast_to(np.asarray(env, dtype=np.float64), (j,))
+        fields = (env, time_s, requester, provider, feedback, cycles, t_compute_s, f_commit_hz)
+        self.pending, earliest = appended(self.pending, *fields, float(after))
+        self._earliest = min(self._earliest, earliest)
 
     def execute_due(self, t: float, block: int) -> None:
         """Rate, as block number `block` (0 without the chain), the records released by `t`
@@ -110,13 +165,9 @@ class Ratings:
         submission, the pending order)."""
         if t < self._earliest:
             return
-        p = self.pending
-        due = (p[1] <= t) & (p[8] < block)  # released, and its commitment's block is cut
-        if not due.any():
+        d, self.pending, self._earliest = split_due(self.pending, float(t), float(block))
+        if not d.shape[1]:
             return
-        d = p[:, due]
-        self.pending = p = p[:, ~due]
-        self._earliest = float(p[1].min()) if p.shape[1] else math.inf
         rate = kernels.rate
         if rate is None and self.num_envs == 1:
             rate = kernels._rate  # the same loop, uncompiled: one env's few records a slot
