@@ -154,7 +154,9 @@ class Ratings:
         j = np.shape(time_s)[0]
         if not j:
             return
-        env = np.broadcast_to(np.asarray(env, dtype=np.float64), (j,))
+        env = np.asarray(env, dtype=np.float64)
+        if env.ndim == 0:
+            env = np.full(j, env)
         fields = (env, time_s, requester, provider, feedback, cycles, t_compute_s, f_commit_hz)
         self.pending, earliest = appended(self.pending, *fields, float(after))
         self._earliest = min(self._earliest, earliest)
