@@ -22,7 +22,29 @@ import math
 import numpy as np
 
 from skyfleet.config import TaskConfig
+from skyfleet.jit import compiled
 from skyfleet.lacnet import kernels
+
+
+def _scaled_tasks(u: np.ndarray, sizes: np.ndarray, lo: np.ndarray, span: np.ndarray) -> tuple:
+    """(D, C, T^max) of the tasks from `u`: `sizes[b]` tasks in block b, whose 3·sizes[b]
+    uniforms are its tasks' D, then their C, then their T^max, each lo + (hi − lo)·u as
+    `uniform` scales it."""
+    tot = sizes.sum()
+    out = (np.empty(tot), np.empty(tot), np.empty(tot))
+    o = t = 0
+    for b in range(sizes.shape[0]):
+        n = sizes[b]
+        for i in range(n):
+            for f in range(3):
+                out[f][t + i] = lo[f] + span[f] * u[o + f * n + i]
+        o += 3 * n
+        t += n
+    return out
+
+
+scaled_tasks = compiled(_scaled_tasks)
+"""`_scaled_tasks` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
 
 
 class SlotDraws:
@@ -87,25 +109,12 @@ class SlotDraws:
         (`tasks.draw_tasks`): its three `uniform(lo, hi, n)` calls are one `random(3n)` per
         stream, scaled as `uniform` does (lo + (hi - lo)·u: the same numbers)."""
         sizes = np.asarray(sizes, dtype=np.int64)
-        tot = int(sizes.sum())
-        ranges = (
-            (tc.data_min_bits, tc.data_max_bits),
-            (tc.density_min_cycles_per_bit, tc.density_max_cycles_per_bit),
-            (tc.deadline_min_s, tc.deadline_max_s),
-        )
+        lo = np.array([tc.data_min_bits, tc.density_min_cycles_per_bit, tc.deadline_min_s])
+        hi = np.array([tc.data_max_bits, tc.density_max_cycles_per_bit, tc.deadline_max_s])
         if len(gens) == 1:  # batched, or one env: three blocks of `tot` uniforms in a row
-            u = gens[0].random(3 * tot)
-            bits, dens, dl = (
-                lo + (hi - lo) * u[i * tot : (i + 1) * tot] for i, (lo, hi) in enumerate(ranges)
-            )
-            return bits, dens, dl
-        u = self.random(gens, 3 * sizes)
-        env = np.repeat(np.arange(sizes.size), sizes)
-        off = (np.cumsum(sizes) - sizes)[env]
-        base = 2 * off + np.arange(tot)  # 3·(env's offset) + the task's index in its env
-        sz = sizes[env]
-        bits, dens, dl = (lo + (hi - lo) * u[base + i * sz] for i, (lo, hi) in enumerate(ranges))
-        return bits, dens, dl
+            u = gens[0].random(3 * int(sizes.sum()))
+            return scaled_tasks(u, sizes.sum(keepdims=True), lo, hi - lo)
+        return scaled_tasks(self.random(gens, 3 * sizes), sizes, lo, hi - lo)
 
     def a2a(self, e: int, p: int) -> tuple[np.ndarray, np.ndarray]:
         """(E, P) Exp(1) draws and cosines of the U(0, 2π) phases of every env's A2A pairs."""
