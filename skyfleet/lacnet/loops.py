@@ -711,6 +711,36 @@ def _outcome_fields(
 outcome_fields = compiled(_outcome_fields)
 
 
+def _stale(pos: np.ndarray, seen: np.ndarray, ok: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """`slot.Association.of`'s check: the fleets (E, N, 3) that moved since `seen` forget their
+    devices' aircraft (`ok` (E, M) cleared, `seen` updated in place); returns the active
+    devices (env·M + device, in order) whose aircraft is not known."""
+    e_n, m = ok.shape
+    for e in range(e_n):
+        moved = False
+        for i in range(pos.shape[1]):
+            for c in range(3):
+                if pos[e, i, c] != seen[e, i, c]:
+                    moved = True
+        if moved:
+            ok[e, :] = False
+            seen[e] = pos[e]
+    n_miss = 0
+    for a in range(active.shape[0]):
+        if not ok[active[a] // m, active[a] % m]:
+            n_miss += 1
+    miss = np.empty(n_miss, dtype=np.int64)
+    n_miss = 0
+    for a in range(active.shape[0]):
+        if not ok[active[a] // m, active[a] % m]:
+            miss[n_miss] = active[a]
+            n_miss += 1
+    return miss
+
+
+stale = compiled(_stale)
+
+
 _walk = walk if fifo_walk is None else fifo_walk
 fifo = compiled(_fifo)
 outcome = compiled(_outcome)

@@ -183,19 +183,14 @@ class Association:
         self, a2g: channel.A2GChannel, pos: np.ndarray, dev_flat: np.ndarray, active: np.ndarray
     ) -> np.ndarray:
         """The aircraft of each active device (env·M + device, (A,))."""
-        e, m = self.assoc.shape
-        moved = (pos != self.pos).any(axis=(1, 2))
-        if moved.any():
-            self.ok[moved] = False
-            self.pos[moved] = pos[moved]
-        ok_flat = self.ok.ravel()
-        miss = active[~ok_flat[active]]
+        m = self.assoc.shape[1]
+        miss = loops.stale(pos, self.pos, self.ok, active)
         if miss.size:
             mean_g = a2g.mean_gain_fleets(
                 np.take(pos, miss // m, axis=0), np.take(dev_flat, miss, axis=0)
             )
             self.assoc.ravel()[miss] = np.argmax(mean_g, axis=1)
-            ok_flat[miss] = True
+            self.ok.ravel()[miss] = True
         return self.assoc.ravel()[active]
 
 
