@@ -96,16 +96,18 @@ def _split_due(pending: np.ndarray, t: float, block: float) -> tuple:
         n_due += due[c]
     d = np.empty((pending.shape[0], n_due))
     rest = np.empty((pending.shape[0], p - n_due))
+    for f in range(pending.shape[0]):  # row by row: the (9, P) array is row-major
+        i = r = 0
+        for c in range(p):
+            if due[c]:
+                d[f, i] = pending[f, c]
+                i += 1
+            else:
+                rest[f, r] = pending[f, c]
+                r += 1
     earliest = math.inf
-    i = r = 0
-    for c in range(p):
-        if due[c]:
-            d[:, i] = pending[:, c]
-            i += 1
-        else:
-            rest[:, r] = pending[:, c]
-            r += 1
-            earliest = pending[1, c] if pending[1, c] < earliest else earliest
+    for r in range(rest.shape[1]):
+        earliest = rest[1, r] if rest[1, r] < earliest else earliest
     return d, rest, earliest
 
 
