@@ -165,10 +165,17 @@ def _serve(
             q_idx[q] = t
             env[q] = t_env[t]
             q += 1
-    order = np.argsort(env, kind="mergesort")  # each env's queued tasks, then its fakes
+    # each env's queued tasks, then its fakes: a stable counting sort of `env`
+    e_n = busy.shape[0] // cpus
+    first = np.zeros(e_n + 1, dtype=np.int64)
+    for k in range(j):
+        first[env[k] + 1] += 1
+    for e in range(e_n):
+        first[e + 1] += first[e]
     pos_of = np.empty(j, dtype=np.int64)
     for k in range(j):
-        pos_of[order[k]] = k
+        pos_of[k] = first[env[k]]
+        first[env[k]] += 1
     j_env = np.empty(j, dtype=np.int64)
     j_prov = np.empty(j, dtype=np.int64)
     j_arr = np.empty(j)
