@@ -316,6 +316,24 @@ a2g_links = compiled(_a2g_links)
 """`_a2g_links` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
 
 
+def _link_geometry(uav: FloatArray, dev: FloatArray) -> tuple:
+    """3-D and horizontal distances and height differences of the L links, aircraft row l with
+    device row l (both (L, 3)); the elevation's arctangent is left to numpy (`pair_geometry`)."""
+    n = uav.shape[0]
+    dist, horiz, dz = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        dx, dy, h = uav[i, 0] - dev[i, 0], uav[i, 1] - dev[i, 1], uav[i, 2] - dev[i, 2]
+        r2 = dx * dx + dy * dy
+        horiz[i] = math.sqrt(r2)
+        dist[i] = math.sqrt(r2 + h * h)
+        dz[i] = h
+    return dist, horiz, dz
+
+
+link_geometry = compiled(_link_geometry)
+"""`_link_geometry` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
+
+
 class A2GSample(NamedTuple):
     """One slot's A2G channel between N aircraft and M ground devices (all arrays (N, M))."""
 
@@ -423,11 +441,8 @@ class A2GChannel:
     ) -> tuple[FloatArray, FloatArray]:
         """(3-D distance, elevation in degrees) of L links, aircraft row l with device row l
         (both (L, 3))."""
-        d = uav_pos_enu_m - dev_pos_enu_m
-        r2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
-        horiz = np.sqrt(r2)
-        dist = np.sqrt(r2 + d[:, 2] * d[:, 2])
-        return dist, np.degrees(np.arctan2(d[:, 2], horiz))
+        dist, horiz, dz = link_geometry(uav_pos_enu_m, dev_pos_enu_m)
+        return dist, np.degrees(np.arctan2(dz, horiz))
 
     def _draw(self, dist: FloatArray, elev: FloatArray, rng: np.random.Generator) -> A2GSample:
         shape = dist.shape
