@@ -356,28 +356,15 @@ def select_neighbours(
 _INF_KEY = int(np.array(np.inf).view(np.int64))
 
 
-def _nearest_rows(bits: np.ndarray, k: int, low: int, inf_key: int, out: np.ndarray) -> None:
-    """`nearest` of each row of `bits` (rows, I), the distances' float64 bits, into `out`
-    (rows, K): the K smallest keys of a row kept sorted as they come (the keys are distinct,
-    so this is the order a full sort gives)."""
-    top = np.empty(k, dtype=np.int64)
-    for r in range(bits.shape[0]):
-        top[:] = np.iinfo(np.int64).max
-        for i in range(bits.shape[1]):
-            key = (bits[r, i] & ~low) | i
-            if k == 0 or key >= top[k - 1]:
-                continue
-            s = k - 1
-            while s > 0 and top[s - 1] > key:
-                top[s] = top[s - 1]
-                s -= 1
-            top[s] = key
+def _nearest_pick(key: np.ndarray, k: int, low: int, inf_key: int, out: np.ndarray) -> None:
+    """`nearest`'s slots from each row's sorted keys (rows, I) into `out` (rows, K)."""
+    for r in range(key.shape[0]):
         for s in range(k):
-            out[r, s] = top[s] & low if top[s] < inf_key else -1
+            out[r, s] = key[r, s] & low if s < key.shape[1] and key[r, s] < inf_key else -1
 
 
-nearest_rows = compiled(_nearest_rows)
-"""`_nearest_rows` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
+nearest_pick = compiled(_nearest_pick)
+"""`_nearest_pick` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
 
 
 def nearest(dist_m: np.ndarray, k: int) -> np.ndarray:
@@ -385,18 +372,19 @@ def nearest(dist_m: np.ndarray, k: int) -> np.ndarray:
     float64 distances (inf: not eligible), nearest first, ties in index order; −1 where a row
     has fewer than K finite entries.
 
-    One sort of int64 keys per row: a non-negative float64's bits order like its value, so each
-    key is the distance's bits with its lowest ⌈log2 I⌉ mantissa bits replaced by the index.
-    Two distances that agree but for those bits (a relative difference below
-    2^(⌈log2 I⌉ − 52), ≈ 1e-14 at I = 24) count as equal and keep index order, as exactly
-    equal ones do.
+    One sort of int64 keys (numpy's, vectorised): a non-negative float64's bits order like its
+    value, so each key is the distance's bits with its lowest ⌈log2 I⌉ mantissa bits replaced by
+    the index. Two distances that agree but for those bits (a relative difference below
+    2^(⌈log2 I⌉ − 52), ≈ 1e-14 at I = 24) count as equal and keep index order, as exactly equal
+    ones do.
     """
     i = dist_m.shape[-1]
     low = (1 << max(1, (i - 1).bit_length())) - 1
-    bits = np.ascontiguousarray(dist_m, dtype=np.float64).view(np.int64).reshape(-1, i)
-    out = np.empty((bits.shape[0], k), dtype=np.int64)
-    nearest_rows(bits, k, low, _INF_KEY, out)
-    return out.reshape(*dist_m.shape[:-1], k)
+    key = (np.ascontiguousarray(dist_m, dtype=np.float64).view(np.int64) & ~low) | np.arange(i)
+    key.sort(axis=-1)
+    out = np.empty((*dist_m.shape[:-1], k), dtype=np.int64)
+    nearest_pick(key.reshape(-1, i), k, low, _INF_KEY, out.reshape(-1, k))
+    return out
 
 
 class BatchSummary(NamedTuple):
