@@ -748,6 +748,29 @@ def _stale(pos: np.ndarray, seen: np.ndarray, ok: np.ndarray, active: np.ndarray
 stale = compiled(_stale)
 
 
+def _split_columns(rows: np.ndarray, taken: np.ndarray) -> tuple:
+    """The columns of `rows` (F, P) where `taken` (P,), and the others, each in their order
+    (row by row: the array is row-major)."""
+    n = 0
+    for c in range(taken.shape[0]):
+        n += taken[c]
+    out = np.empty((rows.shape[0], n))
+    rest = np.empty((rows.shape[0], taken.shape[0] - n))
+    for f in range(rows.shape[0]):
+        i = r = 0
+        for c in range(taken.shape[0]):
+            if taken[c]:
+                out[f, i] = rows[f, c]
+                i += 1
+            else:
+                rest[f, r] = rows[f, c]
+                r += 1
+    return out, rest
+
+
+split_columns = compiled(_split_columns)
+
+
 _walk = walk if fifo_walk is None else fifo_walk
 fifo = compiled(_fifo)
 outcome = compiled(_outcome)

@@ -72,18 +72,18 @@ def slot_outcomes(
     )  # fmt: skip
 
 
-_INT_FIELDS = ("requester", "slot", "target")
 _KNOWN = TaskOutcomes._fields.index("known_s")
 
 
 def _unpacked(rows: np.ndarray) -> TaskOutcomes:
     """The outcomes of the columns of `rows` (one float64 row per field; the integers and the
     flags are exact in float64)."""
-    cols = dict(zip(TaskOutcomes._fields, rows, strict=True))
-    for name in _INT_FIELDS:
-        cols[name] = cols[name].astype(np.int64)
-    cols["ok"] = cols["ok"].astype(bool)
-    return TaskOutcomes(**cols)
+    req, slot, target, bits, cycles, deadline, ok, delay, energy, known = rows
+    i64 = np.int64
+    return TaskOutcomes(
+        req.astype(i64), slot.astype(i64), target.astype(i64), bits, cycles, deadline,
+        ok.astype(bool), delay, energy, known,
+    )  # fmt: skip
 
 
 class OutcomeMailbox:
@@ -103,9 +103,7 @@ class OutcomeMailbox:
 
     def deliver(self, until_s: float) -> TaskOutcomes:
         """The outcomes known by `until_s` (in the order posted), removed from the box."""
-        due = self._rows[_KNOWN] <= until_s
-        out = self._rows[:, due]
-        self._rows = self._rows[:, ~due]
+        out, self._rows = loops.split_columns(self._rows, self._rows[_KNOWN] <= until_s)
         return _unpacked(out)
 
 

@@ -29,6 +29,7 @@ import numpy as np
 from skyfleet.config import TrustConfig
 from skyfleet.jit import compiled
 from skyfleet.lacnet import kernels
+from skyfleet.lacnet.loops import split_columns
 from skyfleet.lacnet.offloading import round_order
 from skyfleet.trust.audit import AUDIT_TOLERANCE
 from skyfleet.trust.contract import AUDIT_SEVERITY, MIN_ACCUSER_WEIGHT
@@ -88,23 +89,10 @@ def _appended(
 def _split_due(pending: np.ndarray, t: float, block: float) -> tuple:
     """The records released by `t` whose commitment's block is before `block` (columns in
     submission order), the rest, and the earliest release among the rest (inf: none)."""
-    p = pending.shape[1]
-    due = np.empty(p, dtype=np.bool_)
-    n_due = 0
-    for c in range(p):
+    due = np.empty(pending.shape[1], dtype=np.bool_)
+    for c in range(pending.shape[1]):
         due[c] = pending[1, c] <= t and pending[8, c] < block
-        n_due += due[c]
-    d = np.empty((pending.shape[0], n_due))
-    rest = np.empty((pending.shape[0], p - n_due))
-    for f in range(pending.shape[0]):  # row by row: the (9, P) array is row-major
-        i = r = 0
-        for c in range(p):
-            if due[c]:
-                d[f, i] = pending[f, c]
-                i += 1
-            else:
-                rest[f, r] = pending[f, c]
-                r += 1
+    d, rest = split_columns(pending, due)
     earliest = math.inf
     for r in range(rest.shape[1]):
         earliest = rest[1, r] if rest[1, r] < earliest else earliest
