@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from skyfleet.lacnet import loops
 from skyfleet.lacnet.slot import Arrivals, Decision, Offload, Served, Settled
 
 
@@ -61,47 +62,49 @@ def slot_outcomes(
     slot: int, t0_s: float, dec: Decision, arr: Arrivals, off: Offload, sv: Served, st: Settled
 ) -> TaskOutcomes:
     """The outcomes of a slot's tasks, each as its requester will learn it."""
-    b, home = arr.tasks, arr.home
-    n_t = len(b)
-    on_home = np.zeros(n_t, dtype=bool)
-    q = sv.queued_idx
-    on_home[q] = sv.cpu_local[sv.queued_job] == home[q]
-    own_e = off.e_tx_j + off.e_bc_j + st.e_retry_j + np.where(on_home, sv.e_comp_j, 0.0)
+    b = arr.tasks
     return TaskOutcomes(
-        requester=home.astype(np.int64),
-        slot=np.full(n_t, slot, dtype=np.int64),
-        target=dec.target[arr.row],
-        data_bits=b.data_bits.astype(np.float64),
-        cycles=b.cycles.astype(np.float64),
-        deadline_s=b.deadline_s.astype(np.float64),
-        ok=sv.ok.copy(),
-        delay_s=st.delay_s.copy(),
-        energy_j=own_e,
-        known_s=t0_s + st.delay_s,
-    )
+        *loops.outcome_fields(
+            arr.home, arr.row, dec.target, b.data_bits, b.density_cpb, b.deadline_s,
+            sv.queued_idx, sv.queued_job, sv.cpu_local, off.e_tx_j, off.e_bc_j, st.e_retry_j,
+            sv.e_comp_j, sv.ok, st.delay_s, slot, t0_s,
+        )
+    )  # fmt: skip
 
 
-def _take(o: TaskOutcomes, keep: np.ndarray) -> TaskOutcomes:
-    return TaskOutcomes(*(a[keep] for a in o))
+_KNOWN = TaskOutcomes._fields.index("known_s")
+
+
+def _unpacked(rows: np.ndarray) -> TaskOutcomes:
+    """The outcomes of the columns of `rows` (one float64 row per field; the integers and the
+    flags are exact in float64)."""
+    req, slot, target, bits, cycles, deadline, ok, delay, energy, known = rows
+    i64 = np.int64
+    return TaskOutcomes(
+        req.astype(i64), slot.astype(i64), target.astype(i64), bits, cycles, deadline,
+        ok.astype(bool), delay, energy, known,
+    )  # fmt: skip
 
 
 class OutcomeMailbox:
-    """Holds posted outcomes until their requesters learn them (`known_s`)."""
+    """Holds posted outcomes until their requesters learn them (`known_s`), one float64 row per
+    field, so that posting and delivering take a few numpy calls whatever the fields."""
 
     def __init__(self) -> None:
-        self.pending = no_outcomes()
+        self._rows = np.zeros((len(TaskOutcomes._fields), 0))
+
+    @property
+    def pending(self) -> TaskOutcomes:
+        """The outcomes not yet delivered, in the order posted."""
+        return _unpacked(self._rows)
 
     def post(self, new: TaskOutcomes) -> None:
-        self.pending = TaskOutcomes(
-            *(np.concatenate([a, b]) for a, b in zip(self.pending, new, strict=True))
-        )
+        self._rows = np.concatenate([self._rows, np.array(new, dtype=np.float64)], axis=1)
 
     def deliver(self, until_s: float) -> TaskOutcomes:
         """The outcomes known by `until_s` (in the order posted), removed from the box."""
-        due = self.pending.known_s <= until_s
-        out = _take(self.pending, due)
-        self.pending = _take(self.pending, ~due)
-        return out
+        out, self._rows = loops.split_columns(self._rows, self._rows[_KNOWN] <= until_s)
+        return _unpacked(out)
 
 
 __all__ = ["OutcomeMailbox", "TaskOutcomes", "no_outcomes", "slot_outcomes"]

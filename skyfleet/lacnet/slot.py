@@ -12,9 +12,11 @@ over (queues, allocations, the fleet, the chain) and call the phases in order:
 Shapes: per aircraft (E, N, …) arrays, or their flat (E·N, …) rows (row = env·N + aircraft);
 the slot's tasks (T,) flat over all envs, env-major, each env's in the single env's order, with
 their env and row; per job (J,), the tasks that reach a CPU and then each env's DoS fakes. The
-few sequential recursions run on the whole batch: the FIFO CPUs of all envs are one
-`schedule_fifo` call over E·(N+1) CPUs (envs share no CPU, so one walk serves them all in each
-env's own order), the fleets one `KinematicFleet` step, the ratings one `lacnet.ratings` walk.
+few sequential recursions run on the whole batch: the FIFO CPUs of all envs are one walk
+(`schedule_fifo`'s, inside `loops.serve`) over E·(N+1) CPUs (envs share no CPU, so one walk
+serves them all in each env's own order), the fleets one `KinematicFleet` step, the ratings one
+`lacnet.ratings` walk. A phase's arithmetic over the flat arrays is a loop of `lacnet.loops`
+where numpy would spend more on its calls than on the numbers.
 The random draws come from `lacnet.draws.SlotDraws`: in exact mode each env's from its own
 streams, so env e of a batch is the single env of the same seed, bit for bit.
 """
@@ -38,6 +40,7 @@ from skyfleet.config import (
 from skyfleet.flight.guidance import velocity_command
 from skyfleet.flight.kinematics import KinematicFleet
 from skyfleet.flight.propulsion import propulsion_power_w
+from skyfleet.lacnet import loops
 from skyfleet.lacnet.adversaries import BYZANTINE, HONEST, SELFISH, Adversaries
 from skyfleet.lacnet.chain import ChainModel, ChainTick, Offloads, Outcomes
 from skyfleet.lacnet.draws import SlotDraws
@@ -53,9 +56,6 @@ from skyfleet.lacnet.observe import (
 )
 from skyfleet.lacnet.offloading import (
     Schedule,
-    computation_energy_j,
-    schedule_fifo,
-    transmission_energy_j,
 )
 from skyfleet.lacnet.tasks import TaskBatch
 
@@ -183,19 +183,14 @@ class Association:
         self, a2g: channel.A2GChannel, pos: np.ndarray, dev_flat: np.ndarray, active: np.ndarray
     ) -> np.ndarray:
         """The aircraft of each active device (env·M + device, (A,))."""
-        e, m = self.assoc.shape
-        moved = (pos != self.pos).any(axis=(1, 2))
-        if moved.any():
-            self.ok[moved] = False
-            self.pos[moved] = pos[moved]
-        ok_flat = self.ok.ravel()
-        miss = active[~ok_flat[active]]
+        m = self.assoc.shape[1]
+        miss = loops.stale(pos, self.pos, self.ok, active)
         if miss.size:
             mean_g = a2g.mean_gain_fleets(
                 np.take(pos, miss // m, axis=0), np.take(dev_flat, miss, axis=0)
             )
             self.assoc.ravel()[miss] = np.argmax(mean_g, axis=1)
-            ok_flat[miss] = True
+            self.ok.ravel()[miss] = True
         return self.assoc.ravel()[active]
 
 
@@ -217,33 +212,18 @@ def arrive(
     e, n = pos_enu_m.shape[:2]
     m = cfg.n_devices
     counts = draws.poisson(draws.task, dev_rate)
-    per_env = counts.sum(axis=1)
+    device, t_env, col, active, act_env, per_env, act_per_env = loops.task_index(counts)
     bits, dens, dl = draws.tasks(draws.task, per_env, cfg)
-    flat_counts = counts.ravel()
-    dev_g = np.repeat(np.arange(e * m), flat_counts)  # env·M + device of each task
-    t_env = dev_g // m
-    seen = flat_counts > 0
-    active = np.flatnonzero(seen)  # env·M + device of each active device, env-major
-    col = (np.cumsum(seen) - 1)[dev_g]
     dev_flat = dev_pos_enu_m.reshape(e * m, 3)
     dev_a = np.take(dev_flat, active, axis=0)  # (take: rows faster than fancy indexing)
     home_a = assoc.of(a2g, pos_enu_m, dev_flat, active)
-    act_env = active // m
     uav_a = np.take(pos_enu_m.reshape(e * n, 3), act_env * n + home_a, axis=0)
     dist, elev = a2g.pair_geometry(uav_a, dev_a)
-    link = a2g.sample_from_draws(dist, elev, *draws.a2g(np.bincount(act_env, minlength=e)))
-    up_rate = channel.shannon_rate_bps(
-        comms.bandwidth_hz, comms.p_device_w, link.gain_lin[col], noise_w
-    )
-    home = home_a[col]
+    link = a2g.sample_from_draws(dist, elev, *draws.a2g(act_per_env))
+    home, row, gain = loops.task_links(col, home_a, link.gain_lin, t_env, n)
+    up_rate = channel.shannon_rate_bps(comms.bandwidth_hz, comms.p_device_w, gain, noise_w)
     return Arrivals(
-        TaskBatch(dev_g - t_env * m, bits, dens, dl),
-        t_env,
-        home,
-        t_env * n + home,
-        bits * dens,
-        bits / up_rate,
-        per_env,
+        TaskBatch(device, bits, dens, dl), t_env, home, row, bits * dens, bits / up_rate, per_env
     )
 
 
@@ -374,26 +354,21 @@ def decide(
     target = np.asarray(target, dtype=np.int64).reshape(e, -1)
     n = target.shape[1]
     control = np.asarray(control, dtype=np.float64).reshape(e, n, 4)
-    if not np.all(np.isfinite(control)):
-        control = np.where(np.isfinite(control), control, 0.0)
-    ctrl = np.minimum(np.maximum(control, ctrl_low.reshape(-1, n, 4)), ctrl_high.reshape(-1, n, 4))
-    t_ok = (target >= 0) & (target <= k)
-    slot_idx = np.minimum(np.maximum(target, 0), k)
-    r_ar = np.arange(e * n)
-    valid = t_ok & (mask.ravel()[r_ar * (k + 1) + slot_idx.ravel()] == 1).reshape(e, n)
-    slot_idx = np.where(valid, slot_idx, 0)
-    nb = nbr.ravel()[r_ar * k + np.maximum(slot_idx - 1, 0).ravel()].reshape(e, n)
-    own = np.arange(n) if own_id is None else np.asarray(own_id).reshape(e, n)
-    chosen = np.where(slot_idx > 0, nb, own).ravel()
+    own = np.arange(n)[None] if own_id is None else np.asarray(own_id).reshape(e, n)
+    ctrl = np.empty((e * n, 4))
+    slot_idx = np.empty(e * n, dtype=np.int64)
+    chosen = np.empty(e * n, dtype=np.int64)
+    provider = np.empty(e * n, dtype=np.int64)
+    n_invalid = np.empty(e, dtype=np.int64)
+    loops.decide(
+        target, control, ctrl_low.reshape(-1, n, 4), ctrl_high.reshape(-1, n, 4), mask.ravel(),
+        nbr.ravel(), k, owner.ravel(), owner.shape[1], own, ctrl, slot_idx, chosen, provider,
+        n_invalid,
+    )  # fmt: skip
     return Decision(
-        ctrl[..., :2].reshape(e * n, 2),
-        ctrl[..., 2].ravel(),
-        np.ascontiguousarray(ctrl[..., 3]).ravel(),
-        chosen,
-        owner.ravel()[(r_ar // n) * owner.shape[1] + chosen],
-        np.count_nonzero(~valid, axis=1),
-        slot_idx.ravel(),
-    )
+        ctrl[:, :2].copy(), ctrl[:, 2].copy(), ctrl[:, 3].copy(), chosen, provider, n_invalid,
+        slot_idx,
+    )  # fmt: skip
 
 
 class Offload(NamedTuple):
@@ -439,16 +414,13 @@ def offload(
 ) -> Offload:
     """Send every task over the A2A link at its home's power; providers behave (Byzantine ones
     drop or tamper, selfish ones free-ride while attacking: `Adversaries.provider_behaviour`)."""
-    n = fr.n
-    te, home, row = arr.env, arr.home, arr.row
+    te, home = arr.env, arr.home
     n_t = home.size
-    p_tx = dec.p_tx_w[row]
-    prov_id = dec.provider_id[row]
-    prov = dec.provider[row]
-    off = prov != home
-    pair = fr.pair[home, prov]
-    tx_rate = channel.shannon_rate_bps(comms.bandwidth_hz, p_tx, links.gain_pad[te, pair], noise_w)
-    tx_s = np.where(off, arr.tasks.data_bits / np.maximum(tx_rate, 1.0), 0.0)
+    p_tx, prov_id, prov, prow, off, pair, gain = loops.offload_links(
+        te, home, arr.row, dec.p_tx_w, dec.provider_id, dec.provider, fr.pair, links.gain_pad,
+        fr.n,
+    )  # fmt: skip
+    tx_rate = channel.shannon_rate_bps(comms.bandwidth_hz, p_tx, gain, noise_w)
     t_bc = np.zeros(n_t)
     e_bc = np.zeros(n_t)
     if chain.enabled and off.any():
@@ -456,16 +428,11 @@ def offload(
         snr = p_off * links.mean_pad[te[off], pair[off]] / noise_w
         t_bc[off], e_bc[off] = chain.task_overhead(snr, p_off, tx_rate[off])
     u = draws.random(draws.beh, arr.per_env)
-    attacking = rl.first.attacking(slot)
-    prow = te * n + prov
-    role = rl.role.ravel()[prow]
-    byz = (role == BYZANTINE) & attacking
-    b_drop = byz & (u < acfg.p_drop)
-    b_tamper = byz & ~b_drop & (u < acfg.p_drop + acfg.p_tamper)
-    selfish = (role == SELFISH) & attacking
-    cpu_frac = np.where(selfish, acfg.selfish_cpu_fraction, 1.0)
-    dropped = off & b_drop
-    tampered = off & b_tamper
+    tx_s, e_tx, dropped, tampered, cpu_frac, queued, arrival, deadline_abs = loops.offload_fate(
+        off, rl.role.ravel()[prow], u, p_tx, tx_rate, arr.tasks.data_bits, arr.upload_s,
+        arr.tasks.deadline_s, t_bc, rl.first.attacking(slot), BYZANTINE, SELFISH, acfg.p_drop,
+        acfg.p_tamper, acfg.selfish_cpu_fraction, t0_s,
+    )  # fmt: skip
     return Offload(
         provider_id=prov_id,
         provider=prov,
@@ -473,15 +440,15 @@ def offload(
         offloaded=off,
         tx_rate_bps=tx_rate,
         tx_s=tx_s,
-        e_tx_j=transmission_energy_j(p_tx, tx_s),
+        e_tx_j=e_tx,
         t_bc_s=t_bc,
         e_bc_j=e_bc,
         dropped=dropped,
         tampered=tampered,
-        cpu_fraction=np.where(off, cpu_frac, 1.0),
-        queued=~(dropped | tampered),
-        arrival_s=t0_s + arr.upload_s + tx_s,
-        deadline_abs_s=t0_s + arr.tasks.deadline_s - t_bc,
+        cpu_fraction=cpu_frac,
+        queued=queued,
+        arrival_s=arrival,
+        deadline_abs_s=deadline_abs,
     )
 
 
@@ -506,26 +473,17 @@ def flood(
 ) -> Flood:
     """Fake requests flooded by each attacking Byzantine aircraft (Poisson counts) at its
     highest-reputation neighbour (`rep` (E, I)); the fake tasks drawn as real ones."""
-    e, n, k = fr.e, fr.n, fr.k
+    e = fr.e
     byz = rl.byzantine
     nb = byz.shape[1]
     empty = Flood(*(np.zeros(0, dtype=np.int64),) * 2, *(np.zeros(0),) * 2)
     if not (rl.first.attacking(slot) and acfg.dos_tasks_per_slot > 0 and nb):
         return empty
     cnt = draws.poisson(draws.dos, np.full((e, nb), float(acfg.dos_tasks_per_slot)))
-    dos = np.zeros((e, n), dtype=np.int64)
-    dos[np.arange(e)[:, None], byz] = cnt
-    nbr_ok = nbr >= 0
-    nb_rep = np.where(nbr_ok, rep.ravel()[fr.off_id + np.maximum(nbr, 0)], -np.inf)
-    best = nbr.reshape(-1, k)[fr.row_ar, np.argmax(nb_rep, axis=2).ravel()].reshape(e, n)
-    att = (dos > 0) & nbr_ok.any(axis=2)
-    if not att.any():
+    f_env, f_prov, per_env = loops.flood_targets(cnt, byz, nbr, rep, fr.identity_owner)
+    if not f_env.size:
         return empty
-    ae, ai = np.nonzero(att)
-    reps = dos[ae, ai]
-    f_env = np.repeat(ae, reps)
-    f_prov = np.repeat(fr.identity_owner[ae, best[ae, ai]], reps)
-    bits, dens, dl = draws.tasks(draws.dos, np.bincount(f_env, minlength=e), cfg)
+    bits, dens, dl = draws.tasks(draws.dos, per_env, cfg)
     return Flood(f_env, f_prov, bits * dens, dl)
 
 
@@ -574,70 +532,31 @@ def serve(
     requester then computes itself; DoS fake jobs a victim declines are discarded (virtual CPU
     N)."""
     e, n = fr.e, fr.n
-    te, home, row = arr.env, arr.home, arr.row
-    n_t = home.size
-    prov, prow = off.provider, off.provider_row
-    q_idx = np.flatnonzero(off.queued)
-    cpus = n + 1
-    q_env = te[q_idx]
-    j_prov = q_env * cpus + prov[q_idx]
-    j_arr = off.arrival_s[q_idx]
-    j_cyc = arr.cycles[q_idx]
-    j_f = f_alloc_hz[prow[q_idx]] * off.cpu_fraction[q_idx]
-    j_dl = off.deadline_abs_s[q_idx]
-    j_adm = off.offloaded[q_idx] & admission[j_prov]
-    j_fb = q_env * cpus + home[q_idx]
-    j_fb_f = f_alloc_hz[row[q_idx]]
-    nq = q_idx.size
-    if fl.env.size:
-        fp = fl.env * cpus + fl.provider
-        order = np.argsort(np.concatenate([q_env, fl.env]), kind="stable")
-        j_env = np.concatenate([q_env, fl.env])[order]
-        j_prov = np.concatenate([j_prov, fp])[order]
-        j_arr = np.concatenate([j_arr, np.full(fp.size, t0_s)])[order]
-        j_cyc = np.concatenate([j_cyc, fl.cycles])[order]
-        j_f = np.concatenate([j_f, f_alloc_hz[fl.env * n + fl.provider]])[order]
-        j_dl = np.concatenate([j_dl, t0_s + fl.deadline_s])[order]
-        j_adm = np.concatenate([j_adm, admission[fp]])[order]
-        j_fb = np.concatenate([j_fb, fl.env * cpus + n])[order]
-        j_fb_f = np.concatenate([j_fb_f, np.full(fp.size, 1e30)])[order]
-        pos_of = np.empty(order.size, dtype=np.int64)
-        pos_of[order] = np.arange(order.size)
-        q_job = pos_of[:nq]  # job index of each queued task
-    else:
-        j_env = q_env
-        q_job = np.arange(nq)
     busy = np.concatenate([busy_until_s, np.full((e, 1), t0_s)], axis=1).ravel()
-    sched = schedule_fifo(
-        j_prov, j_arr, j_cyc, j_f, j_dl, busy, j_adm, j_fb, j_fb_f, DECLINE_NOTICE_S
-    )
-    cpu_local = sched.cpu % cpus
-    on_fleet = cpu_local < n
-    e_comp_jobs = np.where(
-        on_fleet, computation_energy_j(kappa, sched.f_hz, sched.cycles_done), 0.0
-    )
-    e_comp = np.zeros(n_t)
-    e_comp[q_idx] = e_comp_jobs[q_job]
-    finish = np.full(n_t, np.inf)
-    finish[q_idx] = sched.finish_s[q_job]
-    declined = np.zeros(n_t, dtype=bool)
-    declined[q_idx] = sched.declined[q_job]
-    latency = finish - t0_s + np.where(declined, 0.0, off.t_bc_s)
-    ok = off.queued & (latency <= arr.tasks.deadline_s + 1e-9)
+    b = arr.tasks
+    j_env, q_idx, q_job, *sch, cpu_local, on_fleet, e_job, e_comp, declined, lat, ok, acc = (
+        loops.serve(
+            arr.env, arr.home, arr.row, arr.cycles, b.deadline_s, off.queued, off.offloaded,
+            off.provider, off.provider_row, off.arrival_s, off.cpu_fraction, off.deadline_abs_s,
+            off.t_bc_s, fl.env, fl.provider, fl.cycles, fl.deadline_s, f_alloc_hz, admission,
+            busy, t0_s, kappa, n, DECLINE_NOTICE_S,
+        )
+    )  # fmt: skip
+    sched = Schedule(*sch)
     return Served(
         schedule=sched,
         queued_idx=q_idx,
         queued_job=q_job,
         job_env=j_env,
         cpu_local=cpu_local,
-        busy_until_s=busy.reshape(e, cpus)[:, :n].copy(),
+        busy_until_s=busy.reshape(e, n + 1)[:, :n].copy(),
         on_fleet=on_fleet,
-        e_comp_job_j=e_comp_jobs,
+        e_comp_job_j=e_job,
         e_comp_j=e_comp,
         declined=declined,
-        latency_s=latency,
+        latency_s=lat,
         ok=ok,
-        accepted=off.offloaded & ~declined,
+        accepted=acc,
     )
 
 
@@ -656,12 +575,12 @@ def settle(
     """The failure rule: the requester learns of a failure at T^max (at once for a detected
     tamper) and recomputes the task itself at full speed — charged, not queued
     (`cpu_max_hz` (E·N,))."""
-    cycles = arr.cycles
-    cpu_home = cpu_max_hz[arr.row]
-    detect = np.where(off.tampered, off.arrival_s - t0_s, arr.tasks.deadline_s)
-    retry_s = cycles / cpu_home
-    e_retry = np.where(sv.ok, 0.0, computation_energy_j(kappa, cpu_home, cycles))
-    return Settled(detect, np.where(sv.ok, sv.latency_s, detect + retry_s), e_retry)
+    return Settled(
+        *loops.settle(
+            arr.row, arr.cycles, arr.tasks.deadline_s, off.tampered, off.arrival_s, sv.ok,
+            sv.latency_s, cpu_max_hz, t0_s, kappa,
+        )
+    )  # fmt: skip
 
 
 def record(
@@ -680,38 +599,17 @@ def record(
     accepted = sv.accepted
     if not accepted.any():
         return task_seq
-    ok, tampered = sv.ok, off.tampered
-    n_t, q_idx, q_job, sched = arr.home.size, sv.queued_idx, sv.queued_job, sv.schedule
-    a = np.flatnonzero(accepted)
-    prow = off.provider_row[a]
-    cycles = arr.cycles[a]
-    offl = Offloads(
-        task_id=task_seq + np.arange(a.size),
-        requester=arr.home[a],
-        provider=off.provider_id[a],
-        cycles=cycles,
-        price=cycles / 1e9,
-        f_commit_hz=dec.f_alloc_hz[prow],
-        p_tx_w=dec.p_tx_w[prow],
-        env=arr.env[a],
-    )
+    sched = sv.schedule
+    req, prov, cycles, f_commit, p_tx, env, time_s, ok, met, hash_ok, t_comp = loops.record(
+        accepted, arr.env, arr.home, arr.cycles, off.provider_id, off.provider_row,
+        dec.f_alloc_hz, dec.p_tx_w, sv.ok, off.tampered, sv.latency_s, st.detect_s,
+        sv.queued_idx, sv.queued_job, sched.on_time, sched.start_s, sched.finish_s, t0_s,
+    )  # fmt: skip
+    m = req.size
+    offl = Offloads(task_seq + np.arange(m), req, prov, cycles, cycles / 1e9, f_commit, p_tx, env)
     chain.commit(slot, offl)
-    returned = np.zeros(n_t, dtype=bool)
-    returned[q_idx] = sched.on_time[q_job]
-    t_service = np.zeros(n_t)
-    t_service[q_idx] = sched.finish_s[q_job] - sched.start_s[q_job]
-    chain.submit(
-        slot,
-        offl,
-        Outcomes(
-            time_s=np.where(ok, t0_s + sv.latency_s, t0_s + st.detect_s)[a],
-            ok=ok[a],
-            deadline_met=(ok | tampered)[a],
-            hash_ok=~tampered[a],
-            t_compute_s=np.where(returned, t_service, 0.0)[a],
-        ),
-    )
-    return task_seq + a.size
+    chain.submit(slot, offl, Outcomes(time_s, ok, met, hash_ok, t_comp))
+    return task_seq + m
 
 
 def forge(chain: ChainModel, rl: Roles, slot: int, sybil_identities: int) -> None:
@@ -767,13 +665,10 @@ def energy(
     fr: Frame, e_prop_j: np.ndarray, arr: Arrivals, off: Offload, sv: Served, st: Settled
 ) -> Energy:
     """Per task and per aircraft; a job on the virtual CPU costs nothing."""
-    n, rows = fr.n, fr.rows
-    task_e = off.e_tx_j + sv.e_comp_j + off.e_bc_j + st.e_retry_j
-    e_uav = (
-        e_prop_j.ravel()
-        + np.bincount(arr.row, off.e_tx_j + off.e_bc_j + st.e_retry_j, rows)
-        + np.bincount(sv.job_env * n + np.minimum(sv.cpu_local, n - 1), sv.e_comp_job_j, rows)
-    )
+    task_e, e_uav = loops.energy(
+        arr.row, off.e_tx_j, sv.e_comp_j, off.e_bc_j, st.e_retry_j, sv.job_env, sv.cpu_local,
+        sv.e_comp_job_j, e_prop_j.ravel(), fr.n,
+    )  # fmt: skip
     return Energy(task_e, e_uav, e_prop_j)
 
 
@@ -797,17 +692,16 @@ def reward(
     chain_enabled: bool,
 ) -> Reward:
     """`rep` (E, I): the reputations at decision time."""
-    rows, row, o = fr.rows, arr.row, off.offloaded
-    d_cost = np.bincount(
-        row, np.where(sv.ok, sv.latency_s, rw.fail_delay_factor * arr.tasks.deadline_s), rows
-    )
-    trust_term = np.zeros(rows)
+    o = off.offloaded
+    r_prov = np.zeros(0)
     if chain_enabled and o.any():
         r_prov = rep.ravel()[arr.env * fr.n_id + off.provider_id]
-        trust_term = np.bincount(row[o], r_prov[o], rows)
-    rewards = -(rw.w_d * d_cost / rw.delay_ref_s + rw.w_e * e_uav_j / rw.energy_ref_j)
-    rewards += rw.w_r * trust_term
-    return Reward(d_cost, trust_term, rewards)
+    return Reward(
+        *loops.reward(
+            arr.row, sv.ok, sv.latency_s, arr.tasks.deadline_s, r_prov, o, e_uav_j,
+            rw.fail_delay_factor, rw.w_d, rw.delay_ref_s, rw.w_e, rw.energy_ref_j, rw.w_r,
+        )
+    )  # fmt: skip
 
 
 def count(
@@ -825,24 +719,15 @@ def count(
     capacity_cycles: np.ndarray,
 ) -> None:
     """Add the slot to the episode metrics (`held` (E, N), `capacity_cycles` (E,))."""
-    e, te, o = fr.e, arr.env, off.offloaded
+    counts, sums, by_req, ok_by_req = loops.count(
+        arr.env, arr.row, sv.ok, st.delay_s, en.task_j, off.offloaded, off.provider_row,
+        off.provider_id, arr.cycles, rl.malicious.ravel(), rep.ravel(), fr.n_id, sv.job_env,
+        sv.on_fleet, sv.schedule.cycles_done, fl.env, held.reshape(fr.e, fr.n),
+    )  # fmt: skip
     metrics.add(
-        te,
-        arr.row,
-        sv.ok,
-        st.delay_s,
-        en.task_j,
-        o,
-        o & rl.malicious.ravel()[off.provider_row],
-        rep.ravel()[te * fr.n_id + off.provider_id],
-        en.uav_j.reshape(e, fr.n),
-        en.propulsion_j,
-        np.count_nonzero(held.reshape(e, fr.n), axis=1),
-        np.bincount(fl.env, minlength=e),
-        np.bincount(sv.job_env[sv.on_fleet], sv.schedule.cycles_done[sv.on_fleet], e),
+        counts, sums, by_req, ok_by_req, en.uav_j.reshape(fr.e, fr.n), en.propulsion_j,
         capacity_cycles,
-        np.bincount(te, arr.cycles, e),
-    )
+    )  # fmt: skip
 
 
 def chain_tick(
