@@ -276,7 +276,7 @@ observe_rows = compiled(_observe_rows)
 @functools.lru_cache(maxsize=16)
 def _columns(layout: ObsLayout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The feature behind each of the layout's own, batch and neighbour columns."""
-    return tuple(
+    own, batch, nbr = (
         np.array([known.index(name) for name in names], dtype=np.int64)
         for names, known in (
             (layout.own_names, OWN_FEATURES),
@@ -284,6 +284,7 @@ def _columns(layout: ObsLayout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             (layout.nbr_names, NBR_FEATURES),
         )
     )
+    return own, batch, nbr
 
 
 @functools.lru_cache(maxsize=16)
