@@ -95,6 +95,10 @@ def test_nodes_in_namespaces_of_their_own_fly_offload_and_agree_on_one_ledger(tm
          "--seed", str(SEED)],
         check=True, capture_output=True, timeout=60,
     )  # fmt: skip
+    subprocess.run(  # the nodes' compiled kernels, compiled and cached once first
+        [sys.executable, "-m", "skyfleet", "run", *SET, "--seed", str(SEED), "--slots", "2"],
+        check=True, capture_output=True, timeout=300,
+    )  # fmt: skip
     hosts = Hosts(os.urandom(2).hex())
     procs: list[subprocess.Popen] = []
     try:

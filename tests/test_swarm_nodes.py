@@ -63,6 +63,13 @@ def run_by_hand(d, kill: int | None = None, kill_after_s: float = 0.0) -> dict:
     assert issued.returncode == 0, issued.stderr
     key = d / "vehicle.key"
     key.write_bytes(os.urandom(32))
+    # the compiled kernels the nodes call, compiled and cached first (a fresh checkout would
+    # otherwise compile them in every program at once while the start comes closer)
+    warm = subprocess.run(
+        [sys.executable, "-m", "skyfleet", "run", *SET, "--seed", str(SEED), "--slots", "2"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert warm.returncode == 0, warm.stderr
     base = 20000 + int.from_bytes(os.urandom(2), "big") % 20000 // 10 * 10
     mesh = _free_block(N + 2)
     sitl = _cli(

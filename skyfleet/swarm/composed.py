@@ -104,7 +104,18 @@ class NodeSwarm:
         out["cpu_s_per_vehicle"] = [round(x, 2) for x in vehicle_cpu]
         return out
 
+    def _warm_up(self, d: Path) -> None:
+        """One short fast-path episode of the scenario first: it compiles (and caches) the
+        kernels every node calls, so that N nodes do not compile them at once (≈ 30 s of CPU
+        each on a fresh install) while their start comes closer."""
+        subprocess.run(
+            [sys.executable, "-m", "skyfleet", "run", "--scenario", str(d / "scenario.toml"),
+             "--seed", str(self.seed), "--slots", "2", "--scheme", "greedy"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600, check=False,
+        )  # fmt: skip
+
     def _programs(self, d: Path, vehicles: VehicleProcesses, ledgers: Path):
+        self._warm_up(d)
         mesh = free_port_block(self.n + 2)
         start = time.time() + LEAD_S + LEAD_PER_NODE_S * self.n
         common = ["--scenario", str(d / "scenario.toml"), "--seed", str(self.seed)]
