@@ -40,24 +40,49 @@ def x25(data: bytes, crc: int = 0xFFFF) -> int:
     return crc
 
 
+EXTENSIONS: dict[str, set[str]] = {}
+"""Per message: the fields declared after its <extensions/> tag (MAVLink 2 extensions)."""
+
+
 def fields_of(msg: ET.Element) -> list[tuple[str, str, int]]:
-    """(base type, name, array length or 0) in declaration order."""
-    out = []
-    for f in msg.findall("field"):
+    """(base type, name, array length or 0) in declaration order; the names of the fields
+    after <extensions/> go to `EXTENSIONS`."""
+    out, ext = [], False
+    extensions = EXTENSIONS.setdefault(msg.get("name", ""), set())
+    for f in msg:
+        if f.tag == "extensions":
+            ext = True
+            continue
+        if f.tag != "field":
+            continue
         m = re.fullmatch(r"(\w+)(?:\[(\d+)\])?", f.get("type", ""))
         assert m, f.get("type")
         out.append((m.group(1), f.get("name", ""), int(m.group(2) or 0)))
+        if ext:
+            extensions.add(f.get("name", ""))
     return out
 
 
-def wire_order(fields):
-    """Fields sorted by element size, largest first (stable: declaration order within a size)."""
-    return sorted(fields, key=lambda f: -TYPES[f[0]][1])
+def _base_count(fields, name: str) -> int:
+    """How many of message `name`'s fields (declaration order) come before <extensions/>."""
+    return len(fields) - len(EXTENSIONS.get(name, ()))
+
+
+def wire_order(fields, name: str = ""):
+    """The base fields sorted by element size, largest first (stable: declaration order within
+    a size), then the extension fields in declaration order (the MAVLink 2 spec)."""
+    n = _base_count(fields, name)
+    return sorted(fields[:n], key=lambda f: -TYPES[f[0]][1]) + list(fields[n:])
+
+
+def base_fields(fields, name: str):
+    """The fields CRC_EXTRA covers: those before <extensions/>."""
+    return fields[: _base_count(fields, name)]
 
 
 def crc_extra(name: str, fields) -> int:
     crc = x25(name.encode() + b" ")
-    for base, fname, n in wire_order(fields):
+    for base, fname, n in wire_order(base_fields(fields, name)):
         crc = x25(f"{base} {fname} ".encode(), crc)
         if n:
             crc = x25(bytes([n]), crc)
@@ -85,7 +110,7 @@ def values_for(fields) -> dict:
 
 def hand_frame(msgid: int, name: str, fields, vals: dict, seq: int, sysid: int, comp: int):
     payload = b""
-    for base, fname, n in wire_order(fields):
+    for base, fname, n in wire_order(fields, name):
         code = TYPES[base][0]
         if n:
             payload += struct.pack(f"<{n}{code}", *vals[fname])

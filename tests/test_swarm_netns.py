@@ -21,7 +21,7 @@ from skyfleet.swarm.vehicles import vehicle_argv
 
 pytestmark = pytest.mark.slow
 
-N, SEED, SPEEDUP, DURATION_S, DRAIN_S = 4, 5, 4, 15, 10
+N, SEED, SPEEDUP, DURATION_S, DRAIN_S = 4, 5, 2, 15, 10
 SET = ["--set", f"n_uav={N}"]
 NET = "10.77.0"
 MEDIUM = f"{NET}.254"

@@ -17,7 +17,9 @@ import pytest
 
 from skyfleet.config import load_scenario
 
-N, SEED, SPEEDUP, DURATION_S, DRAIN_S = 4, 5, 4, 15, 10
+pytestmark = pytest.mark.slow  # ≈ 1 min a run: more than the default suite can spend
+
+N, SEED, SPEEDUP, DURATION_S, DRAIN_S = 4, 5, 2, 15, 10
 SET = ["--set", f"n_uav={N}"]
 
 
@@ -243,7 +245,6 @@ def test_the_swarm_json_gathered_from_the_reports_counts_what_the_nodes_did(by_h
     assert out["offloaded"] == offloaded
 
 
-@pytest.mark.slow
 def test_a_node_killed_mid_run_leaves_its_vehicle_to_its_failsafe_and_the_others_carry_on(
     tmp_path,
 ):

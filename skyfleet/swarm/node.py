@@ -177,6 +177,21 @@ class Node:
         f.take_off(self.world.pos_enu_m[self.i : self.i + 1, 2])
         f.restart_setpoint_count()
         f.traffic = self._traffic
+        self._warm()
+
+    def _warm(self) -> None:
+        """Run one observation, decision and velocity command before the start: the compiled
+        kernels they call load (or compile) now, not in the first slot, where a second's stall
+        would cost the setpoint stream its schedule."""
+        a, fc = self.agent, self.sc.flight
+        pos, vel = self._own()
+        view = a.observe(0.0, pos, vel)
+        _, control = self.decider.act(view.obs, view.mask)
+        velocity_command(
+            fc.trajectory, np.asarray(control[None, :2], dtype=float), pos[None, :2],
+            self.station, fc.v_max_mps, self.orbit_limit, self.dt,
+        )  # fmt: skip
+        a.view = None
 
     def _heard(self) -> tuple[list[int], np.ndarray, np.ndarray]:
         """The neighbours heard lately, and where they are now (their beacons, extrapolated)."""
