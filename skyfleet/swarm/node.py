@@ -164,6 +164,7 @@ class Node:
         """Connect to the own autopilot and take it over in guided mode at the launch altitude
         (as `skyfleet fly` does: from the ground, or in the air)."""
         cfg, sc = self.cfg, self.sc
+        self._warm()  # before the vehicle is ours: nothing heartbeats to it while this runs
         keys = None if cfg.vehicle_key is None else [cfg.vehicle_key]
         self.fleet = f = MavlinkFleet(
             [cfg.vehicle],
@@ -177,14 +178,15 @@ class Node:
         f.take_off(self.world.pos_enu_m[self.i : self.i + 1, 2])
         f.restart_setpoint_count()
         f.traffic = self._traffic
-        self._warm()
 
     def _warm(self) -> None:
-        """Run one observation, decision and velocity command before the start: the compiled
-        kernels they call load (or compile) now, not in the first slot, where a second's stall
-        would cost the setpoint stream its schedule."""
+        """Run one observation, decision and velocity command (at the launch position) before
+        the vehicle is taken over: the compiled kernels they call load (or compile) now — not
+        in the first slot, where a second's stall costs the setpoint stream its schedule, nor
+        after the take-over, where seconds without a heartbeat trip the vehicle's GCS
+        failsafe (16 nodes loading at once did: two vehicles went RTL before the start)."""
         a, fc = self.agent, self.sc.flight
-        pos, vel = self._own()
+        pos, vel = self.world.pos_enu_m[self.i].copy(), np.zeros(3)
         view = a.observe(0.0, pos, vel)
         _, control = self.decider.act(view.obs, view.mask)
         velocity_command(
