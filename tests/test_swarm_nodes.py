@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -16,30 +15,12 @@ import time
 import pytest
 
 from skyfleet.config import load_scenario
+from skyfleet.swarm.vehicles import free_base_port
 
 pytestmark = pytest.mark.slow  # ≈ 1 min a run: more than the default suite can spend
 
 N, SEED, SPEEDUP, DURATION_S, DRAIN_S = 4, 5, 2, 15, 10
 SET = ["--set", f"n_uav={N}"]
-
-
-def _free_block(n: int) -> int:
-    """A port P with P..P+n-1 free for UDP on 127.0.0.1."""
-    for _ in range(200):
-        p = 20000 + int.from_bytes(os.urandom(2), "big") % 30000
-        socks = []
-        try:
-            for q in range(p, p + n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", q))
-            return p
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port block")
 
 
 def _cli(*args: str, **kw) -> subprocess.Popen:
@@ -72,8 +53,8 @@ def run_by_hand(d, kill: int | None = None, kill_after_s: float = 0.0) -> dict:
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert warm.returncode == 0, warm.stderr
-    base = 20000 + int.from_bytes(os.urandom(2), "big") % 20000 // 10 * 10
-    mesh = _free_block(N + 2)
+    base = free_base_port(N)
+    mesh = free_base_port(N + 2, stride=1)
     sitl = _cli(
         "sitl", "--vehicles", str(N), *SET, "--seed", str(SEED), "--speedup", str(SPEEDUP),
         "--base-port", str(base), "--signing-key", str(key),

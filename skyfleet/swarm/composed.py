@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -30,31 +28,12 @@ from skyfleet.lacnet.world import World
 from skyfleet.swarm.kit import issue, node_dir
 from skyfleet.swarm.offload import Outcome, Task
 from skyfleet.swarm.tally import Tally
-from skyfleet.swarm.vehicles import VehicleProcesses
+from skyfleet.swarm.vehicles import VehicleProcesses, free_base_port
 
 LEAD_S = 20.0
 """Wall seconds from launching the programs to the swarm's start, plus `LEAD_PER_NODE_S` a
 node: every node takes its vehicle over before the start (a late one joins at the next slot)."""
 LEAD_PER_NODE_S = 1.5
-
-
-def free_port_block(n: int) -> int:
-    """A port P with P..P+n-1 free for UDP on 127.0.0.1 (the medium's ports)."""
-    for _ in range(500):
-        p = 20000 + int.from_bytes(os.urandom(2), "big") % 40000
-        socks: list[socket.socket] = []
-        try:
-            for q in range(p, p + n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", q))
-            return p
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError(f"no free range of {n} UDP ports on 127.0.0.1")
 
 
 class NodeSwarm:
@@ -116,7 +95,7 @@ class NodeSwarm:
 
     def _programs(self, d: Path, vehicles: VehicleProcesses, ledgers: Path):
         self._warm_up(d)
-        mesh = free_port_block(self.n + 2)
+        mesh = free_base_port(self.n + 2, stride=1)  # the medium: PORT, PORT + 1 + j
         start = time.time() + LEAD_S + LEAD_PER_NODE_S * self.n
         common = ["--scenario", str(d / "scenario.toml"), "--seed", str(self.seed)]
         common += ["--start", repr(start), "--speedup", repr(float(self.speedup))]

@@ -25,17 +25,18 @@ from skyfleet.config import Scenario
 from skyfleet.flight.geo import enu_to_geodetic
 
 
-def free_base_port(n: int, rng: random.Random | None = None) -> int:
-    """A base port P with P, P + 10, …, P + 10(n − 1) free for UDP on 127.0.0.1."""
+def free_base_port(n: int, rng: random.Random | None = None, stride: int = 10) -> int:
+    """A base port P with P, P + stride, …, P + stride (n − 1) free for UDP on 127.0.0.1 (the
+    vehicles' ports 10 apart; a medium's, `stride` 1, side by side)."""
     rng = rng or random.Random()
     for _ in range(200):
-        base = rng.randrange(20000, 60000 - 10 * n)
+        base = rng.randrange(20000, 60000 - stride * n)
         socks: list[socket.socket] = []
         try:
             for i in range(n):
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 socks.append(s)
-                s.bind(("127.0.0.1", base + 10 * i))
+                s.bind(("127.0.0.1", base + stride * i))
             return base
         except OSError:
             continue
