@@ -9,7 +9,9 @@ and a seed, with one message per bad value, for every command that runs episodes
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import signal
 import sys
 from typing import Any
 
@@ -126,6 +128,15 @@ OPTIONS: dict[str, tuple[str, dict[str, Any]]] = {
     "duration": (
         "--duration",
         {"metavar": "S", "default": "60", "help": "simulated seconds of slots (default 60)"},
+    ),
+    "drain": (
+        "--drain",
+        {
+            "metavar": "S",
+            "default": "15",
+            "help": "sim s after the slots while tasks settle and ledgers catch up (default 15; "
+            "the same for every node, the medium and the ground)",
+        },
     ),
     "kit": (
         "--keys",
@@ -308,6 +319,31 @@ def swarm_clock_from_args(args: argparse.Namespace):
         raise UsageError(f"--speedup = {args.speedup!r}: expected a number > 0")
     assert start is not None
     return SwarmClock(start, speedup)
+
+
+def run_length_from_args(args: argparse.Namespace, sc: Any) -> tuple[float, int, float]:
+    """(duration s, slots, drain s) of ``--duration`` and ``--drain``, or one clear line."""
+    duration, drain = number("--duration", args.duration), number("--drain", args.drain)
+    assert duration is not None and drain is not None
+    return duration, max(1, round(duration / sc.sim.slot_s)), drain
+
+
+@contextlib.contextmanager
+def stop_signals():
+    """SIGINT / SIGTERM ask a program to stop at its next turn (a second one aborts)."""
+    asked: list[bool] = []
+
+    def handle(signum, frame):
+        if asked:
+            raise KeyboardInterrupt
+        asked.append(True)
+
+    old = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield lambda: bool(asked)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def kit_from_args(args: argparse.Namespace, node: int | None = None):

@@ -13,39 +13,31 @@ from skyfleet.commands import (
     add_options,
     address,
     kit_from_args,
-    number,
+    run_length_from_args,
     scenario_from_args,
+    stop_signals,
     swarm_clock_from_args,
 )
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_options(p, "kit", "scenario", "set", "seed", "mesh", "start", "clock-speedup")
-    add_options(p, "duration")
-    p.add_argument(
-        "--drain",
-        metavar="S",
-        default="15",
-        help="the nodes' --drain: uploads that would complete later than a second before the "
-        "nodes stop are not sent, only counted (default 15)",
-    )
-    add_options(p, "json")
+    add_options(p, "duration", "drain", "json")
 
 
 def main(args: argparse.Namespace) -> int:
-    from skyfleet.commands.node import stop_signals
     from skyfleet.swarm.gateway import GroundGateway
 
     sc, seed = scenario_from_args(args)
     kit = kit_from_args(args)
     clock = swarm_clock_from_args(args)
     mesh = address("--mesh", args.mesh)
-    duration, drain = number("--duration", args.duration), number("--drain", args.drain)
-    assert duration is not None and drain is not None
-    slots = max(1, round(duration / sc.sim.slot_s))
+    _, slots, drain = run_length_from_args(args, sc)
     gw = GroundGateway(sc, seed, kit.links, clock, mesh)
     with stop_signals() as stop:
         try:
+            # uploads that would complete later than a second before the nodes stop are not
+            # sent, only counted
             gw.run(slots, slots * sc.sim.slot_s + max(drain - 1.0, 0.0), stop)
         finally:
             gw.close()

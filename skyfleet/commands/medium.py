@@ -15,8 +15,9 @@ from skyfleet.commands import (
     add_options,
     address,
     kit_from_args,
-    number,
+    run_length_from_args,
     scenario_from_args,
+    stop_signals,
     swarm_clock_from_args,
 )
 
@@ -29,23 +30,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="127.0.0.1:14600",
         help="its own port (PORT + 1 + j: node j's) (default 127.0.0.1:14600)",
     )
-    add_options(p, "start", "clock-speedup", "duration")
-    p.add_argument("--drain", metavar="S", default="15", help="sim s after the slots (default 15)")
-    add_options(p, "json")
+    add_options(p, "start", "clock-speedup", "duration", "drain", "json")
 
 
 def main(args: argparse.Namespace) -> int:
-    from skyfleet.commands.node import stop_signals
     from skyfleet.swarm.radio import MediumServer
 
     sc, seed = scenario_from_args(args)
     kit = kit_from_args(args)
     clock = swarm_clock_from_args(args)
     host, port = address("--listen", args.listen)
-    duration = number("--duration", args.duration)
-    drain = number("--drain", args.drain)
-    assert duration is not None and drain is not None
-    slots = max(1, round(duration / sc.sim.slot_s))
+    _, slots, drain = run_length_from_args(args, sc)
     try:
         medium = MediumServer(sc, seed, kit.links, clock, host, port)
     except OSError as err:

@@ -14,9 +14,7 @@ can run.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import signal
 import sys
 from pathlib import Path
 
@@ -26,9 +24,10 @@ from skyfleet.commands import (
     count,
     gcs_sysid_from_args,
     kit_from_args,
-    number,
+    run_length_from_args,
     scenario_from_args,
     scheme_from_args,
+    stop_signals,
     swarm_clock_from_args,
     vehicle_key_from_args,
 )
@@ -39,24 +38,6 @@ FLEET_SCHEMES = {
     "flao": "its federated averaging needs every aircraft's model at one place",
 }
 """Schemes that decide for the fleet at once, and why a node cannot run them alone."""
-
-
-@contextlib.contextmanager
-def stop_signals():
-    """SIGINT / SIGTERM ask the program to stop at its next turn (a second one aborts)."""
-    asked: list[bool] = []
-
-    def handle(signum, frame):
-        if asked:
-            raise KeyboardInterrupt
-        asked.append(True)
-
-    old = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield lambda: bool(asked)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -79,10 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="its own radio address (default 127.0.0.1 and any free port)",
     )
     add_options(p, "start", "clock-speedup", "duration")
-    p.add_argument(
-        "--drain", metavar="S", default="15", help="sim s after the slots: tasks settle, "
-        "ledgers catch up (default 15; the same for every node)",
-    )  # fmt: skip
+    add_options(p, "drain")
     p.add_argument("--scheme", default="greedy", help=f"one of: {', '.join(scheme_names())}")
     add_options(p, "policy", "scenario", "set", "seed", "no-chain")
     p.add_argument(
@@ -128,8 +106,7 @@ def main(args: argparse.Namespace) -> int:
         raise UsageError(f"--ledger = {str(ledger)!r}: exists (a ledger is never overwritten)")
     if not ledger.resolve().parent.is_dir():
         raise UsageError(f"--ledger = {str(ledger)!r}: its directory does not exist")
-    duration, drain = number("--duration", args.duration), number("--drain", args.drain)
-    assert duration is not None and drain is not None
+    duration, _, drain = run_length_from_args(args, sc)
     cfg = NodeConfig(
         scenario=sc,
         seed=seed,
