@@ -148,13 +148,11 @@ class NodeSwarm:
             for p in procs:
                 if p.poll() is None:
                     p.kill()
-        bad = [i for i, p in enumerate(procs) if p.returncode != 0]
+        names = [f"node{i}" for i in range(self.n)] + ["medium", "ground"]  # their logs' names
+        bad = [name for name, p in zip(names, procs, strict=True) if p.returncode != 0]
         if bad:
-            names = [f"node {i}" if i < self.n else ("medium", "ground")[i - self.n] for i in bad]
-            logs = [d / (f"node{i}.log" if i < self.n else ("medium.log", "ground.log")[i - self.n])
-                    for i in bad]  # fmt: skip
-            tail = logs[0].read_text()[-1500:]
-            raise RuntimeError(f"{', '.join(names)} failed:\n{tail}")
+            tail = (d / f"{bad[0]}.log").read_text()[-1500:]
+            raise RuntimeError(f"{', '.join(bad)} failed:\n{tail}")
         reports = [json.loads(o) for o in outs[: self.n]]
         cpu = [r.get("cpu_s", math.nan) for r in reports]
         return reports, json.loads(outs[self.n]), json.loads(outs[self.n + 1]), cpu

@@ -360,8 +360,8 @@ class Node:
                 hello(self.mod, self.endpoint, self.cfg.mesh)
                 last_hello = time.monotonic()
             f.poll()
-            f.tick()
-            self._separation()
+            if f.tick():  # the closest neighbour, measured where a setpoint is shaped
+                self._separation()
             for m, _ in self.endpoint.receive(self._wait_s(now)):
                 msg = self.inbox.take(m, self.clock.now())
                 self.uploads += isinstance(msg, TaskUpload)
