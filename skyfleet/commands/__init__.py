@@ -301,11 +301,12 @@ def record_spec_from_args(args: argparse.Namespace):
     return RecordSpec(path=path or None, serve_port=port, viewer=bool(getattr(args, "viewer", 0)))
 
 
-def address(flag: str, text: str) -> tuple[str, int]:
-    """HOST:PORT, or one clear line."""
+def address(flag: str, text: str, any_port: bool = False) -> tuple[str, int]:
+    """HOST:PORT, or one clear line (`any_port`: port 0, "any free one", too)."""
+    low = 0 if any_port else 1
     host, sep, port = str(text).rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise UsageError(f"{flag} = {text!r}: expected HOST:PORT (a port 1-65535)")
+    if not sep or not host or not port.isdigit() or not low <= int(port) < 65536:
+        raise UsageError(f"{flag} = {text!r}: expected HOST:PORT (a port {low}-65535)")
     return host, int(port)
 
 

@@ -121,7 +121,7 @@ def main(args: argparse.Namespace) -> int:
         ledger_path=str(ledger) if sc.trust.enabled else None,
         vehicle_key=vehicle_key_from_args(args, f"node {node}'s vehicle"),
         gcs_sysid=gcs_sysid_from_args(args),
-        bind=_bind(args.listen),
+        bind=address("--listen", args.listen, any_port=True),
         on_exit=args.on_exit,
     )
     n = Node(cfg)
@@ -156,10 +156,3 @@ def main(args: argparse.Namespace) -> int:
             f"neighbour {out['min_separation_m']} m"
         )
     return 0
-
-
-def _bind(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(":")
-    if not host or not port.isdigit() or int(port) > 65535:
-        raise UsageError(f"--listen = {text!r}: expected HOST:PORT (a port 0-65535)")
-    return host, int(port)
