@@ -4,5 +4,5 @@ import sys
 
 from skyfleet.cli import main
 
-if __name__ == "__main__":  # not when an agent's process (`swarm --processes`) imports it
+if __name__ == "__main__":
     sys.exit(main())

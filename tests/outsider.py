@@ -6,7 +6,8 @@ spoofed-system-id frames, and autopilot commands (mode LAND, disarm, PARAM_SET).
     python tests/outsider.py --seconds S --rate FRAMES_PER_S
 
 It runs until killed or S seconds pass, then prints {"sent": …, "ports": […]} on stdout
-(on SIGTERM too). Used by tests/test_swarm_outsider.py.
+(on SIGTERM too). Used by tests/test_swarm_outsider.py and tests/test_swarm_nodes.py
+(`launch` / `finish`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import json
 import os
 import signal
 import socket
+import subprocess
 import sys
 import time
 
@@ -71,6 +73,24 @@ def frames(mod) -> list[bytes]:
     param = gcs.param_set_encode(0, 0, b"ANGLE_MAX", 1000.0, common.MAV_PARAM_TYPE_REAL32)
     out += [bytes(m.pack(gcs)) for m in (land, disarm, param)]
     return out
+
+
+def launch(rate: float = 3000.0) -> subprocess.Popen:
+    """This script as a process, flooding from now on (returns once it is ready)."""
+    p = subprocess.Popen(
+        [sys.executable, __file__, "--seconds", "600", "--rate", str(rate)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert p.stdout is not None and p.stdout.readline().strip() == "ready"
+    return p
+
+
+def finish(p: subprocess.Popen) -> dict:
+    """Stop a `launch`ed flood; what it sent and the ports it hit."""
+    p.terminate()
+    out, _ = p.communicate(timeout=30)
+    return json.loads(out.strip().splitlines()[-1])
 
 
 def main() -> int:

@@ -241,3 +241,43 @@ def test_a_node_killed_mid_run_leaves_its_vehicle_to_its_failsafe_and_the_others
     assert next(iter(heads))[0] + 1 > 6.0 / sc.trust.block_interval_s  # blocks after the kill
     for r in nodes:
         assert r["vehicle_landed"] and r["tasks"] == r["uploads"]
+
+
+def test_a_flood_from_outside_moves_nothing_that_counts_in_the_node_swarm(tmp_path):
+    """`skyfleet swarm --nodes processes` with the outsider (tests/outsider.py) flooding every
+    UDP port the run opens — the nodes' radios and vehicle links, the medium, the ground, the
+    vehicles — from the first to the last: every task of the seed reaches a node and ends in an
+    outcome, every ledger places a block a round and ends on one head, no vehicle obeys a
+    stranger, and the flood is dropped where it arrives (a node's radio takes frames from the
+    medium only; the medium binds no address without a member's signature)."""
+    from outsider import finish, launch
+
+    from skyfleet.brain.schemes import make_scheme
+    from skyfleet.lacnet.env import LacnetEnv
+    from skyfleet.lacnet.episode import run_episode
+
+    sc = load_scenario("baseline", [f"n_uav={N}"])
+    cmd = [sys.executable, "-m", "skyfleet", "swarm", "--nodes", "processes", *SET,
+           "--seed", str(SEED), "--scheme", "greedy", "--duration", str(DURATION_S),
+           "--speedup", str(SPEEDUP), "--ledger", str(tmp_path), "--json"]  # fmt: skip
+    attack = launch()
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    finally:
+        report = finish(attack)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    # the nodes' radios and vehicle links, the vehicles, the medium's source and one port a
+    # node, the ground's radio
+    assert len(report["ports"]) >= N + N + N + (1 + N) + 1 and report["sent"] > 1000
+    slots = round(DURATION_S / sc.sim.slot_s)
+    fast = run_episode(LacnetEnv(sc, seed=SEED), make_scheme("greedy"), SEED, slots=slots)
+    assert out["tasks"] == fast["tasks"]
+    assert out["ground"]["unsent"] == out["ground"]["unsent_past_deadline"]  # lost already
+    rounds = int(DURATION_S // sc.trust.block_interval_s)
+    assert out["ledgers_agree"] and out["blocks"] == out["ledger_height"] == rounds
+    assert len({h["hash"] for h in out["ledger_heads"].values()}) == 1
+    assert out["vehicle_faults"] == []  # the signed vehicles obeyed nobody else
+    dropped = out["dropped_frames"]
+    assert dropped["foreign_source"] > 0 and dropped["medium_unknown_endpoint"] > 0
+    assert out["offloaded"] > 0 and out["setpoint_hz_min"] >= 0.95 * sc.flight.setpoint_hz

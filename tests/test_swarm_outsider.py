@@ -1,20 +1,16 @@
 """An outsider on the swarm's network, over real UDP: a process with no member key floods every
 UDP port of a running 4-vehicle swarm — agents, router, vehicles — with unsigned, forged,
 replayed, far-future, malformed, MAVLink 1, unknown-id and spoofed frames and autopilot
-commands (`tests/outsider.py`), in one process and with `--processes`. The run is the clean
-run of the same seed, number for number and ledger head for ledger head; the flood is counted
-where it was dropped. And a stranger who reaches an unsigned vehicle and switches it to LAND
-is noticed: the swarm reports the take-over and lands that aircraft."""
+commands (`tests/outsider.py`). The run is the clean run of the same seed, number for number
+and block for block; the flood is counted where it was dropped (the same flood on the swarm
+of node programs: tests/test_swarm_nodes.py). And a stranger who reaches an unsigned vehicle
+and switches it to LAND is noticed: the swarm reports the take-over and lands that aircraft."""
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+from outsider import finish, launch
 
 from skyfleet.brain.schemes import make_scheme
 from skyfleet.comms.signing import DROP_REASONS
@@ -22,7 +18,6 @@ from skyfleet.config import load_scenario
 from skyfleet.swarm.driver import Swarm, SwarmSpec
 from skyfleet.trust.keys import DETERMINISTIC_KEYS
 
-OUTSIDER = Path(__file__).with_name("outsider.py")
 SEED, DURATION = 5, 7.5
 SAME = ("tasks", "tcr", "offloaded", "blocks", "consensus_msgs", "ledger_height")
 """What a flood must not move. The ledger heads are not among them: the position transactions
@@ -30,22 +25,6 @@ carry each vehicle's telemetry position at a round's start, and two clean runs o
 the same keys do not always agree on it to the last bit (three clean runs of the CLI gave two
 distinct heads, no flood; the race was not found), so runs are compared on every block's
 height and count, and each run's honest ledgers on one head."""
-
-
-def _outsider(rate: float = 3000.0) -> subprocess.Popen:
-    p = subprocess.Popen(
-        [sys.executable, str(OUTSIDER), "--seconds", "600", "--rate", str(rate)],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    assert p.stdout is not None and p.stdout.readline().strip() == "ready"
-    return p
-
-
-def _report(p: subprocess.Popen) -> dict:
-    p.terminate()
-    out, _ = p.communicate(timeout=30)
-    return json.loads(out.strip().splitlines()[-1])
 
 
 @pytest.fixture(scope="module")
@@ -67,11 +46,11 @@ def test_a_flood_from_outside_changes_nothing_in_one_process(clean, tmp_path) ->
     spec = SwarmSpec(
         sc, SEED, DURATION, make_scheme("greedy"), ledger_dir=str(tmp_path), keys=DETERMINISTIC_KEYS
     )
-    attack = _outsider()
+    attack = launch()
     try:
         out = Swarm(spec).run()
     finally:
-        report = _report(attack)
+        report = finish(attack)
     assert len(report["ports"]) >= 4 + 4 + 4 + 1  # endpoints, router, vehicles, vehicle link
     assert report["sent"] > 1000
     for key in SAME:
@@ -82,27 +61,6 @@ def test_a_flood_from_outside_changes_nothing_in_one_process(clean, tmp_path) ->
     dropped = out["dropped_frames"]
     assert dropped["foreign_source"] > 0 and dropped["medium_unknown_endpoint"] > 0
     assert out["vehicle_faults"] == []  # the signed vehicles obeyed nobody else
-
-
-def test_a_flood_from_outside_changes_nothing_with_processes(clean, tmp_path) -> None:
-    keys = f'trust.keys="{DETERMINISTIC_KEYS}"'
-    cmd = [sys.executable, "-m", "skyfleet", "swarm", "--vehicles", "4", "--seed", str(SEED),
-           "--scheme", "greedy", "--duration", str(DURATION), "--processes",
-           "--set", keys, "--ledger", str(tmp_path), "--json"]  # fmt: skip
-    attack = _outsider()
-    try:
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    finally:
-        report = _report(attack)
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert "every key follows from the seed" in r.stderr  # the test keys are announced
-    out = json.loads(r.stdout)
-    assert len(report["ports"]) >= 4 + 4 + 4 + 1 and report["sent"] > 1000
-    for key in SAME:
-        assert out[key] == clean[key], key
-    assert out["ledgers_agree"]
-    assert _gate_drops(out) == _gate_drops(clean)
-    assert out["dropped_frames"]["foreign_source"] > 0
 
 
 def test_a_stranger_switching_an_unsigned_vehicle_to_land_is_noticed_and_it_lands() -> None:
@@ -143,9 +101,8 @@ def test_a_stranger_switching_an_unsigned_vehicle_to_land_is_noticed_and_it_land
 
 
 def test_no_default_run_has_keys_that_a_seed_reproduces() -> None:
-    """`swarm` (one process or `--processes`: the processes are handed the driver's table) and
-    `run --ledger` take fresh keys: none of seeds 0-1999 gives their link keys or CA key, while
-    the scenario's test keys are exactly the seed's."""
+    """`swarm` and `run --ledger` take fresh keys: none of seeds 0-1999 gives their link keys
+    or CA key, while the scenario's test keys are exactly the seed's."""
     from skyfleet.lacnet.env import LacnetEnv
     from skyfleet.swarm.links import link_table
     from skyfleet.swarm.service import AgentChain

@@ -133,27 +133,31 @@ def test_bad_input_is_one_line(cli, args, fragment) -> None:
 
 
 @pytest.mark.parametrize(
-    "sig,rc,procs",
+    "sig,rc,nodes",
     [(signal.SIGTERM, 130, False), (signal.SIGKILL, -9, False), (signal.SIGKILL, -9, True)],
 )
-def test_a_stopped_swarm_leaves_no_vehicle_and_consistent_ledgers(tmp_path, sig, rc, procs):
+def test_a_stopped_swarm_leaves_no_vehicle_and_consistent_ledgers(tmp_path, sig, rc, nodes):
     """SIGTERM unwinds the swarm (exit 130); even a kill -9 leaves no vehicle (and, with
-    --processes, no agent process) running: they die with it. Either way every node's ledger
-    verifies: each block is one transaction."""
-    extra = ["--processes"] if procs else []
+    `--nodes processes`, no node, medium or ground program) running: they die with it. Either
+    way every node's ledger verifies: each block is one transaction."""
+    extra = ["--nodes", "processes"] if nodes else []
     p = subprocess.Popen(
         [sys.executable, "-m", "skyfleet", "swarm", "--vehicles", "4", "--duration", "600",
          "--speedup", "2", "--ledger", str(tmp_path), "--progress", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    want = 8 if procs else 4  # the vehicles, and the agents' processes
+    want = 4 + 4 + 2 if nodes else 4  # the vehicles; the nodes, the medium and the ground
     try:
         kids: list[int] = []
         deadline = time.monotonic() + 150.0  # vehicles up (slow under load), swarm flying
         while len(kids) < want and time.monotonic() < deadline and p.poll() is None:
             time.sleep(0.5)
             kids = _children(p.pid)
-        time.sleep(8.0)  # a few blocks reach the ledgers
+        if nodes:  # every node has opened its ledger (before it takes its vehicle over)
+            while len(list(tmp_path.glob("node-*.db"))) < 4 and time.monotonic() < deadline:
+                time.sleep(0.5)
+        else:
+            time.sleep(8.0)  # a few blocks reach the ledgers
         kids = _children(p.pid)
         assert len(kids) >= want, kids
         p.send_signal(sig)
@@ -171,7 +175,9 @@ def test_a_stopped_swarm_leaves_no_vehicle_and_consistent_ledgers(tmp_path, sig,
     for f in files:
         led = Ledger.open(str(f))
         assert led.verify().ok, f
-        assert led.head_height >= 0  # it held blocks when it was stopped
+        # lockstep: it held blocks when it was stopped; the nodes were stopped before their
+        # start, with their ledgers open and empty
+        assert led.head_height >= (-1 if nodes else 0)
 
 
 def _children(pid: int) -> list[int]:
@@ -231,32 +237,6 @@ def test_a_px4_swarm_flies_in_offboard() -> None:
     assert out["setpoint_hz_min"] >= 10.0 - 1e-9
     fast = run_episode(LacnetEnv(sc, seed=3), make_scheme("greedy"), 3, slots=4)
     assert out["tasks"] == fast["tasks"]
-
-
-def test_every_agent_in_its_own_process_gives_the_same_run(tmp_path) -> None:
-    """`--processes`: each agent in its own process with only its own keys, ledger and
-    socket. The run is the one-process run — same tasks, outcomes, consensus messages, frames
-    dropped, ledger heights — and every node's ledger (written by its own process) verifies."""
-    sc = load_scenario("baseline", ["n_uav=4"])
-    spec = SwarmSpec(sc, 5, 7.5, make_scheme("greedy"), ledger_dir=str(tmp_path / "one"))
-    one = Swarm(spec).run()
-    where = tmp_path / "many"
-    cmd = [sys.executable, "-m", "skyfleet", "swarm", "--vehicles", "4", "--seed", "5",
-           "--scheme", "greedy", "--duration", "7.5", "--processes", "--ledger", str(where),
-           "--json"]  # fmt: skip
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr[-2000:]
-    many = json.loads(r.stdout)
-    for key in ("tasks", "tcr", "offloaded", "blocks", "consensus_msgs", "ledger_height"):
-        assert one[key] == many[key], key
-    assert one["dropped_frames"] == many["dropped_frames"]
-    assert many["delay_s"] == pytest.approx(one["delay_s"], abs=1e-6)
-    assert many["ledgers_agree"] and many["consensus"] == "agents" and many["blocks"] > 0
-    for i in range(4):
-        led = Ledger.open(str(where / f"node-0{i}.db"))
-        v = led.verify()
-        assert v.ok and v.blocks == many["ledger_height"], (i, v)
-        assert led.head_hash.hex() == many["ledger_heads"][str(i)]["hash"]
 
 
 def test_a_ledger_directory_is_never_overwritten(cli, tmp_path) -> None:

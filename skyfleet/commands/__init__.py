@@ -329,19 +329,32 @@ def run_length_from_args(args: argparse.Namespace, sc: Any) -> tuple[float, int,
     return duration, max(1, round(duration / sc.sim.slot_s)), drain
 
 
+class StopRequest:
+    """Whether SIGINT / SIGTERM asked the program to stop (call it). While `at_once` is set —
+    a blocking step with nothing to wind down yet, such as taking a vehicle over — a signal
+    aborts at once; otherwise the first asks for a stop at the program's next turn and a
+    second one aborts."""
+
+    def __init__(self) -> None:
+        self.asked = False
+        self.at_once = False
+
+    def __call__(self) -> bool:
+        return self.asked
+
+    def handle(self, signum, frame) -> None:
+        if self.asked or self.at_once:
+            raise KeyboardInterrupt
+        self.asked = True
+
+
 @contextlib.contextmanager
 def stop_signals():
-    """SIGINT / SIGTERM ask a program to stop at its next turn (a second one aborts)."""
-    asked: list[bool] = []
-
-    def handle(signum, frame):
-        if asked:
-            raise KeyboardInterrupt
-        asked.append(True)
-
-    old = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
+    """SIGINT / SIGTERM caught as a `StopRequest` while the block runs."""
+    stop = StopRequest()
+    old = {s: signal.signal(s, stop.handle) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield lambda: bool(asked)
+        yield stop
     finally:
         for s, h in old.items():
             signal.signal(s, h)

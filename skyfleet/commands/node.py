@@ -128,11 +128,13 @@ def main(args: argparse.Namespace) -> int:
     landed = True
     try:
         with stop_signals() as stop:
+            stop.at_once = True  # nothing to wind down before the vehicle is ours
             try:
                 n.take_off()
             except FleetError as err:
                 print(f"skyfleet node: {err}", file=sys.stderr)
                 return 1
+            stop.at_once = False
             t = cfg.clock.now()
             when = (
                 f"{-t:.1f} s before the start" if t < 0 else f"{t:.1f} s late: joins the next slot"

@@ -70,12 +70,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "the ground as programs too, on the vehicles' wall clock x --speedup (default 1)",
     )
     p.add_argument(
-        "--processes",
-        action="store_true",
-        help="run every agent in a process of its own, with only its own keys and ledger "
-        "(as on companion computers); the same numbers as one process",
-    )
-    p.add_argument(
         "--ledger",
         metavar="DIR",
         help="keep each node's ledger as DIR/node-NN.db (real chain engine; default: temporary)",
@@ -139,7 +133,6 @@ def _composed(args: argparse.Namespace, scheme) -> int:
                          f"{FLEET_SCHEMES[args.scheme]}")  # fmt: skip
     lockstep_only = {
         "--connect": args.connect,
-        "--processes": args.processes,
         "--record": args.record,
         "--serve": args.serve,
         "--viewer": args.viewer,
@@ -219,7 +212,6 @@ def main(args: argparse.Namespace) -> int:
         vehicle_key=vehicle_key,
         gcs_sysid=gcs_sysid_from_args(args),
         on_exit=args.on_exit,
-        processes=args.processes,
         on_progress=progress,
     )
     _stop_on_sigterm()

@@ -31,7 +31,6 @@ from __future__ import annotations
 import heapq
 import select
 import socket
-from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
@@ -85,8 +84,6 @@ class Router:
         self._queue: list[tuple[float, int, int, bytes]] = []
         self._seq = 0
         self.forwarded = 0
-        self.sent_to: Counter[int] = Counter()
-        """Frames sent to each node since the caller last cleared it."""
         self.dropped = {"unknown_endpoint": 0, "range": 0, "outage": 0}
         self.bound = 0
         """Addresses bound to a node by `identify` so far."""
@@ -201,7 +198,6 @@ class Router:
                 self.dropped["unbound"] = self.dropped.get("unbound", 0) + 1
                 continue
             self.forwarded += 1
-            self.sent_to[dst] += 1
         return self.next_due()
 
     def close(self) -> None:

@@ -28,7 +28,7 @@ from skyfleet.lacnet.world import World
 from skyfleet.swarm.kit import issue, node_dir
 from skyfleet.swarm.offload import Outcome, Task
 from skyfleet.swarm.tally import Tally
-from skyfleet.swarm.vehicles import VehicleProcesses, free_base_port
+from skyfleet.swarm.vehicles import VehicleProcesses, die_with_parent, free_base_port
 
 LEAD_S = 20.0
 """Wall seconds from launching the programs to the swarm's start, plus `LEAD_PER_NODE_S` a
@@ -56,12 +56,14 @@ class NodeSwarm:
         self.n = sc.n_uav
 
     def _cli(self, *args: str, log: Path) -> subprocess.Popen:
+        """One program of the swarm; it dies with this process, however that dies."""
         return subprocess.Popen(
             [sys.executable, "-m", "skyfleet", *args],
             stdout=subprocess.PIPE,
             stderr=log.open("w"),
             stdin=subprocess.DEVNULL,
             text=True,
+            preexec_fn=die_with_parent,
         )
 
     def run(self) -> dict:
@@ -91,6 +93,7 @@ class NodeSwarm:
             [sys.executable, "-m", "skyfleet", "run", "--scenario", str(d / "scenario.toml"),
              "--seed", str(self.seed), "--slots", "2", "--scheme", "greedy"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600, check=False,
+            preexec_fn=die_with_parent,
         )  # fmt: skip
 
     def _programs(self, d: Path, vehicles: VehicleProcesses, ledgers: Path):

@@ -28,10 +28,8 @@ over the medium.
 
 from __future__ import annotations
 
-import dataclasses
 import tempfile
 import time
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,7 +49,6 @@ from skyfleet.record import RecordSpec, open_recorder
 from skyfleet.swarm.agent import DECISION_LAG_S, SchemeView, make_agents
 from skyfleet.swarm.events import Event, EventQueue
 from skyfleet.swarm.ground import GroundDevices
-from skyfleet.swarm.host import HostSpec, RemoteAgent, spawn
 from skyfleet.swarm.links import build_links, link_table
 from skyfleet.swarm.offload import Commit, Outcome, Record, Send, Spent, Timer
 from skyfleet.swarm.service import AgentChain, ChainService, equip
@@ -82,8 +79,6 @@ class SwarmSpec:
     connect: tuple[str, ...] = ()
     """Fly these running vehicles (``udpout:HOST:PORT`` each, one per aircraft) instead of
     starting our own; their clock is wall time × `speedup`."""
-    processes: bool = False
-    """Each agent in a process of its own (`swarm.host`), as on companion computers."""
     sign_vehicles: bool = True
     """The sitl vehicles started here each get a fresh MAVLink 2 signing key, and the link to
     them is signed (False: unsigned vehicles, as a stock autopilot out of the box)."""
@@ -148,8 +143,6 @@ class Swarm:
         self._uploading = 0
         self.recorder: Any = None
         self.last: SlotView | None = None
-        self.hosts: list[RemoteAgent] = []
-        """With `processes`: the agents' processes (and `agents` is this list)."""
 
     # ------------------------------------------------------------- set-up
 
@@ -163,11 +156,8 @@ class Swarm:
             lambda: self.now,
             lambda: self.fleet.pos_enu_m,
             self.fleet.period_s,
-            addresses=[h.address for h in self.hosts] if self.hosts else None,
         )
         self.endpoints, self.router = self.links.endpoints, self.links.router
-        for h in self.hosts:
-            h.call("ports", self.links.ports, self.links.router.source)
         self.ports, self.ground_signer = self.links.ports, self.links.ground_signer
         hw, st = self.world.hardware, self.world.streams
         self.ground = GroundDevices(self.sc, hw.dev_pos_enu_m, hw.dev_rate, st.tasks, st.channel)
@@ -180,30 +170,6 @@ class Swarm:
             if path.exists():
                 raise FileExistsError(f"{path}: a ledger is never overwritten")
         return paths
-
-    def _spawn_agents(self, tmp: str) -> None:
-        """`processes`: every agent in a process of its own, given only its own keys."""
-        spec, sc = self.run_spec, self.sc
-        chain = self.chain if isinstance(self.chain, AgentChain) else None
-        paths = self._ledger_paths(tmp) if chain is not None else [None] * self.n
-        table = self.link_keys
-        specs = []
-        for a, path in zip(self.agents, paths, strict=True):
-            hs = HostSpec(sc, spec.seed, a.node, table, self._t_unix0, chain=self.chain.enabled)
-            if chain is not None:
-                ident = chain.consortium.identities[a.node]
-                hs = dataclasses.replace(
-                    hs,
-                    key=ident.private_bytes(),
-                    chain_id=ident.chain_id,
-                    genesis=chain.genesis.encode(),
-                    ledger_path=str(path),
-                )
-            specs.append(hs)
-        self.hosts = spawn(specs, self.agents, self.world.adversaries.role == BYZANTINE)
-        self.agents = self.hosts  # type: ignore[assignment]
-        if chain is not None:
-            chain.add_nodes(self.hosts)
 
     def _replicas(self, tmp: str) -> None:
         """With the real chain engine, every node keeps its own ledger file and runs its own
@@ -220,12 +186,7 @@ class Swarm:
         )
 
     def _each(self, cmd: str, args: Callable[[int], tuple]) -> list:
-        """Every agent's answer to `cmd` (its method, or the command to its process with the
-        same arguments): with processes, all of them work before the first answer is read."""
-        if self.hosts:
-            for i, h in enumerate(self.hosts):
-                h.begin(cmd, *args(i))
-            return [h.result() for h in self.hosts]
+        """Every agent's answer to its method `cmd`, called with `args(i)`."""
         return [getattr(a, cmd)(*args(i)) for i, a in enumerate(self.agents)]
 
     def _round(self, r: int) -> None:
@@ -233,15 +194,12 @@ class Swarm:
         self._rounds = r + 1
         pos = self.fleet.pos_enu_m.copy()
         speed = np.linalg.norm(self.fleet.vel_enu_mps[:, :2], axis=1)
-        if self.hosts:
-            outs = self._each("round", lambda i: (r, self.now, pos[i], speed[i]))
-        else:
-            outs = [
-                a.consensus.start_round(r, self.now, pos[i], speed[i])
-                if a.consensus is not None
-                else []
-                for i, a in enumerate(self.agents)
-            ]
+        outs = [
+            a.consensus.start_round(r, self.now, pos[i], speed[i])
+            if a.consensus is not None
+            else []
+            for i, a in enumerate(self.agents)
+        ]
         for i, o in enumerate(outs):
             self._take(i, o)
         nxt = (r + 2) * self.sc.trust.block_interval_s
@@ -318,11 +276,7 @@ class Swarm:
 
     def _decide(self, k: int) -> None:
         pos, vel = self.fleet.pos_enu_m, self.fleet.vel_enu_mps
-        rep = None
-        if self.hosts and isinstance(self.chain, ChainService) and self.chain.enabled:
-            rep = np.array(self.chain.score, copy=True)  # the service's, for every process
-        extra = (rep,) if self.hosts else ()
-        views = self._each("observe", lambda i: (self.now, pos[i], vel[i], *extra))
+        views = self._each("observe", lambda i: (self.now, pos[i], vel[i]))
         obs = np.stack([v.obs for v in views])
         mask = np.stack([v.mask for v in views])
         target, control = self.scheme.act(obs, mask)
@@ -378,8 +332,7 @@ class Swarm:
 
     @property
     def neighbor_ids(self) -> np.ndarray:
-        """(N, K) node behind each neighbour slot of the agents' last decisions (−1: none; all
-        −1 for agents in processes of their own, whose views stay in their process)."""
+        """(N, K) node behind each neighbour slot of the agents' last decisions (−1: none)."""
         views = [getattr(a, "view", None) for a in self.agents]
         nbrs = [() if v is None else v.neighbours for v in views]
         out = np.full((self.n, max(map(len, nbrs), default=0)), -1, dtype=np.int64)
@@ -414,15 +367,6 @@ class Swarm:
     def _deliver(self) -> None:
         """Frames due at the router go out; every agent takes what reached it."""
         self.router.flush()
-        if self.hosts:
-            sent, self.router.sent_to = self.router.sent_to, Counter()
-            busy = [h for h in self.hosts if sent[h.node]]
-            for h in busy:
-                h.begin("deliver", self.now, sent[h.node])
-            for h in busy:
-                self._take(h.node, h.result())
-            self.router.poll(0.0)
-            return
         for i, ep in enumerate(self.endpoints):
             for m, _addr in ep.receive(0.0):
                 msg = self.inboxes[i].take(m, self.now)
@@ -431,16 +375,12 @@ class Swarm:
         self.router.poll(0.0)
 
     def _handle(self, ev: Event) -> None:
-        if ev.kind == "send" and self.hosts:
-            self._take(ev.node, self.hosts[ev.node].call("send", ev.item, self.now))
-        elif ev.kind == "send":
+        if ev.kind == "send":
             self._send(ev.node, ev.item)
         elif ev.kind == "upload":
             self._uploading -= 1
             frame = self.ground_signer.pack(encode(self.mod, ev.item))
             self.router.inject(ev.node, frame, self.now)
-        elif ev.kind == "timer" and self.hosts:
-            self._take(ev.node, self.hosts[ev.node].call("timer", ev.item, self.now))
         elif ev.kind == "timer":
             self._take(ev.node, self.agents[ev.node].on_timer(ev.item, self.now))
         elif ev.kind == "slot":
@@ -515,10 +455,7 @@ class Swarm:
         self.scheme.reset(SchemeView.of(self.agents, sc), spec.seed)
         self._t_unix0 = time.time()
         with tempfile.TemporaryDirectory(prefix="skyfleet-swarm-") as tmp:
-            if spec.processes:
-                self._spawn_agents(tmp)
-            else:
-                self._replicas(tmp)
+            self._replicas(tmp)
             if spec.connect:
                 self._connect_and_fly(list(spec.connect))
             else:
@@ -600,8 +537,6 @@ class Swarm:
             self.left_landed = False
 
     def _close(self, vehicles) -> None:
-        for h in self.hosts:
-            h.close()
         for a in self.agents:  # every append is one transaction: the files stay consistent
             if a.replica is not None:
                 a.replica.close()
@@ -616,7 +551,7 @@ class Swarm:
         """Frames dropped so far: by the agents' endpoints (a foreign source), gates and inboxes
         (a message not from its signer, or not for this node) per reason, and by the medium."""
         dropped: dict[str, int] = {}
-        gates = [h.dropped for h in self.hosts] or [
+        gates = [
             e.gate.dropped | e.dropped | box.refused
             for e, box in zip(self.endpoints, self.inboxes, strict=True)
         ]

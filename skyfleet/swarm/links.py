@@ -53,18 +53,13 @@ def build_links(
     sim_now: Callable[[], float],
     positions: Callable[[], np.ndarray],
     refresh_s: float,
-    addresses: list[tuple[str, int]] | None = None,
 ) -> Links:
-    """The router and, unless the agents' endpoints live elsewhere (`addresses`: bound in the
-    agents' own processes), one signed endpoint per agent."""
-    n = sc.n_uav
-    endpoints = []
-    if addresses is None:
-        endpoints = [
-            UdpEndpoint(FrameSigner(mod, i, table[i], unix_now), FrameGate(mod, table, unix_now))
-            for i in range(n)
-        ]
-        addresses = [e.address for e in endpoints]
+    """The router and one signed endpoint per agent."""
+    endpoints = [
+        UdpEndpoint(FrameSigner(mod, i, table[i], unix_now), FrameGate(mod, table, unix_now))
+        for i in range(sc.n_uav)
+    ]
+    addresses = [e.address for e in endpoints]
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x3ED1]))
     router = Router(
         Medium(sc.comms, sc.trust.r_min_bps, rng),

@@ -94,9 +94,9 @@ def cpu_seconds(pid: int) -> float:
         return float("nan")
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """In the child, before exec: on Linux, SIGTERM when the swarm's process dies, however it
-    dies (a kill -9 leaves no vehicle behind); elsewhere nothing."""
+    dies (a kill -9 leaves no vehicle or program behind); elsewhere nothing."""
     if sys.platform.startswith("linux"):
         import ctypes
 
@@ -171,7 +171,7 @@ class VehicleProcesses:
                     stdin=subprocess.DEVNULL,
                     text=True,
                     start_new_session=True,  # a terminal's Ctrl-C reaches the swarm, not them
-                    preexec_fn=_die_with_parent,
+                    preexec_fn=die_with_parent,
                 )
             )
         deadline = time.monotonic() + self.ready_timeout_s
