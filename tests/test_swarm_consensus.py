@@ -93,12 +93,14 @@ class Net:
                     if not off:
                         self.push(max(o.at_s, now) + DELAY_S, "frame", o.to, m)
 
-    def run(self, rounds, txs_per_round=3, until_s=None):
+    def run(self, rounds, txs_per_round=3, until_s=None, schedule=True):
+        """Rounds and transactions scheduled (unless `schedule` is False: the queue left by an
+        earlier call with `until_s` runs on), then the events up to `until_s`."""
         n = len(self.nodes)
-        for r in range(rounds):
+        for r in range(rounds if schedule else 0):
             self.push((r + 1) * 2.0, "round", -1, r)
-        for k in range(max(rounds - 2, 1) * txs_per_round):  # all before the last round
-            self.push(0.5 + k * 2.0 / txs_per_round, "tx", k % n, k)
+        for k in range(max(rounds - 2, 1) * txs_per_round if schedule else 0):
+            self.push(0.5 + k * 2.0 / txs_per_round, "tx", k % n, k)  # before the last round
         end = until_s if until_s is not None else rounds * 2.0 + 30.0
         while self.q and self.q[0][0] <= end:
             t, _, kind, node, item = heapq.heappop(self.q)
@@ -213,6 +215,60 @@ def test_a_node_cut_off_catches_up_and_rejoins_consensus(tmp_path) -> None:
     late = net.nodes[2]
     assert late.replica.stats["from_peer"] > 0 and late.replica.stats["from_consensus"] > 0
     net.close()
+
+
+def test_a_node_restarted_from_its_ledger_file_rejoins(tmp_path) -> None:
+    """Node 2 stops at 7 s (its process gone: nothing of it but its ledger file) and comes back
+    at 12 s from that file alone: the blocks it held replay to the state it had — height,
+    head, reputations, shard maps, position reports — it pulls the heights it missed from its
+    peers, takes part in consensus again, and every ledger ends on one head and verifies."""
+    n, rounds = 8, 10
+    net = Net(tmp_path, n, flown=None)
+    for k in range(rounds * 2):
+        net.push(1.0 + k, "beacon", -1, k)
+    net.run(rounds, until_s=7.0)
+    old = net.nodes[2]
+    held = old.replica.height
+    assert held == _shards_per_round(net, 3)  # rounds 0-2 placed (at 2, 4 and 6 s)
+    was = (old.replica.head_hash, old.replica.score.copy(), dict(old.first), old.tip)
+    reported = tuple(x.copy() for x in old._reported)
+    plans = {r: old.plan(r).shards for r in range(3 + LAG_ROUNDS)}
+    old.replica.close()
+    net.cut, net.heal_s = {2}, 12.0  # down: nothing to or from it until it is back
+    replica = LedgerReplica(2, net.chain.genesis, str(tmp_path / "n2.db"), resume=True)
+    back = ConsensusNode(
+        net.chain.consortium.identities[2], net.chain.genesis, replica, net.pos,
+        A2AChannel(net.sc.comms).los_probability, net.sc.comms.a2a_range_m,
+    )  # fmt: skip
+    assert replica.stats["restored"] == held and replica.height == held
+    assert replica.head_hash == was[0] and np.array_equal(replica.score, was[1])
+    # the next height and the hash it follows (its (round, shard) may name the shard past the
+    # last of a round: the first of the next, as `advance` reads it)
+    assert back.first == was[2] and back.tip[:2] == was[3][:2]
+    assert all(np.array_equal(a, b) for a, b in zip(back._reported, reported, strict=True))
+    assert {r: back.plan(r).shards for r in plans} == plans
+    net.nodes[2], net.inbox[2] = back, Inbox(2)
+    net.chain.add_nodes(net.nodes)
+    net.run(rounds, schedule=False)
+    assert len(net.heads()) == 1
+    assert {c.replica.height for c in net.nodes} == {_shards_per_round(net, rounds)}
+    assert replica.stats["from_peer"] > 0 and replica.stats["from_consensus"] > 0
+    net.close()
+    v = Ledger.open(str(tmp_path / "n2.db")).verify()
+    assert v.ok and v.blocks == _shards_per_round(net, rounds), v
+
+
+def test_a_ledger_of_another_chain_is_not_resumed(tmp_path) -> None:
+    from skyfleet.trust.ledger import LedgerError
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a = Net(tmp_path / "a", 4, seed=1)
+    b = Net(tmp_path / "b", 4, seed=2)
+    a.close()
+    with pytest.raises(LedgerError, match="the ledger of another chain"):
+        LedgerReplica(0, b.chain.genesis, str(tmp_path / "a" / "n0.db"), resume=True)
+    b.close()
 
 
 def test_a_decision_needs_a_quorum_of_valid_commit_signatures(tmp_path) -> None:

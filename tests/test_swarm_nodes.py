@@ -33,10 +33,19 @@ def _cli(*args: str, **kw) -> subprocess.Popen:
     )
 
 
-def run_by_hand(d, kill: int | None = None, kill_after_s: float = 0.0) -> dict:
+def run_by_hand(
+    d,
+    kill: int | None = None,
+    kill_after_s: float = 0.0,
+    watch_s: float = 20.0,
+    restart: bool = False,
+    duration_s: float = DURATION_S,
+) -> dict:
     """One run of the programs, as a user starts them (in the order docs/swarm.md gives).
     `kill`: that node is killed (SIGKILL) `kill_after_s` of sim time after the start, and
-    whatever its vehicle does then is watched over its signed link."""
+    whatever its vehicle does then is watched over its signed link for `watch_s` (sim);
+    `restart`: then the node is started again with the same kit and ledger (`--resume`), and
+    its report is the restarted program's."""
     kits = d / "kits"
     issued = subprocess.run(
         [sys.executable, "-m", "skyfleet", "keys", "issue", "--out", str(kits), *SET,
@@ -60,49 +69,37 @@ def run_by_hand(d, kill: int | None = None, kill_after_s: float = 0.0) -> dict:
         "--base-port", str(base), "--signing-key", str(key),
     )  # fmt: skip
     start = int(time.time()) + 25
-    clock = ["--start", str(start), "--speedup", str(SPEEDUP), "--duration", str(DURATION_S)]
+    clock = ["--start", str(start), "--speedup", str(SPEEDUP), "--duration", str(duration_s)]
     common = [*SET, "--seed", str(SEED), *clock, "--drain", str(DRAIN_S), "--json"]
     medium = _cli(
         "medium", "--keys", str(kits / "medium"), "--listen", f"127.0.0.1:{mesh}", *common
     )
     ground = _cli("ground", "--keys", str(kits / "ground"), "--mesh", f"127.0.0.1:{mesh}", *common)
-    nodes = [
-        _cli(
-            *[
-                "node",
-                "--id",
-                str(i),
-                "--keys",
-                str(kits / f"node-{i:02d}"),
-                "--vehicle",
-                f"udpout:127.0.0.1:{base + 10 * i}",
-                "--vehicle-key",
-                str(key),
-                "--mesh",
-                f"127.0.0.1:{mesh}",
-                *common,
-                "--ledger",
-                str(d / f"node-{i:02d}.db"),
-                "--scheme",
-                "greedy",
-            ]
-        )  # fmt: skip
-        for i in range(N)
-    ]
+
+    def node_args(i: int) -> list[str]:
+        return ["node", "--id", str(i), "--keys", str(kits / f"node-{i:02d}"),
+                "--vehicle", f"udpout:127.0.0.1:{base + 10 * i}", "--vehicle-key", str(key),
+                "--mesh", f"127.0.0.1:{mesh}", *common, "--ledger", str(d / f"node-{i:02d}.db"),
+                "--scheme", "greedy"]  # fmt: skip
+
+    nodes = [_cli(*node_args(i)) for i in range(N)]
     watched: list[str] = []
     try:
         if kill is not None:
             time.sleep(max(start + kill_after_s / SPEEDUP - time.time(), 0.0))
             nodes[kill].kill()
-            watched = _watch_modes(f"udpout:127.0.0.1:{base + 10 * kill}", key.read_bytes())
+            url = f"udpout:127.0.0.1:{base + 10 * kill}"
+            watched = _watch_modes(url, key.read_bytes(), watch_s)
+            if restart:
+                nodes[kill] = _cli(*node_args(kill), "--resume")
         outs = [p.communicate(timeout=180) for p in [*nodes, medium, ground]]
     finally:
         for p in [*nodes, medium, ground]:
             p.kill()
         sitl.terminate()
         sitl.wait(20)
-    alive = [i for i in range(N) if i != kill]
-    codes = [p.returncode for i, p in enumerate([*nodes, medium, ground]) if i != kill]
+    alive = [i for i in range(N) if i != kill or restart]
+    codes = [p.returncode for i, p in enumerate([*nodes, medium, ground]) if i in alive or i >= N]
     assert codes == [0] * len(codes), [o[1][-2000:] for o in outs]
     return {
         "dir": d,
@@ -241,6 +238,38 @@ def test_a_node_killed_mid_run_leaves_its_vehicle_to_its_failsafe_and_the_others
     assert next(iter(heads))[0] + 1 > 6.0 / sc.trust.block_interval_s  # blocks after the kill
     for r in nodes:
         assert r["vehicle_landed"] and r["tasks"] == r["uploads"]
+
+
+def test_a_node_killed_and_restarted_with_its_kit_and_ledger_rejoins(tmp_path):
+    """kill -9 of node 3 six seconds into a 50 s run; its vehicle goes home by its failsafe.
+    The same `skyfleet node` command with `--resume` then takes the vehicle over again, replays
+    its ledger file, pulls the blocks it missed from its peers, joins a later slot and takes
+    part in consensus again: every ledger ends on one head, a block a round, and verifies."""
+    duration = 50.0
+    run = run_by_hand(tmp_path, kill=3, kill_after_s=6.0, watch_s=14.0, restart=True,
+                      duration_s=duration)  # fmt: skip
+    assert "rtl" in run["modes"], run["modes"]
+    nodes = {r["node"]: r for r in run["nodes"]}
+    back = nodes[3]
+    sc = load_scenario("baseline", [f"n_uav={N}"])
+    rounds = int(duration // sc.trust.block_interval_s)
+    assert {(r["ledger_head"]["height"], r["ledger_head"]["hash"]) for r in nodes.values()} == {
+        (rounds - 1, nodes[0]["ledger_head"]["hash"])
+    }
+    sync = back["ledger_sync"]
+    assert sync["restored"] >= 2  # the blocks of its first 6 s (rounds at 2, 4 and 6 s)
+    assert sync["from_peer"] > 0 and sync["from_consensus"] > 0
+    assert back["first_slot"] > (6.0 + 14.0) / sc.sim.slot_s  # joined after it was back
+    assert back["vehicle_faults"] == [] and back["vehicle_landed"]
+    assert back["tasks"] == back["uploads"] > 0  # the ground reached it again
+    head = f"{rounds - 1}:{nodes[0]['ledger_head']['hash']}"
+    for i in range(N):
+        path = str(tmp_path / f"node-{i:02d}.db")
+        v = subprocess.run(
+            [sys.executable, "-m", "skyfleet", "ledger", "verify", path, "--head", head],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert v.returncode == 0, v.stdout + v.stderr
 
 
 def test_a_flood_from_outside_moves_nothing_that_counts_in_the_node_swarm(tmp_path):

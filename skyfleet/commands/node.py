@@ -69,6 +69,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="its ledger (SQLite; a new file, never overwritten; default: node-II.db here)",
     )
     p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the --ledger file this node kept before it stopped (it must be this "
+        "chain's; its blocks are checked again, what it missed comes from its peers); a "
+        "new one if there is none",
+    )
+    p.add_argument(
         "--on-exit",
         choices=["land", "rtl", "hold"],
         default="land",
@@ -83,6 +90,7 @@ def main(args: argparse.Namespace) -> int:
     from skyfleet.flight.mavlink_fleet import FleetError
     from skyfleet.flight.transports import check_url
     from skyfleet.swarm.node import Node, NodeConfig
+    from skyfleet.trust.ledger import LedgerError
 
     if args.scheme in FLEET_SCHEMES:
         raise UsageError(f"--scheme = {args.scheme!r}: not in a node: {FLEET_SCHEMES[args.scheme]}")
@@ -102,8 +110,12 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as err:
         raise UsageError(f"--vehicle: {err}") from None
     ledger = Path(args.ledger or f"node-{node:02d}.db")
-    if sc.trust.enabled and ledger.exists():
-        raise UsageError(f"--ledger = {str(ledger)!r}: exists (a ledger is never overwritten)")
+    resume = bool(args.resume) and ledger.exists()
+    if sc.trust.enabled and ledger.exists() and not resume:
+        raise UsageError(
+            f"--ledger = {str(ledger)!r}: exists (a ledger is never overwritten; --resume "
+            "continues it)"
+        )
     if not ledger.resolve().parent.is_dir():
         raise UsageError(f"--ledger = {str(ledger)!r}: its directory does not exist")
     duration, _, drain = run_length_from_args(args, sc)
@@ -119,12 +131,16 @@ def main(args: argparse.Namespace) -> int:
         scheme=scheme,
         drain_s=drain,
         ledger_path=str(ledger) if sc.trust.enabled else None,
+        resume=resume,
         vehicle_key=vehicle_key_from_args(args, f"node {node}'s vehicle"),
         gcs_sysid=gcs_sysid_from_args(args),
         bind=address("--listen", args.listen, any_port=True),
         on_exit=args.on_exit,
     )
-    n = Node(cfg)
+    try:
+        n = Node(cfg)
+    except LedgerError as err:  # --resume: not this chain's ledger, or a block fails its check
+        raise UsageError(f"--ledger: {err}") from None
     landed = True
     try:
         with stop_signals() as stop:

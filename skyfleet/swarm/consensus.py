@@ -245,6 +245,18 @@ class ConsensusNode:
         self._own: list[int] = []
         """Rounds whose block of this node's own shard was appended since the last look."""
         replica.on_append = self._on_append
+        self._restore()
+
+    def _restore(self) -> None:
+        """A resumed ledger's blocks (`LedgerReplica.restore`), taken as if appended now — the
+        shard maps, position reports and snapshots they give — and none of them sent again."""
+        if self.replica.restore() == 0:
+            return
+        height, head, r, s = self._last
+        self.tip = (height + 1, head, r, s + 1)
+        self._seen_height = self.replica.height
+        self._to_relay, self._own = [], []
+        self._prune()
 
     # ------------------------------------------------------------- the shard map
 

@@ -76,6 +76,9 @@ class NodeConfig:
     scheme: Any
     drain_s: float = 15.0
     ledger_path: str | None = None
+    resume: bool = False
+    """Continue the ledger at `ledger_path` (a restarted node: its blocks replayed, the rest
+    synced from its peers) instead of starting a new one."""
     vehicle_key: bytes | None = None
     gcs_sysid: int = 255
     bind: tuple[str, int] = ("127.0.0.1", 0)
@@ -127,8 +130,9 @@ class Node:
             kit = cfg.kit
             assert kit.identity is not None and kit.genesis is not None
             self.consensus = equip(
-                self.agent, sc, self.world, kit.identity, kit.genesis, str(cfg.ledger_path)
-            )
+                self.agent, sc, self.world, kit.identity, kit.genesis, str(cfg.ledger_path),
+                resume=cfg.resume,
+            )  # fmt: skip
         self.decider = OneRow(cfg.scheme, self.agent, sc, cfg.seed)
         self.mod = dialect.load()
         links = cfg.kit.links

@@ -11,6 +11,9 @@ A node gets a block in one of two ways:
   `batch` at a time; a new request when the last one is older than `retry_s`), and the peer
   answers with one `BlockOffer` per height (the entry as a `SKY_CHUNK` object).
 
+A restarted node reopens its ledger file (`resume`) and replays what it holds through the same
+checks (`restore`) before it asks its peers for what it missed.
+
 Either way the entry goes through `trust.replay.ChainReplay` (signatures, commit QC, order
 certificate, hash links, checkpoints against the replayed contract) before it is appended;
 entries above the head wait in a bounded buffer until the gap is filled. A refused entry is
@@ -35,7 +38,7 @@ from skyfleet.swarm.offload import Send
 from skyfleet.trust.blocks import HEADER_BYTES
 from skyfleet.trust.entry import LedgerEntry, decode_entry, encode_entry
 from skyfleet.trust.genesis import Genesis
-from skyfleet.trust.ledger import Head, Ledger
+from skyfleet.trust.ledger import Head, Ledger, LedgerError
 from skyfleet.trust.replay import ChainReplay
 
 
@@ -82,9 +85,12 @@ class LedgerReplica:
         max_ahead: int = 64,
         retry_s: float = 1.0,
         shun_s: float = 30.0,
+        resume: bool = False,
     ) -> None:
+        """`resume`: continue the ledger file at `path` (it must hold this genesis' chain; its
+        blocks are replayed by `restore`); otherwise a new file."""
         self.node = node
-        self.ledger = Ledger.create(path, genesis)
+        self.ledger = _reopen(path, genesis) if resume else Ledger.create(path, genesis)
         self.replay = ChainReplay(genesis)
         self.forge = forge
         self.batch, self.max_ahead = batch, max_ahead
@@ -126,6 +132,22 @@ class LedgerReplica:
 
     def close(self) -> None:
         self.ledger.close()
+
+    def restore(self) -> int:
+        """Replay the blocks the ledger file already holds (a resumed node) through the checks
+        a peer's entry gets, without writing them again; `on_append` hears each. Returns how
+        many; a block that fails raises `LedgerError` naming its height."""
+        held = self.ledger.head_height + 1
+        for h in range(self.height, held):
+            entry = self.ledger.entry(h)
+            _, why = self.replay.add_changes(c for c in entry.changes if c.height == h)
+            why = why or self.replay.check(entry.block, entry.block.hash, entry.checkpoint)
+            if why:
+                raise LedgerError(f"{self.ledger.path}: block {h}: {why}")
+            self.stats["restored"] += 1
+            if self.on_append is not None:
+                self.on_append(entry)
+        return held
 
     # ------------------------------------------------------------- taking entries
 
@@ -246,6 +268,15 @@ class LedgerReplica:
     def _retry(self, now_s: float) -> list[Send]:
         self.asked = None
         return self.want(now_s)
+
+
+def _reopen(path: str, genesis: Genesis) -> Ledger:
+    """The ledger file at `path`, if it is this genesis' chain (else `LedgerError`)."""
+    ledger = Ledger.open(path)
+    if ledger.genesis.encode() != genesis.encode():
+        ledger.close()
+        raise LedgerError(f"{path}: the ledger of another chain ({ledger.chain_id.hex()[:16]}…)")
+    return ledger
 
 
 def _forged(body: bytes) -> bytes:

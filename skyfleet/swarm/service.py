@@ -224,12 +224,14 @@ def equip(
     identity: Identity,
     genesis: Genesis,
     path: str,
+    resume: bool = False,
 ) -> ConsensusNode:
-    """Give `agent` its own ledger file at `path` and its own SS-PBFT replica (the real
-    engine); it then observes that ledger's reputations and charges its offloads its node's
-    T_BC. Byzantine nodes (the scenario's) vote double and forge what they serve."""
+    """Give `agent` its own ledger file at `path` (`resume`: the file it kept before a restart)
+    and its own SS-PBFT replica (the real engine); it then observes that ledger's reputations
+    and charges its offloads its node's T_BC. Byzantine nodes (the scenario's) vote double and
+    forge what they serve."""
     forge = bool(world.adversaries.role[agent.node] == BYZANTINE)
-    agent.replica = LedgerReplica(agent.node, genesis, path, forge=forge)
+    agent.replica = LedgerReplica(agent.node, genesis, path, forge=forge, resume=resume)
     agent.reputation = lambda r=agent.replica: r.score
     pos = world.pos_enu_m
     p_tx = sc.comms.p_tx_max_w
