@@ -220,8 +220,8 @@ def main(args: argparse.Namespace) -> int:
     bar.close()
     out.update({"scenario": sc.name, "scheme": args.scheme, "seed": seed, "record": args.record})
     _print(args, out)
-    if swarm.recorder is not None:
-        swarm.recorder.linger()
+    if swarm.recording is not None:
+        swarm.recording.recorder.linger()
     return 0
 
 

@@ -1093,6 +1093,14 @@ class MavlinkFleet(FleetStream):
         self.watch.stop()
         self.send_command(range(self.n), mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH, timeout_s=timeout_s)
 
+    def leave(self, how: str = "land", timeout_s: float = 180.0) -> None:
+        """End the flight: stop where each vehicle is, then land there ("land") or return
+        home ("rtl"), and wait until every one is landed and disarmed (`FleetError` if one is
+        not within `timeout_s`)."""
+        self.brake()
+        (self.rtl if how == "rtl" else self.land)(timeout_s=10.0)
+        self.wait_landed(timeout_s=timeout_s)
+
     def wait_landed(self, timeout_s: float = 180.0) -> None:
         """Spin until every vehicle reports landed and disarmed."""
         s = self.state

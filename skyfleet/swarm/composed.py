@@ -27,6 +27,7 @@ from skyfleet.lacnet.chain import ChainTick
 from skyfleet.lacnet.world import World
 from skyfleet.swarm.kit import issue, node_dir
 from skyfleet.swarm.offload import Outcome, Task
+from skyfleet.swarm.reporting import add_counts, node_table
 from skyfleet.swarm.tally import Tally
 from skyfleet.swarm.vehicles import VehicleProcesses, die_with_parent, free_base_port
 
@@ -113,36 +114,11 @@ class NodeSwarm:
             "ground", "--keys", str(kits / "ground"), "--mesh", f"127.0.0.1:{mesh}",
             *common, *drain, "--json", log=d / "ground.log",
         )  # fmt: skip
-        policy = ["--policy", self.policy] if self.policy else []
-        nodes = []
-        for i, (host, port) in enumerate(vehicles.addresses):
-            key = vehicles.log_dir / f"vehicle{i + 1}.key"
-            nodes.append(
-                self._cli(
-                    "node",
-                    "--id",
-                    str(i),
-                    "--keys",
-                    str(kits / node_dir(i)),
-                    "--vehicle",
-                    f"udpout:{host}:{port}",
-                    "--vehicle-key",
-                    str(key),
-                    "--mesh",
-                    f"127.0.0.1:{mesh}",
-                    *common,
-                    *drain,
-                    "--ledger",
-                    str(ledgers / f"node-{i:02d}.db"),
-                    "--scheme",
-                    self.scheme,
-                    *policy,
-                    "--on-exit",
-                    "hold",
-                    "--json",
-                    log=d / f"node{i}.log",
-                )  # fmt: skip
-            )
+        nodes = [
+            self._cli(*self._node_args(i, url, key, kits, mesh, ledgers), *common, *drain,
+                      log=d / f"node{i}.log")
+            for i, (url, key) in enumerate(self._vehicles(vehicles))
+        ]  # fmt: skip
         procs = [*nodes, medium, ground]
         wait_s = LEAD_S + LEAD_PER_NODE_S * self.n + (self.duration_s + self.drain_s) / self.speedup
         try:
@@ -160,110 +136,147 @@ class NodeSwarm:
         cpu = [r.get("cpu_s", math.nan) for r in reports]
         return reports, json.loads(outs[self.n]), json.loads(outs[self.n + 1]), cpu
 
+    @staticmethod
+    def _vehicles(vehicles: VehicleProcesses) -> list[tuple[str, Path]]:
+        """Each vehicle's URL and signing key file."""
+        return [
+            (f"udpout:{host}:{port}", vehicles.log_dir / f"vehicle{i + 1}.key")
+            for i, (host, port) in enumerate(vehicles.addresses)
+        ]
+
+    def _node_args(
+        self, i: int, url: str, key: Path, kits: Path, mesh: int, ledgers: Path
+    ) -> list[str]:
+        """`skyfleet node`'s arguments for aircraft i (the clock's are common to all)."""
+        policy = ["--policy", self.policy] if self.policy else []
+        return ["node", "--id", str(i), "--keys", str(kits / node_dir(i)), "--vehicle", url,
+                "--vehicle-key", str(key), "--mesh", f"127.0.0.1:{mesh}",
+                "--ledger", str(ledgers / f"node-{i:02d}.db"), "--scheme", self.scheme, *policy,
+                "--on-exit", "hold", "--json"]  # fmt: skip
+
 
 def merge(sc: Scenario, seed: int, reports: list[dict], ground: dict, medium: dict) -> dict:
     """The swarm's JSON (the lockstep swarm's keys) from the nodes' own reports: their tasks'
     outcomes, the energy they spent, their flight, their ledgers and the frames they refused.
     Uploads the gateway did not send (past their deadline by the end) count as failed."""
     world = World.draw(sc, seed)
-    adv = world.adversaries
-    n, dt = sc.n_uav, sc.sim.slot_s
     slots = reports[0]["slots"]
-    tally = Tally(sc, adv.malicious, world.hardware.cpu_max_hz)
+    honest = [r for r in reports if r["role"] != "byzantine" and "ledger_head" in r]
+    view = min(honest, key=lambda r: r["node"]) if honest else None
+    """The honest node whose ledger's reputations the run reports (lowest id)."""
+    chained = [r for r in reports if "consensus" in r]
+    tally = _tally(sc, world, slots, reports, ground, view)
+    if chained:
+        tally.chain(_chain_tick(sc, honest, chained))
+    m = tally.metrics(slots)
+    m.invalid_actions = int(sum(r["invalid_actions"] for r in reports))
+    m.fake_jobs = int(sum(r["fake_jobs"] for r in reports))
+    out = m.summary(sc.sim.slot_s)
+    out["tasks_unsent"] = ground.get("unsent", 0)
+    score = view["reputation"] if view is not None else [sc.trust.r_init] * sc.n_uav
+    out["nodes"] = node_table(world.adversaries, score)
+    out["chain"] = bool(chained)
+    out.update(_flight(reports, medium))
+    if chained:
+        out.update(_ledgers(honest, chained))
+    out["timing"] = _timing(reports)
+    out["wall_s"] = max(r["wall_s"] for r in reports)
+    out["medium"] = medium
+    out["ground"] = {k: v for k, v in ground.items() if k != "tasks_per_node"}
+    return out
+
+
+def _tally(sc, world, slots: int, reports: list[dict], ground: dict, view) -> Tally:
+    """The nodes' outcomes, spent energy and speeds, the gateway's unsent uploads (failed) and
+    the reputations the reporting node saw, in one `Tally`, as the lockstep driver keeps it."""
+    n, t_max = sc.n_uav, sc.tasks.deadline_max_s
+    tally = Tally(sc, world.adversaries.malicious, world.hardware.cpu_max_hz)
     for r in reports:
         i = r["node"]
         for tid, t0, cycles, provider, target, ok, delay, energy in r["outcomes"]:
-            task = Task(
-                int(tid), i, 0.0, float(cycles), float(t0), float(t0) + sc.tasks.deadline_max_s
-            )
+            task = Task(int(tid), i, 0.0, float(cycles), float(t0), float(t0) + t_max)
             tally.outcome(
                 Outcome(task, int(provider), bool(ok), float(delay), float(energy), int(target))
             )
         for energy, cycles, req, tid in r["spent"]:
             tally.spent(i, float(energy), float(cycles), None if req < 0 else (int(req), int(tid)))
     for req, tid, t0, cycles in ground.get("unsent_tasks", []):
-        task = Task(
-            int(tid), int(req), 0.0, float(cycles), float(t0), float(t0) + sc.tasks.deadline_max_s
-        )
-        tally.outcome(Outcome(task, int(req), False, sc.tasks.deadline_max_s, 0.0, int(req)))
+        task = Task(int(tid), int(req), 0.0, float(cycles), float(t0), float(t0) + t_max)
+        tally.outcome(Outcome(task, int(req), False, t_max, 0.0, int(req)))
     speeds = np.zeros((slots, n))
     for r in reports:
         for k, v in r["speed_mps"].items():
             if int(k) < slots:
                 speeds[int(k), r["node"]] = v
     for k in range(slots):
-        tally.flight(k, speeds[k], dt)
-    honest = [r for r in reports if r["role"] != "byzantine" and "ledger_head" in r]
-    view = min(honest, key=lambda r: r["node"]) if honest else None
+        tally.flight(k, speeds[k], sc.sim.slot_s)
     if view is not None:
         for k, rep in view["reputation_seen"].items():
             tally.reputation[int(k)] = np.array(rep)
-    chained = [r for r in reports if "consensus" in r]
-    if chained:
-        e = np.zeros(n)
-        for r in chained:
-            c = r["consensus"]
-            e[r["node"]] = sc.trust.e_validation_j * c["validated"] + c["energy_j"]
-        blocks = max((r["ledger_blocks"] for r in honest), default=0)
-        tally.chain(
-            ChainTick(
-                e,
-                blocks=blocks,
-                msgs=sum(r["consensus"]["msgs"] for r in chained),
-                bytes=sum(r["consensus"]["bytes"] for r in chained),
-                view_changes=sum(r["consensus"]["view_changes"] for r in chained),
-            )
-        )
-    m = tally.metrics(slots)
-    m.invalid_actions = int(sum(r["invalid_actions"] for r in reports))
-    m.fake_jobs = int(sum(r["fake_jobs"] for r in reports))
-    out = m.summary(dt)
-    out["tasks_unsent"] = ground.get("unsent", 0)
-    score = view["reputation"] if view is not None else [sc.trust.r_init] * n
-    out["nodes"] = [
-        {
-            "id": i,
-            "malicious": bool(adv.malicious[i]),
-            "role": ["honest", "byzantine", "selfish"][int(adv.role[i])],
-            "reputation": round(float(score[i]), 6),
-        }
-        for i in range(n)
-    ]
-    out["chain"] = bool(chained)
+    return tally
+
+
+def _chain_tick(sc, honest: list[dict], chained: list[dict]) -> ChainTick:
+    """What the nodes spent on consensus, as one chain tick of the whole run."""
+    e = np.zeros(sc.n_uav)
+    for r in chained:
+        c = r["consensus"]
+        e[r["node"]] = sc.trust.e_validation_j * c["validated"] + c["energy_j"]
+    return ChainTick(
+        e,
+        blocks=max((r["ledger_blocks"] for r in honest), default=0),
+        msgs=sum(r["consensus"]["msgs"] for r in chained),
+        bytes=sum(r["consensus"]["bytes"] for r in chained),
+        view_changes=sum(r["consensus"]["view_changes"] for r in chained),
+    )
+
+
+def _flight(reports: list[dict], medium: dict) -> dict:
+    """Frames dropped (by the nodes and the medium), separation, faults, setpoint rates."""
     dropped: dict[str, int] = {}
     for r in reports:
-        for k, v in r["dropped_frames"].items():
-            dropped[k] = dropped.get(k, 0) + v
-    for k, v in medium.get("dropped", {}).items():
-        dropped[f"medium_{k}"] = v
-    out["dropped_frames"] = dropped
+        add_counts(dropped, r["dropped_frames"])
+    add_counts(dropped, medium.get("dropped", {}), "medium_")
     seps = [r["min_separation_m"] for r in reports if r["min_separation_m"] is not None]
-    out["min_separation_m"] = min(seps) if seps else None
-    out["vehicle_faults"] = [
-        dict(f, vehicle=r["node"]) for r in reports for f in r["vehicle_faults"]
-    ]
     hz = [r["setpoint_hz"] for r in reports if r["setpoint_hz"] is not None]
-    out["setpoint_hz_min"] = min(hz) if hz else 0.0
-    if chained:
-        t_bc = [r["consensus"]["t_bc_s_last"] for r in chained if r["consensus"]["t_bc_s_last"]]
-        heads = {str(r["node"]): r["ledger_head"] for r in chained}
-        honest_heads = {(h["height"], h["hash"]) for r in honest for h in [r["ledger_head"]]}
-        want = max((r["consensus"]["chain_height"] for r in honest), default=0)
-        out.update(
-            engine="pbft",
-            consensus="nodes",
-            blocks=max((r["ledger_blocks"] for r in honest), default=0),
-            consensus_msgs=sum(r["consensus"]["msgs"] for r in chained),
-            consensus_bytes=sum(r["consensus"]["bytes"] for r in chained),
-            view_changes=sum(r["consensus"]["view_changes"] for r in chained),
-            t_bc_s_last=float(np.mean(t_bc)) if t_bc else None,
-            ledger_heads=heads,
-            ledger_height=want,
-            ledgers_agree=len(honest_heads) == 1
-            and all(r["ledger_blocks"] == want for r in honest),
-            ledger_sync=_sum_dicts(r["ledger_sync"] for r in chained),
-        )
-    out["timing"] = {
+    return {
+        "dropped_frames": dropped,
+        "min_separation_m": min(seps) if seps else None,
+        "vehicle_faults": [
+            dict(f, vehicle=r["node"]) for r in reports for f in r["vehicle_faults"]
+        ],
+        "setpoint_hz_min": min(hz) if hz else 0.0,
+    }
+
+
+def _ledgers(honest: list[dict], chained: list[dict]) -> dict:
+    """The chain as the nodes' ledgers hold it: heads, the height every honest one should
+    reach, whether they all did, what consensus and sync cost."""
+    t_bc = [r["consensus"]["t_bc_s_last"] for r in chained if r["consensus"]["t_bc_s_last"]]
+    honest_heads = {(h["height"], h["hash"]) for r in honest for h in [r["ledger_head"]]}
+    want = max((r["consensus"]["chain_height"] for r in honest), default=0)
+    sync: dict[str, int] = {}
+    for r in chained:
+        add_counts(sync, r["ledger_sync"])
+    return {
+        "engine": "pbft",
+        "consensus": "nodes",
+        "blocks": max((r["ledger_blocks"] for r in honest), default=0),
+        "consensus_msgs": sum(r["consensus"]["msgs"] for r in chained),
+        "consensus_bytes": sum(r["consensus"]["bytes"] for r in chained),
+        "view_changes": sum(r["consensus"]["view_changes"] for r in chained),
+        "t_bc_s_last": float(np.mean(t_bc)) if t_bc else None,
+        "ledger_heads": {str(r["node"]): r["ledger_head"] for r in chained},
+        "ledger_height": want,
+        "ledgers_agree": len(honest_heads) == 1 and all(r["ledger_blocks"] == want for r in honest),
+        "ledger_sync": sync,
+    }
+
+
+def _timing(reports: list[dict]) -> dict:
+    """How late the nodes' decisions ran and their slot beacons arrived (sim s), and how many
+    neighbours their decisions had: the mean of their means, the largest of their maxima."""
+    return {
         k: {
             "mean": float(np.mean([r["timing"][k]["mean"] for r in reports if r["timing"][k]])),
             "max": float(max(r["timing"][k]["max"] for r in reports if r["timing"][k])),
@@ -271,20 +284,6 @@ def merge(sc: Scenario, seed: int, reports: list[dict], ground: dict, medium: di
         for k in ("decide", "beacon", "neighbours")
         if any(r["timing"][k] for r in reports)
     }
-    """How late the nodes' decisions ran and their slot beacons arrived (sim s), and how many
-    neighbours their decisions had."""
-    out["wall_s"] = max(r["wall_s"] for r in reports)
-    out["medium"] = medium
-    out["ground"] = {k: v for k, v in ground.items() if k != "tasks_per_node"}
-    return out
-
-
-def _sum_dicts(dicts) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for d in dicts:
-        for k, v in d.items():
-            out[k] = out.get(k, 0) + v
-    return out
 
 
 __all__ = ["NodeSwarm", "merge"]

@@ -45,9 +45,9 @@ from skyfleet.flight.mavlink_fleet import FleetError, MavlinkFleet
 from skyfleet.lacnet.adversaries import BYZANTINE
 from skyfleet.lacnet.world import World
 from skyfleet.swarm.agent import DECISION_LAG_S, Agent, SchemeView, make_agent
-from skyfleet.swarm.events import Event, EventQueue
+from skyfleet.swarm.events import Event, Runtime
 from skyfleet.swarm.kit import Kit
-from skyfleet.swarm.offload import Commit, Outcome, Record, Send, Spent, Timer
+from skyfleet.swarm.offload import Commit, Outcome, Record, Send, Spent
 from skyfleet.swarm.radio import HELLO_S, SwarmClock, hello
 from skyfleet.swarm.service import commitment_of, equip, record_of
 from skyfleet.swarm.wire import Beacon, Inbox, TaskUpload, frames
@@ -113,10 +113,11 @@ class OneRow:
         return int(target[self.i]), np.asarray(control[self.i], dtype=float)
 
 
-class Node:
+class Node(Runtime):
     """One aircraft's agent program (see the module docstring)."""
 
     def __init__(self, cfg: NodeConfig) -> None:
+        super().__init__()
         self.cfg = cfg
         sc = self.sc = cfg.scenario
         self.i = i = cfg.node
@@ -144,9 +145,17 @@ class Node:
         self.station = stations[i : i + 1].copy()
         self.orbit_limit = orbit_radius_limit(stations, sc.flight.d_min_m)[i : i + 1]
         self.slots = max(1, int(round(cfg.duration_s / self.dt)))
-        self._events = EventQueue()
+        self.handlers = {
+            "send": lambda ev, now: self.send(self.i, Send(ev.item.to, ev.item.msg, now)),
+            "timer": lambda ev, now: self._take(self.agent.on_timer(ev.item, now)),
+            "slot": lambda ev, now: self._slot(ev.item, now),
+            "decide": lambda ev, now: self._decide(ev.item, now),
+            "round": lambda ev, now: self._round(ev.item, now),
+            "beacon": self._beacon,
+            "traffic": self._traffic_beacon,
+        }
         self.outcomes: list[Outcome] = []
-        self.spent: list[Spent] = []
+        self.spent_energy: list[Spent] = []
         self.prop_speed: dict[int, float] = {}
         """Per slot: the vehicle's horizontal speed at the slot's end (for propulsion)."""
         self.seen_rep: dict[int, list[float]] = {}
@@ -189,15 +198,22 @@ class Node:
         in the first slot, where a second's stall costs the setpoint stream its schedule, nor
         after the take-over, where seconds without a heartbeat trip the vehicle's GCS
         failsafe (16 nodes loading at once did: two vehicles went RTL before the start)."""
-        a, fc = self.agent, self.sc.flight
+        a = self.agent
         pos, vel = self.world.pos_enu_m[self.i].copy(), np.zeros(3)
         view = a.observe(0.0, pos, vel)
         _, control = self.decider.act(view.obs, view.mask)
-        velocity_command(
-            fc.trajectory, np.asarray(control[None, :2], dtype=float), pos[None, :2],
+        self._velocity(control[:2], pos)
+        a.view = None
+
+    def _velocity(self, control_xy: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """The (1, 3) velocity command of a decision's trajectory control at `pos` (the fast
+        path's guidance about the launch station, v_max-limited)."""
+        fc, cmd = self.sc.flight, np.zeros((1, 3))
+        cmd[:, :2] = velocity_command(
+            fc.trajectory, np.asarray(control_xy, dtype=float)[None, :2], pos[None, :2],
             self.station, fc.v_max_mps, self.orbit_limit, self.dt,
         )  # fmt: skip
-        a.view = None
+        return cmd
 
     def _heard(self) -> tuple[list[int], np.ndarray, np.ndarray]:
         """The neighbours heard lately, and where they are now (their beacons, extrapolated)."""
@@ -230,60 +246,51 @@ class Node:
     # ------------------------------------------------------------- events
 
     def _push(self, at_s: float, kind: str, item: Any = None) -> None:
-        self._events.push(at_s, kind, item=item)
+        self.push(at_s, kind, item=item)
 
     def _take(self, outs: list) -> None:
-        """Route the agent's outputs: frames, timers, transactions and what it measures."""
-        now = self.clock.now()
-        for o in outs:
-            if isinstance(o, Send):
-                if o.at_s <= now:
-                    self._send(o)
-                else:
-                    self._push(o.at_s, "send", o)
-            elif isinstance(o, Timer):
-                self._push(o.at_s, "timer", o.key)
-            elif isinstance(o, Outcome):
-                self.outcomes.append(o)
-            elif isinstance(o, Commit) and self.consensus is not None:
-                self.consensus.sign(commitment_of(self.cfg.seed, o, self._slot_of))
-            elif isinstance(o, Record) and self.consensus is not None:
-                self.consensus.sign(record_of(self.cfg.seed, o, now, self._slot_of))
-            elif isinstance(o, Spent):
-                self.spent.append(o)
+        """Route the agent's outputs now (`Runtime.take`)."""
+        self.take(self.i, outs, self.clock.now())
 
-    def _slot_of(self, t_s: float) -> int:
-        return int(t_s // self.dt + 1e-9)
-
-    def _send(self, o: Send) -> None:
+    def send(self, node: int, o: Send) -> None:
         host, port = self.cfg.mesh
         for m in frames(self.mod, o.msg):
             self.endpoint.send(m, (host, port + 1 + o.to))
             self.sent += 1
 
-    def _handle(self, ev: Event, now: float) -> None:
-        a = self.agent
-        if ev.kind == "send":
-            self._send(Send(ev.item.to, ev.item.msg, now))
-        elif ev.kind == "timer":
-            self._take(a.on_timer(ev.item, now))
-        elif ev.kind == "slot":
-            self._slot(ev.item, now)
-        elif ev.kind == "decide":
-            self._decide(ev.item, now)
-        elif ev.kind == "round":
-            self._round(ev.item, now)
-        elif ev.kind == "beacon":
-            pos, vel = self._own()
-            self._take(a.beacon(now, pos, vel))
-            self._push(now + self.dt, "beacon")
-        elif ev.kind == "traffic":
-            pos, vel = self._own()
-            near = self._near(pos)
-            on_slot = abs(ev.item / self.dt - round(ev.item / self.dt)) < 1e-6
-            if near and not on_slot:  # a slot's own beacon goes to everyone
-                self._take(a.beacon(now, pos, vel, near))
-            self._push(ev.item + TRAFFIC_BEACON_S, "traffic", ev.item + TRAFFIC_BEACON_S)
+    def outcome(self, node: int, o: Outcome) -> None:
+        self.outcomes.append(o)
+
+    def commit(self, node: int, c: Commit) -> None:
+        if self.consensus is not None:
+            self.consensus.sign(commitment_of(self.cfg.seed, c, self._slot_of))
+
+    def record(self, node: int, r: Record, now: float) -> None:
+        if self.consensus is not None:
+            self.consensus.sign(record_of(self.cfg.seed, r, now, self._slot_of))
+
+    def spent(self, node: int, s: Spent) -> None:
+        self.spent_energy.append(s)
+
+    def _slot_of(self, t_s: float) -> int:
+        return int(t_s // self.dt + 1e-9)
+
+    def _beacon(self, ev: Event, now: float) -> None:
+        """After the last slot: beacons only, a slot apart, while tasks settle and ledgers
+        catch up."""
+        pos, vel = self._own()
+        self._take(self.agent.beacon(now, pos, vel))
+        self._push(now + self.dt, "beacon")
+
+    def _traffic_beacon(self, ev: Event, now: float) -> None:
+        """Every `TRAFFIC_BEACON_S` between slot beacons: to the neighbours that could close
+        within d_min before the next slot beacon."""
+        pos, vel = self._own()
+        near = self._near(pos)
+        on_slot = abs(ev.item / self.dt - round(ev.item / self.dt)) < 1e-6
+        if near and not on_slot:  # a slot's own beacon goes to everyone
+            self._take(self.agent.beacon(now, pos, vel, near))
+        self._push(ev.item + TRAFFIC_BEACON_S, "traffic", ev.item + TRAFFIC_BEACON_S)
 
     def _slot(self, k: int, now: float) -> None:
         pos, vel = self._own()
@@ -309,19 +316,8 @@ class Node:
         self.lateness["neighbours"].append(len(view.neighbours))
         target, control = self.decider.act(view.obs, view.mask)
         self._take(a.act(target, control, now))
-        cmd = np.zeros((1, 3))
-        fc = self.sc.flight
-        cmd[:, :2] = velocity_command(
-            fc.trajectory,
-            a.velocity[None, :],
-            pos[None, :2],
-            self.station,
-            fc.v_max_mps,
-            self.orbit_limit,
-            self.dt,
-        )
         assert self.fleet is not None
-        self.fleet.command(cmd)
+        self.fleet.command(self._velocity(a.velocity, pos))
 
     def _round(self, r: int, now: float) -> None:
         """Consensus round r begins (every block interval, on the swarm clock)."""
@@ -373,16 +369,14 @@ class Node:
                     self.lateness["beacon"].append(self.clock.now() - self.agent.slot * self.dt)
                 if msg is not None:
                     self._take(self.agent.on_message(msg, self.clock.now()))
-            now = self.clock.now()
-            while (ev := self._events.pop_due(now)) is not None:
-                self._handle(ev, now)
+            self.run_due(self.clock.now())
         self.wall_s = time.monotonic() - self.wall0
 
     def _wait_s(self, now: float) -> float:
         """Wall seconds the loop may sleep on its socket: until the next event or setpoint."""
         assert self.fleet is not None
         nxt = now + self.fleet.period_s
-        at = self._events.next_at()
+        at = self.events.next_at()
         if at is not None:
             nxt = min(nxt, at)
         return min(max(self.clock.wall_s(nxt - now), 0.0), 0.02)
@@ -400,9 +394,7 @@ class Node:
         if f is None or how == "hold":
             return True
         try:
-            f.brake()
-            (f.rtl if how == "rtl" else f.land)(timeout_s=10.0)
-            f.wait_landed(timeout_s=timeout_s)
+            f.leave(how, timeout_s)
             return True
         except FleetError:
             return False
@@ -417,76 +409,92 @@ class Node:
     # ------------------------------------------------------------- what it measured
 
     def report(self) -> dict:
-        a, adv = self.agent, self.world.adversaries
-        f = self.fleet
-        out: dict[str, Any] = {
-            "node": self.i,
-            "role": ["honest", "byzantine", "selfish"][int(adv.role[self.i])],
-            "slots": self.slots,
-            "slot_s": self.dt,
-            "tasks": len(self.outcomes),
-            "uploads": self.uploads,
-            "unsettled": len(a.offload.pending),
-            "first_slot": self.first_slot,
-            "completed": sum(o.ok for o in self.outcomes),
-            "outcomes": [
-                [
-                    o.task.task,
-                    o.task.slot_start_s,
-                    o.task.cycles,
-                    o.provider,
-                    o.target,
-                    bool(o.ok),
-                    o.delay_s,
-                    o.energy_j,
-                ]
-                for o in self.outcomes
-            ],  # fmt: skip
-            "spent": [
-                [s.energy_j, s.cycles, *(s.task if s.task is not None else (-1, -1))]
-                for s in self.spent
-            ],
-            "speed_mps": {str(k): v for k, v in sorted(self.prop_speed.items())},
-            "reputation_seen": {str(k): v for k, v in sorted(self.seen_rep.items())},
-            "invalid_actions": a.invalid_actions,
-            "fake_jobs": a.fake_jobs,
-            "frames_sent": self.sent,
-            "dropped_frames": {
-                k: v
-                for k, v in (
-                    self.endpoint.gate.dropped | self.endpoint.dropped | self.inbox.refused
-                ).items()
-                if v
-            },
-            "min_separation_m": None if math.isinf(self.min_sep_m) else round(self.min_sep_m, 2),
-            "setpoint_hz": None if f is None else float(f.setpoint_hz()[0]),
-            "vehicle_faults": [] if f is None else list(f.watch.faults),
-            "wall_s": getattr(self, "wall_s", 0.0),
-            "cpu_s": round(time.process_time(), 2),
-            "timing": {
-                k: {"mean": float(np.mean(v)), "max": float(np.max(v))} if v else None
-                for k, v in self.lateness.items()
-            },
-        }
-        r, c = a.replica, self.consensus
-        if r is not None and c is not None:
-            out["ledger_head"] = r.head.as_dict()
-            out["ledger_blocks"] = r.height
-            out["reputation"] = [round(float(x), 6) for x in r.score]
-            out["ledger_sync"] = dict(r.stats + r.refused)
-            out["forges"] = bool(adv.role[self.i] == BYZANTINE)
-            st = c.stats
-            out["consensus"] = {
-                "msgs": st.msgs,
-                "bytes": st.bytes,
-                "view_changes": st.view_changes,
-                "validated": st.validated,
-                "energy_j": st.energy_j,
-                "t_bc_s_last": c.t_bc_s,
-                "rounds": self.rounds,
-                "chain_height": c.first.get(self.rounds, -1),
-            }
-        return out
+        """What this node measured (`node_report`)."""
+        return node_report(self)
 
 
-__all__ = ["Node", "NodeConfig", "OneRow"]
+def node_report(n: Node) -> dict:
+    """A node's report (JSON): its tasks and what became of them, its flight and links, and
+    with the chain its ledger and consensus figures (`swarm.composed.merge` reads it)."""
+    return {**_tasks(n), **_flight(n), **_chain(n)}
+
+
+def _tasks(n: Node) -> dict[str, Any]:
+    a = n.agent
+    return {
+        "node": n.i,
+        "role": ["honest", "byzantine", "selfish"][int(n.world.adversaries.role[n.i])],
+        "slots": n.slots,
+        "slot_s": n.dt,
+        "tasks": len(n.outcomes),
+        "uploads": n.uploads,
+        "unsettled": len(a.offload.pending),
+        "first_slot": n.first_slot,
+        "completed": sum(o.ok for o in n.outcomes),
+        "outcomes": [
+            [
+                o.task.task,
+                o.task.slot_start_s,
+                o.task.cycles,
+                o.provider,
+                o.target,
+                bool(o.ok),
+                o.delay_s,
+                o.energy_j,
+            ]
+            for o in n.outcomes
+        ],  # fmt: skip
+        "spent": [
+            [s.energy_j, s.cycles, *(s.task if s.task is not None else (-1, -1))]
+            for s in n.spent_energy
+        ],
+        "speed_mps": {str(k): v for k, v in sorted(n.prop_speed.items())},
+        "reputation_seen": {str(k): v for k, v in sorted(n.seen_rep.items())},
+        "invalid_actions": a.invalid_actions,
+        "fake_jobs": a.fake_jobs,
+    }
+
+
+def _flight(n: Node) -> dict[str, Any]:
+    f, e = n.fleet, n.endpoint
+    dropped = e.gate.dropped | e.dropped | n.inbox.refused
+    return {
+        "frames_sent": n.sent,
+        "dropped_frames": {k: v for k, v in dropped.items() if v},
+        "min_separation_m": None if math.isinf(n.min_sep_m) else round(n.min_sep_m, 2),
+        "setpoint_hz": None if f is None else float(f.setpoint_hz()[0]),
+        "vehicle_faults": [] if f is None else list(f.watch.faults),
+        "wall_s": getattr(n, "wall_s", 0.0),
+        "cpu_s": round(time.process_time(), 2),
+        "timing": {
+            k: {"mean": float(np.mean(v)), "max": float(np.max(v))} if v else None
+            for k, v in n.lateness.items()
+        },
+    }
+
+
+def _chain(n: Node) -> dict[str, Any]:
+    r, c = n.agent.replica, n.consensus
+    if r is None or c is None:
+        return {}
+    st = c.stats
+    return {
+        "ledger_head": r.head.as_dict(),
+        "ledger_blocks": r.height,
+        "reputation": [round(float(x), 6) for x in r.score],
+        "ledger_sync": dict(r.stats + r.refused),
+        "forges": bool(n.world.adversaries.role[n.i] == BYZANTINE),
+        "consensus": {
+            "msgs": st.msgs,
+            "bytes": st.bytes,
+            "view_changes": st.view_changes,
+            "validated": st.validated,
+            "energy_j": st.energy_j,
+            "t_bc_s_last": c.t_bc_s,
+            "rounds": n.rounds,
+            "chain_height": c.first.get(n.rounds, -1),
+        },
+    }
+
+
+__all__ = ["Node", "NodeConfig", "OneRow", "node_report"]
