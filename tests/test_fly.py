@@ -32,16 +32,6 @@ from sitl_helpers import REPO, VehicleProcess
 from skyfleet.brain.export import load_actor, save_actor
 from skyfleet.brain.policy import bundled_path
 from skyfleet.cli import main as cli_main
-from skyfleet.commands.fly import (
-    FLY,
-    HOLD,
-    LAND,
-    LINK_TIMEOUT_S,
-    FaultMonitor,
-    OwnObservation,
-    VehicleClock,
-    check_controls,
-)
 from skyfleet.config import FlightConfig, load_scenario
 from skyfleet.flight.autopilots import (
     ARDUPILOT,
@@ -54,6 +44,8 @@ from skyfleet.flight.autopilots import (
 from skyfleet.flight.geo import enu_to_geodetic
 from skyfleet.flight.mavlink_fleet import TelemetryState
 from skyfleet.lacnet.world import Hardware
+from skyfleet.swarm.faults import FLY, HOLD, LAND, LINK_TIMEOUT_S, FaultMonitor, check_controls
+from skyfleet.swarm.solo import OwnObservation, VehicleClock
 
 CFG = FlightConfig()
 SPEEDUP = 6.0

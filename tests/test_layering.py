@@ -88,8 +88,9 @@ def test_the_swarm_loads_no_learner_and_fly_no_framework():
     code = (
         "import sys, skyfleet.swarm.driver, skyfleet.commands.swarm\n"
         "print(','.join(sorted(m for m in sys.modules if m.split('.')[0] == 'torch')))\n"
-        "import numpy as np, skyfleet.commands.fly as fly, skyfleet.config as c\n"
-        "fly.OwnObservation(c.load_scenario('baseline'), 6).build(np.zeros(3), 30.0, np.zeros(3))\n"
+        "import numpy as np, skyfleet.commands.fly, skyfleet.swarm.solo as so, skyfleet.config\n"
+        "sc = skyfleet.config.load_scenario('baseline')\n"
+        "so.OwnObservation(sc, 6).build(np.zeros(3), 30.0, np.zeros(3))\n"
         f"print(','.join(sorted(m for m in sys.modules if m.split('.')[0] in {sorted(HEAVY)!r})))"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
@@ -98,11 +99,11 @@ def test_the_swarm_loads_no_learner_and_fly_no_framework():
 
 
 DRAWN = {
-    "commands": {"brain", "cli", "comms", "config", "errors", "experiments", "flight", "lacnet",
+    "commands": {"brain", "cli", "config", "errors", "experiments", "flight", "lacnet",
                  "record", "swarm", "trust"},
     "experiments": {"brain", "config", "errors", "lacnet"},
     "brain": {"config", "errors", "lacnet"},
-    "swarm": {"comms", "config", "flight", "lacnet", "record", "trust"},
+    "swarm": {"brain", "comms", "config", "flight", "lacnet", "record", "trust"},
     "lacnet": {"comms", "config", "flight", "jit", "trust"},
     "trust": {"comms", "config"},
     "comms": {"config", "jit"},

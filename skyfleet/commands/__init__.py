@@ -335,9 +335,11 @@ class StopRequest:
     aborts at once; otherwise the first asks for a stop at the program's next turn and a
     second one aborts."""
 
-    def __init__(self) -> None:
+    def __init__(self, message: str | None = None) -> None:
         self.asked = False
         self.at_once = False
+        self.message = message
+        """Said on stderr when the first signal asks for a stop."""
 
     def __call__(self) -> bool:
         return self.asked
@@ -346,12 +348,15 @@ class StopRequest:
         if self.asked or self.at_once:
             raise KeyboardInterrupt
         self.asked = True
+        if self.message:
+            print(self.message, file=sys.stderr, flush=True)
 
 
 @contextlib.contextmanager
-def stop_signals():
-    """SIGINT / SIGTERM caught as a `StopRequest` while the block runs."""
-    stop = StopRequest()
+def stop_signals(message: str | None = None):
+    """SIGINT / SIGTERM caught as a `StopRequest` while the block runs (`message`: what the
+    first one makes the program say)."""
+    stop = StopRequest(message)
     old = {s: signal.signal(s, stop.handle) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield stop
