@@ -16,6 +16,7 @@ from skyfleet.comms.channel import A2AChannel
 from skyfleet.config import load_scenario
 from skyfleet.swarm.consensus import LAG_ROUNDS, ConsensusNode, Framed
 from skyfleet.swarm.offload import Send, Timer
+from skyfleet.swarm.orderer import valid_decision
 from skyfleet.swarm.replica import BlockOffer, LedgerReplica, SyncRequest
 from skyfleet.swarm.service import AgentChain
 from skyfleet.swarm.wire import Inbox, frames
@@ -179,7 +180,7 @@ def test_every_transaction_signed_is_committed_once(tmp_path) -> None:
     led = net.nodes[5].replica.ledger
     txs = [raw for b in led.blocks_from(0) for raw in b.batch.txs]
     assert len(txs) == len(set(txs)) == 4 * 4  # signed in the first 4 rounds' time
-    assert all(not c.pool for c in net.nodes)
+    assert all(not c.mempool.own for c in net.nodes)
     net.close()
 
 
@@ -231,7 +232,7 @@ def test_a_node_restarted_from_its_ledger_file_rejoins(tmp_path) -> None:
     held = old.replica.height
     assert held == _shards_per_round(net, 3)  # rounds 0-2 placed (at 2, 4 and 6 s)
     was = (old.replica.head_hash, old.replica.score.copy(), dict(old.first), old.tip)
-    reported = tuple(x.copy() for x in old._reported)
+    reported = tuple(x.copy() for x in old.planner.reported)
     plans = {r: old.plan(r).shards for r in range(3 + LAG_ROUNDS)}
     old.replica.close()
     net.cut, net.heal_s = {2}, 12.0  # down: nothing to or from it until it is back
@@ -244,8 +245,10 @@ def test_a_node_restarted_from_its_ledger_file_rejoins(tmp_path) -> None:
     assert replica.head_hash == was[0] and np.array_equal(replica.score, was[1])
     # the next height and the hash it follows (its (round, shard) may name the shard past the
     # last of a round: the first of the next, as `advance` reads it)
-    assert back.first == was[2] and back.tip[:2] == was[3][:2]
-    assert all(np.array_equal(a, b) for a, b in zip(back._reported, reported, strict=True))
+    assert back.first == was[2]
+    assert (back.tip.height, back.tip.prev_hash) == (was[3].height, was[3].prev_hash)
+    assert back.placed.next_tip().height == back.tip.height == held
+    assert all(np.array_equal(a, b) for a, b in zip(back.planner.reported, reported, strict=True))
     assert {r: back.plan(r).shards for r in plans} == plans
     net.nodes[2], net.inbox[2] = back, Inbox(2)
     net.chain.add_nodes(net.nodes)
@@ -283,11 +286,12 @@ def test_a_decision_needs_a_quorum_of_valid_commit_signatures(tmp_path) -> None:
     assert len(dec.qc) >= q
     sh = net.nodes[1].plans[0]
     short = type(dec)(dec.inst, dec.view, dec.batch, dec.qc[: q - 1], dec.sender)
-    assert not net.nodes[1]._valid_decision(short, sh)
-    assert net.nodes[1]._valid_decision(dec, sh)
+    mem = net.nodes[1].membership
+    assert not valid_decision(short, sh, mem)
+    assert valid_decision(dec, sh, mem)
     forged = [(nid, bytes(64)) for nid, _ in dec.qc]
-    assert not net.nodes[1]._valid_decision(
-        type(dec)(dec.inst, dec.view, dec.batch, tuple(forged), dec.sender), sh
+    assert not valid_decision(
+        type(dec)(dec.inst, dec.view, dec.batch, tuple(forged), dec.sender), sh, mem
     )
     net.close()
 
