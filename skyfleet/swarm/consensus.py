@@ -123,7 +123,7 @@ class ConsensusNode:
         )
         self.round_start: dict[int, float] = {}
         self.due: set[int] = set()
-        """Rounds started whose shard map this node cannot derive yet."""
+        """Rounds whose time has come that this node has not started (it lacks their map)."""
         self.inst: dict[int, Handler] = {}
         """Each round's PBFT replica of this node's shard."""
         self.shard_of_round: dict[int, int] = {}
