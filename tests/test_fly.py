@@ -44,7 +44,15 @@ from skyfleet.flight.autopilots import (
 from skyfleet.flight.geo import enu_to_geodetic
 from skyfleet.flight.mavlink_fleet import TelemetryState
 from skyfleet.lacnet.world import Hardware
-from skyfleet.swarm.faults import FLY, HOLD, LAND, LINK_TIMEOUT_S, FaultMonitor, check_controls
+from skyfleet.swarm.faults import (
+    FLY,
+    HOLD,
+    LAND,
+    LINK_TIMEOUT_S,
+    FaultMonitor,
+    check_bounds,
+    check_controls,
+)
 from skyfleet.swarm.solo import OwnObservation, VehicleClock
 
 CFG = FlightConfig()
@@ -171,6 +179,17 @@ def test_bad_output_holds_and_repeated_bad_output_lands():
     assert check_controls(np.array([0.1, -1.0, 1.0, 0.0])) is None
     assert check_controls(np.array([np.nan, 0, 0, 0])) == "non-finite output"
     assert "outside" in check_controls(np.array([1.5, 0, 0, 0]))
+
+
+def test_a_nodes_decision_is_checked_against_the_control_bounds():
+    """A node's decisions are physical controls (`lacnet.controls`): finite and within the
+    aircraft's bounds, or a bad output (`fly`'s rule: hold, and land after three in a row)."""
+    lo, hi = np.array([-10.0, 0.0, 0.1, 1e8]), np.array([10.0, 200.0, 0.5, 1e9])
+    assert check_bounds(np.array([10.0, 200.0, 0.5, 1e9]), lo, hi) is None  # the bounds hold
+    assert check_bounds(np.array([0.0, np.inf, 0.3, 5e8]), lo, hi) == "non-finite control"
+    assert (
+        check_bounds(np.array([0.0, 0.0, 0.6, 5e8]), lo, hi) == "control 2 = 0.6 outside [0.1, 0.5]"
+    )
 
 
 def test_lost_mesh_lands_and_no_mesh_is_never_checked():

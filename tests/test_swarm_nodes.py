@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -40,12 +41,15 @@ def run_by_hand(
     watch_s: float = 20.0,
     restart: bool = False,
     duration_s: float = DURATION_S,
+    pause: tuple[int, float, float] | None = None,
 ) -> dict:
     """One run of the programs, as a user starts them (in the order docs/swarm.md gives).
     `kill`: that node is killed (SIGKILL) `kill_after_s` of sim time after the start, and
     whatever its vehicle does then is watched over its signed link for `watch_s` (sim);
     `restart`: then the node is started again with the same kit and ledger (`--resume`), and
-    its report is the restarted program's."""
+    its report is the restarted program's. `pause` = (i, at, wall s): vehicle i's process is
+    stopped (SIGSTOP) `at` s of sim time after the start and continued that many wall
+    seconds later: its link falls silent."""
     kits = d / "kits"
     issued = subprocess.run(
         [sys.executable, "-m", "skyfleet", "keys", "issue", "--out", str(kits), *SET,
@@ -85,6 +89,13 @@ def run_by_hand(
     nodes = [_cli(*node_args(i)) for i in range(N)]
     watched: list[str] = []
     try:
+        if pause is not None:
+            i, at_s, for_s = pause
+            time.sleep(max(start + at_s / SPEEDUP - time.time(), 0.0))
+            pid = _vehicle_pid(sitl.pid, i)
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(for_s)
+            os.kill(pid, signal.SIGCONT)
         if kill is not None:
             time.sleep(max(start + kill_after_s / SPEEDUP - time.time(), 0.0))
             nodes[kill].kill()
@@ -108,6 +119,23 @@ def run_by_hand(
         "ground": json.loads(outs[N + 1][0]),
         "modes": watched,
     }
+
+
+def _vehicle_pid(root: int, i: int) -> int:
+    """The process of vehicle i (`python -m sitl --instance i`) below `skyfleet sitl`."""
+    rows = subprocess.run(["ps", "-eo", "pid=,ppid=,args="], capture_output=True, text=True)
+    procs = [line.split(None, 2) for line in rows.stdout.splitlines()]
+    below, found = {root}, True
+    while found:  # every descendant of root
+        found = False
+        for pid, ppid, _ in procs:
+            if int(ppid) in below and int(pid) not in below:
+                below.add(int(pid))
+                found = True
+    for pid, _, args in procs:
+        if int(pid) in below and f"--instance {i} " in args + " ":
+            return int(pid)
+    raise AssertionError(f"no vehicle {i} below {root}")
 
 
 COPTER_MODES = {4: "guided", 5: "loiter", 6: "rtl", 9: "land"}
@@ -270,6 +298,27 @@ def test_a_node_killed_and_restarted_with_its_kit_and_ledger_rejoins(tmp_path):
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
         assert v.returncode == 0, v.stdout + v.stderr
+
+
+def test_a_node_whose_vehicle_link_falls_silent_holds_then_lands_as_fly_does(tmp_path):
+    """Vehicle 1's process is stopped for 3 wall seconds (6 s of its time at 2x) five seconds
+    into the run: its node notices the lost link (`fly`'s rule: 1 s of silence on both
+    clocks), holds, and once the link is back lands the vehicle and ends its flight; the
+    other three fly on and keep placing blocks, on one head."""
+    run = run_by_hand(tmp_path, pause=(1, 5.0, 3.0))
+    nodes = {r["node"]: r for r in run["nodes"]}
+    hit = nodes[1]
+    assert [f["kind"] for f in hit["faults"]] == ["lost_link"], hit["faults"]
+    assert 5.0 <= hit["faults"][0]["at_s"] <= 5.0 + 2 * SPEEDUP
+    assert hit["end"] == "fault" and hit["vehicle_landed"]
+    sc = load_scenario("baseline", [f"n_uav={N}"])
+    rounds = int(DURATION_S // sc.trust.block_interval_s)
+    others = [nodes[i] for i in (0, 2, 3)]
+    for r in others:
+        assert r["faults"] == [] and r["end"] == "done" and r["vehicle_landed"]
+        assert r["setpoint_hz"] >= 0.95 * sc.flight.setpoint_hz
+    heads = {(r["ledger_head"]["height"], r["ledger_head"]["hash"]) for r in others}
+    assert len(heads) == 1 and next(iter(heads))[0] + 1 == rounds
 
 
 def test_a_flood_from_outside_moves_nothing_that_counts_in_the_node_swarm(tmp_path):

@@ -245,6 +245,7 @@ def _flight(reports: list[dict], medium: dict) -> dict:
         "vehicle_faults": [
             dict(f, vehicle=r["node"]) for r in reports for f in r["vehicle_faults"]
         ],
+        "node_faults": [dict(f, node=r["node"]) for r in reports for f in r["faults"]],
         "setpoint_hz_min": min(hz) if hz else 0.0,
     }
 

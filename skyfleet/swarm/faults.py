@@ -108,6 +108,20 @@ def check_controls(u: np.ndarray) -> str | None:
     return None
 
 
+def check_bounds(control: np.ndarray, low: np.ndarray, high: np.ndarray) -> str | None:
+    """What is wrong with a decision's physical controls (`lacnet.controls`: finite, within
+    [`low`, `high`]), None if nothing."""
+    c = np.asarray(control, dtype=float)
+    if not np.all(np.isfinite(c)):
+        return "non-finite control"
+    tol = 1e-6 * np.maximum(np.abs(high), 1.0)
+    out = (c < low - tol) | (c > high + tol)
+    if out.any():
+        j = int(np.argmax(out))
+        return f"control {j} = {c[j]:.6g} outside [{low[j]:.6g}, {high[j]:.6g}]"
+    return None
+
+
 __all__ = [
     "BAD_OUTPUT_LIMIT",
     "FLY",
@@ -117,5 +131,6 @@ __all__ = [
     "LINK_TIMEOUT_S",
     "MESH_SLOTS",
     "FaultMonitor",
+    "check_bounds",
     "check_controls",
 ]

@@ -31,6 +31,7 @@ frames it refused, its setpoint rate and the closest neighbour it heard.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -43,9 +44,11 @@ from skyfleet.comms.signing import FrameGate, FrameSigner
 from skyfleet.flight.guidance import orbit_radius_limit, velocity_command
 from skyfleet.flight.mavlink_fleet import FleetError, MavlinkFleet
 from skyfleet.lacnet.adversaries import BYZANTINE
+from skyfleet.lacnet.controls import hold_station
 from skyfleet.lacnet.world import World
 from skyfleet.swarm.agent import DECISION_LAG_S, Agent, SchemeView, make_agent
 from skyfleet.swarm.events import Event, Runtime
+from skyfleet.swarm.faults import FLY, LAND, FaultMonitor, check_bounds
 from skyfleet.swarm.kit import Kit
 from skyfleet.swarm.offload import Commit, Outcome, Record, Send, Spent
 from skyfleet.swarm.radio import HELLO_S, SwarmClock, hello
@@ -170,6 +173,12 @@ class Node(Runtime):
         """Consensus rounds started; the chain then holds `consensus.first[rounds]` blocks."""
         self.first_slot: int | None = None
         self.fleet: MavlinkFleet | None = None
+        self.monitor = FaultMonitor()
+        """`fly`'s fault rules on this node's vehicle: lost link, taken over, bad decisions."""
+        self.end = "done"
+        """How the flight ended: "done", "fault" (the rules said land) or "interrupted"."""
+        self._braked = False
+        self._faults_seen = 0
 
     # ------------------------------------------------------------- the vehicle
 
@@ -315,7 +324,13 @@ class Node(Runtime):
         self.lateness["decide"].append(now - (k * self.dt + DECISION_LAG_S))
         self.lateness["neighbours"].append(len(view.neighbours))
         target, control = self.decider.act(view.obs, view.mask)
+        problem = check_bounds(control, a.ctrl_low, a.ctrl_high)
+        self.monitor.output(problem, now)
+        if problem is not None:  # the slot's tasks computed here, the vehicle held
+            target, control = 0, hold_station(a.ctrl_high)
         self._take(a.act(target, control, now))
+        if self.monitor.action() != FLY:
+            return
         assert self.fleet is not None
         self.fleet.command(self._velocity(a.velocity, pos))
 
@@ -351,15 +366,22 @@ class Node(Runtime):
         end = self.slots * self.dt + self.cfg.drain_s
         last_hello = -math.inf
         self._schedule(max(self.clock.now(), 0.0))
-        self.wall0 = time.monotonic()
-        while not stop():
+        self.wall0 = heard = time.monotonic()
+        while True:
+            if stop():
+                self.end = "interrupted"
+                break
             now = self.clock.now()
             if now >= end:
                 break
             if time.monotonic() - last_hello >= HELLO_S:
                 hello(self.mod, self.endpoint, self.cfg.mesh)
                 last_hello = time.monotonic()
-            f.poll()
+            if f.poll():
+                heard = time.monotonic()
+            if self._faults(time.monotonic() - heard) == LAND:
+                self.end = "fault"
+                break
             if f.tick():  # the closest neighbour, measured where a setpoint is shaped
                 self._separation()
             for m, _ in self.endpoint.receive(self._wait_s(now)):
@@ -371,6 +393,25 @@ class Node(Runtime):
                     self._take(self.agent.on_message(msg, self.clock.now()))
             self.run_due(self.clock.now())
         self.wall_s = time.monotonic() - self.wall0
+
+    def _faults(self, silent_wall_s: float) -> str:
+        """The fault rules (`swarm.faults`, `fly`'s) on the vehicle link's silence and the
+        take-over watch's verdict: while they say hold the vehicle is braked at once and
+        decisions are not flown (the agent goes on computing, offloading and voting); land
+        ends this node's flight (`leave` lands it)."""
+        assert self.fleet is not None
+        f, mon, at = self.fleet, self.monitor, self.clock.now()
+        mon.link(silent_wall_s, self.clock.speedup, at)
+        w = f.watch
+        mon.vehicle(bool(w.held[0]), bool(w.given_up[0]), w.faults[self._faults_seen :], at)
+        self._faults_seen = len(w.faults)
+        act = mon.action()
+        if act != FLY and not self._braked:
+            f.brake()
+            kind = mon.faults[-1]["kind"] if mon.faults else act
+            print(f"skyfleet node {self.i}: t={at:.1f} s: {kind}: hold", file=sys.stderr)
+        self._braked = act != FLY
+        return act
 
     def _wait_s(self, now: float) -> float:
         """Wall seconds the loop may sleep on its socket: until the next event or setpoint."""
@@ -391,6 +432,8 @@ class Node(Runtime):
         """Land (or RTL) the vehicle and wait until it is down and disarmed; "hold" leaves it
         hovering. False where it did not confirm."""
         f, how = self.fleet, self.cfg.on_exit
+        if self.end == "fault":
+            how = "land"  # as `fly` on a fault: where it is
         if f is None or how == "hold":
             return True
         try:
@@ -464,6 +507,8 @@ def _flight(n: Node) -> dict[str, Any]:
         "min_separation_m": None if math.isinf(n.min_sep_m) else round(n.min_sep_m, 2),
         "setpoint_hz": None if f is None else float(f.setpoint_hz()[0]),
         "vehicle_faults": [] if f is None else list(f.watch.faults),
+        "faults": n.monitor.faults,
+        "end": n.end,
         "wall_s": getattr(n, "wall_s", 0.0),
         "cpu_s": round(time.process_time(), 2),
         "timing": {
