@@ -102,7 +102,7 @@ DRAWN = {
     "commands": {"brain", "cli", "config", "errors", "experiments", "flight", "lacnet",
                  "record", "swarm", "trust"},
     "experiments": {"brain", "config", "errors", "lacnet"},
-    "brain": {"config", "errors", "lacnet"},
+    "brain": {"config", "errors", "jit", "lacnet"},
     "swarm": {"brain", "comms", "config", "flight", "lacnet", "record", "trust"},
     "lacnet": {"comms", "config", "flight", "jit", "trust"},
     "trust": {"comms", "config"},

@@ -121,3 +121,41 @@ def test_run_json_reports_scheme_stats(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["scheme_stats"]["slots"] == 10 and "cap_hits" in out["scheme_stats"]
     assert scheme_stats(make_scheme("greedy")) is None  # run --json then has no scheme_stats
+
+
+def _greedy_numpy(scheme, obs, mask):
+    """The greedy prediction as numpy arrays (the form `GreedyScheme.act`'s loop follows)."""
+    ix, s = scheme._ix, scheme.scales
+    bits, cycles = obs[..., ix["bits"]] * s.bits, obs[..., ix["cycles"]] * s.cycles
+    rate, nb_cpu = obs[..., ix["nb_rate"]] * s.rate_bps, obs[..., ix["nb_cpu"]] * s.cpu_hz
+    nb_backlog = obs[..., ix["nb_backlog"]] * s.time_s
+    with np.errstate(all="ignore"):
+        tx = bits[..., None] / rate
+        t_nb = tx + np.maximum(nb_backlog - tx, 0.0) + cycles[..., None] / nb_cpu
+        t_local = obs[..., ix["backlog"]] * s.time_s + cycles / (obs[..., ix["cpu"]] * s.cpu_hz)
+    pred = np.where(mask == 1, np.concatenate([t_local[..., None], t_nb], axis=-1), np.inf)
+    return np.argmin(np.where(np.isnan(pred), np.inf, pred), axis=-1)
+
+
+def test_greedy_loop_picks_what_the_numpy_prediction_picks():
+    """Over an episode's observations and copies with zeros, −0, NaN, ±inf and ties in them,
+    with random masks, batched (E = 2) too: the same targets."""
+    env = make_env("baseline", seed=0, n_uav=8)
+    env.reset(seed=0)
+    scheme = make_scheme("greedy")
+    scheme.reset(env, 0)
+    rng = np.random.default_rng(1)
+    odd = np.array([0.0, -0.0, np.nan, np.inf, -np.inf, -1.0, 1e-30, 0.5], dtype=np.float32)
+    for _ in range(60):
+        obs, mask = env.observations, env.action_mask
+        target, control = scheme.act(obs, mask)
+        assert np.array_equal(target, _greedy_numpy(scheme, obs, mask))
+        odd_obs = np.stack([obs, obs])
+        hit = rng.random(odd_obs.shape) < 0.2
+        odd_obs[hit] = rng.choice(odd, int(hit.sum()))
+        odd_mask = (rng.random((2, *mask.shape)) < 0.7).astype(np.int8)
+        with np.errstate(all="ignore"):
+            got, _ = scheme.act(odd_obs, odd_mask)
+        assert got.shape == (2, env.n)
+        assert np.array_equal(got, _greedy_numpy(scheme, odd_obs, odd_mask))
+        env.step_arrays(target, control)

@@ -10,10 +10,12 @@ scheme keeps one stream per env (seeds seed … seed + E − 1), as E single sch
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
+from skyfleet.jit import compiled
 from skyfleet.lacnet.controls import hold_station
 
 
@@ -91,18 +93,69 @@ class GreedyScheme(_Fixed):
 
     def act(self, obs, mask):
         ix, s = self._ix, self.scales
-        bits = obs[..., ix["bits"]] * s.bits
-        cycles = obs[..., ix["cycles"]] * s.cycles
-        own_backlog = obs[..., ix["backlog"]] * s.time_s
-        own_cpu = obs[..., ix["cpu"]] * s.cpu_hz
-        rate = obs[..., ix["nb_rate"]] * s.rate_bps
-        nb_backlog = obs[..., ix["nb_backlog"]] * s.time_s
-        nb_cpu = obs[..., ix["nb_cpu"]] * s.cpu_hz
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tx = bits[..., None] / rate
-            t_nb = tx + np.maximum(nb_backlog - tx, 0.0) + cycles[..., None] / nb_cpu
-        t_local = own_backlog + cycles / own_cpu
-        pred = np.concatenate([t_local[..., None], t_nb], axis=-1)
-        pred = np.where(mask == 1, pred, np.inf)
-        pred = np.where(np.isnan(pred), np.inf, pred)
-        return np.argmin(pred, axis=-1), self._hover
+        rows = math.prod(obs.shape[:-1])
+        target = np.empty(rows, dtype=np.int64)
+        f32 = np.float32  # the observation's type: numpy scales float32 by a Python float in it
+        greedy_targets(
+            obs.reshape(rows, -1), mask.reshape(rows, -1), ix["bits"], ix["cycles"],
+            ix["backlog"], ix["cpu"], ix["nb_rate"], ix["nb_backlog"], ix["nb_cpu"],
+            f32(s.bits), f32(s.cycles), f32(s.time_s), f32(s.cpu_hz), f32(s.rate_bps), target,
+        )  # fmt: skip
+        return target.reshape(obs.shape[:-1]), self._hover
+
+
+def _quotient(x: np.float32, d: np.float32) -> np.float32:
+    """x / d as IEEE-754 divides (and numpy under `errstate(divide="ignore")`): ±inf for a
+    nonzero x over a zero d, NaN for 0 / 0 (numba's compiled division would raise instead)."""
+    if d != 0.0:
+        return x / d
+    if x != x or x == 0.0:
+        return np.float32(np.nan)
+    neg = (x < 0.0) != (math.copysign(1.0, d) < 0.0)
+    return np.float32(-np.inf) if neg else np.float32(np.inf)
+
+
+def _greedy_targets(
+    obs: np.ndarray,
+    mask: np.ndarray,
+    i_bits: int,
+    i_cycles: int,
+    i_backlog: int,
+    i_cpu: int,
+    nb_rate: np.ndarray,
+    nb_backlog: np.ndarray,
+    nb_cpu: np.ndarray,
+    s_bits: np.float32,
+    s_cycles: np.float32,
+    s_time: np.float32,
+    s_cpu: np.float32,
+    s_rate: np.float32,
+    target: np.ndarray,
+) -> None:
+    """`GreedyScheme.act` of the rows of `obs` (R, obs_dim) float32 and `mask` (R, K+1) into
+    `target` (R,): each slot's predicted latency in float32, in the order numpy evaluates it
+    (local: backlog + cycles / f^max; neighbour: tx + max(backlog − tx, 0) + cycles / f^max
+    with tx = bits / rate; NaN propagates through the maximum, a tie keeps its second
+    operand), a masked or NaN prediction +inf, and the first slot of the least (argmin)."""
+    inf = np.float32(np.inf)
+    zero = np.float32(0.0)
+    for r in range(obs.shape[0]):
+        bits = obs[r, i_bits] * s_bits
+        cycles = obs[r, i_cycles] * s_cycles
+        own = obs[r, i_backlog] * s_time + _quotient(cycles, obs[r, i_cpu] * s_cpu)
+        best = own if mask[r, 0] == 1 and own == own else inf
+        pick = 0
+        for j in range(nb_rate.shape[0]):
+            tx = _quotient(bits, obs[r, nb_rate[j]] * s_rate)
+            wait = obs[r, nb_backlog[j]] * s_time - tx
+            wait = wait if wait != wait or wait > zero else zero
+            t_nb = tx + wait + _quotient(cycles, obs[r, nb_cpu[j]] * s_cpu)
+            pred = t_nb if mask[r, j + 1] == 1 and t_nb == t_nb else inf
+            if pred < best:
+                best, pick = pred, j + 1
+        target[r] = pick
+
+
+_quotient = compiled(_quotient)
+greedy_targets = compiled(_greedy_targets)
+"""`_greedy_targets` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
