@@ -65,7 +65,13 @@ from skyfleet.lacnet.observe import (
     Scales,
     global_state,
 )
-from skyfleet.lacnet.outcomes import OutcomeMailbox, TaskOutcomes, no_outcomes, slot_outcomes
+from skyfleet.lacnet.outcomes import (
+    OutcomeMailbox,
+    TaskOutcomes,
+    no_outcomes,
+    slot_outcome_rows,
+    unpacked,
+)
 from skyfleet.lacnet.slot import DECLINE_NOTICE_S, SlotRecord, control_bounds
 from skyfleet.lacnet.world import Hardware, World
 
@@ -221,9 +227,11 @@ class LacnetEnv(ParallelEnv):
         self.busy_until = np.zeros(self.n)
         self.f_alloc = self.cpu_max_hz.copy()
         self._m = BatchMetrics(1, self.n, sc.sim.slots, sc.tasks.reliability)
-        self.last: SlotRecord | None = None
+        self._last: SlotRecord | None = None
+        self._last_parts: tuple | None = None
         self._mailbox = OutcomeMailbox()
-        self._outcomes = no_outcomes()
+        self._outcomes: TaskOutcomes | None = no_outcomes()
+        self._outcome_rows = np.zeros((len(TaskOutcomes._fields), 0))
         self.agents = list(self.possible_agents)
         self._observe()
         return self._obs
@@ -279,7 +287,17 @@ class LacnetEnv(ParallelEnv):
         """The tasks whose requesters learned their outcome during the last slot (none after a
         reset): what a scheme may learn from its agents' own experience
         (`skyfleet.lacnet.outcomes`)."""
+        if self._outcomes is None:  # read from the mailbox's rows when first asked for
+            self._outcomes = unpacked(self._outcome_rows)
         return self._outcomes
+
+    @property
+    def last(self) -> SlotRecord | None:
+        """What happened in the last slot (None after a reset): `slot.slot_record` of what
+        the step kept, built when first read."""
+        if self._last_parts is not None:
+            self._last, self._last_parts = ph.slot_record(*self._last_parts), None
+        return self._last
 
     @property
     def neighbor_ids(self) -> np.ndarray:
@@ -349,23 +367,14 @@ class LacnetEnv(ParallelEnv):
         self.f_alloc = r.decision.f_alloc_hz
         self.busy_until = r.served.busy_until_s[0]
         arr, off, sv = self._arrivals, r.offload, r.served
-        self._mailbox.post(slot_outcomes(slot, t0, r.decision, arr, off, sv, r.settled))
+        self._mailbox.post_rows(slot_outcome_rows(slot, t0, r.decision, arr, off, sv, r.settled))
         t_end = t0 + self.dt
-        self.last = ph.slot_record(
-            slot,
-            t_end,
-            self.fleet.pos_enu_m,
-            self.busy_until,
-            chain.score[: self.n],
-            arr,
-            off,
-            sv,
-            r.reward,
-            r.e_uav_j,
-            r.tick,
-            self._m.so_far(0),
-        )
-        self._outcomes = self._mailbox.deliver(t_end)
+        # what the slot's record reads, held (positions and reputations as now) until asked for
+        self._last_parts = (
+            slot, t_end, self.fleet.pos_enu_m.copy(), self.busy_until, chain.score[: self.n].copy(),
+            arr, off, sv, r.reward, r.e_uav_j, r.tick, self._m.so_far(0),
+        )  # fmt: skip
+        self._outcome_rows, self._outcomes = self._mailbox.deliver_rows(t_end), None
         self.slot += 1
         self._observe()
         rew = r.reward.reward

@@ -673,7 +673,7 @@ task_index = compiled(_task_index)
 task_links = compiled(_task_links)
 
 
-def _outcome_fields(
+def _outcome_rows(
     home: np.ndarray,
     row: np.ndarray,
     target: np.ndarray,
@@ -691,31 +691,31 @@ def _outcome_fields(
     delay_s: np.ndarray,
     slot: int,
     t0_s: float,
-) -> tuple:
-    """`outcomes.slot_outcomes`' fields, in `TaskOutcomes`' order, of the slot's tasks (T,):
-    the requester's own energy counts the computation only where its own CPU ran the task."""
+) -> np.ndarray:
+    """`outcomes.slot_outcome_rows`: the slot's tasks' (T,) outcomes as the mailbox holds them,
+    one float64 row per field in `TaskOutcomes`' order (the integers and flags exact): the
+    requester's own energy counts the computation only where its own CPU ran the task."""
     n_t = home.shape[0]
     on_home = np.zeros(n_t, dtype=np.bool_)
     for q in range(q_idx.shape[0]):
         t = q_idx[q]
         on_home[t] = cpu_local[q_job[q]] == home[t]
-    slots = np.full(n_t, slot, dtype=np.int64)
-    targets = np.empty(n_t, dtype=np.int64)
-    cycles = np.empty(n_t)
-    energy = np.empty(n_t)
-    known = np.empty(n_t)
+    out = np.empty((10, n_t))
     for t in range(n_t):
-        targets[t] = target[row[t]]
-        cycles[t] = data_bits[t] * density_cpb[t]
-        energy[t] = e_tx_j[t] + e_bc_j[t] + e_retry_j[t] + (e_comp_j[t] if on_home[t] else 0.0)
-        known[t] = t0_s + delay_s[t]
-    return (
-        home.astype(np.int64), slots, targets, data_bits.astype(np.float64), cycles,
-        deadline_s.astype(np.float64), ok.copy(), delay_s.copy(), energy, known,
-    )  # fmt: skip
+        out[0, t] = home[t]
+        out[1, t] = slot
+        out[2, t] = target[row[t]]
+        out[3, t] = data_bits[t]
+        out[4, t] = data_bits[t] * density_cpb[t]
+        out[5, t] = deadline_s[t]
+        out[6, t] = 1.0 if ok[t] else 0.0
+        out[7, t] = delay_s[t]
+        out[8, t] = e_tx_j[t] + e_bc_j[t] + e_retry_j[t] + (e_comp_j[t] if on_home[t] else 0.0)
+        out[9, t] = t0_s + delay_s[t]
+    return out
 
 
-outcome_fields = compiled(_outcome_fields)
+outcome_rows = compiled(_outcome_rows)
 
 
 def _stale(pos: np.ndarray, seen: np.ndarray, ok: np.ndarray, active: np.ndarray) -> np.ndarray:

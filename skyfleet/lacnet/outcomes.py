@@ -58,24 +58,23 @@ def no_outcomes() -> TaskOutcomes:
     return TaskOutcomes(i, i, i, f, f, f, np.zeros(0, dtype=bool), f, f, f)
 
 
-def slot_outcomes(
+def slot_outcome_rows(
     slot: int, t0_s: float, dec: Decision, arr: Arrivals, off: Offload, sv: Served, st: Settled
-) -> TaskOutcomes:
-    """The outcomes of a slot's tasks, each as its requester will learn it."""
+) -> np.ndarray:
+    """The outcomes of a slot's tasks, each as its requester will learn it, in the mailbox's
+    form: (len(TaskOutcomes._fields), T) float64, one row per field (`unpacked` reads them)."""
     b = arr.tasks
-    return TaskOutcomes(
-        *loops.outcome_fields(
-            arr.home, arr.row, dec.target, b.data_bits, b.density_cpb, b.deadline_s,
-            sv.queued_idx, sv.queued_job, sv.cpu_local, off.e_tx_j, off.e_bc_j, st.e_retry_j,
-            sv.e_comp_j, sv.ok, st.delay_s, slot, t0_s,
-        )
+    return loops.outcome_rows(
+        arr.home, arr.row, dec.target, b.data_bits, b.density_cpb, b.deadline_s,
+        sv.queued_idx, sv.queued_job, sv.cpu_local, off.e_tx_j, off.e_bc_j, st.e_retry_j,
+        sv.e_comp_j, sv.ok, st.delay_s, slot, t0_s,
     )  # fmt: skip
 
 
 _KNOWN = TaskOutcomes._fields.index("known_s")
 
 
-def _unpacked(rows: np.ndarray) -> TaskOutcomes:
+def unpacked(rows: np.ndarray) -> TaskOutcomes:
     """The outcomes of the columns of `rows` (one float64 row per field; the integers and the
     flags are exact in float64)."""
     req, slot, target, bits, cycles, deadline, ok, delay, energy, known = rows
@@ -96,15 +95,23 @@ class OutcomeMailbox:
     @property
     def pending(self) -> TaskOutcomes:
         """The outcomes not yet delivered, in the order posted."""
-        return _unpacked(self._rows)
+        return unpacked(self._rows)
 
     def post(self, new: TaskOutcomes) -> None:
-        self._rows = np.concatenate([self._rows, np.array(new, dtype=np.float64)], axis=1)
+        self.post_rows(np.array(new, dtype=np.float64))
+
+    def post_rows(self, rows: np.ndarray) -> None:
+        """Post outcomes in the box's form (`slot_outcome_rows`)."""
+        self._rows = np.concatenate([self._rows, rows], axis=1)
 
     def deliver(self, until_s: float) -> TaskOutcomes:
         """The outcomes known by `until_s` (in the order posted), removed from the box."""
+        return unpacked(self.deliver_rows(until_s))
+
+    def deliver_rows(self, until_s: float) -> np.ndarray:
+        """`deliver` in the box's form (`unpacked` reads it)."""
         out, self._rows = loops.split_columns(self._rows, self._rows[_KNOWN] <= until_s)
-        return _unpacked(out)
+        return out
 
 
-__all__ = ["OutcomeMailbox", "TaskOutcomes", "no_outcomes", "slot_outcomes"]
+__all__ = ["OutcomeMailbox", "TaskOutcomes", "no_outcomes", "slot_outcome_rows", "unpacked"]
