@@ -298,7 +298,7 @@ class KinematicFleet:
         held = np.zeros((e, n), dtype=bool)
         pushed = np.zeros((e, n), dtype=bool)
         pos = cand
-        if near.any():
+        if np.count_nonzero(near):
             pos = cand.copy()
             for i in np.flatnonzero(near).tolist():
                 pos[i], held[i], pushed[i] = enforce_separation(

@@ -17,6 +17,7 @@ modes:
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -45,6 +46,14 @@ def _scaled_tasks(u: np.ndarray, sizes: np.ndarray, lo: np.ndarray, span: np.nda
 
 scaled_tasks = compiled(_scaled_tasks)
 """`_scaled_tasks` compiled (numba), or the Python loop itself where `SKYFLEET_JIT=0`."""
+
+
+@functools.cache
+def _task_bounds(tc: TaskConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The (D, C, T^max) ranges' low ends and spans (hi − lo) of a task config (per config)."""
+    lo = np.array([tc.data_min_bits, tc.density_min_cycles_per_bit, tc.deadline_min_s])
+    hi = np.array([tc.data_max_bits, tc.density_max_cycles_per_bit, tc.deadline_max_s])
+    return lo, hi - lo
 
 
 class SlotDraws:
@@ -81,7 +90,7 @@ class SlotDraws:
     def random(self, gens: list, sizes: np.ndarray) -> np.ndarray:
         """One flat array of `sizes[e]` uniforms per env, env-major."""
         sizes = np.asarray(sizes, dtype=np.int64)
-        tot = int(sizes.sum())
+        tot = int(np.add.reduce(sizes))  # (`sum`'s reduction without its Python wrapper)
         if len(gens) == 1:  # batched, or one env (whose own generator it is)
             return gens[0].random(tot)
         typed, draw = self._typed_of(gens), kernels.draw_random
@@ -109,12 +118,11 @@ class SlotDraws:
         (`tasks.draw_tasks`): its three `uniform(lo, hi, n)` calls are one `random(3n)` per
         stream, scaled as `uniform` does (lo + (hi - lo)·u: the same numbers)."""
         sizes = np.asarray(sizes, dtype=np.int64)
-        lo = np.array([tc.data_min_bits, tc.density_min_cycles_per_bit, tc.deadline_min_s])
-        hi = np.array([tc.data_max_bits, tc.density_max_cycles_per_bit, tc.deadline_max_s])
+        lo, span = _task_bounds(tc)
         if len(gens) == 1:  # batched, or one env: three blocks of `tot` uniforms in a row
-            u = gens[0].random(3 * int(sizes.sum()))
-            return scaled_tasks(u, sizes.sum(keepdims=True), lo, hi - lo)
-        return scaled_tasks(self.random(gens, 3 * sizes), sizes, lo, hi - lo)
+            tot = np.add.reduce(sizes, keepdims=True)
+            return scaled_tasks(gens[0].random(3 * int(tot[0])), tot, lo, span)
+        return scaled_tasks(self.random(gens, 3 * sizes), sizes, lo, span)
 
     def a2a(self, e: int, p: int) -> tuple[np.ndarray, np.ndarray]:
         """(E, P) Exp(1) draws and cosines of the U(0, 2π) phases of every env's A2A pairs."""
@@ -138,7 +146,7 @@ class SlotDraws:
         """Uniforms (2, L), Exp(1) (L,) and N(0, 1) (L,) of `sizes[e]` A2G links per env (what
         `A2GChannel.sample_pairs` draws), env-major."""
         g = self.chan
-        lt = int(np.sum(sizes))
+        lt = int(np.add.reduce(sizes))
         if len(g) == 1:  # batched, or one env
             return g[0].random((2, lt)), g[0].standard_exponential(lt), g[0].standard_normal(lt)
         typed, draw = self._typed_of(g), kernels.draw_a2g

@@ -218,8 +218,9 @@ class BatchMetrics:
         self._counts += counts
         self._sums += sums
         a["capacity_cycles"] += capacity_cycles
-        a["system_energy_sum"] += uav_energy_j.sum(axis=1)
-        a["propulsion_sum"] += propulsion_j.sum(axis=1)
+        # `sum(axis=1)`'s reduction (the same pairwise sums) without its Python wrapper
+        a["system_energy_sum"] += np.add.reduce(uav_energy_j, axis=1)
+        a["propulsion_sum"] += np.add.reduce(propulsion_j, axis=1)
 
     def add_chain(self, tick: Any) -> None:
         """Energy the chain's blocks cost (pbft engine): shared by the tasks, spent by the

@@ -174,7 +174,7 @@ class Ratings:
         nothing, so how they interleave is moot."""
         tr = self.trust
         rate(
-            np.argsort(d[1], kind="stable"),
+            d[1].argsort(kind="stable"),
             d,
             self.tracks,
             self._score,

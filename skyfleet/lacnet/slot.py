@@ -215,9 +215,9 @@ def arrive(
     device, t_env, col, active, act_env, per_env, act_per_env = loops.task_index(counts)
     bits, dens, dl = draws.tasks(draws.task, per_env, cfg)
     dev_flat = dev_pos_enu_m.reshape(e * m, 3)
-    dev_a = np.take(dev_flat, active, axis=0)  # (take: rows faster than fancy indexing)
+    dev_a = dev_flat.take(active, axis=0)  # (take: rows faster than fancy indexing)
     home_a = assoc.of(a2g, pos_enu_m, dev_flat, active)
-    uav_a = np.take(pos_enu_m.reshape(e * n, 3), act_env * n + home_a, axis=0)
+    uav_a = pos_enu_m.reshape(e * n, 3).take(act_env * n + home_a, axis=0)
     dist, elev = a2g.pair_geometry(uav_a, dev_a)
     link = a2g.sample_from_draws(dist, elev, *draws.a2g(act_per_env))
     home, row, gain = loops.task_links(col, home_a, link.gain_lin, t_env, n)
@@ -423,7 +423,7 @@ def offload(
     tx_rate = channel.shannon_rate_bps(comms.bandwidth_hz, p_tx, gain, noise_w)
     t_bc = np.zeros(n_t)
     e_bc = np.zeros(n_t)
-    if chain.enabled and off.any():
+    if chain.enabled and np.count_nonzero(off):
         p_off = p_tx[off]
         snr = p_off * links.mean_pad[te[off], pair[off]] / noise_w
         t_bc[off], e_bc[off] = chain.task_overhead(snr, p_off, tx_rate[off])
@@ -597,7 +597,7 @@ def record(
     """The providers' commitments and the requesters' records of the accepted offloads, effective
     when the chain commits them. Returns the next task id."""
     accepted = sv.accepted
-    if not accepted.any():
+    if not np.count_nonzero(accepted):
         return task_seq
     sched = sv.schedule
     req, prov, cycles, f_commit, p_tx, env, time_s, ok, met, hash_ok, t_comp = loops.record(
@@ -694,7 +694,7 @@ def reward(
     """`rep` (E, I): the reputations at decision time."""
     o = off.offloaded
     r_prov = np.zeros(0)
-    if chain_enabled and o.any():
+    if chain_enabled and np.count_nonzero(o):
         r_prov = rep.ravel()[arr.env * fr.n_id + off.provider_id]
     return Reward(
         *loops.reward(
@@ -748,7 +748,7 @@ def chain_tick(
     tick = chain.advance(t_end_s, pos_enu_m, speed_mps)
     if tick.blocks:
         metrics.add_chain(tick)
-        if tick.e_bc_j.any():
+        if np.count_nonzero(tick.e_bc_j):
             e_uav_j = e_uav_j + tick.e_bc_j
             rewards -= rw.w_e * tick.e_bc_j / rw.energy_ref_j
     return e_uav_j, tick
