@@ -95,20 +95,18 @@ def _orbit(
     """`orbit_rows` over the arguments broadcast together, (…, 2)."""
     pos = np.asarray(pos_xy, np.float64)
     st = np.asarray(station_xy, np.float64)
-    per = [np.asarray(x, np.float64) for x in (speed_mps, radius_m, radius_cap_m)]
+    speed = np.asarray(speed_mps, np.float64)
+    radius = np.asarray(radius_m, np.float64)
+    cap = np.asarray(radius_cap_m, np.float64)
     shape = pos.shape[:-1]
-    if st.shape[:-1] != shape or any(x.shape != shape for x in per):
-        shape = np.broadcast_shapes(shape, st.shape[:-1], *(x.shape for x in per))
-
-    def rows(x: np.ndarray, tail: tuple[int, ...]) -> np.ndarray:
-        if x.shape != (*shape, *tail):
-            x = np.broadcast_to(x, (*shape, *tail))
-        return x.reshape(-1, *tail)  # a copy only where x is not contiguous (the loop reads any)
-
+    if not (st.shape[:-1] == speed.shape == radius.shape == cap.shape == shape):
+        shape = np.broadcast_shapes(shape, st.shape[:-1], speed.shape, radius.shape, cap.shape)
+        pos, st = (np.broadcast_to(x, (*shape, 2)) for x in (pos, st))
+        speed, radius, cap = (np.broadcast_to(x, shape) for x in (speed, radius, cap))
     out = np.empty((*shape, 2))
-    orbit_rows(
-        rows(pos, (2,)), rows(st, (2,)), *(rows(x, ()) for x in per), float(period_s),
-        float(v_max_mps), float(gain_per_s), out.reshape(-1, 2),
+    orbit_rows(  # (reshape copies only where an argument is not contiguous: the loop reads any)
+        pos.reshape(-1, 2), st.reshape(-1, 2), speed.reshape(-1), radius.reshape(-1),
+        cap.reshape(-1), float(period_s), float(v_max_mps), float(gain_per_s), out.reshape(-1, 2),
     )  # fmt: skip
     return out
 

@@ -274,8 +274,10 @@ observe_rows = compiled(_observe_rows)
 
 
 @functools.lru_cache(maxsize=16)
+@functools.lru_cache(maxsize=16)
 def _columns(layout: ObsLayout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The feature behind each of the layout's own, batch and neighbour columns."""
+    """The feature behind each of the layout's own, batch and neighbour columns (per layout,
+    as `_scale_row` per scales: the loop only reads them)."""
     own, batch, nbr = (
         np.array([known.index(name) for name in names], dtype=np.int64)
         for names, known in (
