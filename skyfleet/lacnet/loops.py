@@ -137,18 +137,25 @@ def _serve(
     fl_deadline_s: np.ndarray,
     f_alloc_hz: np.ndarray,
     admission: np.ndarray,
-    busy: np.ndarray,
+    busy_until_s: np.ndarray,
     t0_s: float,
     kappa: float,
     n: int,
     fb_delay_s: float,
 ) -> tuple:
     """`slot.serve`: the jobs, each env's queued tasks (in task order) then its fakes on the
-    E·(N+1) CPUs, scheduled (`_fifo`; `busy` (E·(N+1),) updated in place), and what became of
-    them (`_outcome`). Returns per job its env, each queued task's index and job (Q,), the
-    schedule's seven (start, finish, cycles done, on time, CPU, frequency, declined), then
-    `_outcome`'s arrays."""
+    E·(N+1) CPUs (each env's N aircraft, busy until `busy_until_s` (E, N), and its virtual
+    CPU, free from `t0_s`), scheduled (`_fifo`), and what became of them (`_outcome`). Returns
+    per job its env, each queued task's index and job (Q,), the schedule's seven (start,
+    finish, cycles done, on time, CPU, frequency, declined), `_outcome`'s arrays, and when
+    each aircraft's CPU is free after them (E, N)."""
     cpus = n + 1
+    e_n = busy_until_s.shape[0]
+    busy = np.empty(e_n * cpus)
+    for e in range(e_n):
+        for c in range(n):
+            busy[e * cpus + c] = busy_until_s[e, c]
+        busy[e * cpus + n] = t0_s
     nq = 0
     for t in range(queued.shape[0]):
         if queued[t]:
@@ -166,7 +173,6 @@ def _serve(
             env[q] = t_env[t]
             q += 1
     # each env's queued tasks, then its fakes: a stable counting sort of `env`
-    e_n = busy.shape[0] // cpus
     first = np.zeros(e_n + 1, dtype=np.int64)
     for k in range(j):
         first[env[k] + 1] += 1
@@ -219,7 +225,11 @@ def _serve(
     )
     out = outcome(cpu, f, done, finish, sched_declined, q_idx, q_job, queued, offloaded,
                   t_bc_s, deadline_s, t0_s, kappa, n)  # fmt: skip
-    return (j_env, q_idx, q_job, start, finish, done, on_time, cpu, f, sched_declined, *out)
+    free = np.empty((e_n, n))
+    for e in range(e_n):
+        for c in range(n):
+            free[e, c] = busy[e * cpus + c]
+    return (j_env, q_idx, q_job, start, finish, done, on_time, cpu, f, sched_declined, *out, free)
 
 
 def _decide(
@@ -233,15 +243,18 @@ def _decide(
     owner: np.ndarray,
     n_id: int,
     own_id: np.ndarray,
-    ctrl: np.ndarray,
+    v_xy: np.ndarray,
+    p_tx: np.ndarray,
+    f_alloc: np.ndarray,
     slot: np.ndarray,
     chosen: np.ndarray,
     provider: np.ndarray,
     n_invalid: np.ndarray,
 ) -> None:
     """`slot.decide` of the rows (target (E, N), control (E, N, 4), bounds (1 or E, N, 4),
-    mask (E·N·(K+1),), nbr (E·N·K,), owner (E·I,), own_id (1 or E, N)) into `ctrl` (E·N, 4),
-    `slot`, `chosen`, `provider` (E·N,) and `n_invalid` (E,)."""
+    mask (E·N·(K+1),), nbr (E·N·K,), owner (E·I,), own_id (1 or E, N)) into the clipped
+    controls `v_xy` (E·N, 2), `p_tx` and `f_alloc` (E·N,), and `slot`, `chosen`, `provider`
+    (E·N,) and `n_invalid` (E,)."""
     e_n, n = target.shape
     for e in range(e_n):
         b = e if low.shape[0] > 1 else 0
@@ -253,7 +266,13 @@ def _decide(
                 x = control[e, i, c]
                 x = x if np.isfinite(x) else 0.0
                 x = x if x > low[b, i, c] else low[b, i, c]
-                ctrl[r, c] = x if x < high[b, i, c] else high[b, i, c]
+                x = x if x < high[b, i, c] else high[b, i, c]
+                if c < 2:
+                    v_xy[r, c] = x
+                elif c == 2:
+                    p_tx[r] = x
+                else:
+                    f_alloc[r] = x
             t = target[e, i]
             s = min(max(t, 0), k)
             if not (0 <= t <= k and mask[r * (k + 1) + s] == 1):
@@ -582,10 +601,16 @@ def _count(
     cycles_done: np.ndarray,
     fl_env: np.ndarray,
     held: np.ndarray,
-) -> tuple:
+    total_counts: np.ndarray,
+    total_sums: np.ndarray,
+    total_by_req: np.ndarray,
+    total_ok_by_req: np.ndarray,
+) -> None:
     """`slot.count`'s figures of the slot per episode: the `COUNTS` (E, 6) and `SUMS` (E, 5)
     (each sum in task or job order from 0, as `np.bincount` adds), and the tasks and completed
-    tasks of each requester row (E·N,). `malicious` (E·N,), `rep` (E·I,), `held` (E, N)."""
+    tasks of each requester row (E·N,), each added to its episode total `total_*` in place
+    (`BatchMetrics.task_totals`: the slot's figure, then the addition, as `+=` of the figure
+    adds). `malicious` (E·N,), `rep` (E·I,), `held` (E, N)."""
     e_n, n = held.shape
     counts = np.zeros((e_n, 6), dtype=np.int64)
     sums = np.zeros((e_n, 5))
@@ -615,7 +640,14 @@ def _count(
         for i in range(n):
             if held[e, i]:
                 counts[e, 5] += 1
-    return counts, sums, by_req, ok_by_req
+    for e in range(e_n):
+        for c in range(counts.shape[1]):
+            total_counts[e, c] += counts[e, c]
+        for c in range(sums.shape[1]):
+            total_sums[e, c] += sums[e, c]
+    for r in range(e_n * n):
+        total_by_req[r] += by_req[r]
+        total_ok_by_req[r] += ok_by_req[r]
 
 
 count = compiled(_count)

@@ -188,7 +188,7 @@ class BatchMetrics:
         self.e, self.n, self.slots_planned, self.reliability = e, n, slots, reliability
         self._counts = np.zeros((e, len(COUNTS)), dtype=np.int64)
         self._sums = np.zeros((e, len(SUMS)))
-        # the slot's `loops.count` figures add to these two in one step each; `acc` names
+        # `loops.count` adds each slot's figures to these two (`task_totals`); `acc` names
         # their columns (views) and holds the other accumulators
         self.acc: dict[str, np.ndarray] = {k: np.zeros(e, dtype=np.int64) for k in self.INT}
         self.acc.update({k: np.zeros(e) for k in self.FLOAT})
@@ -197,26 +197,21 @@ class BatchMetrics:
         self.invalid_actions = np.zeros(e, dtype=np.int64)
         self.tasks_by_requester = np.zeros((e, n), dtype=np.int64)
         self.ok_by_requester = np.zeros((e, n), dtype=np.int64)
+        self.task_totals = (
+            self._counts, self._sums, self.tasks_by_requester.reshape(-1),
+            self.ok_by_requester.reshape(-1),
+        )  # fmt: skip
+        """What `loops.count` adds each slot's task figures to, in its arguments' order: the
+        `loops.COUNTS` (E, 6) and `loops.SUMS` (E, 5), each requester row's tasks and completed
+        tasks (E·N,) (views of the accumulators)."""
 
     def add(
-        self,
-        counts: np.ndarray,
-        sums: np.ndarray,
-        tasks_by_requester: np.ndarray,
-        ok_by_requester: np.ndarray,
-        uav_energy_j: np.ndarray,
-        propulsion_j: np.ndarray,
-        capacity_cycles: np.ndarray,
+        self, uav_energy_j: np.ndarray, propulsion_j: np.ndarray, capacity_cycles: np.ndarray
     ) -> None:
-        """One slot: per episode the `loops.COUNTS` (E, 6) and `loops.SUMS` (E, 5) of its
-        tasks (`loops.count`) and its capacity (E,); per requester row (E·N,) its tasks and
-        completed tasks; per aircraft (E, N) its energy and propulsion energy."""
-        e, n, a = self.e, self.n, self.acc
+        """One slot, besides its tasks (which `loops.count` adds to `task_totals`): per
+        episode its capacity (E,); per aircraft (E, N) its energy and propulsion energy."""
+        a = self.acc
         a["slots"] += 1
-        self.tasks_by_requester += tasks_by_requester.reshape(e, n)
-        self.ok_by_requester += ok_by_requester.reshape(e, n)
-        self._counts += counts
-        self._sums += sums
         a["capacity_cycles"] += capacity_cycles
         # `sum(axis=1)`'s reduction (the same pairwise sums) without its Python wrapper
         a["system_energy_sum"] += np.add.reduce(uav_energy_j, axis=1)

@@ -141,7 +141,7 @@ class Ratings:
         """Queue J records, the fields of `RECORD` as (J,) arrays (`env` may be one number for
         all): when each requester learns the outcome, who rated whom, the feedback F, the
         audit's inputs and the block whose commitment each waits for."""
-        j = np.shape(time_s)[0]
+        j = len(time_s)
         if not j:
             return
         env = np.asarray(env, dtype=np.float64)

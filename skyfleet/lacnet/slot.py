@@ -355,20 +355,17 @@ def decide(
     n = target.shape[1]
     control = np.asarray(control, dtype=np.float64).reshape(e, n, 4)
     own = np.arange(n)[None] if own_id is None else np.asarray(own_id).reshape(e, n)
-    ctrl = np.empty((e * n, 4))
+    v_xy, p_tx, f_alloc = np.empty((e * n, 2)), np.empty(e * n), np.empty(e * n)
     slot_idx = np.empty(e * n, dtype=np.int64)
     chosen = np.empty(e * n, dtype=np.int64)
     provider = np.empty(e * n, dtype=np.int64)
     n_invalid = np.empty(e, dtype=np.int64)
     loops.decide(
         target, control, ctrl_low.reshape(-1, n, 4), ctrl_high.reshape(-1, n, 4), mask.ravel(),
-        nbr.ravel(), k, owner.ravel(), owner.shape[1], own, ctrl, slot_idx, chosen, provider,
-        n_invalid,
+        nbr.ravel(), k, owner.ravel(), owner.shape[1], own, v_xy, p_tx, f_alloc, slot_idx,
+        chosen, provider, n_invalid,
     )  # fmt: skip
-    return Decision(
-        ctrl[:, :2].copy(), ctrl[:, 2].copy(), ctrl[:, 3].copy(), chosen, provider, n_invalid,
-        slot_idx,
-    )  # fmt: skip
+    return Decision(v_xy, p_tx, f_alloc, chosen, provider, n_invalid, slot_idx)
 
 
 class Offload(NamedTuple):
@@ -531,15 +528,13 @@ def serve(
     (`admission` (E·(N+1),)) decline the offloaded jobs they cannot finish in time, which the
     requester then computes itself; DoS fake jobs a victim declines are discarded (virtual CPU
     N)."""
-    e, n = fr.e, fr.n
-    busy = np.concatenate([busy_until_s, np.full((e, 1), t0_s)], axis=1).ravel()
     b = arr.tasks
-    j_env, q_idx, q_job, *sch, cpu_local, on_fleet, e_job, e_comp, declined, lat, ok, acc = (
+    j_env, q_idx, q_job, *sch, cpu_local, on_fleet, e_job, e_comp, declined, lat, ok, acc, free = (
         loops.serve(
             arr.env, arr.home, arr.row, arr.cycles, b.deadline_s, off.queued, off.offloaded,
             off.provider, off.provider_row, off.arrival_s, off.cpu_fraction, off.deadline_abs_s,
             off.t_bc_s, fl.env, fl.provider, fl.cycles, fl.deadline_s, f_alloc_hz, admission,
-            busy, t0_s, kappa, n, DECLINE_NOTICE_S,
+            busy_until_s, t0_s, kappa, fr.n, DECLINE_NOTICE_S,
         )
     )  # fmt: skip
     sched = Schedule(*sch)
@@ -549,7 +544,7 @@ def serve(
         queued_job=q_job,
         job_env=j_env,
         cpu_local=cpu_local,
-        busy_until_s=busy.reshape(e, n + 1)[:, :n].copy(),
+        busy_until_s=free,
         on_fleet=on_fleet,
         e_comp_job_j=e_job,
         e_comp_j=e_comp,
@@ -719,15 +714,13 @@ def count(
     capacity_cycles: np.ndarray,
 ) -> None:
     """Add the slot to the episode metrics (`held` (E, N), `capacity_cycles` (E,))."""
-    counts, sums, by_req, ok_by_req = loops.count(
+    loops.count(
         arr.env, arr.row, sv.ok, st.delay_s, en.task_j, off.offloaded, off.provider_row,
         off.provider_id, arr.cycles, rl.malicious.ravel(), rep.ravel(), fr.n_id, sv.job_env,
         sv.on_fleet, sv.schedule.cycles_done, fl.env, held.reshape(fr.e, fr.n),
+        *metrics.task_totals,
     )  # fmt: skip
-    metrics.add(
-        counts, sums, by_req, ok_by_req, en.uav_j.reshape(fr.e, fr.n), en.propulsion_j,
-        capacity_cycles,
-    )  # fmt: skip
+    metrics.add(en.uav_j.reshape(fr.e, fr.n), en.propulsion_j, capacity_cycles)
 
 
 def chain_tick(
