@@ -88,11 +88,18 @@ def test_a_stop_while_waiting_for_the_vehicle_ends_the_node_at_once(kits, tmp_pa
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
     )  # fmt: skip
     try:
-        time.sleep(6.0)  # past its start-up: it waits for the vehicle now
+        assert p.stderr is not None
+        seen: list[str] = []
+        while not any("taking its vehicle over" in line for line in seen):  # it waits now
+            line = p.stderr.readline()
+            assert line, "".join(seen)
+            seen.append(line)
+        time.sleep(1.0)
         assert p.poll() is None, p.communicate()[1]
         t0 = time.monotonic()
         p.send_signal(sig)
-        _, err = p.communicate(timeout=20)
+        _, rest = p.communicate(timeout=20)
+        err = "".join(seen) + rest
         took = time.monotonic() - t0
     finally:
         if p.poll() is None:

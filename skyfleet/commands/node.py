@@ -145,6 +145,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         with stop_signals() as stop:
             stop.at_once = True  # nothing to wind down before the vehicle is ours
+            print(f"skyfleet node {node}: taking its vehicle over at {url}", file=sys.stderr,
+                  flush=True)  # fmt: skip
             try:
                 n.take_off()
             except FleetError as err:

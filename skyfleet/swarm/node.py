@@ -31,7 +31,6 @@ frames it refused, its setpoint rate and the closest neighbour it heard.
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -41,15 +40,15 @@ import numpy as np
 from skyfleet.comms import dialect
 from skyfleet.comms.endpoint import UdpEndpoint
 from skyfleet.comms.signing import FrameGate, FrameSigner
-from skyfleet.flight.guidance import orbit_radius_limit, velocity_command
-from skyfleet.flight.mavlink_fleet import FleetError, MavlinkFleet
+from skyfleet.flight.mavlink_fleet import MavlinkFleet
 from skyfleet.lacnet.adversaries import BYZANTINE
 from skyfleet.lacnet.controls import hold_station
 from skyfleet.lacnet.world import World
 from skyfleet.swarm.agent import DECISION_LAG_S, Agent, SchemeView, make_agent
 from skyfleet.swarm.events import Event, Runtime
-from skyfleet.swarm.faults import FLY, LAND, FaultMonitor, check_bounds
+from skyfleet.swarm.faults import FLY, LAND, check_bounds
 from skyfleet.swarm.kit import Kit
+from skyfleet.swarm.node_vehicle import NodeVehicle
 from skyfleet.swarm.offload import Commit, Outcome, Record, Send, Spent
 from skyfleet.swarm.radio import HELLO_S, SwarmClock, hello
 from skyfleet.swarm.service import commitment_of, equip, record_of
@@ -144,9 +143,7 @@ class Node(Runtime):
         self.endpoint = UdpEndpoint(signer, FrameGate(self.mod, links, self.clock.unix), cfg.bind)
         self.endpoint.accept_from = cfg.mesh
         self.inbox = Inbox(i)
-        stations = self.world.pos_enu_m[:, :2]
-        self.station = stations[i : i + 1].copy()
-        self.orbit_limit = orbit_radius_limit(stations, sc.flight.d_min_m)[i : i + 1]
+        self.vehicle = NodeVehicle(cfg, self.world, self.clock, self._traffic)
         self.slots = max(1, int(round(cfg.duration_s / self.dt)))
         self.handlers = {
             "send": lambda ev, now: self.send(self.i, Send(ev.item.to, ev.item.msg, now)),
@@ -163,7 +160,6 @@ class Node(Runtime):
         """Per slot: the vehicle's horizontal speed at the slot's end (for propulsion)."""
         self.seen_rep: dict[int, list[float]] = {}
         """Per slot: the reputations this node observed when it decided."""
-        self.min_sep_m = math.inf
         self.sent = 0
         self.uploads = 0
         self.lateness: dict[str, list[float]] = {"decide": [], "beacon": [], "neighbours": []}
@@ -173,33 +169,17 @@ class Node(Runtime):
         """Consensus rounds started; the chain then holds `consensus.first[rounds]` blocks."""
         self.first_slot: int | None = None
         self.fleet: MavlinkFleet | None = None
-        self.monitor = FaultMonitor()
-        """`fly`'s fault rules on this node's vehicle: lost link, taken over, bad decisions."""
+        """The vehicle's link, once `take_off` has it (`NodeVehicle.fleet`)."""
         self.end = "done"
         """How the flight ended: "done", "fault" (the rules said land) or "interrupted"."""
-        self._braked = False
-        self._faults_seen = 0
 
     # ------------------------------------------------------------- the vehicle
 
     def take_off(self, timeout_s: float = 30.0) -> None:
-        """Connect to the own autopilot and take it over in guided mode at the launch altitude
-        (as `skyfleet fly` does: from the ground, or in the air)."""
-        cfg, sc = self.cfg, self.sc
+        """Load the compiled kernels, then take the own vehicle over (`NodeVehicle`)."""
         self._warm()  # before the vehicle is ours: nothing heartbeats to it while this runs
-        keys = None if cfg.vehicle_key is None else [cfg.vehicle_key]
-        self.fleet = f = MavlinkFleet(
-            [cfg.vehicle],
-            sc.flight,
-            self.clock.now,
-            source_system=cfg.gcs_sysid,
-            advance=lambda dt: time.sleep(self.clock.wall_s(dt)),
-            signing_keys=keys,
-        )
-        f.connect(timeout_s=timeout_s)
-        f.take_off(self.world.pos_enu_m[self.i : self.i + 1, 2])
-        f.restart_setpoint_count()
-        f.traffic = self._traffic
+        self.vehicle.take_off(timeout_s)
+        self.fleet = self.vehicle.fleet
 
     def _warm(self) -> None:
         """Run one observation, decision and velocity command (at the launch position) before
@@ -211,18 +191,8 @@ class Node(Runtime):
         pos, vel = self.world.pos_enu_m[self.i].copy(), np.zeros(3)
         view = a.observe(0.0, pos, vel)
         _, control = self.decider.act(view.obs, view.mask)
-        self._velocity(control[:2], pos)
+        self.vehicle.velocity(control[:2], pos)
         a.view = None
-
-    def _velocity(self, control_xy: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        """The (1, 3) velocity command of a decision's trajectory control at `pos` (the fast
-        path's guidance about the launch station, v_max-limited)."""
-        fc, cmd = self.sc.flight, np.zeros((1, 3))
-        cmd[:, :2] = velocity_command(
-            fc.trajectory, np.asarray(control_xy, dtype=float)[None, :2], pos[None, :2],
-            self.station, fc.v_max_mps, self.orbit_limit, self.dt,
-        )  # fmt: skip
-        return cmd
 
     def _heard(self) -> tuple[list[int], np.ndarray, np.ndarray]:
         """The neighbours heard lately, and where they are now (their beacons, extrapolated)."""
@@ -249,8 +219,7 @@ class Node(Runtime):
         return tuple(n for n, x in zip(nodes, d, strict=True) if x <= reach)
 
     def _own(self) -> tuple[np.ndarray, np.ndarray]:
-        assert self.fleet is not None
-        return self.fleet.pos_enu_m[0].copy(), self.fleet.vel_enu_mps[0].copy()
+        return self.vehicle.own()
 
     # ------------------------------------------------------------- events
 
@@ -325,14 +294,14 @@ class Node(Runtime):
         self.lateness["neighbours"].append(len(view.neighbours))
         target, control = self.decider.act(view.obs, view.mask)
         problem = check_bounds(control, a.ctrl_low, a.ctrl_high)
-        self.monitor.output(problem, now)
+        self.vehicle.monitor.output(problem, now)
         if problem is not None:  # the slot's tasks computed here, the vehicle held
             target, control = 0, hold_station(a.ctrl_high)
         self._take(a.act(target, control, now))
-        if self.monitor.action() != FLY:
+        if self.vehicle.monitor.action() != FLY:
             return
         assert self.fleet is not None
-        self.fleet.command(self._velocity(a.velocity, pos))
+        self.fleet.command(self.vehicle.velocity(a.velocity, pos))
 
     def _round(self, r: int, now: float) -> None:
         """Consensus round r begins (every block interval, on the swarm clock)."""
@@ -379,11 +348,11 @@ class Node(Runtime):
                 last_hello = time.monotonic()
             if f.poll():
                 heard = time.monotonic()
-            if self._faults(time.monotonic() - heard) == LAND:
+            if self.vehicle.faults(time.monotonic() - heard) == LAND:
                 self.end = "fault"
                 break
             if f.tick():  # the closest neighbour, measured where a setpoint is shaped
-                self._separation()
+                self.vehicle.separation()
             for m, _ in self.endpoint.receive(self._wait_s(now)):
                 msg = self.inbox.take(m, self.clock.now())
                 self.uploads += isinstance(msg, TaskUpload)
@@ -394,25 +363,6 @@ class Node(Runtime):
             self.run_due(self.clock.now())
         self.wall_s = time.monotonic() - self.wall0
 
-    def _faults(self, silent_wall_s: float) -> str:
-        """The fault rules (`swarm.faults`, `fly`'s) on the vehicle link's silence and the
-        take-over watch's verdict: while they say hold the vehicle is braked at once and
-        decisions are not flown (the agent goes on computing, offloading and voting); land
-        ends this node's flight (`leave` lands it)."""
-        assert self.fleet is not None
-        f, mon, at = self.fleet, self.monitor, self.clock.now()
-        mon.link(silent_wall_s, self.clock.speedup, at)
-        w = f.watch
-        mon.vehicle(bool(w.held[0]), bool(w.given_up[0]), w.faults[self._faults_seen :], at)
-        self._faults_seen = len(w.faults)
-        act = mon.action()
-        if act != FLY and not self._braked:
-            f.brake()
-            kind = mon.faults[-1]["kind"] if mon.faults else act
-            print(f"skyfleet node {self.i}: t={at:.1f} s: {kind}: hold", file=sys.stderr)
-        self._braked = act != FLY
-        return act
-
     def _wait_s(self, now: float) -> float:
         """Wall seconds the loop may sleep on its socket: until the next event or setpoint."""
         assert self.fleet is not None
@@ -422,32 +372,17 @@ class Node(Runtime):
             nxt = min(nxt, at)
         return min(max(self.clock.wall_s(nxt - now), 0.0), 0.02)
 
-    def _separation(self) -> None:
-        own, _ = self._own()
-        pos, _ = self._traffic()
-        if len(pos) and np.all(np.isfinite(own)):
-            self.min_sep_m = min(self.min_sep_m, float(np.min(np.linalg.norm(pos - own, axis=1))))
-
     def leave(self, timeout_s: float = 120.0) -> bool:
-        """Land (or RTL) the vehicle and wait until it is down and disarmed; "hold" leaves it
-        hovering. False where it did not confirm."""
-        f, how = self.fleet, self.cfg.on_exit
-        if self.end == "fault":
-            how = "land"  # as `fly` on a fault: where it is
-        if f is None or how == "hold":
-            return True
-        try:
-            f.leave(how, timeout_s)
-            return True
-        except FleetError:
-            return False
+        """Land the vehicle as `--on-exit` says (after a fault: land where it is, as `fly`);
+        False where it did not confirm."""
+        how = "land" if self.end == "fault" else self.cfg.on_exit
+        return self.vehicle.leave(how, timeout_s)
 
     def close(self) -> None:
         if self.agent.replica is not None:
             self.agent.replica.close()
         self.endpoint.close()
-        if self.fleet is not None:
-            self.fleet.close()
+        self.vehicle.close()
 
     # ------------------------------------------------------------- what it measured
 
@@ -499,15 +434,15 @@ def _tasks(n: Node) -> dict[str, Any]:
 
 
 def _flight(n: Node) -> dict[str, Any]:
-    f, e = n.fleet, n.endpoint
+    f, e, v = n.fleet, n.endpoint, n.vehicle
     dropped = e.gate.dropped | e.dropped | n.inbox.refused
     return {
         "frames_sent": n.sent,
         "dropped_frames": {k: v for k, v in dropped.items() if v},
-        "min_separation_m": None if math.isinf(n.min_sep_m) else round(n.min_sep_m, 2),
+        "min_separation_m": None if math.isinf(v.min_sep_m) else round(v.min_sep_m, 2),
         "setpoint_hz": None if f is None else float(f.setpoint_hz()[0]),
         "vehicle_faults": [] if f is None else list(f.watch.faults),
-        "faults": n.monitor.faults,
+        "faults": v.monitor.faults,
         "end": n.end,
         "wall_s": getattr(n, "wall_s", 0.0),
         "cpu_s": round(time.process_time(), 2),
