@@ -1,5 +1,6 @@
-"""`skyfleet experiment`: the t-interval, the jobs of each experiment, the files and JSON it
-writes, equal numbers under 1 and 2 worker processes, and one-line errors."""
+"""`skyfleet experiment`: the t-interval and the paired differences, the jobs of each
+experiment, the files and JSON it writes, equal numbers under 1 and 2 worker processes, and
+one-line errors."""
 
 import dataclasses
 import json
@@ -9,13 +10,14 @@ import sys
 from pathlib import Path
 
 import pytest
+from scipy import stats as scipy_stats
 
 from skyfleet.cli import main as cli_main
 from skyfleet.config import replace
 from skyfleet.experiments import jobs as jobs_mod
 from skyfleet.experiments import outputs
 from skyfleet.experiments.jobs import FIRST_SEED, Job, plan_experiment, run_job, run_unit, units
-from skyfleet.experiments.stats import mean_ci95, summarise
+from skyfleet.experiments.stats import mean_ci95, paired, paired_diff, summarise
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--set", "sim.slots=6", "--set", 'trust.engine="closed_form"', "--seeds", "2"]
@@ -37,6 +39,31 @@ def test_t_interval_matches_a_hand_computed_one():
     ]
     s = summarise(rows, ["tcr"], ("value", "scheme"))[(None, "a")]["tcr"]
     assert s["mean"] == pytest.approx(0.6) and s["n"] == 2
+
+
+def test_paired_difference_matches_a_hand_computed_one():
+    # pairs (1, 2), (2, 4), (3, 3): differences −1, −2, 0, mean −1, s = 1, n = 3
+    d = paired_diff([(1.0, 2.0), (2.0, 4.0), (3.0, 3.0), (None, 1.0), (5.0, None)])
+    half = scipy_stats.t.ppf(0.975, 2) * 1.0 / math.sqrt(3.0)
+    assert (d["mean"], d["n"]) == (-1.0, 3) and d["ci95"] == pytest.approx(half, rel=1e-12)
+    assert d["resolved"] is False  # −1 ± 2.48: the interval holds 0
+    # differences 1.0, 1.1, 0.9: mean 1, s = 0.1, half-width t_{0.975,2} · 0.1 / √3 ≈ 0.248
+    d = paired_diff([(2.0, 1.0), (2.1, 1.0), (1.9, 1.0)])
+    assert d["mean"] == pytest.approx(1.0) and d["resolved"] is True
+    assert d["ci95"] == pytest.approx(scipy_stats.t.ppf(0.975, 2) * 0.1 / math.sqrt(3.0))
+    assert paired_diff([(1.0, 0.5)]) == {"mean": 0.5, "ci95": None, "n": 1, "resolved": None}
+    rows = [
+        {"status": "ok", "value": 1, "scheme": "ref", "seed": 1, "tcr": 0.9},
+        {"status": "ok", "value": 1, "scheme": "ref", "seed": 2, "tcr": 0.8},
+        {"status": "ok", "value": 1, "scheme": "x", "seed": 1, "tcr": 0.5},
+        {"status": "ok", "value": 1, "scheme": "x", "seed": 2, "tcr": 0.7},
+        {"status": "ok", "value": 1, "scheme": "x", "seed": 3, "tcr": 0.0},  # no ref at seed 3
+        {"status": "ok", "value": 2, "scheme": "x", "seed": 1, "tcr": 0.1},  # no ref at point 2
+        {"status": "skipped: y", "value": 1, "scheme": "y", "seed": 1, "tcr": 0.0},
+    ]
+    got = paired(rows, ["tcr"], ("value",), "ref")
+    assert list(got) == [(1,)] and list(got[(1,)]) == ["x"]
+    assert got[(1,)]["x"]["tcr"]["mean"] == pytest.approx(0.25) and got[(1,)]["x"]["tcr"]["n"] == 2
 
 
 def test_plans_of_each_experiment():
