@@ -20,6 +20,8 @@ TABLE_METRICS = (
     "tcr",
     "trust",
     "malicious_share",
+    "c5_met_share",
+    "c5_min_requester_tcr",
 )
 """The columns of the markdown table (every metric is in the CSV and the JSON)."""
 
@@ -51,6 +53,8 @@ FORMATS = {
     "tcr": "{:.3f}",
     "trust": "{:.3f}",
     "malicious_share": "{:.4f}",
+    "c5_met_share": "{:.3f}",
+    "c5_min_requester_tcr": "{:.3f}",
 }
 
 
