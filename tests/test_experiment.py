@@ -2,6 +2,7 @@
 experiment, the files and JSON it writes, equal numbers under 1 and 2 worker processes, and
 one-line errors."""
 
+import csv
 import dataclasses
 import json
 import math
@@ -173,6 +174,7 @@ def test_sweep_files_table_and_plots(tmp_path):
     assert pt["schemes"]["local"]["trust"] == {"mean": None, "ci95": None}
     md = (tmp_path / "sweep-arrival.md").read_text()
     assert "| 0.1 | greedy | none | 0.215 ± " in md
+    assert "No skychain row: no paired differences." in md and pt["paired"] is None
     assert summ["skipped"] == [{"scheme": "greedy", "value": 0.9}]
     assert "- greedy at 0.9: skipped: made up" in md
     last = summ["points"][-1]["schemes"]["greedy"]["tcr"]
@@ -263,3 +265,69 @@ def test_learned_and_learning_jobs_run_on_the_numpy_runtime_without_torch():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "False"
+
+
+def _made_up_rows(plan, skip=()):
+    """Rows of made-up numbers for a plan's jobs; (scheme, value, seed) in `skip` did not run."""
+    rows = []
+    for j in plan.jobs:
+        x = (0.0 if j.value is None else float(j.value)) + 0.01 * j.seed**2 + 0.1 * len(j.scheme)
+        row = {"scheme": j.scheme, "value": j.value, "seed": j.seed, "engine": "none"}
+        row["status"] = "skipped: made up" if (j.scheme, j.value, j.seed) in skip else "ok"
+        rows.append({**row, "tcr": 1 - x / 4, "delay_s": x, "c5_met_share": x / 8})
+    return rows
+
+
+def test_sweep_and_ablation_pair_skychain_within_each_point(tmp_path):
+    plan = plan_experiment("sweep-arrival", schemes=["local", "skychain"], seeds=3, quick=True)
+    skip = {("skychain", 0.3, 2), *(("skychain", 0.5, s) for s in (1, 2, 3))}
+    rows = _made_up_rows(plan, skip)
+    metrics = ["delay_s", "tcr", "c5_met_share"]
+    summ = outputs.summary(plan, rows, metrics)
+    by = {(r["scheme"], r["value"], r["seed"]): r for r in rows}
+    first, second, third = summ["points"][:3]
+    d = first["paired"]["schemes"]["local"]["tcr"]
+    want = [by["skychain", 0.1, s]["tcr"] - by["local", 0.1, s]["tcr"] for s in (1, 2, 3)]
+    assert d["mean"] == pytest.approx(sum(want) / 3) and d["n"] == 3
+    assert second["paired"]["schemes"]["local"]["delay_s"]["n"] == 2  # skychain missed seed 2
+    assert third["paired"] is None  # no skychain row at λ = 0.5
+    assert list(first["paired"]["schemes"]) == ["local"]
+    md = outputs.markdown(plan, summ, "cmd", rows)
+    assert "| 0.5 | no skychain row |" in md and "c5_met_share" in md
+    col = {r["seed"]: r["skychain_minus_tcr"] for r in outputs.csv_rows(rows, metrics)[:3]}
+    assert col == pytest.approx(dict(zip((1, 2, 3), want, strict=True)))
+    abl = plan_experiment("ablation", seeds=2, quick=True)
+    summ = outputs.summary(abl, _made_up_rows(abl), metrics)
+    assert set(summ["paired"]["schemes"]) == set(abl.schemes) - {"skychain"}
+    assert "Paired differences, skychain − scheme" in outputs.markdown(abl, summ, "c", [])
+
+
+def test_compare_pairs_skychain_with_each_scheme_seed_by_seed_and_reports_c5(tmp_path, capsys):
+    out = tmp_path / "c"
+    argv = ["experiment", "compare", "--schemes", "local,greedy,skychain"]
+    argv += ["--policy", "skychain=bundled", "--set", "sim.slots=8", "--seeds", "3"]
+    argv += ["--set", 'trust.engine="closed_form"', "--out", str(out), "--json"]
+    assert cli_main(argv) == 0
+    summ = json.loads(capsys.readouterr().out)
+    with (out / "compare.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    by = {(r["scheme"], int(r["seed"])): r for r in rows}
+    for name in ("local", "greedy"):
+        for m in ("tcr", "delay_s", "energy_task_j", "malicious_share", "c5_met_share"):
+            diffs = [float(by["skychain", s][m]) - float(by[name, s][m]) for s in (1, 2, 3)]
+            mean = sum(diffs) / 3
+            sd = math.sqrt(sum((x - mean) ** 2 for x in diffs) / 2)
+            half = scipy_stats.t.ppf(0.975, 2) * sd / math.sqrt(3)
+            got = summ["paired"]["schemes"][name][m]
+            assert got["n"] == 3 and got["mean"] == pytest.approx(mean, abs=1e-12), (name, m)
+            assert got["ci95"] == pytest.approx(half, abs=1e-12)
+            assert got["resolved"] is (abs(mean) > got["ci95"])
+            col = [float(by[name, s][f"skychain_minus_{m}"]) for s in (1, 2, 3)]
+            assert col == pytest.approx(diffs, abs=1e-12)
+    assert by["skychain", 1]["skychain_minus_tcr"] == ""
+    assert list(rows[0])[-6:] == list(outputs.PAIRED_COLUMNS)
+    c5 = summ["schemes"]["local"]["c5_met_share"]
+    assert 0 <= c5["mean"] <= 1 and "c5_min_requester_tcr" in summ["schemes"]["skychain"]
+    md = (out / "compare.md").read_text()
+    assert "c5_met_share | c5_min_requester_tcr |" in md
+    assert "| local | 3 | " in md and "| skychain | 3 |" not in md

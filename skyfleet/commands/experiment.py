@@ -1,6 +1,6 @@
 """`skyfleet experiment NAME`: the paper's evaluation over seeds — compare, ablation,
 convergence, sweep-agents, sweep-arrival, sweep-density — as CSV, a markdown table (mean ±
-95 % CI), PNG plots and JSON.
+95 % CI, and skychain − each other scheme paired by seed), PNG plots and JSON.
 
 Each job is one `run_episode` of one (scheme, scenario point, seed): what `skyfleet run` with
 that seed measures; a `convergence` job is one training run of one (learned scheme, seed).

@@ -6,7 +6,8 @@ Student-t intervals and written as CSV, markdown and PNG plots.
   `convergence` — and `run_job`, which a worker process runs;
 - `executor`: runs the jobs in this process, over a local process pool or as Ray tasks (a local
   instance or a cluster), results in job order;
-- `stats`: mean ± 95 % CI (t-interval over seeds) per scheme, point and metric;
+- `stats`: mean ± 95 % CI (t-interval over seeds) per scheme, point and metric, and the
+  paired differences of skychain against each other scheme over the same seeds;
 - `outputs`: the CSV (one row per job), the markdown table, the plots and the JSON summary;
   `curves`: the same for `convergence` (training logs, curves with bands over seeds).
 

@@ -1,6 +1,7 @@
-"""What an experiment writes: one CSV row per job, a markdown table of mean ± 95 % CI (for
-`ablation` also the measured order of severity), PNG plots (matplotlib, imported here only)
-and the JSON summary that `--json` prints. `convergence` writes its own (`curves`)."""
+"""What an experiment writes: one CSV row per job, a markdown table of mean ± 95 % CI and one
+of skychain − X paired by seed (for `ablation` also the measured order of severity), PNG plots
+(matplotlib, imported here only) and the JSON summary that `--json` prints. `convergence`
+writes its own (`curves`)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from typing import Any
 
 from skyfleet.experiments import curves
 from skyfleet.experiments.jobs import EXPERIMENTS, PAPER_SEVERITY, Plan
-from skyfleet.experiments.stats import summarise
+from skyfleet.experiments.stats import paired, summarise
 
 TABLE_METRICS = (
     "delay_s",
@@ -24,6 +25,23 @@ TABLE_METRICS = (
     "c5_min_requester_tcr",
 )
 """The columns of the markdown table (every metric is in the CSV and the JSON)."""
+
+REFERENCE = "skychain"
+"""The scheme every other scheme of a table is paired against (reference − scheme)."""
+
+PAIRED_METRICS = (
+    "tcr",
+    "delay_s",
+    "energy_task_j",
+    "malicious_share",
+    "c5_met_share",
+    "c5_min_requester_tcr",
+)
+"""The metrics of the paired differences: the table, the JSON's "paired" and the CSV's
+`skychain_minus_<metric>` columns (`PAIRED_COLUMNS`)."""
+
+PAIRED_COLUMNS = tuple(f"{REFERENCE}_minus_{m}" for m in PAIRED_METRICS)
+"""The CSV's columns of each row's paired difference, last in its header."""
 
 PLOT_METRICS = {
     "delay_s": "mean task delay, s",
@@ -67,11 +85,14 @@ def file_names(plan: Plan) -> list[str]:
     return [*base, *(f"{name}_{m}.png" for m in PLOT_METRICS)]
 
 
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+def write_csv(path: Path, rows: list[dict[str, Any]], last: tuple[str, ...] = ()) -> None:
+    """The rows under the union of their keys, in first-seen order, the `last` ones at the end."""
     cols: dict[str, None] = {}
     for r in rows:
         for k in r:
-            cols.setdefault(k, None)
+            if k not in last:
+                cols.setdefault(k, None)
+    cols.update((k, None) for k in last if any(k in r for r in rows))
     with path.open("w", newline="", encoding="utf-8") as f:
         w = csv.DictWriter(f, fieldnames=list(cols), restval="")
         w.writeheader()
@@ -79,11 +100,51 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
             w.writerow({k: ("" if v is None else v) for k, v in r.items()})
 
 
+def paired_metrics(metrics: list[str]) -> list[str]:
+    """The `PAIRED_METRICS` among the measured ones."""
+    return [m for m in PAIRED_METRICS if m in metrics]
+
+
+def csv_rows(rows: list[dict[str, Any]], metrics: list[str]) -> list[dict[str, Any]]:
+    """The CSV's rows: each job's, and for a row of another scheme at a point and seed where
+    `REFERENCE` ran too, `skychain_minus_<metric>` — that seed's paired difference (blank on
+    the reference's own rows, without a reference row, or where either value is missing)."""
+    ms = paired_metrics(metrics)
+    ref = {
+        (r["value"], r["seed"]): r
+        for r in rows
+        if r["scheme"] == REFERENCE and r.get("status") == "ok"
+    }
+    if not ref:
+        return rows
+    out = []
+    for r in rows:
+        at = ref.get((r["value"], r["seed"])) if r["scheme"] != REFERENCE else None
+        cols = {}
+        for m, col in zip(PAIRED_METRICS, PAIRED_COLUMNS, strict=True):
+            if m not in ms:
+                continue
+            a, b = (None, None) if at is None or r.get("status") != "ok" else (at.get(m), r.get(m))
+            cols[col] = None if a is None or b is None else a - b
+        out.append({**r, **cols})
+    return out
+
+
 def summary(plan: Plan, rows: list[dict[str, Any]], metrics: list[str]) -> dict[str, Any]:
     """The JSON summary: measured numbers only (no wall times), so equal runs compare equal.
-    compare: {"schemes": {name: {metric: {"mean", "ci95"}}}, …}; a sweep: {"points": [{"value",
-    "schemes": …}], …}. ci95 is the half-width of the t-interval (None from one seed)."""
+    compare: {"schemes": {name: {metric: {"mean", "ci95"}}}, "paired": …, …}; a sweep:
+    {"points": [{"value", "schemes": …, "paired": …}], …}. ci95 is the half-width of the
+    t-interval (None from one seed). "paired" is {"reference": "skychain", "schemes": {name:
+    {metric: {"mean", "ci95", "n", "resolved"}}}} — reference − scheme over the seeds both ran
+    (`stats.paired`) — or None where the reference has no row (nothing to pair with)."""
     stats = summarise(rows, metrics, ("value", "scheme"))
+    diffs = paired(rows, paired_metrics(metrics), ("value",), REFERENCE)
+
+    def paired_at(value: Any) -> dict[str, Any] | None:
+        got = diffs.get((value,))
+        if got is None:
+            return None
+        return {"reference": REFERENCE, "schemes": {n: got[n] for n in plan.schemes if n in got}}
 
     def schemes_at(value: Any) -> dict[str, Any]:
         out = {}
@@ -106,11 +167,13 @@ def summary(plan: Plan, rows: list[dict[str, Any]], metrics: list[str]) -> dict[
         at = schemes_at(None)
         if plan.experiment == "ablation":
             head["severity"] = severity(at)
-        return {**head, "schemes": at}
+        return {**head, "schemes": at, "paired": paired_at(None)}
     return {
         **head,
         "axis": plan.axis,
-        "points": [{"value": v, "schemes": schemes_at(v)} for v in plan.values],
+        "points": [
+            {"value": v, "schemes": schemes_at(v), "paired": paired_at(v)} for v in plan.values
+        ],
     }
 
 
@@ -168,6 +231,51 @@ def _cell(metric: str, s: dict[str, Any] | None) -> str:
     return f"{fmt.format(s['mean'])} ± {ci}"
 
 
+def _diff_cell(metric: str, d: dict[str, Any] | None) -> str:
+    if d is None or d["mean"] is None:
+        return "n/a"
+    fmt = FORMATS.get(metric, "{:.4g}")
+    ci = "n/a" if d["ci95"] is None else fmt.format(d["ci95"])
+    signed = fmt.replace("{:", "{:+")
+    return f"{signed.format(d['mean'])} ± {ci}" + (" resolved" if d["resolved"] else "")
+
+
+def paired_lines(plan: Plan, summ: dict[str, Any]) -> list[str]:
+    """The markdown of the paired differences: one row per (point, other scheme), or a line
+    saying there is no reference row to pair with."""
+    pts = (
+        [(None, summ["paired"])]
+        if plan.axis is None
+        else [(p["value"], p["paired"]) for p in summ["points"]]
+    )
+    if all(p is None for _, p in pts):
+        return ["", f"No {REFERENCE} row: no paired differences."]
+    ms = [m for m in PAIRED_METRICS if m in TABLE_METRICS]
+    head = ["scheme", "pairs", *ms]
+    if plan.axis is not None:
+        head = [AXIS_COLUMNS.get(plan.axis, plan.axis), *head]
+    lines = [
+        "",
+        f"Paired differences, {REFERENCE} − scheme, over the seeds both ran (pairs: their "
+        "number): mean ± half-width of the 95 % Student-t interval of the per-seed "
+        "differences; resolved: the interval leaves out 0.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+    for value, p in pts:
+        if p is None:
+            lines.append(f"| {value} | no {REFERENCE} row |" + " |" * (len(head) - 2))
+            continue
+        for name, d in p["schemes"].items():
+            n = d.get("tcr", {}).get("n", "n/a")
+            cells = [name, str(n), *(_diff_cell(m, d.get(m)) for m in ms)]
+            if plan.axis is not None:
+                cells = [str(value), *cells]
+            lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def markdown(plan: Plan, summ: dict[str, Any], command: str, rows: list[dict[str, Any]]) -> str:
     """The table: one row per (point, scheme), mean ± 95 % CI half-width over the seeds."""
     sc = plan.jobs[0].scenario if plan.jobs else None
@@ -198,6 +306,7 @@ def markdown(plan: Plan, summ: dict[str, Any], command: str, rows: list[dict[str
             if plan.axis is not None:
                 cells = [str(value), *cells]
             lines.append("| " + " | ".join(cells) + " |")
+    lines += paired_lines(plan, summ)
     lines += severity_lines(summ)
     if summ["skipped"]:
         lines.append("")
@@ -278,8 +387,8 @@ def write_all(
         draw = curves.plot
     else:
         summ = summary(plan, rows, metrics)
-        table, md, draw = rows, markdown(plan, summ, command, rows), plot
-    write_csv(out / f"{name}.csv", table)
+        table, md, draw = csv_rows(rows, metrics), markdown(plan, summ, command, rows), plot
+    write_csv(out / f"{name}.csv", table, PAIRED_COLUMNS)
     (out / f"{name}.md").write_text(md, "utf-8")
     (out / f"{name}.json").write_text(json.dumps(summ, indent=1) + "\n", "utf-8")
     draw(plan, summ, out)
