@@ -300,6 +300,16 @@ def test_sweep_and_ablation_pair_skychain_within_each_point(tmp_path):
     summ = outputs.summary(abl, _made_up_rows(abl), metrics)
     assert set(summ["paired"]["schemes"]) == set(abl.schemes) - {"skychain"}
     assert "Paired differences, skychain − scheme" in outputs.markdown(abl, summ, "c", [])
+    # the made-up TCRs differ by the names' lengths alone (no spread over the seeds): every
+    # difference is resolved but no-chain's, as long a name as skychain's (difference 0)
+    got = {x["scheme"]: x["tcr_paired_resolved"] for x in summ["severity"]}
+    assert got == {
+        "no-chain": False,
+        "no-trust-reward": True,
+        "no-hybrid": True,
+        "no-agentic": True,
+    }
+    assert "; paired: resolved)" in "\n".join(outputs.severity_lines(summ))
 
 
 def test_compare_pairs_skychain_with_each_scheme_seed_by_seed_and_reports_c5(tmp_path, capsys):

@@ -164,10 +164,10 @@ def summary(plan: Plan, rows: list[dict[str, Any]], metrics: list[str]) -> dict[
     skipped = dict.fromkeys((r["scheme"], r["value"]) for r in rows if r["status"] != "ok")
     head["skipped"] = [{"scheme": s, "value": v} for s, v in skipped]
     if plan.axis is None:
-        at = schemes_at(None)
+        at, pair = schemes_at(None), paired_at(None)
         if plan.experiment == "ablation":
-            head["severity"] = severity(at)
-        return {**head, "schemes": at, "paired": paired_at(None)}
+            head["severity"] = severity(at, pair=None if pair is None else pair["schemes"])
+        return {**head, "schemes": at, "paired": pair}
     return {
         **head,
         "axis": plan.axis,
@@ -177,10 +177,14 @@ def summary(plan: Plan, rows: list[dict[str, Any]], metrics: list[str]) -> dict[
     }
 
 
-def severity(schemes: dict[str, Any], full: str = "skychain") -> list[dict[str, Any]]:
+def severity(
+    schemes: dict[str, Any], full: str = "skychain", pair: dict[str, Any] | None = None
+) -> list[dict[str, Any]]:
     """The ablations ranked by what they cost against `full`: TCR lost (mean against mean),
-    largest first, with the delay each adds and whether the two TCR intervals overlap (then
-    the difference is not resolved by these seeds); [] without `full` or without TCR."""
+    largest first, with the delay each adds, whether the two TCR intervals overlap and, given
+    `pair` (the summary's paired differences against `full`, by scheme), whether the paired
+    TCR difference is resolved (`tcr_paired_resolved`; None without pairs); [] without `full`
+    or without TCR."""
     ref = schemes.get(full, {}).get("tcr", {})
     if ref.get("mean") is None:
         return []
@@ -200,9 +204,19 @@ def severity(schemes: dict[str, Any], full: str = "skychain") -> list[dict[str, 
                 "tcr_drop": ref["mean"] - tcr["mean"],
                 "delay_rise_s": None if d0 is None or d is None else d - d0,
                 "tcr_ci_overlap": overlap,
+                "tcr_paired_resolved": (pair or {}).get(name, {}).get("tcr", {}).get("resolved"),
             }
         )
     return sorted(out, key=lambda x: -x["tcr_drop"])
+
+
+def _resolution(s: dict[str, Any]) -> str:
+    """Whether an ablation's TCR drop is resolved: paired where pairs exist, else whether the
+    unpaired intervals overlap."""
+    got = s.get("tcr_paired_resolved")
+    if got is not None:
+        return "; paired: resolved" if got else "; paired: not resolved"
+    return "; intervals overlap" if s["tcr_ci_overlap"] else ""
 
 
 def severity_lines(summ: dict[str, Any]) -> list[str]:
@@ -212,7 +226,7 @@ def severity_lines(summ: dict[str, Any]) -> list[str]:
     got = " > ".join(
         f"{s['scheme']} (TCR {-s['tcr_drop']:+.3f}"
         + ("" if s["delay_rise_s"] is None else f", delay {s['delay_rise_s']:+.2f} s")
-        + ("; intervals overlap" if s["tcr_ci_overlap"] else "")
+        + _resolution(s)
         + ")"
         for s in summ["severity"]
     )
