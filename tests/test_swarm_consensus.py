@@ -75,6 +75,18 @@ class Net:
         self.flown = flown
         """Positions the nodes report each round (None: they report nothing)."""
         self.frames = 0
+        self.lose_first: type | None = None
+        """A message type whose first copy from each sender to each receiver is lost."""
+        self._lost: set = set()
+
+    def _lost_once(self, i, o) -> bool:
+        if self.lose_first is None or not isinstance(o.msg, self.lose_first):
+            return False
+        key = (i, o.to, getattr(o.msg, "height", None), getattr(o.msg, "inst", None))
+        if key in self._lost:
+            return False
+        self._lost.add(key)
+        return True
 
     def push(self, t, kind, node, item):
         self.seq += 1
@@ -88,6 +100,7 @@ class Net:
                 off = now < self.heal_s and (i in self.cut or o.to in self.cut)
                 d = np.linalg.norm(self.pos[i] - self.pos[o.to])
                 off = off or d > self.sc.comms.a2a_range_m  # as the medium: out of range
+                off = off or self._lost_once(i, o)
                 for m in frames(self.mod, o.msg):
                     self.frames += 1
                     m.pack(self.packers[i])  # the frame's header names its sender, as on the wire
@@ -259,6 +272,29 @@ def test_a_node_restarted_from_its_ledger_file_rejoins(tmp_path) -> None:
     net.close()
     v = Ledger.open(str(tmp_path / "n2.db")).verify()
     assert v.ok and v.blocks == _shards_per_round(net, rounds), v
+
+
+@pytest.mark.parametrize("kind", ["checkpoint", "order"])
+def test_votes_lost_on_the_way_are_sent_again_until_the_block_is_placed(tmp_path, kind) -> None:
+    """Every member's first CHECKPOINT (or ORDER) vote to every other member is lost: a vote
+    sent once would leave no member with a quorum and the chain stalled at the first
+    checkpoint (or block) for good. Each member sends its vote again to those whose vote it
+    lacks while its height waits, so every round still places its blocks and every ledger
+    verifies, checkpoints included."""
+    from skyfleet.swarm.consensus_types import CheckpointVote, OrderVote
+
+    net = Net(tmp_path, 8)
+    net.lose_first = CheckpointVote if kind == "checkpoint" else OrderVote
+    rounds = 12
+    net.run(rounds)
+    height = _shards_per_round(net, rounds)
+    assert height >= 10  # past the first checkpoint (every 10 blocks)
+    assert {c.replica.height for c in net.nodes} == {height} and len(net.heads()) == 1
+    assert net._lost  # the first votes were lost
+    net.close()
+    for i in range(8):
+        v = Ledger.open(str(tmp_path / f"n{i}.db")).verify()
+        assert v.ok and v.blocks == height and v.confirmed_height >= 9, (i, v)
 
 
 def test_a_ledger_of_another_chain_is_not_resumed(tmp_path) -> None:

@@ -106,6 +106,9 @@ class Orderer:
         self.by_inst: dict[tuple[int, int], int] = {}
         self.pending_votes: dict[tuple[int, int], list[OrderVote]] = {}
         """ORDER votes for instances this node has not placed a slot for yet."""
+        self.pending_cps: dict[int, list[CheckpointVote]] = {}
+        """CHECKPOINT votes for heights this node has no slot for yet (its decision of the
+        height came after a peer's vote: dropped, the checkpoint could miss its quorum)."""
 
     def advance(self, now: float) -> list:
         """Extend the chain of known decisions; sign ORDER / CHECKPOINT where this node is a
@@ -123,8 +126,10 @@ class Orderer:
                 break
             members = sh.shards[s]
             block = block_of(d, members, height, prev)
-            self.slots[height] = _Slot((r, s), members, block)
+            self.slots[height] = slot = _Slot((r, s), members, block)
             self.by_inst[(r, s)] = height
+            for v in self.pending_cps.pop(height, []):
+                self._record_checkpoint(slot, v)
             height, prev, s = height + 1, block.hash, s + 1
         self.tip = Tip(height, prev, r, s)
         out: list = []
@@ -199,9 +204,11 @@ class Orderer:
         return self.replica.push(entry, others, now)
 
     def order_wait(self, h: int, now: float) -> list:
-        """No order certificate yet for height h: the members whose ORDER vote is missing
-        probably lack a decision of an earlier height (its senders may be out of their range),
-        so this node sends them every decision it holds below h, and looks again later."""
+        """Height h is not placed here yet: the members whose ORDER vote is missing probably
+        lack a decision of an earlier height (its senders may be out of their range), so this
+        node sends them every decision it holds below h; and since a vote is sent once and a
+        frame can be lost, it sends its own ORDER and CHECKPOINT votes again to the members
+        whose votes it lacks (they are likely to lack its own). Then it looks again later."""
         slot = self.slots.get(h)
         if slot is None or slot.placed:
             return []
@@ -214,7 +221,23 @@ class Orderer:
             d = self.decisions.get(self.slots[x].inst)
             if d is not None:
                 out += self._outbox.send_all(missing, d, now)
+        out += self._votes_again(h, slot, missing, now)
         return out + [Timer(now + 4 * ORDER_WAIT_S, ("order", h))]
+
+    def _votes_again(self, h: int, slot: _Slot, missing: list[int], now: float) -> list:
+        """This node's ORDER vote on height h to `missing`, and its CHECKPOINT vote to the
+        members whose CHECKPOINT on the same state it has not received."""
+        out: list = []
+        mine = slot.orders.get(slot.block.hash, {}).get(self.node)
+        if mine is not None:
+            vote = OrderVote(slot.inst, slot.block.view, slot.block.hash, self.node, mine)
+            out += [Send(m, vote, now) for m in missing]
+        for digest, cps in slot.cps.items():
+            sig = cps.get(self.node)
+            if sig is not None:
+                cp = CheckpointVote(h, digest, self.node, sig)
+                out += [Send(m, cp, now) for m in slot.members if m not in cps]
+        return out
 
     def _state_after(self, block: Block) -> bytes:
         contract = copy.deepcopy(self.replica.replay.contract)
@@ -224,12 +247,13 @@ class Orderer:
     def on_vote(self, v: OrderVote | CheckpointVote, now: float) -> list:
         if isinstance(v, CheckpointVote):
             slot = self.slots.get(v.height)
-            if slot is None or v.sender not in slot.members:
+            if slot is None:
+                if v.height >= self.replica.height:  # its slot may come: keep it until then
+                    box = self.pending_cps.setdefault(v.height, [])
+                    if len(box) < 2 * MAX_EARLY and len(self.pending_cps) <= 64:
+                        box.append(v)
                 return []
-            if self.membership.verify(
-                v.sender, v.sig, checkpoint_bytes(v.height, slot.block.hash, v.state_digest)
-            ):
-                slot.cps.setdefault(v.state_digest, {})[v.sender] = v.sig
+            self._record_checkpoint(slot, v)
             return self._work(v.height, now)
         h = self.by_inst.get(v.inst)
         if h is None:
@@ -239,6 +263,12 @@ class Orderer:
             return []
         self._record_vote(v)
         return self._work(h, now) if h in self.slots else []
+
+    def _record_checkpoint(self, slot: _Slot, v: CheckpointVote) -> None:
+        if v.sender in slot.members and self.membership.verify(
+            v.sender, v.sig, checkpoint_bytes(v.height, slot.block.hash, v.state_digest)
+        ):
+            slot.cps.setdefault(v.state_digest, {})[v.sender] = v.sig
 
     def _record_vote(self, v: OrderVote) -> None:
         h = self.by_inst[v.inst]
@@ -259,6 +289,8 @@ class Orderer:
             self.by_inst.pop(key)
             self.decisions.pop(key, None)
             self.pending_votes.pop(key, None)
+        for h in [x for x in self.pending_cps if x < height]:
+            self.pending_cps.pop(h)
         return gone
 
 
