@@ -283,6 +283,7 @@ def test_without_quick_each_seed_trains_once_and_the_cache_serves_the_rerun(cli_
         np.testing.assert_array_equal(v, theirs.arrays[k], err_msg=k)
 
 
+@pytest.mark.slow  # ≈ 23 s: the default suite keeps the cache's own test (trains once, serves)
 def test_convergence_and_the_other_experiments_share_the_policy_cache(cli_here, tmp_path):
     """Without --quick a convergence run is the policy training of compare (same scenario,
     seed, recipe): whichever runs first trains it and caches the policy with its log; the

@@ -78,7 +78,9 @@ def test_an_existing_ledger_of_another_chain_is_refused_untouched(kits, tmp_path
     assert led.read_bytes() == b"not a ledger"
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize(
+    "sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)]
+)  # one handler takes both signals
 def test_a_stop_while_waiting_for_the_vehicle_ends_the_node_at_once(kits, tmp_path, sig) -> None:
     """Its vehicle never answers: the node would wait 30 s for a HEARTBEAT. One signal ends
     it within seconds, with exit 130 and one line."""

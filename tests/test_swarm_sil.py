@@ -134,7 +134,11 @@ def test_bad_input_is_one_line(cli, args, fragment) -> None:
 
 @pytest.mark.parametrize(
     "sig,rc,nodes",
-    [(signal.SIGTERM, 130, False), (signal.SIGKILL, -9, False), (signal.SIGKILL, -9, True)],
+    [
+        (signal.SIGTERM, 130, False),
+        (signal.SIGKILL, -9, False),
+        pytest.param(signal.SIGKILL, -9, True, marks=pytest.mark.slow),  # ≈ 10 s more
+    ],
 )
 def test_a_stopped_swarm_leaves_no_vehicle_and_consistent_ledgers(tmp_path, sig, rc, nodes):
     """SIGTERM unwinds the swarm (exit 130); even a kill -9 leaves no vehicle (and, with
@@ -248,6 +252,7 @@ def test_a_ledger_directory_is_never_overwritten(cli, tmp_path) -> None:
     assert old.read_bytes() == b"an earlier run"
 
 
+@pytest.mark.slow  # ≈ 22 s of real time (vehicles at 5x): the default suite's 10 minutes
 def test_connect_flies_vehicles_that_are_already_running(tmp_path) -> None:
     """`--connect`: the swarm takes over four running sitl vehicles (at 5 x wall time, their
     own clocks) instead of starting its own, runs its slots on wall time x 5, and at the end
